@@ -1,0 +1,33 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "tendon_arm_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "pyserial", "PyYAML"],
+    zip_safe=True,
+    maintainer="tendon_arm_ros maintainers",
+    maintainer_email="maintainers@tendon-arm.dev",
+    description="Mechanics, driver, mock, FK/IK nodes and a mismatch doctor for a tendon arm.",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [
+            "tendon-arm = tendon_arm_ros.cli:main",
+            "driver_node = tendon_arm_ros.nodes.driver_node:main",
+            "mock_hardware_node = tendon_arm_ros.nodes.mock_hardware_node:main",
+            "fk_node = tendon_arm_ros.nodes.fk_node:main",
+            "ik_node = tendon_arm_ros.nodes.ik_node:main",
+            "bringup = tendon_arm_ros.nodes.bringup:main",
+        ],
+    },
+)

@@ -1,0 +1,46 @@
+"""Benchmark rows: every figure is measured beside a baseline in the same run."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+
+@dataclass
+class BenchRow:
+    section: str
+    name: str
+    value: float
+    unit: str
+    baseline_name: str = ""
+    baseline_value: float | None = None
+    target: str = ""
+    note: str = ""
+
+    @property
+    def ratio(self) -> float | None:
+        """baseline / value for times (how many times faster), value / baseline for rates."""
+        if self.baseline_value is None or self.value == 0:
+            return None
+        if self.unit.endswith("/s"):
+            return self.value / self.baseline_value if self.baseline_value else None
+        return self.baseline_value / self.value
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["ratio"] = self.ratio
+        return d
+
+
+def median_time(fn: Callable[[], object], *, repeat: int = 200, warmup: int = 5) -> float:
+    """Median wall time of one call, in seconds."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)

@@ -1,0 +1,346 @@
+"""Curve parameters, forward kinematics, backbone and Jacobian of the
+force-based model (eqs. (5)-(16) of the paper), vectorised over batches.
+
+Sign convention: every argument and result here uses *positive* tensions in
+newtons.  The paper's joint variable is ``f = -t``; eq. (5)'s ``-f`` therefore
+reads ``+t`` below.
+
+Per section ``i`` (base = 0 here, 1 in names and files) the model computes
+
+* arc length, eq. (6) with ``3K``:  ``s_i = L_i - (sum of every tendon
+  tension passing through section i) / (3 K_i)``.  (The paper's recursion start
+  writes ``F_N / K_N``; we use ``3K`` throughout, which is what eq. (6) says for
+  three springs in parallel.)
+* the *bending vector* ``b_i = B_i * phi_i * (cos theta_i, sin theta_i)``,
+  eqs. (9)-(15): the own tendons' moment ``r t`` summed as planar vectors at the
+  tendon angles, times ``s_i``, plus the distal section's term rotated into this
+  section's frame by ``Rz(-beta_{i+1})`` (eqs. (13)-(14)).  The ``paper``
+  variant adds ``B_{i+1} phi_{i+1}`` literally (eq. (12)); the ``consistent``
+  variant sums moments as curvatures, scaling the distal term by
+  ``s_i / s_{i+1}``, which is exactly a Cosserat rod without gravity.
+* ``phi_i = |b_i| / B_i``, ``theta_i = atan2(b_i)``.
+
+The arc of a section is written in terms of the rotation vector ``w = phi *
+(cos theta, sin theta)``, with even series for ``sin x / x`` and ``(1 - cos x)
+/ x^2``: the straight limit ``phi -> 0`` is exact and smooth, never nudged.
+All functions accept complex input, which the Jacobian uses (complex-step
+differentiation: derivatives exact to rounding, no truncation error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import TENDONS_PER_SECTION, ArmParams
+
+TENDON_ANGLES = np.arange(TENDONS_PER_SECTION) * (2.0 * np.pi / TENDONS_PER_SECTION)
+_SERIES_X2 = 1e-6  # below this x^2 the 4-term series is exact to double precision
+_COMPLEX_STEP = 1e-30
+
+
+class TensionError(ValueError):
+    """Tensions of the wrong shape, non-finite or negative."""
+
+
+@dataclass(frozen=True)
+class CurveParameters:
+    """Per-section curve parameters, arrays of shape (M, n)."""
+
+    arc_length: np.ndarray
+    bending_angle: np.ndarray
+    plane_angle: np.ndarray
+    bending_vector: np.ndarray  # (M, n, 2): B * phi * (cos theta, sin theta)
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Positions (M, 3) and rotation matrices (M, 3, 3) in ``tendon_arm_base``."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+
+    def quaternion(self) -> np.ndarray:
+        """(M, 4) quaternions ``(x, y, z, w)`` with ``w >= 0``."""
+        return rotation_to_quaternion(self.rotation)
+
+
+@dataclass(frozen=True)
+class Backbone:
+    """Backbone stations: ``position`` (M, S, 3), ``rotation`` (M, S, 3, 3),
+    ``section`` (S,) section index (0-based, -1 for the base point),
+    ``fraction`` (S,) fraction of that section, ``arc`` (M, S) arc length from the base."""
+
+    position: np.ndarray
+    rotation: np.ndarray
+    section: np.ndarray
+    fraction: np.ndarray
+    arc: np.ndarray
+
+
+def check_tensions(arm: ArmParams, tensions: np.ndarray | list[float], *,
+                   allow_negative: bool = False) -> np.ndarray:
+    """Validate and reshape tensions to (M, n, 3).  Accepts (9,), (M, 9), (n, 3), (M, n, 3)."""
+    t = np.asarray(tensions)
+    if not np.issubdtype(t.dtype, np.number):
+        raise TensionError(f"tensions must be numbers, got dtype {t.dtype}")
+    n = arm.n_sections
+    if t.ndim == 1:
+        if t.shape[0] != arm.n_tendons:
+            raise TensionError(f"expected {arm.n_tendons} tensions, got {t.shape[0]}")
+        t = t.reshape(1, n, TENDONS_PER_SECTION)
+    elif t.ndim == 2 and t.shape == (n, TENDONS_PER_SECTION) and t.shape[1] != arm.n_tendons:
+        t = t.reshape(1, n, TENDONS_PER_SECTION)
+    elif t.ndim == 2:
+        if t.shape[1] != arm.n_tendons:
+            raise TensionError(f"expected {arm.n_tendons} tensions per row, got {t.shape[1]}")
+        t = t.reshape(t.shape[0], n, TENDONS_PER_SECTION)
+    elif t.ndim == 3:
+        if t.shape[1:] != (n, TENDONS_PER_SECTION):
+            raise TensionError(f"expected shape (M, {n}, 3), got {t.shape}")
+    else:
+        raise TensionError(f"tensions must have 1 to 3 dimensions, got shape {t.shape}")
+    if not np.iscomplexobj(t):
+        t = t.astype(float, copy=False)
+        bad = ~np.isfinite(t)
+        if bad.any():
+            k = int(np.argwhere(bad.reshape(t.shape[0], -1))[0][1])
+            raise TensionError(f"tension {arm.joint_names[k]} is not finite")
+        if not allow_negative and (t < 0).any():
+            k = int(np.argwhere((t < 0).reshape(t.shape[0], -1))[0][1])
+            raise TensionError(
+                f"tension {arm.joint_names[k]} is negative ({t.reshape(t.shape[0], -1)[0, k]!r} N)"
+                "; tensions are positive newtons"
+            )
+    return t
+
+
+def arc_lengths(arm: ArmParams, t: np.ndarray) -> np.ndarray:
+    """Eq. (6) with 3K: (M, n) arc lengths from (M, n, 3) tensions."""
+    per_section = t.sum(axis=2)
+    through = np.flip(np.cumsum(np.flip(per_section, axis=1), axis=1), axis=1)
+    return arm.lengths - through / (3.0 * arm.axial_stiffness)
+
+
+def _rot2(v: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def bending_vectors(arm: ArmParams, t: np.ndarray, s: np.ndarray,
+                    variant: str | None = None) -> np.ndarray:
+    """Eqs. (9)-(15): (M, n, 2) bending vectors ``B phi (cos theta, sin theta)``."""
+    variant = variant or arm.variant
+    angles = TENDON_ANGLES[None, :] + arm.plane_offsets[:, None]  # (n, 3)
+    directions = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (n, 3, 2)
+    own = np.einsum("mij,ij,ijk->mik", t, arm.tendon_radii, directions)  # moment r t, (M, n, 2)
+    n = arm.n_sections
+    b = [None] * n
+    for i in range(n - 1, -1, -1):
+        bi = s[:, i, None] * own[:, i]
+        if i < n - 1:
+            distal = _rot2(b[i + 1], -arm.joint_offsets[i + 1])  # eqs. (13)-(14)
+            if variant == "consistent":
+                distal = distal * (s[:, i] / s[:, i + 1])[:, None]
+            elif variant != "paper":
+                raise ValueError(f"unknown variant {variant!r}")
+            bi = bi + distal
+        b[i] = bi
+    return np.stack(b, axis=1)
+
+
+def curve_parameters(arm: ArmParams, tensions: np.ndarray | list[float],
+                     variant: str | None = None) -> CurveParameters:
+    """Arc length, bending angle and plane angle per section (eqs. (5)-(15))."""
+    t = check_tensions(arm, tensions)
+    s = arc_lengths(arm, t)
+    b = bending_vectors(arm, t, s, variant)
+    norm = np.sqrt(b[..., 0] ** 2 + b[..., 1] ** 2)
+    phi = norm / arm.effective_bending_stiffness
+    theta = np.where(norm > 0, np.arctan2(b[..., 1], b[..., 0]), 0.0)
+    return CurveParameters(arc_length=s, bending_angle=phi, plane_angle=theta, bending_vector=b)
+
+
+def _sinc_g1(x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``sin x / x`` and ``(1 - cos x) / x^2`` as functions of ``x^2`` (complex-safe)."""
+    small = np.real(x2) < _SERIES_X2
+    x2s = np.where(small, 1.0, x2)
+    x = np.sqrt(x2s)
+    sinc_big = np.sin(x) / x
+    g1_big = (1.0 - np.cos(x)) / x2s
+    sinc_small = 1.0 - x2 / 6.0 + x2 * x2 / 120.0 - x2 ** 3 / 5040.0
+    g1_small = 0.5 - x2 / 24.0 + x2 * x2 / 720.0 - x2 ** 3 / 40320.0
+    return np.where(small, sinc_small, sinc_big), np.where(small, g1_small, g1_big)
+
+
+def arc_transform(length: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (..., 3) and rotation (..., 3, 3) of the end of a constant-curvature
+    arc of ``length`` whose rotation vector in the plane is ``w = phi (cos theta,
+    sin theta)``.  ``p = (lambda (1 - cos phi) cos theta, lambda (1 - cos phi) sin theta,
+    -lambda sin phi)`` and ``R = Rz(theta) Ry(-phi) Rz(-theta)`` (DESIGN section 2)."""
+    wx, wy = w[..., 0], w[..., 1]
+    x2 = wx * wx + wy * wy
+    sinc, g1 = _sinc_g1(x2)
+    p = np.stack([length * g1 * wx, length * g1 * wy, -length * sinc], axis=-1)
+    # Rodrigues with rotation vector k = (wy, -wx, 0)
+    kx, ky = wy, -wx
+    zero = np.zeros_like(kx)
+    one = np.ones_like(kx)
+    R = np.empty((*kx.shape, 3, 3), dtype=np.result_type(kx, float))
+    R[..., 0, 0] = one - g1 * ky * ky
+    R[..., 0, 1] = g1 * kx * ky
+    R[..., 0, 2] = sinc * ky
+    R[..., 1, 0] = g1 * kx * ky
+    R[..., 1, 1] = one - g1 * kx * kx
+    R[..., 1, 2] = -sinc * kx
+    R[..., 2, 0] = -sinc * ky
+    R[..., 2, 1] = sinc * kx
+    R[..., 2, 2] = one - g1 * (kx * kx + ky * ky) + zero
+    return p, R
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _section_pieces(arm: ArmParams, s: np.ndarray, b: np.ndarray, i: int):
+    """Yield (start fraction, fraction, arc length (M,), rotation vector (M, 2)) per segment."""
+    start = 0.0
+    for frac, bk in zip(arm.segment_fractions[i], arm.segment_stiffness[i], strict=True):
+        yield start, frac, s[:, i] * frac, b[:, i] * (frac / bk)
+        start += frac
+
+
+def _shape_inputs(arm: ArmParams, tensions, variant):
+    t = check_tensions(arm, tensions, allow_negative=np.iscomplexobj(tensions))
+    s = arc_lengths(arm, t)
+    b = bending_vectors(arm, t, s, variant)
+    return s, b
+
+
+def forward_kinematics(arm: ArmParams, tensions: np.ndarray | list[float],
+                       variant: str | None = None) -> Pose:
+    """Tip pose for one tension set (9,) or a batch (M, 9): eq. (16), the product
+    of the section transforms joined through ``Rz(-beta_i)``."""
+    s, b = _shape_inputs(arm, tensions, variant)
+    M = s.shape[0]
+    dtype = np.result_type(s, float)
+    R = np.broadcast_to(np.eye(3, dtype=dtype), (M, 3, 3)).copy()
+    p = np.zeros((M, 3), dtype=dtype)
+    for i in range(arm.n_sections):
+        if arm.joint_offsets[i] != 0.0:
+            R = R @ _rz(-arm.joint_offsets[i])
+        for _start, _frac, length, w in _section_pieces(arm, s, b, i):
+            dp, dR = arc_transform(length, w)
+            p = p + np.einsum("mij,mj->mi", R, dp)
+            R = R @ dR
+    return Pose(position=p, rotation=R)
+
+
+def section_end_frames(arm: ArmParams, tensions, variant: str | None = None) -> Pose:
+    """Frames at the end of every section: position (M, n, 3), rotation (M, n, 3, 3)."""
+    bb = backbone(arm, tensions, variant=variant, stations=[1.0])
+    return Pose(position=bb.position[:, 1:], rotation=bb.rotation[:, 1:])
+
+
+def backbone(arm: ArmParams, tensions, variant: str | None = None,
+             stations_per_section: int = 20,
+             stations: list[float] | np.ndarray | None = None) -> Backbone:
+    """Backbone frames at arc stations of every section (plus the base point).
+
+    ``stations`` are fractions in (0, 1] applied to every section; by default
+    ``stations_per_section`` evenly spaced fractions ending at 1.
+    """
+    if stations is None:
+        if stations_per_section < 1:
+            raise ValueError("stations_per_section must be >= 1")
+        fr = np.arange(1, stations_per_section + 1) / stations_per_section
+    else:
+        fr = np.asarray(stations, dtype=float)
+        if fr.ndim != 1 or fr.size == 0 or np.any((fr <= 0) | (fr > 1)):
+            raise ValueError("stations must be a non-empty list of fractions in (0, 1]")
+    s, b = _shape_inputs(arm, tensions, variant)
+    M, n, K = s.shape[0], arm.n_sections, fr.size
+    dtype = np.result_type(s, float)
+    pos = np.zeros((M, 1 + n * K, 3), dtype=dtype)
+    rot = np.empty((M, 1 + n * K, 3, 3), dtype=dtype)
+    rot[:, 0] = np.eye(3)
+    arc = np.zeros((M, 1 + n * K), dtype=dtype)
+    R = np.broadcast_to(np.eye(3, dtype=dtype), (M, 3, 3)).copy()
+    p = np.zeros((M, 3), dtype=dtype)
+    arc0 = np.zeros(M, dtype=dtype)
+    for i in range(n):
+        if arm.joint_offsets[i] != 0.0:
+            R = R @ _rz(-arm.joint_offsets[i])
+        sl = slice(1 + i * K, 1 + (i + 1) * K)
+        st_pos = np.zeros((M, K, 3), dtype=dtype)
+        st_rot = np.empty((M, K, 3, 3), dtype=dtype)
+        Rs, ps = R, p
+        done = np.zeros(K, dtype=bool)
+        for start, frac, length, w in _section_pieces(arm, s, b, i):
+            end = start + frac
+            inside = (~done) & (fr <= end + 1e-12)
+            if inside.any():
+                tau = (fr[inside] - start) / frac  # fraction of this segment, (k,)
+                dp, dR = arc_transform(length[:, None] * tau, w[:, None, :] * tau[None, :, None])
+                st_pos[:, inside] = ps[:, None, :] + np.einsum("mij,mkj->mki", Rs, dp)
+                st_rot[:, inside] = np.einsum("mij,mkjl->mkil", Rs, dR)
+                done |= inside
+            dp, dR = arc_transform(length, w)
+            ps = ps + np.einsum("mij,mj->mi", Rs, dp)
+            Rs = Rs @ dR
+        pos[:, sl], rot[:, sl] = st_pos, st_rot
+        arc[:, sl] = arc0[:, None] + s[:, i, None] * fr[None, :]
+        R, p = Rs, ps
+        arc0 = arc0 + s[:, i]
+    section = np.concatenate([[-1], np.repeat(np.arange(n), K)])
+    fraction = np.concatenate([[0.0], np.tile(fr, n)])
+    return Backbone(position=pos, rotation=rot, section=section, fraction=fraction, arc=arc)
+
+
+def jacobian(arm: ArmParams, tensions, variant: str | None = None,
+             orientation: bool = False) -> np.ndarray:
+    """Exact Jacobian of the tip position (and, with ``orientation``, the tip's
+    angular velocity in the base frame) with respect to the nine tensions.
+
+    Returns (3, 9) or (6, 9) for one tension set, (M, 3|6, 9) for a batch.  Uses
+    complex-step differentiation (one batched FK call with the nine perturbed
+    tension sets): exact to rounding error, unlike finite differences.
+    """
+    t = check_tensions(arm, tensions)
+    single = np.ndim(tensions) == 1
+    M, nt = t.shape[0], arm.n_tendons
+    flat = t.reshape(M, nt)
+    perturbed = flat[:, None, :] + 1j * _COMPLEX_STEP * np.eye(nt)[None]  # (M, 9, 9)
+    pose = forward_kinematics(arm, perturbed.reshape(M * nt, nt), variant)
+    dp = (pose.position.imag / _COMPLEX_STEP).reshape(M, nt, 3)
+    J = np.transpose(dp, (0, 2, 1))
+    if orientation:
+        R = pose.rotation.real.reshape(M, nt, 3, 3)
+        dR = (pose.rotation.imag / _COMPLEX_STEP).reshape(M, nt, 3, 3)
+        W = np.einsum("mkij,mklj->mkil", dR, R)  # dR R^T, skew
+        omega = np.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], axis=-1)  # (M, 9, 3)
+        J = np.concatenate([J, np.transpose(omega, (0, 2, 1))], axis=1)
+    return J[0] if single else J
+
+
+def central_difference_jacobian(arm: ArmParams, tensions, step: float = 1e-3,
+                                variant: str | None = None) -> np.ndarray:
+    """The paper's Jacobian (Section IV): central differences with step 1e-3 N."""
+    t = np.asarray(tensions, dtype=float).reshape(-1)
+    E = np.eye(t.size) * step
+    plus = forward_kinematics(arm, t[None] + E, variant).position
+    minus = forward_kinematics(arm, t[None] - E, variant).position
+    return ((plus - minus) / (2 * step)).T
+
+
+def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices → (..., 4) quaternions (x, y, z, w), w >= 0."""
+    from scipy.spatial.transform import Rotation
+
+    shape = R.shape[:-2]
+    q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
+    q = np.where(q[:, 3:4] < 0, -q, q)
+    return q.reshape(*shape, 4)
