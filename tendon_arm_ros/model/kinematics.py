@@ -344,3 +344,29 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
     q = np.where(q[:, 3:4] < 0, -q, q)
     return q.reshape(*shape, 4)
+
+
+def tendon_lengths(arm: ArmParams, tensions, variant: str | None = None) -> np.ndarray:
+    """Path length of every tendon from the base to its termination, (M, 9).
+
+    Tendon (i, j) runs through sections 1..i at its own radius ``r_ij`` and
+    angle; in a constant-curvature section of arc length ``s_k`` and bending
+    angle ``phi_k`` an offset ``d`` toward the bending direction shortens the path
+    by ``phi_k d`` (exact for a circular arc).  In section k the tendon's angle is
+    its angle in its own section minus the joint offsets ``beta_{k+1} .. beta_i``.
+    """
+    t = check_tensions(arm, tensions)
+    s = arc_lengths(arm, t)
+    b = bending_vectors(arm, t, s, variant)
+    u = b / arm.effective_bending_stiffness[None, :, None]  # phi (cos theta, sin theta)
+    n = arm.n_sections
+    out = np.zeros((t.shape[0], n, TENDONS_PER_SECTION))
+    for i in range(n):
+        angle = TENDON_ANGLES + arm.plane_offsets[i]
+        for k in range(i, -1, -1):
+            d = arm.tendon_radii[i][None, :, None] * np.stack(
+                [np.cos(angle), np.sin(angle)], axis=-1)[None]  # (1, 3, 2)
+            out[:, i] += s[:, k, None] - np.einsum("mc,mjc->mj", u[:, k], np.broadcast_to(
+                d, (t.shape[0], TENDONS_PER_SECTION, 2)))
+            angle = angle - arm.joint_offsets[k]
+    return out.reshape(t.shape[0], -1)
