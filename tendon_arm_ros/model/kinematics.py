@@ -29,6 +29,8 @@ differentiation: derivatives exact to rounding, no truncation error).
 
 from __future__ import annotations
 
+import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -220,10 +222,182 @@ def _shape_inputs(arm: ArmParams, tensions, variant):
     return s, b
 
 
+class _UniformKernel:
+    """FK of arms whose sections are single constant-curvature segments, laid out
+    section-major ((n, M) arrays) so that one call costs the same few dozen numpy
+    operations for M = 1 or M = 10^5; plus a pure-Python path for one
+    configuration, where numpy's per-call overhead would dominate."""
+
+    def __init__(self, arm: ArmParams, variant: str) -> None:
+        if variant not in ("paper", "consistent"):
+            raise ValueError(f"unknown variant {variant!r}")
+        n = arm.n_sections
+        angles = TENDON_ANGLES[None, :] + arm.plane_offsets[:, None]
+        W = np.zeros((2 * n, 3 * n))
+        S = np.zeros((n, 3 * n))
+        for i in range(n):
+            W[i, 3 * i:3 * i + 3] = arm.tendon_radii[i] * np.cos(angles[i])
+            W[n + i, 3 * i:3 * i + 3] = arm.tendon_radii[i] * np.sin(angles[i])
+            S[i, 3 * i:] = 1.0 / (3.0 * arm.axial_stiffness[i])  # eq. (6) with 3K
+        self.n = n
+        self.W, self.S = W, S
+        self.L = arm.lengths[:, None].copy()
+        self.cos_beta = np.cos(arm.joint_offsets)
+        self.sin_beta = np.sin(arm.joint_offsets)
+        self.B_inv = (1.0 / arm.effective_bending_stiffness)[:, None]
+        self.Rz_beta = np.stack([_rz(-b) for b in arm.joint_offsets])[:, None]
+        self.consistent = variant == "consistent"
+        # scalar copies for the pure-Python path
+        self._rc = [[float(v) for v in W[i, 3 * i:3 * i + 3]] for i in range(n)]
+        self._rs = [[float(v) for v in W[n + i, 3 * i:3 * i + 3]] for i in range(n)]
+        self._inv3k = [float(1.0 / (3.0 * k)) for k in arm.axial_stiffness]
+        self._len = [float(v) for v in arm.lengths]
+        self._binv = [float(v) for v in self.B_inv[:, 0]]
+        self._cb = [float(v) for v in self.cos_beta]
+        self._sb = [float(v) for v in self.sin_beta]
+
+    def bending(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc lengths s and rotation vectors (wx, wy), each (n, M), from (M, 9) tensions."""
+        n = self.n
+        tT = t.T
+        s = self.L - self.S @ tT
+        own = self.W @ tT
+        bx = np.empty_like(s)
+        by = np.empty_like(s)
+        bx[n - 1] = s[n - 1] * own[n - 1]
+        by[n - 1] = s[n - 1] * own[2 * n - 1]
+        for i in range(n - 2, -1, -1):
+            c, sn = self.cos_beta[i + 1], self.sin_beta[i + 1]
+            dx = c * bx[i + 1] + sn * by[i + 1]  # Rz(-beta_{i+1}), eqs. (13)-(14)
+            dy = c * by[i + 1] - sn * bx[i + 1]
+            if self.consistent:
+                ratio = s[i] / s[i + 1]
+                dx, dy = dx * ratio, dy * ratio
+            bx[i] = s[i] * own[i] + dx
+            by[i] = s[i] * own[n + i] + dy
+        return s, bx * self.B_inv, by * self.B_inv
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, M = self.n, t.shape[0]
+        s, wx, wy = self.bending(t)
+        x2 = wx * wx + wy * wy
+        sinc, g1 = _sinc_g1(x2)
+        P = np.empty((n, M, 3), dtype=s.dtype)
+        R = np.empty((n, M, 3, 3), dtype=s.dtype)
+        sg = s * g1
+        P[..., 0], P[..., 1], P[..., 2] = sg * wx, sg * wy, -s * sinc
+        gxy, swx, swy = g1 * wx * wy, sinc * wx, sinc * wy
+        R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1.0 - g1 * wx * wx, -gxy, -swx
+        R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = -gxy, 1.0 - g1 * wy * wy, -swy
+        R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = swx, swy, 1.0 - g1 * x2
+        A = self.Rz_beta @ R
+        Pb = (self.Rz_beta @ P[..., None])[..., 0]
+        pos, Rc = Pb[0], A[0]
+        for i in range(1, n):
+            pos = pos + (Rc @ Pb[i][..., None])[..., 0]
+            Rc = Rc @ A[i]
+        return pos, Rc
+
+    def single(self, t: list[float]) -> tuple[list[float], list[list[float]]]:
+        """The same FK for one configuration in plain floats (about 10x less overhead)."""
+        n = self.n
+        through = 0.0
+        s = [0.0] * n
+        ox = [0.0] * n
+        oy = [0.0] * n
+        for i in range(n - 1, -1, -1):
+            a, b, c = t[3 * i], t[3 * i + 1], t[3 * i + 2]
+            through += a + b + c
+            s[i] = self._len[i] - through * self._inv3k[i]
+            rc, rs = self._rc[i], self._rs[i]
+            ox[i] = rc[0] * a + rc[1] * b + rc[2] * c
+            oy[i] = rs[0] * a + rs[1] * b + rs[2] * c
+        bx = s[n - 1] * ox[n - 1]
+        by = s[n - 1] * oy[n - 1]
+        wx = [0.0] * n
+        wy = [0.0] * n
+        wx[n - 1], wy[n - 1] = bx * self._binv[n - 1], by * self._binv[n - 1]
+        for i in range(n - 2, -1, -1):
+            c, sn = self._cb[i + 1], self._sb[i + 1]
+            dx, dy = c * bx + sn * by, c * by - sn * bx
+            if self.consistent:
+                ratio = s[i] / s[i + 1]
+                dx, dy = dx * ratio, dy * ratio
+            bx, by = s[i] * ox[i] + dx, s[i] * oy[i] + dy
+            wx[i], wy[i] = bx * self._binv[i], by * self._binv[i]
+        px = py = pz = 0.0
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        for i in range(n):
+            c, sn = self._cb[i], self._sb[i]
+            if sn != 0.0:  # R <- R Rz(-beta_i)
+                r00, r01 = r00 * c - r01 * sn, r00 * sn + r01 * c
+                r10, r11 = r10 * c - r11 * sn, r10 * sn + r11 * c
+                r20, r21 = r20 * c - r21 * sn, r20 * sn + r21 * c
+            x, y = wx[i], wy[i]
+            xx2 = x * x + y * y
+            if xx2 < _SERIES_X2:
+                sinc = 1.0 - xx2 / 6.0 + xx2 * xx2 / 120.0
+                g1 = 0.5 - xx2 / 24.0 + xx2 * xx2 / 720.0
+            else:
+                ang = math.sqrt(xx2)
+                sinc = math.sin(ang) / ang
+                g1 = (1.0 - math.cos(ang)) / xx2
+            si = s[i]
+            qx, qy, qz = si * g1 * x, si * g1 * y, -si * sinc
+            px += r00 * qx + r01 * qy + r02 * qz
+            py += r10 * qx + r11 * qy + r12 * qz
+            pz += r20 * qx + r21 * qy + r22 * qz
+            gxy, swx, swy = g1 * x * y, sinc * x, sinc * y
+            a00, a01, a02 = 1.0 - g1 * x * x, -gxy, -swx
+            a10, a11, a12 = -gxy, 1.0 - g1 * y * y, -swy
+            a20, a21, a22 = swx, swy, 1.0 - g1 * xx2
+            r00, r01, r02 = (r00 * a00 + r01 * a10 + r02 * a20, r00 * a01 + r01 * a11 + r02 * a21,
+                             r00 * a02 + r01 * a12 + r02 * a22)
+            r10, r11, r12 = (r10 * a00 + r11 * a10 + r12 * a20, r10 * a01 + r11 * a11 + r12 * a21,
+                             r10 * a02 + r11 * a12 + r12 * a22)
+            r20, r21, r22 = (r20 * a00 + r21 * a10 + r22 * a20, r20 * a01 + r21 * a11 + r22 * a21,
+                             r20 * a02 + r21 * a12 + r22 * a22)
+        return [px, py, pz], [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]
+
+
+_kernels: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _kernel(arm: ArmParams, variant: str | None) -> _UniformKernel | None:
+    """The cached fast kernel of this arm and variant, or None for segmented sections."""
+    if any(len(f) > 1 for f in arm.segment_fractions):
+        return None
+    per_arm = _kernels.setdefault(arm, {})
+    v = variant or arm.variant
+    if v not in per_arm:
+        per_arm[v] = _UniformKernel(arm, v)
+    return per_arm[v]
+
+
+def forward_kinematics_single(arm: ArmParams, tensions) -> tuple[list[float], list[list[float]]]:
+    """Tip position and rotation of one tension set as plain lists (the fastest path)."""
+    k = _kernel(arm, None)
+    t = [float(v) for v in tensions]
+    if len(t) != arm.n_tendons or not all(math.isfinite(v) and v >= 0 for v in t):
+        check_tensions(arm, np.asarray(t))  # raises with the precise reason
+    if k is None:
+        pose = forward_kinematics(arm, t)
+        return pose.position[0].tolist(), pose.rotation[0].tolist()
+    return k.single(t)
+
+
 def forward_kinematics(arm: ArmParams, tensions: np.ndarray | list[float],
                        variant: str | None = None) -> Pose:
     """Tip pose for one tension set (9,) or a batch (M, 9): eq. (16), the product
     of the section transforms joined through ``Rz(-beta_i)``."""
+    kernel = _kernel(arm, variant)
+    if kernel is not None:
+        t = check_tensions(arm, tensions, allow_negative=np.iscomplexobj(tensions))
+        if t.shape[0] == 1 and not np.iscomplexobj(t):
+            p1, R1 = kernel.single(t.reshape(-1).tolist())
+            return Pose(position=np.array([p1]), rotation=np.array([R1]))
+        p, R = kernel(t.reshape(t.shape[0], -1))
+        return Pose(position=p, rotation=R)
     s, b = _shape_inputs(arm, tensions, variant)
     M = s.shape[0]
     dtype = np.result_type(s, float)

@@ -54,7 +54,7 @@ class Limits:
     arc_length_min_fraction: float = 0.5
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ArmParams:
     """Geometry and stiffness of an n-section, three-tendon-per-section arm.
 
