@@ -62,6 +62,7 @@ class SkipReport:
 
     counts: Counter = field(default_factory=Counter)
     examples: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # data read but not used, not samples lost
 
     def add(self, reason: str, where: str = "", n: int = 1) -> None:
         self.counts[reason] += n
@@ -85,7 +86,8 @@ class SkipReport:
         return f"{self.total} skipped: " + "; ".join(parts)
 
     def to_dict(self) -> dict[str, object]:
-        return {"total": self.total, "reasons": dict(self.counts), "first": dict(self.examples)}
+        return {"total": self.total, "reasons": dict(self.counts), "first": dict(self.examples),
+                "notes": list(self.notes)}
 
 
 def station_percent(fraction: float) -> int:
@@ -384,3 +386,408 @@ def write_csv(rec: Recording, path: str | os.PathLike[str]) -> Path:
 
 def metadata_from_mapping(data: Mapping[str, object]) -> dict[str, str]:
     return {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
+
+
+# --------------------------------------------------------------------------- rosbag2
+
+BAG_STORAGES = ("mcap", "sqlite3")
+MSG_JOINT_STATE = "sensor_msgs/msg/JointState"
+MSG_POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+MSG_POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+MSG_STRING = "std_msgs/msg/String"
+MSG_INT32 = "std_msgs/msg/Int32"
+BAG_TOPICS = {
+    TOPIC_STATES: MSG_JOINT_STATE,
+    TOPIC_MARKERS: MSG_POSE_ARRAY,
+    TOPIC_TIP: MSG_POSE_STAMPED,
+    TOPIC_STATIONS: MSG_STRING,
+    TOPIC_SEGMENT: MSG_INT32,
+}
+
+
+def typestore():
+    """The ROS 2 Jazzy message definitions (rosbags), shared by readers and writers."""
+    from rosbags.typesys import Stores, get_typestore
+
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+_TYPESTORE = None
+
+
+def stations_json(marker_stations: np.ndarray) -> str:
+    """The ``/tendon_arm/marker_stations`` payload: which arc station each PoseArray entry is."""
+    ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+    return json.dumps({"frame_id": FRAME_ID,
+                       "stations": [[int(s), float(f)] for s, f in ms]})
+
+
+def parse_stations_json(text: str, where: str) -> np.ndarray:
+    try:
+        data = json.loads(text)
+        st = data["stations"] if isinstance(data, dict) else data
+        arr = np.array(st, dtype=float).reshape(-1, 2)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RecordingError(f"{where}: marker stations are not JSON "
+                             f'{{"stations": [[section, fraction], ...]}}: {exc}') from None
+    for s, f in arr:
+        if s != int(s) or s < 1 or not 0.0 < f <= 1.0:
+            raise RecordingError(f"{where}: unknown marker station ({s:g}, {f:g}); need "
+                                 "section >= 1 and fraction in (0, 1]")
+    return arr
+
+
+def _ns(t: float) -> int:
+    return round(float(t) * 1e9)
+
+
+def _header(ts, t_ns: int):
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    return Header(stamp=Time(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000),
+                  frame_id=FRAME_ID)
+
+
+def _pose(ts, xyz: np.ndarray):
+    P = ts.types
+    return P["geometry_msgs/msg/Pose"](
+        position=P["geometry_msgs/msg/Point"](x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])),
+        orientation=P["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))
+
+
+class BagWriter:
+    """Incremental rosbag2 writer for the recording topics (used by ``write_bag`` and the
+    recorder node).  Messages are CDR bytes; ``close`` (also on exceptions, via ``with``)
+    writes the index and ``metadata.yaml``."""
+
+    def __init__(self, path: str | os.PathLike[str], storage: str = "mcap",
+                 metadata: Mapping[str, str] | None = None,
+                 marker_stations: np.ndarray | None = None) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        if storage not in BAG_STORAGES:
+            raise RecordingError(f"{path}: storage must be one of {BAG_STORAGES}, got {storage!r}")
+        self.path = Path(path)
+        if self.path.exists():
+            raise RecordingError(f"{self.path}: already exists; choose a new bag directory")
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        self.ts = typestore()
+        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+        for k, v in (metadata or {}).items():
+            self._writer.set_custom_data(str(k), str(v))
+        if marker_stations is not None:
+            self._writer.set_custom_data(STATIONS_CUSTOM_DATA_KEY, stations_json(marker_stations))
+        self._writer.open()
+        self._connections: dict[str, object] = {}
+        self.counts: Counter = Counter()
+        self._closed = False
+
+    def _conn(self, topic: str, msgtype: str):
+        if topic not in self._connections:
+            self._connections[topic] = self._writer.add_connection(topic, msgtype,
+                                                                   typestore=self.ts)
+        return self._connections[topic]
+
+    def write_raw(self, topic: str, msgtype: str, t_ns: int, data: bytes | memoryview) -> None:
+        self._writer.write(self._conn(topic, msgtype), int(t_ns), data)
+        self.counts[topic] += 1
+
+    def write_msg(self, topic: str, msgtype: str, t_ns: int, msg: object) -> None:
+        self.write_raw(topic, msgtype, t_ns, self.ts.serialize_cdr(msg, msgtype))
+
+    def write_stations(self, t_ns: int, marker_stations: np.ndarray) -> None:
+        self.write_msg(TOPIC_STATIONS, MSG_STRING, t_ns,
+                       self.ts.types[MSG_STRING](data=stations_json(marker_stations)))
+
+    def write_segment(self, t_ns: int, segment: int) -> None:
+        self.write_msg(TOPIC_SEGMENT, MSG_INT32, t_ns, self.ts.types[MSG_INT32](data=int(segment)))
+
+    def write_tensions(self, t_ns: int, tensions: np.ndarray) -> None:
+        msg = self.ts.types[MSG_JOINT_STATE](
+            header=_header(self.ts, t_ns), name=list(JOINT_NAMES),
+            position=np.zeros(0), velocity=np.zeros(0),
+            effort=np.asarray(tensions, dtype=np.float64))
+        self.write_msg(TOPIC_STATES, MSG_JOINT_STATE, t_ns, msg)
+
+    def write_markers(self, t_ns: int, markers: np.ndarray) -> None:
+        msg = self.ts.types[MSG_POSE_ARRAY](header=_header(self.ts, t_ns),
+                                            poses=[_pose(self.ts, m) for m in markers])
+        self.write_msg(TOPIC_MARKERS, MSG_POSE_ARRAY, t_ns, msg)
+
+    def write_tip(self, t_ns: int, tip: np.ndarray) -> None:
+        msg = self.ts.types[MSG_POSE_STAMPED](header=_header(self.ts, t_ns),
+                                              pose=_pose(self.ts, tip))
+        self.write_msg(TOPIC_TIP, MSG_POSE_STAMPED, t_ns, msg)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._writer.close()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_bag(rec: Recording, path: str | os.PathLike[str], storage: str = "mcap",
+              tip_topic: bool = True) -> Path:
+    """Write ``rec`` as a rosbag2 bag (``storage`` 'mcap' or 'sqlite3').
+
+    Per sample: a JointState (effort = tensions) and a PoseArray of all markers (NaN
+    where not seen) stamped with the sample's time; the tip also as a PoseStamped when
+    ``tip_topic`` and the recording has a tip marker; the marker stations once, first.
+    """
+    tip = rec.tip_index()
+    with BagWriter(path, storage, metadata=rec.metadata,
+                   marker_stations=rec.marker_stations) as bag:
+        t_ns = [_ns(t) for t in rec.time]
+        bag.write_stations(t_ns[0] if t_ns else 0, rec.marker_stations)
+        last_segment = None
+        for i, t in enumerate(t_ns):
+            if rec.segment is not None and rec.segment[i] != last_segment:
+                last_segment = int(rec.segment[i])
+                bag.write_segment(t, last_segment)
+            bag.write_tensions(t, rec.tensions[i])
+            if rec.n_markers:
+                bag.write_markers(t, rec.markers[i])
+            if tip_topic and tip is not None and np.all(np.isfinite(rec.markers[i, tip])):
+                bag.write_tip(t, rec.markers[i, tip])
+    return Path(path)
+
+
+def _stamp(msg) -> int:
+    """Header stamp in integer nanoseconds (exact; converted to seconds at the end)."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def _nearest(sorted_times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the nearest entry of ``sorted_times`` to each ``t`` (ties → earlier) and |dt|."""
+    j = np.searchsorted(sorted_times, t, side="left")
+    lo = np.clip(j - 1, 0, len(sorted_times) - 1)
+    hi = np.clip(j, 0, len(sorted_times) - 1)
+    d_lo = np.abs(t - sorted_times[lo])
+    d_hi = np.abs(sorted_times[hi] - t)
+    pick = np.where(d_hi < d_lo, hi, lo)
+    return pick, np.minimum(d_lo, d_hi)
+
+
+def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_TOLERANCE,
+             marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE
+             ) -> Recording:
+    """Read a rosbag2 bag (MCAP or sqlite3 directory, or a bare ``.mcap``/``.db3`` file).
+
+    Time matching (header stamps): every measurement message (``measured_markers``, or
+    ``measured_tip`` when the bag has no markers) becomes one sample, paired with the
+    ``tendon_states`` message nearest in stamp, if within ``tolerance`` seconds; the tip
+    topic is paired the same way with each marker sample.  Marker stations come from the
+    ``marker_stations`` topic, else the bag's custom metadata, else ``marker_stations``.
+    """
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+
+    p = Path(path)
+    ns = namespace.rstrip("/")
+    topic_states, topic_markers = f"{ns}/tendon_states", f"{ns}/measured_markers"
+    topic_tip, topic_stations = f"{ns}/measured_tip", f"{ns}/marker_stations"
+    topic_segment = f"{ns}/schedule_segment"
+    if not p.exists():
+        raise RecordingError(f"{p}: no such bag")
+    ts = typestore()
+    skipped = SkipReport()
+    states_t: list[int] = []
+    states_v: list[np.ndarray] = []
+    marker_msgs: list[tuple[int, list]] = []
+    tip_msgs: list[tuple[int, np.ndarray]] = []
+    stations_msgs: list[str] = []
+    segment_msgs: list[tuple[int, int]] = []
+    metadata: dict[str, str] = {}
+    try:
+        reader = Reader(p)
+        reader.open()
+    except (ReaderError, FileNotFoundError, OSError) as exc:
+        raise RecordingError(f"{p}: not a readable rosbag2 bag: {exc}") from None
+    try:
+        custom = getattr(getattr(reader.storage, "metadata", None), "custom", None) or {}
+        metadata = {str(k): str(v) for k, v in custom.items()}
+        if reader.message_count == 0:
+            raise RecordingError(f"{p}: empty bag (no messages)")
+        wanted = {topic_states: MSG_JOINT_STATE, topic_markers: MSG_POSE_ARRAY,
+                  topic_tip: MSG_POSE_STAMPED, topic_stations: MSG_STRING,
+                  topic_segment: MSG_INT32}
+        conns = []
+        for c in reader.connections:
+            if c.topic in wanted:
+                if c.msgtype != wanted[c.topic]:
+                    raise RecordingError(f"{p}: topic {c.topic} has type {c.msgtype}, "
+                                         f"expected {wanted[c.topic]}")
+                conns.append(c)
+        found = {c.topic for c in conns}
+        if topic_states not in found or not ({topic_markers, topic_tip} & found):
+            have = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
+            raise RecordingError(
+                f"{p}: no matching topics: need {topic_states} and {topic_markers} or "
+                f"{topic_tip}; the bag has: {have}")
+        counter = Counter()
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            counter[conn.topic] += 1
+            where = f"{p}: {conn.topic} message {counter[conn.topic]}"
+            try:
+                msg = ts.deserialize_cdr(raw, conn.msgtype)
+            except Exception as exc:  # rosbags raises many types for corrupt CDR
+                skipped.add(f"undecodable {conn.topic} message", f"{where}: {exc}")
+                continue
+            if conn.topic == topic_stations:
+                stations_msgs.append(msg.data)
+                continue
+            if conn.topic == topic_segment:
+                segment_msgs.append((int(log_ns), int(msg.data)))
+                continue
+            if msg.header.frame_id != FRAME_ID:
+                skipped.add(f"{conn.topic} frame_id is not {FRAME_ID}",
+                            f"{where}: frame_id {msg.header.frame_id!r}")
+                continue
+            t = _stamp(msg)
+            if conn.topic == topic_states:
+                v = _joint_state_tensions(msg, skipped, where)
+                if v is not None:
+                    states_t.append(t)
+                    states_v.append(v)
+            elif conn.topic == topic_markers:
+                pts = [[q.position.x, q.position.y, q.position.z] for q in msg.poses]
+                marker_msgs.append((t, pts))
+            else:
+                q = msg.pose.position
+                tip_msgs.append((t, np.array([q.x, q.y, q.z])))
+    finally:
+        reader.close()
+    # Marker stations.
+    if stations_msgs:
+        stations = parse_stations_json(stations_msgs[0], f"{p}: {topic_stations} message 1")
+        for k, text in enumerate(stations_msgs[1:], start=2):
+            other = parse_stations_json(text, f"{p}: {topic_stations} message {k}")
+            if other.shape != stations.shape or not np.allclose(other, stations):
+                raise RecordingError(f"{p}: {topic_stations} message {k}: the stations changed "
+                                     "during the recording; split the bag")
+    elif STATIONS_CUSTOM_DATA_KEY in metadata:
+        stations = parse_stations_json(metadata[STATIONS_CUSTOM_DATA_KEY],
+                                       f"{p}: metadata {STATIONS_CUSTOM_DATA_KEY}")
+    elif marker_stations is not None:
+        stations = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+    elif marker_msgs:
+        raise RecordingError(f"{p}: {topic_markers} present but no marker stations: the bag "
+                             f"has no {topic_stations} message and no {STATIONS_CUSTOM_DATA_KEY} "
+                             "metadata; pass marker_stations")
+    else:
+        stations = np.zeros((0, 2))
+    metadata.pop(STATIONS_CUSTOM_DATA_KEY, None)
+    if not states_t:
+        raise RecordingError(f"{p}: no usable {topic_states} messages "
+                             f"({skipped.summary()})")
+    st_t = np.array(states_t)
+    order = np.argsort(st_t, kind="stable")
+    st_t, st_v = st_t[order], np.array(states_v)[order]
+    K = stations.shape[0]
+    # Measurement samples: marker messages, else tip messages.
+    tip_station = np.array([[3.0, 1.0]])
+    tip_k = next((k for k, (s, f) in enumerate(stations) if int(s) == 3 and f == 1.0), None)
+    if marker_msgs:
+        good = []
+        for m, (t, pts) in enumerate(marker_msgs, start=1):
+            if len(pts) != K:
+                skipped.add("measured_markers with the wrong number of poses",
+                            f"{p}: {topic_markers} message {m}: {len(pts)} poses, {K} stations")
+                continue
+            good.append((t, pts))
+        times = np.array([t for t, _ in good])
+        markers = np.array([pts for _, pts in good], dtype=float).reshape(len(good), K, 3)
+        if tip_msgs:
+            if tip_k is None:
+                stations = np.vstack([stations, tip_station])
+                tip_k = K
+                markers = np.concatenate([markers, np.full((len(good), 1, 3), np.nan)], axis=1)
+                tt = np.array([t for t, _ in tip_msgs])
+                tv = np.array([v for _, v in tip_msgs])
+                o = np.argsort(tt, kind="stable")
+                if len(times):
+                    j, d = _nearest(tt[o], times)
+                    ok = d <= round(tolerance * 1e9)
+                    markers[ok, tip_k] = tv[o][j[ok]]
+                    if (~ok).any():
+                        skipped.add(f"marker samples without a measured_tip within "
+                                    f"{tolerance} s (tip left NaN)", "", int((~ok).sum()))
+            else:
+                skipped.notes.append(f"{len(tip_msgs)} {topic_tip} messages not used: the tip "
+                                     f"is a station of {topic_markers}")
+    else:
+        times = np.array([t for t, _ in tip_msgs])
+        markers = np.array([v for _, v in tip_msgs], dtype=float).reshape(-1, 1, 3)
+        stations = tip_station
+    if len(times) == 0:
+        raise RecordingError(f"{p}: no usable measurement messages ({skipped.summary()})")
+    o = np.argsort(times, kind="stable")
+    times, markers = times[o], markers[o]
+    dup = np.concatenate([[False], np.diff(times) <= 0])
+    if dup.any():
+        skipped.add("measurement messages with a duplicate stamp", "", int(dup.sum()))
+        times, markers = times[~dup], markers[~dup]
+    tol_ns = round(tolerance * 1e9)
+    j, d = _nearest(st_t, times)
+    ok = d <= tol_ns
+    if (~ok).any():
+        first = int(times[~ok][0])
+        skipped.add(f"measurements without tendon_states within {tolerance} s",
+                    f"{p}: measurement stamped {first * 1e-9:.9f} s", int((~ok).sum()))
+    if not ok.any():
+        raise RecordingError(f"{p}: no measurement has a {topic_states} message within "
+                             f"{tolerance} s ({skipped.summary()})")
+    segment = None
+    if segment_msgs:
+        seg_t = np.array([t for t, _ in segment_msgs])
+        seg_v = np.array([v for _, v in segment_msgs])
+        k = np.searchsorted(seg_t, times[ok], side="right") - 1
+        segment = np.where(k >= 0, seg_v[np.clip(k, 0, None)], -1)
+    return Recording(time=times[ok] / 1e9, tensions=st_v[j[ok]], marker_stations=stations,
+                     markers=markers[ok], metadata=metadata, source=str(p),
+                     segment=segment, skipped=skipped)
+
+
+def _joint_state_tensions(msg, skipped: SkipReport, where: str) -> np.ndarray | None:
+    names = list(msg.name)
+    effort = np.asarray(msg.effort, dtype=float)
+    if len(effort) != len(names):
+        skipped.add("tendon_states with effort and name of different lengths",
+                    f"{where}: {len(names)} names, {len(effort)} efforts")
+        return None
+    index = {n: i for i, n in enumerate(names)}
+    missing = [n for n in JOINT_NAMES if n not in index]
+    if missing:
+        skipped.add("tendon_states missing joint names", f"{where}: no {missing[0]}")
+        return None
+    v = effort[[index[n] for n in JOINT_NAMES]]
+    if not np.all(np.isfinite(v)):
+        skipped.add("tendon_states with NaN/inf tension", where)
+        return None
+    if np.any(v < 0):
+        skipped.add("tendon_states with negative tension", where)
+        return None
+    return v
+
+
+def read_recording(path: str | os.PathLike[str], **bag_options: object) -> Recording:
+    """Read a CSV (``.csv``) or a rosbag2 bag (a directory, ``.mcap`` or ``.db3``)."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        if bag_options:
+            raise RecordingError(f"{p}: options {sorted(bag_options)} apply to bags only")
+        return read_csv(p)
+    if p.is_dir() or p.suffix.lower() in (".mcap", ".db3"):
+        return read_bag(p, **bag_options)  # type: ignore[arg-type]
+    if not p.exists():
+        raise RecordingError(f"{p}: no such file or directory")
+    raise RecordingError(f"{p}: unknown recording format {p.suffix!r}; expected .csv, a rosbag2 "
+                         "directory, .mcap or .db3")
