@@ -1,0 +1,198 @@
+"""Forward-kinematics publisher: ``tendon_states`` → tip pose, backbone Path and RViz markers.
+
+Parameters (validated on set; a rejected change keeps the previous model):
+
+- ``arm_file`` (string, ``""`` = the package's Table I arm): arm YAML.
+- ``model_file`` (string, ``""`` = none): an arm YAML exported by the mismatch doctor
+  (with an ``effects:`` block); when set it is used instead of ``arm_file``.
+- ``variant`` (string, ``""`` = the file's): ``paper`` or ``consistent``.
+- ``stations_per_section`` (int 1..500, 20): backbone Path stations per section.
+- ``spacers_per_section`` (int 1..100, 5): spacer spheres per section in the markers.
+- ``publish_markers`` (bool, true): publish ``backbone_markers``.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import (
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from tendon_arm_ros.model.base import ArmModel, load_model
+from tendon_arm_ros.model.kinematics import rotation_to_quaternion
+from tendon_arm_ros.model.params import VARIANTS
+
+from . import messages as m
+
+WARN_THROTTLE_S = 2.0
+
+
+class ModelConfigError(ValueError):
+    """The node's parameters do not give a usable model; the text says why."""
+
+
+@dataclass(frozen=True)
+class FkConfig:
+    """Everything a message callback needs, swapped as one object when parameters change."""
+
+    model: ArmModel
+    source: str
+    stations_per_section: int
+    spacer_fractions: np.ndarray
+    publish_markers: bool
+
+
+def build_config(arm_file: str, model_file: str, variant: str, stations_per_section: int,
+                 spacers_per_section: int, publish_markers: bool) -> FkConfig:
+    """Load and smoke-test the model the parameters describe, or raise ModelConfigError."""
+    if variant not in ("", *VARIANTS):
+        raise ModelConfigError(f"variant {variant!r} is not one of {', '.join(VARIANTS)} "
+                               "(or empty for the file's)")
+    if not 1 <= stations_per_section <= 500:
+        raise ModelConfigError(f"stations_per_section {stations_per_section} is not in 1..500")
+    if not 1 <= spacers_per_section <= 100:
+        raise ModelConfigError(f"spacers_per_section {spacers_per_section} is not in 1..100")
+    path = model_file or arm_file or None
+    which = "model_file" if model_file else "arm_file"
+    try:
+        model = load_model(path, variant or None)
+        # A file can parse and still describe a model that cannot evaluate.
+        zero = np.zeros(model.arm.n_tendons)
+        tip = model.tip_pose(zero).position
+        model.backbone(zero, stations_per_section=stations_per_section)
+    except Exception as exc:  # any failure of a user's file is a rejection, never a crash
+        raise ModelConfigError(f"{which} {path or '(package default)'}: "
+                               f"{type(exc).__name__}: {exc}") from exc
+    if not np.all(np.isfinite(tip)):
+        raise ModelConfigError(f"{which} {path}: the model gives a non-finite tip at zero tension")
+    fractions = np.arange(1, spacers_per_section + 1) / spacers_per_section
+    return FkConfig(model=model, source=f"{which}={path or '(package default)'}",
+                    stations_per_section=stations_per_section, spacer_fractions=fractions,
+                    publish_markers=publish_markers)
+
+
+class FkNode(Node):
+    """Publishes the model's tip pose, backbone and markers for every ``tendon_states``."""
+
+    def __init__(self, **kwargs) -> None:
+        kwargs.setdefault("namespace", m.NAMESPACE)
+        super().__init__("fk_node", **kwargs)
+        self.declare_parameter("arm_file", "", ParameterDescriptor(
+            description="arm YAML; empty for the package's Table I arm"))
+        self.declare_parameter("model_file", "", ParameterDescriptor(
+            description="augmented model YAML (arm file with an effects: block) exported by "
+                        "the mismatch doctor; overrides arm_file when set"))
+        self.declare_parameter("variant", "", ParameterDescriptor(
+            description="coupling variant: paper | consistent | empty for the file's"))
+        self.declare_parameter("stations_per_section", 20, ParameterDescriptor(
+            description="backbone Path stations per section",
+            integer_range=[IntegerRange(from_value=1, to_value=500, step=1)]))
+        self.declare_parameter("spacers_per_section", 5, ParameterDescriptor(
+            description="spacer spheres per section in backbone_markers",
+            integer_range=[IntegerRange(from_value=1, to_value=100, step=1)]))
+        self.declare_parameter("publish_markers", True, ParameterDescriptor(
+            description="publish backbone_markers (visualization_msgs/MarkerArray)",
+            type=ParameterType.PARAMETER_BOOL))
+        self._config = build_config(**self._current_values({}))
+        self.messages_received = 0
+        self.messages_rejected = 0
+        self.add_on_set_parameters_callback(self._validate_parameters)
+
+        self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", m.STATE_QOS)
+        self._path_pub = self.create_publisher(Path, "backbone", m.STATE_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, "backbone_markers", m.STATE_QOS)
+        self.create_subscription(JointState, "tendon_states", self._on_tendon_states,
+                                 m.STATE_QOS)
+        self.get_logger().info(f"fk_node ready: {self._config.source}, "
+                               f"variant {self._config.model.arm.variant}")
+
+    @property
+    def config(self) -> FkConfig:
+        return self._config
+
+    def _current_values(self, changes: dict[str, object]) -> dict[str, object]:
+        names = ("arm_file", "model_file", "variant", "stations_per_section",
+                 "spacers_per_section", "publish_markers")
+        values = {n: self.get_parameter(n).value for n in names}
+        values.update({k: v for k, v in changes.items() if k in values})
+        return values
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params}
+        try:
+            candidate = build_config(**self._current_values(changes))
+        except (ModelConfigError, TypeError) as exc:
+            reason = str(exc)
+            self.get_logger().warning(f"parameter change rejected, keeping "
+                                      f"{self._config.source}: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        self._config = candidate
+        self.get_logger().info(f"model now {candidate.source}, variant "
+                               f"{candidate.model.arm.variant}")
+        return SetParametersResult(successful=True)
+
+    def _on_tendon_states(self, msg: JointState) -> None:
+        cfg = self._config
+        self.messages_received += 1
+        try:
+            tensions = m.tensions_from_joint_state(msg, cfg.model.arm.joint_names)
+            tip = cfg.model.tip_pose(tensions)
+        except ValueError as exc:  # MessageError, TensionError: bad input, never a crash
+            self.messages_rejected += 1
+            self.get_logger().warning(f"skipping tendon_states: {exc}",
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        stamp = msg.header.stamp
+        if m.is_zero_stamp(stamp):
+            stamp = self.get_clock().now().to_msg()
+        self._tip_pub.publish(m.pose_stamped(tip.position[0], tip.quaternion()[0], stamp))
+        want_path = self._path_pub.get_subscription_count() > 0
+        want_markers = cfg.publish_markers and self._marker_pub.get_subscription_count() > 0
+        if not (want_path or want_markers):
+            return
+        line = cfg.model.backbone(tensions, stations_per_section=cfg.stations_per_section)
+        if want_path:
+            self._path_pub.publish(m.path_from_positions(
+                line.position[0], rotation_to_quaternion(line.rotation[0]), stamp))
+        if want_markers:
+            spacers = cfg.model.backbone(tensions, stations=cfg.spacer_fractions)
+            ends = np.concatenate([[0], np.flatnonzero(spacers.fraction == 1.0)])
+            self._marker_pub.publish(m.backbone_markers(
+                line.position[0], spacers.position[0, 1:], spacers.position[0, ends],
+                spacers.rotation[0, ends], stamp))
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = FkNode()
+        rclpy.spin(node)
+    except ModelConfigError as exc:
+        print(f"fk_node: {exc}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

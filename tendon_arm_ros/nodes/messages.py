@@ -1,0 +1,238 @@
+"""Message conversion shared by the nodes: pure translation, no mechanics.
+
+JointState ↔ tensions (checked by joint name), poses, paths, trajectories and
+the RViz markers of a backbone, plus the QoS profiles of DESIGN.md section 3.
+Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from nav_msgs.msg import Path
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Header
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from visualization_msgs.msg import Marker, MarkerArray
+
+FRAME_ID = "tendon_arm_base"
+NAMESPACE = "/tendon_arm"
+
+#: Commands: reliable, keep only the latest one.
+COMMAND_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE)
+#: Streams of states: reliable, depth 10.
+STATE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.RELIABLE)
+#: Plans: a late subscriber still gets the last one.
+PLAN_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class MessageError(ValueError):
+    """A message that cannot be translated; the text says which field is wrong and why."""
+
+
+# --- stamps -----------------------------------------------------------------------------
+
+def is_zero_stamp(stamp: Time) -> bool:
+    return stamp.sec == 0 and stamp.nanosec == 0
+
+
+def stamp_to_seconds(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def seconds_to_duration(seconds: float) -> Duration:
+    sec, nanosec = divmod(round(seconds * 1e9), 1_000_000_000)
+    return Duration(sec=sec, nanosec=nanosec)
+
+
+def duration_to_seconds(duration: Duration) -> float:
+    return duration.sec + duration.nanosec * 1e-9
+
+
+def header(stamp: Time) -> Header:
+    return Header(stamp=stamp, frame_id=FRAME_ID)
+
+
+def check_frame(frame_id: str, what: str) -> None:
+    """Accept ``tendon_arm_base`` (or an empty frame, read as the base frame)."""
+    if frame_id not in ("", FRAME_ID):
+        raise MessageError(f"{what} is in frame {frame_id!r}; only {FRAME_ID!r} is supported")
+
+
+# --- tensions ---------------------------------------------------------------------------
+
+def tensions_from_joint_state(msg: JointState, joint_names: Sequence[str]) -> np.ndarray:
+    """The (9,) tensions (``effort``, N) of ``msg`` in the order of ``joint_names``.
+
+    Names may come in any order but must be exactly the arm's joints, once each.
+    """
+    names = list(msg.name)
+    effort = np.asarray(msg.effort, dtype=float)
+    if not names:
+        raise MessageError("JointState has no joint names; expected " + ", ".join(joint_names))
+    if effort.size != len(names):
+        raise MessageError(
+            f"JointState has {len(names)} names but {effort.size} effort values")
+    unknown = [n for n in names if n not in joint_names]
+    if unknown:
+        raise MessageError(f"JointState has unknown joint names {unknown}; "
+                           f"expected {', '.join(joint_names)}")
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise MessageError(f"JointState names joints {duplicates} more than once")
+    missing = [n for n in joint_names if n not in names]
+    if missing:
+        raise MessageError(f"JointState lacks joints {missing}")
+    order = [names.index(n) for n in joint_names]
+    tensions = effort[order]
+    bad = ~np.isfinite(tensions)
+    if bad.any():
+        raise MessageError(f"JointState effort of {joint_names[int(np.argmax(bad))]} is "
+                           f"{float(tensions[bad][0])}, not a finite tension")
+    if (tensions < 0).any():
+        k = int(np.argmax(tensions < 0))
+        raise MessageError(f"JointState effort of {joint_names[k]} is {float(tensions[k])} N; "
+                           "tensions are positive newtons")
+    return tensions
+
+
+def joint_state_from_tensions(tensions: np.ndarray, joint_names: Sequence[str],
+                              stamp: Time) -> JointState:
+    """A tension command: names + effort (N)."""
+    return JointState(header=header(stamp), name=list(joint_names),
+                      effort=[float(v) for v in np.asarray(tensions, dtype=float)])
+
+
+# --- poses and paths --------------------------------------------------------------------
+
+def pose(position: np.ndarray, quaternion_xyzw: np.ndarray | None = None) -> Pose:
+    x, y, z = (float(v) for v in position)
+    qx, qy, qz, qw = (0.0, 0.0, 0.0, 1.0) if quaternion_xyzw is None else (
+        float(v) for v in quaternion_xyzw)
+    return Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+
+
+def pose_stamped(position: np.ndarray, quaternion_xyzw: np.ndarray | None,
+                 stamp: Time) -> PoseStamped:
+    return PoseStamped(header=header(stamp), pose=pose(position, quaternion_xyzw))
+
+
+def position_of(msg: PoseStamped | Pose) -> np.ndarray:
+    p = msg.pose.position if isinstance(msg, PoseStamped) else msg.position
+    return np.array([p.x, p.y, p.z], dtype=float)
+
+
+def path_from_positions(positions: np.ndarray, quaternions_xyzw: np.ndarray | None,
+                        stamp: Time) -> Path:
+    """A Path of (N, 3) positions (with (N, 4) orientations, or identity)."""
+    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+    h = header(stamp)
+    poses = [PoseStamped(header=h, pose=pose(p, None if quaternions_xyzw is None else q))
+             for p, q in zip(positions, (quaternions_xyzw if quaternions_xyzw is not None
+                                         else [None] * len(positions)), strict=True)]
+    return Path(header=h, poses=poses)
+
+
+def positions_from_path(msg: Path) -> np.ndarray:
+    """(N, 3) waypoint positions of a Path, checking frames and finiteness."""
+    check_frame(msg.header.frame_id, "Path")
+    for k, ps in enumerate(msg.poses):
+        check_frame(ps.header.frame_id, f"Path pose {k}")
+    positions = np.array([position_of(ps) for ps in msg.poses], dtype=float).reshape(-1, 3)
+    if positions.shape[0] == 0:
+        raise MessageError("Path has no poses")
+    bad = ~np.isfinite(positions).all(axis=1)
+    if bad.any():
+        raise MessageError(f"Path pose {int(np.argmax(bad))} has a non-finite position")
+    return positions
+
+
+# --- trajectories -----------------------------------------------------------------------
+
+def trajectory_from_tensions(tensions: np.ndarray, times_from_start: np.ndarray,
+                             joint_names: Sequence[str], stamp: Time) -> JointTrajectory:
+    """A JointTrajectory whose points carry tensions (N) as ``effort``."""
+    tensions = np.asarray(tensions, dtype=float)
+    points = [JointTrajectoryPoint(effort=[float(v) for v in row],
+                                   time_from_start=seconds_to_duration(float(t)))
+              for row, t in zip(tensions, times_from_start, strict=True)]
+    return JointTrajectory(header=header(stamp), joint_names=list(joint_names), points=points)
+
+
+def tensions_from_trajectory(msg: JointTrajectory,
+                             joint_names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 9) tensions in ``joint_names`` order and (N,) times from start (s)."""
+    names = list(msg.joint_names)
+    if sorted(names) != sorted(joint_names) or len(set(names)) != len(names):
+        raise MessageError(f"JointTrajectory joints {names} are not {list(joint_names)}")
+    order = [names.index(n) for n in joint_names]
+    rows, times = [], []
+    for k, pt in enumerate(msg.points):
+        if len(pt.effort) != len(names):
+            raise MessageError(f"JointTrajectory point {k} has {len(pt.effort)} efforts, "
+                               f"expected {len(names)}")
+        rows.append(np.asarray(pt.effort, dtype=float)[order])
+        times.append(duration_to_seconds(pt.time_from_start))
+    return np.array(rows).reshape(-1, len(names)), np.array(times)
+
+
+def time_parameterise(tip_positions: np.ndarray, speed: float, lead_time: float,
+                      min_step: float = 1e-3) -> np.ndarray:
+    """Times from start (s) for a tip path followed at ``speed`` (m/s).
+
+    The first point is reached after ``lead_time``; every step lasts at least
+    ``min_step`` so that times strictly increase even where the tip stands still.
+    """
+    steps = np.linalg.norm(np.diff(np.asarray(tip_positions, dtype=float), axis=0), axis=1)
+    durations = np.maximum(steps / speed, min_step)
+    return lead_time + np.concatenate([[0.0], np.cumsum(durations)])
+
+
+# --- RViz markers -----------------------------------------------------------------------
+
+_AXIS_COLOURS = ((1.0, 0.1, 0.1), (0.1, 0.8, 0.1), (0.2, 0.3, 1.0))
+
+
+def _colour(r: float, g: float, b: float, a: float = 1.0) -> ColorRGBA:
+    return ColorRGBA(r=r, g=g, b=b, a=a)
+
+
+def _point(p: np.ndarray) -> Point:
+    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+def backbone_markers(backbone_positions: np.ndarray, spacer_positions: np.ndarray,
+                     frame_positions: np.ndarray, frame_rotations: np.ndarray,
+                     stamp: Time, *, line_width: float = 0.01, spacer_diameter: float = 0.03,
+                     axis_length: float = 0.06) -> MarkerArray:
+    """What an RViz user expects: the backbone as a line strip, the spacers as
+    spheres and the frame at the base and at every section end as three arrows."""
+    h = header(stamp)
+    line = Marker(header=h, ns="backbone", id=0, type=Marker.LINE_STRIP, action=Marker.ADD,
+                  color=_colour(0.9, 0.6, 0.1))
+    line.pose.orientation.w = 1.0
+    line.scale.x = line_width
+    line.points = [_point(p) for p in backbone_positions]
+    spheres = Marker(header=h, ns="spacers", id=0, type=Marker.SPHERE_LIST, action=Marker.ADD,
+                     color=_colour(0.7, 0.7, 0.75))
+    spheres.pose.orientation.w = 1.0
+    spheres.scale.x = spheres.scale.y = spheres.scale.z = spacer_diameter
+    spheres.points = [_point(p) for p in spacer_positions]
+    markers = [line, spheres]
+    for k, (origin, R) in enumerate(zip(frame_positions, frame_rotations, strict=True)):
+        for axis in range(3):
+            arrow = Marker(header=h, ns="section_frames", id=3 * k + axis, type=Marker.ARROW,
+                           action=Marker.ADD, color=_colour(*_AXIS_COLOURS[axis]))
+            arrow.pose.orientation.w = 1.0
+            arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.006, 0.012, 0.015
+            arrow.points = [_point(origin), _point(origin + axis_length * R[:, axis])]
+            markers.append(arrow)
+    return MarkerArray(markers=markers)

@@ -1,0 +1,72 @@
+"""Helpers for the node tests: collect messages, call services and set parameters
+over DDS with deadlines (never sleeps)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+from conftest import wait_for
+
+
+class Inbox:
+    """Collects every message of one subscription (thread-safe)."""
+
+    def __init__(self, node, msg_type, topic: str, qos=10) -> None:
+        self._lock = threading.Lock()
+        self._messages: list[Any] = []
+        self.subscription = node.create_subscription(msg_type, topic, self._on_msg, qos)
+
+    def _on_msg(self, msg) -> None:
+        with self._lock:
+            self._messages.append(msg)
+
+    @property
+    def messages(self) -> list[Any]:
+        with self._lock:
+            return list(self._messages)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._messages.clear()
+
+    def latest(self):
+        with self._lock:
+            return self._messages[-1] if self._messages else None
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._messages)
+
+
+def publish_until(publisher, msg, predicate, timeout: float = 10.0, period: float = 0.05) -> bool:
+    """Publish ``msg`` every ``period`` until ``predicate()`` (covers discovery time)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        publisher.publish(msg)
+        if wait_for(predicate, timeout=period):
+            return True
+    return bool(predicate())
+
+
+def call(client, request, timeout: float = 30.0):
+    """Call a service from a node spun by the harness executor; the response or None."""
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise AssertionError(f"service {client.srv_name} not available within {timeout} s")
+    future = client.call_async(request)
+    wait_for(future.done, timeout=timeout)
+    return future.result() if future.done() else None
+
+
+def set_parameters(node, remote_node: str, params: dict[str, Any], timeout: float = 10.0):
+    """Set parameters of ``remote_node`` over its parameter service; a list of results."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, remote_node)
+    if not client.wait_for_services(timeout_sec=timeout):
+        raise AssertionError(f"parameter services of {remote_node} not available")
+    future = client.set_parameters([Parameter(k, value=v) for k, v in params.items()])
+    assert wait_for(future.done, timeout=timeout), f"set_parameters on {remote_node} timed out"
+    return future.result().results
