@@ -1,0 +1,375 @@
+"""Inverse kinematics in tension space with physical bounds.
+
+The paper (Section IV) steps tensions with the pseudo-inverse of a
+central-difference Jacobian and no bounds.  Unbounded, the model "reaches"
+targets with negative or over-compressed arc lengths (DESIGN section 8), so
+here every iterate satisfies
+
+* ``tension_min <= t <= tension_max`` for all nine tendons, and
+* ``s_i >= arc_length_min_fraction * L_i`` for every section, which by eq. (6)
+  is the *linear* constraint ``sum of tensions through section i <=
+  3 K_i L_i (1 - fraction)``.
+
+Each iteration is a Levenberg-Marquardt step with the exact Jacobian: the small
+convex QP ``min |J d + r|^2 + mu |d|^2`` over those constraints, solved by a
+primal active-set method (9 variables, at most 21 constraints).  As ``mu``
+shrinks the step tends to the minimum-norm Gauss-Newton step, so along a path
+the solution stays close to the previous waypoint.  A target the bounded model
+cannot reach ends at a constrained stationary point; it is reported as
+``unreachable`` with the closest tip found and the residual, never as success.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kinematics as kin
+from .params import ArmParams
+
+CONVERGED = "converged"
+UNREACHABLE = "unreachable"
+INVALID_INPUT = "invalid_input"
+
+
+@dataclass(frozen=True)
+class IKResult:
+    status: str
+    tensions: np.ndarray
+    tip_position: np.ndarray
+    residual_m: float
+    iterations: int
+    message: str = ""
+    orientation_error_rad: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == CONVERGED
+
+
+@dataclass(frozen=True)
+class PathResult:
+    results: list[IKResult]
+    tensions: np.ndarray
+    tip_positions: np.ndarray
+    statuses: list[str]
+    residuals_m: np.ndarray
+    max_tension_step: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    discontinuities: list[int] = field(default_factory=list)
+
+    @property
+    def all_converged(self) -> bool:
+        return all(s == CONVERGED for s in self.statuses)
+
+    @property
+    def unreachable_indices(self) -> list[int]:
+        return [k for k, s in enumerate(self.statuses) if s != CONVERGED]
+
+
+def solve_box_qp(H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray,
+                 active: list[int] | None = None, max_iter: int = 60,
+                 tol: float = 1e-12) -> tuple[np.ndarray, list[int]]:
+    """Primal active-set method for ``min 0.5 x'Hx + g'x  s.t.  G x <= h`` from the
+    feasible point x = 0 (requires h >= 0 and H positive definite).
+
+    Returns the minimiser and the final working set (a warm start for the next call).
+    """
+    n = g.size
+    x = np.zeros(n)
+    work = [i for i in (active or []) if h[i] <= tol]
+    for _ in range(max_iter):
+        grad = H @ x + g
+        k = len(work)
+        if k:
+            Gw = G[work]
+            kkt = np.zeros((n + k, n + k))
+            kkt[:n, :n] = H
+            kkt[:n, n:] = Gw.T
+            kkt[n:, :n] = Gw
+            rhs = np.concatenate([-grad, np.zeros(k)])
+            try:
+                sol = np.linalg.solve(kkt, rhs)
+            except np.linalg.LinAlgError:
+                sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+            p, lam = sol[:n], sol[n:]
+        else:
+            p = np.linalg.solve(H, -grad)
+            lam = np.zeros(0)
+        if np.linalg.norm(p) <= 1e-12 * (1.0 + np.linalg.norm(x)):
+            if k == 0 or lam.min() >= -1e-12:
+                return x, work
+            work.pop(int(np.argmin(lam)))
+            continue
+        Gp = G @ p
+        slack = h - G @ x
+        candidates = np.where(Gp > 1e-15)[0]
+        candidates = [i for i in candidates if i not in work]
+        alpha, blocking = 1.0, -1
+        for i in candidates:
+            a = max(slack[i], 0.0) / Gp[i]
+            if a < alpha:
+                alpha, blocking = a, i
+        x = x + alpha * p
+        if blocking >= 0:
+            work.append(blocking)
+    return x, work
+
+
+class IKSolver:
+    """Bounded, warm-started IK of the tip position (optionally orientation)."""
+
+    def __init__(self, arm: ArmParams, *, variant: str | None = None,
+                 tension_min: float | None = None, tension_max: float | None = None,
+                 arc_length_min_fraction: float | None = None, tolerance: float = 1e-6,
+                 max_iterations: int = 100, restarts: int = 6) -> None:
+        self.arm = arm if variant is None else arm.with_variant(variant)
+        lim = arm.limits
+        self.tension_min = float(lim.tension_min if tension_min is None else tension_min)
+        self.tension_max = float(lim.tension_max if tension_max is None else tension_max)
+        frac = lim.arc_length_min_fraction if arc_length_min_fraction is None \
+            else arc_length_min_fraction
+        self.arc_length_min_fraction = float(frac)
+        if not (math.isfinite(self.tension_min) and math.isfinite(self.tension_max)
+                and 0.0 <= self.tension_min < self.tension_max):
+            raise ValueError(f"need 0 <= tension_min < tension_max, got {self.tension_min}, "
+                             f"{self.tension_max}")
+        if not 0.0 < self.arc_length_min_fraction < 1.0:
+            raise ValueError("arc_length_min_fraction must be in (0, 1), got "
+                             f"{self.arc_length_min_fraction}")
+        if tolerance <= 0 or max_iterations < 1:
+            raise ValueError("tolerance must be > 0 and max_iterations >= 1")
+        self.tolerance = float(tolerance)
+        self.max_iterations = int(max_iterations)
+        self.restarts = int(restarts)
+        n, nt = arm.n_sections, arm.n_tendons
+        # constraint rows G t <= h: upper box, lower box, arc length (eq. (6))
+        A = np.zeros((n, nt))
+        for i in range(n):
+            A[i, 3 * i:] = 1.0
+        self._A = A
+        self._through_max = 3.0 * arm.axial_stiffness * arm.lengths * (1.0 - frac)
+        self._G = np.vstack([np.eye(nt), -np.eye(nt), A])
+        self._eye = np.eye(nt)
+
+    # -- helpers --------------------------------------------------------------------------
+    def _h(self, t: np.ndarray) -> np.ndarray:
+        return np.concatenate([self.tension_max - t, t - self.tension_min,
+                               self._through_max - self._A @ t])
+
+    def feasible(self, t: np.ndarray, slack: float = 1e-9) -> bool:
+        return bool(np.all(self._h(t) >= -slack))
+
+    def project(self, t: np.ndarray) -> np.ndarray:
+        """A feasible point near ``t``: clip to the box, then scale down each section's
+        through-tension where the arc-length bound is violated (distal sections first)."""
+        t = np.clip(np.asarray(t, dtype=float).copy(), self.tension_min, self.tension_max)
+        for i in range(self.arm.n_sections):
+            excess = self._A[i] @ t - self._through_max[i]
+            if excess > 0:
+                cols = slice(3 * i, None)
+                room = t[cols] - self.tension_min
+                if room.sum() > 0:
+                    t[cols] -= room * min(1.0, (excess + 1e-9) / room.sum())
+        return t
+
+    def _fk_jac(self, t: np.ndarray, orientation: bool):
+        """FK and exact Jacobian in one complex-step batch (real part = FK)."""
+        nt = t.size
+        pert = t[None, :] + 1j * kin._COMPLEX_STEP * self._eye
+        pose = kin.forward_kinematics(self.arm, pert)
+        p = pose.position[0].real
+        R = pose.rotation[0].real
+        Jp = (pose.position.imag / kin._COMPLEX_STEP).T
+        if not orientation:
+            return p, R, Jp
+        dR = pose.rotation.imag / kin._COMPLEX_STEP  # (9, 3, 3)
+        W = dR @ R.T
+        Jw = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=0)
+        assert Jw.shape == (3, nt)
+        return p, R, np.vstack([Jp, Jw])
+
+    @staticmethod
+    def _rotation_error(R: np.ndarray, Rd: np.ndarray) -> np.ndarray:
+        """Rotation vector (approximately) of R Rd^T, in the base frame."""
+        E = R @ Rd.T
+        v = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+        s = np.linalg.norm(v)
+        c = 0.5 * (np.trace(E) - 1.0)
+        angle = math.atan2(s, c)
+        return v * (angle / s) if s > 1e-12 else v
+
+    def _residual(self, p, R, target, Rd, w_o):
+        r = p - target
+        if Rd is None:
+            return r, r
+        e = self._rotation_error(R, Rd)
+        return r, np.concatenate([r, w_o * e])
+
+    # -- public API -----------------------------------------------------------------------
+    def solve(self, target, warm_start=None, target_orientation=None,
+              orientation_weight: float = 0.0) -> IKResult:
+        nt = self.arm.n_tendons
+        try:
+            x_target = np.asarray(target, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return self._invalid(f"target must be 3 numbers, got {target!r}")
+        if x_target.size != 3 or not np.all(np.isfinite(x_target)):
+            return self._invalid(f"target must be 3 finite numbers (m), got {target!r}")
+        Rd = None
+        if target_orientation is not None and orientation_weight > 0:
+            Rd = self._orientation_matrix(target_orientation)
+            if Rd is None:
+                return self._invalid("target_orientation must be a rotation matrix or a "
+                                     f"unit quaternion (x, y, z, w), got {target_orientation!r}")
+        if warm_start is not None:
+            ws = np.asarray(warm_start, dtype=float).reshape(-1)
+            if ws.size != nt or not np.all(np.isfinite(ws)):
+                return self._invalid(f"warm_start must be {nt} finite tensions")
+            starts = [self.project(ws)]
+        else:
+            starts = []
+        seeds = self._seeds(x_target)
+        # cold: every seed; warm: the warm start, then the zero and the all-section seed
+        starts += seeds[: max(self.restarts, 1)] if warm_start is None else \
+            [seeds[0], seeds[-1]][: self.restarts]
+        best: IKResult | None = None
+        total_iter = 0
+        for k, t0 in enumerate(starts):
+            res = self._solve_from(t0, x_target, Rd, float(orientation_weight))
+            total_iter += res.iterations
+            if best is None or res.residual_m < best.residual_m - 1e-12:
+                best = res
+            if best.status == CONVERGED:
+                break
+            if warm_start is not None and k == 0 and res.status == CONVERGED:
+                break
+        assert best is not None
+        if best.status != CONVERGED:
+            best = IKResult(UNREACHABLE, best.tensions, best.tip_position, best.residual_m,
+                            total_iter,
+                            f"closest reachable tip is {best.residual_m * 1000:.1f} mm from the "
+                            f"target within tensions [{self.tension_min:g}, "
+                            f"{self.tension_max:g}] N and arc lengths >= "
+                            f"{self.arc_length_min_fraction:.0%} of L",
+                            best.orientation_error_rad)
+        else:
+            best = IKResult(best.status, best.tensions, best.tip_position, best.residual_m,
+                            total_iter, best.message, best.orientation_error_rad)
+        return best
+
+    def _invalid(self, message: str) -> IKResult:
+        nt = self.arm.n_tendons
+        return IKResult(INVALID_INPUT, np.full(nt, np.nan), np.full(3, np.nan), math.inf, 0,
+                        message)
+
+    @staticmethod
+    def _orientation_matrix(q) -> np.ndarray | None:
+        a = np.asarray(q, dtype=float)
+        if a.shape == (3, 3) and np.all(np.isfinite(a)):
+            if np.allclose(a @ a.T, np.eye(3), atol=1e-6) and np.linalg.det(a) > 0:
+                return a
+            return None
+        if a.shape == (4,) and np.all(np.isfinite(a)) and abs(np.linalg.norm(a) - 1) < 1e-3:
+            from scipy.spatial.transform import Rotation
+
+            return Rotation.from_quat(a / np.linalg.norm(a)).as_matrix()
+        return None
+
+    def _seeds(self, target: np.ndarray) -> list[np.ndarray]:
+        """Start points: zero tension, then each section pulled toward the target azimuth."""
+        nt = self.arm.n_tendons
+        base = np.full(nt, self.tension_min)
+        seeds = [base]
+        az = math.atan2(target[1], target[0])
+        level = self.tension_min + 0.25 * (self.tension_max - self.tension_min)
+        for sec in range(self.arm.n_sections):
+            t = base.copy()
+            # the section's tendon angles in the base frame are shifted by the joint offsets
+            shift = -float(np.sum(self.arm.joint_offsets[: sec + 1]))
+            ang = kin.TENDON_ANGLES + self.arm.plane_offsets[sec] + shift
+            weight = np.maximum(np.cos(ang - az), 0.0)
+            t[3 * sec:3 * sec + 3] += level * weight
+            seeds.append(self.project(t))
+        t = base.copy()
+        for sec in range(self.arm.n_sections):
+            shift = -float(np.sum(self.arm.joint_offsets[: sec + 1]))
+            ang = kin.TENDON_ANGLES + self.arm.plane_offsets[sec] + shift
+            t[3 * sec:3 * sec + 3] += 0.5 * level * np.maximum(np.cos(ang - az), 0.0)
+        seeds.append(self.project(t))
+        return seeds
+
+    def _solve_from(self, t0: np.ndarray, target: np.ndarray, Rd, w_o: float) -> IKResult:
+        t = t0.copy()
+        use_o = Rd is not None
+        p, R, J = self._fk_jac(t, use_o)
+        r_pos, r = self._residual(p, R, target, Rd, w_o)
+        if use_o:
+            J = J.copy()
+            J[3:] *= w_o
+        cost = float(r @ r)
+        mu = 1e-3 * float(np.max(np.sum(J * J, axis=0))) + 1e-18
+        active: list[int] = []
+        it = 0
+        while it < self.max_iterations:
+            it += 1
+            if math.sqrt(float(r_pos @ r_pos)) <= self.tolerance and (
+                    not use_o or cost <= self.tolerance ** 2 * 4):
+                break
+            H = J.T @ J + mu * self._eye
+            g = J.T @ r
+            d, active = solve_box_qp(H, g, self._G, np.maximum(self._h(t), 0.0), active)
+            t_new = t + d
+            p_new, R_new, J_new = self._fk_jac(t_new, use_o)
+            r_pos_new, r_new = self._residual(p_new, R_new, target, Rd, w_o)
+            cost_new = float(r_new @ r_new)
+            if cost_new < cost:
+                step_small = float(np.linalg.norm(d)) <= 1e-10 * (1.0 + float(np.linalg.norm(t)))
+                gain = cost - cost_new
+                t, p, R, r_pos, r, cost = t_new, p_new, R_new, r_pos_new, r_new, cost_new
+                J = J_new.copy()
+                if use_o:
+                    J[3:] *= w_o
+                mu = max(mu / 5.0, 1e-20)
+                # a constrained stationary point: the target is not reachable from here
+                if step_small or gain <= 1e-9 * cost:
+                    break
+            else:
+                mu *= 8.0
+                if mu > 1e12 * (1.0 + float(np.max(np.sum(J * J, axis=0)))):
+                    break
+        residual = math.sqrt(float(r_pos @ r_pos))
+        o_err = float(np.linalg.norm(self._rotation_error(R, Rd))) if use_o else 0.0
+        status = CONVERGED if residual <= self.tolerance else UNREACHABLE
+        return IKResult(status, t, p.copy(), residual, it, "", o_err)
+
+    def solve_path(self, waypoints, warm_start=None, jump_threshold: float | None = None
+                   ) -> PathResult:
+        """Track waypoints (N, 3) in order, each warm-started from the previous solution.
+
+        ``max_tension_step`` is the largest tension change between consecutive
+        waypoints; steps above ``jump_threshold`` (default 25 % of the tension range)
+        are flagged as ``discontinuities`` (the IK jumped to another branch).
+        """
+        W = np.asarray(waypoints, dtype=float)
+        if W.ndim != 2 or W.shape[1] != 3:
+            raise ValueError(f"waypoints must be an (N, 3) array, got shape {W.shape}")
+        results: list[IKResult] = []
+        prev = None if warm_start is None else np.asarray(warm_start, dtype=float)
+        for w in W:
+            res = self.solve(w, warm_start=prev)
+            results.append(res)
+            if res.status != INVALID_INPUT:
+                prev = res.tensions
+        tensions = np.array([r.tensions for r in results])
+        tips = np.array([r.tip_position for r in results])
+        steps = np.r_[0.0, np.max(np.abs(np.diff(tensions, axis=0)), axis=1)] \
+            if len(results) > 1 else np.zeros(len(results))
+        thr = jump_threshold if jump_threshold is not None else \
+            0.25 * (self.tension_max - self.tension_min)
+        disc = [int(k) for k in np.where(steps > thr)[0]]
+        return PathResult(results=results, tensions=tensions, tip_positions=tips,
+                          statuses=[r.status for r in results],
+                          residuals_m=np.array([r.residual_m for r in results]),
+                          max_tension_step=steps, discontinuities=disc)
