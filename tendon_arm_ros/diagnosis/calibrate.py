@@ -1,0 +1,540 @@
+"""Fit arm parameters to a recording (the paper's Section V workflow, with uncertainties).
+
+:class:`Calibrator` is an estimator in the scikit-learn style: configure it with
+the initial arm and the parameters to fit, call :meth:`Calibrator.fit` with a
+:class:`~tendon_arm_ros.diagnosis.recordings.Recording`, then read
+``result_`` (a :class:`CalibrationResult`) or call :meth:`Calibrator.predict`.
+
+Fittable parameters, per section (``B``/``K``/``plane_offset``/``radius``, or
+with a section number: ``B1``, ``plane_offset3``):
+
+* ``B`` bending stiffness (N m^2); with ``segments={section: k}`` the section is
+  split into ``k`` equal constant-curvature segments that share the section's
+  bending moment but each have their own B (the paper's multi-segment option,
+  Section V), and ``B`` of that section becomes ``k`` parameters.
+* ``K`` axial stiffness (N/m), eq. (6) with 3K.
+* ``plane_offset`` (rad): a rotation of the section's tendon angles about its
+  axis, i.e. an offset of the bending plane (eq. (18)).
+* ``radius`` (m): the routing radius of the section's three tendons (one scale).
+
+Positive quantities are fitted as logarithms (so bounds are ratios and the
+intervals are asymmetric in the natural unit).  The residual is model minus
+measured marker position, every visible marker coordinate of every sample.
+Uncertainty: 95 % intervals from the Jacobian at the solution
+(``cov = s^2 (J^T J)^-1``, ``s^2`` = residual variance) and, optionally, from a
+bootstrap that resamples whole pose groups.  Generalisation: grouped k-fold
+held-out RMS (every fold leaves out whole pose groups).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..model.base import ArmModel, model_from_params
+from ..model.params import ArmParams
+from .recordings import Recording
+
+KINDS = ("B", "K", "plane_offset", "radius")
+UNITS = {"B": "N m^2", "K": "N/m", "plane_offset": "rad", "radius": "m"}
+LOG_KINDS = {"B", "K", "radius"}
+Z95 = 1.959963984540054
+CORRELATION_WARNING = 0.95
+_SPEC_RE = re.compile(r"^(B|K|plane_offset|radius)(\d*)$")
+
+
+class CalibrationError(ValueError):
+    """A calibration request that cannot be carried out (bad spec, too little data)."""
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One scalar parameter: ``kind`` of ``section`` (1-based), ``segment`` (0-based) for B."""
+
+    kind: str
+    section: int
+    segment: int | None = None
+
+    @property
+    def name(self) -> str:
+        base = f"{self.kind}{self.section}"
+        return base if self.segment is None else f"{base}.{self.segment + 1}"
+
+    @property
+    def log(self) -> bool:
+        return self.kind in LOG_KINDS
+
+
+@dataclass
+class ParameterEstimate:
+    name: str
+    kind: str
+    section: int
+    segment: int | None
+    unit: str
+    initial: float
+    value: float
+    std_error: float          # in the natural unit (delta method; log-space sigma * value)
+    ci95_jacobian: tuple[float, float]
+    ci95_bootstrap: tuple[float, float] | None = None
+
+    def contains(self, value: float, method: str = "jacobian") -> bool:
+        ci = self.ci95_jacobian if method == "jacobian" else self.ci95_bootstrap
+        return ci is not None and ci[0] <= value <= ci[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name, "kind": self.kind, "section": self.section,
+            "segment": None if self.segment is None else self.segment + 1, "unit": self.unit,
+            "initial": self.initial, "value": self.value, "std_error": self.std_error,
+            "ci95_jacobian": list(self.ci95_jacobian),
+            "ci95_bootstrap": None if self.ci95_bootstrap is None else list(self.ci95_bootstrap),
+        }
+
+
+@dataclass
+class ErrorSummary:
+    """RMS of the 3-D marker error (m): overall, per marker and per section."""
+
+    rms: float
+    per_marker: dict[str, float]
+    per_section: dict[str, float]
+    n_points: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"rms_m": self.rms, "per_marker_m": self.per_marker,
+                "per_section_m": self.per_section, "n_points": self.n_points}
+
+
+@dataclass
+class CalibrationResult:
+    parameters: list[ParameterEstimate]
+    before: ErrorSummary
+    after: ErrorSummary
+    heldout_rms_before: float | None
+    heldout_rms: float | None
+    heldout_folds: int
+    correlation: np.ndarray
+    warnings: list[str]
+    initial_arm: ArmParams
+    arm: ArmParams
+    n_samples: int
+    n_groups: int
+    loss: str
+    success: bool
+    message: str
+    nfev: int
+    n_bootstrap: int
+    fit_seconds: float
+    segments: dict[int, int] = field(default_factory=dict)
+    source: str = ""
+
+    @property
+    def train_rms(self) -> float:
+        return self.after.rms
+
+    def parameter(self, name: str) -> ParameterEstimate:
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise KeyError(f"no fitted parameter {name!r}; have {[p.name for p in self.parameters]}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "source": self.source,
+            "n_samples": self.n_samples,
+            "n_pose_groups": self.n_groups,
+            "loss": self.loss,
+            "success": self.success,
+            "message": self.message,
+            "nfev": self.nfev,
+            "fit_seconds": self.fit_seconds,
+            "segments": {str(k): v for k, v in self.segments.items()},
+            "parameters": [p.to_dict() for p in self.parameters],
+            "rms_before_m": self.before.rms,
+            "rms_train_m": self.after.rms,
+            "heldout_rms_before_m": self.heldout_rms_before,
+            "heldout_rms_m": self.heldout_rms,
+            "heldout_folds": self.heldout_folds,
+            "before": self.before.to_dict(),
+            "after": self.after.to_dict(),
+            "correlation": {"names": [p.name for p in self.parameters],
+                            "matrix": np.round(self.correlation, 6).tolist()},
+            "n_bootstrap": self.n_bootstrap,
+            "warnings": list(self.warnings),
+        }
+
+
+def parse_fit_spec(spec: str | Sequence[str], n_sections: int) -> list[tuple[str, int]]:
+    """``"B,plane_offset3"`` → [(kind, section), ...] (a bare kind means every section)."""
+    tokens = [t.strip() for t in (spec.split(",") if isinstance(spec, str) else spec)]
+    out: list[tuple[str, int]] = []
+    for tok in tokens:
+        if not tok:
+            continue
+        m = _SPEC_RE.match(tok)
+        if not m:
+            raise CalibrationError(f"unknown parameter {tok!r} in --fit; use {', '.join(KINDS)}, "
+                                   "optionally with a section number (e.g. B1, plane_offset3)")
+        kind, sec = m.group(1), m.group(2)
+        sections = [int(sec)] if sec else list(range(1, n_sections + 1))
+        for s in sections:
+            if not 1 <= s <= n_sections:
+                raise CalibrationError(f"{tok!r}: section {s} does not exist "
+                                       f"(the arm has {n_sections})")
+            if (kind, s) not in out:
+                out.append((kind, s))
+    if not out:
+        raise CalibrationError("nothing to fit: --fit is empty")
+    return out
+
+
+def parse_segments(spec: str | Sequence[str] | Mapping[int, int] | None,
+                   n_sections: int) -> dict[int, int]:
+    """``"1:2"`` or ``["1:2", "2:3"]`` or ``{1: 2}`` → {section: number of segments}."""
+    if spec is None:
+        return {}
+    if isinstance(spec, Mapping):
+        items = [(int(k), int(v)) for k, v in spec.items()]
+    else:
+        toks = spec.split(",") if isinstance(spec, str) else list(spec)
+        items = []
+        for tok in toks:
+            sec, sep, k = str(tok).partition(":")
+            try:
+                items.append((int(sec), int(k)))
+            except ValueError:
+                raise CalibrationError(f"--segments {tok!r}: expected SECTION:K, "
+                                       "e.g. 1:2") from None
+            if not sep:
+                raise CalibrationError(f"--segments {tok!r}: expected SECTION:K, e.g. 1:2")
+    out = {}
+    for sec, k in items:
+        if not 1 <= sec <= n_sections:
+            raise CalibrationError(f"--segments: section {sec} does not exist "
+                                   f"(the arm has {n_sections})")
+        if not 1 <= k <= 20:
+            raise CalibrationError(f"--segments {sec}:{k}: need 1 to 20 segments")
+        out[sec] = k
+    return out
+
+
+def split_sections(arm: ArmParams, segments: Mapping[int, int]) -> ArmParams:
+    """The arm with section ``s`` split into ``k`` equal segments, each with the section's
+    effective B (so the shape is unchanged until the segment stiffnesses are fitted)."""
+    if not segments:
+        return arm
+    fr = list(arm.segment_fractions)
+    sb = list(arm.segment_stiffness)
+    eff = arm.effective_bending_stiffness
+    for sec, k in segments.items():
+        fr[sec - 1] = np.full(k, 1.0 / k)
+        sb[sec - 1] = np.full(k, eff[sec - 1])
+    return arm.replace(segment_fractions=tuple(fr), segment_stiffness=tuple(sb))
+
+
+def _specs_for(arm: ArmParams, kinds: list[tuple[str, int]]) -> list[ParameterSpec]:
+    specs = []
+    for kind, sec in kinds:
+        k = len(arm.segment_fractions[sec - 1])
+        if kind == "B" and k > 1:
+            specs.extend(ParameterSpec("B", sec, j) for j in range(k))
+        else:
+            specs.append(ParameterSpec(kind, sec))
+    return specs
+
+
+def get_value(arm: ArmParams, spec: ParameterSpec) -> float:
+    i = spec.section - 1
+    if spec.kind == "B":
+        if spec.segment is None:
+            return float(arm.effective_bending_stiffness[i])
+        return float(arm.segment_stiffness[i][spec.segment])
+    if spec.kind == "K":
+        return float(arm.axial_stiffness[i])
+    if spec.kind == "plane_offset":
+        return float(arm.plane_offsets[i])
+    return float(np.mean(arm.tendon_radii[i]))
+
+
+def apply_values(arm: ArmParams, specs: Sequence[ParameterSpec],
+                 values: np.ndarray) -> ArmParams:
+    """A copy of ``arm`` with the natural-unit ``values`` of ``specs`` set."""
+    B = arm.bending_stiffness.copy()
+    K = arm.axial_stiffness.copy()
+    off = arm.plane_offsets.copy()
+    radii = arm.tendon_radii.copy()
+    seg_b = [b.copy() for b in arm.segment_stiffness]
+    for spec, v in zip(specs, values, strict=True):
+        i = spec.section - 1
+        if spec.kind == "B":
+            if spec.segment is None:
+                seg_b[i] = np.full(len(seg_b[i]), float(v))
+            else:
+                seg_b[i][spec.segment] = float(v)
+        elif spec.kind == "K":
+            K[i] = v
+        elif spec.kind == "plane_offset":
+            off[i] = v
+        else:
+            radii[i] = arm.tendon_radii[i] * (v / np.mean(arm.tendon_radii[i]))
+    for i, (f, b) in enumerate(zip(arm.segment_fractions, seg_b, strict=True)):
+        B[i] = 1.0 / float(np.sum(f / b))  # the section's series stiffness, for the YAML
+    return arm.replace(bending_stiffness=B, axial_stiffness=K, plane_offsets=off,
+                       tendon_radii=radii, segment_stiffness=tuple(seg_b))
+
+
+def error_summary(model: ArmModel, rec: Recording) -> ErrorSummary:
+    """RMS of the 3-D error per marker and per section, over the visible markers."""
+    pred = model.markers(rec.tensions, rec.marker_stations)
+    err2 = np.sum((pred - rec.markers) ** 2, axis=2)  # (T, K), NaN where not seen
+    seen = np.isfinite(err2)
+    per_marker = {}
+    for k, name in enumerate(rec.marker_names):
+        e = err2[seen[:, k], k]
+        per_marker[name] = float(np.sqrt(e.mean())) if e.size else math.nan
+    per_section = {}
+    for sec in sorted({int(s) for s in rec.marker_stations[:, 0]}):
+        cols = rec.marker_stations[:, 0] == sec
+        e = err2[:, cols][seen[:, cols]]
+        per_section[str(sec)] = float(np.sqrt(e.mean())) if e.size else math.nan
+    total = err2[seen]
+    return ErrorSummary(rms=float(np.sqrt(total.mean())) if total.size else math.nan,
+                        per_marker=per_marker, per_section=per_section, n_points=int(total.size))
+
+
+def grouped_folds(groups: np.ndarray, n_folds: int, seed: int = 0) -> list[np.ndarray]:
+    """Boolean held-out masks: whole groups, shuffled, dealt round-robin into folds."""
+    ids = np.unique(groups)
+    n = min(int(n_folds), ids.size)
+    if n < 2:
+        return []
+    order = np.random.default_rng(seed).permutation(ids)
+    return [np.isin(groups, order[f::n]) for f in range(n)]
+
+
+class Calibrator:
+    """Bounded (optionally robust) least-squares fit of arm parameters to a recording.
+
+    Parameters
+    ----------
+    arm: the initial arm (also fixes everything that is not fitted).
+    fit: parameters to fit, e.g. ``"B,plane_offset"`` or ``["B1", "K2"]``.
+    segments: ``{section: k}`` splits sections into k segments with their own B.
+    loss, f_scale: scipy ``least_squares`` loss ('linear', 'soft_l1', 'huber', 'cauchy')
+        and its scale in metres.
+    log_bound: positive parameters stay within ``initial / log_bound … initial * log_bound``;
+        plane offsets within ``±plane_offset_bound`` rad of the initial value.
+    n_bootstrap: bootstrap refits over resampled pose groups (0 = Jacobian intervals only).
+    n_folds: grouped k-fold for the held-out RMS (0 = skip).
+    model_factory: builds the model from an ``ArmParams`` (default: the constant-curvature
+        model, or the augmented model when the arm has ``effects``).
+    """
+
+    def __init__(self, arm: ArmParams, fit: str | Sequence[str] = "B,plane_offset", *,
+                 segments: str | Sequence[str] | Mapping[int, int] | None = None,
+                 loss: str = "linear", f_scale: float = 0.005, log_bound: float = 20.0,
+                 plane_offset_bound: float = math.pi, n_bootstrap: int = 0, n_folds: int = 5,
+                 max_nfev: int | None = 200, random_state: int = 0, progress: bool = False,
+                 model_factory: Callable[[ArmParams], ArmModel] = model_from_params) -> None:
+        if loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
+            raise CalibrationError(f"unknown loss {loss!r}")
+        if not (f_scale > 0 and log_bound > 1 and plane_offset_bound > 0):
+            raise CalibrationError("need f_scale > 0, log_bound > 1, plane_offset_bound > 0")
+        self.arm = arm
+        self.fit_spec = fit
+        self.segments = parse_segments(segments, arm.n_sections)
+        self.loss = loss
+        self.f_scale = float(f_scale)
+        self.log_bound = float(log_bound)
+        self.plane_offset_bound = float(plane_offset_bound)
+        self.n_bootstrap = int(n_bootstrap)
+        self.n_folds = int(n_folds)
+        self.max_nfev = max_nfev
+        self.random_state = int(random_state)
+        self.progress = progress
+        self.model_factory = model_factory
+        self.start_arm_ = split_sections(arm, self.segments)
+        self.specs_ = _specs_for(self.start_arm_, parse_fit_spec(fit, arm.n_sections))
+
+    # -- transformed parameter vector ------------------------------------------------------
+    def _to_x(self, values: np.ndarray) -> np.ndarray:
+        return np.array([math.log(v) if s.log else v for s, v in zip(self.specs_, values,
+                                                                       strict=True)])
+
+    def _from_x(self, x: np.ndarray) -> np.ndarray:
+        return np.array([math.exp(v) if s.log else v for s, v in zip(self.specs_, x,
+                                                                       strict=True)])
+
+    def _bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = np.empty_like(x0), np.empty_like(x0)
+        for j, s in enumerate(self.specs_):
+            w = math.log(self.log_bound) if s.log else self.plane_offset_bound
+            lo[j], hi[j] = x0[j] - w, x0[j] + w
+        return lo, hi
+
+    def _residual_fn(self, rec: Recording) -> Callable[[np.ndarray], np.ndarray]:
+        seen = np.repeat(rec.visible()[..., None], 3, axis=2)
+        target = rec.markers[seen]
+        tensions, stations = rec.tensions, rec.marker_stations
+
+        def residuals(x: np.ndarray) -> np.ndarray:
+            arm = apply_values(self.start_arm_, self.specs_, self._from_x(x))
+            pred = self.model_factory(arm).markers(tensions, stations)
+            r = pred[seen] - target
+            # A non-finite prediction (an unphysical corner of the bounds) is a big residual,
+            # not a crash of the optimiser.
+            return np.where(np.isfinite(r), r, 1.0)
+
+        return residuals
+
+    def _solve(self, rec: Recording, x0: np.ndarray):
+        from scipy.optimize import least_squares
+
+        lo, hi = self._bounds(self._to_x(self._initial_values()))
+        x0 = np.clip(x0, lo + 1e-12, hi - 1e-12)
+        return least_squares(self._residual_fn(rec), x0, bounds=(lo, hi), loss=self.loss,
+                             f_scale=self.f_scale, x_scale="jac", max_nfev=self.max_nfev,
+                             method="trf")
+
+    def _initial_values(self) -> np.ndarray:
+        return np.array([get_value(self.start_arm_, s) for s in self.specs_])
+
+    # -- public API ------------------------------------------------------------------------
+    def fit(self, recording: Recording) -> Calibrator:
+        from tqdm.auto import tqdm
+
+        t_start = time.perf_counter()
+        rec = recording
+        seen_points = int(rec.visible().sum()) * 3
+        p = len(self.specs_)
+        if seen_points <= p:
+            raise CalibrationError(f"{rec.source}: {seen_points} measured coordinates cannot "
+                                   f"determine {p} parameters")
+        warnings: list[str] = []
+        x_init = self._to_x(self._initial_values())
+        groups = rec.pose_groups()
+        folds = grouped_folds(groups, self.n_folds, self.random_state) if self.n_folds else []
+        total = 1 + len(folds) + self.n_bootstrap
+        bar = tqdm(total=total, desc="calibrate", disable=not self.progress, leave=False)
+
+        sol = self._solve(rec, x_init)
+        bar.update()
+        x_hat = sol.x
+        values = self._from_x(x_hat)
+        arm_fit = apply_values(self.start_arm_, self.specs_, values)
+
+        # Jacobian intervals (in x space, then mapped to natural units).
+        J = sol.jac
+        dof = max(sol.fun.size - p, 1)
+        s2 = 2.0 * sol.cost / dof
+        jtj = J.T @ J
+        cov = s2 * np.linalg.pinv(jtj)
+        rank = np.linalg.matrix_rank(jtj)
+        if rank < p:
+            warnings.append(f"the data determine only {rank} of the {p} parameters "
+                            "(singular J^T J): some combinations are not identifiable")
+        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = cov / np.outer(sd, sd)
+        corr = np.where(np.isfinite(corr), corr, 0.0)
+        np.fill_diagonal(corr, 1.0)
+        names = [s.name for s in self.specs_]
+        for a in range(p):
+            for b in range(a + 1, p):
+                if abs(corr[a, b]) >= CORRELATION_WARNING:
+                    warnings.append(f"{names[a]} and {names[b]} are not separable on this data "
+                                    f"(correlation {corr[a, b]:+.3f}); fit one of them or add "
+                                    "poses that move them differently")
+        lo, hi = self._bounds(x_init)
+        for j, s in enumerate(self.specs_):
+            if s.log and sd[j] > 1.0:
+                warnings.append(f"{s.name} is barely constrained by this data (95 % interval "
+                                f"spans a factor {math.exp(2 * Z95 * sd[j]):.3g})")
+            if abs(x_hat[j] - lo[j]) < 1e-6 or abs(x_hat[j] - hi[j]) < 1e-6:
+                warnings.append(f"{s.name} ended at its bound ({values[j]:.6g} "
+                                f"{UNITS[s.kind]}); its interval is not meaningful")
+
+        # Grouped held-out error: refit without each fold, measure on it.
+        heldout_rms = heldout_before = None
+        if folds:
+            err_fit, err_init = [], []
+            init_model = self.model_factory(self.start_arm_)
+            for mask in folds:
+                train, test = rec.select(~mask), rec.select(mask)
+                sol_f = self._solve(train, x_hat)
+                m_f = self.model_factory(apply_values(self.start_arm_, self.specs_,
+                                                      self._from_x(sol_f.x)))
+                for model, acc in ((m_f, err_fit), (init_model, err_init)):
+                    e = np.sum((model.markers(test.tensions, test.marker_stations)
+                                - test.markers) ** 2, axis=2)
+                    acc.append(e[np.isfinite(e)])
+                bar.update()
+            heldout_rms = float(np.sqrt(np.concatenate(err_fit).mean()))
+            heldout_before = float(np.sqrt(np.concatenate(err_init).mean()))
+        else:
+            warnings.append("fewer than two pose groups: no held-out error")
+
+        # Bootstrap over pose groups.
+        boot = []
+        if self.n_bootstrap:
+            rng = np.random.default_rng(self.random_state)
+            ids = np.unique(groups)
+            members = [np.flatnonzero(groups == g) for g in ids]
+            for _ in range(self.n_bootstrap):
+                pick = rng.integers(0, ids.size, ids.size)
+                idx = np.concatenate([members[g] for g in pick])
+                boot.append(self._solve(rec.select(idx), x_hat).x)
+                bar.update()
+        bar.close()
+        boot_arr = np.array(boot) if boot else None
+
+        estimates = []
+        init_vals = self._from_x(x_init)
+        for j, s in enumerate(self.specs_):
+            lo_x, hi_x = x_hat[j] - Z95 * sd[j], x_hat[j] + Z95 * sd[j]
+            if s.log:
+                ci = (math.exp(lo_x), math.exp(hi_x))
+                se = float(values[j] * sd[j])
+            else:
+                ci = (float(lo_x), float(hi_x))
+                se = float(sd[j])
+            ci_boot = None
+            if boot_arr is not None:
+                q = np.percentile(boot_arr[:, j], [2.5, 97.5])
+                ci_boot = (math.exp(q[0]), math.exp(q[1])) if s.log else (float(q[0]),
+                                                                          float(q[1]))
+            estimates.append(ParameterEstimate(
+                name=s.name, kind=s.kind, section=s.section, segment=s.segment,
+                unit=UNITS[s.kind], initial=float(init_vals[j]), value=float(values[j]),
+                std_error=se, ci95_jacobian=ci, ci95_bootstrap=ci_boot))
+
+        self.arm_ = arm_fit
+        self.model_ = self.model_factory(arm_fit)
+        self.marker_stations_ = rec.marker_stations.copy()
+        self.result_ = CalibrationResult(
+            parameters=estimates,
+            before=error_summary(self.model_factory(self.start_arm_), rec),
+            after=error_summary(self.model_, rec),
+            heldout_rms_before=heldout_before, heldout_rms=heldout_rms,
+            heldout_folds=len(folds), correlation=corr, warnings=warnings,
+            initial_arm=self.start_arm_, arm=arm_fit, n_samples=rec.n_samples,
+            n_groups=int(np.unique(groups).size), loss=self.loss, success=bool(sol.success),
+            message=str(sol.message), nfev=int(sol.nfev), n_bootstrap=len(boot),
+            fit_seconds=time.perf_counter() - t_start, segments=dict(self.segments),
+            source=rec.source)
+        return self
+
+    def predict(self, tensions: np.ndarray, marker_stations: np.ndarray | None = None
+                ) -> np.ndarray:
+        """Marker positions (M, K, 3) of the fitted model (default: the training stations)."""
+        if not hasattr(self, "model_"):
+            raise CalibrationError("call fit() before predict()")
+        st = self.marker_stations_ if marker_stations is None else marker_stations
+        return self.model_.markers(np.asarray(tensions, dtype=float), st)
