@@ -1,0 +1,387 @@
+"""IK trajectory service: tip waypoints → tension trajectories for the driver.
+
+Interfaces (DESIGN.md section 3, relative to the node's namespace):
+
+- service ``plan`` (nav_msgs/srv/GetPlan): a straight line of ``waypoints`` points
+  from ``start`` to ``goal``, solved with the bounded IK; the response is the
+  *achieved* tip path (FK of the solved tensions).  An unset start (empty frame,
+  zero position) means "from the arm's current tip".  ``tolerance`` (m; 0 = the
+  ``goal_tolerance`` parameter) is how far any achieved waypoint may be from its
+  target; a plan that cannot keep it, or invalid input, gives an empty path and
+  a logged reason.
+- subscription ``path_request`` (nav_msgs/Path): arbitrary waypoints (the helix);
+  unreachable waypoints are handled by ``unreachable_policy``.
+- publications ``planned_trajectory`` (JointTrajectory, effort = tensions,
+  time-parameterised at ``speed``) and ``planned_path`` (Path), transient local.
+- service ``execute`` (std_srvs/Trigger): sends the last plan to ``tension_trajectory``.
+
+Solving runs in a reentrant callback group, so ``execute``, ``tendon_states`` and
+parameter services stay responsive under a MultiThreadedExecutor while a plan is
+being solved.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import rclpy
+from nav_msgs.msg import Path
+from nav_msgs.srv import GetPlan
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
+from tendon_arm_ros.model.params import VARIANTS, load_arm
+from tendon_arm_ros.model.trajectory import straight_line
+
+from . import messages as m
+
+POLICIES = ("clip", "drop", "reject")
+STRAIGHT_ARM_WARNING = "no tendon_states received yet; assuming the straight arm (zero tension)"
+
+
+class PlanError(ValueError):
+    """A request that gives no plan; the text says why."""
+
+
+@dataclass(frozen=True)
+class Planner:
+    """The solver and settings of one parameter set (swapped whole on a change)."""
+
+    solver: IKSolver
+    model: ConstantCurvatureModel
+    waypoints: int
+    speed: float
+    lead_time: float
+    goal_tolerance: float
+    policy: str
+
+
+@dataclass(frozen=True)
+class Plan:
+    targets: np.ndarray         # (N, 3) requested waypoints
+    tensions: np.ndarray        # (N, 9)
+    tip_positions: np.ndarray   # (N, 3) FK of the tensions
+    quaternions: np.ndarray     # (N, 4) xyzw
+    residuals_m: np.ndarray     # (N,) |achieved - target|
+    times: np.ndarray           # (N,) time from start, s
+    kept: np.ndarray            # (N_request,) bool: which requested waypoints are in the plan
+
+
+def build_planner(values: dict[str, object]) -> Planner:
+    """The planner the parameters describe, or ValueError with the reason."""
+    variant = str(values["variant"])
+    if variant not in ("", *VARIANTS):
+        raise ValueError(f"variant {variant!r} is not one of {', '.join(VARIANTS)} (or empty)")
+    policy = str(values["unreachable_policy"])
+    if policy not in POLICIES:
+        raise ValueError(f"unreachable_policy {policy!r} is not one of {', '.join(POLICIES)}")
+    arm_file = str(values["arm_file"]) or None
+    try:
+        arm = load_arm(arm_file)
+    except Exception as exc:  # a broken file is a rejection with its reason, never a crash
+        raise ValueError(f"arm_file {arm_file or '(package default)'}: {exc}") from exc
+    if variant:
+        arm = arm.with_variant(variant)
+    lim = arm.limits
+    t_min = float(values["tension_min"])
+    t_max = float(values["tension_max"])
+    solver = IKSolver(arm,
+                      tension_min=lim.tension_min if t_min < 0 else t_min,
+                      tension_max=lim.tension_max if t_max <= 0 else t_max,
+                      arc_length_min_fraction=(lim.arc_length_min_fraction
+                                               if float(values["arc_length_min_fraction"]) <= 0
+                                               else float(values["arc_length_min_fraction"])),
+                      tolerance=float(values["ik_tolerance"]),
+                      max_iterations=int(values["max_iterations"]))
+    for name in ("speed", "goal_tolerance"):
+        if not float(values[name]) > 0:
+            raise ValueError(f"{name} must be > 0, got {values[name]}")
+    return Planner(solver=solver, model=ConstantCurvatureModel(arm),
+                   waypoints=int(values["waypoints"]), speed=float(values["speed"]),
+                   lead_time=float(values["lead_time"]),
+                   goal_tolerance=float(values["goal_tolerance"]), policy=policy)
+
+
+def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+
+
+class IkNode(Node):
+    """Plans tension trajectories with the bounded IK and hands them to the driver."""
+
+    PARAMETERS: ClassVar[dict[str, tuple[object, ParameterDescriptor]]] = {
+        "arm_file": ("", ParameterDescriptor(
+            description="arm YAML; empty for the package's Table I arm")),
+        "variant": ("", ParameterDescriptor(
+            description="coupling variant: paper | consistent | empty for the file's")),
+        "waypoints": (150, ParameterDescriptor(
+            description="points of a plan service line (start and goal included)",
+            integer_range=[IntegerRange(from_value=2, to_value=100000, step=1)])),
+        "speed": (0.05, ParameterDescriptor(
+            description="tip speed (m/s) used to time-parameterise trajectories",
+            floating_point_range=_float_range(1e-4, 5.0))),
+        "lead_time": (1.0, ParameterDescriptor(
+            description="minimum time (s) before the first waypoint; longer when the "
+                        "arm's current tip is far from it (distance / speed)",
+            floating_point_range=_float_range(0.0, 60.0))),
+        "goal_tolerance": (1e-3, ParameterDescriptor(
+            description="largest accepted waypoint residual (m) when a plan request's "
+                        "tolerance is 0",
+            floating_point_range=_float_range(1e-9, 1.0))),
+        "tension_min": (-1.0, ParameterDescriptor(
+            description="lowest tension (N) the IK may use; negative = the arm file's limit",
+            floating_point_range=_float_range(-1.0, 1e4))),
+        "tension_max": (-1.0, ParameterDescriptor(
+            description="highest tension (N) the IK may use; <= 0 = the arm file's limit",
+            floating_point_range=_float_range(-1.0, 1e4))),
+        "arc_length_min_fraction": (-1.0, ParameterDescriptor(
+            description="every section keeps this fraction of its length; <= 0 = the arm "
+                        "file's limit",
+            floating_point_range=_float_range(-1.0, 1.0))),
+        "ik_tolerance": (1e-6, ParameterDescriptor(
+            description="IK convergence tolerance on the tip position (m)",
+            floating_point_range=_float_range(1e-12, 0.1))),
+        "max_iterations": (100, ParameterDescriptor(
+            description="IK iterations per start",
+            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)])),
+        "unreachable_policy": ("clip", ParameterDescriptor(
+            description="path_request waypoints the IK cannot reach: clip (follow the "
+                        "closest reachable tip), drop (leave them out) or reject (no plan)")),
+    }
+
+    def __init__(self, **kwargs) -> None:
+        kwargs.setdefault("namespace", m.NAMESPACE)
+        super().__init__("ik_node", **kwargs)
+        for name, (default, descriptor) in self.PARAMETERS.items():
+            self.declare_parameter(name, default, descriptor)
+        self._planner = build_planner(self._values({}))
+        self.add_on_set_parameters_callback(self._validate_parameters)
+
+        self._lock = threading.Lock()
+        self._last_plan: Plan | None = None
+        self._last_trajectory: JointTrajectory | None = None
+        self._current_tensions: np.ndarray | None = None
+        self.plans_in_progress = 0
+
+        solving = ReentrantCallbackGroup()
+        io = MutuallyExclusiveCallbackGroup()
+        self._trajectory_pub = self.create_publisher(JointTrajectory, "planned_trajectory",
+                                                     m.PLAN_QOS)
+        self._path_pub = self.create_publisher(Path, "planned_path", m.PLAN_QOS)
+        self._driver_pub = self.create_publisher(JointTrajectory, "tension_trajectory",
+                                                 m.COMMAND_QOS)
+        self.create_service(GetPlan, "plan", self._on_plan, callback_group=solving)
+        self.create_subscription(Path, "path_request", self._on_path_request, m.COMMAND_QOS,
+                                 callback_group=solving)
+        self.create_service(Trigger, "execute", self._on_execute, callback_group=io)
+        self.create_subscription(JointState, "tendon_states", self._on_tendon_states,
+                                 m.STATE_QOS, callback_group=io)
+        s = self._planner.solver
+        self.get_logger().info(
+            f"ik_node ready: tensions [{s.tension_min:g}, {s.tension_max:g}] N, arc lengths >= "
+            f"{s.arc_length_min_fraction:.0%} of L, {self._planner.waypoints} waypoints per "
+            f"plan, {self._planner.speed:g} m/s")
+
+    # -- parameters -------------------------------------------------------------------------
+    def _values(self, changes: dict[str, object]) -> dict[str, object]:
+        values = {n: self.get_parameter(n).value for n in self.PARAMETERS}
+        values.update({k: v for k, v in changes.items() if k in values})
+        return values
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        try:
+            candidate = build_planner(self._values({p.name: p.value for p in params}))
+        except (ValueError, TypeError) as exc:
+            self.get_logger().warning(f"parameter change rejected: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._planner = candidate
+        return SetParametersResult(successful=True)
+
+    # -- planning ---------------------------------------------------------------------------
+    def _current_tip(self, planner: Planner) -> np.ndarray:
+        t = self._current_tensions
+        if t is None:
+            t = np.zeros(planner.solver.arm.n_tendons)
+        return planner.model.tip_pose(t).position[0]
+
+    def _solve(self, planner: Planner, targets: np.ndarray, tolerance: float,
+               policy: str) -> Plan:
+        """Solve ``targets`` in order; apply ``policy`` to waypoints beyond ``tolerance``."""
+        warm = self._current_tensions
+        with self._lock:
+            self.plans_in_progress += 1
+        try:
+            result = planner.solver.solve_path(targets, warm_start=warm)
+        finally:
+            with self._lock:
+                self.plans_in_progress -= 1
+        for k, r in enumerate(result.results):
+            if r.status == INVALID_INPUT:
+                raise PlanError(f"waypoint {k} is invalid: {r.message}")
+        residuals = np.asarray(result.residuals_m, dtype=float)
+        far = residuals > tolerance
+        n = len(targets)
+        if far.any():
+            worst = int(np.argmax(residuals))
+            summary = (f"{int(far.sum())} of {n} waypoints are unreachable within "
+                       f"{tolerance * 1e3:g} mm (worst: waypoint {worst} at "
+                       f"{np.round(targets[worst], 4).tolist()} m, "
+                       f"{residuals[worst] * 1e3:.1f} mm; {result.results[worst].message})")
+            if policy == "reject":
+                raise PlanError(summary)
+            if policy == "drop":
+                if far.all():
+                    raise PlanError(summary + "; nothing left to plan")
+                self.get_logger().warning(summary + "; dropped from the plan")
+            else:
+                self.get_logger().warning(summary + "; the plan follows the closest "
+                                          "reachable tips")
+        kept = ~far if policy == "drop" else np.ones(n, dtype=bool)
+        tensions = result.tensions[kept]
+        pose = planner.model.tip_pose(tensions)
+        tips = pose.position
+        approach = float(np.linalg.norm(tips[0] - self._current_tip(planner)))
+        if self._current_tensions is None:
+            approach = 0.0  # the arm's pose is unknown: only lead_time
+        lead = max(planner.lead_time, approach / planner.speed)
+        times = m.time_parameterise(tips, planner.speed, lead)
+        return Plan(targets=targets[kept], tensions=tensions, tip_positions=tips,
+                    quaternions=pose.quaternion(), residuals_m=residuals[kept], times=times,
+                    kept=kept)
+
+    def _publish_plan(self, plan: Plan) -> Path:
+        stamp = self.get_clock().now().to_msg()
+        names = self._planner.solver.arm.joint_names
+        trajectory = m.trajectory_from_tensions(plan.tensions, plan.times, names, stamp)
+        path = m.path_from_positions(plan.tip_positions, plan.quaternions, stamp)
+        with self._lock:
+            self._last_plan = plan
+            self._last_trajectory = trajectory
+        self._trajectory_pub.publish(trajectory)
+        self._path_pub.publish(path)
+        return path
+
+    def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response
+                 ) -> GetPlan.Response:
+        planner = self._planner
+        response.plan = Path(header=m.header(self.get_clock().now().to_msg()))
+        try:
+            m.check_frame(request.goal.header.frame_id, "goal")
+            goal = m.position_of(request.goal)
+            start_unset = (request.start.header.frame_id == ""
+                           and not np.any(m.position_of(request.start)))
+            if start_unset:
+                if self._current_tensions is None:
+                    self.get_logger().info(STRAIGHT_ARM_WARNING)
+                start = self._current_tip(planner)
+            else:
+                m.check_frame(request.start.header.frame_id, "start")
+                start = m.position_of(request.start)
+            if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
+                raise PlanError("start and goal positions must be finite")
+            tolerance = float(request.tolerance)
+            if not math.isfinite(tolerance) or tolerance < 0:
+                raise PlanError(f"tolerance {tolerance} must be a finite number >= 0 (m)")
+            tolerance = tolerance or planner.goal_tolerance
+            targets = straight_line(start, goal, planner.waypoints)
+            plan = self._solve(planner, targets, tolerance, policy="reject")
+        except ValueError as exc:  # PlanError, MessageError, bad geometry
+            self.get_logger().error(f"plan rejected: {exc}")
+            return response
+        response.plan = self._publish_plan(plan)
+        self.get_logger().info(
+            f"planned {len(targets)} waypoints to {np.round(goal, 4).tolist()} m, worst "
+            f"residual {plan.residuals_m.max() * 1e3:.3g} mm, {plan.times[-1]:.2f} s long")
+        return response
+
+    def _on_path_request(self, msg: Path) -> None:
+        planner = self._planner
+        try:
+            targets = m.positions_from_path(msg)
+            plan = self._solve(planner, targets, planner.goal_tolerance, planner.policy)
+        except ValueError as exc:
+            self.get_logger().error(f"path_request rejected: {exc}")
+            return
+        self._publish_plan(plan)
+        self.get_logger().info(
+            f"planned {len(plan.targets)} of {len(targets)} requested waypoints, worst "
+            f"residual {plan.residuals_m.max() * 1e3:.3g} mm, {plan.times[-1]:.2f} s long")
+
+    # -- execution and state ----------------------------------------------------------------
+    def _on_execute(self, request: Trigger.Request, response: Trigger.Response
+                    ) -> Trigger.Response:
+        with self._lock:
+            trajectory, plan = self._last_trajectory, self._last_plan
+        if trajectory is None or plan is None:
+            response.success, response.message = False, (
+                "no plan yet: call plan or publish a path_request first")
+        elif self._driver_pub.get_subscription_count() == 0:
+            response.success, response.message = False, (
+                f"no driver subscribes to {self._driver_pub.topic_name}")
+        else:
+            # stamped now: the driver starts the trajectory when it receives it
+            command = JointTrajectory(header=m.header(self.get_clock().now().to_msg()),
+                                      joint_names=trajectory.joint_names,
+                                      points=trajectory.points)
+            self._driver_pub.publish(command)
+            response.success = True
+            response.message = (f"sent {len(trajectory.points)} points lasting "
+                                f"{plan.times[-1]:.2f} s to {self._driver_pub.topic_name}")
+        self.get_logger().info(f"execute: {response.message}")
+        return response
+
+    def _on_tendon_states(self, msg: JointState) -> None:
+        try:
+            self._current_tensions = m.tensions_from_joint_state(
+                msg, self._planner.solver.arm.joint_names)
+        except m.MessageError as exc:
+            self.get_logger().warning(f"ignoring tendon_states: {exc}",
+                                      throttle_duration_sec=2.0)
+
+    @property
+    def last_plan(self) -> Plan | None:
+        with self._lock:
+            return self._last_plan
+
+
+def main(args: list[str] | None = None) -> int:
+    rclpy.init(args=args)
+    node = None
+    executor = MultiThreadedExecutor(num_threads=4)
+    try:
+        node = IkNode()
+        executor.add_node(node)
+        executor.spin()
+    except ValueError as exc:  # bad parameters at start-up
+        print(f"ik_node: {exc}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

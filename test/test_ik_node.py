@@ -1,0 +1,173 @@
+"""The ik node over DDS: plan service, path_request, and callbacks answered during a solve."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from stack_helpers import Inbox, call, publish_until
+
+from tendon_arm_ros.model.trajectory import paper_helix, paper_line
+
+pytestmark = pytest.mark.ros
+
+START = (-0.05, 0.4, -1.0)        # the paper's line start (reachable)
+REACHABLE_GOAL = (0.1, 0.2, -1.05)
+UNREACHABLE_GOAL = (0.9, 0.0, -0.5)
+
+
+def _pose(position, frame="tendon_arm_base"):
+    from geometry_msgs.msg import PoseStamped
+
+    ps = PoseStamped()
+    ps.header.frame_id = frame
+    ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = (float(v) for v in position)
+    ps.pose.orientation.w = 1.0
+    return ps
+
+
+def _path(points):
+    from nav_msgs.msg import Path
+
+    path = Path()
+    path.header.frame_id = "tendon_arm_base"
+    path.poses = [_pose(p) for p in points]
+    return path
+
+
+def _positions(path):
+    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z]
+                     for p in path.poses]).reshape(-1, 3)
+
+
+def _start(ros, **overrides):
+    from nav_msgs.msg import Path
+    from nav_msgs.srv import GetPlan
+    from rcl_interfaces.msg import Log
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory
+
+    from tendon_arm_ros.nodes.ik_node import IkNode
+    from tendon_arm_ros.nodes.messages import PLAN_QOS
+
+    ik = ros.add(IkNode(context=ros.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+    probe = ros.node("ik_probe", namespace="/tendon_arm")
+    return {
+        "ik": ik,
+        "probe": probe,
+        "plan": probe.create_client(GetPlan, "plan"),
+        "execute": probe.create_client(Trigger, "execute"),
+        "path_request": probe.create_publisher(Path, "path_request", 1),
+        "trajectory": Inbox(probe, JointTrajectory, "planned_trajectory", PLAN_QOS),
+        "planned_path": Inbox(probe, Path, "planned_path", PLAN_QOS),
+        "rosout": Inbox(probe, Log, "/rosout", 200),
+    }
+
+
+def _plan_request(start, goal, tolerance=0.0):
+    from nav_msgs.srv import GetPlan
+
+    req = GetPlan.Request()
+    req.start = _pose(start)
+    req.goal = _pose(goal)
+    req.tolerance = tolerance
+    return req
+
+
+def test_plan_reaches_a_reachable_goal_and_publishes_a_timed_trajectory(ros):
+    s = _start(ros)
+    response = call(s["plan"], _plan_request(START, REACHABLE_GOAL))
+    achieved = _positions(response.plan)
+    assert achieved.shape == (150, 3)
+    assert response.plan.header.frame_id == "tendon_arm_base"
+    assert np.linalg.norm(achieved[-1] - REACHABLE_GOAL) < 1e-3
+    assert np.linalg.norm(achieved[0] - START) < 1e-3
+    # the response is the FK of the planned tensions, not the request echoed back
+    assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=10)
+    traj = s["trajectory"].latest()
+    assert traj.joint_names == [f"tendon_{i}_{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
+    assert len(traj.points) == 150
+    from tendon_arm_ros.model.base import load_model
+
+    tensions = np.array([p.effort for p in traj.points])
+    np.testing.assert_allclose(load_model().tip_pose(tensions).position, achieved, atol=1e-12)
+    assert tensions.min() >= 0.0 and tensions.max() <= 300.0
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in traj.points])
+    assert np.all(np.diff(times) > 0)
+    # time-parameterised at the speed parameter (0.05 m/s) along the achieved path
+    length = np.linalg.norm(np.diff(achieved, axis=0), axis=1).sum()
+    assert times[-1] - times[0] == pytest.approx(length / 0.05, rel=0.05)
+    assert wait_for(lambda: len(s["planned_path"]) > 0, timeout=10)
+    assert len(s["planned_path"].latest().poses) == 150
+
+
+def test_unreachable_or_invalid_requests_give_an_empty_path_and_a_logged_reason(ros):
+    s = _start(ros, waypoints=40)
+    response = call(s["plan"], _plan_request(START, UNREACHABLE_GOAL))
+    assert len(response.plan.poses) == 0
+    assert wait_for(lambda: any("plan rejected" in log.msg and "unreachable" in log.msg
+                                for log in s["rosout"].messages), timeout=5)
+    bad_frame = _plan_request(START, REACHABLE_GOAL)
+    bad_frame.goal.header.frame_id = "world"
+    assert len(call(s["plan"], bad_frame).plan.poses) == 0
+    assert wait_for(lambda: any("'world'" in log.msg for log in s["rosout"].messages), timeout=5)
+    nan_goal = _plan_request(START, (np.nan, 0.0, -1.0))
+    assert len(call(s["plan"], nan_goal).plan.poses) == 0
+    assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL, tolerance=-1.0)).plan.poses
+               ) == 0
+    # nothing was published for the failed requests, and the node still plans
+    assert len(s["trajectory"]) == 0
+    assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 40
+
+
+def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
+    s = _start(ros)
+    line = paper_line(150)
+    assert publish_until(s["path_request"], _path(line), lambda: s["ik"].plans_in_progress > 0
+                         or len(s["trajectory"]) > 0, timeout=10, period=0.5)
+    assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=60)
+    traj = s["trajectory"].latest()
+    assert len(traj.points) == 150
+    plan = s["ik"].last_plan
+    # the paper's line ends 4 cm outside the 300 N workspace (DESIGN section 8): clipped,
+    # reported, and the reachable start is met
+    assert plan.residuals_m[0] < 1e-6
+    assert 0.01 < plan.residuals_m[-1] < 0.08
+    assert wait_for(lambda: any("unreachable" in log.msg for log in s["rosout"].messages), 5)
+    # a bad path is rejected with a reason and the last plan stays
+    bad = _path(line[:3])
+    bad.poses[1].header.frame_id = "camera"
+    s["path_request"].publish(bad)
+    assert wait_for(lambda: any("path_request rejected" in log.msg and "camera" in log.msg
+                                for log in s["rosout"].messages), timeout=10)
+    assert s["ik"].last_plan is plan
+
+
+@pytest.mark.slow
+def test_execute_plan_and_parameters_are_answered_while_a_long_plan_is_solved(ros):
+    from rclpy.parameter_client import AsyncParameterClient
+    from std_srvs.srv import Trigger
+
+    s = _start(ros)
+    params = AsyncParameterClient(s["probe"], "/tendon_arm/ik_node")
+    assert params.wait_for_services(timeout_sec=10)
+    assert s["execute"].wait_for_service(timeout_sec=10)
+    assert s["plan"].wait_for_service(timeout_sec=10)
+    # the helix lies outside the 300 N workspace: 150 hard waypoints, seconds of solving
+    assert publish_until(s["path_request"], _path(paper_helix(150)),
+                         lambda: s["ik"].plans_in_progress > 0, timeout=10, period=0.5)
+    ex = s["execute"].call_async(Trigger.Request())
+    got = params.get_parameters(["waypoints", "speed"])
+    short = s["plan"].call_async(_plan_request(START, REACHABLE_GOAL))
+    assert wait_for(lambda: ex.done() and got.done() and short.done(), timeout=60)
+    # all three came back while the helix was still being solved (the short plan is done)
+    still_solving = s["ik"].plans_in_progress > 0 and not any(
+        "requested waypoints" in log.msg for log in s["rosout"].messages)
+    assert still_solving, "the helix finished before the other calls: nothing was shown"
+    assert ex.result().success is False and "no plan yet" in ex.result().message
+    assert [v.integer_value for v in got.result().values[:1]] == [150]
+    assert len(short.result().plan.poses) == 150
+    assert wait_for(lambda: len(s["trajectory"]) >= 2, timeout=120)
