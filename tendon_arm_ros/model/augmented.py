@@ -1,0 +1,592 @@
+"""The paper's model plus the physics it leaves out: the ``effects:`` block.
+
+:class:`AugmentedModel` evaluates the force-based model of eqs. (5)-(16) with
+any of the mismatch doctor's effects switched on (see ``docs/doctor.md``).  It
+keeps the model's structure, so it stays fast enough to be fitted:
+
+* each section is cut into short constant-curvature sub-arcs; a sub-arc's
+  curvature is ``m / EI`` with ``m`` the bending moment at its midpoint (the
+  ``consistent`` reading of eqs. (9)-(15): tendon moments ``r t`` summed over
+  every tendon crossing the section, eqs. (13)-(14) rotating distal ones by
+  ``beta``) plus the moment of every distal external load (self-weight, spacer
+  masses, a tip wrench).  Loads depend on the shape, so the shape is iterated
+  to a fixed point (a contraction for loads below buckling);
+* ``stiffness``/``nonconstant_curvature`` change ``EI`` (scale, linear taper);
+  ``routing_radius`` scales ``r``; ``axial_compliance`` scales ``K`` in eq. (6);
+  ``plane_offset`` rotates a section's whole tendon pattern; ``torsion`` winds
+  the pattern as a helix and twists the frames by ``m_z / GJ``; ``coupling``
+  blends the ``paper`` and ``consistent`` distal terms continuously;
+* sensor and history effects act on the tensions before the mechanics:
+  ``load_cell_bias``/``load_cell_gain`` invert ``reported = gain * true + bias``,
+  ``backlash`` is a play operator (dead band) on each tension, ``friction`` a
+  capstan factor ``exp(-sigma mu Theta)`` per tendon and section with ``Theta``
+  the wrap angle from the base and ``sigma = +1`` while the tendon is being
+  pulled in, ``-1`` while it is paid out (held through pauses).
+
+With every effect off the result equals the constant-curvature model
+(``kinematics.backbone``) to rounding.  Batches are read as one time-ordered
+sequence (history effects need the order); single tension sets, as the fk
+node sends them, continue the history kept in the object.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import kinematics as kin
+from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
+
+EFFECT_NAMES = (
+    "gravity", "tip_load", "friction", "torsion", "plane_offset", "nonconstant_curvature",
+    "stiffness", "load_cell_bias", "load_cell_gain", "routing_radius", "coupling",
+    "axial_compliance", "backlash",
+)
+NUMERICS_KEY = "numerics"
+STANDARD_GRAVITY = 9.80665
+# GJ = EI / (1 + nu) with nu = 0.3 when no torsional stiffness is given (the
+# convention of the reference Cosserat solutions).
+DEFAULT_TORSION_RATIO = 1.0 / 1.3
+LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stops
+
+_KEYS: dict[str, set[str]] = {
+    "gravity": {"vector", "linear_density", "spacer_mass", "spacers_per_section"},
+    "tip_load": {"force", "moment"},
+    "friction": {"coefficient"},
+    "torsion": {"helix_rate", "torsional_stiffness"},
+    "plane_offset": {"offset"},
+    "nonconstant_curvature": {"ei_gradient"},
+    "stiffness": {"scale"},
+    "load_cell_bias": {"bias"},
+    "load_cell_gain": {"gain"},
+    "routing_radius": {"scale"},
+    "coupling": {"exponent"},
+    "axial_compliance": {"scale"},
+    "backlash": {"width"},
+    NUMERICS_KEY: {"sub_arcs", "iterations"},
+}
+
+
+@dataclass(frozen=True)
+class EffectValues:
+    """Numeric form of an ``effects:`` block; the defaults switch every effect off."""
+
+    n: int
+    gravity: np.ndarray = None  # (3,) m/s^2
+    linear_density: np.ndarray = None  # (n,) kg/m
+    spacer_mass: np.ndarray = None  # (n,) kg
+    spacers_per_section: np.ndarray = None  # (n,) int
+    tip_force: np.ndarray = None  # (3,) N, base frame
+    tip_moment: np.ndarray = None  # (3,) N m, base frame
+    friction: float = 0.0
+    helix_rate: np.ndarray = None  # (n,) rad/m
+    torsional_stiffness: np.ndarray | None = None  # (n,) GJ N m^2; None -> EI / 1.3
+    plane_offset: np.ndarray = None  # (n,) rad
+    ei_gradient: np.ndarray = None  # (n,): EI(u) = B (1 + g (1/2 - u))
+    stiffness_scale: np.ndarray = None  # (n,)
+    bias: np.ndarray = None  # (3n,) N
+    gain: np.ndarray = None  # (3n,)
+    radius_scale: np.ndarray = None  # (n,)
+    coupling: float | None = None  # 0 paper, 1 consistent; None: the arm's variant
+    axial_scale: np.ndarray = None  # (n,) multiplies K
+    backlash: np.ndarray = None  # (3n,) N
+    sub_arcs: int = 8
+    iterations: int = 40
+    active: frozenset = field(default_factory=frozenset)
+
+    def __post_init__(self) -> None:
+        n, nt = self.n, TENDONS_PER_SECTION * self.n
+        defaults = {
+            "gravity": np.zeros(3), "linear_density": np.zeros(n), "spacer_mass": np.zeros(n),
+            "spacers_per_section": np.zeros(n, dtype=int), "tip_force": np.zeros(3),
+            "tip_moment": np.zeros(3), "helix_rate": np.zeros(n), "plane_offset": np.zeros(n),
+            "ei_gradient": np.zeros(n), "stiffness_scale": np.ones(n), "bias": np.zeros(nt),
+            "gain": np.ones(nt), "radius_scale": np.ones(n), "axial_scale": np.ones(n),
+            "backlash": np.zeros(nt),
+        }
+        for key, value in defaults.items():
+            if getattr(self, key) is None:
+                object.__setattr__(self, key, value)
+
+    @property
+    def loads(self) -> bool:
+        return bool(np.any(self.gravity != 0) and (np.any(self.linear_density > 0)
+                                                   or np.any(self.spacer_mass > 0))
+                    or np.any(self.tip_force != 0) or np.any(self.tip_moment != 0))
+
+    @property
+    def distributed(self) -> bool:
+        """True when curvature varies along a section (sub-arcs are needed)."""
+        return bool(self.loads or np.any(self.helix_rate != 0) or np.any(self.ei_gradient != 0))
+
+
+def _vector(value: Any, length: int, where: str, *, positive: bool = False,
+            nonnegative: bool = False, scalar_ok: bool = True) -> np.ndarray:
+    if isinstance(value, bool) or value is None:
+        raise ArmParamsError(f"{where}: expected {length} numbers, got {value!r}")
+    if isinstance(value, int | float) and scalar_ok:
+        value = [value] * length
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ArmParamsError(f"{where}: expected {length} numbers, got {value!r}") from None
+    if arr.shape != (length,):
+        raise ArmParamsError(f"{where}: expected {length} numbers, got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ArmParamsError(f"{where}: values must be finite, got {value!r}")
+    if positive and np.any(arr <= 0):
+        raise ArmParamsError(f"{where}: values must be > 0, got {value!r}")
+    if nonnegative and np.any(arr < 0):
+        raise ArmParamsError(f"{where}: values must be >= 0, got {value!r}")
+    return arr
+
+
+def parse_effects(block: Mapping[str, Any], n_sections: int,
+                  source: str = "<effects>") -> EffectValues:
+    """Validate an ``effects:`` block and return its numbers.  Errors name the key."""
+    if not isinstance(block, Mapping):
+        raise ArmParamsError(f"{source}: effects: must be a mapping, got {block!r}")
+    n, nt = n_sections, TENDONS_PER_SECTION * n_sections
+    values: dict[str, Any] = {}
+    for name, body in block.items():
+        where = f"{source}: effects.{name}"
+        if name not in _KEYS:
+            raise ArmParamsError(f"{where}: unknown effect (known: {', '.join(EFFECT_NAMES)})")
+        if body is None:
+            body = {}
+        if not isinstance(body, Mapping):
+            raise ArmParamsError(f"{where}: must be a mapping, got {body!r}")
+        unknown = sorted(set(body) - _KEYS[name])
+        if unknown:
+            raise ArmParamsError(f"{where}: unknown key {unknown[0]!r} "
+                                 f"(allowed: {', '.join(sorted(_KEYS[name]))})")
+
+        def get(key: str, length: int, default: Any = None, **kw: Any) -> np.ndarray:
+            if key not in body:
+                if default is None:
+                    raise ArmParamsError(f"{where}: missing key {key!r}")
+                return np.asarray(default, dtype=float)
+            return _vector(body[key], length, f"{where}.{key}", **kw)  # noqa: B023
+
+        if name == "gravity":
+            values["gravity"] = get("vector", 3, [0.0, 0.0, -STANDARD_GRAVITY], scalar_ok=False)
+            values["linear_density"] = get("linear_density", n, np.zeros(n), nonnegative=True)
+            values["spacer_mass"] = get("spacer_mass", n, np.zeros(n), nonnegative=True)
+            sp = get("spacers_per_section", n, np.zeros(n), nonnegative=True)
+            if np.any(sp != np.round(sp)):
+                raise ArmParamsError(f"{where}.spacers_per_section: must be whole numbers")
+            if np.any((values["spacer_mass"] > 0) & (sp == 0)):
+                raise ArmParamsError(f"{where}: spacer_mass needs spacers_per_section > 0")
+            values["spacers_per_section"] = sp.astype(int)
+        elif name == "tip_load":
+            values["tip_force"] = get("force", 3, np.zeros(3), scalar_ok=False)
+            values["tip_moment"] = get("moment", 3, np.zeros(3), scalar_ok=False)
+        elif name == "friction":
+            values["friction"] = float(get("coefficient", 1, None, nonnegative=True)[0])
+        elif name == "torsion":
+            values["helix_rate"] = get("helix_rate", n, np.zeros(n))
+            if "torsional_stiffness" in body:
+                values["torsional_stiffness"] = get("torsional_stiffness", n, positive=True)
+        elif name == "plane_offset":
+            values["plane_offset"] = get("offset", n)
+        elif name == "nonconstant_curvature":
+            g = get("ei_gradient", n)
+            if np.any(np.abs(g) >= 2.0):
+                raise ArmParamsError(f"{where}.ei_gradient: |g| must be < 2 (EI stays > 0), "
+                                     f"got {g.tolist()}")
+            values["ei_gradient"] = g
+        elif name == "stiffness":
+            values["stiffness_scale"] = get("scale", n, positive=True)
+        elif name == "load_cell_bias":
+            values["bias"] = get("bias", nt)
+        elif name == "load_cell_gain":
+            values["gain"] = get("gain", nt, positive=True)
+        elif name == "routing_radius":
+            values["radius_scale"] = get("scale", n, positive=True)
+        elif name == "coupling":
+            values["coupling"] = float(get("exponent", 1, None)[0])
+        elif name == "axial_compliance":
+            values["axial_scale"] = get("scale", n, positive=True)
+        elif name == "backlash":
+            values["backlash"] = get("width", nt, nonnegative=True)
+        elif name == NUMERICS_KEY:
+            sub = int(get("sub_arcs", 1, [8], positive=True)[0])
+            it = int(get("iterations", 1, [40], positive=True)[0])
+            values["sub_arcs"], values["iterations"] = sub, it
+    active = frozenset(k for k in block if k != NUMERICS_KEY)
+    return EffectValues(n=n, active=active, **values)
+
+
+def _helix_phase(turn: np.ndarray, sec_of: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Angle the tendon pattern has wound through, from the arm's base to material
+    fraction ``u`` of the sub-arc's section: right-handed about the backbone
+    tangent, which points along -z of the body frame, hence the minus sign."""
+    before = np.concatenate([[0.0], np.cumsum(turn)[:-1]])
+    return -(before[sec_of] + turn[sec_of] * u)
+
+
+def _rz(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.zeros((*np.shape(angle), 3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def play_operator(x: np.ndarray, width: np.ndarray) -> np.ndarray:
+    """Backlash: the output follows the input only once it leaves a dead band of
+    ``width`` centred on the output; it starts at the first input."""
+    half = 0.5 * np.asarray(width, dtype=float)
+    out = np.empty_like(x)
+    y = x[0].copy()
+    for k in range(x.shape[0]):
+        y = np.clip(y, x[k] - half, x[k] + half)
+        out[k] = y
+    return out
+
+
+def pull_direction(lengths: np.ndarray, initial: np.ndarray | None = None,
+                   tolerance: float = 1e-7) -> np.ndarray:
+    """+1 while a tendon's path shortens (pulled in), -1 while it lengthens (paid
+    out); a pause keeps the last direction.  ``lengths`` (T, 9) in time order."""
+    sigma = np.empty_like(lengths)
+    last = np.ones(lengths.shape[1]) if initial is None else initial.astype(float).copy()
+    sigma[0] = last
+    diff = np.diff(lengths, axis=0)
+    for k in range(diff.shape[0]):
+        moving = np.abs(diff[k]) > tolerance
+        last = np.where(moving, -np.sign(diff[k]), last)
+        sigma[k + 1] = last
+    return sigma
+
+
+@dataclass
+class _History:
+    """What history effects remember between streamed (single-sample) calls."""
+
+    backlash_state: np.ndarray | None = None
+    last_lengths: np.ndarray | None = None
+    sigma: np.ndarray | None = None
+
+
+class AugmentedModel:
+    """The constant-curvature model with the arm file's ``effects:`` applied.
+
+    Same methods as :class:`tendon_arm_ros.model.base.ConstantCurvatureModel`
+    (``tip_pose``, ``backbone``, ``markers``), so the fk node can run it.
+    """
+
+    def __init__(self, arm: ArmParams, effects: Mapping[str, Any] | None = None) -> None:
+        block = arm.effects if effects is None else effects
+        self.values = parse_effects(block, arm.n_sections, arm.source)
+        self.arm = arm if effects is None else arm.replace(effects=dict(effects))
+        self._history = _History()
+
+    # ----------------------------------------------------------------- tensions
+    def true_tensions(self, reported: np.ndarray) -> np.ndarray:
+        """Load cells and backlash: what the arm feels, from what was reported (T, 9)."""
+        v = self.values
+        t = (reported - v.bias) / v.gain
+        if np.any(v.backlash > 0):
+            t = play_operator(t, v.backlash)
+        return np.maximum(t, 0.0)
+
+    # ----------------------------------------------------------------- public API
+    def tip_pose(self, tensions: np.ndarray) -> kin.Pose:
+        bb = self.backbone(tensions, stations=[1.0])
+        return kin.Pose(position=bb.position[:, -1], rotation=bb.rotation[:, -1])
+
+    def backbone(self, tensions: np.ndarray, stations_per_section: int = 20,
+                 stations: np.ndarray | list[float] | None = None) -> kin.Backbone:
+        if stations is None:
+            if stations_per_section < 1:
+                raise ValueError("stations_per_section must be >= 1")
+            fr = np.arange(1, stations_per_section + 1) / stations_per_section
+        else:
+            fr = np.asarray(stations, dtype=float)
+            if fr.ndim != 1 or fr.size == 0 or np.any((fr <= 0) | (fr > 1)):
+                raise ValueError("stations must be a non-empty list of fractions in (0, 1]")
+        n = self.arm.n_sections
+        t = self._prepare(tensions)
+        pos, rot, arc = self._shape(t, [fr] * n)
+        section = np.concatenate([[-1], np.repeat(np.arange(n), fr.size)])
+        fraction = np.concatenate([[0.0], np.tile(fr, n)])
+        return kin.Backbone(position=pos, rotation=rot, section=section, fraction=fraction,
+                            arc=arc)
+
+    def markers(self, tensions: np.ndarray, marker_stations: np.ndarray) -> np.ndarray:
+        ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+        n = self.arm.n_sections
+        per_section = [np.unique(ms[ms[:, 0] == k + 1, 1]) for k in range(n)]
+        if np.any((ms[:, 0] < 1) | (ms[:, 0] > n)) or np.any((ms[:, 1] <= 0) | (ms[:, 1] > 1)):
+            raise ValueError(f"marker stations must be (section 1..{n}, fraction in (0, 1])")
+        t = self._prepare(tensions)
+        pos, _rot, _arc = self._shape(t, per_section)
+        offsets = np.cumsum([1] + [len(p) for p in per_section])
+        idx = [offsets[int(sec) - 1] + int(np.searchsorted(per_section[int(sec) - 1], f))
+               for sec, f in ms]
+        return pos[:, idx]
+
+    def reset_history(self) -> None:
+        self._history = _History()
+
+    # ----------------------------------------------------------------- internals
+    def _prepare(self, tensions: np.ndarray) -> np.ndarray:
+        t = kin.check_tensions(self.arm, tensions).reshape(-1, self.arm.n_tendons)
+        v = self.values
+        streaming = np.ndim(tensions) == 1
+        t = (t - v.bias) / v.gain
+        if np.any(v.backlash > 0):
+            if streaming and self._history.backlash_state is not None:
+                t = play_operator(np.vstack([self._history.backlash_state, t]), v.backlash)[1:]
+            else:
+                t = play_operator(t, v.backlash)
+            if streaming:
+                self._history.backlash_state = t[-1].copy()
+        return np.maximum(t, 0.0)
+
+    def _effective_arm(self) -> ArmParams:
+        v = self.values
+        return self.arm.replace(
+            bending_stiffness=self.arm.bending_stiffness * v.stiffness_scale,
+            segment_stiffness=tuple(b * s for b, s in zip(self.arm.segment_stiffness,
+                                                          v.stiffness_scale, strict=True)),
+            tendon_radii=self.arm.tendon_radii * v.radius_scale[:, None],
+            axial_stiffness=self.arm.axial_stiffness * v.axial_scale,
+        )
+
+    def _friction_factors(self, arm: ArmParams, t: np.ndarray, phi: np.ndarray,
+                          streaming: bool) -> np.ndarray:
+        """(T, n_section k, 9) capstan factors of each tendon in each section."""
+        v = self.values
+        n = arm.n_sections
+        lengths = kin.tendon_lengths(arm, t, variant="consistent")
+        h = self._history
+        if streaming and h.last_lengths is not None:
+            sigma = pull_direction(np.vstack([h.last_lengths, lengths]), h.sigma)[1:]
+        else:
+            sigma = pull_direction(lengths)
+        if streaming:
+            h.last_lengths, h.sigma = lengths[-1].copy(), sigma[-1].copy()
+        # wrap angle of the tendon path from the base to the middle of section k
+        wrap = np.cumsum(phi, axis=1) - 0.5 * phi  # (T, n)
+        owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)
+        factors = np.exp(-v.friction * sigma[:, None, :] * wrap[:, :, None])
+        crosses = (np.arange(n)[:, None] <= owner[None, :])  # (k, 9)
+        return factors * crosses[None]
+
+    def _shape(self, t: np.ndarray, fractions: list[np.ndarray]):
+        """Positions, rotations (T, S, ...) and arc length at the requested stations."""
+        v = self.values
+        arm = self._effective_arm()
+        n, T = arm.n_sections, t.shape[0]
+        t3 = t.reshape(T, n, TENDONS_PER_SECTION)
+        s = kin.arc_lengths(arm, t3)  # eq. (6) with 3K, (T, n)
+        streaming = False
+        # per-section tension of every tendon (T, k, 9): zero where it does not cross
+        owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)
+        crosses = (np.arange(n)[:, None] <= owner[None, :]).astype(float)
+        tk = t[:, None, :] * crosses[None]
+        grid = self._grid(arm, fractions)
+        if v.friction > 0:
+            phi0 = kin.curve_parameters(arm, t, variant="consistent").bending_angle
+            tk = t[:, None, :] * self._friction_factors(arm, t, phi0, streaming)
+            s = self._arc_lengths_from(arm, tk)
+        pos, rot, phi = self._integrate(arm, tk, s, grid)
+        if v.friction > 0:  # one more pass with the wrap angles of the frictional shape
+            tk = t[:, None, :] * self._friction_factors(arm, t, phi, streaming)
+            s = self._arc_lengths_from(arm, tk)
+            pos, rot, phi = self._integrate(arm, tk, s, grid)
+        out_idx = [0]
+        arc = [np.zeros(T)]
+        start = 0
+        arc0 = np.zeros(T)
+        for k in range(n):
+            bounds = grid[k]
+            for f in fractions[k]:
+                out_idx.append(1 + start + int(np.searchsorted(bounds, f, side="left")) - 1)
+                arc.append(arc0 + s[:, k] * f)
+            start += bounds.size - 1
+            arc0 = arc0 + s[:, k]
+        return pos[:, out_idx], rot[:, out_idx], np.stack(arc, axis=1)
+
+    def _arc_lengths_from(self, arm: ArmParams, tk: np.ndarray) -> np.ndarray:
+        through = tk.sum(axis=2)
+        return arm.lengths - through / (3.0 * arm.axial_stiffness)
+
+    def _grid(self, arm: ArmParams, fractions: list[np.ndarray]) -> list[np.ndarray]:
+        """Sub-arc boundaries per section (fractions of the section, 0 and 1 included)."""
+        v = self.values
+        grid = []
+        for k in range(arm.n_sections):
+            pts = [np.array([0.0, 1.0]), np.cumsum(arm.segment_fractions[k]),
+                   np.asarray(fractions[k], dtype=float)]
+            if v.distributed:
+                pts.append(np.linspace(0.0, 1.0, v.sub_arcs + 1))
+            if v.spacers_per_section[k] > 0 and v.spacer_mass[k] > 0 and v.loads:
+                pts.append(np.arange(1, v.spacers_per_section[k] + 1) / v.spacers_per_section[k])
+            b = np.unique(np.concatenate(pts))
+            keep = np.concatenate([[True], np.diff(b) > 1e-12])
+            grid.append(b[keep])
+        return grid
+
+    def _integrate(self, arm: ArmParams, tk: np.ndarray, s: np.ndarray,
+                   grid: list[np.ndarray]):
+        """Chain the sub-arcs; returns positions and rotations at every grid point
+        (T, 1 + sum of sub-arcs, ...) and the bending angle per section (T, n)."""
+        v = self.values
+        n, T = arm.n_sections, tk.shape[0]
+        angles0 = kin.TENDON_ANGLES[None, :] + arm.plane_offsets[:, None]  # own frame (n, 3)
+        own_angle = angles0.reshape(-1)  # (9,)
+        radii = arm.tendon_radii.reshape(-1)
+        owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)
+        L = arm.lengths
+        # coupling weight of tendon (owner i) in section k: paper (s_i/s_k), consistent 1
+        if v.coupling is None:
+            c = 1.0 if arm.variant == "consistent" else 0.0
+        else:
+            c = v.coupling
+        # per sub-arc data
+        sec_of, u_mid, du = [], [], []
+        for k in range(n):
+            b = grid[k]
+            sec_of.append(np.full(b.size - 1, k))
+            u_mid.append(0.5 * (b[:-1] + b[1:]))
+            du.append(np.diff(b))
+        sec_of = np.concatenate(sec_of)
+        u_mid = np.concatenate(u_mid)
+        du = np.concatenate(du)
+        J = sec_of.size
+        # EI at each sub-arc midpoint: the arm's segments, times the taper
+        # EI of each sub-arc: the arm's segment, times the taper (1 + g (1/2 - u)),
+        # averaged as compliance (exact for the taper's linear EI)
+        ei = np.empty(J)
+        u0, u1 = u_mid - 0.5 * du, u_mid + 0.5 * du
+        for j in range(J):
+            k = sec_of[j]
+            edges = np.cumsum(arm.segment_fractions[k])
+            seg = min(int(np.searchsorted(edges, u_mid[j])), len(edges) - 1)
+            g = v.ei_gradient[k]
+            e0, e1 = 1.0 + g * (0.5 - u0[j]), 1.0 + g * (0.5 - u1[j])
+            taper = 1.0 if g == 0 else (e0 - e1) / np.log(e0 / e1)
+            ei[j] = arm.segment_stiffness[k][seg] * taper
+        gj = (v.torsional_stiffness[sec_of] if v.torsional_stiffness is not None
+              else DEFAULT_TORSION_RATIO * ei)
+        # tendon angle in the frame of section k at material fraction u: own angle,
+        # minus the joint offsets and full helical turns of the sections in between,
+        # plus the pattern rotation of section k, wound back along the helix to u
+        helix_turn = v.helix_rate * L  # (n,)
+        base_angle = np.empty((n, owner.size))
+        for k in range(n):
+            between = np.zeros(owner.size)
+            for m in range(k + 1, n):
+                between = between + np.where(owner >= m, arm.joint_offsets[m], 0.0)
+            base_angle[k] = own_angle - between - v.plane_offset[owner]
+        ang = base_angle[sec_of] + _helix_phase(helix_turn, sec_of, u_mid)[:, None]
+        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (J, 9, 2)
+        tj = tk[:, sec_of, :]  # (T, J, 9)
+        weight = (s[:, owner][:, None, :] / s[:, sec_of][:, :, None]) ** (1.0 - c)  # (T, J, 9)
+        m_tendon = np.einsum("tjq,q,jqc->tjc", tj * weight, radii, dirs)  # bend-direction
+        seg_len = s[:, sec_of] * du[None, :]  # (T, J)
+        ext = np.zeros((T, J, 3))  # body-frame external moment at sub-arc midpoints
+        iterations = v.iterations if v.loads else 1
+        previous = None
+        for _ in range(iterations):
+            bend = m_tendon + np.stack([-ext[..., 1], ext[..., 0]], axis=-1)
+            w = seg_len[..., None] * bend / ei[None, :, None]
+            twist = (seg_len * ext[..., 2] / gj[None, :] if "torsion" in v.active
+                     else np.zeros_like(seg_len))  # torsionally rigid unless asked
+            pos, rot, mid_pos, mid_rot = self._chain(arm, sec_of, seg_len, w, twist, v.loads)
+            if v.loads:
+                # the fixed point converges geometrically; stop once it no longer moves
+                if previous is not None and np.max(np.abs(pos - previous)) < LOAD_TOLERANCE:
+                    break
+                previous = pos
+                ext, axial = self._external_moments(arm, sec_of, du, grid, pos, mid_pos,
+                                                    mid_rot)
+                # eq. (6) with the distal load's pull along the tangent (EA = 3 K L)
+                seg_len = (s[:, sec_of] * du[None, :]
+                           + du[None, :] * axial / (3.0 * arm.axial_stiffness[sec_of])[None, :])
+        phi = np.zeros((T, n))
+        np.add.at(phi.T, sec_of, np.linalg.norm(w, axis=-1).T)
+        return pos, rot, phi
+
+    def _chain(self, arm, sec_of, seg_len, w, twist, midpoints: bool):
+        """Compose the sub-arcs from the base: frames at every grid point and, when
+        asked, at every sub-arc midpoint (where the load moments are evaluated)."""
+        T, J = seg_len.shape
+        # sub-arc-major layout: contiguous (T, ...) blocks per sub-arc
+        dp, dR = kin.arc_transform(seg_len.T, np.swapaxes(w, 0, 1))  # (J, T, 3), (J, T, 3, 3)
+        if midpoints:
+            hp, hR = kin.arc_transform(0.5 * seg_len.T, 0.5 * np.swapaxes(w, 0, 1))
+        if np.any(twist != 0):
+            dR = dR @ _rz(twist.T)
+            if midpoints:
+                hR = hR @ _rz(0.5 * twist.T)
+        pos = np.zeros((J + 1, T, 3))
+        rot = np.empty((J + 1, T, 3, 3))
+        mid_pos = np.empty((J, T, 3)) if midpoints else None
+        mid_rot = np.empty((J, T, 3, 3)) if midpoints else None
+        R = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
+        rot[0] = R
+        p = np.zeros((T, 3))
+        current = -1
+        for j in range(J):
+            if sec_of[j] != current:
+                current = sec_of[j]
+                if arm.joint_offsets[current] != 0.0:
+                    R = R @ _rz(-arm.joint_offsets[current])
+            if midpoints:
+                mid_pos[j] = p + (R @ hp[j, :, :, None])[..., 0]
+                mid_rot[j] = R @ hR[j]
+            p = p + (R @ dp[j, :, :, None])[..., 0]
+            R = R @ dR[j]
+            pos[j + 1], rot[j + 1] = p, R
+        pos, rot = np.swapaxes(pos, 0, 1), np.swapaxes(rot, 0, 1)
+        if midpoints:
+            mid_pos, mid_rot = np.swapaxes(mid_pos, 0, 1), np.swapaxes(mid_rot, 0, 1)
+        return pos, rot, mid_pos, mid_rot
+
+    def _external_moments(self, arm, sec_of, du, grid, pos, mid_pos, mid_rot):
+        """Body-frame moment (T, J, 3) at every sub-arc midpoint from the distal loads."""
+        v = self.values
+        T, J = mid_pos.shape[:2]
+        g = v.gravity
+        # lumped weights: each sub-arc's mass, split into the halves before and after
+        # its midpoint (the distal half acts at the three-quarter point)
+        mass = v.linear_density[sec_of] * arm.lengths[sec_of] * du  # (J,)
+        quarter = 0.5 * (mid_pos + pos[:, 1:])  # (T, J, 3) distal half's centre
+        proximal_quarter = 0.5 * (pos[:, :-1] + mid_pos)
+        forces_full = mass[:, None] * g[None, :]  # (J, 3)
+        # loads beyond sub-arc j: full masses of sub-arcs > j, half of j, spacers, tip
+        F_half = 0.5 * forces_full
+        # sum over distal sub-arcs of F and p x F via reverse cumulative sums
+        pF = np.cross(proximal_quarter, F_half[None]) + np.cross(quarter, F_half[None])
+        F_all = np.broadcast_to(forces_full[None], (T, J, 3))
+        cumF = np.flip(np.cumsum(np.flip(F_all, 1), 1), 1)
+        cumpF = np.flip(np.cumsum(np.flip(pF, 1), 1), 1)
+        sumF = cumF - F_all + F_half[None]
+        sumpF = cumpF - pF + np.cross(quarter, F_half[None])
+        # spacer masses sit at grid points k/n_sp of each section
+        if np.any(v.spacer_mass > 0):
+            offsets = np.concatenate([[0], np.cumsum([b.size - 1 for b in grid])])
+            for k in range(arm.n_sections):
+                nsp = int(v.spacers_per_section[k])
+                if v.spacer_mass[k] <= 0 or nsp == 0:
+                    continue
+                Fs = v.spacer_mass[k] * g
+                for q in range(1, nsp + 1):
+                    idx = offsets[k] + int(np.argmin(np.abs(grid[k] - q / nsp)))  # end of arc
+                    ps = pos[:, idx]
+                    distal = np.arange(J) < idx  # sub-arcs whose midpoint is proximal
+                    sumF[:, distal] += Fs
+                    sumpF[:, distal] += np.cross(ps, Fs)[:, None, :]
+        tip = pos[:, -1]
+        sumF = sumF + v.tip_force
+        sumpF = sumpF + np.cross(tip, v.tip_force)[:, None, :] + v.tip_moment
+        m_world = sumpF - np.cross(mid_pos, sumF)
+        axial = -np.einsum("tja,tja->tj", sumF, mid_rot[..., :, 2])  # pull along -z_body
+        return np.einsum("tjba,tjb->tja", mid_rot, m_world), axial  # R^T m
