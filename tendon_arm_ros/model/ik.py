@@ -152,6 +152,7 @@ class IKSolver:
         self._through_max = 3.0 * arm.axial_stiffness * arm.lengths * (1.0 - frac)
         self._G = np.vstack([np.eye(nt), -np.eye(nt), A])
         self._eye = np.eye(nt)
+        self._cache: tuple | None = None
 
     # -- helpers --------------------------------------------------------------------------
     def _h(self, t: np.ndarray) -> np.ndarray:
@@ -230,21 +231,27 @@ class IKSolver:
             starts = [self.project(ws)]
         else:
             starts = []
-        seeds = self._seeds(x_target)
-        # cold: every seed; warm: the warm start, then the zero and the all-section seed
-        starts += seeds[: max(self.restarts, 1)] if warm_start is None else \
-            [seeds[0], seeds[-1]][: self.restarts]
         best: IKResult | None = None
         total_iter = 0
-        for k, t0 in enumerate(starts):
+        k = 0
+        while True:
+            if k == len(starts):
+                if k > (0 if warm_start is None else 1):
+                    break
+                seeds = self._seeds(x_target)  # only when the first start failed
+                # cold: every seed; warm: the zero and the all-section seed
+                starts += seeds[: max(self.restarts, 1)] if warm_start is None else \
+                    [seeds[0], seeds[-1]][: self.restarts]
+                if k == len(starts):
+                    break
+            t0 = starts[k]
             res = self._solve_from(t0, x_target, Rd, float(orientation_weight))
             total_iter += res.iterations
             if best is None or res.residual_m < best.residual_m - 1e-12:
                 best = res
             if best.status == CONVERGED:
                 break
-            if warm_start is not None and k == 0 and res.status == CONVERGED:
-                break
+            k += 1
         assert best is not None
         if best.status != CONVERGED:
             best = IKResult(UNREACHABLE, best.tensions, best.tip_position, best.residual_m,
@@ -300,45 +307,86 @@ class IKSolver:
         seeds.append(self.project(t))
         return seeds
 
+    def _fk(self, t: np.ndarray):
+        p, R = kin.forward_kinematics_single(self.arm, t)
+        return np.array(p), np.array(R)
+
+    def _start(self, t: np.ndarray, use_o: bool):
+        """FK and Jacobian at ``t``, reusing the last accepted point of the previous solve
+        (a warm start along a path begins exactly where the last one ended)."""
+        cached = self._cache
+        if cached is not None and cached[0] == use_o and np.array_equal(cached[1], t):
+            return cached[2], cached[3], cached[4]
+        return self._fk_jac(t, use_o)
+
     def _solve_from(self, t0: np.ndarray, target: np.ndarray, Rd, w_o: float) -> IKResult:
         t = t0.copy()
         use_o = Rd is not None
-        p, R, J = self._fk_jac(t, use_o)
+        p, R, J_raw = self._start(t, use_o)
         r_pos, r = self._residual(p, R, target, Rd, w_o)
+        J = J_raw.copy()
         if use_o:
-            J = J.copy()
             J[3:] *= w_o
         cost = float(r @ r)
-        mu = 1e-3 * float(np.max(np.sum(J * J, axis=0))) + 1e-18
+        col_scale = float(np.max(np.sum(J * J, axis=0)))
+        mu = 1e-3 * col_scale + 1e-18
         active: list[int] = []
         it = 0
-        while it < self.max_iterations:
+        exact = True
+
+        def done() -> bool:
+            return math.sqrt(float(r_pos @ r_pos)) <= self.tolerance and (
+                not use_o or cost <= 4 * self.tolerance ** 2)
+
+        while it < self.max_iterations and not done():
             it += 1
-            if math.sqrt(float(r_pos @ r_pos)) <= self.tolerance and (
-                    not use_o or cost <= self.tolerance ** 2 * 4):
-                break
             H = J.T @ J + mu * self._eye
             g = J.T @ r
             d, active = solve_box_qp(H, g, self._G, np.maximum(self._h(t), 0.0), active)
-            t_new = t + d
-            p_new, R_new, J_new = self._fk_jac(t_new, use_o)
+            t_new = np.clip(t + d, self.tension_min, self.tension_max)  # rounding at bounds
+            p_new, R_new = self._fk(t_new)
             r_pos_new, r_new = self._residual(p_new, R_new, target, Rd, w_o)
             cost_new = float(r_new @ r_new)
             if cost_new < cost:
+                step = t_new - t
                 step_small = float(np.linalg.norm(d)) <= 1e-10 * (1.0 + float(np.linalg.norm(t)))
                 gain = cost - cost_new
+                predicted = cost - float(np.sum((r + J @ step) ** 2))
+                r_old = r
                 t, p, R, r_pos, r, cost = t_new, p_new, R_new, r_pos_new, r_new, cost_new
-                J = J_new.copy()
+                mu = max(mu / 5.0, 1e-20)
+                if done():
+                    break
+                stationary = step_small or gain <= 1e-7 * cost
+                if exact and not stationary and gain > 0.5 * predicted:
+                    # the linear model was good: a Broyden rank-one update instead of a new
+                    # exact Jacobian (the exact one is recomputed whenever progress slows)
+                    dd = float(step @ step)
+                    if dd > 0:
+                        J = J + np.outer((r - r_old) - J @ step, step) / dd
+                    exact = False
+                    continue
+                _, _, J_raw = self._fk_jac(t, use_o)
+                J = J_raw.copy()
                 if use_o:
                     J[3:] *= w_o
-                mu = max(mu / 5.0, 1e-20)
-                # a constrained stationary point: the target is not reachable from here
-                if step_small or gain <= 1e-9 * cost:
+                # a constrained stationary point with the exact Jacobian: not reachable
+                if stationary and exact:
                     break
+                exact = True
             else:
                 mu *= 8.0
-                if mu > 1e12 * (1.0 + float(np.max(np.sum(J * J, axis=0)))):
+                if not exact:
+                    _, _, J_raw = self._fk_jac(t, use_o)
+                    J = J_raw.copy()
+                    if use_o:
+                        J[3:] *= w_o
+                    exact = True
+                elif mu > 1e12 * (1.0 + col_scale):
                     break
+        if exact:
+            self._cache = (use_o, t.copy(), p, R, J / np.r_[np.ones(3), np.full(3, w_o)][:, None]
+                           if use_o else J.copy())
         residual = math.sqrt(float(r_pos @ r_pos))
         o_err = float(np.linalg.norm(self._rotation_error(R, Rd))) if use_o else 0.0
         status = CONVERGED if residual <= self.tolerance else UNREACHABLE

@@ -1,0 +1,136 @@
+"""Model benchmarks: FK (single and batch), Jacobian, IK per waypoint — each beside a
+baseline measured in the same run."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+from .common import BenchRow, median_time
+
+SECTION = "model"
+
+
+def naive_fk(arm, tensions) -> tuple[np.ndarray, np.ndarray]:
+    """Baseline: a direct transcription of eqs. (5)-(16) with 4x4 homogeneous
+    matrices and the paper's 0.1 N nudge for the straight case (as in Section IV)."""
+    t = np.asarray(tensions, dtype=float).reshape(arm.n_sections, 3).copy()
+    n = arm.n_sections
+    ang = np.arange(3) * 2 * np.pi / 3
+    s = np.empty(n)
+    b = np.zeros((n, 2))
+    for i in range(n - 1, -1, -1):
+        if np.ptp(t[i]) == 0:
+            t[i, 0] += 0.1
+        s[i] = arm.lengths[i] - t[i:].sum() / (3 * arm.axial_stiffness[i])
+        own = s[i] * arm.tendon_radii[i, 0] * np.array([np.sum(t[i] * np.cos(ang)),
+                                                        np.sum(t[i] * np.sin(ang))])
+        if i < n - 1:
+            c, sn = np.cos(-arm.joint_offsets[i + 1]), np.sin(-arm.joint_offsets[i + 1])
+            own = own + np.array([[c, -sn], [sn, c]]) @ b[i + 1]
+        b[i] = own
+    T = np.eye(4)
+    for i in range(n):
+        phi = np.hypot(*b[i]) / arm.bending_stiffness[i]
+        th = np.arctan2(b[i, 1], b[i, 0])
+        lam = s[i] / phi
+
+        def rz(a):
+            return np.array([[np.cos(a), -np.sin(a), 0, 0], [np.sin(a), np.cos(a), 0, 0],
+                             [0, 0, 1, 0], [0, 0, 0, 1]])
+
+        ry = np.array([[np.cos(-phi), 0, np.sin(-phi), 0], [0, 1, 0, 0],
+                       [-np.sin(-phi), 0, np.cos(-phi), 0], [0, 0, 0, 1]])
+        A = rz(th) @ ry @ rz(-th)
+        A[:3, 3] = [lam * (1 - np.cos(phi)) * np.cos(th), lam * (1 - np.cos(phi)) * np.sin(th),
+                    -lam * np.sin(phi)]
+        T = T @ rz(-arm.joint_offsets[i]) @ A
+    return T[:3, 3], T[:3, :3]
+
+
+def _scipy_ik_baseline(arm, solver, waypoints) -> tuple[list[float], list[float]]:
+    """scipy least_squares (trf, box bounds, 2-point numerical Jacobian) per waypoint,
+    warm-started — the reference of DESIGN section 8."""
+    from scipy.optimize import least_squares
+
+    from ..model import forward_kinematics
+
+    times, residuals = [], []
+    x0 = np.full(arm.n_tendons, solver.tension_min + 1.0)
+    for w in waypoints:
+        t0 = time.perf_counter()
+        sol = least_squares(lambda t, w=w: forward_kinematics(arm, t).position[0] - w, x0,
+                            bounds=(solver.tension_min, solver.tension_max), jac="2-point",
+                            xtol=1e-12, ftol=1e-12, gtol=1e-12)
+        times.append(time.perf_counter() - t0)
+        residuals.append(float(np.linalg.norm(sol.fun)))
+        x0 = sol.x
+    return times, residuals
+
+
+def run(quick: bool = False) -> list[BenchRow]:
+    from ..model import default_arm, forward_kinematics, jacobian
+    from ..model.kinematics import central_difference_jacobian
+    from ..model.ik import IKSolver
+    from ..model.trajectory import paper_helix, paper_line
+
+    arm = default_arm()
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 100, arm.n_tendons)
+    reps = 300 if quick else 3000
+    rows: list[BenchRow] = []
+
+    fk_single = median_time(lambda: forward_kinematics(arm, t), repeat=reps)
+    fk_naive = median_time(lambda: naive_fk(arm, t), repeat=max(reps // 5, 50))
+    rows.append(BenchRow(SECTION, "FK, one configuration", fk_single * 1e6, "us",
+                         "naive 4x4-matrix transcription", fk_naive * 1e6, "<= 20 us median"))
+
+    n_batch = 20_000 if quick else 100_000
+    T = rng.uniform(0, 100, (n_batch, arm.n_tendons))
+    forward_kinematics(arm, T[:1000])
+    batch_times = []
+    for _ in range(3 if quick else 7):
+        t0 = time.perf_counter()
+        forward_kinematics(arm, T)
+        batch_times.append(time.perf_counter() - t0)
+    rate = n_batch / statistics.median(batch_times)
+    loop_n = 500 if quick else 2000
+    t0 = time.perf_counter()
+    for row in T[:loop_n]:
+        forward_kinematics(arm, row)
+    loop_rate = loop_n / (time.perf_counter() - t0)
+    rows.append(BenchRow(SECTION, f"FK, batch of {n_batch}", rate, "configs/s",
+                         "loop of single calls", loop_rate, ">= 1e6 configs/s"))
+
+    j_exact = median_time(lambda: jacobian(arm, t), repeat=reps // 3)
+    j_cd = median_time(lambda: central_difference_jacobian(arm, t), repeat=reps // 3)
+    err = float(np.abs(jacobian(arm, t) - central_difference_jacobian(arm, t)).max())
+    rows.append(BenchRow(SECTION, "Jacobian, exact (complex step)", j_exact * 1e6, "us",
+                         "central differences, step 1e-3 (batched)", j_cd * 1e6, "",
+                         f"max |exact - CD| = {err:.1e} m/N"))
+
+    solver = IKSolver(arm)
+    for name, W in (("line", paper_line()), ("helix", paper_helix())):
+        per_point, res_ok = [], []
+        prev = None
+        for w in W:
+            t0 = time.perf_counter()
+            r = solver.solve(w, warm_start=prev)
+            per_point.append(time.perf_counter() - t0)
+            if r.ok:
+                res_ok.append(r.residual_m)
+            prev = r.tensions
+        reached = [dt for dt, r in zip(per_point, range(len(W)), strict=True)]
+        n_base = 8 if quick else 25
+        base_t, base_res = _scipy_ik_baseline(arm, solver, W[:n_base])
+        med = statistics.median(reached)
+        note = (f"{len(res_ok)}/{len(W)} reached, max residual of reached "
+                f"{max(res_ok) if res_ok else float('nan'):.1e} m; scipy baseline on first "
+                f"{n_base} points, its median residual {statistics.median(base_res):.1e} m")
+        rows.append(BenchRow(SECTION, f"IK per warm-started waypoint, {name}", med * 1e3, "ms",
+                             "scipy least_squares, numerical Jacobian",
+                             statistics.median(base_t) * 1e3,
+                             "<= 1 ms median, >= 30x the baseline", note))
+    return rows

@@ -1,0 +1,226 @@
+"""``tendon-arm fk | ik | track``: the paper's model from the command line (no rclpy)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+from ..cli import CommandError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    fk = sub.add_parser("fk", help="forward kinematics: tip pose and curve parameters")
+    _arm_args(fk)
+    src = fk.add_mutually_exclusive_group(required=True)
+    src.add_argument("--tensions", nargs=9, type=float, metavar="T",
+                     help="nine tensions T11 T12 T13 T21 ... T33 in N")
+    src.add_argument("--input", type=Path, metavar="FILE.csv",
+                     help="CSV with 9 tension columns per row (header optional)")
+    fk.add_argument("--json", action="store_true", help="one JSON object per configuration")
+    fk.set_defaults(func=run_fk)
+
+    ik = sub.add_parser("ik", help="inverse kinematics of a tip position")
+    _arm_args(ik)
+    ik.add_argument("--target", nargs=3, type=float, required=True, metavar=("X", "Y", "Z"))
+    ik.add_argument("--t-max", type=float, help="tension cap in N (default: the arm file's)")
+    ik.add_argument("--t-min", type=float, help="minimum tension in N (default: the arm file's)")
+    ik.add_argument("--min-arc-fraction", type=float,
+                    help="minimum arc length as a fraction of L (default: the arm file's)")
+    ik.add_argument("--json", action="store_true")
+    ik.set_defaults(func=run_ik)
+
+    tr = sub.add_parser("track", help="track the paper's Section IV line or helix")
+    _arm_args(tr)
+    tr.add_argument("trajectory", choices=("line", "helix"))
+    tr.add_argument("--points", type=int, default=150)
+    tr.add_argument("--t-max", type=float, help="tension cap in N (default: the arm file's)")
+    tr.add_argument("--plot", type=Path, metavar="FILE.png", help="write a plot of the tracking")
+    tr.add_argument("--json", action="store_true")
+    tr.set_defaults(func=run_track)
+
+
+def _arm_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--arm", type=Path, help="arm YAML (default: the package's config/arm.yaml)")
+    p.add_argument("--variant", choices=("paper", "consistent"),
+                   help="coupling variant (default: the arm file's)")
+
+
+def _load(args: argparse.Namespace):
+    from ..model import load_arm
+
+    arm = load_arm(args.arm)
+    return arm.with_variant(args.variant) if args.variant else arm
+
+
+def _read_tension_csv(path: Path, n: int) -> list[list[float]]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise CommandError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    rows: list[list[float]] = []
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        if not row or row[0].lstrip().startswith("#"):
+            continue
+        try:
+            values = [float(v) for v in row]
+        except ValueError:
+            if not rows and lineno == 1 or all(not _is_number(v) for v in row):
+                continue  # header row
+            raise CommandError(f"{path}: row {lineno}: not a number in {row!r}") from None
+        if len(values) != n:
+            raise CommandError(f"{path}: row {lineno}: expected {n} tensions, got {len(values)}")
+        rows.append(values)
+    if not rows:
+        raise CommandError(f"{path}: no tension rows found")
+    return rows
+
+
+def _is_number(v: str) -> bool:
+    try:
+        float(v)
+    except ValueError:
+        return False
+    return True
+
+
+def fk_record(arm, tensions) -> dict:
+    """The JSON object of one configuration (keys documented in the README)."""
+    from ..model import curve_parameters, forward_kinematics
+
+    pose = forward_kinematics(arm, tensions)
+    cp = curve_parameters(arm, tensions)
+    return {
+        "tip_position": [float(v) for v in pose.position[0]],
+        "tip_orientation": [float(v) for v in pose.quaternion()[0]],
+        "sections": [
+            {"arc_length": float(cp.arc_length[0, i]),
+             "bending_angle": float(cp.bending_angle[0, i]),
+             "plane_angle": float(cp.plane_angle[0, i])}
+            for i in range(arm.n_sections)
+        ],
+    }
+
+
+def run_fk(args: argparse.Namespace) -> int:
+    arm = _load(args)
+    rows = [args.tensions] if args.tensions is not None else _read_tension_csv(args.input,
+                                                                                arm.n_tendons)
+    for k, t in enumerate(rows):
+        try:
+            rec = fk_record(arm, t)
+        except ValueError as exc:
+            where = f"row {k + 1}: " if args.input else ""
+            raise CommandError(f"{where}{exc}") from exc
+        if args.json:
+            print(json.dumps(rec))
+        else:
+            p, q = rec["tip_position"], rec["tip_orientation"]
+            print(f"tip position [m]: {p[0]:+.6f} {p[1]:+.6f} {p[2]:+.6f}   "
+                  f"orientation (x y z w): {q[0]:+.6f} {q[1]:+.6f} {q[2]:+.6f} {q[3]:+.6f}")
+            for i, s in enumerate(rec["sections"], start=1):
+                print(f"  section {i}: arc length {s['arc_length']:.6f} m, bending angle "
+                      f"{s['bending_angle']:.6f} rad, plane angle {s['plane_angle']:+.6f} rad")
+    return 0
+
+
+def _solver(arm, args):
+    from ..model.ik import IKSolver
+
+    return IKSolver(arm, tension_max=getattr(args, "t_max", None),
+                    tension_min=getattr(args, "t_min", None),
+                    arc_length_min_fraction=getattr(args, "min_arc_fraction", None))
+
+
+def run_ik(args: argparse.Namespace) -> int:
+    arm = _load(args)
+    res = _solver(arm, args).solve(args.target)
+    out = {
+        "status": res.status,
+        "tensions": [float(v) for v in res.tensions] if res.status != "invalid_input" else None,
+        "residual_m": res.residual_m if math.isfinite(res.residual_m) else None,
+        "tip_position": [float(v) for v in res.tip_position]
+        if res.status != "invalid_input" else None,
+        "iterations": res.iterations,
+        "message": res.message,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"status: {res.status}" + (f" ({res.message})" if res.message else ""))
+        if res.status != "invalid_input":
+            print("tensions [N]: " + " ".join(f"{v:.3f}" for v in res.tensions))
+            print("tip position [m]: " + " ".join(f"{v:+.6f}" for v in res.tip_position))
+            print(f"residual: {res.residual_m * 1000:.6f} mm")
+    if res.status == "invalid_input":
+        print(f"tendon-arm ik: error: {res.message}", file=sys.stderr)
+        return 2
+    return 0 if res.ok else 1
+
+
+def run_track(args: argparse.Namespace) -> int:
+    from ..model.trajectory import paper_helix, paper_line, track
+
+    arm = _load(args)
+    if args.points < 2:
+        raise CommandError(f"--points must be >= 2, got {args.points}")
+    waypoints = paper_line(args.points) if args.trajectory == "line" else \
+        paper_helix(args.points)
+    result = track(_solver(arm, args), waypoints)
+    summary = result.summary()
+    if args.plot:
+        plot_tracking(result, args.plot, title=f"Section IV {args.trajectory}")
+        summary["plot"] = str(args.plot)
+    if args.json:
+        summary["errors_m"] = [float(e) for e in result.errors_m]
+        summary["statuses"] = result.path.statuses
+        print(json.dumps(summary))
+        return 0
+    for k, (w, e, s) in enumerate(zip(waypoints, result.errors_m, result.path.statuses,
+                                      strict=True)):
+        print(f"{k:4d}  target {w[0]:+.4f} {w[1]:+.4f} {w[2]:+.4f}  error {e * 1000:8.3f} mm"
+              f"  {s}")
+    print(f"{args.trajectory}: {summary['converged']}/{summary['points']} points reached; "
+          f"max error {summary['max_error_m'] * 1000:.2f} mm, mean "
+          f"{summary['mean_error_m'] * 1000:.2f} mm")
+    if summary["unreachable"]:
+        print(f"unreachable under the bounds: {len(summary['unreachable'])} points "
+              f"(indices {summary['unreachable'][0]}..{summary['unreachable'][-1]})")
+    if args.plot:
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def plot_tracking(result, path: Path, title: str = "") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    W, P = result.waypoints, result.path.tip_positions
+    fig = plt.figure(figsize=(11, 4.2))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    ax.plot(*W.T, "k--", label="target")
+    ax.plot(*P.T, "C0-", label="model tip (IK)")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2 = fig.add_subplot(1, 3, 2)
+    ax2.plot(W[:, 0], W[:, 1], "k--")
+    ax2.plot(P[:, 0], P[:, 1], "C0-")
+    ax2.set_aspect("equal")
+    ax2.set_title("top view (x-y)")
+    ax3 = fig.add_subplot(1, 3, 3)
+    ax3.plot(result.errors_m * 1000, "C3-")
+    ax3.set_xlabel("waypoint")
+    ax3.set_ylabel("tip error [mm]")
+    ax3.set_title("tracking error")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
