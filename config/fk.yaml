@@ -1,0 +1,10 @@
+# Parameters of the forward-kinematics publisher (fk_node), any namespace.
+# ros2 run tendon_arm_ros fk_node --ros-args -r __ns:=/tendon_arm --params-file fk.yaml
+/**/fk_node:
+  ros__parameters:
+    arm_file: ""              # arm YAML; empty = the package's config/arm.yaml (Table I)
+    model_file: ""            # augmented model exported by the mismatch doctor (effects: block)
+    variant: ""               # paper | consistent | empty = the file's
+    stations_per_section: 20  # backbone Path stations per section (1..500)
+    spacers_per_section: 5    # spacer spheres per section in backbone_markers (1..100)
+    publish_markers: true     # visualization_msgs/MarkerArray for RViz
