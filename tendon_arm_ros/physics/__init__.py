@@ -1,0 +1,15 @@
+"""Higher-fidelity simulation: static Cosserat rod of the tendon arm with gravity,
+loads, routing errors, torsion, stiffness profiles and friction (pure numpy/scipy)."""
+
+from .params import PhysicsParams, PhysicsParamsError, SolverOptions
+from .solver import Shape, SolverState, solve, solve_many
+
+__all__ = [
+    "PhysicsParams",
+    "PhysicsParamsError",
+    "Shape",
+    "SolverOptions",
+    "SolverState",
+    "solve",
+    "solve_many",
+]

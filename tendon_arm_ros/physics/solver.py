@@ -1,0 +1,322 @@
+"""Shooting solver for the static rod of ``rod.py``.
+
+The only unknown is the total internal moment at the base ``M(0)`` (3 numbers):
+the total force ``N(s)`` is known in closed form, and the tip condition is
+``M(L) = tip moment``.  Newton steps use a forward-difference Jacobian whose
+three perturbed shots are integrated in the same vectorised batch as the
+nominal one; steps are damped by backtracking on the residual; a solve that
+does not converge falls back to continuation in the external load (gravity and
+tip wrench scaled from 0, where the solution is exact, up to 1).
+
+Stopping rule in metres: the returned shape is accepted when the Newton
+correction still to come, mapped through the shot's position sensitivities,
+moves no station by more than ``tolerance`` (default 1e-6 m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..model.kinematics import check_tensions
+from ..model.params import ArmParams
+from . import rod
+from .params import PhysicsParams
+
+STATIONS_MIN = 20
+
+
+@dataclass(frozen=True)
+class SolverState:
+    """What a warm start needs: the base moment and the last Jacobian."""
+
+    base_moment: np.ndarray  # (3,) N m, total internal moment at the base
+    jacobian: np.ndarray | None = None  # (3, 3) d residual / d base moment
+    load_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A static solution of the rod.  ``rotations`` are the model's section frames
+    (material frame times Rz(-sum of joint offsets), DESIGN section 2)."""
+
+    arc: np.ndarray  # (S,) undeformed arc length from the base
+    positions: np.ndarray  # (S, 3)
+    rotations: np.ndarray  # (S, 3, 3)
+    section: np.ndarray  # (S,) 0-based section, -1 for the base point
+    fraction: np.ndarray  # (S,) fraction of the section's undeformed length
+    section_end_positions: np.ndarray  # (n, 3)
+    section_end_rotations: np.ndarray  # (n, 3, 3)
+    tendon_lengths: np.ndarray  # (9,) m, path length base -> termination
+    internal_moment: np.ndarray  # (S, 3) total (rod + tendons) internal moment, base frame
+    deformed_arc: np.ndarray  # (S,) arc length of the deformed centre line
+    wrap_angle: np.ndarray  # (S,) accumulated bending angle from the base (capstan wrap)
+    converged: bool
+    iterations: int
+    residual: float  # N m, |M(L) - tip moment|
+    position_error: float  # m, estimated distance of the stations from the exact solution
+    state: SolverState
+    message: str
+    tensions: np.ndarray = field(default_factory=lambda: np.zeros(9))
+
+    @property
+    def tip_position(self) -> np.ndarray:
+        return self.positions[-1]
+
+    @property
+    def tip_rotation(self) -> np.ndarray:
+        return self.rotations[-1]
+
+    def markers(self, marker_stations: np.ndarray) -> np.ndarray:
+        """Positions (K, 3) at rows of (section 1-based, fraction in (0, 1]),
+        interpolated by a cubic spline through the section's stations."""
+        from scipy.interpolate import CubicSpline
+
+        ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+        n = self.section_end_positions.shape[0]
+        out = np.empty((ms.shape[0], 3))
+        for k, (sec, fr) in enumerate(ms):
+            if sec != int(sec) or not 1 <= sec <= n or not 0.0 < fr <= 1.0:
+                raise ValueError(f"marker station {k}: need (section in 1..{n}, fraction in "
+                                 f"(0, 1]), got ({sec!r}, {fr!r})")
+        for sec in np.unique(ms[:, 0]).astype(int):
+            rows = ms[:, 0] == sec
+            idx = np.flatnonzero(self.section == sec - 1)
+            idx = np.concatenate([[idx[0] - 1], idx])  # include the section's start point
+            x = self.fraction[idx].copy()
+            x[0] = 0.0
+            spline = CubicSpline(x, self.positions[idx], axis=0)
+            out[rows] = spline(ms[rows, 1])
+        return out
+
+
+def _station_fractions(setup: rod.RodSetup) -> np.ndarray:
+    fr = [0.0]
+    for i in range(setup.n):
+        fr.extend(np.arange(1, setup.steps[i] + 1) / setup.steps[i])
+    return np.array(fr)
+
+
+def _frames_to_sections(setup: rod.RodSetup, sol_rot: np.ndarray,
+                        section: np.ndarray) -> np.ndarray:
+    """Material frames -> the model's section frames R Rz(-cumulative joint offset)."""
+    out = sol_rot.copy()
+    for i in range(setup.n):
+        off = setup.frame_offset[i]
+        if off != 0.0:
+            c, s = np.cos(off), np.sin(off)
+            rz = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(-off)
+            sel = section == i
+            out[..., sel, :, :] = out[..., sel, :, :] @ rz
+    return out
+
+
+def _scaled_setup(setup: rod.RodSetup, scale: float) -> rod.RodSetup:
+    if scale == 1.0:
+        return setup
+    return replace(setup, stage_force=setup.stage_force * scale,
+                   tip_force=setup.tip_force * scale, tip_moment=setup.tip_moment * scale)
+
+
+def _initial_moment(setup: rod.RodSetup, tensions: np.ndarray,
+                    friction_direction: np.ndarray | None) -> np.ndarray:
+    """Base moment of the loads on the load-free shape (a cheap, good first guess)."""
+    free = replace(setup, stage_force=np.zeros_like(setup.stage_force),
+                   tip_force=np.zeros(3), tip_moment=np.zeros(3))
+    zero = np.broadcast_to(setup.tip_moment, (tensions.shape[0], 3)).copy() * 0.0
+    sol = rod.integrate(free, tensions, zero, friction_direction)
+    return setup.external_moment_about_base(sol.position)
+
+
+def _newton(setup: rod.RodSetup, tensions: np.ndarray, m0: np.ndarray,
+            friction_direction: np.ndarray | None, tol: float, max_iter: int):
+    """Newton shooting for a batch of P problems.  Returns (solution (P,), m0 (P, 3),
+    converged (P,), iterations, residual (P,), position_error (P,), jacobian (P, 3, 3))."""
+    P = tensions.shape[0]
+    scale = max(1e-3, float(np.abs(setup.stage_force).max(initial=0.0)) * 1.5
+                + float(np.abs(setup.tip_moment).max()))
+    delta = 1e-7 * scale
+    eye = np.eye(3)
+    t_rep = np.repeat(tensions, 4, axis=0)
+    fd_rep = None if friction_direction is None else np.repeat(friction_direction, 4, axis=0)
+    m = m0.copy()
+    active = np.ones(P, dtype=bool)
+    best_norm = np.full(P, np.inf)
+    err = np.full(P, np.inf)
+    res = np.full(P, np.inf)
+    J_all = np.zeros((P, 3, 3))
+    step = np.zeros((P, 3))
+    lam = np.ones(P)
+    out_sol = None
+    for it in range(1, max_iter + 1):
+        trial = m.copy()
+        shots = (trial[:, None, :] + np.concatenate([np.zeros((1, 3)), delta * eye])[None])
+        sol = rod.integrate(setup, t_rep, shots.reshape(-1, 3), fd_rep)
+        r = (sol.moment[:, -1] - setup.tip_moment).reshape(P, 4, 3)
+        pos = sol.position.reshape(P, 4, -1, 3)
+        J = np.transpose(r[:, 1:] - r[:, :1], (0, 2, 1)) / delta  # (P, 3, 3)
+        dP = (pos[:, 1:] - pos[:, :1]) / delta  # (P, 3, S, 3)
+        r0 = r[:, 0]
+        norm = np.linalg.norm(r0, axis=-1)
+        if out_sol is None:
+            out_sol = _take(sol, np.arange(P) * 4)
+        improved = norm <= best_norm
+        for k in np.flatnonzero(active & ~improved):
+            # the last step overshot: halve it and retry from the previous iterate
+            lam[k] *= 0.5
+            m[k] = m[k] - lam[k] * step[k]
+        for k in np.flatnonzero(active & improved):
+            best_norm[k] = norm[k]
+            res[k] = norm[k]
+            J_all[k] = J[k]
+            try:
+                dx = -np.linalg.solve(J[k], r0[k])
+            except np.linalg.LinAlgError:
+                dx = -np.linalg.lstsq(J[k], r0[k], rcond=None)[0]
+            err[k] = float(np.abs(np.einsum("jsi,j->si", dP[k], dx)).max())
+            _put(out_sol, k, sol, 4 * k)
+            if err[k] <= tol:
+                active[k] = False
+                continue
+            lam[k] = 1.0
+            step[k] = dx
+            m[k] = m[k] + dx
+        if not active.any():
+            return out_sol, m, ~active, it, res, err, J_all
+        if np.all(lam[active] < 1e-4):
+            break
+    # un-converged problems keep their best iterate
+    return out_sol, m, ~active, max_iter, res, err, J_all
+
+
+def _take(sol: rod.RodSolution, idx: np.ndarray) -> rod.RodSolution:
+    return rod.RodSolution(arc=sol.arc, section=sol.section, position=sol.position[idx].copy(),
+                           rotation=sol.rotation[idx].copy(), moment=sol.moment[idx].copy(),
+                           wrap=sol.wrap[idx].copy(), tendon_length=sol.tendon_length[idx].copy(),
+                           deformed_arc=sol.deformed_arc[idx].copy())
+
+
+def _put(dst: rod.RodSolution, k: int, src: rod.RodSolution, j: int) -> None:
+    dst.position[k] = src.position[j]
+    dst.rotation[k] = src.rotation[j]
+    dst.moment[k] = src.moment[j]
+    dst.wrap[k] = src.wrap[j]
+    dst.tendon_length[k] = src.tendon_length[j]
+    dst.deformed_arc[k] = src.deformed_arc[j]
+
+
+def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None] | None = None,
+               physics: PhysicsParams | None = None,
+               friction_direction: np.ndarray | None = None) -> list[Shape]:
+    """Solve a batch of tension sets (M, 9) together (one vectorised shot per Newton
+    iteration for all of them).  ``friction_direction`` (M, 9): +1 pulled in, -1 paid out."""
+    physics = PhysicsParams.from_arm(arm) if physics is None else physics
+    t = check_tensions(arm, tensions).reshape(-1, arm.n_tendons)
+    P = t.shape[0]
+    fd = None
+    if friction_direction is not None:
+        fd = np.broadcast_to(np.asarray(friction_direction, dtype=float),
+                             (P, arm.n_tendons)).copy()
+        if np.any(np.abs(fd) != 1.0):
+            raise ValueError("friction_direction entries must be +1 (pulled in) or -1 (paid out)")
+    setup = rod.build_setup(arm, physics)
+    tol = physics.solver.tolerance
+    max_iter = physics.solver.max_iterations
+
+    if not setup.has_external_force:
+        # M' = -p' x N = 0: the base moment is the tip moment, no iteration at all
+        m0 = np.broadcast_to(setup.tip_moment, (P, 3)).copy()
+        sol = rod.integrate(setup, t, m0, fd)
+        res = np.linalg.norm(sol.moment[:, -1] - setup.tip_moment, axis=-1)
+        return [_shape(setup, sol, k, t[k], True, 1, res[k], 0.0,
+                       SolverState(m0[k]), "no external force: the tip moment is carried "
+                       "unchanged to the base, one integration") for k in range(P)]
+
+    warm = np.array([initial is not None and initial[k] is not None for k in range(P)])
+    m0 = np.zeros((P, 3))
+    if warm.any():
+        for k in np.flatnonzero(warm):
+            m0[k] = initial[k].state.base_moment
+    if (~warm).any():
+        cold = np.flatnonzero(~warm)
+        m0[cold] = _initial_moment(setup, t[cold], None if fd is None else fd[cold])
+    sol, m, conv, iters, res, err, J = _newton(setup, t, m0, fd, tol, max_iter)
+    shapes: list[Shape | None] = [None] * P
+    for k in np.flatnonzero(conv):
+        shapes[k] = _shape(setup, sol, k, t[k], True, iters, res[k], err[k],
+                           SolverState(m[k], J[k]),
+                           f"converged: Newton shooting, {iters} iteration(s)"
+                           + (" from a warm start" if warm[k] else ""))
+    for k in np.flatnonzero(~conv):
+        shapes[k] = _continuation(setup, t[k:k + 1], None if fd is None else fd[k:k + 1],
+                                  tol, max_iter, iters)
+    return shapes  # type: ignore[return-value]
+
+
+def _continuation(setup: rod.RodSetup, t: np.ndarray, fd: np.ndarray | None, tol: float,
+                  max_iter: int, spent: int) -> Shape:
+    """Continuation in the external load: scale 0 (exact) -> 1 in adaptive steps."""
+    scale, step = 0.0, 0.25
+    m = np.broadcast_to(setup.tip_moment * 0.0, (1, 3)).copy()
+    total = spent
+    last = None
+    while scale < 1.0 and step > 1e-3:
+        target = min(1.0, scale + step)
+        s_setup = _scaled_setup(setup, target)
+        # predictor: scale the base moment with the load
+        guess = m * (target / scale) if scale > 0 else _initial_moment(s_setup, t, fd)
+        sol, m_new, conv, iters, res, err, J = _newton(s_setup, t, guess, fd, tol, max_iter)
+        total += iters
+        if conv[0]:
+            scale, m, last = target, m_new, (sol, res, err, J)
+            step = min(0.5, step * 1.5)
+        else:
+            step *= 0.5
+    if last is not None and scale == 1.0:
+        sol, res, err, J = last
+        return _shape(setup, sol, 0, t[0], True, total, res[0], err[0],
+                      SolverState(m[0], J[0]),
+                      f"converged by continuation in the load after {total} iterations")
+    s_setup = _scaled_setup(setup, max(scale, 1e-12))
+    sol = rod.integrate(setup, t, m, fd)
+    res = np.linalg.norm(sol.moment[:, -1] - setup.tip_moment, axis=-1)
+    return _shape(setup, sol, 0, t[0], False, total, res[0], float("inf"),
+                  SolverState(m[0], None, scale),
+                  f"did not converge: continuation reached load scale {scale:.3g} of 1 "
+                  f"after {total} iterations; the shape returned is the last shot")
+
+
+def _shape(setup: rod.RodSetup, sol: rod.RodSolution, k: int, tensions: np.ndarray,
+           converged: bool, iterations: int, residual: float, err: float,
+           state: SolverState, message: str) -> Shape:
+    section = sol.section
+    fraction = _station_fractions(setup)
+    rotations = _frames_to_sections(setup, sol.rotation[k], section)
+    ends = np.cumsum(setup.steps)
+    return Shape(
+        arc=sol.arc.copy(), positions=sol.position[k], rotations=rotations, section=section,
+        fraction=fraction, section_end_positions=sol.position[k, ends],
+        section_end_rotations=rotations[ends], tendon_lengths=sol.tendon_length[k],
+        internal_moment=sol.moment[k], deformed_arc=sol.deformed_arc[k],
+        wrap_angle=sol.wrap[k], converged=bool(converged), iterations=int(iterations),
+        residual=float(residual), position_error=float(err), state=state, message=message,
+        tensions=np.array(tensions, dtype=float),
+    )
+
+
+def solve(arm: ArmParams, tensions: np.ndarray, initial: Shape | None = None,
+          physics: PhysicsParams | None = None,
+          friction_direction: np.ndarray | None = None) -> Shape:
+    """Static shape of the arm for nine positive tensions (N) at the base.
+
+    ``physics`` None -> parsed from ``arm.physics`` (every effect off when the arm
+    has no ``physics:`` block).  ``initial`` warm-starts from a previous shape.
+    ``friction_direction`` (9,) +1 for a tendon being pulled in (default), -1 paid out.
+    """
+    t = np.asarray(tensions)
+    if t.ndim != 1:
+        raise ValueError(f"solve takes one tension set of {arm.n_tendons}; "
+                         f"use solve_many for a batch (got shape {t.shape})")
+    fd = None if friction_direction is None else np.asarray(friction_direction)[None]
+    return solve_many(arm, t[None], [initial], physics, fd)[0]
