@@ -102,3 +102,28 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.fail(f"shared reference data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def paper_reference(shared_data) -> dict:
+    """The top-level blocks of paper_reference.yaml that parse.
+
+    The file as shipped is not valid YAML as a whole (``claimed_speed: "..." (MATLAB)``
+    in section_IV_trajectories), so each top-level block is parsed on its own and a
+    block that does not parse is left out (a test that needs it fails on the KeyError).
+    """
+    import re
+
+    import yaml
+
+    text = (shared_data / "paper_reference.yaml").read_text()
+    blocks = re.split(r"(?m)^(?=[A-Za-z_][\w]*:)", text)
+    out: dict = {}
+    for block in blocks:
+        try:
+            parsed = yaml.safe_load(block)
+        except yaml.YAMLError:
+            continue
+        if isinstance(parsed, dict):
+            out.update(parsed)
+    return out

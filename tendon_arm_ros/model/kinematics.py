@@ -292,9 +292,12 @@ class _UniformKernel:
         R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = swx, swy, 1.0 - g1 * x2
         A = self.Rz_beta @ R
         Pb = (self.Rz_beta @ P[..., None])[..., 0]
-        pos, Rc = Pb[0], A[0]
+        # tip = A_1 (A_2 (... p_n) + p_2) + p_1, accumulated from the tip inward so that
+        # the straight arm's tip is the exact sum of its arc lengths
+        pos, Rc = Pb[n - 1], A[0]
+        for i in range(n - 2, -1, -1):
+            pos = Pb[i] + (A[i] @ pos[..., None])[..., 0]
         for i in range(1, n):
-            pos = pos + (Rc @ Pb[i][..., None])[..., 0]
             Rc = Rc @ A[i]
         return pos, Rc
 
@@ -325,14 +328,8 @@ class _UniformKernel:
                 dx, dy = dx * ratio, dy * ratio
             bx, by = s[i] * ox[i] + dx, s[i] * oy[i] + dy
             wx[i], wy[i] = bx * self._binv[i], by * self._binv[i]
-        px = py = pz = 0.0
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        frames = []
         for i in range(n):
-            c, sn = self._cb[i], self._sb[i]
-            if sn != 0.0:  # R <- R Rz(-beta_i)
-                r00, r01 = r00 * c - r01 * sn, r00 * sn + r01 * c
-                r10, r11 = r10 * c - r11 * sn, r10 * sn + r11 * c
-                r20, r21 = r20 * c - r21 * sn, r20 * sn + r21 * c
             x, y = wx[i], wy[i]
             xx2 = x * x + y * y
             if xx2 < _SERIES_X2:
@@ -343,14 +340,29 @@ class _UniformKernel:
                 sinc = math.sin(ang) / ang
                 g1 = (1.0 - math.cos(ang)) / xx2
             si = s[i]
-            qx, qy, qz = si * g1 * x, si * g1 * y, -si * sinc
-            px += r00 * qx + r01 * qy + r02 * qz
-            py += r10 * qx + r11 * qy + r12 * qz
-            pz += r20 * qx + r21 * qy + r22 * qz
             gxy, swx, swy = g1 * x * y, sinc * x, sinc * y
-            a00, a01, a02 = 1.0 - g1 * x * x, -gxy, -swx
-            a10, a11, a12 = -gxy, 1.0 - g1 * y * y, -swy
-            a20, a21, a22 = swx, swy, 1.0 - g1 * xx2
+            frames.append((si * g1 * x, si * g1 * y, -si * sinc,
+                           1.0 - g1 * x * x, -gxy, -swx,
+                           -gxy, 1.0 - g1 * y * y, -swy,
+                           swx, swy, 1.0 - g1 * xx2))
+        # position from the tip inward (exact sums for the straight arm), then the rotation
+        px = py = pz = 0.0
+        for i in range(n - 1, -1, -1):
+            qx, qy, qz, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frames[i]
+            px, py, pz = (qx + a00 * px + a01 * py + a02 * pz,
+                          qy + a10 * px + a11 * py + a12 * pz,
+                          qz + a20 * px + a21 * py + a22 * pz)
+            c, sn = self._cb[i], self._sb[i]
+            if sn != 0.0:  # Rz(-beta_i)
+                px, py = c * px + sn * py, c * py - sn * px
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        for i in range(n):
+            c, sn = self._cb[i], self._sb[i]
+            if sn != 0.0:  # R <- R Rz(-beta_i)
+                r00, r01 = r00 * c - r01 * sn, r00 * sn + r01 * c
+                r10, r11 = r10 * c - r11 * sn, r10 * sn + r11 * c
+                r20, r21 = r20 * c - r21 * sn, r20 * sn + r21 * c
+            _, _, _, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frames[i]
             r00, r01, r02 = (r00 * a00 + r01 * a10 + r02 * a20, r00 * a01 + r01 * a11 + r02 * a21,
                              r00 * a02 + r01 * a12 + r02 * a22)
             r10, r11, r12 = (r10 * a00 + r11 * a10 + r12 * a20, r10 * a01 + r11 * a11 + r12 * a21,
