@@ -1,0 +1,536 @@
+"""The mismatch doctor: locate, explain, decide, model (DESIGN section 6).
+
+:class:`Doctor` is an estimator in the scikit-learn style::
+
+    doc = Doctor().fit(recording, arm)
+    doc.diagnosis_.verdict          # 'gravity', ['gravity', 'friction'] or 'none'
+    doc.diagnosis_.to_dict()        # the JSON of ``tendon-arm diagnose --json``
+    doc.export("fitted_arm.yaml")   # an arm file with an ``effects:`` block
+    doc.predict(tensions, stations) # markers of the accepted augmented model
+
+What it does with a recording (time-ordered tensions and measured markers):
+
+1. the baseline (the arm file as given) is evaluated and its residual located
+   (:mod:`.locate`);
+2. every candidate of the library (:mod:`.effects`) is fitted on *training*
+   poses (bounded least squares), and scored on *held-out* poses: whole pose
+   groups (``Recording.pose_groups``) are held out, so a held-out pose was never
+   seen in training, not even in another cycle;
+3. a candidate is accepted only if it clears every test: its held-out RMS is
+   lower than the baseline's by ``min_gain`` and it explains at least
+   ``min_explained`` of the baseline's held-out error variance *above the noise
+   floor*; its information criterion (BIC on the training residuals) drops by
+   more than ``ic_threshold``; every fitted parameter is physically plausible;
+   and the baseline misses by more than ``noise_factor`` times the noise floor
+   in the first place (else the verdict is ``none``);
+4. forward selection adds further effects to the best one while each addition
+   clears the same tests against the model before it;
+5. effects whose held-out fits are too close to call are reported as not
+   identifiable on this data, with the experiment (from the library) that
+   separates them.
+
+Parameter intervals are 95 % Wald intervals from the Jacobian with a covariance
+that is robust to residuals correlated within a pose group and to a slightly
+wrong model (the cluster "sandwich" estimator).
+
+The doctor sees only the recording and the arm file it is given.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model.augmented import EFFECT_NAMES, AugmentedModel, parse_effects
+from ..model.base import ArmModel, model_from_params
+from ..model.params import ArmParams, ArmParamsError
+from .effects import EFFECTS, Effect, describe_parameters, effect
+from .locate import locate
+from .recordings import Recording, RecordingError
+
+Z95 = 1.959963984540054
+DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
+
+
+class DiagnosisError(ValueError):
+    """The recording or arm cannot be diagnosed; the message says why."""
+
+
+@dataclass
+class Finding:
+    """One candidate (or combination) tried: its fit, scores and the decision."""
+
+    effect: str | list[str]
+    parameters: dict[str, float]
+    intervals: dict[str, list[float]]
+    train_rms_m: float
+    heldout_rms_m: float
+    delta_ic: float
+    accepted: bool
+    reason: str
+    x: np.ndarray = field(default=None, repr=False)
+    block: dict[str, Any] = field(default_factory=dict, repr=False)
+    plausible: bool = True
+
+    @property
+    def names(self) -> list[str]:
+        return [self.effect] if isinstance(self.effect, str) else list(self.effect)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"effect": self.effect, "parameters": self.parameters,
+                "intervals": self.intervals, "train_rms_m": self.train_rms_m,
+                "heldout_rms_m": self.heldout_rms_m, "delta_ic": self.delta_ic,
+                "accepted": self.accepted, "reason": self.reason}
+
+
+@dataclass
+class Diagnosis:
+    verdict: str | list[str]
+    findings: list[Finding]
+    baseline: dict[str, Any]
+    final_model: dict[str, Any]
+    location: dict[str, Any]
+    noise_floor_m: float
+    warnings: list[str]
+    statement: str
+    timing_s: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"verdict": self.verdict,
+                "findings": [f.to_dict() for f in self.findings],
+                "baseline": self.baseline, "final_model": self.final_model,
+                "location": self.location, "noise_floor_m": self.noise_floor_m,
+                "warnings": self.warnings, "statement": self.statement,
+                "timing_s": self.timing_s}
+
+
+def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6) -> float | None:
+    """3-D RMS of the measurement noise from consecutive samples taken at the same
+    tensions (a hold): their marker differences are noise only.  None if the
+    recording has no such pairs."""
+    same = np.all(np.abs(np.diff(rec.tensions, axis=0)) <= tension_tolerance, axis=1)
+    if same.sum() < 3:
+        return None
+    d = rec.markers[1:][same] - rec.markers[:-1][same]  # (P, K, 3)
+    d = d[np.all(np.isfinite(d), axis=-1)]
+    if d.shape[0] < 3:
+        return None
+    # each coordinate difference has variance 2 sigma^2; 3-D RMS is sigma sqrt(3)
+    sigma = np.sqrt(np.mean(d ** 2) / 2.0)
+    return float(sigma * math.sqrt(3.0))
+
+
+def _check_inputs(rec: Any, arm: Any) -> None:
+    if not isinstance(arm, ArmParams):
+        raise DiagnosisError(f"arm must be ArmParams (load_arm(path)), got {type(arm).__name__}")
+    for attr in ("time", "tensions", "marker_stations", "markers"):
+        if not hasattr(rec, attr):
+            raise DiagnosisError(f"recording has no {attr!r}; read it with read_recording(path)")
+    if rec.tensions.shape[1] != arm.n_tendons:
+        raise DiagnosisError(f"{rec.source}: {rec.tensions.shape[1]} tensions per sample but the "
+                             f"arm {arm.source} has {arm.n_tendons} tendons")
+    bad = rec.marker_stations[:, 0] > arm.n_sections
+    if bad.any():
+        raise DiagnosisError(f"{rec.source}: marker station section "
+                             f"{int(rec.marker_stations[bad][0, 0])} does not exist on the "
+                             f"{arm.n_sections}-section arm {arm.source}")
+    if not np.all(np.isfinite(rec.tensions)) or np.any(rec.tensions < 0):
+        raise DiagnosisError(f"{rec.source}: tensions must be finite and >= 0 N")
+    seen = rec.visible()
+    if seen.sum() < 10:
+        raise DiagnosisError(f"{rec.source}: only {int(seen.sum())} visible marker samples; "
+                             "need at least 10 to diagnose")
+
+
+class Doctor:
+    """Find the physics the arm file leaves out (see the module docstring).
+
+    Parameters mirror the decision rules; the defaults are what ``tendon-arm
+    diagnose`` uses.
+    """
+
+    def __init__(self, candidates: Sequence[str] | None = None, *,
+                 holdout_fraction: float = 0.3, seed: int = 0, max_effects: int = 2,
+                 min_gain: float = 0.1, min_explained: float = 0.3,
+                 ic_threshold: float = 10.0, noise_factor: float = 1.25,
+                 noise_floor_m: float | None = None, max_fit_samples: int = 400,
+                 second_candidates: int = 3, progress: Callable[[str], None] | None = None
+                 ) -> None:
+        names = list(EFFECT_NAMES if candidates is None else candidates)
+        for n in names:
+            effect(n)
+        self.candidates = names
+        self.holdout_fraction = holdout_fraction
+        self.seed = seed
+        self.max_effects = max_effects
+        self.min_gain = min_gain
+        self.min_explained = min_explained
+        self.ic_threshold = ic_threshold
+        self.noise_factor = noise_factor
+        self.noise_floor_m = noise_floor_m
+        self.max_fit_samples = max_fit_samples
+        self.second_candidates = second_candidates
+        self.progress = progress
+
+    # ------------------------------------------------------------------ helpers
+    def _say(self, msg: str) -> None:
+        if self.progress:
+            self.progress(msg)
+
+    def _split(self, rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+        groups = rec.pose_groups()
+        ids = np.unique(groups)
+        if ids.size < 4:
+            raise DiagnosisError(f"{rec.source}: only {ids.size} pose groups; need >= 4 to hold "
+                                 "poses out (record more poses or add a segment column)")
+        rng = np.random.default_rng(self.seed)
+        n_out = max(1, int(round(self.holdout_fraction * ids.size)))
+        held = rng.choice(ids, size=n_out, replace=False)
+        test = np.isin(groups, held)
+        return ~test, test
+
+    def _predict_rows(self, block: dict[str, Any], rows: np.ndarray, history: bool) -> np.ndarray:
+        arm = self.arm_
+        model = AugmentedModel(arm, {**dict(arm.effects), **block}) if block or arm.effects \
+            else model_from_params(arm)
+        rec = self.recording_
+        if history:  # history effects need the whole sequence in time order
+            return model.markers(rec.tensions, rec.marker_stations)[rows]
+        return model.markers(rec.tensions[rows], rec.marker_stations)
+
+    def _residuals(self, block: dict[str, Any], rows: np.ndarray, history: bool) -> np.ndarray:
+        pred = self._predict_rows(block, rows, history)
+        r = pred - self.recording_.markers[rows]
+        return np.where(np.isfinite(r), r, 0.0).reshape(-1)
+
+    def _rms(self, block: dict[str, Any], rows: np.ndarray, history: bool) -> float:
+        pred = self._predict_rows(block, rows, history)
+        r = pred - self.recording_.markers[rows]
+        seen = np.all(np.isfinite(r), axis=2)
+        return float(np.sqrt(np.mean(np.sum(r[seen] ** 2, axis=1)))) if seen.any() else math.nan
+
+    def _blocks(self, effects: list[Effect], x: np.ndarray) -> dict[str, Any]:
+        out, k = {}, 0
+        for e in effects:
+            n = len(e.parameters(self.arm_))
+            out[e.name] = e.to_block(self.arm_, x[k:k + n])
+            k += n
+        return out
+
+    # ------------------------------------------------------------------ fitting
+    def _fit_effects(self, names: list[str], starts: list[np.ndarray] | None = None
+                     ) -> Finding:
+        from scipy.optimize import least_squares
+
+        effects = [EFFECTS[n] for n in names]
+        params = [p for e in effects for p in e.parameters(self.arm_)]
+        history = any(e.history for e in effects)
+        rows = self.fit_rows_
+        lo = np.array([p.bounds[0] for p in params])
+        hi = np.array([p.bounds[1] for p in params])
+        scale = np.array([p.scale for p in params])
+        x0_default = np.array([p.initial for p in params])
+        if starts is None:
+            starts = [x0_default]
+        n_scalar = int(np.sum(self.recording_.visible()[rows])) * 3
+        best = None
+        for x0 in starts:
+            x0 = np.clip(x0, lo + 1e-9 * scale, hi - 1e-9 * scale)
+
+            def fun(z: np.ndarray) -> np.ndarray:
+                return self._residuals(self._blocks(effects, z), rows, history)
+
+            try:
+                sol = least_squares(fun, x0, bounds=(lo, hi), x_scale=scale, method="trf",
+                                    diff_step=1e-6, max_nfev=60 * (len(params) + 1),
+                                    xtol=1e-10, ftol=1e-10)
+            except (ArmParamsError, ValueError, FloatingPointError) as exc:
+                self._say(f"  fit of {'+'.join(names)} failed from {x0}: {exc}")
+                continue
+            if best is None or sol.cost < best.cost:
+                best = sol
+        if best is None:
+            return Finding(names[0] if len(names) == 1 else names, {}, {}, math.nan, math.nan,
+                           math.nan, False, "the fit failed (see the log)", plausible=False)
+        x = best.x
+        block = self._blocks(effects, x)
+        rss = 2.0 * best.cost
+        train_rms = math.sqrt(rss / max(n_scalar / 3, 1))
+        heldout = self._rms(block, self.test_rows_, history)
+        ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
+        intervals = self._intervals(best, rows, len(params))
+        par = {p.name: float(v) for p, v in zip(params, x, strict=True)}
+        ints = {p.name: [float(v - h), float(v + h)]
+                for p, v, h in zip(params, x, intervals, strict=True)}
+        implausible = [p.name for p, v in zip(params, x, strict=True)
+                       if not p.plausible[0] <= v <= p.plausible[1]]
+        f = Finding(names[0] if len(names) == 1 else names, par, ints, train_rms, heldout,
+                    ic - self.baseline_ic_, False, "", x=x, block=block,
+                    plausible=not implausible)
+        if implausible:
+            f.reason = f"implausible fitted value(s): {', '.join(implausible)}"
+        return f
+
+    def _intervals(self, sol: Any, rows: np.ndarray, p: int) -> np.ndarray:
+        """95 % half-widths, cluster-robust over pose groups."""
+        J = sol.jac
+        r = sol.fun
+        groups = self.groups_[rows]
+        K3 = self.recording_.n_markers * 3
+        g_scalar = np.repeat(groups, K3)
+        try:
+            bread = np.linalg.pinv(J.T @ J)
+        except np.linalg.LinAlgError:
+            return np.full(p, math.inf)
+        meat = np.zeros((p, p))
+        for g in np.unique(g_scalar):
+            sel = g_scalar == g
+            s = J[sel].T @ r[sel]
+            meat += np.outer(s, s)
+        G = np.unique(g_scalar).size
+        n = r.size
+        correction = (G / max(G - 1, 1)) * ((n - 1) / max(n - p, 1))
+        cov_robust = correction * bread @ meat @ bread
+        dof = max(n - p, 1)
+        cov_plain = bread * float(r @ r) / dof
+        var = np.maximum(np.diag(cov_robust), np.diag(cov_plain))
+        return Z95 * np.sqrt(np.maximum(var, 0.0))
+
+    def _starts(self, name: str) -> list[np.ndarray] | None:
+        e = EFFECTS[name]
+        params = e.parameters(self.arm_)
+        x0 = np.array([p.initial for p in params])
+        if name == "gravity":
+            n = self.arm_.n_sections
+            starts = []
+            mean = np.asarray(self.location_["world"]["mean_vector_m"])
+            for direction in (np.array([0.0, 0.0, -1.0]), mean / (np.linalg.norm(mean) or 1.0)):
+                z = x0.copy()
+                z[:n] = 0.02
+                if direction[2] < -0.05:
+                    z[n], z[n + 1] = -direction[0] / direction[2], -direction[1] / direction[2]
+                else:  # (nearly) horizontal or upward residual: lying arm
+                    h = np.hypot(direction[0], direction[1]) or 1.0
+                    z[n], z[n + 1] = 10 * direction[0] / h, 10 * direction[1] / h
+                starts.append(z)
+            return starts
+        if name == "tip_load":
+            mean = np.asarray(self.location_["world"]["mean_vector_m"])
+            z = x0.copy()
+            z[:3] = 0.05 * mean / (np.linalg.norm(mean) or 1.0)
+            return [x0, z]
+        return None
+
+    # ------------------------------------------------------------------ decide
+    def _judge(self, f: Finding, ref_heldout: float, ref_ic: float, floor: float) -> None:
+        """Set ``accepted`` and ``reason`` of ``f`` against a reference model."""
+        if not math.isfinite(f.heldout_rms_m):
+            f.accepted, f.reason = False, f.reason or "no held-out error (fit failed)"
+            return
+        excess = ref_heldout ** 2 - floor ** 2
+        explained = (ref_heldout ** 2 - f.heldout_rms_m ** 2) / excess if excess > 0 else 0.0
+        gain = 1.0 - f.heldout_rms_m / ref_heldout
+        dic = f.delta_ic + self.baseline_ic_ - ref_ic
+        fails = []
+        if ref_heldout <= self.noise_factor * floor:
+            fails.append(f"the reference model is already within {self.noise_factor:g}x the "
+                         f"noise floor ({ref_heldout * 1e3:.2f} vs {floor * 1e3:.2f} mm)")
+        if gain < self.min_gain:
+            fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
+                         f"(needs {100 * self.min_gain:.0f} %)")
+        if explained < self.min_explained:
+            fails.append(f"explains {100 * max(explained, 0):.0f} % of the error above the noise "
+                         f"(needs {100 * self.min_explained:.0f} %)")
+        if dic > -self.ic_threshold:
+            fails.append(f"information criterion changes by {dic:+.1f} "
+                         f"(needs < -{self.ic_threshold:g})")
+        if not f.plausible:
+            fails.append(f.reason)
+        f.accepted = not fails
+        f.reason = ("clears every test: held-out RMS "
+                    f"{ref_heldout * 1e3:.2f} -> {f.heldout_rms_m * 1e3:.2f} mm "
+                    f"({100 * gain:.0f} % lower, {100 * explained:.0f} % of the excess over "
+                    f"noise), IC {dic:+.1f}, parameters plausible") if not fails \
+            else "; ".join(fails)
+
+    # ------------------------------------------------------------------ public
+    def fit(self, recording: Recording, arm: ArmParams) -> Doctor:
+        t_start = time.perf_counter()
+        _check_inputs(recording, arm)
+        self.recording_ = recording
+        self.arm_ = arm
+        parse_effects(arm.effects, arm.n_sections, arm.source)  # fail early on a bad block
+        self.groups_ = recording.pose_groups()
+        train, test = self._split(recording)
+        rows = np.flatnonzero(train)
+        if rows.size > self.max_fit_samples:
+            rng = np.random.default_rng(self.seed + 1)
+            rows = np.sort(rng.choice(rows, self.max_fit_samples, replace=False))
+        self.fit_rows_ = rows
+        self.test_rows_ = np.flatnonzero(test)
+        floor = self.noise_floor_m or estimate_noise_floor(recording)
+        warnings: list[str] = []
+        if floor is None:
+            floor = DEFAULT_NOISE_FLOOR
+            warnings.append(f"the recording has no repeated samples at a hold, so the noise floor "
+                            f"cannot be measured; assumed {floor * 1e3:.2f} mm (record each "
+                            "pose for several samples)")
+        self.noise_floor_ = floor
+        # baseline
+        base_pred = model_from_params(arm).markers(recording.tensions, recording.marker_stations)
+        self.location_ = locate(recording, arm, base_pred, floor)
+        r_train = self._residuals({}, rows, False)
+        n_scalar = int(np.sum(recording.visible()[rows])) * 3
+        self.baseline_ic_ = n_scalar * math.log(max(float(r_train @ r_train), 1e-300) / n_scalar)
+        base_train = math.sqrt(float(r_train @ r_train) / max(n_scalar / 3, 1))
+        base_held = self._rms({}, self.test_rows_, False)
+        per_section = self.location_["per_section_rms_m"]
+        self._say(f"baseline: train {base_train * 1e3:.2f} mm, held-out {base_held * 1e3:.2f} mm, "
+                  f"noise floor {floor * 1e3:.2f} mm")
+        # single candidates
+        findings: list[Finding] = []
+        for name in self.candidates:
+            if EFFECTS[name].parameters(arm) == []:
+                continue
+            t0 = time.perf_counter()
+            f = self._fit_effects([name], self._starts(name))
+            self._judge(f, base_held, self.baseline_ic_, floor)
+            findings.append(f)
+            self._say(f"  {name:22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  dIC "
+                      f"{f.delta_ic:+10.1f}  {'ACCEPT' if f.accepted else 'reject'}  "
+                      f"({time.perf_counter() - t0:.1f} s)")
+        accepted = sorted([f for f in findings if f.accepted], key=lambda f: f.heldout_rms_m)
+        chosen: Finding | None = accepted[0] if accepted else None
+        # identifiability: accepted rivals within reach of the best
+        if chosen is not None:
+            excess = base_held ** 2 - floor ** 2
+            for rival in accepted[1:]:
+                close = (rival.heldout_rms_m ** 2 - chosen.heldout_rms_m ** 2) < 0.15 * excess \
+                    or rival.heldout_rms_m < 1.1 * chosen.heldout_rms_m
+                if close:
+                    how = EFFECTS[chosen.effect].separates.get(rival.effect) or \
+                        EFFECTS[rival.effect].separates.get(chosen.effect) or \
+                        "poses that load each tendon alone, plane sweeps per section and " \
+                        "mid-section markers"
+                    warnings.append(
+                        f"{chosen.effect} and {rival.effect} both explain this data (held-out "
+                        f"{chosen.heldout_rms_m * 1e3:.2f} vs {rival.heldout_rms_m * 1e3:.2f} "
+                        f"mm): not identifiable here; to separate them record {how}.")
+        # forward selection
+        combos: list[Finding] = []
+        if chosen is not None:
+            current = chosen
+            while (len(current.names) < self.max_effects
+                   and current.heldout_rms_m > self.noise_factor * floor):
+                others = sorted([f for f in findings if f.effect not in current.names
+                                 and math.isfinite(f.delta_ic)], key=lambda f: f.delta_ic)
+                best_next: Finding | None = None
+                ref_ic = current.delta_ic + self.baseline_ic_
+                for other in others[:self.second_candidates]:
+                    names = [*current.names, other.effect]
+                    start = np.concatenate([current.x, other.x])
+                    f = self._fit_effects(names, [start])
+                    self._judge(f, current.heldout_rms_m, ref_ic, floor)
+                    combos.append(f)
+                    self._say(f"  {'+'.join(names):22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm"
+                              f"  {'ACCEPT' if f.accepted else 'reject'}")
+                    if f.accepted and (best_next is None
+                                       or f.heldout_rms_m < best_next.heldout_rms_m):
+                        best_next = f
+                if best_next is None:
+                    break
+                current = best_next
+            chosen = current
+        for f in findings + combos:
+            if f is not chosen:
+                if f.accepted:
+                    f.reason = f"{f.reason} (not chosen: another model fits the held-out poses " \
+                               "better)" if chosen is not None else f.reason
+                f.accepted = False if chosen is None or f is not chosen else f.accepted
+        if chosen is not None:
+            chosen.accepted = True
+        verdict: str | list[str]
+        if chosen is None:
+            verdict = "none"
+            final_effects: dict[str, Any] = {}
+            final_held = base_held
+        else:
+            verdict = chosen.effect
+            final_effects = chosen.block
+            final_held = chosen.heldout_rms_m
+        self.findings_ = findings + combos
+        self.chosen_ = chosen
+        self.final_effects_ = final_effects
+        baseline = {"train_rms_m": base_train, "heldout_rms_m": base_held,
+                    "per_section_rms_m": per_section}
+        statement = self._statement(chosen, base_held, floor)
+        self.diagnosis_ = Diagnosis(
+            verdict=verdict, findings=self.findings_, baseline=baseline,
+            final_model={"effects": final_effects, "heldout_rms_m": final_held, "file": None},
+            location=self.location_, noise_floor_m=floor, warnings=warnings,
+            statement=statement, timing_s=time.perf_counter() - t_start)
+        return self
+
+    def _statement(self, chosen: Finding | None, base_held: float, floor: float) -> str:
+        loc_words = " ".join(self.location_["sentences"])
+        if chosen is None:
+            return (f"{loc_words} Verdict: none. No candidate effect clears every test "
+                    f"(held-out RMS {base_held * 1e3:.2f} mm, noise floor {floor * 1e3:.2f} mm).")
+        parts = []
+        for name in chosen.names:
+            e = EFFECTS[name]
+            k = sum(len(EFFECTS[n].parameters(self.arm_)) for n in chosen.names[:chosen.names.index(
+                name)])
+            n = len(e.parameters(self.arm_))
+            parts.append(f"{name} ({e.summary}; expected signature: {e.signature}; the model "
+                         f"leaves it out: {e.assumption}), modelled as "
+                         f"{describe_parameters(self.arm_, name, chosen.x[k:k + n])}")
+        return (f"{loc_words} Verdict: {' + '.join(parts)}; held-out RMS "
+                f"{base_held * 1e3:.2f} mm -> {chosen.heldout_rms_m * 1e3:.2f} mm "
+                f"(noise floor {floor * 1e3:.2f} mm).")
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "diagnosis_"):
+            raise RuntimeError("call fit(recording, arm) first")
+
+    @property
+    def model_(self) -> ArmModel:
+        self._check_fitted()
+        effects = {**dict(self.arm_.effects), **self.final_effects_}
+        return AugmentedModel(self.arm_, effects) if effects else model_from_params(self.arm_)
+
+    def predict(self, tensions: np.ndarray, marker_stations: np.ndarray) -> np.ndarray:
+        return self.model_.markers(tensions, marker_stations)
+
+    def export(self, path: str | os.PathLike[str]) -> Path:
+        """Write the arm file with the accepted effects (``effects:`` block)."""
+        self._check_fitted()
+        effects = {**dict(self.arm_.effects), **self.final_effects_}
+        out = self.arm_.replace(effects=effects)
+        p = Path(path)
+        out.save(p)
+        self.diagnosis_.final_model["file"] = str(p)
+        return p
+
+
+def diagnose_file(recording_path: str | os.PathLike[str], arm_path: str | os.PathLike[str],
+                  **options: Any) -> Doctor:
+    """Read a recording file and an arm file, and fit a :class:`Doctor` on them."""
+    from ..model.params import load_arm
+    from .recordings import read_recording
+
+    try:
+        rec = read_recording(recording_path)
+    except RecordingError:
+        raise
+    arm = load_arm(arm_path)
+    return Doctor(**options).fit(rec, arm)
+
+
