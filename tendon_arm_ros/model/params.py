@@ -343,15 +343,19 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
 def config_dir() -> Path:
     """The installed ``config/`` folder of this package.
 
-    Looked up, in order: the ament index (colcon / ROS install), the Python
-    prefix's ``share/`` (pip install), and the source tree (editable install).
+    Looked up, in order: the ament index (colcon / ROS install), the ``share/``
+    of the prefix this module is installed in (pip, ``--prefix``, colcon), the running
+    Python's prefix, and the source tree (editable install).
     """
     candidates: list[Path] = []
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
         if prefix:
             candidates.append(Path(prefix) / "share" / PACKAGE / "config")
+    here = Path(__file__).resolve()
+    # <prefix>/lib/pythonX.Y/site-packages/tendon_arm_ros/model/params.py -> <prefix>/share
+    candidates.append(here.parents[5] / "share" / PACKAGE / "config")
     candidates.append(Path(sys.prefix) / "share" / PACKAGE / "config")
-    candidates.append(Path(__file__).resolve().parents[2] / "config")
+    candidates.append(here.parents[2] / "config")  # source tree / editable install
     for c in candidates:
         if (c / "arm.yaml").is_file():
             return c
