@@ -165,15 +165,21 @@ def curve_parameters(arm: ArmParams, tensions: np.ndarray | list[float],
 
 
 def _sinc_g1(x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``sin x / x`` and ``(1 - cos x) / x^2`` as functions of ``x^2`` (complex-safe)."""
+    """``sin x / x`` and ``(1 - cos x) / x^2`` as functions of ``x^2`` (complex-safe).
+
+    Below ``_SERIES_X2`` the even Taylor series is used (exact to double precision), so
+    the straight limit is smooth; the series is evaluated only where it is needed."""
     small = np.real(x2) < _SERIES_X2
-    x2s = np.where(small, 1.0, x2)
+    any_small = bool(small.any())
+    x2s = np.where(small, 1.0, x2) if any_small else x2
     x = np.sqrt(x2s)
-    sinc_big = np.sin(x) / x
-    g1_big = (1.0 - np.cos(x)) / x2s
-    sinc_small = 1.0 - x2 / 6.0 + x2 * x2 / 120.0 - x2 ** 3 / 5040.0
-    g1_small = 0.5 - x2 / 24.0 + x2 * x2 / 720.0 - x2 ** 3 / 40320.0
-    return np.where(small, sinc_small, sinc_big), np.where(small, g1_small, g1_big)
+    sinc = np.sin(x) / x
+    g1 = (1.0 - np.cos(x)) / x2s
+    if any_small:
+        z = x2[small]
+        sinc[small] = 1.0 - z / 6.0 + z * z / 120.0 - z ** 3 / 5040.0
+        g1[small] = 0.5 - z / 24.0 + z * z / 720.0 - z ** 3 / 40320.0
+    return sinc, g1
 
 
 def arc_transform(length: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

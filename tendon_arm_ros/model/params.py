@@ -353,7 +353,8 @@ def config_dir() -> Path:
             candidates.append(Path(prefix) / "share" / PACKAGE / "config")
     here = Path(__file__).resolve()
     # <prefix>/lib/pythonX.Y/site-packages/tendon_arm_ros/model/params.py -> <prefix>/share
-    candidates.append(here.parents[5] / "share" / PACKAGE / "config")
+    if len(here.parents) > 5:
+        candidates.append(here.parents[5] / "share" / PACKAGE / "config")
     candidates.append(Path(sys.prefix) / "share" / PACKAGE / "config")
     candidates.append(here.parents[2] / "config")  # source tree / editable install
     for c in candidates:
