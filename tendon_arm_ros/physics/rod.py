@@ -82,6 +82,7 @@ class RodSetup:
     torsion: bool
     passes: int  # fixed-point passes of the local strain solve
     has_external_force: bool
+    has_helix_routing: bool
 
     @property
     def total_steps(self) -> int:
@@ -195,6 +196,7 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
         tip_force=physics.tip_force.astype(float), tip_moment=physics.tip_moment.astype(float),
         friction=float(physics.friction), torsion=torsion, passes=passes,
         has_external_force=physics.has_external_force,
+        has_helix_routing=physics.has_helix,
     )
 
 
@@ -212,182 +214,265 @@ class RodSolution:
     deformed_arc: np.ndarray  # (B, S)
 
 
-def _hat_matrix(w: np.ndarray) -> np.ndarray:
-    W = np.zeros((*w.shape[:-1], 3, 3))
-    W[..., 0, 1] = -w[..., 2]
-    W[..., 0, 2] = w[..., 1]
-    W[..., 1, 0] = w[..., 2]
-    W[..., 1, 2] = -w[..., 0]
-    W[..., 2, 0] = -w[..., 1]
-    W[..., 2, 1] = w[..., 0]
-    return W
+# Levi-Civita as a (9, 3) matrix: cross(a, b) = (a outer b).reshape(9) @ _EPS9
+_EPS9 = np.zeros((9, 3))
+for _i, _j, _k, _sgn in ((0, 1, 2, 1), (1, 2, 0, 1), (2, 0, 1, 1),
+                         (0, 2, 1, -1), (2, 1, 0, -1), (1, 0, 2, -1)):
+    _EPS9[3 * _j + _k, _i] = _sgn
+# hat(w).reshape(9) = w @ _HAT9
+_HAT9 = np.zeros((3, 9))
+for _r, _c, _w, _sgn in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1),
+                         (2, 0, 1, -1), (2, 1, 0, 1)):
+    _HAT9[_w, 3 * _r + _c] = _sgn
+_I9 = np.eye(3).reshape(9)
+_TINY = 1e-300  # keeps sin(x)/x finite at x = 0 without a branch (sin(tiny) = tiny)
 
 
-def _exp_coefficients(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``sin x / x``, ``(1 - cos x) / x^2``, ``(x - sin x) / x^3`` of ``x = |w|``."""
-    x2 = np.einsum("...i,...i->...", w, w)
-    small = x2 < _SERIES
-    x2s = np.where(small, 1.0, x2)
-    x = np.sqrt(x2s)
-    s, c = np.sin(x), np.cos(x)
-    a = np.where(small, 1.0 - x2 / 6.0 + x2 * x2 / 120.0, s / x)
-    b = np.where(small, 0.5 - x2 / 24.0 + x2 * x2 / 720.0, (1.0 - c) / x2s)
-    cc = np.where(small, 1.0 / 6.0 - x2 / 120.0 + x2 * x2 / 5040.0, (x - s) / (x2s * x))
-    return a, b, cc
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (np.cross is several times slower on small arrays)."""
+    outer = a[..., :, None] * b[..., None, :]
+    return outer.reshape(*outer.shape[:-2], 9) @ _EPS9
+
+
+def _hat(w: np.ndarray) -> np.ndarray:
+    return (w @ _HAT9).reshape(*w.shape[:-1], 3, 3)
 
 
 def _exp_rotation(w: np.ndarray) -> np.ndarray:
-    a, b, _ = _exp_coefficients(w)
-    W = _hat_matrix(w)
-    return np.eye(3) + a[..., None, None] * W + b[..., None, None] * (W @ W)
+    """Rodrigues: exp(hat(w)) = cos x I + (sin x / x) W + ((1 - cos x) / x^2) w w^T."""
+    x = np.sqrt(np.einsum("bi,bi->b", w, w)) + _TINY
+    a = np.sin(x) / x
+    half = np.sin(0.5 * x) / x
+    b = 2.0 * half * half
+    c = np.cos(x)
+    ww = (w[:, :, None] * w[:, None, :]).reshape(-1, 9)
+    R9 = a[:, None] * (w @ _HAT9) + b[:, None] * ww + c[:, None] * _I9
+    return R9.reshape(-1, 3, 3)
 
 
-def _exp_translation(w: np.ndarray, nu: np.ndarray) -> np.ndarray:
-    _, b, c = _exp_coefficients(w)
-    wxn = np.cross(w, nu)
-    return nu + b[..., None] * wxn + c[..., None] * np.cross(w, wxn)
+def _dexpinv(theta: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Inverse derivative of the left-trivialised exponential on so(3), truncated
+    where RK4 needs it: u + [theta, u] / 2 + [theta, [theta, u]] / 12."""
+    c1 = _cross(theta, u)
+    return u + 0.5 * c1 + (1.0 / 12.0) * _cross(theta, c1)
 
 
-class _Stage:
-    """Tendon geometry and stiffness at one arc station (shared by the batch)."""
+@dataclass(frozen=True)
+class _Tables:
+    """Per step k and stage point j (start, middle, end) data shared by the batch."""
 
-    __slots__ = ("active", "force", "gj", "inv_bt", "inv_se", "r", "rp", "t0")
-
-    def __init__(self, setup: RodSetup, section: int, s: float, force: np.ndarray) -> None:
-        local = s - setup.section_start[section]
-        frac = local / setup.lengths[section]
-        ei = setup.ei_start[section] + (setup.ei_end[section] - setup.ei_start[section]) * frac
-        if setup.torsion:
-            gj = (setup.gj_fixed[section] if setup.gj_fixed is not None
-                  else ei / setup.gj_ratio[section])
-            inv_gj = 1.0 / gj
-        else:
-            inv_gj = 0.0  # rigid torsion: the twist strain is zero whatever the moment
-        self.inv_bt = np.array([1.0 / ei, 1.0 / ei, inv_gj])
-        self.inv_se = np.array([1.0 / setup.ga, 1.0 / setup.ga, 1.0 / setup.ea[section]])
-        self.active = (setup.tendon_section >= section).astype(float)
-        rate = setup.helix_rate[section]
-        psi = setup.tendon_angle0 + HELIX_SIGN * (setup.helix_offset[section] + rate * local)
-        rad = setup.tendon_radius
-        c, sn = np.cos(psi), np.sin(psi)
-        zero = np.zeros_like(psi)
-        self.r = np.stack([rad * c, rad * sn, zero], axis=-1)  # (9, 3)
-        self.rp = HELIX_SIGN * rate * np.stack([-rad * sn, rad * c, zero], axis=-1)
-        q = E_TANGENT[None, :] + self.rp
-        self.t0 = q / np.linalg.norm(q, axis=-1, keepdims=True)
-        self.force = force
-        self.gj = inv_gj
+    force: np.ndarray  # (K, 3, 3) N
+    hat_force_t: np.ndarray  # (K, 3, 3, 3) hat(N)^T: N x w = w @ hat(N)^T
+    inv_bt: np.ndarray  # (K, 3, 3) 1/(EI, EI, GJ), 0 for rigid torsion
+    inv_se: np.ndarray  # (n, 3) 1/(GA, GA, EA)
+    active: np.ndarray  # (n, 9) tendons crossing each section
+    r: np.ndarray  # (K, 3, 9, 3) tendon offsets in the body frame
+    rp: np.ndarray  # (K, 3, 9, 3) their derivative (helix)
+    t0: np.ndarray  # (K, 3, 9, 3) tendon directions with u = 0, v = v*
+    rxt0: np.ndarray  # (K, 3, 9, 3) r x t0
+    u_to_q: np.ndarray  # (K, 3, 3, 27) u -> (u x r_i) for the nine tendons, flattened
 
 
-def _strains(setup: RodSetup, st: _Stage, R: np.ndarray, M: np.ndarray, tau: np.ndarray):
-    """Body strains u, v (B, 3) and tendon path rates |q_i| (B, 9) at one station."""
-    NB = np.einsum("bji,j->bi", R, st.force)
-    MB = np.einsum("bji,bj->bi", R, M)
-    t = st.t0
-    rxt = np.cross(st.r, t)
-    Ft = tau @ t
-    Mt = tau @ rxt
-    for k in range(setup.passes):
-        v = E_TANGENT + (NB - Ft) * st.inv_se
-        u = (MB - Mt) * st.inv_bt
-        if setup.compressed:
-            u = u * np.sqrt(np.einsum("bi,bi->b", v, v))[:, None]
-        if k + 1 < setup.passes or True:
-            q = v[:, None, :] + np.cross(u[:, None, :], st.r[None]) + st.rp[None]
+def _tables(setup: RodSetup) -> _Tables:
+    K = setup.total_steps
+    sec = setup.stage_section
+    s_local = setup.stage_s - setup.section_start[sec][:, None]  # (K, 3)
+    frac = s_local / setup.lengths[sec][:, None]
+    ei = setup.ei_start[sec][:, None] + (setup.ei_end[sec] - setup.ei_start[sec])[:, None] * frac
+    if setup.torsion:
+        gj = (setup.gj_fixed[sec][:, None] * np.ones_like(ei) if setup.gj_fixed is not None
+              else ei / setup.gj_ratio[sec][:, None])
+        inv_gj = 1.0 / gj
+    else:
+        inv_gj = np.zeros_like(ei)  # rigid torsion: no twist whatever the moment
+    inv_bt = np.stack([1.0 / ei, 1.0 / ei, inv_gj], axis=-1)
+    inv_se = np.stack([np.full(setup.n, 1.0 / setup.ga), np.full(setup.n, 1.0 / setup.ga),
+                       1.0 / setup.ea], axis=-1)
+    active = (setup.tendon_section[None, :] >= np.arange(setup.n)[:, None]).astype(float)
+    rate = setup.helix_rate[sec][:, None]  # (K, 1)
+    turn = HELIX_SIGN * (setup.helix_offset[sec][:, None] + rate * s_local)  # (K, 3)
+    psi = setup.tendon_angle0[None, None, :] + turn[..., None]  # (K, 3, 9)
+    rad = setup.tendon_radius
+    c, sn = np.cos(psi), np.sin(psi)
+    zero = np.zeros_like(psi)
+    r = np.stack([rad * c, rad * sn, zero], axis=-1)
+    rp = (HELIX_SIGN * rate)[..., None, None] * np.stack([-rad * sn, rad * c, zero], axis=-1)
+    q = E_TANGENT + rp
+    t0 = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    rxt0 = _cross(r, t0)
+    # u x r_i = -hat(r_i) u  ->  row-vector form u @ (-hat(r_i))^T
+    u_to_q = np.transpose(-_hat(r), (0, 1, 4, 2, 3)).reshape(K, 3, 3, 27)
+    force = setup.stage_force
+    hat_force_t = np.swapaxes(_hat(force), -1, -2)
+    return _Tables(force=force, hat_force_t=hat_force_t, inv_bt=inv_bt, inv_se=inv_se,
+                   active=active, r=r, rp=rp, t0=t0, rxt0=rxt0, u_to_q=u_to_q)
+
+
+_TABLE_CACHE: dict[int, tuple[RodSetup, _Tables]] = {}
+
+
+def _cached_tables(setup: RodSetup) -> _Tables:
+    hit = _TABLE_CACHE.get(id(setup))
+    if hit is not None and hit[0] is setup:
+        return hit[1]
+    tables = _tables(setup)
+    if len(_TABLE_CACHE) > 32:
+        _TABLE_CACHE.clear()
+    _TABLE_CACHE[id(setup)] = (setup, tables)
+    return tables
+
+
+# vector state layout: p (3), M (3), wrap (1), integral of u (3), integral of v (3), [l (9)]
+_P, _M, _W, _IU, _IV, _L = slice(0, 3), slice(3, 6), 6, slice(7, 10), slice(10, 13), 13
+
+
+@dataclass(frozen=True)
+class _SectionContext:
+    tb: _Tables
+    tau_sec: np.ndarray
+    Ft: np.ndarray | None
+    Mt: np.ndarray | None
+    inv_se: np.ndarray
+    active: np.ndarray
+    force: np.ndarray
+    hat_force_t: np.ndarray
+    simple: bool
+    use_friction: bool
+    mu_sign: np.ndarray | None
+    compressed: bool
+    two_pass: bool
+    full_lengths: bool
+    nt: int
+    zero_column: np.ndarray
+
+
+def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
+                kk: int) -> tuple[np.ndarray, np.ndarray]:
+    """Body curvature u (B, 3) and the vector-state derivative at stage point j of step kk."""
+    tb, inv_se, nt = c.tb, c.inv_se, c.nt
+    Ms = ys_[:, _M]
+    if c.simple:
+        tau, Ft, Mt = c.tau_sec, c.Ft, c.Mt
+    else:
+        tau = (c.tau_sec * np.exp(c.mu_sign * ys_[:, _W, None]) if c.use_friction
+               else c.tau_sec)
+        Ft = tau @ tb.t0[kk, j]
+        Mt = tau @ tb.rxt0[kk, j]
+    NB = c.force[kk, j] @ Rs
+    MB = (Ms[:, None, :] @ Rs)[:, 0]
+    v = E_TANGENT + (NB - Ft) * inv_se
+    u = (MB - Mt) * tb.inv_bt[kk, j]
+    if c.compressed:
+        u = u * np.sqrt(np.einsum("bi,bi->b", v, v))[:, None]
+    if c.two_pass or c.full_lengths:
+        q = (v[:, None, :] + (u @ tb.u_to_q[kk, j]).reshape(-1, nt, 3)
+             + tb.rp[kk, j])
+        qn = np.sqrt(np.einsum("bki,bki->bk", q, q))
+        if c.two_pass:
+            t = q / qn[..., None]
+            Ft = np.einsum("bk,bki->bi", tau, t)
+            Mt = np.einsum("bk,bki->bi", tau, _cross(tb.r[kk, j], t))
+            v = E_TANGENT + (NB - Ft) * inv_se
+            u = (MB - Mt) * tb.inv_bt[kk, j]
+            if c.compressed:
+                u = u * np.sqrt(np.einsum("bi,bi->b", v, v))[:, None]
+            q = (v[:, None, :] + (u @ tb.u_to_q[kk, j]).reshape(-1, nt, 3)
+                 + tb.rp[kk, j])
             qn = np.sqrt(np.einsum("bki,bki->bk", q, q))
-            if k + 1 < setup.passes:
-                t = q / qn[..., None]
-                Ft = np.einsum("bk,bki->bi", tau, t)
-                Mt = np.einsum("bk,bki->bi", tau, np.cross(st.r[None], t))
-    return u, v, qn
-
-
-def _bracket(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """se(3) commutator of twists (omega, nu) stored as (..., 6)."""
-    wa, na = a[..., :3], a[..., 3:]
-    wb, nb = b[..., :3], b[..., 3:]
-    return np.concatenate([np.cross(wa, wb), np.cross(wa, nb) - np.cross(wb, na)], axis=-1)
-
-
-def _dexpinv(theta: np.ndarray, xi: np.ndarray) -> np.ndarray:
-    """Inverse of the left-trivialised exp derivative, to the order RK4 needs."""
-    c1 = _bracket(theta, xi)
-    return xi + 0.5 * c1 + (1.0 / 12.0) * _bracket(theta, c1)
+    Rv = (Rs @ v[:, :, None])[:, :, 0]
+    dM = Rv @ c.hat_force_t[kk, j]  # -p' x N = N x p'
+    # the wrap angle (capstan) only matters with friction; it stays 0 otherwise
+    wrap = (np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2)[:, None] if c.use_friction
+            else c.zero_column)
+    parts = [Rv, dM, wrap, u, v]
+    if c.full_lengths:
+        parts.append(qn * c.active)
+    dy = np.concatenate(parts, axis=1)
+    return u, dy
 
 
 def integrate(setup: RodSetup, tensions: np.ndarray, base_moment: np.ndarray,
-              friction_direction: np.ndarray | None = None) -> RodSolution:
+              friction_direction: np.ndarray | None = None,
+              load_scale: float = 1.0) -> RodSolution:
     """Integrate the rod from the base for a batch: tensions (B, 9) N at the base,
-    base_moment (B, 3) the total internal moment M(0) (the shooting unknown)."""
-    B = tensions.shape[0]
+    base_moment (B, 3) the total internal moment M(0) (the shooting unknown).
+    ``load_scale`` multiplies the external forces (continuation)."""
+    tb = _cached_tables(setup)
+    B, nt = tensions.shape
     S = 1 + setup.total_steps
-    pos = np.zeros((B, S, 3))
+    full_lengths = setup.passes > 1  # tendon paths leave the body's z direction
+    width = 13 + (nt if full_lengths else 0)
+    ys = np.zeros((B, S, width))
     rot = np.empty((B, S, 3, 3))
-    mom = np.empty((B, S, 3))
-    wrap = np.zeros((B, S))
-    darc = np.zeros((B, S))
-    arc = np.concatenate([[0.0], setup.stage_s[:, 2]])
-    section = np.concatenate([[-1], setup.stage_section])
     R = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
-    p = np.zeros((B, 3))
-    M = np.array(base_moment, dtype=float).reshape(B, 3)
-    theta = np.zeros(B)
-    ell = np.zeros((B, tensions.shape[1]))
-    arclen = np.zeros(B)
-    rot[:, 0], mom[:, 0] = R, M
+    y = np.zeros((B, width))
+    y[:, _M] = base_moment
+    rot[:, 0] = R
+    ys[:, 0] = y
     use_friction = setup.friction > 0.0
+    mu_sign = None
     if use_friction:
-        sign = (np.ones_like(tensions) if friction_direction is None
-                else -np.asarray(friction_direction, dtype=float).reshape(tensions.shape))
-        # pulled in (+1): tension drops distally, exp(-mu wrap); paid out (-1): rises
-        mu_sign = setup.friction * sign
+        # pulled in (+1): the tension drops distally, exp(-mu wrap); paid out: it rises
+        direction = (np.ones_like(tensions) if friction_direction is None
+                     else np.asarray(friction_direction, dtype=float).reshape(tensions.shape))
+        mu_sign = -setup.friction * direction
+    simple = not use_friction and not setup.has_helix_routing
+    force_all = tb.force * load_scale
+    hat_all = tb.hat_force_t * load_scale
+    compressed = setup.compressed
+    two_pass = setup.passes > 1
 
-    def tau_at(active: np.ndarray, th: np.ndarray) -> np.ndarray:
-        t = tensions * active
-        if use_friction:
-            t = t * np.exp(mu_sign * th[:, None])
-        return t
-
-    k_global = 0
+    k = 0
     for i in range(setup.n):
         h = setup.lengths[i] / setup.steps[i]
+        inv_se = tb.inv_se[i]
+        tau_sec = tensions * tb.active[i]
+        Ft_c = Mt_c = None
+        if simple:  # straight routing, no friction: tendon loads constant in the section
+            Ft_c = tau_sec @ tb.t0[k, 0]
+            Mt_c = tau_sec @ tb.rxt0[k, 0]
+
+        ctx = _SectionContext(tb=tb, tau_sec=tau_sec, Ft=Ft_c, Mt=Mt_c, inv_se=inv_se,
+                              active=tb.active[i], force=force_all, hat_force_t=hat_all,
+                              simple=simple, use_friction=use_friction,
+                              mu_sign=mu_sign if use_friction else None,
+                              compressed=compressed, two_pass=two_pass,
+                              full_lengths=full_lengths, nt=nt,
+                              zero_column=np.zeros((B, 1)))
+
+        def deriv(j: int, Rs: np.ndarray, ys_: np.ndarray, kk: int,
+                  ctx: _SectionContext = ctx) -> tuple[np.ndarray, np.ndarray]:
+            return _derivative(ctx, j, Rs, ys_, kk)
+
         for _ in range(int(setup.steps[i])):
-            s_pts = setup.stage_s[k_global]
-            F = setup.stage_force[k_global]
-            st0 = _Stage(setup, i, s_pts[0], F[0])
-            st1 = _Stage(setup, i, s_pts[1], F[1])
-            st2 = _Stage(setup, i, s_pts[2], F[2])
-
-            def deriv(st, Rs, Ms, ths):
-                u, v, qn = _strains(setup, st, Rs, Ms, tau_at(st.active, ths))
-                dM = -np.cross(np.einsum("bij,bj->bi", Rs, v), st.force)
-                dth = np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2)
-                dl = qn * st.active
-                nv = np.sqrt(np.einsum("bi,bi->b", v, v))
-                return np.concatenate([u, v], axis=-1), dM, dth, dl, nv
-
-            xi1, dM1, dt1, dl1, nv1 = deriv(st0, R, M, theta)
-            k1 = h * xi1
-            th2 = 0.5 * k1
-            R2 = R @ _exp_rotation(th2[:, :3])
-            xi2, dM2, dt2, dl2, nv2 = deriv(st1, R2, M + 0.5 * h * dM1, theta + 0.5 * h * dt1)
-            k2 = h * _dexpinv(th2, xi2)
-            th3 = 0.5 * k2
-            R3 = R @ _exp_rotation(th3[:, :3])
-            xi3, dM3, dt3, dl3, nv3 = deriv(st1, R3, M + 0.5 * h * dM2, theta + 0.5 * h * dt2)
-            k3 = h * _dexpinv(th3, xi3)
-            R4 = R @ _exp_rotation(k3[:, :3])
-            xi4, dM4, dt4, dl4, nv4 = deriv(st2, R4, M + h * dM3, theta + h * dt3)
-            k4 = h * _dexpinv(k3, xi4)
-            big = (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
-            p = p + np.einsum("bij,bj->bi", R, _exp_translation(big[:, :3], big[:, 3:]))
-            R = R @ _exp_rotation(big[:, :3])
-            M = M + h / 6.0 * (dM1 + 2.0 * dM2 + 2.0 * dM3 + dM4)
-            theta = theta + h / 6.0 * (dt1 + 2.0 * dt2 + 2.0 * dt3 + dt4)
-            ell = ell + h / 6.0 * (dl1 + 2.0 * dl2 + 2.0 * dl3 + dl4)
-            arclen = arclen + h / 6.0 * (nv1 + 2.0 * nv2 + 2.0 * nv3 + nv4)
-            k_global += 1
-            pos[:, k_global], rot[:, k_global], mom[:, k_global] = p, R, M
-            wrap[:, k_global], darc[:, k_global] = theta, arclen
-    return RodSolution(arc=arc, section=section, position=pos, rotation=rot, moment=mom,
-                       wrap=wrap, tendon_length=ell, deformed_arc=darc)
+            u1, d1 = deriv(0, R, y, k)
+            k1 = h * u1
+            w2 = 0.5 * k1
+            u2, d2 = deriv(1, R @ _exp_rotation(w2), y + (0.5 * h) * d1, k)
+            k2 = h * _dexpinv(w2, u2)
+            w3 = 0.5 * k2
+            u3, d3 = deriv(1, R @ _exp_rotation(w3), y + (0.5 * h) * d2, k)
+            k3 = h * _dexpinv(w3, u3)
+            u4, d4 = deriv(2, R @ _exp_rotation(k3), y + h * d3, k)
+            k4 = h * _dexpinv(k3, u4)
+            R = R @ _exp_rotation((k1 + 2.0 * (k2 + k3) + k4) * (1.0 / 6.0))
+            y = y + (h / 6.0) * (d1 + 2.0 * (d2 + d3) + d4)
+            k += 1
+            rot[:, k] = R
+            ys[:, k] = y
+    arc = np.concatenate([[0.0], setup.stage_s[:, 2]])
+    section = np.concatenate([[-1], setup.stage_section])
+    ends = np.cumsum(setup.steps)
+    if full_lengths:
+        lengths = np.stack([ys[:, ends[setup.tendon_section[m]], _L + m] for m in range(nt)],
+                           axis=1)
+    else:
+        # |q_i| = -(v3 + u1 r_i2 - u2 r_i1) to O(shear^2): integrate once, read per tendon
+        end_state = ys[:, ends[setup.tendon_section]]  # (B, 9, width)
+        r = tb.r[0, 0]  # body offsets, constant without a helix
+        lengths = (-end_state[..., 12] - end_state[..., 7] * r[:, 1]
+                   + end_state[..., 8] * r[:, 0])
+    darc = -ys[:, :, 12]
+    return RodSolution(arc=arc, section=section, position=ys[:, :, _P].copy(), rotation=rot,
+                       moment=ys[:, :, _M].copy(), wrap=ys[:, :, _W].copy(),
+                       tendon_length=lengths, deformed_arc=darc)

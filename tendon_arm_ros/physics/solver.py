@@ -15,7 +15,7 @@ moves no station by more than ``tolerance`` (default 1e-6 m).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -112,31 +112,23 @@ def _frames_to_sections(setup: rod.RodSetup, sol_rot: np.ndarray,
     return out
 
 
-def _scaled_setup(setup: rod.RodSetup, scale: float) -> rod.RodSetup:
-    if scale == 1.0:
-        return setup
-    return replace(setup, stage_force=setup.stage_force * scale,
-                   tip_force=setup.tip_force * scale, tip_moment=setup.tip_moment * scale)
-
-
 def _initial_moment(setup: rod.RodSetup, tensions: np.ndarray,
-                    friction_direction: np.ndarray | None) -> np.ndarray:
+                    friction_direction: np.ndarray | None, scale: float = 1.0) -> np.ndarray:
     """Base moment of the loads on the load-free shape (a cheap, good first guess)."""
-    free = replace(setup, stage_force=np.zeros_like(setup.stage_force),
-                   tip_force=np.zeros(3), tip_moment=np.zeros(3))
-    zero = np.broadcast_to(setup.tip_moment, (tensions.shape[0], 3)).copy() * 0.0
-    sol = rod.integrate(free, tensions, zero, friction_direction)
-    return setup.external_moment_about_base(sol.position)
+    zero = np.zeros((tensions.shape[0], 3))
+    sol = rod.integrate(setup, tensions, zero, friction_direction, load_scale=0.0)
+    return scale * setup.external_moment_about_base(sol.position)
 
 
 def _newton(setup: rod.RodSetup, tensions: np.ndarray, m0: np.ndarray,
-            friction_direction: np.ndarray | None, tol: float, max_iter: int):
+            friction_direction: np.ndarray | None, tol: float, max_iter: int,
+            scale: float = 1.0):
     """Newton shooting for a batch of P problems.  Returns (solution (P,), m0 (P, 3),
     converged (P,), iterations, residual (P,), position_error (P,), jacobian (P, 3, 3))."""
     P = tensions.shape[0]
-    scale = max(1e-3, float(np.abs(setup.stage_force).max(initial=0.0)) * 1.5
-                + float(np.abs(setup.tip_moment).max()))
-    delta = 1e-7 * scale
+    load = max(1e-3, scale * (float(np.abs(setup.stage_force).max(initial=0.0)) * 1.5
+                              + float(np.abs(setup.tip_moment).max())))
+    delta = 1e-7 * load
     eye = np.eye(3)
     t_rep = np.repeat(tensions, 4, axis=0)
     fd_rep = None if friction_direction is None else np.repeat(friction_direction, 4, axis=0)
@@ -152,8 +144,8 @@ def _newton(setup: rod.RodSetup, tensions: np.ndarray, m0: np.ndarray,
     for it in range(1, max_iter + 1):
         trial = m.copy()
         shots = (trial[:, None, :] + np.concatenate([np.zeros((1, 3)), delta * eye])[None])
-        sol = rod.integrate(setup, t_rep, shots.reshape(-1, 3), fd_rep)
-        r = (sol.moment[:, -1] - setup.tip_moment).reshape(P, 4, 3)
+        sol = rod.integrate(setup, t_rep, shots.reshape(-1, 3), fd_rep, load_scale=scale)
+        r = (sol.moment[:, -1] - scale * setup.tip_moment).reshape(P, 4, 3)
         pos = sol.position.reshape(P, 4, -1, 3)
         J = np.transpose(r[:, 1:] - r[:, :1], (0, 2, 1)) / delta  # (P, 3, 3)
         dP = (pos[:, 1:] - pos[:, :1]) / delta  # (P, 3, S, 3)
@@ -206,12 +198,31 @@ def _put(dst: rod.RodSolution, k: int, src: rod.RodSolution, j: int) -> None:
     dst.deformed_arc[k] = src.deformed_arc[j]
 
 
+_SETUP_CACHE: dict[tuple[int, int], tuple[ArmParams, PhysicsParams | None, PhysicsParams,
+                                          rod.RodSetup]] = {}
+
+
+def _setup_for(arm: ArmParams,
+               physics: PhysicsParams | None) -> tuple[rod.RodSetup, PhysicsParams]:
+    """The integrator's precomputed setup, cached per (arm, physics) object pair
+    (both are immutable), so warm-started sequences do not rebuild it."""
+    key = (id(arm), id(physics))
+    hit = _SETUP_CACHE.get(key)
+    if hit is not None and hit[0] is arm and hit[1] is physics:
+        return hit[3], hit[2]
+    parsed = PhysicsParams.from_arm(arm) if physics is None else physics
+    setup = rod.build_setup(arm, parsed)
+    if len(_SETUP_CACHE) > 64:
+        _SETUP_CACHE.clear()
+    _SETUP_CACHE[key] = (arm, physics, parsed, setup)
+    return setup, parsed
+
+
 def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None] | None = None,
                physics: PhysicsParams | None = None,
                friction_direction: np.ndarray | None = None) -> list[Shape]:
     """Solve a batch of tension sets (M, 9) together (one vectorised shot per Newton
     iteration for all of them).  ``friction_direction`` (M, 9): +1 pulled in, -1 paid out."""
-    physics = PhysicsParams.from_arm(arm) if physics is None else physics
     t = check_tensions(arm, tensions).reshape(-1, arm.n_tendons)
     P = t.shape[0]
     fd = None
@@ -220,7 +231,7 @@ def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None]
                              (P, arm.n_tendons)).copy()
         if np.any(np.abs(fd) != 1.0):
             raise ValueError("friction_direction entries must be +1 (pulled in) or -1 (paid out)")
-    setup = rod.build_setup(arm, physics)
+    setup, physics = _setup_for(arm, physics)
     tol = physics.solver.tolerance
     max_iter = physics.solver.max_iterations
 
@@ -263,10 +274,10 @@ def _continuation(setup: rod.RodSetup, t: np.ndarray, fd: np.ndarray | None, tol
     last = None
     while scale < 1.0 and step > 1e-3:
         target = min(1.0, scale + step)
-        s_setup = _scaled_setup(setup, target)
         # predictor: scale the base moment with the load
-        guess = m * (target / scale) if scale > 0 else _initial_moment(s_setup, t, fd)
-        sol, m_new, conv, iters, res, err, J = _newton(s_setup, t, guess, fd, tol, max_iter)
+        guess = m * (target / scale) if scale > 0 else _initial_moment(setup, t, fd, target)
+        sol, m_new, conv, iters, res, err, J = _newton(setup, t, guess, fd, tol, max_iter,
+                                                       target)
         total += iters
         if conv[0]:
             scale, m, last = target, m_new, (sol, res, err, J)
@@ -278,7 +289,6 @@ def _continuation(setup: rod.RodSetup, t: np.ndarray, fd: np.ndarray | None, tol
         return _shape(setup, sol, 0, t[0], True, total, res[0], err[0],
                       SolverState(m[0], J[0]),
                       f"converged by continuation in the load after {total} iterations")
-    s_setup = _scaled_setup(setup, max(scale, 1e-12))
     sol = rod.integrate(setup, t, m, fd)
     res = np.linalg.norm(sol.moment[:, -1] - setup.tip_moment, axis=-1)
     return _shape(setup, sol, 0, t[0], False, total, res[0], float("inf"),
