@@ -33,7 +33,6 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from tendon_arm_ros.model.base import ArmModel, load_model
-from tendon_arm_ros.model.kinematics import rotation_to_quaternion
 from tendon_arm_ros.model.params import VARIANTS
 
 from . import messages as m
@@ -159,7 +158,8 @@ class FkNode(Node):
         stamp = msg.header.stamp
         if m.is_zero_stamp(stamp):
             stamp = self.get_clock().now().to_msg()
-        self._tip_pub.publish(m.pose_stamped(tip.position[0], tip.quaternion()[0], stamp))
+        self._tip_pub.publish(m.pose_stamped(tip.position[0],
+                                             m.quaternion_from_rotation(tip.rotation[0]), stamp))
         want_path = self._path_pub.get_subscription_count() > 0
         want_markers = cfg.publish_markers and self._marker_pub.get_subscription_count() > 0
         if not (want_path or want_markers):
@@ -167,7 +167,7 @@ class FkNode(Node):
         line = cfg.model.backbone(tensions, stations_per_section=cfg.stations_per_section)
         if want_path:
             self._path_pub.publish(m.path_from_positions(
-                line.position[0], rotation_to_quaternion(line.rotation[0]), stamp))
+                line.position[0], m.quaternion_from_rotation(line.rotation[0]), stamp))
         if want_markers:
             spacers = cfg.model.backbone(tensions, stations=cfg.spacer_fractions)
             ends = np.concatenate([[0], np.flatnonzero(spacers.fraction == 1.0)])

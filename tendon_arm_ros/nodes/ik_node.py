@@ -264,8 +264,8 @@ class IkNode(Node):
         lead = max(planner.lead_time, approach / planner.speed)
         times = m.time_parameterise(tips, planner.speed, lead)
         return Plan(targets=targets[kept], tensions=tensions, tip_positions=tips,
-                    quaternions=pose.quaternion(), residuals_m=residuals[kept], times=times,
-                    kept=kept)
+                    quaternions=m.quaternion_from_rotation(pose.rotation),
+                    residuals_m=residuals[kept], times=times, kept=kept)
 
     def _publish_plan(self, plan: Plan) -> Path:
         stamp = self.get_clock().now().to_msg()

@@ -1,0 +1,89 @@
+"""``tendon-arm demo`` (the main job) and ``tendon-arm watch`` (rclpy, imported lazily)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo", help="run the whole stack on the mock hardware: plan, execute and measure "
+                     "the paper's line and helix")
+    p.add_argument("--quick", action="store_true",
+                   help="a short run (fewer waypoints, faster) for tests and smoke checks")
+    p.add_argument("--points", type=int, help="waypoints per path (default 150, quick 30)")
+    p.add_argument("--speed", type=float, help="tip speed in m/s (default 0.1, quick 0.2)")
+    p.add_argument("--no-helix", action="store_true", help="plan and execute the line only")
+    p.add_argument("--output", type=Path, default=Path("out/demo.png"),
+                   help="PNG of planned, FK and measured tip paths (default %(default)s)")
+    p.add_argument("--log-dir", type=Path, default=Path("out/demo_logs"),
+                   help="each node's output goes to DIR/<node>.log (default %(default)s)")
+    p.add_argument("--namespace", default="/tendon_arm", help="ROS namespace (%(default)s)")
+    p.add_argument("--domain-id", type=int, help="ROS domain id (default: $ROS_DOMAIN_ID)")
+    p.add_argument("--max-rms-mm", type=float, default=10.0,
+                   help="fail (exit 1) if the tracking RMS exceeds this (default %(default)s)")
+    p.add_argument("--every", type=int, default=None,
+                   help="print every k-th waypoint row (default 1, quick 5)")
+    p.set_defaults(func=run_demo)
+
+    w = sub.add_parser("watch", help="print the live tip pose and its tracking error")
+    w.add_argument("--namespace", default="/tendon_arm", help="ROS namespace (%(default)s)")
+    w.add_argument("--count", type=int, help="stop after N tip poses")
+    w.add_argument("--duration", type=float, help="stop after S seconds")
+    w.add_argument("--wait", type=float, default=None,
+                   help="give up with exit 1 if no tip pose arrives within S seconds")
+    w.set_defaults(func=run_watch)
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from tendon_arm_ros.cli import CommandError
+    from tendon_arm_ros.nodes.demo import DemoError, DemoOptions, run_demo, summary_lines
+
+    points = args.points or (30 if args.quick else 150)
+    speed = args.speed or (0.2 if args.quick else 0.1)
+    if points < 2:
+        raise CommandError(f"--points must be >= 2, got {points}")
+    if not speed > 0:
+        raise CommandError(f"--speed must be > 0 m/s, got {speed}")
+    options = DemoOptions(namespace=args.namespace, points=points, speed=speed,
+                          helix=not args.no_helix, output=args.output, log_dir=args.log_dir,
+                          max_rms_error_m=args.max_rms_mm * 1e-3, domain_id=args.domain_id)
+
+    def log(text: str) -> None:
+        print(f"demo: {text}", file=sys.stderr, flush=True)
+
+    try:
+        result = run_demo(options, log=log)
+    except DemoError as exc:
+        raise CommandError(f"{exc} (node logs in {args.log_dir})") from exc
+    every = args.every or (5 if args.quick else 1)
+    for line in summary_lines(result, print_every=every):
+        print(line)
+    if result.rms_m > options.max_rms_error_m:
+        print(f"demo: FAILED: tracking RMS {result.rms_m * 1e3:.2f} mm exceeds "
+              f"{args.max_rms_mm:g} mm", file=sys.stderr)
+        return 1
+    return 0
+
+
+def run_watch(args: argparse.Namespace) -> int:
+    from tendon_arm_ros.cli import CommandError
+    from tendon_arm_ros.nodes.watch import watch
+
+    if args.count is not None and args.count < 1:
+        raise CommandError(f"--count must be >= 1, got {args.count}")
+    if args.duration is not None and not args.duration > 0:
+        raise CommandError(f"--duration must be > 0 s, got {args.duration}")
+
+    def out(line: str) -> None:
+        print(line, flush=True)
+
+    printed = watch(args.namespace, count=args.count, duration=args.duration, out=out,
+                    wait_timeout=args.wait)
+    if printed == 0 and args.wait is not None:
+        print(f"tendon-arm watch: no tip_pose on {args.namespace.rstrip('/')}/tip_pose "
+              f"within {args.wait:g} s (is the fk node running?)", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,366 @@
+"""Benchmarks of the fk and ik nodes over DDS (rclpy; imported lazily by bench/nodes.py).
+
+* fk latency: JointState in → PoseStamped out, measured from the input stamp to
+  the arrival of the tip pose whose stamp equals it, at 200 Hz input, with the fk
+  node in its own process.  Same-run baselines: a plain echo node (JointState in →
+  JointState out, same transport, no FK) and the bare FK call.
+* plan latency: the ``plan`` service for a 150-point line (ik node in its own
+  process), against the in-process ``solve_path`` of the same line and the paper's
+  "10s of milliseconds" per point.
+* loop jitter: the driver's control-loop period jitter (its /diagnostics) with the
+  stack as separate processes and composed in one process, while the ik node solves.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from tendon_arm_ros.bench.common import BenchRow, median_time
+
+from .bringup import Stack, StackConfig
+
+SECTION = "nodes"
+
+
+def _bench_domain() -> int:
+    return 150 + os.getpid() % 80
+
+
+@dataclass
+class LatencyStats:
+    p50_ms: float
+    p99_ms: float
+    received: int
+    sent: int
+    duration_s: float
+
+    @property
+    def throughput(self) -> float:
+        return self.received / self.duration_s
+
+
+class _Session:
+    """A context, a node and an executor thread in the benchmark's domain."""
+
+    def __init__(self, domain: int, namespace: str = "/tendon_arm") -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node("tendon_arm_bench", namespace=namespace,
+                                      context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException):
+            self.executor.spin()
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown(timeout_sec=5.0)
+        self._thread.join(timeout=5.0)
+        if self.context.ok():
+            self.context.shutdown()
+
+
+def _child_env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return env
+
+
+def _stamp_latency(session: _Session, out_type, out_topic: str, duration: float,
+                   rate: float, extra_subscriptions: tuple = ()) -> LatencyStats:
+    """Publish stamped JointStates at ``rate``; time each reply carrying the same stamp."""
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import JointState
+
+    from tendon_arm_ros.model.params import joint_names
+
+    from . import messages as m
+
+    node = session.node
+    lock = threading.Lock()
+    latencies: list[float] = []
+    ready = threading.Event()
+
+    def on_reply(msg) -> None:
+        now = time.time()
+        stamp = m.stamp_to_seconds(msg.header.stamp)
+        ready.set()
+        with lock:
+            latencies.append(now - stamp)
+
+    pub = node.create_publisher(JointState, "tendon_states", m.STATE_QOS)
+    sub = node.create_subscription(out_type, out_topic, on_reply, m.STATE_QOS)
+    extras = [node.create_subscription(t, topic, lambda _msg: None, m.STATE_QOS)
+              for t, topic in extra_subscriptions]
+    names = joint_names(3)
+    rng = np.random.default_rng(0)
+
+    def message():
+        tensions = rng.uniform(0.0, 40.0, 9)
+        t = time.time()
+        stamp = Time(sec=int(t), nanosec=int((t % 1.0) * 1e9))
+        return m.joint_state_from_tensions(tensions, names, stamp)
+
+    # discovery and warm-up: until replies flow
+    deadline = time.monotonic() + 30.0
+    while not ready.is_set() and time.monotonic() < deadline:
+        pub.publish(message())
+        ready.wait(0.05)
+    if not ready.is_set():
+        raise RuntimeError(f"no reply on {out_topic} within 30 s")
+    time.sleep(0.5)
+    with lock:
+        latencies.clear()
+    # publish from a timer of the same single-threaded executor that receives the
+    # replies: no second Python thread competes for the GIL on the measuring side
+    sent = [0]
+
+    def tick() -> None:
+        pub.publish(message())
+        sent[0] += 1
+
+    start = time.perf_counter()
+    timer = node.create_timer(1.0 / rate, tick)
+    time.sleep(duration)
+    timer.cancel()
+    elapsed = time.perf_counter() - start
+    node.destroy_timer(timer)
+    time.sleep(0.2)  # the last replies
+    sent = sent[0]
+    with lock:
+        lat = np.array(latencies) * 1e3
+    node.destroy_subscription(sub)
+    for s in extras:
+        node.destroy_subscription(s)
+    node.destroy_publisher(pub)
+    return LatencyStats(p50_ms=float(np.percentile(lat, 50)), p99_ms=float(np.percentile(lat, 99)),
+                        received=len(lat), sent=sent, duration_s=elapsed)
+
+
+def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+    from sensor_msgs.msg import JointState
+    from visualization_msgs.msg import MarkerArray
+
+    from tendon_arm_ros.model.base import load_model
+
+    domain = _bench_domain()
+    stack = Stack(StackConfig(nodes=("fk_node",)), env=_child_env(domain))
+    echo = _spawn_echo(domain)
+    session = None
+    try:
+        stack.start()
+        session = _Session(domain)
+        echo_stats = _stamp_latency(session, JointState, "tendon_states_echo", duration, rate)
+        fk_stats = _stamp_latency(session, PoseStamped, "tip_pose", duration, rate)
+        full_stats = _stamp_latency(session, PoseStamped, "tip_pose", duration, rate,
+                                    ((Path, "backbone"), (MarkerArray, "backbone_markers")))
+    finally:
+        if session is not None:
+            session.close()
+        stack.stop()
+        _stop(echo)
+    model = load_model()
+    t = np.linspace(0, 40, 9)
+    fk_call_ms = median_time(lambda: model.tip_pose(t), repeat=500) * 1e3
+    target = "p99 <= 2 ms at 200 Hz"
+    note = f"{rate:.0f} Hz input for {duration:.0f} s, fk node in its own process"
+    rows = [
+        BenchRow(SECTION, "fk node latency p50 (JointState -> tip_pose)", fk_stats.p50_ms, "ms",
+                 "echo node round trip p50", echo_stats.p50_ms, "", note),
+        BenchRow(SECTION, "fk node latency p99 (JointState -> tip_pose)", fk_stats.p99_ms, "ms",
+                 "echo node round trip p99", echo_stats.p99_ms, target, note),
+        BenchRow(SECTION, "fk node latency p99, Path+MarkerArray subscribed", full_stats.p99_ms,
+                 "ms", "echo node round trip p99", echo_stats.p99_ms, target,
+                 "RViz-like load: backbone Path (61 poses) and markers also published"),
+        BenchRow(SECTION, "fk node throughput (tip poses out)", fk_stats.throughput, "msg/s",
+                 "JointStates in", fk_stats.sent / fk_stats.duration_s, ">= 200 msg/s",
+                 f"{fk_stats.received} of {fk_stats.sent} answered"),
+        BenchRow(SECTION, "fk node latency p50 vs the bare FK call", fk_stats.p50_ms, "ms",
+                 "model.tip_pose (in process)", fk_call_ms, "",
+                 "ratio = share of the latency that is the mechanics"),
+    ]
+    return rows
+
+
+def _spawn_echo(domain: int):
+    import subprocess
+
+    code = ("import sys; from tendon_arm_ros.nodes.bench_nodes import echo_main; "
+            "sys.exit(echo_main())")
+    return subprocess.Popen([sys.executable, "-c", code], env=_child_env(domain))
+
+
+def _stop(proc) -> None:
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def echo_main() -> int:
+    """A plain node that republishes ``tendon_states`` as ``tendon_states_echo``."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import JointState
+
+    from . import messages as m
+
+    rclpy.init()
+    node = rclpy.create_node("echo", namespace="/tendon_arm")
+    pub = node.create_publisher(JointState, "tendon_states_echo", m.STATE_QOS)
+    node.create_subscription(JointState, "tendon_states", pub.publish, m.STATE_QOS)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def plan_latency(repeat: int = 10) -> list[BenchRow]:
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.srv import GetPlan
+
+    from tendon_arm_ros.model.ik import IKSolver
+    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.model.trajectory import straight_line
+
+    from . import messages as m
+
+    start, goal = (-0.05, 0.4, -1.0), (0.1, 0.2, -1.05)
+    domain = _bench_domain()
+    stack = Stack(StackConfig(nodes=("ik_node",)), env=_child_env(domain))
+    session = None
+    samples = []
+    try:
+        stack.start()
+        session = _Session(domain)
+        client = session.node.create_client(GetPlan, "plan")
+        if not client.wait_for_service(timeout_sec=30):
+            raise RuntimeError("the ik node's plan service did not appear within 30 s")
+        req = GetPlan.Request()
+        req.start = PoseStamped(header=m.header(session.node.get_clock().now().to_msg()),
+                                pose=m.pose(np.array(start)))
+        req.goal = PoseStamped(header=req.start.header, pose=m.pose(np.array(goal)))
+        for k in range(repeat + 1):
+            t0 = time.perf_counter()
+            future = client.call_async(req)
+            while not future.done():
+                time.sleep(0.0005)
+            dt = time.perf_counter() - t0
+            if len(future.result().plan.poses) != 150:
+                raise RuntimeError("the benchmark plan failed")
+            if k:  # the first call warms up caches and the service connection
+                samples.append(dt)
+    finally:
+        if session is not None:
+            session.close()
+        stack.stop()
+    solver = IKSolver(load_arm())
+    line = straight_line(start, goal, 150)
+    direct = median_time(lambda: solver.solve_path(line), repeat=max(3, repeat // 2), warmup=1)
+    service = float(np.median(samples))
+    paper_s = 150 * 0.010  # "10s of milliseconds" per point, read at its lowest: 10 ms
+    return [
+        BenchRow(SECTION, "plan service, 150 waypoints (median)", service * 1e3, "ms",
+                 "paper: 10 ms/point x 150", paper_s * 1e3, "<= 150 ms",
+                 f"{service / 150 * 1e3:.2f} ms per waypoint, ik node in its own process"),
+        BenchRow(SECTION, "plan service vs in-process solve_path", service * 1e3, "ms",
+                 "IKSolver.solve_path (same line)", direct * 1e3, "",
+                 "ratio < 1: the share of the service time that is the solve"),
+    ]
+
+
+def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
+    """The driver's loop jitter (its /diagnostics) while the ik node solves the helix.
+
+    ``compose``: the whole stack in one process (bringup --compose) instead of one
+    process per node.  Returns the last diagnostics' loop figures.
+    """
+    import subprocess
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path
+
+    from tendon_arm_ros.model.trajectory import paper_helix
+
+    from . import messages as m
+
+    domain = _bench_domain()
+    env = _child_env(domain)
+    cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.nodes.bringup import main; "
+           "sys.exit(main())"] + (["--compose"] if compose else [])
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    session = None
+    lock = threading.Lock()
+    latest: dict[str, float] = {}
+    plans = []
+    try:
+        session = _Session(domain)
+
+        def on_diag(msg: DiagnosticArray) -> None:
+            for st in msg.status:
+                values = {kv.key: kv.value for kv in st.values}
+                if "jitter_p99_ms" in values:
+                    with lock:
+                        latest.clear()
+                        latest.update({k: float(v) for k, v in values.items()
+                                       if k.endswith(("_ms", "_hz"))})
+
+        session.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+        session.node.create_subscription(Path, "planned_path", plans.append, m.PLAN_QOS)
+        pub = session.node.create_publisher(Path, "path_request", m.COMMAND_QOS)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            with lock:
+                if latest.get("loop_rate_hz", 0) > 0:
+                    break
+            time.sleep(0.1)
+        else:
+            raise RuntimeError("no driver diagnostics within 60 s")
+        helix = m.path_from_positions(paper_helix(150), None,
+                                      session.node.get_clock().now().to_msg())
+        # keep the ik node busy for the whole window; the driver's stats cover the last
+        # 2000 periods (2 s at 1 kHz)
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
+            n = len(plans)
+            pub.publish(helix)
+            while len(plans) == n and time.monotonic() < end + 30:
+                time.sleep(0.05)
+        with lock:
+            return dict(latest)
+    finally:
+        if session is not None:
+            session.close()
+        _stop(proc)

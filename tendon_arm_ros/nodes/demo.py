@@ -1,0 +1,318 @@
+"""The main job: the whole stack on the mock hardware, the paper's line and helix.
+
+Starts the stack through :class:`~tendon_arm_ros.nodes.bringup.Stack` (mock, driver,
+fk, ik as separate processes), asks the ik node to plan each path (``path_request``;
+waypoints outside the default 300 N workspace are clipped to the closest reachable
+tip and reported), executes it through the driver (``execute``) and records the
+mock's ``measured_tip``.  For every waypoint it compares the planned tip (FK of the
+planned tensions) with the measured tip at the waypoint's scheduled time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tendon_arm_ros.model.trajectory import paper_helix, paper_line
+
+from .bringup import Stack, StackConfig
+
+
+class DemoError(RuntimeError):
+    """The demo could not run a step; the text says which and why."""
+
+
+@dataclass
+class DemoOptions:
+    namespace: str = "/tendon_arm"
+    points: int = 150
+    speed: float = 0.1                 # m/s along the planned tip path
+    helix: bool = True
+    output: Path = Path("out/demo.png")
+    log_dir: Path | None = Path("out/demo_logs")
+    max_rms_error_m: float = 0.01      # success criterion on the tracking RMS
+    settle_s: float = 1.5              # recorded after the last waypoint
+    startup_timeout_s: float = 60.0
+    env: dict[str, str] | None = None  # for the children (ROS_DOMAIN_ID, ...)
+    domain_id: int | None = None
+    print_every: int = 1               # waypoint rows printed (every k-th)
+
+
+@dataclass
+class JobResult:
+    name: str
+    targets: np.ndarray            # (N, 3) requested
+    planned: np.ndarray            # (N, 3) FK of the planned tensions
+    times: np.ndarray              # (N,) s from the trajectory start
+    measured: np.ndarray           # (N, 3) measured tip at each waypoint's time
+    measured_track: np.ndarray     # (K, 3) every measured tip sample during the run
+    reach_residual: np.ndarray     # (N,) |planned - target| (the IK's clipping)
+    final_error_m: float           # |measured - planned| after settling at the last point
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        return np.linalg.norm(self.measured - self.planned, axis=1)
+
+    @property
+    def rms_m(self) -> float:
+        return float(np.sqrt(np.mean(self.tracking_error ** 2)))
+
+    @property
+    def max_m(self) -> float:
+        return float(self.tracking_error.max())
+
+
+@dataclass
+class DemoResult:
+    jobs: list[JobResult] = field(default_factory=list)
+    figure: Path | None = None
+
+    @property
+    def rms_m(self) -> float:
+        e = np.concatenate([j.tracking_error for j in self.jobs])
+        return float(np.sqrt(np.mean(e ** 2)))
+
+    @property
+    def max_m(self) -> float:
+        return max(j.max_m for j in self.jobs)
+
+
+class _Recorder:
+    """The demo's rclpy side: a node, its subscriptions and clients, spun in a thread."""
+
+    def __init__(self, namespace: str, domain_id: int | None) -> None:
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path as PathMsg
+        from rclpy.context import Context
+        from rclpy.executors import MultiThreadedExecutor
+        from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
+        from trajectory_msgs.msg import JointTrajectory
+
+        from . import messages as m
+
+        self.m = m
+        self.context = Context()
+        if domain_id is None:
+            rclpy.init(context=self.context)
+        else:
+            rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("tendon_arm_demo", namespace=namespace,
+                                      context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
+        self.executor.add_node(self.node)
+        self._lock = threading.Lock()
+        self.measured: list[tuple[float, np.ndarray]] = []
+        self.states = 0
+        self.plans: list = []
+        self.paths: list = []
+        self.sent: list = []
+        n = self.node
+        n.create_subscription(PoseStamped, "measured_tip", self._on_measured, m.STATE_QOS)
+        n.create_subscription(JointState, "tendon_states", self._on_state, m.STATE_QOS)
+        n.create_subscription(JointTrajectory, "planned_trajectory",
+                              lambda msg: self._append(self.plans, msg), m.PLAN_QOS)
+        n.create_subscription(PathMsg, "planned_path",
+                              lambda msg: self._append(self.paths, msg), m.PLAN_QOS)
+        n.create_subscription(JointTrajectory, "tension_trajectory",
+                              lambda msg: self._append(self.sent, msg), m.COMMAND_QOS)
+        self.request_pub = n.create_publisher(PathMsg, "path_request", m.COMMAND_QOS)
+        self.execute = n.create_client(Trigger, "execute")
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException):
+            self.executor.spin()
+
+    def _append(self, box: list, msg) -> None:
+        with self._lock:
+            box.append(msg)
+
+    def _on_measured(self, msg) -> None:
+        with self._lock:
+            self.measured.append((self.m.stamp_to_seconds(msg.header.stamp),
+                                  self.m.position_of(msg)))
+
+    def _on_state(self, _msg) -> None:
+        with self._lock:
+            self.states += 1
+
+    def count(self, box: list) -> int:
+        with self._lock:
+            return len(box)
+
+    def measured_between(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            rows = [(t, p) for t, p in self.measured if t0 <= t <= t1]
+        if not rows:
+            return np.zeros(0), np.zeros((0, 3))
+        return np.array([t for t, _ in rows]), np.array([p for _, p in rows])
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown(timeout_sec=5.0)
+        self._thread.join(timeout=5.0)
+        if self.context.ok():
+            self.context.shutdown()
+
+
+def _wait(predicate, timeout: float, what: str, stack: Stack | None = None) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if stack is not None and stack.exited():
+            dead = ", ".join(f"{n} (exit {c})" for n, c in stack.exited().items())
+            raise DemoError(f"while waiting for {what}: {dead} stopped")
+        if time.monotonic() > deadline:
+            raise DemoError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(0.02)
+
+
+def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
+             options: DemoOptions, log) -> JobResult:
+    m = rec.m
+    n_plans = rec.count(rec.plans)
+    request = m.path_from_positions(targets, None, rec.node.get_clock().now().to_msg())
+    log(f"{name}: planning {len(targets)} waypoints ...")
+    rec.request_pub.publish(request)
+    _wait(lambda: rec.count(rec.plans) > n_plans and rec.count(rec.paths) > n_plans,
+          120.0, f"the {name} plan", stack)
+    plan, path = rec.plans[-1], rec.paths[-1]
+    _tensions, times = m.tensions_from_trajectory(plan, [f"tendon_{i}_{j}" for i in (1, 2, 3)
+                                                        for j in (1, 2, 3)])
+    planned = np.array([m.position_of(ps) for ps in path.poses])
+    if len(planned) != len(targets):
+        raise DemoError(f"{name}: the ik node planned {len(planned)} of {len(targets)} "
+                        "waypoints (unreachable_policy is not clip?)")
+    reach = np.linalg.norm(planned - targets, axis=1)
+    n_sent = rec.count(rec.sent)
+    from std_srvs.srv import Trigger
+
+    future = rec.execute.call_async(Trigger.Request())
+    _wait(future.done, 30.0, f"the {name} execute service", stack)
+    result = future.result()
+    if not result.success:
+        raise DemoError(f"{name}: execute failed: {result.message}")
+    _wait(lambda: rec.count(rec.sent) > n_sent, 10.0, f"the {name} trajectory on the wire",
+          stack)
+    start = m.stamp_to_seconds(rec.sent[-1].header.stamp)
+    end = start + float(times[-1]) + options.settle_s
+    log(f"{name}: executing, {times[-1]:.1f} s ({result.message})")
+    _wait(lambda: rec.now() > end + 0.2 and len(rec.measured_between(end, np.inf)[0]) > 0,
+          float(times[-1]) + options.settle_s + 60.0, f"the end of the {name} motion", stack)
+    t, p = rec.measured_between(start, end + 0.2)
+    if len(t) < 10:
+        raise DemoError(f"{name}: only {len(t)} measured_tip samples during the motion")
+    at = start + times
+    measured = np.stack([np.interp(at, t, p[:, k]) for k in range(3)], axis=1)
+    final = p[t >= end - 0.3]
+    final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
+        else float("nan")
+    return JobResult(name=name, targets=targets, planned=planned, times=times,
+                     measured=measured, measured_track=p, reach_residual=reach,
+                     final_error_m=final_error)
+
+
+def plot(result: DemoResult, output: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(len(result.jobs), 2, figsize=(11, 5 * len(result.jobs)),
+                             squeeze=False)
+    for row, job in zip(axes, result.jobs, strict=True):
+        for ax, (i, j, view) in zip(row, [(0, 1, "top (x-y)"), (0, 2, "side (x-z)")],
+                                    strict=True):
+            ax.plot(job.targets[:, i], job.targets[:, j], "k--", lw=1, label="requested")
+            ax.plot(job.planned[:, i], job.planned[:, j], "C0-", lw=2,
+                    label="planned (FK of IK tensions)")
+            ax.plot(job.measured_track[:, i], job.measured_track[:, j], "C1.", ms=2,
+                    alpha=0.5, label="measured (mock)")
+            ax.plot(job.measured[:, i], job.measured[:, j], "C3x", ms=4,
+                    label="measured at waypoint times")
+            ax.set_xlabel("xyz"[i] + " (m)")
+            ax.set_ylabel("xyz"[j] + " (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(True, alpha=0.3)
+            ax.set_title(f"{job.name}, {view}: tracking RMS {job.rms_m * 1e3:.1f} mm")
+        row[0].legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(output, dpi=110)
+    plt.close(fig)
+    return output
+
+
+def run_demo(options: DemoOptions, log=print) -> DemoResult:
+    """Run the stack, plan and execute the jobs; always stops every process."""
+    jobs = [("line", paper_line(options.points))]
+    if options.helix:
+        jobs.append(("helix", paper_helix(options.points)))
+    config = StackConfig(namespace=options.namespace, overrides={
+        "ik_node": {"speed": options.speed, "unreachable_policy": "clip"}})
+    env = dict(os.environ if options.env is None else options.env)
+    if options.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(options.domain_id)
+    domain = int(env["ROS_DOMAIN_ID"]) if env.get("ROS_DOMAIN_ID") else None
+    result = DemoResult()
+    stack = Stack(config, env=env, log_dir=options.log_dir)
+    rec = None
+    try:
+        log("starting mock hardware, driver, fk and ik ...")
+        stack.start()
+        rec = _Recorder(options.namespace, domain)
+        _wait(lambda: rec.states > 5 and rec.count(rec.measured) > 5
+              and rec.execute.service_is_ready(), options.startup_timeout_s,
+              "the driver's tendon_states, the mock's measured_tip and the ik node", stack)
+        for name, targets in jobs:
+            result.jobs.append(_run_job(rec, stack, name, targets, options, log))
+    finally:
+        if rec is not None:
+            rec.close()
+        codes = stack.stop()
+        log("stopped " + ", ".join(f"{n} ({c})" for n, c in codes.items()))
+    result.figure = plot(result, options.output)
+    return result
+
+
+def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
+    lines = []
+    for job in result.jobs:
+        lines.append(f"== {job.name}: {len(job.targets)} waypoints, "
+                     f"{job.times[-1]:.1f} s ==")
+        lines.append("  k    t(s)   planned x,y,z (m)            measured x,y,z (m)"
+                     "           error(mm)  reach(mm)")
+        for k in range(0, len(job.targets), max(print_every, 1)):
+            pl, me = job.planned[k], job.measured[k]
+            lines.append(
+                f"{k:3d} {job.times[k]:7.2f}  {pl[0]:+.4f} {pl[1]:+.4f} {pl[2]:+.4f}  "
+                f"{me[0]:+.4f} {me[1]:+.4f} {me[2]:+.4f}  {job.tracking_error[k] * 1e3:8.2f}"
+                f"  {job.reach_residual[k] * 1e3:8.1f}")
+        clipped = int(np.sum(job.reach_residual > 1e-3))
+        lines.append(
+            f"  {job.name}: tracking error planned vs measured RMS "
+            f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm, after settling "
+            f"{job.final_error_m * 1e3:.2f} mm; {clipped} of {len(job.targets)} waypoints "
+            f"clipped to the 300 N workspace (max {job.reach_residual.max() * 1e3:.1f} mm "
+            "from the request)")
+    if result.jobs:
+        lines.append(f"overall: tracking RMS {result.rms_m * 1e3:.2f} mm, max "
+                     f"{result.max_m * 1e3:.2f} mm over "
+                     f"{sum(len(j.targets) for j in result.jobs)} waypoints")
+    if result.figure is not None:
+        lines.append(f"figure: {result.figure}")
+    return lines
