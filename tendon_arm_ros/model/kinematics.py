@@ -288,16 +288,21 @@ class _UniformKernel:
         s, wx, wy = self.bending(t)
         x2 = wx * wx + wy * wy
         sinc, g1 = _sinc_g1(x2)
-        P = np.empty((n, M, 3), dtype=s.dtype)
-        R = np.empty((n, M, 3, 3), dtype=s.dtype)
         sg = s * g1
-        P[..., 0], P[..., 1], P[..., 2] = sg * wx, sg * wy, -s * sinc
         gxy, swx, swy = g1 * wx * wy, sinc * wx, sinc * wy
-        R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1.0 - g1 * wx * wx, -gxy, -swx
-        R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = -gxy, 1.0 - g1 * wy * wy, -swy
-        R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = swx, swy, 1.0 - g1 * x2
-        A = self.Rz_beta @ R
-        Pb = (self.Rz_beta @ P[..., None])[..., 0]
+        px, py, pz = sg * wx, sg * wy, -s * sinc
+        r00, r01, r02 = 1.0 - g1 * wx * wx, -gxy, -swx
+        r10, r11, r12 = -gxy, 1.0 - g1 * wy * wy, -swy
+        # A_i = Rz(-beta_i) R_i and Rz(-beta_i) p_i, with the joint rotation applied row-wise
+        c, sn = self.cos_beta[:, None], self.sin_beta[:, None]
+        A = np.empty((n, M, 3, 3), dtype=s.dtype)
+        A[..., 0, 0], A[..., 0, 1], A[..., 0, 2] = c * r00 + sn * r10, c * r01 + sn * r11, \
+            c * r02 + sn * r12
+        A[..., 1, 0], A[..., 1, 1], A[..., 1, 2] = c * r10 - sn * r00, c * r11 - sn * r01, \
+            c * r12 - sn * r02
+        A[..., 2, 0], A[..., 2, 1], A[..., 2, 2] = swx, swy, 1.0 - g1 * x2
+        Pb = np.empty((n, M, 3), dtype=s.dtype)
+        Pb[..., 0], Pb[..., 1], Pb[..., 2] = c * px + sn * py, c * py - sn * px, pz
         # tip = A_1 (A_2 (... p_n) + p_2) + p_1, accumulated from the tip inward so that
         # the straight arm's tip is the exact sum of its arc lengths
         pos, Rc = Pb[n - 1], A[0]
