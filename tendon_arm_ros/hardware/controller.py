@@ -1,0 +1,176 @@
+"""The driver's control law, vectorised over the nine channels (pure numpy).
+
+Two nested loops per channel, as on the paper's arm (PD on encoder counts, tension
+kept by force feedback):
+
+* inner: PD on encoder counts, ``duty = kp (x_ref - x) - kd v``, saturated to
+  ``+-duty_limit``;
+* outer: the tension loop moves the position reference,
+  ``dx_ref/dt = C (t_ref - t) / tau`` (metres per second), where ``C`` (9x9, m/N) is
+  the tendon take-up compliance ``dx/dt`` of the arm plus the tendon spring.  With the
+  plant ``t ~ C^-1 x`` this gives every tension mode the same first-order time
+  constant ``tau`` although the tip tendons are ~50x softer than the base ones and
+  the three tendons of a section are coupled through the section's compression.
+
+Setpoints are limited: ``t_ref`` is clipped to [tension_min, tension_max] (the minimum
+keeps tendons from going slack, the maximum is never commanded) and slews at most
+``tension_rate_limit``; the reference velocity is clipped to ``position_rate_limit``
+and the following error to ``max_following_error`` (anti-windup when a motor stalls
+or saturates).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .calibration import channel_array
+from .protocol import N_CHANNELS
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    kp: np.ndarray                      # duty per count
+    kd: np.ndarray                      # duty per (count/s)
+    metres_per_count: np.ndarray        # (9,)
+    tension_min: np.ndarray             # N, minimum pretension held while enabled
+    tension_max: np.ndarray             # N, never commanded above
+    abort_tension: np.ndarray           # N, measured above this -> fault (motors off)
+    tension_time_constant: float = 0.08  # s, tau of the outer loop
+    tension_rate_limit: float = 400.0   # N/s slew of the tension setpoint
+    position_rate_limit: float = 0.5    # m/s of the position reference
+    max_following_error: float = 0.004  # m, |x_ref - x| clamp
+    duty_limit: float = 1.0
+    velocity_filter_hz: float = 100.0
+
+    @classmethod
+    def from_values(cls, **values) -> ControllerConfig:
+        arrays = {"kp": True, "kd": False, "metres_per_count": True, "tension_min": False,
+                  "tension_max": True, "abort_tension": True}
+        out = {}
+        for name, positive in arrays.items():
+            out[name] = channel_array(values.pop(name), name, positive=positive)
+        if np.any(out["kd"] < 0) or np.any(out["tension_min"] < 0):
+            raise ValueError("kd and tension_min must be >= 0")
+        if np.any(out["tension_min"] >= out["tension_max"]):
+            raise ValueError("tension_min must be below tension_max on every channel")
+        if np.any(out["abort_tension"] <= out["tension_max"]):
+            raise ValueError("abort_tension must be above tension_max on every channel")
+        cfg = cls(**out, **{k: float(v) for k, v in values.items()})
+        for name in ("tension_time_constant", "tension_rate_limit", "position_rate_limit",
+                     "max_following_error", "velocity_filter_hz"):
+            if not getattr(cfg, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(cfg, name)}")
+        if not 0 < cfg.duty_limit <= 1:
+            raise ValueError(f"duty_limit must be in (0, 1], got {cfg.duty_limit}")
+        return cfg
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    duty: np.ndarray              # (9,) in [-duty_limit, duty_limit]
+    tension_setpoint: np.ndarray  # (9,) N, the rate-limited setpoint in force
+    position_reference: np.ndarray  # (9,) counts
+    saturated: np.ndarray         # (9,) bool, duty at its limit
+    over_limit: np.ndarray        # (9,) bool, measured tension above abort_tension
+
+
+@dataclass
+class TensionController:
+    """Stateful cascade controller; ``step`` is called once per STATE frame."""
+
+    config: ControllerConfig
+    compliance: np.ndarray = field(default=None)  # (9, 9) m/N
+    x_ref: np.ndarray = field(init=False)
+    t_ref: np.ndarray = field(init=False)
+    velocity: np.ndarray = field(init=False)
+    _last_counts: np.ndarray | None = field(init=False, default=None)
+    _active: bool = field(init=False, default=False)
+
+    def __post_init__(self) -> None:
+        if self.compliance is None:
+            self.compliance = np.eye(N_CHANNELS) * 1e-4
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget references and velocity (after a reconnect or a fault)."""
+        self.x_ref = np.zeros(N_CHANNELS)
+        self.t_ref = np.zeros(N_CHANNELS)
+        self.velocity = np.zeros(N_CHANNELS)
+        self._last_counts = None
+        self._active = False
+
+    def set_compliance(self, compliance: np.ndarray) -> None:
+        c = np.asarray(compliance, dtype=float)
+        if c.shape != (N_CHANNELS, N_CHANNELS) or not np.all(np.isfinite(c)):
+            raise ValueError(f"compliance must be a finite {N_CHANNELS}x{N_CHANNELS} array")
+        self.compliance = c
+
+    def clip_command(self, tension_command: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        return np.clip(tension_command, cfg.tension_min, cfg.tension_max)
+
+    def step(self, counts: np.ndarray, tension: np.ndarray, tension_command: np.ndarray,
+             dt: float, enabled: bool) -> ControlOutput:
+        cfg = self.config
+        counts = np.asarray(counts, dtype=float)
+        tension = np.asarray(tension, dtype=float)
+        dt = float(np.clip(dt, 1e-4, 0.05))
+        if self._last_counts is None:
+            self._last_counts = counts.copy()
+        raw_v = (counts - self._last_counts) / dt
+        alpha = 1.0 - np.exp(-2 * np.pi * cfg.velocity_filter_hz * dt)
+        self.velocity += alpha * (raw_v - self.velocity)
+        self._last_counts = counts.copy()
+        over = tension > cfg.abort_tension
+        if not enabled:
+            # bumpless: the next enable starts from where the arm is
+            self.x_ref = counts.copy()
+            self.t_ref = np.clip(tension, cfg.tension_min, cfg.tension_max)
+            self._active = False
+            zeros = np.zeros(N_CHANNELS)
+            return ControlOutput(zeros, self.t_ref.copy(), self.x_ref.copy(),
+                                 np.zeros(N_CHANNELS, bool), over)
+        if not self._active:
+            self.x_ref = counts.copy()
+            self.t_ref = np.clip(tension, cfg.tension_min, cfg.tension_max)
+            self._active = True
+        target = self.clip_command(tension_command)
+        step_max = cfg.tension_rate_limit * dt
+        self.t_ref = self.t_ref + np.clip(target - self.t_ref, -step_max, step_max)
+        ref_velocity = self.compliance @ (self.t_ref - tension) / cfg.tension_time_constant
+        ref_velocity = np.clip(ref_velocity, -cfg.position_rate_limit, cfg.position_rate_limit)
+        self.x_ref = self.x_ref + ref_velocity * dt / cfg.metres_per_count
+        max_err = cfg.max_following_error / cfg.metres_per_count
+        self.x_ref = np.clip(self.x_ref, counts - max_err, counts + max_err)
+        duty = cfg.kp * (self.x_ref - counts) - cfg.kd * self.velocity
+        saturated = np.abs(duty) >= cfg.duty_limit
+        duty = np.clip(duty, -cfg.duty_limit, cfg.duty_limit)
+        return ControlOutput(duty, self.t_ref.copy(), self.x_ref.copy(), saturated, over)
+
+
+def take_up_compliance(tendon_lengths_fn, tensions: np.ndarray, tendon_stiffness: np.ndarray,
+                       step: float = 0.5) -> np.ndarray:
+    """``dx/dt`` (9x9, m/N): tendon take-up needed per newton, arm plus tendon spring.
+
+    ``tendon_lengths_fn(T (M, 9)) -> (M, 9)`` path lengths; a forward difference of
+    ``step`` newtons (tensions are never negative) over all nine channels in one call.
+    """
+    t = np.maximum(np.asarray(tensions, dtype=float), 0.0)
+    probes = np.vstack([t, t + step * np.eye(N_CHANNELS)])
+    lengths = np.asarray(tendon_lengths_fn(probes))
+    dl_dt = (lengths[1:] - lengths[0]).T / step  # column j: d lengths / d t_j
+    return -dl_dt + np.diag(1.0 / np.asarray(tendon_stiffness, dtype=float))
+
+
+def interpolate_efforts(times: np.ndarray, efforts: np.ndarray, t: float) -> np.ndarray:
+    """Linear interpolation of a (N, 9) effort trajectory at time ``t`` (held at the ends)."""
+    times = np.asarray(times, dtype=float)
+    if t <= times[0]:
+        return efforts[0].copy()
+    if t >= times[-1]:
+        return efforts[-1].copy()
+    k = int(np.searchsorted(times, t, side="right"))
+    w = (t - times[k - 1]) / (times[k] - times[k - 1])
+    return (1 - w) * efforts[k - 1] + w * efforts[k]

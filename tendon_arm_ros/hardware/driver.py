@@ -1,0 +1,564 @@
+"""The driver's core (no ROS): serial link, handshake, control thread, safety state.
+
+The control thread is paced by the device: the MCU streams STATE frames at its state
+rate (1 kHz) and the thread answers every one with a COMMAND frame, so the loop rate
+is the device's rate and the host never sleeps on a timer.  ROS callbacks hand over
+setpoints as immutable objects by a single reference assignment (atomic in CPython):
+the thread reads the latest one each tick, never waits for a callback, and only the
+latest command counts.
+
+Safety, in the thread:
+
+* no valid frame for ``link_timeout`` (50 ms), corrupt frames only, or the port
+  vanishing -> motors off, link ERROR; reconnect with exponential backoff, re-handshake,
+  and resume (motors back on only if they were enabled before) without a restart;
+* a measured tension above ``abort_tension`` -> motors off, fault latched until
+  :meth:`DriverCore.reset_fault`;  ``estop`` -> motors off at once, latched likewise;
+* a setpoint older than ``command_timeout`` -> hold the safe pretension ``tension_min``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import serial
+
+from ..model.params import joint_names
+from . import protocol as p
+from .calibration import Calibration
+from .controller import ControllerConfig, TensionController, interpolate_efforts
+from .realtime import make_thread_realtime
+
+JOINT_NAMES: tuple[str, ...] = tuple(joint_names(3))
+
+
+class CommandError(ValueError):
+    """A tension command that was rejected; the message says why."""
+
+
+class LinkError(RuntimeError):
+    """The port could not be opened or the device did not answer the handshake."""
+
+
+# --------------------------------------------------------------------- setpoints
+@dataclass(frozen=True)
+class Setpoint:
+    """An accepted command: constant tensions, or a time-parameterised trajectory."""
+
+    times: np.ndarray           # (N,) s after ``start`` (N = 1 for a constant command)
+    efforts: np.ndarray         # (N, 9) N
+    start: float                # time.monotonic() at which times[0] is measured from
+    received: float             # time.monotonic() when accepted
+    sent_wall: float | None = None  # sender's wall-clock stamp (s), for latency
+
+    def at(self, now: float) -> np.ndarray:
+        if self.efforts.shape[0] == 1:
+            return self.efforts[0]
+        return interpolate_efforts(self.times, self.efforts, now - self.start)
+
+    def expires(self, timeout: float) -> float:
+        """Monotonic time after which this setpoint is stale."""
+        return max(self.received, self.start + float(self.times[-1])) + timeout
+
+
+def _order(names: Sequence[str], where: str) -> np.ndarray:
+    if len(names) == 0:
+        return np.arange(p.N_CHANNELS)
+    unknown = [n for n in names if n not in JOINT_NAMES]
+    if unknown:
+        raise CommandError(f"{where}: unknown joint name(s) {unknown}; expected {JOINT_NAMES}")
+    if len(set(names)) != len(names):
+        raise CommandError(f"{where}: duplicate joint names in {list(names)}")
+    missing = [n for n in JOINT_NAMES if n not in names]
+    if missing:
+        raise CommandError(f"{where}: missing joint name(s) {missing}; all nine are required")
+    return np.array([list(names).index(n) for n in JOINT_NAMES])
+
+
+def _check_efforts(values, where: str, tension_max: np.ndarray) -> np.ndarray:
+    e = np.asarray(values, dtype=float)
+    if e.shape != (p.N_CHANNELS,):
+        raise CommandError(f"{where}: expected {p.N_CHANNELS} efforts, got {e.size}")
+    if not np.all(np.isfinite(e)):
+        raise CommandError(f"{where}: efforts must be finite, got {e.tolist()}")
+    bad = np.flatnonzero((e < 0) | (e > tension_max))
+    if bad.size:
+        i = int(bad[0])
+        raise CommandError(f"{where}: {JOINT_NAMES[i]} = {e[i]:g} N is outside "
+                           f"[0, {tension_max[i]:g}] N")
+    return e
+
+
+def constant_setpoint(names: Sequence[str], efforts: Sequence[float], tension_max: np.ndarray,
+                      now: float, sent_wall: float | None = None) -> Setpoint:
+    """Validate a JointState-style command (names + efforts); raises CommandError."""
+    where = "tension_command"
+    if len(names) and len(names) != len(efforts):
+        raise CommandError(f"{where}: {len(names)} names but {len(efforts)} efforts")
+    order = _order(names, where)
+    e = _check_efforts(efforts, where, tension_max)[order]
+    return Setpoint(np.zeros(1), e[None, :], now, now, sent_wall)
+
+
+def trajectory_setpoint(names: Sequence[str], times: Sequence[float],
+                        efforts: Sequence[Sequence[float]], tension_max: np.ndarray,
+                        start: float, now: float, sent_wall: float | None = None) -> Setpoint:
+    """Validate a JointTrajectory-style command; raises CommandError."""
+    where = "tension_trajectory"
+    if len(times) == 0:
+        raise CommandError(f"{where}: no points")
+    if len(names) == 0:
+        raise CommandError(f"{where}: joint_names is empty")
+    order = _order(names, where)
+    t = np.asarray(times, dtype=float)
+    if not np.all(np.isfinite(t)) or np.any(t < 0) or np.any(np.diff(t) <= 0):
+        raise CommandError(f"{where}: time_from_start must be >= 0 and strictly increasing, "
+                           f"got {t.tolist()}")
+    rows = []
+    for k, e in enumerate(efforts):
+        if len(e) != len(names):
+            raise CommandError(f"{where}: point {k} has {len(e)} efforts for {len(names)} "
+                               "joints")
+        rows.append(_check_efforts(e, f"{where} point {k}", tension_max)[order])
+    return Setpoint(t, np.array(rows), start, now, sent_wall)
+
+
+# --------------------------------------------------------------------- snapshot
+@dataclass(frozen=True)
+class LoopStats:
+    rate_hz: float = 0.0
+    period_p50_ms: float = 0.0
+    jitter_p50_ms: float = 0.0
+    jitter_p99_ms: float = 0.0
+    jitter_max_ms: float = 0.0
+    compute_p99_ms: float = 0.0          # STATE read -> COMMAND written
+    round_trip_p50_ms: float = 0.0       # device-measured STATE sent -> COMMAND received
+    command_latency_ms: float = math.nan  # last setpoint: accepted -> first COMMAND carrying it
+    command_latency_wall_ms: float = math.nan  # last setpoint: sender stamp -> first COMMAND
+    skipped_states: int = 0              # STATE frames superseded before being answered
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the node publishes; replaced as a whole by the control thread."""
+
+    wall_time: float = 0.0
+    sample: int = 0
+    position: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
+    tension: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
+    tension_setpoint: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
+    duty: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
+    device_status: int = 0
+    channel_faults: int = 0
+    motors_on: bool = False
+
+
+@dataclass
+class DriverConfig:
+    port: str
+    calibration: Calibration
+    controller: ControllerConfig
+    baudrate: int = 2_000_000
+    link_timeout: float = 0.05
+    command_timeout: float = 1.0
+    handshake_timeout: float = 0.5
+    reconnect_min: float = 0.05
+    reconnect_max: float = 1.0
+    recovery_frames: int = 50
+    stall_timeout: float = 0.5
+    compliance_period: int = 20           # ticks between compliance updates
+    tare_samples: int = 100
+    realtime_priority: int = 20
+
+
+class DriverCore:
+    """Serial link + control thread.  Thread-safe entry points for the node."""
+
+    def __init__(self, config: DriverConfig,
+                 compliance_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+                 log: Callable[[str, str], None] | None = None) -> None:
+        self.config = config
+        self.calibration = config.calibration
+        self.controller = TensionController(config.controller)
+        self.compliance_fn = compliance_fn
+        self._log = log or (lambda level, msg: None)
+        self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
+        self.writer = p.FrameWriter()
+        self.port: serial.SerialBase | None = None
+        self.info: p.Info | None = None
+        self._write_lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        # hand-offs from callbacks: single reference assignments
+        self.setpoint: Setpoint | None = None
+        self.enable_requested = False
+        self.snapshot = Snapshot()
+        # safety state (written by the thread, read by the node)
+        self.link_state = "closed"       # closed | ok | lost | disconnected
+        self.link_reason = ""
+        self.fault: str = ""             # latched: '' or the reason
+        self.estopped = False
+        self.command_state = "none"      # none | active | stale
+        self.rejected_commands = 0
+        self.last_rejection = ""
+        self.reconnects = 0
+        self.tx_timeouts = 0
+        self.link_losses = 0
+        self.safe_since: float | None = None  # monotonic time the last safe state began
+        self.channel_fault_names: list[str] = []
+        self._tare_request: tuple[threading.Event, list] | None = None
+        self._periods: deque[float] = deque(maxlen=2000)
+        self._compute: deque[float] = deque(maxlen=2000)
+        self._round_trips: deque[int] = deque(maxlen=2000)
+        self._latency = (math.nan, math.nan)
+        self._skipped = 0
+        self._stall_timer = np.zeros(p.N_CHANNELS)
+        self._last_counts: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ link
+    def open(self) -> p.Info:
+        """Open the port and handshake (configure); raises LinkError with the reason."""
+        cfg = self.config
+        try:
+            port = serial.serial_for_url(cfg.port, baudrate=cfg.baudrate, timeout=0.002,
+                                         write_timeout=0.05)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise LinkError(f"cannot open port {cfg.port!r}: {exc}") from exc
+        try:
+            port.reset_input_buffer()
+            info = self._handshake(port)
+        except (serial.SerialException, OSError) as exc:
+            port.close()
+            raise LinkError(f"port {cfg.port!r} failed during the handshake: {exc}") from exc
+        except LinkError:
+            port.close()
+            raise
+        self.port, self.info = port, info
+        self.decoder.reset()
+        self.link_state, self.link_reason = "ok", ""
+        self._last_valid = time.monotonic()
+        self._valid_streak = cfg.recovery_frames
+        return info
+
+    def _handshake(self, port: serial.SerialBase) -> p.Info:
+        token = int(time.monotonic_ns() & 0xFFFFFFFF)
+        decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
+        deadline = time.monotonic() + self.config.handshake_timeout
+        next_hello = 0.0
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_hello:
+                port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, token)))
+                next_hello = time.monotonic() + 0.05
+            for frame in decoder.feed(port.read(max(1, port.in_waiting))):
+                if frame.type == p.FrameType.INFO:
+                    info = frame.message()
+                    if info.host_token != token:
+                        continue
+                    if info.protocol_version != p.PROTOCOL_VERSION:
+                        raise LinkError(f"device speaks protocol {info.protocol_version}, "
+                                        f"this driver {p.PROTOCOL_VERSION}")
+                    if info.channels != p.N_CHANNELS:
+                        raise LinkError(f"device has {info.channels} channels, expected "
+                                        f"{p.N_CHANNELS}")
+                    return info
+        what = "corrupt reply" if decoder.stats.bytes else "no reply"
+        raise LinkError(f"handshake on {self.config.port!r} timed out after "
+                        f"{self.config.handshake_timeout:g} s ({what}; "
+                        f"{decoder.stats.bytes} bytes, {decoder.stats.bad_frames} bad frames)")
+
+    def _close_port(self) -> None:
+        if self.port is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                self.port.close()
+        self.port = None
+
+    def _send(self, command: p.Command) -> None:
+        if self.port is None:
+            return
+        with self._write_lock:
+            self.port.write(self.writer.encode(command))
+
+    # ------------------------------------------------------------------ thread
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="driver-control", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.enable_requested = False
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._thread = None
+        with contextlib.suppress(serial.SerialException, OSError):
+            self._send(p.Command(False, 0))
+        self._close_port()
+        self.link_state = "closed"
+
+    def _run(self) -> None:
+        self.scheduling = make_thread_realtime(self.config.realtime_priority)
+        self._log("info", f"control thread: {self.scheduling}")
+        backoff = self.config.reconnect_min
+        next_attempt = 0.0
+        last_tick: float | None = None
+        next_keepalive = 0.0
+        while not self._stop.is_set():
+            if self.port is None:
+                now = time.monotonic()
+                if now < next_attempt:
+                    self._stop.wait(min(0.01, next_attempt - now))
+                    continue
+                try:
+                    info = self.open()
+                except LinkError as exc:
+                    self.link_reason = f"reconnecting (next try in {backoff:g} s): {exc}"
+                    next_attempt = time.monotonic() + backoff
+                    backoff = min(backoff * 2, self.config.reconnect_max)
+                    continue
+                self.reconnects += 1
+                backoff = self.config.reconnect_min
+                self._valid_streak = 0
+                self.link_state = "lost"  # resumes after recovery_frames valid frames
+                self.link_reason = "reconnected, waiting for a steady stream"
+                self._log("info", f"reconnected to {self.config.port} (firmware "
+                                  f"{'.'.join(map(str, info.firmware_version))})")
+                last_tick = None
+                continue
+            try:
+                data = self.port.read(max(1, self.port.in_waiting))
+            except (serial.SerialException, OSError, TypeError) as exc:
+                # TypeError: pyserial's posix read on a vanished pty (fd gone) may raise it
+                self._port_lost(f"port {self.config.port!r} vanished: {exc}")
+                continue
+            now = time.monotonic()
+            states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
+            if states:
+                self._last_valid = now
+                self._valid_streak += len(states)
+                self._skipped += len(states) - 1
+                if last_tick is not None:
+                    self._periods.append(now - last_tick)
+                last_tick = now
+                try:
+                    self._tick(states[-1].message(), now)
+                except serial.SerialTimeoutException:
+                    self.tx_timeouts += 1  # device not reading: the link timeout decides
+                except (serial.SerialException, OSError) as exc:
+                    self._port_lost(f"write to {self.config.port!r} failed: {exc}")
+                    continue
+                self._compute.append(time.monotonic() - now)
+            elif now - self._last_valid > self.config.link_timeout:
+                if self.link_state == "ok":
+                    what = "corrupt reply" if self.decoder.bytes_since_valid else "no reply"
+                    self._link_lost(f"{what}: no valid frame for "
+                                    f"{(now - self._last_valid) * 1e3:.0f} ms "
+                                    f"({self.decoder.bytes_since_valid} bytes since)")
+                self._valid_streak = 0
+                last_tick = None
+                if now >= next_keepalive:  # keep the device streaming and its motors off
+                    try:
+                        self._send(p.Command(False, 0))
+                        with self._write_lock:
+                            self.port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
+                    except serial.SerialTimeoutException:
+                        self.tx_timeouts += 1
+                    except (serial.SerialException, OSError) as exc:
+                        self._port_lost(f"write to {self.config.port!r} failed: {exc}")
+                    next_keepalive = now + 0.02
+
+    def _enter_safe(self, now: float) -> None:
+        self.controller.reset()
+        if self.safe_since is None:
+            self.safe_since = now
+
+    def _link_lost(self, reason: str) -> None:
+        self.link_state, self.link_reason = "lost", reason
+        self.link_losses += 1
+        self._enter_safe(time.monotonic())
+        self._log("error", f"link lost, motors off: {reason}")
+        with contextlib.suppress(serial.SerialException, OSError):
+            self._send(p.Command(False, 0))
+
+    def _port_lost(self, reason: str) -> None:
+        self._close_port()
+        if self.link_state != "disconnected":
+            self.link_losses += 1
+            self._log("error", f"{reason}; motors off, reconnecting")
+        self.link_state, self.link_reason = "disconnected", reason
+        self._enter_safe(time.monotonic())
+
+    # ------------------------------------------------------------------ control
+    def _tick(self, state: p.State, now: float) -> None:
+        cfg = self.config
+        if self.link_state != "ok" and self._valid_streak >= cfg.recovery_frames:
+            self._log("info", "link recovered")
+            self.link_state, self.link_reason = "ok", ""
+        counts = state.encoder_counts.astype(float)
+        tension = self.calibration.tension(state.load_cell_raw)
+        self._round_trips.append(state.round_trip_us)
+        if self._tare_request is not None:
+            self._collect_tare(state.load_cell_raw)
+        setpoint = self.setpoint
+        if setpoint is None:
+            command = cfg.controller.tension_min
+            self.command_state = "none"
+        elif now > setpoint.expires(cfg.command_timeout):
+            command = cfg.controller.tension_min
+            if self.command_state != "stale":
+                self._log("warn", f"command older than {cfg.command_timeout:g} s: holding "
+                                  "the safe pretension")
+            self.command_state = "stale"
+        else:
+            command = setpoint.at(now)
+            self.command_state = "active"
+        over = tension > cfg.controller.abort_tension
+        if over.any() and not self.fault:
+            names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
+            self._latch(f"tension above abort limit on {names}: "
+                        f"{np.round(tension[over], 1).tolist()} N", now)
+        self._check_stall(counts, now)
+        motors = (self.enable_requested and not self.fault and not self.estopped
+                  and self.link_state == "ok")
+        if motors:
+            self.safe_since = None
+        elif self.safe_since is None:
+            self.safe_since = now
+        if (self.compliance_fn is not None and motors
+                and state.sample % cfg.compliance_period == 0):
+            self.controller.set_compliance(self.compliance_fn(self.controller.t_ref))
+        out = self.controller.step(counts, tension, command, 1.0 / self.info.state_rate_hz
+                                   if self.info else 1e-3, motors)
+        self._send(p.Command(motors, state.sample, out.duty))
+        if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
+            self._latency_for = setpoint
+            sent = time.monotonic()
+            self._latency = ((sent - setpoint.received) * 1e3,
+                             (time.time() - setpoint.sent_wall) * 1e3
+                             if setpoint.sent_wall else math.nan)
+        self.snapshot = Snapshot(time.time(), state.sample,
+                                 self.calibration.displacement(counts),
+                                 self.controller.velocity * cfg.controller.metres_per_count,
+                                 tension, out.tension_setpoint, out.duty, state.status,
+                                 state.channel_faults, motors)
+
+    def _check_stall(self, counts: np.ndarray, now: float) -> None:
+        """A motor driven at full duty whose encoder does not move is stalled."""
+        last = self._last_counts
+        self._last_counts = counts
+        duty = self.snapshot.duty
+        if last is None or not self.snapshot.motors_on:
+            self._stall_timer[:] = 0
+            return
+        dt = 1.0 / self.info.state_rate_hz if self.info else 1e-3
+        stuck = (np.abs(duty) > 0.9) & (np.abs(counts - last) < 1)
+        self._stall_timer = np.where(stuck, self._stall_timer + dt, 0.0)
+        stalled = self._stall_timer > self.config.stall_timeout
+        if stalled.any() and not self.fault:
+            names = [JOINT_NAMES[i] for i in np.flatnonzero(stalled)]
+            self.channel_fault_names = names
+            self._latch(f"motor stalled on {names}: full duty for "
+                        f"{self.config.stall_timeout:g} s without encoder motion", now)
+
+    def _latch(self, reason: str, now: float) -> None:
+        self.fault = reason
+        self.enable_requested = False
+        self._enter_safe(now)
+        self._log("error", f"fault latched, motors off: {reason}")
+
+    def _collect_tare(self, raw: np.ndarray) -> None:
+        event, samples = self._tare_request
+        samples.append(raw.astype(float))
+        if len(samples) >= self.config.tare_samples:
+            self._tare_request = None
+            event.set()
+
+    # ------------------------------------------------------------------ requests
+    def set_enabled(self, enabled: bool) -> tuple[bool, str]:
+        if not enabled:
+            self.enable_requested = False
+            return True, "motors disabled"
+        if self.estopped or self.fault:
+            return False, ("cannot enable: " + ("emergency stop" if self.estopped else
+                                                f"fault latched ({self.fault})")
+                           + " - call reset_fault first")
+        if self.port is None or self.link_state == "disconnected":
+            return False, f"cannot enable: link is {self.link_state} ({self.link_reason})"
+        self.enable_requested = True
+        if self.link_state != "ok":
+            return True, f"enabled; motors start when the link recovers ({self.link_reason})"
+        return True, "motors enabled"
+
+    def estop(self) -> tuple[bool, str]:
+        self.estopped = True
+        self.enable_requested = False
+        self._enter_safe(time.monotonic())
+        try:  # do not wait for the next tick
+            self._send(p.Command(False, 0))
+        except (serial.SerialException, OSError) as exc:
+            return True, f"emergency stop latched (could not send the stop frame: {exc})"
+        self._log("warn", "emergency stop: motors off")
+        return True, "emergency stop latched: motors off; reset_fault then enable to resume"
+
+    def reset_fault(self) -> tuple[bool, str]:
+        tension = self.snapshot.tension
+        over = tension > self.config.controller.abort_tension
+        if over.any():
+            return False, (f"cannot reset: tension still above the abort limit on "
+                           f"{[JOINT_NAMES[i] for i in np.flatnonzero(over)]}")
+        was = self.fault or ("emergency stop" if self.estopped else "")
+        self.fault, self.estopped, self.channel_fault_names = "", False, []
+        self._stall_timer[:] = 0
+        return True, f"cleared: {was}" if was else "no fault to clear"
+
+    def tare(self, timeout: float = 2.0) -> tuple[bool, str]:
+        if self.snapshot.motors_on or self.enable_requested:
+            return False, "tare needs the motors disabled and the tendons slack (enable false)"
+        if self.link_state != "ok":
+            return False, f"cannot tare: link is {self.link_state} ({self.link_reason})"
+        event, samples = threading.Event(), []
+        self._tare_request = (event, samples)
+        if not event.wait(timeout):
+            self._tare_request = None
+            return False, f"tare timed out: only {len(samples)} readings in {timeout:g} s"
+        raw = np.mean(samples, axis=0)
+        self.calibration = self.calibration.tared(raw)
+        self._log("info", f"tared load cells: {np.round(self.calibration.tare).tolist()}")
+        return True, (f"tared {len(samples)} readings; offsets now "
+                      f"{np.round(self.calibration.tare).astype(int).tolist()} counts")
+
+    def reject(self, reason: str) -> None:
+        self.rejected_commands += 1
+        self.last_rejection = reason
+
+    # ------------------------------------------------------------------ stats
+    def loop_stats(self) -> LoopStats:
+        periods = np.array(self._periods)
+        compute = np.array(self._compute)
+        rt = np.array(self._round_trips, dtype=float)
+        if periods.size < 10:
+            return replace(LoopStats(), skipped_states=self._skipped)
+        nominal = 1.0 / (self.info.state_rate_hz if self.info else 1000)
+        jitter = np.abs(periods - nominal) * 1e3
+        return LoopStats(
+            rate_hz=float(1.0 / periods.mean()),
+            period_p50_ms=float(np.median(periods) * 1e3),
+            jitter_p50_ms=float(np.percentile(jitter, 50)),
+            jitter_p99_ms=float(np.percentile(jitter, 99)),
+            jitter_max_ms=float(jitter.max()),
+            compute_p99_ms=float(np.percentile(compute, 99) * 1e3) if compute.size else 0.0,
+            round_trip_p50_ms=float(np.median(rt) / 1e3) if rt.size else 0.0,
+            command_latency_ms=self._latency[0], command_latency_wall_ms=self._latency[1],
+            skipped_states=self._skipped)
+
+    def loop_periods(self) -> np.ndarray:
+        return np.array(self._periods)

@@ -1,0 +1,432 @@
+"""Lifecycle driver node: nine-motor tension control over the serial link.
+
+configure = open the port and handshake; activate = enable the motors; ``autostart``
+does both.  The control loop is :class:`tendon_arm_ros.hardware.driver.DriverCore`'s
+own thread; this node only translates messages, parameters and services.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import Node as LifecycleNode
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from ..hardware import driver as core
+from ..hardware.calibration import Calibration, CalibrationError
+from ..hardware.controller import ControllerConfig, take_up_compliance
+from ..hardware.defaults import DRIVER_DEFAULTS
+from ..hardware.realtime import make_thread_realtime
+from ..model import kinematics as kin
+from ..model.params import ArmParamsError, load_arm
+
+FRAME_ID = "tendon_arm_base"
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE)
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE)
+
+_DESCRIPTIONS = {
+    "port": "serial port: device path, pty path or any pyserial URL (loop://, socket://)",
+    "baudrate": "UART baud rate (ignored by ptys and USB CDC)",
+    "autostart": "configure and activate at start-up",
+    "arm_file": "arm YAML for the take-up compliance of the tension loop ('' = Table I)",
+    "state_publish_rate": "tendon_states publish rate, Hz",
+    "diagnostics_rate": "/diagnostics publish rate, Hz",
+    "command_timeout": "a command older than this (s) holds the safe pretension",
+    "link_timeout": "no valid frame for this long (s) -> motors off, link ERROR",
+    "handshake_timeout": "time to wait for the device's INFO reply, s",
+    "reconnect_backoff_min": "first reconnect delay, s (doubles up to the max)",
+    "reconnect_backoff_max": "longest reconnect delay, s",
+    "tension_min": "pretension floor held while enabled, N (commands below are raised)",
+    "tension_max": "largest tension ever commanded, N (0 = the arm file's limit)",
+    "abort_tension": "measured tension above this -> motors off, fault latched, N",
+    "tension_time_constant": "time constant of the outer tension loop, s",
+    "tension_rate_limit": "slew limit of the tension setpoint, N/s",
+    "position_rate_limit": "speed limit of the position reference, m/s",
+    "max_following_error": "clamp of the position reference around the encoder, m",
+    "stall_timeout": "full duty without encoder motion for this long -> stall fault, s",
+    "realtime_priority": "SCHED_FIFO priority of the control thread (0 = normal scheduling)",
+    "kp": "PD proportional gain per channel, duty per count",
+    "kd": "PD derivative gain per channel, duty per count/s",
+    "metres_per_count": "tendon take-up per encoder count per channel, m",
+    "newtons_per_count": "load-cell gain per channel, N per raw count",
+    "load_cell_offset": "load-cell offset per channel, raw counts (tare adds to it)",
+    "tendon_stiffness": "tendon spring stiffness per channel, N/m (tension loop model)",
+}
+
+
+class DriverNode(LifecycleNode):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("driver", **kwargs)
+        for name, default in DRIVER_DEFAULTS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=_DESCRIPTIONS[name],
+                dynamic_typing=False))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.core: core.DriverCore | None = None
+        self._cb = ReentrantCallbackGroup()
+        self._timer_cb = MutuallyExclusiveCallbackGroup()
+        self._state_pub = self.create_lifecycle_publisher(JointState, "tendon_states", STATE_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "tension_command", self._on_command, COMMAND_QOS,
+                                 callback_group=self._cb)
+        self.create_subscription(JointTrajectory, "tension_trajectory", self._on_trajectory,
+                                 COMMAND_QOS, callback_group=self._cb)
+        self.create_service(SetBool, "enable", self._on_enable, callback_group=self._cb)
+        self.create_service(Trigger, "estop", self._on_estop, callback_group=self._cb)
+        self.create_service(Trigger, "reset_fault", self._on_reset_fault,
+                            callback_group=self._cb)
+        self.create_service(Trigger, "tare", self._on_tare, callback_group=self._cb)
+        self._state_timer = None
+        self._diag_timer = self.create_timer(
+            1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,
+            callback_group=self._timer_cb)
+        self._last_published_sample = -1
+        self._active = False
+        if (self.get_parameter("autostart").value
+                and self.trigger_configure() == TransitionCallbackReturn.SUCCESS):
+            self.trigger_activate()
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for prm in params:
+            if prm.name not in DRIVER_DEFAULTS:
+                continue
+            v = prm.value
+            reason = _check_parameter(prm.name, v)
+            if reason:
+                return SetParametersResult(successful=False, reason=f"{prm.name}: {reason}")
+            if prm.name == "command_timeout" and self.core is not None:
+                self.core.config.command_timeout = float(v)
+        return SetParametersResult(successful=True)
+
+    def _param(self, name: str):
+        return self.get_parameter(name).value
+
+    def _build_core(self) -> core.DriverCore:
+        arm = load_arm(self._param("arm_file") or None)
+        tension_max = self._param("tension_max") or arm.limits.tension_max
+        calibration = Calibration.from_values(self._param("metres_per_count"),
+                                              self._param("newtons_per_count"),
+                                              self._param("load_cell_offset"))
+        controller = ControllerConfig.from_values(
+            kp=self._param("kp"), kd=self._param("kd"),
+            metres_per_count=self._param("metres_per_count"),
+            tension_min=self._param("tension_min"), tension_max=tension_max,
+            abort_tension=self._param("abort_tension"),
+            tension_time_constant=self._param("tension_time_constant"),
+            tension_rate_limit=self._param("tension_rate_limit"),
+            position_rate_limit=self._param("position_rate_limit"),
+            max_following_error=self._param("max_following_error"))
+        config = core.DriverConfig(
+            port=self._param("port"), calibration=calibration, controller=controller,
+            baudrate=self._param("baudrate"), link_timeout=self._param("link_timeout"),
+            command_timeout=self._param("command_timeout"),
+            handshake_timeout=self._param("handshake_timeout"),
+            reconnect_min=self._param("reconnect_backoff_min"),
+            reconnect_max=self._param("reconnect_backoff_max"),
+            stall_timeout=self._param("stall_timeout"),
+            realtime_priority=self._param("realtime_priority"))
+        stiffness = np.asarray(self._param("tendon_stiffness"), dtype=float)
+
+        def compliance(t: np.ndarray) -> np.ndarray:
+            return take_up_compliance(lambda tt: kin.tendon_lengths(arm, tt), t, stiffness)
+
+        return core.DriverCore(config, compliance, self._log)
+
+    def _log(self, level: str, message: str) -> None:
+        # rclpy ties a severity to each call site: one call per level
+        if level == "error":
+            self.get_logger().error(message)
+        elif level == "warn":
+            self.get_logger().warning(message)
+        else:
+            self.get_logger().info(message)
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if not self._param("port"):
+            self.get_logger().error("configure failed: parameter 'port' is empty (give a "
+                                    "device path, the mock's port_path, or a pyserial URL)")
+            return TransitionCallbackReturn.FAILURE
+        try:
+            self.core = self._build_core()
+            info = self.core.open()
+        except (core.LinkError, CalibrationError, ArmParamsError, ValueError, OSError) as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            self.core = None
+            return TransitionCallbackReturn.FAILURE
+        self.core.start()
+        self.get_logger().info(
+            f"connected to {self._param('port')}: firmware "
+            f"{'.'.join(map(str, info.firmware_version))}, {info.channels} channels, "
+            f"{info.state_rate_hz} Hz state stream, watchdog {info.watchdog_ms} ms")
+        self._state_timer = self.create_timer(1.0 / self._param("state_publish_rate"),
+                                              self._publish_state,
+                                              callback_group=self._timer_cb)
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        ok, message = self.core.set_enabled(True)
+        if not ok:
+            self.get_logger().error(f"activate failed: {message}")
+            return TransitionCallbackReturn.FAILURE
+        self._active = True
+        self.get_logger().info(f"active: {message}")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        if self.core is not None:
+            self.core.set_enabled(False)
+        return super().on_deactivate(state)
+
+    def _teardown(self) -> None:
+        if self._state_timer is not None:
+            self.destroy_timer(self._state_timer)
+            self._state_timer = None
+        if self.core is not None:
+            self.core.stop()
+            self.core = None
+        self._active = False
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def destroy_node(self) -> None:
+        self._teardown()
+        super().destroy_node()
+
+    # ------------------------------------------------------------------ commands
+    def _tension_max(self) -> np.ndarray:
+        return self.core.config.controller.tension_max
+
+    def _reject(self, reason: str) -> None:
+        self.core.reject(reason)
+        self.get_logger().warning(f"command rejected, previous setpoint holds: {reason}")
+
+    def _on_command(self, msg: JointState) -> None:
+        if self.core is None:
+            self.get_logger().warning("tension_command ignored: driver not configured")
+            return
+        try:
+            sp = core.constant_setpoint(list(msg.name), list(msg.effort), self._tension_max(),
+                                        time.monotonic(), _stamp_seconds(msg.header.stamp))
+        except core.CommandError as exc:
+            self._reject(str(exc))
+            return
+        self.core.setpoint = sp
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        if self.core is None:
+            self.get_logger().warning("tension_trajectory ignored: driver not configured")
+            return
+        now = time.monotonic()
+        stamp = _stamp_seconds(msg.header.stamp)
+        start = now if stamp is None else now + (stamp - time.time())
+        try:
+            sp = core.trajectory_setpoint(
+                list(msg.joint_names),
+                [pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9
+                 for pt in msg.points],
+                [list(pt.effort) for pt in msg.points], self._tension_max(), start, now,
+                stamp)
+        except core.CommandError as exc:
+            self._reject(str(exc))
+            return
+        self.core.setpoint = sp
+
+    # ------------------------------------------------------------------ services
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
+        if self.core is None or (request.data and not self._active):
+            response.success = False
+            response.message = "driver is not active (configure and activate it first)"
+            return response
+        response.success, response.message = self.core.set_enabled(request.data)
+        return response
+
+    def _trigger(self, fn, response: Trigger.Response) -> Trigger.Response:
+        if self.core is None:
+            response.success, response.message = False, "driver is not configured"
+            return response
+        response.success, response.message = fn()
+        if not response.success:
+            self.get_logger().warning(response.message)
+        return response
+
+    def _on_estop(self, request, response):
+        return self._trigger(lambda: self.core.estop(), response)
+
+    def _on_reset_fault(self, request, response):
+        return self._trigger(lambda: self.core.reset_fault(), response)
+
+    def _on_tare(self, request, response):
+        return self._trigger(lambda: self.core.tare(), response)
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_state(self) -> None:
+        if self.core is None:
+            return
+        snap = self.core.snapshot
+        if snap.sample == self._last_published_sample:
+            return
+        self._last_published_sample = snap.sample
+        msg = JointState()
+        msg.header.frame_id = FRAME_ID
+        msg.header.stamp = _to_stamp(snap.wall_time)
+        msg.name = list(core.JOINT_NAMES)
+        msg.position = snap.position.tolist()
+        msg.velocity = snap.velocity.tolist()
+        msg.effort = snap.tension.tolist()
+        self._state_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = FRAME_ID
+        msg.status = diagnostics(self.core, self._param("port"), self._active)
+        self._diag_pub.publish(msg)
+
+
+def _status(name: str, level: bytes, message: str, values: dict) -> DiagnosticStatus:
+    return DiagnosticStatus(level=level, name=f"tendon_arm driver: {name}", message=message,
+                            hardware_id="tendon_arm",
+                            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+
+def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[DiagnosticStatus]:
+    """Three statuses: link, control and channels."""
+    if c is None:
+        return [_status("link", DiagnosticStatus.WARN, "not configured", {"port": port})]
+    s = c.decoder.stats
+    link_level = {"ok": DiagnosticStatus.OK, "closed": DiagnosticStatus.WARN}.get(
+        c.link_state, DiagnosticStatus.ERROR)
+    if link_level == DiagnosticStatus.OK and s.bad_frames + s.seq_gaps > 0 \
+            and c.link_losses == 0 and s.bad_frames > 0.01 * max(s.frames, 1):
+        link_level = DiagnosticStatus.WARN
+    info = c.info
+    link = _status("link", link_level, c.link_state + (f": {c.link_reason}" if c.link_reason
+                                                       else ""), {
+        "state": c.link_state, "port": port,
+        "firmware": ".".join(map(str, info.firmware_version)) if info else "",
+        "frames_ok": s.frames, "bad_crc": s.bad_crc, "bad_cobs": s.bad_cobs,
+        "truncated": s.truncated, "length_mismatch": s.length_mismatch,
+        "bad_type": s.bad_type, "seq_gaps": s.seq_gaps, "link_losses": c.link_losses,
+        "reconnects": c.reconnects})
+    st = c.loop_stats()
+    snap = c.snapshot
+    if c.fault or c.estopped:
+        level, message = DiagnosticStatus.ERROR, ("emergency stop" if c.estopped
+                                                  else f"fault: {c.fault}")
+    elif c.command_state == "stale":
+        level, message = DiagnosticStatus.WARN, "command stale: holding safe pretension"
+    elif not snap.motors_on:
+        level, message = DiagnosticStatus.WARN if active else DiagnosticStatus.OK, \
+            "motors off"
+    else:
+        level, message = DiagnosticStatus.OK, f"running, command {c.command_state}"
+    control = _status("control", level, message, {
+        "motors_on": snap.motors_on, "enable_requested": c.enable_requested,
+        "fault": c.fault, "estop": c.estopped, "command": c.command_state,
+        "rejected_commands": c.rejected_commands, "last_rejection": c.last_rejection,
+        "loop_rate_hz": f"{st.rate_hz:.1f}", "period_p50_ms": f"{st.period_p50_ms:.3f}",
+        "jitter_p50_ms": f"{st.jitter_p50_ms:.3f}", "jitter_p99_ms": f"{st.jitter_p99_ms:.3f}",
+        "jitter_max_ms": f"{st.jitter_max_ms:.3f}", "compute_p99_ms": f"{st.compute_p99_ms:.3f}",
+        "round_trip_p50_ms": f"{st.round_trip_p50_ms:.3f}",
+        "command_latency_ms": f"{st.command_latency_ms:.3f}",
+        "command_latency_wall_ms": f"{st.command_latency_wall_ms:.3f}",
+        "skipped_states": st.skipped_states,
+        "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"})
+    cfg = c.config.controller
+    values = {}
+    for i, name in enumerate(core.JOINT_NAMES):
+        values[name] = (f"tension {snap.tension[i]:.2f} N, setpoint "
+                        f"{snap.tension_setpoint[i]:.2f} N, limits [{cfg.tension_min[i]:g}, "
+                        f"{cfg.tension_max[i]:g}] abort {cfg.abort_tension[i]:g} N, duty "
+                        f"{snap.duty[i]:+.2f}"
+                        + (", FAULT" if name in c.channel_fault_names
+                           or snap.tension[i] > cfg.abort_tension[i] else ""))
+    bad = [n for i, n in enumerate(core.JOINT_NAMES)
+           if n in c.channel_fault_names or snap.tension[i] > cfg.abort_tension[i]]
+    channels = _status("channels", DiagnosticStatus.ERROR if bad else DiagnosticStatus.OK,
+                       f"faults on {bad}" if bad else "all channels within limits", values)
+    return [link, control, channels]
+
+
+def _check_parameter(name: str, value) -> str:
+    """'' if acceptable, else the reason it is rejected."""
+    positive = {"state_publish_rate", "diagnostics_rate", "command_timeout", "link_timeout",
+                "handshake_timeout", "reconnect_backoff_min", "reconnect_backoff_max",
+                "abort_tension", "tension_time_constant", "tension_rate_limit",
+                "position_rate_limit", "max_following_error", "stall_timeout", "baudrate"}
+    arrays = {"kp", "kd", "metres_per_count", "newtons_per_count", "load_cell_offset",
+              "tendon_stiffness"}
+    if name in positive and not (isinstance(value, (int, float)) and math.isfinite(value)
+                                 and value > 0):
+        return f"must be a finite number > 0, got {value!r}"
+    if name in ("tension_min", "tension_max") and not (math.isfinite(value) and value >= 0):
+        return f"must be >= 0, got {value!r}"
+    if name in arrays:
+        arr = np.asarray(value, dtype=float)
+        if arr.size not in (1, 9) or not np.all(np.isfinite(arr)):
+            return f"needs 1 or 9 finite values, got {list(value)}"
+        if name != "load_cell_offset" and name != "kd" and np.any(arr <= 0):
+            return f"values must be > 0, got {list(value)}"
+    return ""
+
+
+def _stamp_seconds(stamp) -> float | None:
+    if stamp.sec == 0 and stamp.nanosec == 0:
+        return None
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _to_stamp(t: float):
+    from builtin_interfaces.msg import Time
+
+    sec = int(t)
+    return Time(sec=sec, nanosec=int((t - sec) * 1e9))
+
+
+def main(args: list[str] | None = None) -> int:
+    sys.setswitchinterval(0.0005)  # the control thread must not wait 5 ms for the GIL
+    # The executor and DDS threads inherit SCHED_FIFO 10 (the control thread takes 20):
+    # a GIL holder preempted by a normal process would stall the control thread.
+    make_thread_realtime(int(os.environ.get("TENDON_ARM_REALTIME_PRIORITY", "10")))
+    rclpy.init(args=args)
+    node = DriverNode()
+    executor = MultiThreadedExecutor(num_threads=3)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

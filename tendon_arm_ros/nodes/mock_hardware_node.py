@@ -1,0 +1,228 @@
+"""Mock hardware node: a simulated microcontroller on a pty, plus simulated motion capture.
+
+The device side of the serial protocol runs in :class:`PtyMcuServer`'s threads; this
+node publishes the pty path (parameter ``port_path`` and a log line), the markers and
+the tip, and maps the ``fault_*`` parameters onto the simulator's faults.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from ..hardware import mcu_sim
+from ..hardware.defaults import MOCK_DEFAULTS
+from ..model.params import load_arm
+
+FRAME_ID = "tendon_arm_base"
+MARKER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+_DESCRIPTIONS = {
+    "port_link": "optional stable symlink to the pty (kept across unplug/replug)",
+    "port_path": "OUTPUT: the pty slave path a driver opens (read-only)",
+    "arm_file": "arm YAML of the simulated arm ('' = Table I)",
+    "physics_file": "arm YAML with a physics: block -> shape from tendon_arm_ros.physics "
+                    "('' = the paper's constant-curvature model)",
+    "state_rate": "STATE frames per second (the device's loop rate), Hz",
+    "watchdog_ms": "firmware watchdog: no COMMAND for this long -> duty 0",
+    "shape_rate": "quasi-static shape solves per second, Hz",
+    "marker_rate": "measured_markers / measured_tip publish rate, Hz",
+    "marker_stations": "flat list of (section 1..3, arc fraction in (0, 1]) pairs",
+    "marker_noise": "motion-capture noise, m (standard deviation)",
+    "load_cell_noise": "load-cell noise, N (standard deviation)",
+    "counts_per_rev": "encoder counts per spool revolution",
+    "spool_radius": "spool radius, m",
+    "tendon_stiffness": "spring stiffness of each tendon, N/m",
+    "newtons_per_count": "true load-cell gain per channel, N per raw count",
+    "load_cell_offset": "true load-cell offset per channel, raw counts",
+    "realtime_priority": "SCHED_FIFO priority of the device loop (0 = normal scheduling)",
+    "seed": "random seed of the noise and fault draws",
+    "fault_drop_fraction": "fraction of frames dropped (STATE not sent, COMMAND ignored)",
+    "fault_corrupt_fraction": "fraction of STATE frames with one byte flipped",
+    "fault_stall_motor": "1..9: block that motor's rotor; 0: none",
+    "fault_stuck_load_cell": "1..9: that load cell repeats one reading; 0: none",
+    "fault_stuck_load_cell_newtons": "the stuck reading, N (< 0: its last reading)",
+    "fault_unplugged": "true: the port vanishes (pty closed); false: plugged back in",
+}
+_STRUCTURAL = {"arm_file", "physics_file", "state_rate", "watchdog_ms", "shape_rate",
+               "marker_rate", "marker_stations", "counts_per_rev", "spool_radius",
+               "tendon_stiffness", "port_link", "seed", "realtime_priority"}
+
+
+class MockHardwareNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("mock_hardware", **kwargs)
+        for name, default in MOCK_DEFAULTS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=_DESCRIPTIONS[name], read_only=name in _STRUCTURAL))
+        self._ready = False
+        self._own_set = False
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.device = self._build_device()
+        self._ready = True
+        self._apply_faults({n: self.get_parameter(n).value for n in MOCK_DEFAULTS
+                            if n.startswith("fault_")})
+        self._publish_port_path()
+        link = self.get_parameter("port_link").value
+        self.get_logger().info(f"mock hardware serving the arm on {self.device.port_path}"
+                               + (f" (link {link})" if link else ""))
+        self._markers_pub = self.create_publisher(PoseArray, "measured_markers", MARKER_QOS)
+        self._tip_pub = self.create_publisher(PoseStamped, "measured_tip", MARKER_QOS)
+        self.create_timer(1.0 / self.get_parameter("marker_rate").value, self._publish_markers)
+        self.create_service(Trigger, "mock/clear_faults", self._on_clear_faults)
+        self._port_path = self.device.port_path
+        self._port_path = self.device.port_path
+
+    def _build_device(self) -> mcu_sim.McuProcess:
+        g = lambda n: self.get_parameter(n).value  # noqa: E731
+        arm_file = g("physics_file") or g("arm_file") or None
+        arm = load_arm(arm_file)  # fails here, with the file's reason, before any process
+        stations = np.asarray(g("marker_stations"), dtype=float)
+        if stations.size == 0 or stations.size % 2:
+            raise ValueError(f"marker_stations needs (section, fraction) pairs, got "
+                             f"{stations.tolist()}")
+        stations = stations.reshape(-1, 2)
+        if np.any((stations[:, 0] < 1) | (stations[:, 0] > arm.n_sections)
+                  | (stations[:, 1] <= 0) | (stations[:, 1] > 1)):
+            raise ValueError(f"marker_stations: sections must be 1..{arm.n_sections} and "
+                             f"fractions in (0, 1], got {stations.tolist()}")
+        sensors = mcu_sim.SensorParams(
+            counts_per_rev=g("counts_per_rev"),
+            newtons_per_count=np.asarray(g("newtons_per_count"), dtype=float),
+            load_cell_offset=np.asarray(g("load_cell_offset"), dtype=float),
+            load_cell_noise=g("load_cell_noise"), marker_noise=g("marker_noise"))
+        config = mcu_sim.MockConfig(
+            arm_file=arm_file, physics=bool(g("physics_file")),
+            marker_stations=tuple(map(tuple, stations.tolist())),
+            plant=mcu_sim.PlantParams(spool_radius=g("spool_radius"),
+                                      tendon_stiffness=g("tendon_stiffness")),
+            sensors=sensors, state_rate_hz=g("state_rate"), watchdog_ms=g("watchdog_ms"),
+            shape_rate=g("shape_rate"), telemetry_rate=max(g("marker_rate"), 50.0),
+            port_link=g("port_link") or None, seed=g("seed"),
+            realtime_priority=g("realtime_priority"))
+        return mcu_sim.McuProcess(config)
+
+    # ------------------------------------------------------------------ faults
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        faults = {}
+        for prm in params:
+            v = prm.value
+            if prm.name == "port_path":
+                if not self._own_set:
+                    return SetParametersResult(successful=False,
+                                               reason="port_path is an output of this node")
+                continue
+            if prm.name in ("fault_drop_fraction", "fault_corrupt_fraction") \
+                    and not 0.0 <= v <= 1.0:
+                return SetParametersResult(successful=False,
+                                           reason=f"{prm.name} must be in [0, 1], got {v}")
+            if prm.name in ("fault_stall_motor", "fault_stuck_load_cell") and not 0 <= v <= 9:
+                return SetParametersResult(successful=False,
+                                           reason=f"{prm.name} must be 0 (none) or 1..9, "
+                                                  f"got {v}")
+            if prm.name in ("marker_noise", "load_cell_noise") and v < 0:
+                return SetParametersResult(successful=False,
+                                           reason=f"{prm.name} must be >= 0, got {v}")
+            if prm.name.startswith("fault_"):
+                faults[prm.name] = v
+        if self._ready and faults:
+            self._apply_faults(faults)
+        if self._ready:
+            sensors = {prm.name: prm.value for prm in params
+                       if prm.name in ("marker_noise", "load_cell_noise")}
+            if any(prm.name == "load_cell_offset" for prm in params):
+                offset = next(prm.value for prm in params if prm.name == "load_cell_offset")
+                if len(offset) != 9:
+                    return SetParametersResult(successful=False,
+                                               reason="load_cell_offset needs 9 values")
+                sensors["load_cell_offset"] = np.asarray(offset, dtype=float)
+            if sensors:
+                self.device.set_sensors(**sensors)
+        return SetParametersResult(successful=True)
+
+    def _apply_faults(self, faults: dict) -> None:
+        self.device.set_faults(**{n.removeprefix("fault_"): v for n, v in faults.items()})
+        active = {k: v for k, v in faults.items() if v not in (0, 0.0, False, -1.0)}
+        if active:
+            self.get_logger().warning(f"fault injection: {active}")
+
+    def _on_clear_faults(self, request, response):
+        cleared = [Parameter(n, value=MOCK_DEFAULTS[n]) for n in MOCK_DEFAULTS
+                   if n.startswith("fault_")]
+        self.set_parameters(cleared)
+        response.success, response.message = True, "all injected faults cleared"
+        return response
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_port_path(self) -> None:
+        self._own_set = True
+        try:
+            self.set_parameters([Parameter("port_path", value=self.device.port_path)])
+        finally:
+            self._own_set = False
+
+    def _publish_markers(self) -> None:
+        tel = self.device.latest
+        if tel is None:
+            return
+        if tel.port_path and tel.port_path != self._port_path:  # replugged: a new pty
+            self._port_path = tel.port_path
+            self._publish_port_path()
+            self.get_logger().info(f"replugged on {tel.port_path}")
+        markers, tip, quat = tel.markers, tel.tip_position, tel.tip_quaternion
+        stamp = self.get_clock().now().to_msg()
+        arr = PoseArray()
+        arr.header.frame_id, arr.header.stamp = FRAME_ID, stamp
+        for m in markers:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in m)
+            pose.orientation.w = 1.0
+            arr.poses.append(pose)
+        self._markers_pub.publish(arr)
+        tip_msg = PoseStamped()
+        tip_msg.header.frame_id, tip_msg.header.stamp = FRAME_ID, stamp
+        tip_msg.pose.position.x, tip_msg.pose.position.y, tip_msg.pose.position.z = \
+            (float(v) for v in tip)
+        o = tip_msg.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in quat)
+        self._tip_pub.publish(tip_msg)
+
+    def destroy_node(self) -> None:
+        self.device.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    sys.setswitchinterval(0.0005)  # the 1 kHz device thread must not wait 5 ms for the GIL
+    rclpy.init(args=args)
+    try:
+        node = MockHardwareNode()
+    except (ValueError, RuntimeError, OSError) as exc:
+        print(f"mock_hardware_node: {exc}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
