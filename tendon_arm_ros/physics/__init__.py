@@ -2,6 +2,7 @@
 loads, routing errors, torsion, stiffness profiles and friction (pure numpy/scipy)."""
 
 from .params import PhysicsParams, PhysicsParamsError, SolverOptions
+from .sequence import friction_directions, reported_tensions, simulate_sequence
 from .solver import Shape, SolverState, solve, solve_many
 
 __all__ = [
@@ -10,6 +11,9 @@ __all__ = [
     "Shape",
     "SolverOptions",
     "SolverState",
+    "friction_directions",
+    "reported_tensions",
+    "simulate_sequence",
     "solve",
     "solve_many",
 ]

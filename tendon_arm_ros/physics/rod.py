@@ -212,6 +212,7 @@ class RodSolution:
     wrap: np.ndarray  # (B, S) accumulated bending angle (capstan wrap)
     tendon_length: np.ndarray  # (B, 9)
     deformed_arc: np.ndarray  # (B, S)
+    twist: np.ndarray  # (B, S) accumulated torsion angle, integral of u_3
 
 
 # Levi-Civita as a (9, 3) matrix: cross(a, b) = (a outer b).reshape(9) @ _EPS9
@@ -475,4 +476,4 @@ def integrate(setup: RodSetup, tensions: np.ndarray, base_moment: np.ndarray,
     darc = -ys[:, :, 12]
     return RodSolution(arc=arc, section=section, position=ys[:, :, _P].copy(), rotation=rot,
                        moment=ys[:, :, _M].copy(), wrap=ys[:, :, _W].copy(),
-                       tendon_length=lengths, deformed_arc=darc)
+                       tendon_length=lengths, deformed_arc=darc, twist=ys[:, :, 9].copy())

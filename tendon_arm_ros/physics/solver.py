@@ -51,7 +51,8 @@ class Shape:
     tendon_lengths: np.ndarray  # (9,) m, path length base -> termination
     internal_moment: np.ndarray  # (S, 3) total (rod + tendons) internal moment, base frame
     deformed_arc: np.ndarray  # (S,) arc length of the deformed centre line
-    wrap_angle: np.ndarray  # (S,) accumulated bending angle from the base (capstan wrap)
+    wrap_angle: np.ndarray  # (S,) accumulated bending angle from the base (with friction)
+    twist: np.ndarray  # (S,) rad, accumulated torsion (integral of the twist strain u_3)
     converged: bool
     iterations: int
     residual: float  # N m, |M(L) - tip moment|
@@ -186,7 +187,8 @@ def _take(sol: rod.RodSolution, idx: np.ndarray) -> rod.RodSolution:
     return rod.RodSolution(arc=sol.arc, section=sol.section, position=sol.position[idx].copy(),
                            rotation=sol.rotation[idx].copy(), moment=sol.moment[idx].copy(),
                            wrap=sol.wrap[idx].copy(), tendon_length=sol.tendon_length[idx].copy(),
-                           deformed_arc=sol.deformed_arc[idx].copy())
+                           deformed_arc=sol.deformed_arc[idx].copy(),
+                           twist=sol.twist[idx].copy())
 
 
 def _put(dst: rod.RodSolution, k: int, src: rod.RodSolution, j: int) -> None:
@@ -196,6 +198,7 @@ def _put(dst: rod.RodSolution, k: int, src: rod.RodSolution, j: int) -> None:
     dst.wrap[k] = src.wrap[j]
     dst.tendon_length[k] = src.tendon_length[j]
     dst.deformed_arc[k] = src.deformed_arc[j]
+    dst.twist[k] = src.twist[j]
 
 
 _SETUP_CACHE: dict[tuple[int, int], tuple[ArmParams, PhysicsParams | None, PhysicsParams,
@@ -309,8 +312,9 @@ def _shape(setup: rod.RodSetup, sol: rod.RodSolution, k: int, tensions: np.ndarr
         fraction=fraction, section_end_positions=sol.position[k, ends],
         section_end_rotations=rotations[ends], tendon_lengths=sol.tendon_length[k],
         internal_moment=sol.moment[k], deformed_arc=sol.deformed_arc[k],
-        wrap_angle=sol.wrap[k], converged=bool(converged), iterations=int(iterations),
-        residual=float(residual), position_error=float(err), state=state, message=message,
+        wrap_angle=sol.wrap[k], twist=sol.twist[k], converged=bool(converged),
+        iterations=int(iterations), residual=float(residual), position_error=float(err),
+        state=state, message=message,
         tensions=np.array(tensions, dtype=float),
     )
 

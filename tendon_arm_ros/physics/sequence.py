@@ -1,0 +1,63 @@
+"""Tension sequences with tendon-spacer friction, and what load cells report.
+
+Friction makes history matter.  Each tendon loses (or gains) tension along its
+path like a rope on a capstan, ``tau(s) = tau_base exp(-d mu wrap(s))``, where
+``wrap(s)`` is the bending angle accumulated from the base and ``d = +1`` while
+the tendon is being pulled in (friction opposes the motion toward the motor:
+less tension reaches the distal sections), ``d = -1`` while it is paid out.
+The direction of each tendon is read from its commanded tension: increased
+since the previous sample -> pulled in, decreased -> paid out, unchanged ->
+the previous direction.  The first sample counts as pulled in (the tendons
+were tensioned from slack).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..model.kinematics import check_tensions
+from ..model.params import ArmParams
+from .params import PhysicsParams
+from .solver import Shape, solve
+
+
+def friction_directions(tension_sequence: np.ndarray) -> np.ndarray:
+    """+1 (pulled in) or -1 (paid out) per sample and tendon, (T, 9)."""
+    t = np.asarray(tension_sequence, dtype=float)
+    if t.ndim != 2:
+        raise ValueError(f"tension_sequence must be (T, 9), got shape {t.shape}")
+    out = np.ones_like(t)
+    for k in range(1, t.shape[0]):
+        change = np.sign(t[k] - t[k - 1])
+        out[k] = np.where(change == 0.0, out[k - 1], change)
+    return out
+
+
+def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
+                      physics: PhysicsParams | None = None) -> list[Shape]:
+    """Quasi-static shapes along a tension sequence (T, 9), each solve warm-started
+    from the previous one, friction directions from the tension history."""
+    t = check_tensions(arm, tension_sequence).reshape(-1, arm.n_tendons)
+    directions = friction_directions(t)
+    if physics is None:
+        physics = PhysicsParams.from_arm(arm)
+    shapes: list[Shape] = []
+    previous: Shape | None = None
+    for k in range(t.shape[0]):
+        previous = solve(arm, t[k], initial=previous, physics=physics,
+                         friction_direction=directions[k])
+        shapes.append(previous)
+    return shapes
+
+
+def reported_tensions(arm: ArmParams, true_tensions: np.ndarray,
+                      physics: PhysicsParams | None = None) -> np.ndarray:
+    """What the load cells report for the true tensions (..., 9): ``gain * t + bias``
+    per channel (the mechanics always use the true tensions)."""
+    physics = PhysicsParams.from_arm(arm) if physics is None else physics
+    t = np.asarray(true_tensions, dtype=float)
+    if t.shape[-1:] != (arm.n_tendons,):
+        raise ValueError(f"true_tensions must end in {arm.n_tendons} channels, got {t.shape}")
+    gain = physics.load_cell_gain if physics.load_cell_gain is not None else 1.0
+    bias = physics.load_cell_bias if physics.load_cell_bias is not None else 0.0
+    return t * gain + bias
