@@ -333,6 +333,7 @@ class Calibrator:
         plane offsets within ``±plane_offset_bound`` rad of the initial value.
     n_bootstrap: bootstrap refits over resampled pose groups (0 = Jacobian intervals only).
     n_folds: grouped k-fold for the held-out RMS (0 = skip).
+    tolerance: ``ftol``/``xtol``/``gtol`` of ``least_squares``.
     model_factory: builds the model from an ``ArmParams`` (default: the constant-curvature
         model, or the augmented model when the arm has ``effects``).
     """
@@ -341,7 +342,8 @@ class Calibrator:
                  segments: str | Sequence[str] | Mapping[int, int] | None = None,
                  loss: str = "linear", f_scale: float = 0.005, log_bound: float = 20.0,
                  plane_offset_bound: float = math.pi, n_bootstrap: int = 0, n_folds: int = 5,
-                 max_nfev: int | None = 200, random_state: int = 0, progress: bool = False,
+                 max_nfev: int | None = 200, tolerance: float = 1e-10, random_state: int = 0,
+                 progress: bool = False,
                  model_factory: Callable[[ArmParams], ArmModel] = model_from_params) -> None:
         if loss not in ("linear", "soft_l1", "huber", "cauchy", "arctan"):
             raise CalibrationError(f"unknown loss {loss!r}")
@@ -357,6 +359,9 @@ class Calibrator:
         self.n_bootstrap = int(n_bootstrap)
         self.n_folds = int(n_folds)
         self.max_nfev = max_nfev
+        # Tight: refits for the bootstrap and the folds start at the full-data optimum, and a
+        # loose ftol would stop them there at once (intervals too narrow).
+        self.tolerance = float(tolerance)
         self.random_state = int(random_state)
         self.progress = progress
         self.model_factory = model_factory
@@ -401,7 +406,8 @@ class Calibrator:
         x0 = np.clip(x0, lo + 1e-12, hi - 1e-12)
         return least_squares(self._residual_fn(rec), x0, bounds=(lo, hi), loss=self.loss,
                              f_scale=self.f_scale, x_scale="jac", max_nfev=self.max_nfev,
-                             method="trf")
+                             method="trf", ftol=self.tolerance, xtol=self.tolerance,
+                             gtol=self.tolerance)
 
     def _initial_values(self) -> np.ndarray:
         return np.array([get_value(self.start_arm_, s) for s in self.specs_])
@@ -454,9 +460,11 @@ class Calibrator:
                                     "poses that move them differently")
         lo, hi = self._bounds(x_init)
         for j, s in enumerate(self.specs_):
-            if s.log and sd[j] > 1.0:
-                warnings.append(f"{s.name} is barely constrained by this data (95 % interval "
-                                f"spans a factor {math.exp(2 * Z95 * sd[j]):.3g})")
+            if s.log and sd[j] > 0.5:
+                span = 2 * Z95 * sd[j]
+                factor = f"a factor {math.exp(span):.3g}" if span < 50 else "many decades"
+                warnings.append(f"{s.name} is barely constrained by this data (its 95 % "
+                                f"interval spans {factor}; clipped to the fit bounds)")
             if abs(x_hat[j] - lo[j]) < 1e-6 or abs(x_hat[j] - hi[j]) < 1e-6:
                 warnings.append(f"{s.name} ended at its bound ({values[j]:.6g} "
                                 f"{UNITS[s.kind]}); its interval is not meaningful")
@@ -498,7 +506,9 @@ class Calibrator:
         estimates = []
         init_vals = self._from_x(x_init)
         for j, s in enumerate(self.specs_):
-            lo_x, hi_x = x_hat[j] - Z95 * sd[j], x_hat[j] + Z95 * sd[j]
+            # Intervals are clipped to the fit bounds (beyond them they mean nothing).
+            lo_x = max(x_hat[j] - Z95 * sd[j], lo[j])
+            hi_x = min(x_hat[j] + Z95 * sd[j], hi[j])
             if s.log:
                 ci = (math.exp(lo_x), math.exp(hi_x))
                 se = float(values[j] * sd[j])
