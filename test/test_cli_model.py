@@ -107,3 +107,12 @@ def test_bench_model_reports_ratios_against_baselines():
     assert {"FK, one configuration", "IK per warm-started waypoint, line"} <= names
     for r in rows:
         assert r["baseline_value"] is not None and r["ratio"] is not None and r["value"] > 0
+
+
+def test_coupling_demonstration_fig5(tmp_path):
+    png = tmp_path / "fig5.png"
+    out = json.loads(run("coupling", "--steps", "5", "--plot", str(png), "--json").stdout)
+    phi = np.array(out["bending_angle"])
+    assert phi.shape == (5, 3)
+    assert np.all(np.diff(phi, axis=0) > 0)  # every section bends more as t_3_1 rises
+    assert png.stat().st_size > 10_000

@@ -42,6 +42,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--json", action="store_true")
     tr.set_defaults(func=run_track)
 
+    co = sub.add_parser("coupling", help="the paper's Fig. 5: raise tendon (3,1), watch "
+                                         "every section bend")
+    _arm_args(co)
+    co.add_argument("--max-tension", type=float, default=40.0, help="sweep 0..N (default 40)")
+    co.add_argument("--steps", type=int, default=9)
+    co.add_argument("--plot", type=Path, metavar="FILE.png")
+    co.add_argument("--json", action="store_true")
+    co.set_defaults(func=run_coupling)
+
 
 def _arm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arm", type=Path, help="arm YAML (default: the package's config/arm.yaml)")
@@ -62,14 +71,16 @@ def _read_tension_csv(path: Path, n: int) -> list[list[float]]:
     except OSError as exc:
         raise CommandError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     rows: list[list[float]] = []
+    first = True
     for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
         if not row or row[0].lstrip().startswith("#"):
             continue
+        is_first, first = first, False
         try:
             values = [float(v) for v in row]
         except ValueError:
-            if not rows and lineno == 1 or all(not _is_number(v) for v in row):
-                continue  # header row
+            if is_first and not any(_is_number(v) for v in row):
+                continue  # the optional header row
             raise CommandError(f"{path}: row {lineno}: not a number in {row!r}") from None
         if len(values) != n:
             raise CommandError(f"{path}: row {lineno}: expected {n} tensions, got {len(values)}")
@@ -224,3 +235,54 @@ def plot_tracking(result, path: Path, title: str = "") -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def run_coupling(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..model.trajectory import coupling_demonstration
+
+    arm = _load(args)
+    if args.steps < 2 or not (math.isfinite(args.max_tension) and args.max_tension > 0):
+        raise CommandError("need --steps >= 2 and a finite --max-tension > 0")
+    demo = coupling_demonstration(arm, np.linspace(0.0, args.max_tension, args.steps))
+    if args.json:
+        print(json.dumps({k: np.asarray(v).tolist() for k, v in demo.items()}))
+    else:
+        names = " ".join(f"phi_{i + 1} [rad]" for i in range(arm.n_sections))
+        print(f"t_{arm.n_sections}_1 [N]  {names}   tip x y z [m]")
+        for k, t in enumerate(demo["tension"]):
+            phis = " ".join(f"{v:10.5f}" for v in demo["bending_angle"][k])
+            tip = " ".join(f"{v:+.4f}" for v in demo["tip_position"][k])
+            print(f"{t:9.2f}  {phis}   {tip}")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        from ..model import backbone
+
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 4))
+        for i in range(arm.n_sections):
+            a1.plot(demo["tension"], demo["bending_angle"][:, i], label=f"section {i + 1}")
+        a1.set_xlabel(f"tension on tendon ({arm.n_sections},1) [N]")
+        a1.set_ylabel("bending angle [rad]")
+        a1.legend()
+        T = np.zeros((len(demo["tension"]), arm.n_tendons))
+        T[:, 3 * (arm.n_sections - 1)] = demo["tension"]
+        bb = backbone(arm, T)
+        tip = bb.position[-1, -1]
+        psi = math.atan2(tip[1], tip[0])  # the bending azimuth: draw the arm in that plane
+        for k in range(0, len(T), max(1, len(T) // 4)):
+            h = bb.position[k, :, 0] * math.cos(psi) + bb.position[k, :, 1] * math.sin(psi)
+            a2.plot(h * 1000, bb.position[k, :, 2], label=f"{T[k].max():.0f} N")
+        a2.set_xlabel(f"horizontal along azimuth {math.degrees(psi):.0f} deg [mm]")
+        a2.set_ylabel("z [m]")
+        a2.legend(fontsize=8)
+        fig.suptitle("coupling: a distal tendon bends the proximal sections (Fig. 5)")
+        fig.tight_layout()
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(args.plot, dpi=110)
+        plt.close(fig)
+    return 0
