@@ -25,6 +25,7 @@ from . import rod
 from .params import PhysicsParams
 
 STATIONS_MIN = 20
+DIRECT_ITERATIONS = 12  # Newton iterations before falling back to load continuation
 
 
 @dataclass(frozen=True)
@@ -177,7 +178,7 @@ def _newton(setup: rod.RodSetup, tensions: np.ndarray, m0: np.ndarray,
             m[k] = m[k] + dx
         if not active.any():
             return out_sol, m, ~active, it, res, err, J_all
-        if np.all(lam[active] < 1e-4):
+        if np.all(lam[active] < 1.0 / 64.0):  # damping cannot rescue it: give up
             break
     # un-converged problems keep their best iterate
     return out_sol, m, ~active, max_iter, res, err, J_all
@@ -255,7 +256,9 @@ def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None]
     if (~warm).any():
         cold = np.flatnonzero(~warm)
         m0[cold] = _initial_moment(setup, t[cold], None if fd is None else fd[cold])
-    sol, m, conv, iters, res, err, J = _newton(setup, t, m0, fd, tol, max_iter)
+    # a direct attempt that stalls is cheaper to abandon for continuation than to nurse
+    direct = min(max_iter, DIRECT_ITERATIONS)
+    sol, m, conv, iters, res, err, J = _newton(setup, t, m0, fd, tol, direct)
     shapes: list[Shape | None] = [None] * P
     for k in np.flatnonzero(conv):
         shapes[k] = _shape(setup, sol, k, t[k], True, iters, res[k], err[k],
@@ -272,17 +275,26 @@ def _continuation(setup: rod.RodSetup, t: np.ndarray, fd: np.ndarray | None, tol
                   max_iter: int, spent: int) -> Shape:
     """Continuation in the external load: scale 0 (exact) -> 1 in adaptive steps."""
     scale, step = 0.0, 0.25
-    m = np.broadcast_to(setup.tip_moment * 0.0, (1, 3)).copy()
+    m = np.zeros((1, 3))
+    prev: tuple[float, np.ndarray] | None = None
     total = spent
     last = None
     while scale < 1.0 and step > 1e-3:
         target = min(1.0, scale + step)
-        # predictor: scale the base moment with the load
-        guess = m * (target / scale) if scale > 0 else _initial_moment(setup, t, fd, target)
+        # predictor: secant through the last two converged loads (the first from the
+        # load-free shape)
+        if scale == 0.0:
+            guess = _initial_moment(setup, t, fd, target)
+        elif prev is None:
+            guess = m * (target / scale)
+        else:
+            guess = m + (m - prev[1]) * ((target - scale) / (scale - prev[0]))
         sol, m_new, conv, iters, res, err, J = _newton(setup, t, guess, fd, tol, max_iter,
                                                        target)
         total += iters
         if conv[0]:
+            if scale > 0.0:
+                prev = (scale, m)
             scale, m, last = target, m_new, (sol, res, err, J)
             step = min(0.5, step * 1.5)
         else:
