@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.kinematics import TENDON_ANGLES
 from ..model.params import ArmParams
 
 PARTS = ("pretension", "tendon_steps", "plane_sweep", "combined")
@@ -118,6 +119,22 @@ def default_levels(arm: ArmParams) -> np.ndarray:
     return np.minimum(0.8 * arm.limits.tension_max, 0.5 * arm.max_through_tension())
 
 
+def plane_shares(angle: float) -> np.ndarray:
+    """Non-negative tensions (3,) of one section's tendons whose moment sum, eq. (9), is the
+    unit vector at ``angle``: the two tendons either side of the angle share it (the third
+    stays at zero extra tension), so the bend magnitude is the same in every plane."""
+    u = np.array([np.cos(angle), np.sin(angle)])
+    e = np.stack([np.cos(TENDON_ANGLES), np.sin(TENDON_ANGLES)], axis=1)  # (3, 2)
+    for j in range(3):
+        k = (j + 1) % 3
+        c = np.linalg.solve(np.stack([e[j], e[k]], axis=1), u)
+        if c.min() >= -1e-12:
+            out = np.zeros(3)
+            out[[j, k]] = np.clip(c, 0.0, None)
+            return out
+    raise AssertionError("three tendons 120 degrees apart span every direction")
+
+
 def _limit_through_tension(arm: ArmParams, t: np.ndarray) -> np.ndarray:
     """Scale a pose down until every section's through-tension is within its limit."""
     per_section = t.reshape(arm.n_sections, 3).sum(axis=1)
@@ -169,15 +186,11 @@ def build_schedule(arm: ArmParams, options: ScheduleOptions | None = None) -> Sc
             add("tendon_steps", f"{name} unload to pretension", base.copy())
     if "plane_sweep" in o.parts:
         angles = np.arange(o.sweep_angles) * (2 * np.pi / o.sweep_angles)
-        tendon_angles = np.arange(3) * (2 * np.pi / 3)
         for sec in range(n):
             amp = o.sweep_fraction * levels[sec]
             for a in angles:
-                # The planar moment sum of the section's tendons points at angle a: each
-                # tendon carries the positive part of cos(a - its angle) (two share a bend).
-                share = np.clip(np.cos(a - tendon_angles), 0.0, None)
                 t = base.copy()
-                t[3 * sec:3 * sec + 3] += amp * share / share.max()
+                t[3 * sec:3 * sec + 3] += amp * plane_shares(a)
                 add("plane_sweep", f"section {sec + 1} plane {np.degrees(a):.0f} deg", t)
     if "combined" in o.parts and o.combined:
         rng = np.random.default_rng(o.seed)
@@ -185,8 +198,7 @@ def build_schedule(arm: ArmParams, options: ScheduleOptions | None = None) -> Sc
             t = base.copy()
             for sec in range(n):
                 a = rng.uniform(0, 2 * np.pi)
-                share = np.clip(np.cos(a - np.arange(3) * 2 * np.pi / 3), 0.0, None)
-                t[3 * sec:3 * sec + 3] += rng.uniform(0.2, 0.8) * levels[sec] * share
+                t[3 * sec:3 * sec + 3] += rng.uniform(0.2, 0.8) * levels[sec] * plane_shares(a)
             add("combined", f"combined pose {c + 1}", t)
     meta = {"schedule": "tendon_arm default excitation", "parts": ",".join(o.parts),
             "hold_s": repr(o.hold), "ramp_s": repr(o.ramp), "cycles": str(o.cycles),
