@@ -57,6 +57,7 @@ from .recordings import Recording, RecordingError
 
 Z95 = 1.959963984540054
 DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
+LOAD_EFFECTS = ("gravity", "tip_load")
 
 
 class DiagnosisError(ValueError):
@@ -161,6 +162,7 @@ class Doctor:
                  min_gain: float = 0.1, min_explained: float = 0.3,
                  ic_threshold: float = 10.0, noise_factor: float = 1.25,
                  noise_floor_m: float | None = None, max_fit_samples: int = 400,
+                 max_load_fit_samples: int = 160,
                  second_candidates: int = 3, progress: Callable[[str], None] | None = None
                  ) -> None:
         names = list(EFFECT_NAMES if candidates is None else candidates)
@@ -176,6 +178,7 @@ class Doctor:
         self.noise_factor = noise_factor
         self.noise_floor_m = noise_floor_m
         self.max_fit_samples = max_fit_samples
+        self.max_load_fit_samples = max_load_fit_samples
         self.second_candidates = second_candidates
         self.progress = progress
 
@@ -232,7 +235,9 @@ class Doctor:
         effects = [EFFECTS[n] for n in names]
         params = [p for e in effects for p in e.parameters(self.arm_)]
         history = any(e.history for e in effects)
-        rows = self.fit_rows_
+        # load effects iterate the shape to a fixed point: fit them on fewer poses
+        rows = self.fit_rows_light_ if any(n in LOAD_EFFECTS for n in names) and not history \
+            else self.fit_rows_
         lo = np.array([p.bounds[0] for p in params])
         hi = np.array([p.bounds[1] for p in params])
         scale = np.array([p.scale for p in params])
@@ -242,7 +247,8 @@ class Doctor:
         n_scalar = int(np.sum(self.recording_.visible()[rows])) * 3
         best = None
         for x0 in starts:
-            x0 = np.clip(x0, lo + 1e-9 * scale, hi - 1e-9 * scale)
+            # off a bound: trf's bound scaling stalls a start sitting on one
+            x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
 
             def fun(z: np.ndarray) -> np.ndarray:
                 return self._residuals(self._blocks(effects, z), rows, history)
@@ -307,25 +313,25 @@ class Doctor:
         e = EFFECTS[name]
         params = e.parameters(self.arm_)
         x0 = np.array([p.initial for p in params])
+        world = self.location_["world"]
+        mean = np.asarray(world["mean_vector_m"])
+        offset = world["mean_share"] > 0.3 and np.linalg.norm(mean) > 0
+        direction = mean / np.linalg.norm(mean) if offset else np.array([0.0, 0.0, -1.0])
         if name == "gravity":
+            # start from a hanging arm, or from the common world offset the residual shows
             n = self.arm_.n_sections
-            starts = []
-            mean = np.asarray(self.location_["world"]["mean_vector_m"])
-            for direction in (np.array([0.0, 0.0, -1.0]), mean / (np.linalg.norm(mean) or 1.0)):
-                z = x0.copy()
-                z[:n] = 0.02
-                if direction[2] < -0.05:
-                    z[n], z[n + 1] = -direction[0] / direction[2], -direction[1] / direction[2]
-                else:  # (nearly) horizontal or upward residual: lying arm
-                    h = np.hypot(direction[0], direction[1]) or 1.0
-                    z[n], z[n + 1] = 10 * direction[0] / h, 10 * direction[1] / h
-                starts.append(z)
-            return starts
-        if name == "tip_load":
-            mean = np.asarray(self.location_["world"]["mean_vector_m"])
             z = x0.copy()
-            z[:3] = 0.05 * mean / (np.linalg.norm(mean) or 1.0)
-            return [x0, z]
+            z[:n] = 0.02
+            if direction[2] < -0.05:
+                z[n], z[n + 1] = -direction[0] / direction[2], -direction[1] / direction[2]
+            else:  # (nearly) horizontal or upward residual: a lying arm
+                h = np.hypot(direction[0], direction[1]) or 1.0
+                z[n], z[n + 1] = 10 * direction[0] / h, 10 * direction[1] / h
+            return [z]
+        if name == "tip_load" and offset:
+            z = x0.copy()
+            z[:3] = 0.02 * direction
+            return [z]
         return None
 
     # ------------------------------------------------------------------ decide
@@ -374,6 +380,12 @@ class Doctor:
             rng = np.random.default_rng(self.seed + 1)
             rows = np.sort(rng.choice(rows, self.max_fit_samples, replace=False))
         self.fit_rows_ = rows
+        if rows.size > self.max_load_fit_samples:
+            rng = np.random.default_rng(self.seed + 2)
+            self.fit_rows_light_ = np.sort(rng.choice(rows, self.max_load_fit_samples,
+                                                      replace=False))
+        else:
+            self.fit_rows_light_ = rows
         self.test_rows_ = np.flatnonzero(test)
         floor = self.noise_floor_m or estimate_noise_floor(recording)
         warnings: list[str] = []

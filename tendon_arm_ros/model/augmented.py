@@ -55,7 +55,7 @@ LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stop
 _KEYS: dict[str, set[str]] = {
     "gravity": {"vector", "linear_density", "spacer_mass", "spacers_per_section"},
     "tip_load": {"force", "moment"},
-    "friction": {"coefficient"},
+    "friction": {"coefficient", "direction"},
     "torsion": {"helix_rate", "torsional_stiffness"},
     "plane_offset": {"offset"},
     "nonconstant_curvature": {"ei_gradient"},
@@ -82,6 +82,7 @@ class EffectValues:
     tip_force: np.ndarray = None  # (3,) N, base frame
     tip_moment: np.ndarray = None  # (3,) N m, base frame
     friction: float = 0.0
+    friction_direction: str = "tension"  # 'tension' (rises = pulled in) or 'length'
     helix_rate: np.ndarray = None  # (n,) rad/m
     torsional_stiffness: np.ndarray | None = None  # (n,) GJ N m^2; None -> EI / 1.3
     plane_offset: np.ndarray = None  # (n,) rad
@@ -93,7 +94,7 @@ class EffectValues:
     coupling: float | None = None  # 0 paper, 1 consistent; None: the arm's variant
     axial_scale: np.ndarray = None  # (n,) multiplies K
     backlash: np.ndarray = None  # (3n,) N
-    sub_arcs: int = 8
+    sub_arcs: int | None = None  # None: 8 with loads or friction (iterated), else 16
     iterations: int = 40
     active: frozenset = field(default_factory=frozenset)
 
@@ -120,7 +121,8 @@ class EffectValues:
     @property
     def distributed(self) -> bool:
         """True when curvature varies along a section (sub-arcs are needed)."""
-        return bool(self.loads or np.any(self.helix_rate != 0) or np.any(self.ei_gradient != 0))
+        return bool(self.loads or np.any(self.helix_rate != 0) or np.any(self.ei_gradient != 0)
+                    or self.friction > 0)
 
 
 def _vector(value: Any, length: int, where: str, *, positive: bool = False,
@@ -186,6 +188,11 @@ def parse_effects(block: Mapping[str, Any], n_sections: int,
             values["tip_moment"] = get("moment", 3, np.zeros(3), scalar_ok=False)
         elif name == "friction":
             values["friction"] = float(get("coefficient", 1, None, nonnegative=True)[0])
+            direction = body.get("direction", "tension")
+            if direction not in ("tension", "length"):
+                raise ArmParamsError(f"{where}.direction: must be 'tension' or 'length', "
+                                     f"got {direction!r}")
+            values["friction_direction"] = direction
         elif name == "torsion":
             values["helix_rate"] = get("helix_rate", n, np.zeros(n))
             if "torsional_stiffness" in body:
@@ -213,7 +220,8 @@ def parse_effects(block: Mapping[str, Any], n_sections: int,
         elif name == "backlash":
             values["backlash"] = get("width", nt, nonnegative=True)
         elif name == NUMERICS_KEY:
-            sub = int(get("sub_arcs", 1, [8], positive=True)[0])
+            sub = int(get("sub_arcs", 1, [8], positive=True)[0]) if "sub_arcs" in body \
+                else None
             it = int(get("iterations", 1, [40], positive=True)[0])
             values["sub_arcs"], values["iterations"] = sub, it
     active = frozenset(k for k in block if k != NUMERICS_KEY)
@@ -248,17 +256,17 @@ def play_operator(x: np.ndarray, width: np.ndarray) -> np.ndarray:
     return out
 
 
-def pull_direction(lengths: np.ndarray, initial: np.ndarray | None = None,
-                   tolerance: float = 1e-7) -> np.ndarray:
-    """+1 while a tendon's path shortens (pulled in), -1 while it lengthens (paid
-    out); a pause keeps the last direction.  ``lengths`` (T, 9) in time order."""
-    sigma = np.empty_like(lengths)
-    last = np.ones(lengths.shape[1]) if initial is None else initial.astype(float).copy()
+def pull_direction(signal: np.ndarray, initial: np.ndarray | None = None,
+                   tolerance: float = 0.0) -> np.ndarray:
+    """+1 while each column of ``signal`` (T, 9) rises (the tendon is pulled in),
+    -1 while it falls (paid out); unchanged keeps the last direction; the first
+    sample counts as pulled in (tendons are tensioned from slack)."""
+    sigma = np.empty_like(signal, dtype=float)
+    last = np.ones(signal.shape[1]) if initial is None else initial.astype(float).copy()
     sigma[0] = last
-    diff = np.diff(lengths, axis=0)
+    diff = np.diff(signal, axis=0)
     for k in range(diff.shape[0]):
-        moving = np.abs(diff[k]) > tolerance
-        last = np.where(moving, -np.sign(diff[k]), last)
+        last = np.where(np.abs(diff[k]) > tolerance, np.sign(diff[k]), last)
         sigma[k + 1] = last
     return sigma
 
@@ -268,7 +276,7 @@ class _History:
     """What history effects remember between streamed (single-sample) calls."""
 
     backlash_state: np.ndarray | None = None
-    last_lengths: np.ndarray | None = None
+    last_signal: np.ndarray | None = None
     sigma: np.ndarray | None = None
 
 
@@ -284,6 +292,7 @@ class AugmentedModel:
         self.values = parse_effects(block, arm.n_sections, arm.source)
         self.arm = arm if effects is None else arm.replace(effects=dict(effects))
         self._history = _History()
+        self._streaming = False
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray) -> np.ndarray:
@@ -338,6 +347,7 @@ class AugmentedModel:
         t = kin.check_tensions(self.arm, tensions).reshape(-1, self.arm.n_tendons)
         v = self.values
         streaming = np.ndim(tensions) == 1
+        self._streaming = streaming
         t = (t - v.bias) / v.gain
         if np.any(v.backlash > 0):
             if streaming and self._history.backlash_state is not None:
@@ -358,25 +368,22 @@ class AugmentedModel:
             axial_stiffness=self.arm.axial_stiffness * v.axial_scale,
         )
 
-    def _friction_factors(self, arm: ArmParams, t: np.ndarray, phi: np.ndarray,
-                          streaming: bool) -> np.ndarray:
-        """(T, n_section k, 9) capstan factors of each tendon in each section."""
-        v = self.values
-        n = arm.n_sections
-        lengths = kin.tendon_lengths(arm, t, variant="consistent")
+    def _pull_directions(self, arm: ArmParams, t: np.ndarray, streaming: bool) -> np.ndarray:
+        """(T, 9) +1 pulled in / -1 paid out, from the tension history (``direction:
+        tension``: a tendon whose tension rises is being pulled in) or from its path
+        length (``direction: length``)."""
         h = self._history
-        if streaming and h.last_lengths is not None:
-            sigma = pull_direction(np.vstack([h.last_lengths, lengths]), h.sigma)[1:]
+        if self.values.friction_direction == "length":
+            signal = -kin.tendon_lengths(arm, t, variant="consistent")  # shortening = rising
         else:
-            sigma = pull_direction(lengths)
+            signal = t
+        if streaming and h.last_signal is not None:
+            sigma = pull_direction(np.vstack([h.last_signal, signal]), h.sigma, 0.0)[1:]
+        else:
+            sigma = pull_direction(signal, None, 0.0)
         if streaming:
-            h.last_lengths, h.sigma = lengths[-1].copy(), sigma[-1].copy()
-        # wrap angle of the tendon path from the base to the middle of section k
-        wrap = np.cumsum(phi, axis=1) - 0.5 * phi  # (T, n)
-        owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)
-        factors = np.exp(-v.friction * sigma[:, None, :] * wrap[:, :, None])
-        crosses = (np.arange(n)[:, None] <= owner[None, :])  # (k, 9)
-        return factors * crosses[None]
+            h.last_signal, h.sigma = signal[-1].copy(), sigma[-1].copy()
+        return sigma
 
     def _shape(self, t: np.ndarray, fractions: list[np.ndarray]):
         """Positions, rotations (T, S, ...) and arc length at the requested stations."""
@@ -385,21 +392,14 @@ class AugmentedModel:
         n, T = arm.n_sections, t.shape[0]
         t3 = t.reshape(T, n, TENDONS_PER_SECTION)
         s = kin.arc_lengths(arm, t3)  # eq. (6) with 3K, (T, n)
-        streaming = False
+        streaming = self._streaming
         # per-section tension of every tendon (T, k, 9): zero where it does not cross
         owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)
         crosses = (np.arange(n)[:, None] <= owner[None, :]).astype(float)
         tk = t[:, None, :] * crosses[None]
         grid = self._grid(arm, fractions)
-        if v.friction > 0:
-            phi0 = kin.curve_parameters(arm, t, variant="consistent").bending_angle
-            tk = t[:, None, :] * self._friction_factors(arm, t, phi0, streaming)
-            s = self._arc_lengths_from(arm, tk)
-        pos, rot, phi = self._integrate(arm, tk, s, grid)
-        if v.friction > 0:  # one more pass with the wrap angles of the frictional shape
-            tk = t[:, None, :] * self._friction_factors(arm, t, phi, streaming)
-            s = self._arc_lengths_from(arm, tk)
-            pos, rot, phi = self._integrate(arm, tk, s, grid)
+        sigma = self._pull_directions(arm, t, streaming) if v.friction > 0 else None
+        pos, rot, phi = self._integrate(arm, tk, s, grid, sigma)
         out_idx = [0]
         arc = [np.zeros(T)]
         start = 0
@@ -413,10 +413,6 @@ class AugmentedModel:
             arc0 = arc0 + s[:, k]
         return pos[:, out_idx], rot[:, out_idx], np.stack(arc, axis=1)
 
-    def _arc_lengths_from(self, arm: ArmParams, tk: np.ndarray) -> np.ndarray:
-        through = tk.sum(axis=2)
-        return arm.lengths - through / (3.0 * arm.axial_stiffness)
-
     def _grid(self, arm: ArmParams, fractions: list[np.ndarray]) -> list[np.ndarray]:
         """Sub-arc boundaries per section (fractions of the section, 0 and 1 included)."""
         v = self.values
@@ -425,7 +421,8 @@ class AugmentedModel:
             pts = [np.array([0.0, 1.0]), np.cumsum(arm.segment_fractions[k]),
                    np.asarray(fractions[k], dtype=float)]
             if v.distributed:
-                pts.append(np.linspace(0.0, 1.0, v.sub_arcs + 1))
+                sub = v.sub_arcs or (8 if (v.loads or v.friction > 0) else 16)
+                pts.append(np.linspace(0.0, 1.0, sub + 1))
             if v.spacers_per_section[k] > 0 and v.spacer_mass[k] > 0 and v.loads:
                 pts.append(np.arange(1, v.spacers_per_section[k] + 1) / v.spacers_per_section[k])
             b = np.unique(np.concatenate(pts))
@@ -434,7 +431,7 @@ class AugmentedModel:
         return grid
 
     def _integrate(self, arm: ArmParams, tk: np.ndarray, s: np.ndarray,
-                   grid: list[np.ndarray]):
+                   grid: list[np.ndarray], sigma: np.ndarray | None = None):
         """Chain the sub-arcs; returns positions and rotations at every grid point
         (T, 1 + sum of sub-arcs, ...) and the bending angle per section (T, n)."""
         v = self.values
@@ -489,27 +486,38 @@ class AugmentedModel:
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (J, 9, 2)
         tj = tk[:, sec_of, :]  # (T, J, 9)
         weight = (s[:, owner][:, None, :] / s[:, sec_of][:, :, None]) ** (1.0 - c)  # (T, J, 9)
-        m_tendon = np.einsum("tjq,q,jqc->tjc", tj * weight, radii, dirs)  # bend-direction
-        seg_len = s[:, sec_of] * du[None, :]  # (T, J)
+        friction = sigma is not None and v.friction > 0
+        compliance = (1.0 / (3.0 * arm.axial_stiffness))[sec_of]  # eq. (6) with 3K
         ext = np.zeros((T, J, 3))  # body-frame external moment at sub-arc midpoints
-        iterations = v.iterations if v.loads else 1
+        axial = np.zeros((T, J))  # pull of the distal loads along the tangent
+        factor = np.ones_like(tj)  # capstan factor of each tendon at each sub-arc
+        iterations = v.iterations if (v.loads or friction) else 1
         previous = None
         for _ in range(iterations):
+            t_here = tj * factor
+            # eq. (6) per sub-arc: compressed by the tendons crossing it, pulled by the loads
+            seg_len = du[None, :] * (L[sec_of][None, :] + (axial - t_here.sum(axis=2))
+                                     * compliance[None, :])
+            m_tendon = np.einsum("tjq,q,jqc->tjc", t_here * weight, radii, dirs)
             bend = m_tendon + np.stack([-ext[..., 1], ext[..., 0]], axis=-1)
             w = seg_len[..., None] * bend / ei[None, :, None]
             twist = (seg_len * ext[..., 2] / gj[None, :] if "torsion" in v.active
                      else np.zeros_like(seg_len))  # torsionally rigid unless asked
             pos, rot, mid_pos, mid_rot = self._chain(arm, sec_of, seg_len, w, twist, v.loads)
+            if iterations == 1:
+                break
+            # the fixed point converges geometrically; stop once it no longer moves
+            if previous is not None and np.max(np.abs(pos - previous)) < LOAD_TOLERANCE:
+                break
+            previous = pos
             if v.loads:
-                # the fixed point converges geometrically; stop once it no longer moves
-                if previous is not None and np.max(np.abs(pos - previous)) < LOAD_TOLERANCE:
-                    break
-                previous = pos
                 ext, axial = self._external_moments(arm, sec_of, du, grid, pos, mid_pos,
                                                     mid_rot)
-                # eq. (6) with the distal load's pull along the tangent (EA = 3 K L)
-                seg_len = (s[:, sec_of] * du[None, :]
-                           + du[None, :] * axial / (3.0 * arm.axial_stiffness[sec_of])[None, :])
+            if friction:
+                # capstan: tension at a sub-arc's middle after the wrap from the base
+                turn = np.linalg.norm(w, axis=-1)  # (T, J)
+                wrap = np.cumsum(turn, axis=1) - 0.5 * turn
+                factor = np.exp(-v.friction * sigma[:, None, :] * wrap[:, :, None])
         phi = np.zeros((T, n))
         np.add.at(phi.T, sec_of, np.linalg.norm(w, axis=-1).T)
         return pos, rot, phi

@@ -1,0 +1,104 @@
+"""``tendon-arm diagnose`` and ``tendon-arm prove``: the mismatch doctor."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser("diagnose", help="locate a model/recording mismatch, name the missing "
+                                        "physics, model it and show the fit improve")
+    d.add_argument("recording", help="recording: CSV, or a rosbag2 bag (MCAP or sqlite3)")
+    d.add_argument("--arm", default=None, help="arm YAML (default: the package's arm.yaml)")
+    d.add_argument("--json", action="store_true", help="print the diagnosis as JSON")
+    d.add_argument("--export", metavar="ARM.yaml",
+                   help="write the augmented model (arm file with an effects: block)")
+    d.add_argument("--report", metavar="DIR", help="write a Markdown/HTML report with figures")
+    d.add_argument("--effects", default=None,
+                   help="comma-separated candidates to try (default: all thirteen)")
+    d.add_argument("--noise-floor", type=float, default=None, metavar="M",
+                   help="3-D measurement noise RMS in m (default: measured from repeated "
+                        "samples at a hold)")
+    d.add_argument("--max-effects", type=int, default=2,
+                   help="largest combination forward selection may build (default 2)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the held-out pose split")
+    d.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    d.set_defaults(func=run_diagnose)
+
+    p = sub.add_parser("prove", help="diagnose recordings with a concealed effect, blind, and "
+                                     "score the doctor")
+    p.add_argument("--trials", type=int, default=104, help="number of trials (default 104)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the full result as JSON")
+    p.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: all cores)")
+    p.add_argument("--backend", choices=("loky", "dask", "threading", "sequential"),
+                   default="loky", help="joblib backend (dask needs --scheduler)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="dask.distributed scheduler address, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--arm", default=None, help="nominal arm YAML (default: the package's)")
+    p.add_argument("--source", choices=("auto", "physics", "augmented"), default="auto",
+                   help="generator of the truth (auto: the physics simulator when installed)")
+    p.add_argument("--quiet", action="store_true", help="no per-trial progress on stderr")
+    p.set_defaults(func=run_prove)
+
+
+def _progress(quiet: bool):
+    if quiet:
+        return None
+    return lambda msg: print(msg, file=sys.stderr, flush=True)
+
+
+def run_diagnose(args: argparse.Namespace) -> int:
+    from ..diagnosis.doctor import Doctor
+    from ..diagnosis.recordings import read_recording
+    from ..model.params import load_arm
+
+    rec = read_recording(args.recording)
+    arm = load_arm(args.arm)
+    candidates = None
+    if args.effects:
+        candidates = [e.strip() for e in args.effects.split(",") if e.strip()]
+    doc = Doctor(candidates, noise_floor_m=args.noise_floor, max_effects=args.max_effects,
+                 seed=args.seed, progress=_progress(args.quiet or args.json)).fit(rec, arm)
+    if args.export:
+        doc.export(args.export)
+    if args.report:
+        from ..diagnosis.doctor_report import write_report
+
+        files = write_report(doc, args.report)
+        print(f"report: {files.html}", file=sys.stderr)
+    d = doc.diagnosis_
+    if args.json:
+        print(json.dumps(d.to_dict(), indent=2, default=float))
+        return 0
+    print(f"verdict: {d.verdict if isinstance(d.verdict, str) else ' + '.join(d.verdict)}")
+    print(d.statement)
+    b = d.baseline
+    print(f"baseline: train {b['train_rms_m'] * 1e3:.2f} mm, held-out "
+          f"{b['heldout_rms_m'] * 1e3:.2f} mm; final held-out "
+          f"{d.final_model['heldout_rms_m'] * 1e3:.2f} mm; noise floor "
+          f"{d.noise_floor_m * 1e3:.2f} mm ({d.timing_s:.1f} s)")
+    print("candidates:")
+    for f in d.findings:
+        name = f.effect if isinstance(f.effect, str) else "+".join(f.effect)
+        print(f"  {name:24s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  dIC {f.delta_ic:+10.1f}  "
+              f"{'ACCEPTED' if f.accepted else 'rejected'}: {f.reason}")
+    for w in d.warnings:
+        print(f"warning: {w}")
+    if args.export:
+        print(f"exported: {args.export}")
+    return 0
+
+
+def run_prove(args: argparse.Namespace) -> int:
+    from ..diagnosis.prove import prove, report_json
+
+    if args.trials < 1:
+        raise ValueError("--trials must be >= 1")
+    report = prove(args.trials, args.seed, jobs=args.jobs, backend=args.backend,
+                   scheduler=args.scheduler, nominal_path=args.arm, source=args.source,
+                   progress=_progress(args.quiet or args.json))
+    print(report_json(report) if args.json else report.text())
+    return 0
