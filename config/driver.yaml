@@ -23,7 +23,7 @@
     tension_time_constant: 0.08
     tension_rate_limit: 400.0
     position_rate_limit: 0.5
-    max_following_error: 0.004
+    max_following_error: 0.01
     stall_timeout: 0.5
     realtime_priority: 20
     kp: [0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005]

@@ -40,7 +40,7 @@ class ControllerConfig:
     tension_time_constant: float = 0.08  # s, tau of the outer loop
     tension_rate_limit: float = 400.0   # N/s slew of the tension setpoint
     position_rate_limit: float = 0.5    # m/s of the position reference
-    max_following_error: float = 0.004  # m, |x_ref - x| clamp
+    max_following_error: float = 0.01   # m, |x_ref - x| clamp (kp * this > 1: full duty)
     duty_limit: float = 1.0
     velocity_filter_hz: float = 100.0
 

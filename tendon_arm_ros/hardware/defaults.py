@@ -33,7 +33,7 @@ DRIVER_DEFAULTS: dict[str, object] = {
     "tension_time_constant": 0.08,
     "tension_rate_limit": 400.0,
     "position_rate_limit": 0.5,
-    "max_following_error": 0.004,
+    "max_following_error": 0.01,
     "stall_timeout": 0.5,
     "realtime_priority": 20,
     "kp": [5.0e-4] * 9,

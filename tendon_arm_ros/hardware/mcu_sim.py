@@ -107,13 +107,17 @@ class PhysicsShapeProvider(ModelShapeProvider):
         shape = self.physics.solve(self.arm, t, initial=self._last)
         if shape.converged:
             self._last = shape
-        positions = np.asarray(shape.positions)
-        tangent = positions[-1] - positions[-2]
+        rotation = getattr(shape, "tip_rotation", None)
+        if rotation is not None:
+            quat = kin.Pose(np.zeros((1, 3)), np.asarray(rotation)[None]).quaternion()[0]
+        else:
+            positions = np.asarray(shape.positions)
+            quat = _quaternion_from_tangent(positions[-1] - positions[-2])
         return ShapeSample(t, np.asarray(shape.tendon_lengths, dtype=float),
                            self.length_gradient(t),
                            np.asarray(shape.markers(self.marker_stations)),
-                           np.asarray(shape.tip_position, dtype=float),
-                           _quaternion_from_tangent(tangent), bool(shape.converged))
+                           np.asarray(shape.tip_position, dtype=float), quat,
+                           bool(shape.converged))
 
     def reported_tensions(self, true_tensions: np.ndarray) -> np.ndarray:
         return np.asarray(self.physics.reported_tensions(self.arm, true_tensions), dtype=float)
@@ -501,14 +505,20 @@ class PtyMcuServer:
 
     def _shape_loop(self) -> None:
         period = 1.0 / self.shape_rate
+        solved_for = None
         while not self._stop.is_set():
             t0 = time.monotonic()
             tensions = self.mcu.plant.tension.copy()
-            shape = self.mcu.plant.provider.solve(tensions)
-            with self._lock:
-                self.mcu.plant.set_shape(shape)
-            self.shape_solves += 1
-            self._stop.wait(max(0.0, period - (time.monotonic() - t0)))
+            # re-solve only when the tensions moved (a resting arm costs nothing)
+            if solved_for is None or np.max(np.abs(tensions - solved_for)) > 0.005:
+                shape = self.mcu.plant.provider.solve(tensions)
+                with self._lock:
+                    self.mcu.plant.set_shape(shape)
+                solved_for = tensions
+                self.shape_solves += 1
+            elapsed = time.monotonic() - t0
+            # at most half a core for a slow solver (Cosserat: ~40 ms a solve)
+            self._stop.wait(max(period - elapsed, elapsed, 0.001))
 
 
 # --------------------------------------------------------------------------- process

@@ -1,0 +1,165 @@
+"""The cascade tension controller: step responses, saturation, limits, interpolation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tendon_arm_ros.hardware import mcu_sim
+from tendon_arm_ros.hardware.controller import (
+    ControllerConfig,
+    TensionController,
+    interpolate_efforts,
+    take_up_compliance,
+)
+from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS, METRES_PER_COUNT
+from tendon_arm_ros.model import kinematics as kin
+from tendon_arm_ros.model.params import load_arm
+
+ARM = load_arm()
+
+
+def _config(**over) -> ControllerConfig:
+    values = dict(kp=DRIVER_DEFAULTS["kp"], kd=DRIVER_DEFAULTS["kd"],
+                  metres_per_count=METRES_PER_COUNT, tension_min=2.0, tension_max=300.0,
+                  abort_tension=330.0)
+    values.update(over)
+    return ControllerConfig.from_values(**values)
+
+
+def _closed_loop(command: np.ndarray, seconds: float = 1.5, delay_ticks: int = 2,
+                 config: ControllerConfig | None = None):
+    """The controller on the simulated plant (no serial): true tension history (N, 9)."""
+    provider = mcu_sim.ModelShapeProvider(ARM)
+    plant = mcu_sim.TendonPlant(provider)
+    ctl = TensionController(config or _config())
+    stiffness = np.full(9, 2e4)
+    pipeline = [np.zeros(9)] * delay_ticks  # frames in flight on the link
+    history, duties = [], []
+    for k in range(int(seconds * 1000)):
+        if k % 10 == 0:
+            plant.set_shape(provider.solve(plant.tension))
+        if k % 20 == 0:
+            ctl.set_compliance(take_up_compliance(lambda t: kin.tendon_lengths(ARM, t),
+                                                  ctl.t_ref, stiffness))
+        counts = np.floor(plant.angle / (2 * np.pi) * 16384)
+        out = ctl.step(counts, plant.tension, command, 1e-3, True)
+        pipeline.append(out.duty)
+        plant.step(pipeline.pop(0), 1e-3)
+        history.append(plant.tension.copy())
+        duties.append(out.duty)
+    return np.array(history), np.array(duties)
+
+
+def _settle_time(history: np.ndarray, command: np.ndarray) -> np.ndarray:
+    tol = np.maximum(0.02 * command, 0.2)
+    outside = np.abs(history - command) > tol
+    return np.array([(np.flatnonzero(outside[:, i]).max() + 1) * 1e-3
+                     if outside[:, i].any() else 0.0 for i in range(9)])
+
+
+def test_step_response_settles_on_all_nine_channels() -> None:
+    command = np.array([40, 10, 25, 15, 30, 5, 8, 12, 20.0])
+    history, _ = _closed_loop(command)
+    settle = _settle_time(history, command)
+    assert np.all(settle < 1.0), f"settle times {settle}"
+    overshoot = (history.max(axis=0) - command) / command
+    assert np.all(overshoot < 0.10), f"overshoot {overshoot}"
+
+
+def test_tolerates_link_latency() -> None:
+    command = np.full(9, 20.0)
+    history, _ = _closed_loop(command, delay_ticks=8)
+    assert np.all(_settle_time(history, command) < 1.0)
+
+
+def test_duty_saturates() -> None:
+    ctl = TensionController(_config(duty_limit=0.6))
+    out = ctl.step(np.zeros(9), np.zeros(9), np.full(9, 10.0), 1e-3, True)
+    for _ in range(500):  # the reference runs ahead of a motor that does not move
+        out = ctl.step(np.zeros(9), np.zeros(9), np.full(9, 300.0), 1e-3, True)
+    assert np.all(np.abs(out.duty) <= 0.6) and out.saturated.all()
+
+
+def test_disabled_gives_zero_duty_and_bumpless_enable() -> None:
+    ctl = TensionController(_config())
+    counts = np.arange(9) * 100.0
+    out = ctl.step(counts, np.full(9, 5.0), np.full(9, 50.0), 1e-3, False)
+    assert np.all(out.duty == 0)
+    out = ctl.step(counts, np.full(9, 5.0), np.full(9, 50.0), 1e-3, True)
+    # the first enabled step starts from the measured state: tiny duty, not a jump
+    assert np.all(np.abs(out.duty) < 0.05)
+    np.testing.assert_allclose(out.tension_setpoint, 5.0 + 400.0 * 1e-3)
+
+
+def test_setpoint_rate_limited_and_clipped() -> None:
+    ctl = TensionController(_config(tension_rate_limit=100.0))
+    ctl.step(np.zeros(9), np.full(9, 2.0), np.full(9, 2.0), 1e-3, True)
+    for _ in range(100):
+        out = ctl.step(np.zeros(9), np.full(9, 2.0), np.full(9, 1e6), 1e-3, True)
+    np.testing.assert_allclose(out.tension_setpoint, 2.0 + 100 * 100.0 * 1e-3)
+    for _ in range(5000):
+        out = ctl.step(np.zeros(9), np.full(9, 2.0), np.full(9, 1e6), 1e-3, True)
+    assert np.all(out.tension_setpoint <= 300.0)
+    out = ctl.step(np.zeros(9), np.full(9, 2.0), np.zeros(9), 1.0, True)
+    assert np.all(out.tension_setpoint >= 2.0)  # the pretension floor
+
+
+def test_over_limit_flagged() -> None:
+    ctl = TensionController(_config())
+    out = ctl.step(np.zeros(9), np.r_[np.full(8, 10.0), 331.0], np.full(9, 10.0), 1e-3, True)
+    assert out.over_limit.tolist() == [False] * 8 + [True]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.floats(allow_nan=True, allow_infinity=True),
+                         min_size=9, max_size=9), min_size=1, max_size=30),
+       st.lists(st.floats(-500, 500), min_size=9, max_size=9),
+       st.floats(1e-5, 0.2))
+def test_limits_never_exceeded_under_random_commands(commands, tensions, dt) -> None:
+    cfg = _config()
+    ctl = TensionController(cfg)
+    counts = np.zeros(9)
+    for c in commands:
+        cmd = np.nan_to_num(np.asarray(c), nan=0.0, posinf=1e9, neginf=-1e9)
+        out = ctl.step(counts, np.asarray(tensions), cmd, dt, True)
+        assert np.all(np.isfinite(out.duty))
+        assert np.all(np.abs(out.duty) <= cfg.duty_limit)
+        assert np.all(out.tension_setpoint <= cfg.tension_max)
+        assert np.all(out.tension_setpoint >= cfg.tension_min)
+        assert np.all(np.abs(out.position_reference - counts)
+                      <= cfg.max_following_error / cfg.metres_per_count + 1e-6)
+        counts = counts + out.duty * 50
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"tension_min": 400.0}, "tension_min must be below"),
+    ({"abort_tension": 100.0}, "abort_tension must be above"),
+    ({"kp": [1.0] * 8}, "expected 1 or 9 values"),
+    ({"kp": [float("nan")] * 9}, "finite"),
+    ({"tension_time_constant": 0.0}, "tension_time_constant must be > 0"),
+    ({"duty_limit": 2.0}, "duty_limit"),
+])
+def test_config_rejected_with_reason(bad, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        _config(**bad)
+
+
+def test_compliance_is_positive_and_couples_a_section() -> None:
+    c = take_up_compliance(lambda t: kin.tendon_lengths(ARM, t), np.full(9, 10.0),
+                           np.full(9, 2e4))
+    assert np.all(np.diag(c) > 0)
+    assert np.all(np.linalg.eigvalsh(0.5 * (c + c.T)) > 0)
+    # the tip tendons share the tip's compression: strongly coupled
+    assert c[6, 7] > 0.3 * c[6, 6]
+
+
+def test_interpolate_efforts() -> None:
+    times = np.array([0.0, 1.0, 3.0])
+    efforts = np.array([np.zeros(9), np.full(9, 10.0), np.full(9, 30.0)])
+    np.testing.assert_allclose(interpolate_efforts(times, efforts, -1.0), 0.0)
+    np.testing.assert_allclose(interpolate_efforts(times, efforts, 0.5), 5.0)
+    np.testing.assert_allclose(interpolate_efforts(times, efforts, 2.0), 20.0)
+    np.testing.assert_allclose(interpolate_efforts(times, efforts, 9.0), 30.0)

@@ -1,0 +1,157 @@
+"""Serial protocol: round trips, the documented example frame, and a fuzzed decoder."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tendon_arm_ros.hardware import protocol as p
+
+
+def _state(sample: int = 7) -> p.State:
+    return p.State(sample, 123456, int(p.StatusFlags.MOTORS_ENABLED), 0b100000001, 3, 812,
+                   np.arange(9) * 1000 - 4000, np.array([1520, -830, 410, 2210, -1460, 95,
+                                                         -300, 1780, 640]) + 5000)
+
+
+MESSAGES = [
+    p.Hello(1, 0xDEADBEEF),
+    p.Info(1, (1, 2, 3), 9, 1000, 100, 16384, 0xDEADBEEF),
+    p.Command(True, 41, np.linspace(-1, 1, 9)),
+    _state(),
+]
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: type(m).__name__)
+def test_round_trip_every_frame_type(message) -> None:
+    wire = p.encode_message(message, seq=200)
+    assert wire.endswith(b"\x00") and wire.count(b"\x00") == 1  # COBS: one delimiter
+    frames = p.FrameDecoder().feed(wire)
+    assert len(frames) == 1
+    assert frames[0].type == message.TYPE and frames[0].seq == 200
+    back = frames[0].message()
+    for name in message.__dataclass_fields__:
+        a, b = getattr(message, name), getattr(back, name)
+        if isinstance(a, np.ndarray):
+            tol = 1.0 / p.DUTY_FULL_SCALE if name == "duty" else 0
+            np.testing.assert_allclose(b, a, atol=tol)
+        else:
+            assert a == b, name
+
+
+def test_crc_is_ccitt_false() -> None:
+    assert p.crc16(b"123456789") == 0x29B1  # the catalogue check value of CRC-16/CCITT-FALSE
+
+
+def test_documented_example_frame() -> None:
+    """docs/protocol.md shows this exact COMMAND frame; keep the two in step."""
+    duty = np.array([0.5, -0.25, 0, 0, 0, 0, 0, 0, 1.0])
+    command = p.Command(True, 0x01020304, duty)
+    body = p.HEADER.pack(p.FrameType.COMMAND, 5, 24) + command.pack()
+    assert body.hex(" ") == ("02 05 18 00 01 00 04 03 02 01 00 40 00 e0 00 00 00 00 00 00 "
+                             "00 00 00 00 00 00 ff 7f")
+    assert p.crc16(body) == 0xAD32
+    assert p.encode_message(command, seq=5).hex(" ") == (
+        "04 02 05 18 02 01 05 04 03 02 01 02 40 02 e0 01 01 01 01 01 01 01 01 01 01 01 05 "
+        "ff 7f 32 ad 00")
+
+
+def test_counts_each_kind_of_bad_frame() -> None:
+    good = p.encode_message(_state(1), 0)
+    dec = p.FrameDecoder()
+    bad_crc = bytearray(p.encode_message(_state(2), 1))
+    bad_crc[10] ^= 0x01 if bad_crc[10] != 0x01 else 0x03
+    truncated = p.encode_message(_state(3), 2)[:30] + b"\x00"
+    wrong_type = p.encode_frame(0x55, 3, b"abc")
+    frames = dec.feed(good + bytes(bad_crc) + truncated + wrong_type + b"\x01\x00" + good)
+    assert [f.seq for f in frames] == [0, 0]
+    s = dec.stats
+    assert s.bad_crc == 1 and s.bad_type == 1 and s.truncated >= 1
+    assert s.bad_frames >= 3 and s.frames == 2
+
+
+def test_sequence_gaps_counted() -> None:
+    dec = p.FrameDecoder()
+    for seq in (0, 1, 2, 5, 6, 255, 0):
+        dec.feed(p.encode_message(_state(seq), seq))
+    assert dec.stats.seq_gaps == 2 + 248  # 3, 4 missing; 7 .. 254 missing
+    assert dec.stats.frames == 7
+
+
+def test_no_reply_vs_corrupt_reply() -> None:
+    dec = p.FrameDecoder()
+    dec.feed(p.encode_message(_state(), 0))
+    assert dec.bytes_since_valid == 0  # silence after a good frame: "no reply"
+    dec.feed(b"\x13\x37\x00\x42")
+    assert dec.bytes_since_valid == 4  # bytes but no valid frame: "corrupt reply"
+
+
+def test_resynchronises_mid_frame_and_after_long_garbage() -> None:
+    wire = p.encode_message(_state(9), 9)
+    dec = p.FrameDecoder()
+    assert dec.feed(wire[5:]) == []          # joined mid-frame: that one is lost
+    assert len(dec.feed(wire)) == 1          # the next is found
+    assert dec.feed(bytes([0x41]) * 5000) == []  # no delimiter for longer than any frame
+    assert dec.stats.length_mismatch >= 1
+    assert len(dec.feed(b"\x00" + wire)) == 1
+
+
+def test_split_across_reads() -> None:
+    wire = b"".join(p.encode_message(_state(k), k) for k in range(20))
+    dec = p.FrameDecoder()
+    out = []
+    for i in range(0, len(wire), 7):
+        out += dec.feed(wire[i:i + 7])
+    assert [f.seq for f in out] == list(range(20)) and dec.stats.bad_frames == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=2000))
+def test_decoder_never_raises_on_arbitrary_bytes(data: bytes) -> None:
+    dec = p.FrameDecoder()
+    frames = dec.feed(data)
+    for f in frames:  # whatever passes the CRC must parse
+        f.message()
+    assert dec.stats.bytes == len(data)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(0, 255), st.integers(0, 2)),
+                max_size=12),
+       st.integers(0, 2**32 - 1))
+def test_decoder_recovers_every_untouched_frame(corruptions, seed) -> None:
+    """Random byte flips, drops and insertions: every frame that was not touched is
+    delivered intact, and the touched ones are counted, never delivered wrong."""
+    rng = np.random.default_rng(seed)
+    frames = [p.encode_message(_state(k), k) for k in range(40)]
+    touched = set()
+    wire = []
+    hits = {}
+    for idx, value, kind in corruptions:
+        hits.setdefault(idx, []).append((value, kind))
+    for k, f in enumerate(frames):
+        buf = bytearray(f)
+        for value, kind in hits.get(k, []):
+            pos = int(rng.integers(0, len(buf)))
+            if kind == 0:
+                buf[pos] ^= value or 0x10
+            elif kind == 1 and len(buf) > 1:
+                del buf[pos]
+            else:
+                buf.insert(pos, value)
+            touched.add(k)
+        wire.append(bytes(buf))
+    dec = p.FrameDecoder()
+    out = dec.feed(b"".join(wire))
+    seqs = [f.seq for f in out]
+    # every delivered frame is an original, unmodified one
+    originals = {f: k for k, f in enumerate(frames)}
+    for f in out:
+        assert p.encode_frame(f.type, f.seq, f.payload) in originals
+    # a frame is lost only if it or (through a destroyed delimiter) its predecessor was hit
+    for k in range(40):
+        if k not in touched and (k - 1) not in touched:
+            assert k in seqs, f"untouched frame {k} lost"
+    assert dec.stats.frames == len(out)
