@@ -69,7 +69,7 @@ def test_split_keeps_the_shape_until_fitted():
                                ConstantCurvatureModel(ARM).markers(t, STATIONS), atol=1e-12)
 
 
-def test_recovery_rate_of_B_and_plane_offsets():
+def test_recovery_rate_of_b_and_plane_offsets():
     """Over seeded trials, the true B and plane offsets fall inside the reported 95 %
     Jacobian intervals at about the nominal rate (and the fit reaches the noise floor)."""
     inside, total, rms = 0, 0, []
@@ -135,7 +135,7 @@ def test_two_segment_base_beats_one_on_heldout_poses():
     assert two.arm.segment_fractions[0].tolist() == [0.5, 0.5]
 
 
-def test_identifiability_warning_for_radius_and_B():
+def test_identifiability_warning_for_radius_and_b():
     """When only the base's own tendons are pulled, only r1/B1 enters the shape: fitting
     both must say they cannot be separated.  (Loading distal tendons separates them: the
     distal moment reaches the base without r1, eqs. (12)-(14).)"""
@@ -199,3 +199,32 @@ def test_calibrate_command_writes_loadable_arm_and_json(tmp_path, capsys):
     assert summary["heldout_folds"] == 3 and summary["n_bootstrap"] == 3
     assert cli_main(["calibrate", str(tmp_path / "rec.csv"), "--fit", "Q"]) == 2
     assert "unknown parameter 'Q'" in capsys.readouterr().err
+
+
+def test_two_segment_base_on_cosserat_shapes_with_an_ei_taper():
+    """The same, with shapes from the physics simulator (a Cosserat rod whose base EI rises
+    linearly from 0.5x to 2x along the section, no other effect) and the consistent variant,
+    which is that rod's constant-EI limit: splitting the base generalises better."""
+    from tendon_arm_ros.model.params import params_from_dict
+    from tendon_arm_ros.physics.solver import solve_many
+
+    arm = ARM.with_variant("consistent")
+    d = arm.to_dict()
+    d["physics"] = {"ei_profile": [[0.5, 2.0], [1.0, 1.0], [1.0, 1.0]]}
+    rod = params_from_dict(d, "ei-taper")
+    stations = np.array([[1, 0.25], [1, 0.5], [1, 0.75], [1, 1.0], [2, 1.0], [3, 1.0]])
+    t, ids = schedule_tensions(arm, 16, 6, repeats=2)
+    shapes = solve_many(rod, t)
+    assert all(s.converged for s in shapes)
+    rng = np.random.default_rng(6)
+    markers = np.array([s.markers(stations) for s in shapes])
+    markers += rng.normal(0, 0.3e-3, markers.shape)
+    rec = Recording(time=np.arange(len(t)) * 0.02, tensions=t, marker_stations=stations,
+                    markers=markers, source="cosserat", segment=ids)
+    one = Calibrator(arm, "B", n_folds=5).fit(rec).result_
+    two = Calibrator(arm, "B", segments={1: 2}, n_folds=5).fit(rec).result_
+    print(f"\nCosserat EI taper, held-out RMS: one base segment {one.heldout_rms * 1e3:.3f} mm, "
+          f"two {two.heldout_rms * 1e3:.3f} mm")
+    assert two.heldout_rms < 0.7 * one.heldout_rms
+    # The proximal segment comes out softer than the distal one, as the taper says.
+    assert two.parameter("B1.1").value < two.parameter("B1.2").value

@@ -196,22 +196,27 @@ def _alive(pid: int) -> bool:
 def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
     """--start-mock: the real mock_hardware_node and driver_node as subprocesses; the bag has
     the driver's measured tensions and the mock's markers at its configured stations."""
+    from geometry_msgs.msg import PoseArray
     from sensor_msgs.msg import JointState
 
     out = tmp_path / "e2e"
     listener = ros.node("listener")
     states: list[np.ndarray] = []
+    loaded_markers: list[int] = []  # marker messages seen after some tendon passed 20 N
     listener.create_subscription(JointState, "/tendon_arm/tendon_states",
                                  lambda m: states.append(np.array(m.effort)), 10)
+    listener.create_subscription(
+        PoseArray, "/tendon_arm/measured_markers",
+        lambda m: loaded_markers.append(1) if states and max(s.max() for s in states) > 20
+        else None, 10)
     proc = subprocess.Popen(_record_cmd(out, "--start-mock", "--rate", "40"), env=ros.env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # Wait until the driver has followed the schedule away from pretension for a while.
-        assert wait_for(lambda: len(states) > 50 and max(s.max() for s in states[-50:]) > 20,
-                        timeout=60), proc.poll()
+        assert wait_for(lambda: len(loaded_markers) > 30, timeout=60), proc.poll()
         kids = _children(proc.pid)
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=40)
+        stdout, stderr = proc.communicate(timeout=40)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -219,7 +224,7 @@ def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
     assert kids and wait_for(lambda: not any(_alive(k) for k in kids), timeout=10), \
         "mock/driver subprocesses still running"
     rec = read_bag(out)
-    assert rec.n_samples > 20
+    assert rec.n_samples > 20, stdout
     # The mock's default stations, read from its parameter and stored in the bag.
     assert rec.marker_names == ["m_1_50", "m_1_100", "m_2_50", "m_2_100", "m_3_50", "m_3_100"]
     assert np.all(np.isfinite(rec.markers))

@@ -64,7 +64,7 @@ def test_calibration_report_renders_and_matches_json(tmp_path, fitted):
             for r in md.splitlines() if re.match(r"^\| (B|plane_offset)\d", r)}
     assert set(rows) == {p["name"] for p in summary["parameters"]}
     for p in summary["parameters"]:
-        unit, initial, value, se, ci_j, ci_b = rows[p["name"]]
+        unit, initial, value, _se, ci_j, ci_b = rows[p["name"]]
         assert float(value) == pytest.approx(p["value"], rel=1e-5)
         assert float(initial) == pytest.approx(p["initial"], rel=1e-5)
         lo, hi = map(float, ci_j.strip("[]").split(","))
