@@ -302,7 +302,7 @@ def _tables(setup: RodSetup) -> _Tables:
     t0 = q / np.linalg.norm(q, axis=-1, keepdims=True)
     rxt0 = _cross(r, t0)
     # u x r_i = -hat(r_i) u  ->  row-vector form u @ (-hat(r_i))^T
-    u_to_q = np.transpose(-_hat(r), (0, 1, 4, 2, 3)).reshape(K, 3, 3, 27)
+    u_to_q = np.transpose(-_hat(r), (0, 1, 4, 2, 3)).reshape(K, 3, 3, 3 * r.shape[2])
     force = setup.stage_force
     hat_force_t = np.swapaxes(_hat(force), -1, -2)
     return _Tables(force=force, hat_force_t=hat_force_t, inv_bt=inv_bt, inv_se=inv_se,

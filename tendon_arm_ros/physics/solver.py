@@ -51,6 +51,7 @@ class Shape:
     section_end_rotations: np.ndarray  # (n, 3, 3)
     tendon_lengths: np.ndarray  # (9,) m, path length base -> termination
     internal_moment: np.ndarray  # (S, 3) total (rod + tendons) internal moment, base frame
+    internal_force: np.ndarray  # (S, 3) total internal force (distal on proximal), base frame
     deformed_arc: np.ndarray  # (S,) arc length of the deformed centre line
     wrap_angle: np.ndarray  # (S,) accumulated bending angle from the base (with friction)
     twist: np.ndarray  # (S,) rad, accumulated torsion (integral of the twist strain u_3)
@@ -323,7 +324,9 @@ def _shape(setup: rod.RodSetup, sol: rod.RodSolution, k: int, tensions: np.ndarr
         arc=sol.arc.copy(), positions=sol.position[k], rotations=rotations, section=section,
         fraction=fraction, section_end_positions=sol.position[k, ends],
         section_end_rotations=rotations[ends], tendon_lengths=sol.tendon_length[k],
-        internal_moment=sol.moment[k], deformed_arc=sol.deformed_arc[k],
+        internal_moment=sol.moment[k],
+        internal_force=np.concatenate([setup.stage_force[:1, 0], setup.stage_force[:, 2]]),
+        deformed_arc=sol.deformed_arc[k],
         wrap_angle=sol.wrap[k], twist=sol.twist[k], converged=bool(converged),
         iterations=int(iterations), residual=float(residual), position_error=float(err),
         state=state, message=message,
