@@ -300,5 +300,5 @@ def test_shape_layout_and_markers(arm):
         solver=physics.solver.__class__(steps_per_section=40)))
     between = shape.markers(np.array([[1, 0.525], [3, 0.975]]))
     assert np.abs(between - fine.positions[[21, 119]]).max() <= 1e-7
-    with pytest.raises(ValueError, match="section in 1..3"):
+    with pytest.raises(ValueError, match=r"section in 1\.\.3"):
         shape.markers(np.array([[4, 0.5]]))
