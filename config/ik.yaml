@@ -8,7 +8,7 @@
     speed: 0.05                   # m/s along the achieved tip path
     lead_time: 1.0                # s before the first waypoint (longer if the tip is far)
     goal_tolerance: 0.001         # m, accepted residual when a plan request's tolerance is 0
-    tension_min: -1.0             # N; negative = the arm file's limits.tension_min
+    tension_min: 2.0              # N: the driver's pretension floor; negative = arm file's limit
     tension_max: -1.0             # N; <= 0 = the arm file's limits.tension_max (300 N)
     arc_length_min_fraction: -1.0 # <= 0 = the arm file's limit (0.5)
     ik_tolerance: 1.0e-06         # m, IK convergence tolerance

@@ -69,7 +69,7 @@ class StackConfig:
         table = {
             "mock_hardware_node": NodeSpec(
                 "mock_hardware_node", "mock_hardware_node", "MockHardwareNode",
-                params={"link_path": link, "arm_file": self.arm_file}),
+                params={"port_link": link, "arm_file": self.arm_file}),
             "driver_node": NodeSpec(
                 "driver_node", "driver_node", "DriverNode",
                 [p for p in [cfg / "driver.yaml"] if p.is_file()],

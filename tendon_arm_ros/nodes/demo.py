@@ -37,7 +37,9 @@ class DemoOptions:
     output: Path = Path("out/demo.png")
     log_dir: Path | None = Path("out/demo_logs")
     max_rms_error_m: float = 0.01      # success criterion on the tracking RMS
-    settle_s: float = 1.5              # recorded after the last waypoint
+    # recorded after the last waypoint; shorter than the driver's command_timeout (1 s),
+    # after which a finished trajectory is a stale command and the driver holds pretension
+    settle_s: float = 0.6
     startup_timeout_s: float = 60.0
     env: dict[str, str] | None = None  # for the children (ROS_DOMAIN_ID, ...)
     domain_id: int | None = None
@@ -162,10 +164,9 @@ class _Recorder:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
         self.executor.shutdown(timeout_sec=5.0)
         self._thread.join(timeout=5.0)
+        self.node.destroy_node()
         if self.context.ok():
             self.context.shutdown()
 

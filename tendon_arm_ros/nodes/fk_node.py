@@ -9,6 +9,8 @@ Parameters (validated on set; a rejected change keeps the previous model):
 - ``stations_per_section`` (int 1..500, 20): backbone Path stations per section.
 - ``spacers_per_section`` (int 1..100, 5): spacer spheres per section in the markers.
 - ``publish_markers`` (bool, true): publish ``backbone_markers``.
+- ``negative_tension_tolerance`` (N, 0.5): measured tensions this far below zero
+  (load-cell noise on a slack tendon) read as 0 N; more negative ones are rejected.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import (
+    FloatingPointRange,
     IntegerRange,
     ParameterDescriptor,
     ParameterType,
@@ -103,12 +106,17 @@ class FkNode(Node):
         self.declare_parameter("spacers_per_section", 5, ParameterDescriptor(
             description="spacer spheres per section in backbone_markers",
             integer_range=[IntegerRange(from_value=1, to_value=100, step=1)]))
+        self.declare_parameter("negative_tension_tolerance", 0.5, ParameterDescriptor(
+            description="measured tensions this far below 0 N (load-cell noise on a slack "
+                        "tendon) read as 0; more negative ones are rejected",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)]))
         self.declare_parameter("publish_markers", True, ParameterDescriptor(
             description="publish backbone_markers (visualization_msgs/MarkerArray)",
             type=ParameterType.PARAMETER_BOOL))
         self._config = build_config(**self._current_values({}))
         self.messages_received = 0
         self.messages_rejected = 0
+        self._negative_tolerance = float(self.get_parameter("negative_tension_tolerance").value)
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", m.STATE_QOS)
@@ -132,6 +140,10 @@ class FkNode(Node):
 
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
+        tolerance = changes.pop("negative_tension_tolerance", None)
+        if not changes:
+            self._negative_tolerance = float(tolerance)
+            return SetParametersResult(successful=True)
         try:
             candidate = build_config(**self._current_values(changes))
         except (ModelConfigError, TypeError) as exc:
@@ -140,6 +152,8 @@ class FkNode(Node):
                                       f"{self._config.source}: {reason}")
             return SetParametersResult(successful=False, reason=reason)
         self._config = candidate
+        if tolerance is not None:
+            self._negative_tolerance = float(tolerance)
         self.get_logger().info(f"model now {candidate.source}, variant "
                                f"{candidate.model.arm.variant}")
         return SetParametersResult(successful=True)
@@ -148,7 +162,8 @@ class FkNode(Node):
         cfg = self._config
         self.messages_received += 1
         try:
-            tensions = m.tensions_from_joint_state(msg, cfg.model.arm.joint_names)
+            tensions = m.tensions_from_joint_state(msg, cfg.model.arm.joint_names,
+                                                   self._negative_tolerance)
             tip = cfg.model.tip_pose(tensions)
         except ValueError as exc:  # MessageError, TensionError: bad input, never a crash
             self.messages_rejected += 1

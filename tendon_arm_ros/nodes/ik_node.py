@@ -5,7 +5,8 @@ Interfaces (DESIGN.md section 3, relative to the node's namespace):
 - service ``plan`` (nav_msgs/srv/GetPlan): a straight line of ``waypoints`` points
   from ``start`` to ``goal``, solved with the bounded IK; the response is the
   *achieved* tip path (FK of the solved tensions).  An unset start (empty frame,
-  zero position) means "from the arm's current tip".  ``tolerance`` (m; 0 = the
+  zero position) means "from the arm's current tip" (the closest tip within the
+  limits to it).  ``tolerance`` (m; 0 = the
   ``goal_tolerance`` parameter) is how far any achieved waypoint may be from its
   target; a plan that cannot keep it, or invalid input, gives an empty path and
   a logged reason.
@@ -146,8 +147,10 @@ class IkNode(Node):
             description="largest accepted waypoint residual (m) when a plan request's "
                         "tolerance is 0",
             floating_point_range=_float_range(1e-9, 1.0))),
-        "tension_min": (-1.0, ParameterDescriptor(
-            description="lowest tension (N) the IK may use; negative = the arm file's limit",
+        "tension_min": (2.0, ParameterDescriptor(
+            description="lowest tension (N) the IK may use: the driver's pretension floor "
+                        "(its tension_min, 2 N), so that the plan is what the driver "
+                        "commands; negative = the arm file's limit",
             floating_point_range=_float_range(-1.0, 1e4))),
         "tension_max": (-1.0, ParameterDescriptor(
             description="highest tension (N) the IK may use; <= 0 = the arm file's limit",
@@ -291,7 +294,10 @@ class IkNode(Node):
             if start_unset:
                 if self._current_tensions is None:
                     self.get_logger().info(STRAIGHT_ARM_WARNING)
-                start = self._current_tip(planner)
+                # the closest tip within the limits: a slack arm (tensions under the
+                # pretension floor) sits a few mm outside them
+                start = planner.solver.solve(self._current_tip(planner),
+                                             warm_start=self._current_tensions).tip_position
             else:
                 m.check_frame(request.start.header.frame_id, "start")
                 start = m.position_of(request.start)
@@ -350,8 +356,9 @@ class IkNode(Node):
 
     def _on_tendon_states(self, msg: JointState) -> None:
         try:
+            # measured: load-cell noise around a slack tendon may dip below 0 N
             self._current_tensions = m.tensions_from_joint_state(
-                msg, self._planner.solver.arm.joint_names)
+                msg, self._planner.solver.arm.joint_names, negative_tolerance=0.5)
         except m.MessageError as exc:
             self.get_logger().warning(f"ignoring tendon_states: {exc}",
                                       throttle_duration_sec=2.0)

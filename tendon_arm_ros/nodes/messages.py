@@ -70,10 +70,13 @@ def check_frame(frame_id: str, what: str) -> None:
 
 # --- tensions ---------------------------------------------------------------------------
 
-def tensions_from_joint_state(msg: JointState, joint_names: Sequence[str]) -> np.ndarray:
+def tensions_from_joint_state(msg: JointState, joint_names: Sequence[str],
+                              negative_tolerance: float = 0.0) -> np.ndarray:
     """The (9,) tensions (``effort``, N) of ``msg`` in the order of ``joint_names``.
 
     Names may come in any order but must be exactly the arm's joints, once each.
+    Measured tensions within ``negative_tolerance`` below zero are load-cell noise
+    around a slack tendon and read as 0 N; anything more negative is an error.
     """
     names = list(msg.name)
     effort = np.asarray(msg.effort, dtype=float)
@@ -98,6 +101,8 @@ def tensions_from_joint_state(msg: JointState, joint_names: Sequence[str]) -> np
     if bad.any():
         raise MessageError(f"JointState effort of {joint_names[int(np.argmax(bad))]} is "
                            f"{float(tensions[bad][0])}, not a finite tension")
+    if negative_tolerance > 0:
+        tensions = np.where((tensions < 0) & (tensions >= -negative_tolerance), 0.0, tensions)
     if (tensions < 0).any():
         k = int(np.argmax(tensions < 0))
         raise MessageError(f"JointState effort of {joint_names[k]} is {float(tensions[k])} N; "

@@ -1,0 +1,131 @@
+"""``execute`` drives the real driver and mock over a pty: the mock's measured tip
+follows the planned path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from stack_helpers import Inbox, call
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+GOAL = (0.15, 0.10, -1.30)
+
+
+def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.srv import GetPlan
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory
+
+    from tendon_arm_ros.nodes import messages as m
+    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
+    from tendon_arm_ros.nodes.ik_node import IkNode
+
+    stack = Stack(StackConfig(nodes=("mock_hardware_node", "driver_node")), env=ros.env,
+                  log_dir=tmp_path / "logs")
+    stack.start()
+    try:
+        ik = ros.add(IkNode(context=ros.context, parameter_overrides=[
+            Parameter("waypoints", value=40), Parameter("speed", value=0.05),
+            Parameter("lead_time", value=1.0)]))
+        probe = ros.node("execute_probe", namespace="/tendon_arm")
+        measured = Inbox(probe, PoseStamped, "measured_tip", m.STATE_QOS)
+        states = Inbox(probe, JointState, "tendon_states", m.STATE_QOS)
+        sent = Inbox(probe, JointTrajectory, "tension_trajectory", m.COMMAND_QOS)
+        assert wait_for(lambda: len(states) > 20 and len(measured) > 20, timeout=40), \
+            f"driver/mock not streaming; logs in {tmp_path / 'logs'}"
+        # the ik node knows the arm's current tensions from the driver
+        assert wait_for(lambda: ik._current_tensions is not None, timeout=10)
+
+        diagnostics = Inbox(probe, DiagnosticArray, "/diagnostics", 10)
+        plan_client = probe.create_client(GetPlan, "plan")
+        execute_client = probe.create_client(Trigger, "execute")
+        attempts = []
+        for _attempt in range(3):
+            outcome = _plan_execute_measure(ik, plan_client, execute_client, measured, sent,
+                                            diagnostics)
+            attempts.append(outcome)
+            if outcome["link_losses"] == 0:
+                break
+        print("\n" + "\n".join(
+            f"tracking error along the path: RMS {a['rms'] * 1e3:.2f} mm, max "
+            f"{a['max'] * 1e3:.2f} mm; settled at the goal: {a['final'] * 1e3:.2f} mm; "
+            f"driver link losses during the motion: {a['link_losses']}" for a in attempts))
+        clean = [a for a in attempts if a["link_losses"] == 0]
+        assert clean, (f"the driver lost the link to the mock during every attempt "
+                       f"({[a['link_losses'] for a in attempts]}): the machine is too loaded "
+                       "for the 50 ms link timeout")
+        a = clean[0]
+        # Tolerances: the driver holds each tension to +-2 % (or 0.2 N) after a 1 s settle
+        # (issue 3), which at these tensions moves the tip by a few mm; the mock's motion
+        # capture adds 0.5 mm noise; while moving at 0.05 m/s the tension loop (80 ms
+        # time constant plus the motor) lags the plan by ~0.1-0.2 s, i.e. 5-10 mm.
+        assert a["final"] < 0.005
+        assert a["rms"] < 0.015
+        # and it really moved: the goal is 14 cm from the straight arm's tip
+        assert a["moved"] > 0.1
+    finally:
+        codes = stack.stop()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+def _link_losses(diagnostics) -> int | None:
+    for msg in reversed(diagnostics.messages):
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if "link_losses" in values:
+                return int(values["link_losses"])
+    return None
+
+
+def _plan_execute_measure(ik, plan_client, execute_client, measured, sent, diagnostics):
+    """Plan from the arm's current tip to GOAL, execute, and measure along the path and
+    after settling; first wait until the arm hangs straight (after a finished trajectory
+    the driver holds the pretension once its command_timeout passes)."""
+    from nav_msgs.srv import GetPlan
+    from std_srvs.srv import Trigger
+
+    from tendon_arm_ros.nodes import messages as m
+
+    assert wait_for(lambda: _link_losses(diagnostics) is not None, timeout=10)
+    assert wait_for(lambda: np.linalg.norm(m.position_of(measured.latest())[:2]) < 0.01,
+                    timeout=15)
+    losses_before = _link_losses(diagnostics)
+    request = GetPlan.Request()  # unset start: from the arm's current tip
+    request.goal.header.frame_id = m.FRAME_ID
+    request.goal.pose = m.pose(np.array(GOAL))
+    response = call(plan_client, request)
+    planned = np.array([m.position_of(p) for p in response.plan.poses])
+    assert planned.shape == (40, 3)
+    assert np.linalg.norm(planned[-1] - GOAL) < 1e-3
+    plan = ik.last_plan
+    n_sent = len(sent)
+    result = call(execute_client, Trigger.Request())
+    assert result.success, result.message
+    assert wait_for(lambda: len(sent) > n_sent, timeout=10)
+    start = m.stamp_to_seconds(sent.latest().header.stamp)
+    end = start + plan.times[-1]
+    assert wait_for(lambda: m.stamp_to_seconds(measured.latest().header.stamp) > end + 0.5,
+                    timeout=plan.times[-1] + 30)
+    n_diag = len(diagnostics)
+    assert wait_for(lambda: len(diagnostics) > n_diag, timeout=5)  # covers the motion
+    samples = [(m.stamp_to_seconds(msg.header.stamp), m.position_of(msg))
+               for msg in measured.messages]
+    t = np.array([s for s, _ in samples])
+    p = np.array([q for _, q in samples])
+    tracked = np.stack([np.interp(start + plan.times, t, p[:, k]) for k in range(3)], axis=1)
+    errors = np.linalg.norm(tracked - plan.tip_positions, axis=1)
+    settled = p[(t > end + 0.2) & (t <= end + 0.5)].mean(axis=0)
+    before = p[t <= start]
+    return {
+        "rms": float(np.sqrt(np.mean(errors ** 2))),
+        "max": float(errors.max()),
+        "final": float(np.linalg.norm(settled - plan.tip_positions[-1])),
+        "moved": float(np.linalg.norm(settled - before[-1])) if len(before) else 0.0,
+        "link_losses": _link_losses(diagnostics) - losses_before,
+    }
