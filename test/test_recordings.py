@@ -278,3 +278,23 @@ def test_not_a_bag(tmp_path):
     (tmp_path / "x.txt").write_text("hi")
     with pytest.raises(RecordingError, match=r"unknown recording format '\.txt'"):
         read_recording(tmp_path / "x.txt")
+
+
+def test_slightly_negative_load_cell_readings_are_kept_as_zero_and_counted(tmp_path):
+    msgs = [_stations(0, [[3, 1.0]])]
+    msgs += [_state(k * 10 * MS, [5.0] * 8 + [-0.2]) for k in range(5)]
+    msgs += [_state(50 * MS, [5.0] * 8 + [-3.0])]
+    msgs += [_markers(k * 10 * MS, [[0.0, 0.0, -1.4]]) for k in range(6)]
+    _write_raw_bag(tmp_path / "neg", msgs)
+    rec = read_bag(tmp_path / "neg")
+    assert rec.n_samples == 6 and np.all(rec.tensions[:, 8] == 0.0)
+    assert rec.skipped.counts["tendon_states with a tension below -0.5 N"] == 1
+    assert sum(rec.skipped.adjusted.values()) == 5
+    assert "read as 0 N" in rec.skipped.summary()
+
+
+def test_settled_keeps_samples_after_each_segment_start():
+    rec = make_recording()  # segments of 5 samples, 20 ms apart
+    keep = rec.settled(0.05)
+    assert keep.tolist() == [False, False, False, True, True] * 8
+    assert rec.settled(0.0).all()

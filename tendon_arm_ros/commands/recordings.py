@@ -72,6 +72,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--json", nargs="?", const="-", metavar="FILE",
                      help="JSON summary to FILE (or stdout without FILE)")
     cal.add_argument("--report", type=Path, metavar="DIR", help="write the report into DIR")
+    cal.add_argument("--settle", type=float, default=0.0, metavar="S",
+                     help="use only samples at least S s after their schedule segment began "
+                          "(leaves out ramps and motion; needs segments; default 0 = all)")
     cal.add_argument("--progress", action="store_true", help="show a progress bar")
     _bag_read_args(cal)
     cal.set_defaults(func=run_calibrate)
@@ -120,6 +123,14 @@ def run_calibrate(args: argparse.Namespace) -> int:
     from ..model.params import load_arm
 
     rec = _read(args)
+    if args.settle > 0:
+        if rec.segment is None:
+            raise CommandError(f"{args.recording}: --settle needs schedule segments "
+                               "(a 'segment' column or /tendon_arm/schedule_segment)")
+        keep = rec.settled(args.settle)
+        print(f"{args.recording}: --settle {args.settle}: using {int(keep.sum())} of "
+              f"{rec.n_samples} samples", file=sys.stderr)
+        rec = rec.select(keep)
     arm = load_arm(args.arm)
     cal = Calibrator(arm, args.fit, segments=args.segments, loss=args.loss,
                      f_scale=args.f_scale, n_bootstrap=args.bootstrap, n_folds=args.folds,

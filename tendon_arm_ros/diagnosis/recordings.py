@@ -63,6 +63,7 @@ class SkipReport:
     counts: Counter = field(default_factory=Counter)
     examples: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)  # data read but not used, not samples lost
+    adjusted: Counter = field(default_factory=Counter)  # values kept after a stated change
 
     def add(self, reason: str, where: str = "", n: int = 1) -> None:
         self.counts[reason] += n
@@ -77,17 +78,18 @@ class SkipReport:
         return self.total > 0
 
     def summary(self) -> str:
+        kept = "".join(f"; {n} {reason}" for reason, n in self.adjusted.most_common())
         if not self.total:
-            return "no samples skipped"
+            return "no samples skipped" + kept
         parts = []
         for reason, n in self.counts.most_common():
             ex = self.examples.get(reason)
             parts.append(f"{n} {reason}" + (f" (first: {ex})" if ex else ""))
-        return f"{self.total} skipped: " + "; ".join(parts)
+        return f"{self.total} skipped: " + "; ".join(parts) + kept
 
     def to_dict(self) -> dict[str, object]:
         return {"total": self.total, "reasons": dict(self.counts), "first": dict(self.examples),
-                "notes": list(self.notes)}
+                "notes": list(self.notes), "adjusted": dict(self.adjusted)}
 
 
 def station_percent(fraction: float) -> int:
@@ -192,6 +194,16 @@ class Recording:
             segment=None if self.segment is None else self.segment[idx],
             skipped=self.skipped,
         )
+
+    def settled(self, settle: float) -> np.ndarray:
+        """(T,) True for samples at least ``settle`` s after the start of their schedule
+        segment (the ramp into a pose and the motion after it are left out).  Without
+        segments every sample is kept."""
+        if self.segment is None or settle <= 0:
+            return np.ones(self.n_samples, dtype=bool)
+        change = np.concatenate([[True], self.segment[1:] != self.segment[:-1]])
+        start = np.maximum.accumulate(np.where(change, np.arange(self.n_samples), 0))
+        return (self.time - self.time[start]) >= settle
 
     def visible(self) -> np.ndarray:
         """(T, K) True where the marker was seen (all three coordinates finite)."""
@@ -577,8 +589,8 @@ def _nearest(sorted_times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_TOLERANCE,
-             marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE
-             ) -> Recording:
+             marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE,
+             negative_tolerance: float = 0.5) -> Recording:
     """Read a rosbag2 bag (MCAP or sqlite3 directory, or a bare ``.mcap``/``.db3`` file).
 
     Time matching (header stamps): every measurement message (``measured_markers``, or
@@ -586,6 +598,9 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
     ``tendon_states`` message nearest in stamp, if within ``tolerance`` seconds; the tip
     topic is paired the same way with each marker sample.  Marker stations come from the
     ``marker_stations`` topic, else the bag's custom metadata, else ``marker_stations``.
+    Measured tensions slightly below zero (load-cell noise on a slack tendon, down to
+    ``-negative_tolerance`` N) are read as 0 N; lower ones skip the state message.  Both
+    are counted in the skip report.
     """
     from rosbags.rosbag2 import Reader
     from rosbags.rosbag2.errors import ReaderError
@@ -653,7 +668,7 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
                 continue
             t = _stamp(msg)
             if conn.topic == topic_states:
-                v = _joint_state_tensions(msg, skipped, where)
+                v = _joint_state_tensions(msg, skipped, where, negative_tolerance)
                 if v is not None:
                     states_t.append(t)
                     states_v.append(v)
@@ -756,7 +771,8 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
                      segment=segment, skipped=skipped)
 
 
-def _joint_state_tensions(msg, skipped: SkipReport, where: str) -> np.ndarray | None:
+def _joint_state_tensions(msg, skipped: SkipReport, where: str,
+                          negative_tolerance: float) -> np.ndarray | None:
     names = list(msg.name)
     effort = np.asarray(msg.effort, dtype=float)
     if len(effort) != len(names):
@@ -772,9 +788,14 @@ def _joint_state_tensions(msg, skipped: SkipReport, where: str) -> np.ndarray | 
     if not np.all(np.isfinite(v)):
         skipped.add("tendon_states with NaN/inf tension", where)
         return None
-    if np.any(v < 0):
-        skipped.add("tendon_states with negative tension", where)
+    if np.any(v < -negative_tolerance):
+        skipped.add(f"tendon_states with a tension below -{negative_tolerance:g} N", where)
         return None
+    if np.any(v < 0):
+        # Load-cell noise around a slack tendon: read as 0 N, and counted.
+        skipped.adjusted[f"tendon_states with a reading in [-{negative_tolerance:g}, 0) N, "
+                         "read as 0 N"] += 1
+        v = np.clip(v, 0.0, None)
     return v
 
 

@@ -123,7 +123,8 @@ def shapes_figure(rec: Recording, models: Mapping[str, ArmModel], poses: Sequenc
             ax.set_ylabel("xyz"[b] + " [mm]")
             ax.set_aspect("equal", adjustable="datalim")
             ax.grid(True, lw=0.3)
-            ax.set_title(f"sample {i} (t = {rec.time[i]:.2f} s): {name}", fontsize=8)
+            ax.set_title(f"sample {i} (t = {rec.time[i] - rec.time[0]:.2f} s): {name}",
+                         fontsize=8)
         if row == 0:
             axes[0, 0].legend(fontsize=7, loc="best")
     return _save(fig, path)
@@ -166,8 +167,10 @@ def error_time_figure(rec: Recording, models: Mapping[str, ArmModel], path: Path
     for j, (label, model) in enumerate(models.items()):
         pred = model.markers(rec.tensions, rec.marker_stations)
         err = np.linalg.norm(pred[:, k] - rec.markers[:, k], axis=1)
-        ax.plot(rec.time, err * 1e3, lw=0.9, color=COLORS[j % len(COLORS)], label=label)
-    ax.set_xlabel("time [s]")
+        # Points, not lines: skipped samples leave gaps that a line would bridge.
+        ax.plot(rec.time - rec.time[0], err * 1e3, ".", ms=2, color=COLORS[j % len(COLORS)],
+                label=label)
+    ax.set_xlabel("time since the first sample [s]")
     ax.set_ylabel(f"{rec.marker_names[k]} error [mm]")
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=7)
