@@ -1,0 +1,76 @@
+"""bringup starts mock, driver, fk and ik (as processes, or composed in one) and stops
+them all cleanly on SIGINT (Ctrl-C) or SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+from conftest import wait_for
+from stack_helpers import Inbox
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+NODES = {"mock_hardware", "driver", "fk_node", "ik_node"}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is gone for our purposes (its parent has not reaped it yet)
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize(("compose", "sig"), [(False, signal.SIGINT), (True, signal.SIGTERM)],
+                         ids=["processes-sigint", "composed-sigterm"])
+def test_bringup_runs_the_stack_and_stops_every_process(ros, tmp_path, compose, sig):
+    from geometry_msgs.msg import PoseStamped
+
+    from tendon_arm_ros.nodes.messages import STATE_QOS
+
+    cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.nodes.bringup import main; "
+           "sys.exit(main())", "--log-dir", str(tmp_path)] + (["--compose"] if compose else [])
+    proc = subprocess.Popen(cmd, env=ros.env, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")),
+                              daemon=True)
+    reader.start()
+    try:
+        probe = ros.node("bringup_probe", namespace="/tendon_arm")
+        tips = Inbox(probe, PoseStamped, "tip_pose", STATE_QOS)
+        measured = Inbox(probe, PoseStamped, "measured_tip", STATE_QOS)
+
+        def graph() -> set[str]:
+            return {n for n, ns in probe.get_node_names_and_namespaces() if ns == "/tendon_arm"}
+
+        assert wait_for(lambda: graph() >= NODES, timeout=60), (graph(), lines)
+        # the driver streams states, the fk node turns them into tip poses, the mock
+        # publishes its motion capture
+        assert wait_for(lambda: len(tips) > 5 and len(measured) > 5, timeout=30), lines
+        assert proc.poll() is None
+        pids = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", "".join(lines))]
+        assert len(pids) == (0 if compose else 4)
+    finally:
+        proc.send_signal(sig)
+        try:
+            code = proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+        reader.join(timeout=5)
+    text = "".join(lines)
+    assert code == 0, text
+    assert "shutting down" in text
+    assert not [p for p in pids if _alive(p)], f"children still running: {pids}"
+    assert wait_for(lambda: not (NODES & graph()), timeout=20), graph()
