@@ -123,8 +123,8 @@ class PhysicsParams:
                                  nonnegative=True)
                 for i, c in enumerate(counts):
                     if c != int(c):
-                        raise PhysicsParamsError(
-                            f"{w}.spacers_per_section[{i}]: must be a whole number, got {c!r}")
+                        raise PhysicsParamsError(f"{w}.spacers_per_section[{i}]: must be a "
+                                                 f"whole number, got {float(c)!r}")
                 kw["spacers_per_section"] = counts.astype(int)
             if kw.get("spacer_mass") is not None and np.any(kw["spacer_mass"]) and \
                     kw.get("spacers_per_section") is None:
