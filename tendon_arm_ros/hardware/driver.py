@@ -211,6 +211,7 @@ class DriverCore:
         self.last_rejection = ""
         self.reconnects = 0
         self.tx_timeouts = 0
+        self._lost_cause = ""
         self.link_losses = 0
         self.safe_since: float | None = None  # monotonic time the last safe state began
         self.channel_fault_names: list[str] = []
@@ -321,7 +322,8 @@ class DriverCore:
                 try:
                     info = self.open()
                 except LinkError as exc:
-                    self.link_reason = f"reconnecting (next try in {backoff:g} s): {exc}"
+                    self.link_reason = (f"{self._lost_cause}; reconnecting (next try in "
+                                        f"{backoff:g} s): {exc}")
                     next_attempt = time.monotonic() + backoff
                     backoff = min(backoff * 2, self.config.reconnect_max)
                     continue
@@ -378,6 +380,7 @@ class DriverCore:
 
     def _enter_safe(self, now: float) -> None:
         self.controller.reset()
+        self.snapshot = replace(self.snapshot, motors_on=False, duty=np.zeros(p.N_CHANNELS))
         if self.safe_since is None:
             self.safe_since = now
 
@@ -395,6 +398,7 @@ class DriverCore:
             self.link_losses += 1
             self._log("error", f"{reason}; motors off, reconnecting")
         self.link_state, self.link_reason = "disconnected", reason
+        self._lost_cause = reason
         self._enter_safe(time.monotonic())
 
     # ------------------------------------------------------------------ control

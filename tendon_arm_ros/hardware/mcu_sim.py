@@ -265,7 +265,7 @@ class SimulatedMcu:
         self.last_command = -np.inf
         self.state_sent_at: dict[int, float] = {}
         self.round_trip_us = 0
-        self._stuck_raw: float | None = None
+        self._stuck_raw: tuple[tuple[int, float], float] | None = None
         self.commands_applied = 0
 
     # the host's bytes
@@ -332,11 +332,13 @@ class SimulatedMcu:
         raw = np.round(noisy / s.newtons_per_count + s.load_cell_offset)
         ch = self.faults.stuck_load_cell - 1
         if 0 <= ch < p.N_CHANNELS:
-            if self._stuck_raw is None:
-                v = self.faults.stuck_load_cell_newtons
-                self._stuck_raw = float(raw[ch]) if v < 0 else \
+            v = self.faults.stuck_load_cell_newtons
+            key = (ch, v)
+            if self._stuck_raw is None or self._stuck_raw[0] != key:
+                value = float(raw[ch]) if v < 0 else \
                     round(v / s.newtons_per_count[ch] + s.load_cell_offset[ch])
-            raw[ch] = self._stuck_raw
+                self._stuck_raw = (key, value)
+            raw[ch] = self._stuck_raw[1]
         else:
             self._stuck_raw = None
         return raw.astype(np.int64)

@@ -1,0 +1,392 @@
+"""Driver + mock end to end over DDS and a real pty, and every driver fault.
+
+The mock hardware node runs in the test's context (its simulated device runs in a
+process of its own, as a microcontroller would); the driver is a child process started
+like a user would start it, in the test's domain.  Ground truth (the true tendon
+tensions, the duty the device applies) comes from the device's telemetry.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections import deque
+
+import numpy as np
+import pytest
+from conftest import wait_for
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from tendon_arm_ros.hardware.driver import JOINT_NAMES
+from tendon_arm_ros.nodes.mock_hardware_node import MockHardwareNode
+
+pytestmark = pytest.mark.ros
+NS = "tendon_arm"
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE)
+
+
+def tolerance(command: np.ndarray) -> np.ndarray:
+    return np.maximum(0.02 * np.asarray(command), 0.2)
+
+
+class Rig:
+    """Mock node + driver process + a tester node with every topic and service."""
+
+    def __init__(self, ros, tmp_path, driver_params: dict | None = None,
+                 mock_params: dict | None = None) -> None:
+        self.ros = ros
+        self.link = str(tmp_path / "tty_tendon_arm")
+        overrides = [Parameter("port_link", value=self.link)]
+        overrides += [Parameter(k, value=v) for k, v in (mock_params or {}).items()]
+        self.mock = ros.add(MockHardwareNode(context=ros.context, namespace=NS,
+                                             parameter_overrides=overrides))
+        params = {"port": self.link, "autostart": True, "diagnostics_rate": 5.0}
+        params.update(driver_params or {})
+        args = [sys.executable, "-m", "tendon_arm_ros.nodes.driver_node", "--ros-args",
+                "-r", f"__ns:=/{NS}"]
+        for k, v in params.items():
+            args += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
+        self.driver = subprocess.Popen(args, env=ros.env, stdout=subprocess.PIPE,
+                                       stderr=subprocess.STDOUT, text=True)
+        self.node = ros.node("driver_tester", namespace=NS)
+        self.states: deque = deque(maxlen=4000)
+        self.diag: dict[str, tuple[int, str, dict]] = {}
+        self.node.create_subscription(JointState, "tendon_states", self._on_state, 10)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+        self.command_pub = self.node.create_publisher(JointState, "tension_command",
+                                                      COMMAND_QOS)
+        self.trajectory_pub = self.node.create_publisher(JointTrajectory,
+                                                         "tension_trajectory", COMMAND_QOS)
+        self.clients = {name: self.node.create_client(kind, name) for name, kind in
+                        (("enable", SetBool), ("estop", Trigger), ("reset_fault", Trigger),
+                         ("tare", Trigger))}
+        ok = wait_for(lambda: len(self.states) > 20 and self.diag_value("control",
+                                                                        "motors_on") == "True",
+                      30.0)
+        if not ok:
+            self.close()
+            raise AssertionError(f"driver did not come up: {self.output()}")
+
+    # ---------------------------------------------------------------- io
+    def _on_state(self, msg: JointState) -> None:
+        assert msg.header.frame_id == "tendon_arm_base" and list(msg.name) == list(JOINT_NAMES)
+        self.states.append((time.monotonic(), np.array(msg.effort), np.array(msg.position)))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            self.diag[s.name.removeprefix("tendon_arm driver: ")] = (
+                s.level[0] if isinstance(s.level, bytes) else int(s.level), s.message,
+                {kv.key: kv.value for kv in s.values})
+
+    def diag_level(self, name: str) -> int | None:
+        return self.diag.get(name, (None,))[0]
+
+    def diag_message(self, name: str) -> str:
+        return self.diag.get(name, (None, ""))[1]
+
+    def diag_value(self, name: str, key: str) -> str | None:
+        return self.diag.get(name, (None, "", {}))[2].get(key)
+
+    def tension(self) -> np.ndarray:
+        return self.states[-1][1]
+
+    def true_tension(self) -> np.ndarray:
+        return self.mock.device.latest.true_tensions
+
+    def device_motors_on(self) -> bool:
+        return self.mock.device.latest.motors_enabled
+
+    def command(self, efforts, names=JOINT_NAMES) -> None:
+        msg = JointState()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id = "tendon_arm_base"
+        msg.name = list(names)
+        msg.effort = [float(e) for e in efforts]
+        self.command_pub.publish(msg)
+
+    def call(self, name: str, request=None):
+        client = self.clients[name]
+        assert client.wait_for_service(timeout_sec=10.0), f"service {name} missing"
+        request = request if request is not None else (
+            SetBool.Request(data=True) if name == "enable" else Trigger.Request())
+        future = client.call_async(request)
+        assert wait_for(future.done, 15.0), f"service {name} did not answer"
+        return future.result()
+
+    def reached(self, command, use_truth: bool = True) -> bool:
+        t = self.true_tension() if use_truth else self.tension()
+        return bool(np.all(np.abs(t - command) <= tolerance(command)))
+
+    def hold(self, command, seconds: float = 6.0) -> bool:
+        """Publish ``command`` at 10 Hz until reached (true tension) or the deadline."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.command(command)
+            if wait_for(lambda: self.reached(command), 0.1):
+                return True
+        return False
+
+    def output(self) -> str:
+        if self.driver.poll() is None:
+            return "(driver still running)"
+        return self.driver.stdout.read()[-3000:]
+
+    def close(self) -> str:
+        out = ""
+        if self.driver.poll() is None:
+            self.driver.send_signal(signal.SIGINT)
+            try:
+                out, _ = self.driver.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.driver.kill()
+                out, _ = self.driver.communicate()
+        return out or ""
+
+
+@pytest.fixture
+def rig_factory(ros, tmp_path):
+    rigs = []
+
+    def make(**kw) -> Rig:
+        rigs.append(Rig(ros, tmp_path, **kw))
+        return rigs[-1]
+
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def set_mock(rig: Rig, **faults) -> None:
+    result = rig.mock.set_parameters([Parameter(k, value=v) for k, v in faults.items()])
+    assert all(r.successful for r in result), [r.reason for r in result]
+
+
+# ---------------------------------------------------------------------- behaviour
+def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
+    """Commanded tensions on all nine tendons reached within 2 % (or 0.2 N) and settled
+    within 1 s; the settle time is measured on the driver's published tensions."""
+    rig = rig_factory()
+    steps = [np.array([40, 10, 25, 15, 30, 5, 8, 12, 20.0]),
+             np.array([12, 30, 6, 25, 8, 18, 15, 5, 10.0]),
+             np.array([25, 25, 25, 10, 10, 10, 6, 6, 6.0])]
+    settle_times, clean = [], []
+    for command in steps:
+        losses = rig.diag_value("link", "link_losses")
+        t0 = time.monotonic()
+        rig.command(command)
+
+        def settled() -> bool:
+            rig.command(command) if time.monotonic() % 0.1 < 0.01 else None
+            window = [(t, e) for t, e, _ in list(rig.states) if t > t0]
+            if not window or window[-1][0] - t0 < 0.5:
+                return False
+            ok = np.all(np.abs(np.array([e for _, e in window]) - command)
+                        <= tolerance(command), axis=1)
+            if not ok[-1] or ok.all():
+                return bool(ok.all())
+            last_bad = np.flatnonzero(~ok).max()
+            return window[-1][0] - window[last_bad][0] > 0.5  # in band for 0.5 s
+        assert wait_for(settled, 10.0), f"not settled: {rig.tension()} vs {command}"
+        window = [(t, e) for t, e, _ in list(rig.states) if t > t0]
+        ok = np.all(np.abs(np.array([e for _, e in window]) - command) <= tolerance(command),
+                    axis=1)
+        bad = np.flatnonzero(~ok)
+        settle = (window[bad.max() + 1][0] - t0) if bad.size else 0.0
+        settle_times.append(settle)
+        clean.append(rig.diag_value("link", "link_losses") == losses)
+        assert wait_for(lambda c=command: rig.reached(c), 3.0), \
+            f"true {rig.true_tension()} measured {rig.tension()}"
+    print(f"settle times {np.round(settle_times, 3)} s (link undisturbed: {clean})")
+    undisturbed = [s for s, c in zip(settle_times, clean, strict=True) if c]
+    assert undisturbed, "every step was disturbed by a link loss (machine stalls)"
+    assert max(undisturbed) <= 1.0, f"settle times {settle_times}"
+
+
+def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 5.0))
+    traj = JointTrajectory()
+    traj.header.frame_id = "tendon_arm_base"
+    traj.joint_names = list(JOINT_NAMES)
+    for t, e in ((0.0, 5.0), (1.5, 20.0), (2.0, 20.0)):
+        pt = JointTrajectoryPoint()
+        pt.time_from_start.sec, pt.time_from_start.nanosec = int(t), int((t % 1) * 1e9)
+        pt.effort = [e] * 9
+        traj.points.append(pt)
+    t0 = time.monotonic()
+    rig.trajectory_pub.publish(traj)
+    assert wait_for(lambda: time.monotonic() - t0 > 2.3, 5.0)
+    rows = [(t - t0, e) for t, e, _ in list(rig.states) if t > t0]
+    mid = [e for t, e in rows if 0.7 < t < 0.8]
+    assert mid, "no states mid-trajectory"
+    # the ramp: 5 + 15 * 0.75/1.5 = 12.5 N half-way (the loop lags by ~tau = 0.08 s)
+    assert np.all((np.mean(mid, axis=0) > 9.0) & (np.mean(mid, axis=0) < 14.0)), mid[-1]
+    assert wait_for(lambda: rig.reached(np.full(9, 20.0)), 5.0)
+
+
+# ---------------------------------------------------------------------- faults
+def test_invalid_commands_rejected_previous_setpoint_holds(rig_factory) -> None:
+    rig = rig_factory(driver_params={"command_timeout": 60.0})  # the good one stays fresh
+    good = np.full(9, 15.0)
+    assert rig.hold(good)
+    bad = [
+        ([float("nan")] + [15.0] * 8, JOINT_NAMES, "finite"),
+        ([float("inf")] * 9, JOINT_NAMES, "finite"),
+        ([15.0] * 8, JOINT_NAMES[:8], "missing joint"),
+        ([15.0] * 9, [*JOINT_NAMES[:8], "tendon_4_1"], "unknown joint"),
+        ([15.0] * 8 + [400.0], JOINT_NAMES, "outside"),
+        ([15.0] * 8 + [-1.0], JOINT_NAMES, "outside"),
+        ([15.0] * 8, (), "expected 9 efforts"),
+    ]
+    for k, (efforts, names, reason) in enumerate(bad, start=1):
+        rig.command(efforts, names)
+        assert wait_for(lambda k=k: rig.diag_value("control", "rejected_commands") == str(k),
+                        5.0), f"command {k} not rejected: {rig.diag.get('control')}"
+        assert reason in rig.diag_value("control", "last_rejection")
+    traj = JointTrajectory()
+    traj.joint_names = list(JOINT_NAMES)
+    for t in (1.0, 0.5):  # time going backwards
+        pt = JointTrajectoryPoint(effort=[15.0] * 9)
+        pt.time_from_start.sec = int(t)
+        pt.time_from_start.nanosec = int((t % 1) * 1e9)
+        traj.points.append(pt)
+    rig.trajectory_pub.publish(traj)
+    assert wait_for(lambda: "strictly increasing" in (rig.diag_value(
+        "control", "last_rejection") or ""), 5.0)
+    # the previous setpoint held throughout
+    assert wait_for(lambda: rig.reached(good), 5.0), rig.true_tension()
+    assert rig.diag_value("control", "motors_on") == "True"
+    assert rig.hold(np.full(9, 22.0))  # and a valid command is obeyed again
+
+
+def test_stale_command_holds_safe_pretension(rig_factory) -> None:
+    rig = rig_factory(driver_params={"command_timeout": 1.0})
+    command = np.full(9, 25.0)
+    rig.command(command)  # once, never refreshed
+    assert wait_for(lambda: rig.reached(command), 5.0)
+    assert wait_for(lambda: "stale" in rig.diag_message("control"), 5.0)
+    assert rig.diag_level("control") == 1  # WARN
+    pretension = np.full(9, 2.0)
+    assert wait_for(lambda: rig.reached(pretension), 5.0), rig.true_tension()
+    assert rig.diag_value("control", "motors_on") == "True"  # holding, not dropped
+    assert rig.hold(np.full(9, 10.0))
+    assert wait_for(lambda: rig.diag_value("control", "command") == "active", 3.0)
+
+
+def _link_fault_and_recovery(rig: Rig, fault: dict, clear: dict, expect: str) -> None:
+    command = np.full(9, 20.0)
+    assert rig.hold(command)
+    losses = int(rig.diag_value("link", "link_losses"))
+    set_mock(rig, **fault)
+    assert wait_for(lambda: rig.diag_level("link") == 2, 5.0), rig.diag.get("link")
+    message = rig.diag_message("link")
+    assert expect in message, message
+    # safe state: the driver stopped the motors and the device applies no duty
+    assert wait_for(lambda: rig.diag_value("control", "motors_on") == "False", 3.0)
+    assert wait_for(lambda: not rig.device_motors_on(), 3.0)
+    assert np.all(rig.mock.device.latest.duty == 0)
+    assert int(rig.diag_value("link", "link_losses")) == losses + 1
+    detected = re.search(r"no valid frame for (\d+) ms", message)
+    if detected:  # the detection delay behind the safe state (link_timeout 50 ms)
+        assert int(detected.group(1)) <= 250, message
+    set_mock(rig, **clear)
+    assert wait_for(lambda: rig.diag_level("link") == 0, 10.0), rig.diag.get("link")
+    assert wait_for(lambda: rig.diag_value("control", "motors_on") == "True", 5.0)
+    assert rig.hold(command), "no recovery of the tensions"
+
+
+def test_no_reply_goes_safe_and_recovers(rig_factory) -> None:
+    rig = rig_factory()
+    _link_fault_and_recovery(rig, {"fault_drop_fraction": 1.0}, {"fault_drop_fraction": 0.0},
+                             "no reply")
+
+
+def test_corrupt_reply_goes_safe_and_recovers(rig_factory) -> None:
+    rig = rig_factory()
+    _link_fault_and_recovery(rig, {"fault_corrupt_fraction": 1.0},
+                             {"fault_corrupt_fraction": 0.0}, "corrupt reply")
+    assert int(rig.diag_value("link", "bad_crc")) + int(rig.diag_value("link", "bad_cobs")) \
+        + int(rig.diag_value("link", "truncated")) > 50
+
+
+def test_port_vanishing_reconnects_without_restart(rig_factory) -> None:
+    rig = rig_factory()
+    reconnects = int(rig.diag_value("link", "reconnects"))
+    _link_fault_and_recovery(rig, {"fault_unplugged": True}, {"fault_unplugged": False},
+                             "vanished")
+    assert int(rig.diag_value("link", "reconnects")) == reconnects + 1
+    assert rig.driver.poll() is None  # the same driver process
+
+
+def test_over_tension_abort_latches_until_reset(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 10.0))
+    set_mock(rig, fault_stuck_load_cell=5, fault_stuck_load_cell_newtons=400.0)
+    assert wait_for(lambda: "abort limit" in rig.diag_message("control"), 5.0)
+    assert rig.diag_level("control") == 2 and rig.diag_level("channels") == 2
+    assert "tendon_2_2" in rig.diag_message("channels")
+    assert wait_for(lambda: not rig.device_motors_on(), 3.0)
+    assert not rig.call("enable").success  # latched
+    refused = rig.call("reset_fault")
+    assert not refused.success and "still above" in refused.message
+    set_mock(rig, fault_stuck_load_cell=0)
+    assert wait_for(lambda: rig.tension()[4] < 50.0, 5.0)
+    assert rig.diag_value("control", "motors_on") == "False"  # still latched
+    assert rig.call("reset_fault").success
+    assert rig.call("enable").success
+    assert wait_for(lambda: rig.diag_level("control") == 0, 5.0)
+    assert rig.hold(np.full(9, 10.0))
+
+
+def test_estop_turns_motors_off_until_reset(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 15.0))
+    response = rig.call("estop")
+    assert response.success and "emergency stop" in response.message
+    assert wait_for(lambda: not rig.device_motors_on(), 2.0)
+    assert np.all(rig.mock.device.latest.duty == 0)
+    assert wait_for(lambda: rig.diag_message("control") == "emergency stop", 3.0)
+    assert rig.diag_level("control") == 2
+    enable = rig.call("enable")
+    assert not enable.success and "reset_fault" in enable.message
+    assert rig.call("reset_fault").success and rig.call("enable").success
+    assert rig.hold(np.full(9, 15.0))
+
+
+def test_stalled_motor_faults_and_recovers(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 5.0))
+    set_mock(rig, fault_stall_motor=2)
+    rig.command(np.full(9, 40.0))
+    assert wait_for(lambda: "stalled" in rig.diag_message("control"), 10.0), rig.diag
+    assert "tendon_1_2" in rig.diag_message("control")
+    assert rig.diag_level("channels") == 2
+    assert wait_for(lambda: not rig.device_motors_on(), 3.0)
+    set_mock(rig, fault_stall_motor=0)
+    assert rig.call("reset_fault").success and rig.call("enable").success
+    assert rig.hold(np.full(9, 12.0))
+
+
+def test_tare_zeroes_load_cell_offsets(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.call("enable", SetBool.Request(data=False)).success
+    assert wait_for(lambda: np.all(rig.true_tension() < 0.01), 20.0), rig.true_tension()
+    shifted = [o + 500.0 for o in rig.mock.get_parameter("load_cell_offset").value]
+    set_mock(rig, load_cell_offset=shifted)  # the load cells drift by +0.5 N
+    assert wait_for(lambda: np.all(np.abs(rig.tension() - 0.5) < 0.15), 5.0), rig.tension()
+    response = rig.call("tare")
+    assert response.success, response.message
+    assert wait_for(lambda: np.all(np.abs(rig.tension()) < 0.15), 5.0), rig.tension()
+    assert rig.call("enable").success
+    refused = rig.call("tare")
+    assert not refused.success and "disabled" in refused.message
+    assert rig.hold(np.full(9, 10.0))
