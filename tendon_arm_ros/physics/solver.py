@@ -35,6 +35,8 @@ class SolverState:
     base_moment: np.ndarray  # (3,) N m, total internal moment at the base
     jacobian: np.ndarray | None = None  # (3, 3) d residual / d base moment
     load_scale: float = 1.0
+    tensions: np.ndarray | None = None  # (9,) N, the tensions this state solves
+    moment_sensitivity: np.ndarray | None = None  # (3, 9) d base moment / d tensions
 
 
 @dataclass(frozen=True)
@@ -123,66 +125,88 @@ def _initial_moment(setup: rod.RodSetup, tensions: np.ndarray,
     return scale * setup.external_moment_about_base(sol.position)
 
 
+TENSION_STEP = 1e-4  # N, forward-difference step of the warm-start predictor
+
+
 def _newton(setup: rod.RodSetup, tensions: np.ndarray, m0: np.ndarray,
             friction_direction: np.ndarray | None, tol: float, max_iter: int,
-            scale: float = 1.0):
-    """Newton shooting for a batch of P problems.  Returns (solution (P,), m0 (P, 3),
-    converged (P,), iterations, residual (P,), position_error (P,), jacobian (P, 3, 3))."""
-    P = tensions.shape[0]
+            scale: float = 1.0, sensitivity: bool = True):
+    """Newton shooting for a batch of P problems.  Each iteration integrates, for every
+    unconverged problem, the nominal shot, three base-moment perturbations (the
+    Jacobian) and, with ``sensitivity``, nine tension perturbations (d base moment /
+    d tensions, the next warm start's predictor) in one vectorised batch.
+
+    Returns (solution (P,), m0 (P, 3), converged (P,), iterations, residual (P,),
+    position_error (P,), jacobian (P, 3, 3), moment_sensitivity (P, 3, nt) or None)."""
+    P, nt = tensions.shape
     load = max(1e-3, scale * (float(np.abs(setup.stage_force).max(initial=0.0)) * 1.5
                               + float(np.abs(setup.tip_moment).max())))
     delta = 1e-7 * load
-    eye = np.eye(3)
-    t_rep = np.repeat(tensions, 4, axis=0)
-    fd_rep = None if friction_direction is None else np.repeat(friction_direction, 4, axis=0)
+    n_shots = 4 + (nt if sensitivity else 0)
+    m_offsets = np.zeros((n_shots, 3))
+    m_offsets[1:4] = delta * np.eye(3)
+    t_offsets = np.zeros((n_shots, nt))
+    if sensitivity:
+        t_offsets[4:] = TENSION_STEP * np.eye(nt)
     m = m0.copy()
     active = np.ones(P, dtype=bool)
     best_norm = np.full(P, np.inf)
     err = np.full(P, np.inf)
     res = np.full(P, np.inf)
     J_all = np.zeros((P, 3, 3))
+    sens_all = np.zeros((P, 3, nt)) if sensitivity else None
     step = np.zeros((P, 3))
     lam = np.ones(P)
     out_sol = None
-    for it in range(1, max_iter + 1):
-        trial = m.copy()
-        shots = (trial[:, None, :] + np.concatenate([np.zeros((1, 3)), delta * eye])[None])
-        sol = rod.integrate(setup, t_rep, shots.reshape(-1, 3), fd_rep, load_scale=scale)
-        r = (sol.moment[:, -1] - scale * setup.tip_moment).reshape(P, 4, 3)
-        pos = sol.position.reshape(P, 4, -1, 3)
-        J = np.transpose(r[:, 1:] - r[:, :1], (0, 2, 1)) / delta  # (P, 3, 3)
-        dP = (pos[:, 1:] - pos[:, :1]) / delta  # (P, 3, S, 3)
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 (reported after the loop)
+        idx = np.flatnonzero(active)
+        A = idx.size
+        shots = (m[idx, None, :] + m_offsets[None]).reshape(-1, 3)
+        t_rep = (tensions[idx, None, :] + t_offsets[None]).reshape(-1, nt)
+        fd_rep = (None if friction_direction is None
+                  else np.repeat(friction_direction[idx], n_shots, axis=0))
+        sol = rod.integrate(setup, t_rep, shots, fd_rep, load_scale=scale)
+        r = (sol.moment[:, -1] - scale * setup.tip_moment).reshape(A, n_shots, 3)
+        pos = sol.position.reshape(A, n_shots, -1, 3)
+        J = np.transpose(r[:, 1:4] - r[:, :1], (0, 2, 1)) / delta  # (A, 3, 3)
+        dP = (pos[:, 1:4] - pos[:, :1]) / delta  # (A, 3, S, 3)
         r0 = r[:, 0]
         norm = np.linalg.norm(r0, axis=-1)
         if out_sol is None:
-            out_sol = _take(sol, np.arange(P) * 4)
-        improved = norm <= best_norm
-        for k in np.flatnonzero(active & ~improved):
-            # the last step overshot: halve it and retry from the previous iterate
-            lam[k] *= 0.5
-            m[k] = m[k] - lam[k] * step[k]
-        for k in np.flatnonzero(active & improved):
-            best_norm[k] = norm[k]
-            res[k] = norm[k]
-            J_all[k] = J[k]
+            out_sol = _take(sol, np.arange(A) * n_shots)
+        for a, k in enumerate(idx):
+            if norm[a] > best_norm[k]:
+                # the last step overshot: halve it and retry from the previous iterate
+                lam[k] *= 0.5
+                m[k] = m[k] - lam[k] * step[k]
+                continue
+            best_norm[k] = res[k] = norm[a]
+            J_all[k] = J[a]
             try:
-                dx = -np.linalg.solve(J[k], r0[k])
+                dx = -np.linalg.solve(J[a], r0[a])
             except np.linalg.LinAlgError:
-                dx = -np.linalg.lstsq(J[k], r0[k], rcond=None)[0]
-            err[k] = float(np.abs(np.einsum("jsi,j->si", dP[k], dx)).max())
-            _put(out_sol, k, sol, 4 * k)
+                dx = -np.linalg.lstsq(J[a], r0[a], rcond=None)[0]
+            err[k] = float(np.abs(np.einsum("jsi,j->si", dP[a], dx)).max())
+            _put(out_sol, k, sol, a * n_shots)
             if err[k] <= tol:
                 active[k] = False
+                if sensitivity:
+                    dr_dt = (r[a, 4:] - r[a, :1]).T / TENSION_STEP  # (3, nt)
+                    try:
+                        sens_all[k] = -np.linalg.solve(J[a], dr_dt)
+                    except np.linalg.LinAlgError:
+                        sens_all[k] = 0.0
                 continue
             lam[k] = 1.0
             step[k] = dx
             m[k] = m[k] + dx
         if not active.any():
-            return out_sol, m, ~active, it, res, err, J_all
+            break
         if np.all(lam[active] < 1.0 / 64.0):  # damping cannot rescue it: give up
             break
     # un-converged problems keep their best iterate
-    return out_sol, m, ~active, max_iter, res, err, J_all
+    return out_sol, m, ~active, it, res, err, J_all, sens_all
 
 
 def _take(sol: rod.RodSolution, idx: np.ndarray) -> rod.RodSolution:
@@ -253,17 +277,22 @@ def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None]
     m0 = np.zeros((P, 3))
     if warm.any():
         for k in np.flatnonzero(warm):
-            m0[k] = initial[k].state.base_moment
+            state = initial[k].state
+            m0[k] = state.base_moment
+            if state.moment_sensitivity is not None and state.tensions is not None \
+                    and state.load_scale == 1.0:
+                # first-order predictor: the base moment moves with the tensions
+                m0[k] = m0[k] + state.moment_sensitivity @ (t[k] - state.tensions)
     if (~warm).any():
         cold = np.flatnonzero(~warm)
         m0[cold] = _initial_moment(setup, t[cold], None if fd is None else fd[cold])
     # a direct attempt that stalls is cheaper to abandon for continuation than to nurse
     direct = min(max_iter, DIRECT_ITERATIONS)
-    sol, m, conv, iters, res, err, J = _newton(setup, t, m0, fd, tol, direct)
+    sol, m, conv, iters, res, err, J, sens = _newton(setup, t, m0, fd, tol, direct)
     shapes: list[Shape | None] = [None] * P
     for k in np.flatnonzero(conv):
         shapes[k] = _shape(setup, sol, k, t[k], True, iters, res[k], err[k],
-                           SolverState(m[k], J[k]),
+                           SolverState(m[k], J[k], 1.0, t[k].copy(), sens[k]),
                            f"converged: Newton shooting, {iters} iteration(s)"
                            + (" from a warm start" if warm[k] else ""))
     for k in np.flatnonzero(~conv):
@@ -290,8 +319,8 @@ def _continuation(setup: rod.RodSetup, t: np.ndarray, fd: np.ndarray | None, tol
             guess = m * (target / scale)
         else:
             guess = m + (m - prev[1]) * ((target - scale) / (scale - prev[0]))
-        sol, m_new, conv, iters, res, err, J = _newton(setup, t, guess, fd, tol, max_iter,
-                                                       target)
+        sol, m_new, conv, iters, res, err, J, _ = _newton(setup, t, guess, fd, tol, max_iter,
+                                                          target, sensitivity=False)
         total += iters
         if conv[0]:
             if scale > 0.0:
