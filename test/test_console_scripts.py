@@ -1,0 +1,119 @@
+"""colcon build of a clean clone of HEAD: the install tree has every executable where
+``ros2 run`` looks (via the ament index), and each node's executable starts and
+appears in the ROS graph."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import REPO, wait_for
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+PACKAGE = "tendon_arm_ros"
+EXECUTABLES = {"driver_node", "mock_hardware_node", "fk_node", "ik_node", "bringup",
+               "tendon-arm"}
+
+
+@pytest.fixture(scope="module")
+def install(tmp_path_factory) -> dict[str, object]:
+    if shutil.which("git") is None:
+        pytest.fail("git is needed to clone the repository")
+    root = tmp_path_factory.mktemp("colcon")
+    src = root / "src" / PACKAGE
+    subprocess.run(["git", "clone", "--quiet", "--depth", "1", f"file://{REPO}", str(src)],
+                   check=True)
+    env = dict(os.environ)
+    env.pop("AMENT_PREFIX_PATH", None)
+    # colcon uses the python it runs with: the venv's, so scripts get its shebang
+    colcon = [sys.executable, "-m", "colcon"]
+    listed = subprocess.run([*colcon, "list"], cwd=root, env=env, capture_output=True,
+                            text=True, check=True)
+    build = subprocess.run([*colcon, "build", "--base-paths", "src"], cwd=root, env=env,
+                           capture_output=True, text=True)
+    assert build.returncode == 0, build.stdout + build.stderr
+    prefix = root / "install" / PACKAGE
+    site = next(prefix.glob("lib/python3*/site-packages"))
+    env["AMENT_PREFIX_PATH"] = str(prefix)
+    env["PYTHONPATH"] = os.pathsep.join([str(site), env.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep)
+    return {"root": root, "prefix": prefix, "env": env, "list": listed.stdout}
+
+
+def test_colcon_sees_an_ament_python_package_and_installs_every_executable(install):
+    assert f"{PACKAGE}\tsrc/{PACKAGE}\t(ros.ament_python)" in install["list"], install["list"]
+    env = install["env"]
+    code = ("import json; from ament_index_python.packages import get_package_prefix, "
+            "get_package_share_directory; import tendon_arm_ros; print(json.dumps(["
+            f"get_package_prefix('{PACKAGE}'), get_package_share_directory('{PACKAGE}'), "
+            "tendon_arm_ros.__file__]))")
+    # run outside the source tree: `python -c` puts the working directory on sys.path
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True, cwd=install["root"]).stdout
+    import json
+
+    prefix, share, module = json.loads(out)
+    assert Path(prefix) == install["prefix"]
+    assert (Path(share) / "config" / "fk.yaml").is_file()
+    assert (Path(share) / "config" / "ik.yaml").is_file()
+    assert (Path(share) / "package.xml").is_file()
+    # the clone's code, not the editable install this test runs from
+    assert Path(module).is_relative_to(install["root"])
+    lib = Path(prefix) / "lib" / PACKAGE
+    found = {p.name for p in lib.iterdir() if os.access(p, os.X_OK)}
+    assert found >= EXECUTABLES, found
+    for name in ("bringup", "tendon-arm"):
+        result = subprocess.run([str(lib / name), "--help"], env=env, capture_output=True,
+                                text=True, timeout=60, cwd=install["root"])
+        assert result.returncode == 0 and "usage" in result.stdout.lower(), result.stderr
+
+
+def test_each_node_executable_starts_and_joins_the_graph(install, ros, tmp_path):
+    env = dict(install["env"])
+    env.update({k: v for k, v in ros.env.items() if k.startswith("ROS_")})
+    lib = Path(install["prefix"]) / "lib" / PACKAGE
+    link = tmp_path / "mcu"
+    commands = {
+        "mock_hardware": [lib / "mock_hardware_node", "-p", f"port_link:={link}"],
+        "fk_node": [lib / "fk_node"],
+        "ik_node": [lib / "ik_node"],
+        "driver": [lib / "driver_node", "-p", f"port:={link}", "-p", "autostart:=true"],
+    }
+    probe = ros.node("scripts_probe")
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {name: open(tmp_path / f"{name}.log", "w") for name in commands}  # noqa: SIM115
+    try:
+        for name, (exe, *params) in commands.items():
+            args = [str(exe), "--ros-args", "-r", "__ns:=/tendon_arm", *params]
+            procs[name] = subprocess.Popen(args, env=env, stdout=logs[name],
+                                           stderr=subprocess.STDOUT, cwd=install["root"])
+            if name == "mock_hardware":
+                assert wait_for(link.exists, timeout=30), "the mock opened no pty"
+
+        def graph() -> set[str]:
+            return {n for n, ns in probe.get_node_names_and_namespaces()
+                    if ns == "/tendon_arm"}
+
+        assert wait_for(lambda: graph() >= set(commands), timeout=60), graph()
+        assert all(p.poll() is None for p in procs.values())
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        codes = {}
+        for name, p in procs.items():
+            try:
+                codes[name] = p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes[name] = p.wait()
+        for f in logs.values():
+            f.close()
+    assert all(c == 0 for c in codes.values()), {
+        n: (c, (tmp_path / f"{n}.log").read_text()[-2000:]) for n, c in codes.items() if c}
