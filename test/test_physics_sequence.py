@@ -9,6 +9,7 @@ import pytest
 
 from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import (
+    CollapseError,
     PhysicsParams,
     friction_directions,
     reported_tensions,
@@ -111,3 +112,8 @@ def test_bad_sequences_are_rejected(arm):
         simulate_sequence(arm, np.ones((2, 8)))
     with pytest.raises(ValueError, match=r"\+1 \(pulled in\) or -1"):
         solve(arm, np.ones(9), friction_direction=np.zeros(9))
+    crushing = np.zeros(9)
+    crushing[6:] = [300.0, 200.0, 150.0]  # 650 N through the tip section, EA = 612 N
+    with pytest.raises(CollapseError, match=r"650 N pass through section 3 \(tip\).*"
+                                            r"EA = 612 N"):
+        solve(arm, crushing)

@@ -3,9 +3,10 @@ loads, routing errors, torsion, stiffness profiles and friction (pure numpy/scip
 
 from .params import PhysicsParams, PhysicsParamsError, SolverOptions
 from .sequence import friction_directions, reported_tensions, simulate_sequence
-from .solver import Shape, SolverState, solve, solve_many
+from .solver import CollapseError, Shape, SolverState, solve, solve_many
 
 __all__ = [
+    "CollapseError",
     "PhysicsParams",
     "PhysicsParamsError",
     "Shape",

@@ -247,6 +247,23 @@ def _setup_for(arm: ArmParams,
     return setup, parsed
 
 
+class CollapseError(ValueError):
+    """The tensions would compress a section to zero length (no static shape exists)."""
+
+
+def _check_collapse(setup: rod.RodSetup, tensions: np.ndarray, arm: ArmParams) -> None:
+    per_section = tensions.reshape(tensions.shape[0], setup.n, -1).sum(axis=2)
+    through = np.flip(np.cumsum(np.flip(per_section, axis=1), axis=1), axis=1)
+    bad = through >= setup.ea
+    if bad.any():
+        row, i = (int(v) for v in np.argwhere(bad)[0])
+        raise CollapseError(
+            f"tensions{'' if tensions.shape[0] == 1 else f' of set {row}'}: "
+            f"{through[row, i]:.6g} N pass through section {i + 1} ({arm.names[i]}), at or "
+            f"above its axial stiffness EA = {setup.ea[i]:.6g} N: the section would be "
+            f"compressed to zero length")
+
+
 def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None] | None = None,
                physics: PhysicsParams | None = None,
                friction_direction: np.ndarray | None = None) -> list[Shape]:
@@ -261,6 +278,7 @@ def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None]
         if np.any(np.abs(fd) != 1.0):
             raise ValueError("friction_direction entries must be +1 (pulled in) or -1 (paid out)")
     setup, physics = _setup_for(arm, physics)
+    _check_collapse(setup, t, arm)
     tol = physics.solver.tolerance
     max_iter = physics.solver.max_iterations
 
