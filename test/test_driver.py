@@ -8,12 +8,14 @@ tensions, the duty the device applies) comes from the device's telemetry.
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
 import sys
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -55,7 +57,9 @@ class Rig:
                 "-r", f"__ns:=/{NS}"]
         for k, v in params.items():
             args += ["-p", f"{k}:={str(v).lower() if isinstance(v, bool) else v}"]
-        self.driver = subprocess.Popen(args, env=ros.env, stdout=subprocess.PIPE,
+        env = dict(ros.env, PYTHONPATH=os.pathsep.join(
+            [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]))
+        self.driver = subprocess.Popen(args, env=env, stdout=subprocess.PIPE,
                                        stderr=subprocess.STDOUT, text=True)
         self.node = ros.node("driver_tester", namespace=NS)
         self.states: deque = deque(maxlen=4000)
@@ -171,6 +175,24 @@ def set_mock(rig: Rig, **faults) -> None:
 
 
 # ---------------------------------------------------------------------- behaviour
+def settle_time(rig: Rig, command: np.ndarray, t0: float, hold: float = 0.5) -> float | None:
+    """Time from ``t0`` to the last published state outside the band, once the tensions
+    have stayed inside it for ``hold`` seconds; None while not settled."""
+    window = [(t, e) for t, e, _ in list(rig.states) if t > t0]
+    if not window or window[-1][0] - t0 < hold:
+        return None
+    inside = np.all(np.abs(np.array([e for _, e in window]) - command) <= tolerance(command),
+                    axis=1)
+    if not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    if outside.size == 0:
+        return 0.0
+    if window[-1][0] - window[outside.max()][0] < hold:
+        return None
+    return window[outside.max() + 1][0] - t0
+
+
 def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
     """Commanded tensions on all nine tendons reached within 2 % (or 0.2 N) and settled
     within 1 s; the settle time is measured on the driver's published tensions."""
@@ -182,26 +204,16 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
     for command in steps:
         losses = rig.diag_value("link", "link_losses")
         t0 = time.monotonic()
-        rig.command(command)
+        result: list[float] = []
 
-        def settled() -> bool:
-            rig.command(command) if time.monotonic() % 0.1 < 0.01 else None
-            window = [(t, e) for t, e, _ in list(rig.states) if t > t0]
-            if not window or window[-1][0] - t0 < 0.5:
-                return False
-            ok = np.all(np.abs(np.array([e for _, e in window]) - command)
-                        <= tolerance(command), axis=1)
-            if not ok[-1] or ok.all():
-                return bool(ok.all())
-            last_bad = np.flatnonzero(~ok).max()
-            return window[-1][0] - window[last_bad][0] > 0.5  # in band for 0.5 s
-        assert wait_for(settled, 10.0), f"not settled: {rig.tension()} vs {command}"
-        window = [(t, e) for t, e, _ in list(rig.states) if t > t0]
-        ok = np.all(np.abs(np.array([e for _, e in window]) - command) <= tolerance(command),
-                    axis=1)
-        bad = np.flatnonzero(~ok)
-        settle = (window[bad.max() + 1][0] - t0) if bad.size else 0.0
-        settle_times.append(settle)
+        def settled(c=command, t=t0, out=result) -> bool:
+            rig.command(c)
+            s = settle_time(rig, c, t)
+            if s is not None:
+                out.append(s)
+            return s is not None
+        assert wait_for(settled, 10.0, period=0.1), f"not settled: {rig.tension()} vs {command}"
+        settle_times.append(result[-1])
         clean.append(rig.diag_value("link", "link_losses") == losses)
         assert wait_for(lambda c=command: rig.reached(c), 3.0), \
             f"true {rig.true_tension()} measured {rig.tension()}"

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,7 +102,8 @@ def test_console_script_reports_a_bad_arm_file(ros, tmp_path) -> None:
     bad.write_text("arm: {sections: []}\nbogus: 1\n")
     start = time.monotonic()
     proc = subprocess.run([sys.executable, "-m", "tendon_arm_ros.nodes.mock_hardware_node",
-                           "--ros-args", "-p", f"arm_file:={bad}"], env=ros.env,
+                           "--ros-args", "-p", f"arm_file:={bad}"],
+                          env=dict(ros.env, PYTHONPATH=str(Path(__file__).resolve().parents[1])),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "arm.yaml" in proc.stderr and time.monotonic() - start < 60

@@ -130,6 +130,10 @@ def trajectory_setpoint(names: Sequence[str], times: Sequence[float],
     return Setpoint(t, np.array(rows), start, now, sent_wall)
 
 
+def _p(values, q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if len(values) else math.nan
+
+
 # --------------------------------------------------------------------- snapshot
 @dataclass(frozen=True)
 class LoopStats:
@@ -140,8 +144,10 @@ class LoopStats:
     jitter_max_ms: float = 0.0
     compute_p99_ms: float = 0.0          # STATE read -> COMMAND written
     round_trip_p50_ms: float = 0.0       # device-measured STATE sent -> COMMAND received
-    command_latency_ms: float = math.nan  # last setpoint: accepted -> first COMMAND carrying it
-    command_latency_wall_ms: float = math.nan  # last setpoint: sender stamp -> first COMMAND
+    command_latency_ms: float = math.nan   # p50, setpoint accepted -> first COMMAND with it
+    command_latency_p99_ms: float = math.nan
+    command_latency_wall_ms: float = math.nan  # p50, sender's stamp -> first COMMAND with it
+    command_latency_wall_p99_ms: float = math.nan
     skipped_states: int = 0              # STATE frames superseded before being answered
 
 
@@ -219,7 +225,8 @@ class DriverCore:
         self._periods: deque[float] = deque(maxlen=2000)
         self._compute: deque[float] = deque(maxlen=2000)
         self._round_trips: deque[int] = deque(maxlen=2000)
-        self._latency = (math.nan, math.nan)
+        self._latency: deque[float] = deque(maxlen=500)       # accepted -> first COMMAND, ms
+        self._latency_wall: deque[float] = deque(maxlen=500)  # sender stamp -> first COMMAND
         self._skipped = 0
         self._stall_timer = np.zeros(p.N_CHANNELS)
         self._last_counts: np.ndarray | None = None
@@ -445,10 +452,9 @@ class DriverCore:
         self._send(p.Command(motors, state.sample, out.duty))
         if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
             self._latency_for = setpoint
-            sent = time.monotonic()
-            self._latency = ((sent - setpoint.received) * 1e3,
-                             (time.time() - setpoint.sent_wall) * 1e3
-                             if setpoint.sent_wall else math.nan)
+            self._latency.append((time.monotonic() - setpoint.received) * 1e3)
+            if setpoint.sent_wall:
+                self._latency_wall.append((time.time() - setpoint.sent_wall) * 1e3)
         self.snapshot = Snapshot(time.time(), state.sample,
                                  self.calibration.displacement(counts),
                                  self.controller.velocity * cfg.controller.metres_per_count,
@@ -561,7 +567,9 @@ class DriverCore:
             jitter_max_ms=float(jitter.max()),
             compute_p99_ms=float(np.percentile(compute, 99) * 1e3) if compute.size else 0.0,
             round_trip_p50_ms=float(np.median(rt) / 1e3) if rt.size else 0.0,
-            command_latency_ms=self._latency[0], command_latency_wall_ms=self._latency[1],
+            command_latency_ms=_p(self._latency, 50), command_latency_p99_ms=_p(self._latency, 99),
+            command_latency_wall_ms=_p(self._latency_wall, 50),
+            command_latency_wall_p99_ms=_p(self._latency_wall, 99),
             skipped_states=self._skipped)
 
     def loop_periods(self) -> np.ndarray:

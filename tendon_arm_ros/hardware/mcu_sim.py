@@ -619,6 +619,14 @@ def _device_process(config: MockConfig, conn) -> None:
         server.stop()
 
 
+def _child_env() -> dict[str, str]:
+    """The environment of the device process: this package importable, one BLAS thread."""
+    root = str(Path(__file__).resolve().parents[2])
+    path = os.environ.get("PYTHONPATH", "")
+    return {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": root + (os.pathsep + path if path else "")}
+
+
 class McuProcess:
     """The simulated device in a process of its own, as a real microcontroller is.
 
@@ -638,7 +646,7 @@ class McuProcess:
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "tendon_arm_ros.hardware.mcu_sim", str(theirs.fileno())],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL,
-            env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+            env=_child_env())
         theirs.close()
         self._conn = Connection(ours.detach())
         self._conn.send(config)

@@ -353,7 +353,10 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "jitter_max_ms": f"{st.jitter_max_ms:.3f}", "compute_p99_ms": f"{st.compute_p99_ms:.3f}",
         "round_trip_p50_ms": f"{st.round_trip_p50_ms:.3f}",
         "command_latency_ms": f"{st.command_latency_ms:.3f}",
+        "command_latency_p99_ms": f"{st.command_latency_p99_ms:.3f}",
         "command_latency_wall_ms": f"{st.command_latency_wall_ms:.3f}",
+        "command_latency_wall_p99_ms": f"{st.command_latency_wall_p99_ms:.3f}",
+        "tx_timeouts": c.tx_timeouts, "scheduling": getattr(c, "scheduling", ""),
         "skipped_states": st.skipped_states,
         "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"})
     cfg = c.config.controller

@@ -1,0 +1,126 @@
+"""Hardware benchmarks: the frame decoder, and the driver loop with the mock running.
+
+* decoder throughput (frames/s) against a naive per-byte decoder (a byte-at-a-time
+  state machine with pure-Python COBS and a bitwise CRC), on the same stream;
+* the driver's loop rate and period jitter (p50/p99/max) with mock + driver running as
+  their own processes, against a bare ``time.sleep`` loop at the same rate and
+  scheduling, run at the same time on the same machine;
+* command-to-PWM latency (a ROS ``tension_command`` stamp -> the first COMMAND frame
+  carrying it) against the plain DDS pub -> sub latency of the same message;
+* the ``tendon_states`` publish rate against its 100 Hz target.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..hardware import protocol as p
+from .common import BenchRow
+
+SECTION = "hardware"
+
+
+def _stream(n: int) -> bytes:
+    rng = np.random.default_rng(0)
+    frames = []
+    for k in range(n):
+        state = p.State(k, k * 1000, 1, 0, 0, 500, rng.integers(-10**6, 10**6, 9),
+                        rng.integers(-10**6, 10**6, 9))
+        frames.append(p.encode_message(state, k))
+    return b"".join(frames)
+
+
+def _crc_bitwise(data: bytes) -> int:
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+class NaiveDecoder:
+    """The textbook per-byte receiver (baseline only)."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.frames = 0
+
+    def feed(self, data: bytes) -> list[tuple[int, int, bytes]]:
+        out = []
+        for byte in data:
+            if byte != 0:
+                self.buf.append(byte)
+                continue
+            body = bytearray()
+            i, enc = 0, self.buf
+            ok = True
+            while i < len(enc):
+                code = enc[i]
+                if code == 0 or i + code > len(enc) + 1:
+                    ok = False
+                    break
+                body += enc[i + 1:i + code]
+                i += code
+                if code < 0xFF and i < len(enc):
+                    body.append(0)
+            self.buf = bytearray()
+            if not ok or len(body) < 6:
+                continue
+            length = body[2] | body[3] << 8
+            if len(body) != 6 + length:
+                continue
+            if _crc_bitwise(bytes(body[:-2])) != (body[-2] | body[-1] << 8):
+                continue
+            out.append((body[0], body[1], bytes(body[4:-2])))
+            self.frames += 1
+        return out
+
+
+def decoder_rows(quick: bool) -> list[BenchRow]:
+    n = 2000 if quick else 20000
+    stream = _stream(n)
+    chunks = [stream[i:i + 4096] for i in range(0, len(stream), 4096)]
+
+    def fast() -> int:
+        dec = p.FrameDecoder()
+        count = 0
+        for c in chunks:
+            for f in dec.feed(c):
+                f.message()
+                count += 1
+        return count
+
+    def naive() -> int:
+        dec = NaiveDecoder()
+        count = 0
+        for c in chunks:
+            for t, _, payload in dec.feed(c):
+                p.MESSAGE_TYPES[t].unpack(payload)
+                count += 1
+        return count
+
+    timings = {}
+    for name, fn in (("fast", fast), ("naive", naive)):
+        best = np.inf
+        for _ in range(2 if quick else 3):
+            t0 = time.perf_counter()
+            count = fn()
+            best = min(best, time.perf_counter() - t0)
+        if count != n:
+            raise RuntimeError(f"{name} decoder found {count} of {n} frames")
+        timings[name] = n / best
+    return [BenchRow(SECTION, "decoder throughput (STATE frames, parsed)", timings["fast"],
+                     "frames/s", "naive per-byte decoder", timings["naive"],
+                     target="> 1000 frames/s (the state stream)",
+                     note=f"{n} frames of {len(stream) // n} bytes in 4 KiB reads")]
+
+
+def run(quick: bool = False) -> list[BenchRow]:
+    rows = decoder_rows(quick)
+    from ..nodes.bench_hardware import loop_rows  # rclpy: imported only here
+
+    rows += loop_rows(duration=3.0 if quick else 8.0)
+    return rows

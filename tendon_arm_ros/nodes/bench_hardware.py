@@ -1,0 +1,158 @@
+"""The rclpy half of the hardware benchmark: mock + driver as processes, measured."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..bench.common import BenchRow
+from ..hardware.driver import JOINT_NAMES
+from ..hardware.realtime import make_thread_realtime
+
+SECTION = "hardware"
+
+
+def _bare_sleep_loop(rate: float, stop: threading.Event, periods: list[float],
+                     priority: int) -> None:
+    """Baseline: an empty loop on absolute deadlines, same rate and scheduling."""
+    make_thread_realtime(priority)
+    period = 1.0 / rate
+    next_tick = last = time.monotonic()
+    while not stop.is_set():
+        next_tick += period
+        time.sleep(max(0.0, next_tick - time.monotonic()))
+        now = time.monotonic()
+        periods.append(now - last)
+        last = now
+
+
+def _jitter(periods: np.ndarray, nominal: float) -> tuple[float, float, float]:
+    j = np.abs(periods - nominal) * 1e3
+    return float(np.percentile(j, 50)), float(np.percentile(j, 99)), float(j.max())
+
+
+def loop_rows(duration: float = 8.0) -> list[BenchRow]:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    domain = 150 + os.getpid() % 80
+    root = str(Path(__file__).resolve().parents[2])  # this package, importable by the children
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+    tmp = Path(tempfile.mkdtemp(prefix="tendon_arm_bench_"))
+    link = tmp / "tty"
+    procs = []
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    try:
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "tendon_arm_ros.nodes.mock_hardware_node", "--ros-args",
+             "-r", "__ns:=/tendon_arm", "-p", f"port_link:={link}"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        deadline = time.monotonic() + 60
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "tendon_arm_ros.nodes.driver_node", "--ros-args",
+             "-r", "__ns:=/tendon_arm", "-p", f"port:={link}", "-p", "autostart:=true",
+             "-p", "diagnostics_rate:=2.0"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        node = rclpy.create_node("bench_hardware", namespace="tendon_arm", context=context)
+        executor.add_node(node)
+        spin = threading.Thread(target=executor.spin, daemon=True)
+        spin.start()
+        states: list[float] = []
+        echo: list[float] = []
+        control: dict[str, str] = {}
+        node.create_subscription(JointState, "tendon_states",
+                                 lambda m: states.append(time.monotonic()), 10)
+
+        def on_diag(msg: DiagnosticArray) -> None:
+            for s in msg.status:
+                if s.name.endswith("control"):
+                    control.clear()
+                    control.update({kv.key: kv.value for kv in s.values})
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        # baseline for the latency: the same message, DDS only, into this process
+        node.create_subscription(
+            JointState, "tension_command",
+            lambda m: echo.append(time.time() - (m.header.stamp.sec
+                                                 + m.header.stamp.nanosec * 1e-9)), qos)
+        pub = node.create_publisher(JointState, "tension_command", qos)
+        deadline = time.monotonic() + 60
+        while control.get("motors_on") != "True" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if control.get("motors_on") != "True":
+            raise RuntimeError("driver did not start (motors never on)")
+        stop = threading.Event()
+        bare: list[float] = []
+        baseline = threading.Thread(target=_bare_sleep_loop, args=(1000.0, stop, bare, 20),
+                                    daemon=True)
+        baseline.start()
+        t_start = time.monotonic()
+        n_before = len(states)
+        k = 0
+        while time.monotonic() - t_start < duration:
+            msg = JointState()
+            now = time.time()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
+            msg.header.frame_id = "tendon_arm_base"
+            msg.name = list(JOINT_NAMES)
+            msg.effort = [10.0 + 5.0 * np.sin(0.5 * k + i) for i in range(9)]
+            pub.publish(msg)
+            k += 1
+            time.sleep(0.02)
+        elapsed = time.monotonic() - t_start
+        state_rate = (len(states) - n_before) / elapsed
+        stop.set()
+        baseline.join(timeout=2)
+        time.sleep(0.6)  # one more diagnostics message covering the run
+        c = dict(control)
+    finally:
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        executor.shutdown(timeout_sec=2)
+        if context.ok():
+            context.shutdown()
+    b50, b99, bmax = _jitter(np.array(bare[100:]), 1e-3)
+    bare_rate = 1.0 / float(np.mean(bare[100:]))
+    echo_ms = float(np.median(echo) * 1e3) if echo else float("nan")
+    note = f"{duration:g} s run; driver window = last 2000 periods; {c.get('scheduling', '')}"
+    return [
+        BenchRow(SECTION, "driver loop rate (mock + driver)", float(c["loop_rate_hz"]), "ticks/s",
+                 "bare sleep loop, same rate", bare_rate, "1000 Hz (floor 500)", note),
+        BenchRow(SECTION, "driver period jitter p50", float(c["jitter_p50_ms"]), "ms",
+                 "bare sleep loop p50", b50, "", note),
+        BenchRow(SECTION, "driver period jitter p99", float(c["jitter_p99_ms"]), "ms",
+                 "bare sleep loop p99", b99, "<= 0.5 ms", note),
+        BenchRow(SECTION, "driver period jitter max", float(c["jitter_max_ms"]), "ms",
+                 "bare sleep loop max", bmax, "", note),
+        BenchRow(SECTION, "command-to-PWM latency p50 (stamp -> COMMAND frame)",
+                 float(c["command_latency_wall_ms"]), "ms", "DDS pub -> sub, same message",
+                 echo_ms, "", f"p99 {c.get('command_latency_wall_p99_ms')} ms"),
+        BenchRow(SECTION, "device round trip p50 (STATE sent -> COMMAND back)",
+                 float(c["round_trip_p50_ms"]), "ms", "one state period", 1.0, "< 1 period",
+                 "measured by the simulated device's clock"),
+        BenchRow(SECTION, "tendon_states publish rate", state_rate, "msgs/s",
+                 "target rate", 100.0, ">= 100 Hz", "received over DDS by another process"),
+    ]
