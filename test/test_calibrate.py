@@ -147,8 +147,15 @@ def test_identifiability_warning_for_radius_and_b():
     assert "B1 and radius1 are not separable" in text, res.warnings
     assert abs(res.correlation[0, 1]) > 0.95
     t, ids = schedule_tensions(ARM, 8, 1)
-    both = Calibrator(ARM, "B1,radius1", n_folds=0).fit(simulate(ARM, t, ids)).result_
+    rec = simulate(ARM, t, ids)
+    both = Calibrator(ARM, "B1,radius1", n_folds=0).fit(rec).result_
     assert not any("not separable" in w for w in both.warnings)
+    # A common scale of every r and every B never changes a shape (each bending vector is
+    # a moment, so phi = b / B is invariant): one warning names the whole cluster.
+    scale = Calibrator(ARM, "B,radius", n_folds=0).fit(rec).result_
+    clusters = [w for w in scale.warnings if "not separable" in w]
+    assert len(clusters) == 1
+    assert clusters[0].startswith("B1, B2, B3, radius1, radius2 and radius3 are not separable")
 
 
 def test_robust_loss_resists_outliers():

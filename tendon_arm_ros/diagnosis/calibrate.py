@@ -309,6 +309,36 @@ def error_summary(model: ArmModel, rec: Recording) -> ErrorSummary:
                         per_marker=per_marker, per_section=per_section, n_points=int(total.size))
 
 
+def correlation_warnings(names: Sequence[str], corr: np.ndarray,
+                         threshold: float = CORRELATION_WARNING) -> list[str]:
+    """One warning per cluster of parameters linked by |correlation| >= threshold."""
+    p = len(names)
+    linked = np.abs(corr) >= threshold
+    seen: set[int] = set()
+    out = []
+    for a in range(p):
+        if a in seen:
+            continue
+        cluster, stack = set(), [a]
+        while stack:  # connected component of the "linked" graph
+            i = stack.pop()
+            if i not in cluster:
+                cluster.add(i)
+                stack.extend(int(j) for j in np.flatnonzero(linked[i]) if j not in cluster)
+        seen |= cluster
+        if len(cluster) < 2:
+            continue
+        idx = sorted(cluster)
+        sub = corr[np.ix_(idx, idx)]
+        worst = sub[~np.eye(len(idx), dtype=bool)]
+        worst_value = worst[np.argmax(np.abs(worst))]
+        who = " and ".join([", ".join(names[i] for i in idx[:-1]), names[idx[-1]]])
+        out.append(f"{who} are not separable on this data (correlation up to "
+                   f"{worst_value:+.3f}); fit fewer of them or add poses that move them "
+                   "differently")
+    return out
+
+
 def grouped_folds(groups: np.ndarray, n_folds: int, seed: int = 0) -> list[np.ndarray]:
     """Boolean held-out masks: whole groups, shuffled, dealt round-robin into folds."""
     ids = np.unique(groups)
@@ -451,13 +481,7 @@ class Calibrator:
             corr = cov / np.outer(sd, sd)
         corr = np.where(np.isfinite(corr), corr, 0.0)
         np.fill_diagonal(corr, 1.0)
-        names = [s.name for s in self.specs_]
-        for a in range(p):
-            for b in range(a + 1, p):
-                if abs(corr[a, b]) >= CORRELATION_WARNING:
-                    warnings.append(f"{names[a]} and {names[b]} are not separable on this data "
-                                    f"(correlation {corr[a, b]:+.3f}); fit one of them or add "
-                                    "poses that move them differently")
+        warnings.extend(correlation_warnings([s.name for s in self.specs_], corr))
         lo, hi = self._bounds(x_init)
         for j, s in enumerate(self.specs_):
             if s.log and sd[j] > 0.5:
@@ -503,6 +527,14 @@ class Calibrator:
         bar.close()
         boot_arr = np.array(boot) if boot else None
 
+        if boot_arr is not None and len(boot) >= 10:
+            wide = [s.name for j, s in enumerate(self.specs_)
+                    if np.ptp(np.percentile(boot_arr[:, j], [2.5, 97.5])) > 2 * 2 * Z95 * sd[j]]
+            if wide:
+                warnings.append("bootstrap intervals are more than twice the Jacobian ones for "
+                                f"{', '.join(wide)}: the residuals are correlated within poses "
+                                "(a model mismatch), so the Jacobian intervals are too narrow; "
+                                "trust the bootstrap")
         estimates = []
         init_vals = self._from_x(x_init)
         for j, s in enumerate(self.specs_):
