@@ -331,6 +331,8 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "frames_ok": s.frames, "bad_crc": s.bad_crc, "bad_cobs": s.bad_cobs,
         "truncated": s.truncated, "length_mismatch": s.length_mismatch,
         "bad_type": s.bad_type, "seq_gaps": s.seq_gaps, "link_losses": c.link_losses,
+        "device_status": f"0x{c.snapshot.device_status:04x}",
+        "device_channel_faults": f"0x{c.snapshot.channel_faults:04x}",
         "reconnects": c.reconnects})
     st = c.loop_stats()
     snap = c.snapshot
