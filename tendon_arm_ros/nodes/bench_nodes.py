@@ -364,3 +364,18 @@ def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
         if session is not None:
             session.close()
         _stop(proc)
+
+
+def loop_jitter_rows(duration: float = 8.0) -> list[BenchRow]:
+    """The driver's loop with the stack as processes vs composed, the ik node solving."""
+    separate = loop_jitter(False, duration)
+    composed = loop_jitter(True, duration)
+    note = "bringup vs bringup --compose, ik node solving the helix throughout"
+    return [
+        BenchRow(SECTION, "driver loop jitter p99, one process per node", separate[
+            "jitter_p99_ms"], "ms", "bringup --compose (one process)", composed["jitter_p99_ms"],
+            "p99 <= 0.5 ms (issue 3)", note),
+        BenchRow(SECTION, "driver loop rate, one process per node", separate["loop_rate_hz"],
+                 "loops/s", "bringup --compose (one process)", composed["loop_rate_hz"],
+                 "1 kHz (floor 500 Hz)", note),
+    ]

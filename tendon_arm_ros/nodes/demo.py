@@ -44,6 +44,7 @@ class DemoOptions:
     env: dict[str, str] | None = None  # for the children (ROS_DOMAIN_ID, ...)
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
+    retries: int = 1                   # repeat a job whose motion saw driver link losses
 
 
 @dataclass
@@ -56,6 +57,7 @@ class JobResult:
     measured_track: np.ndarray     # (K, 3) every measured tip sample during the run
     reach_residual: np.ndarray     # (N,) |planned - target| (the IK's clipping)
     final_error_m: float           # |measured - planned| after settling at the last point
+    link_losses: int | None = None  # the driver's link losses during the motion
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -90,6 +92,7 @@ class _Recorder:
 
     def __init__(self, namespace: str, domain_id: int | None) -> None:
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path as PathMsg
         from rclpy.context import Context
@@ -116,7 +119,9 @@ class _Recorder:
         self.plans: list = []
         self.paths: list = []
         self.sent: list = []
+        self.link_losses: int | None = None
         n = self.node
+        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         n.create_subscription(PoseStamped, "measured_tip", self._on_measured, m.STATE_QOS)
         n.create_subscription(JointState, "tendon_states", self._on_state, m.STATE_QOS)
         n.create_subscription(JointTrajectory, "planned_trajectory",
@@ -144,6 +149,12 @@ class _Recorder:
         with self._lock:
             self.measured.append((self.m.stamp_to_seconds(msg.header.stamp),
                                   self.m.position_of(msg)))
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key == "link_losses":
+                    self.link_losses = int(kv.value)
 
     def _on_state(self, _msg) -> None:
         with self._lock:
@@ -200,6 +211,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
                         "waypoints (unreachable_policy is not clip?)")
     reach = np.linalg.norm(planned - targets, axis=1)
     n_sent = rec.count(rec.sent)
+    losses_before = rec.link_losses
     from std_srvs.srv import Trigger
 
     future = rec.execute.call_async(Trigger.Request())
@@ -222,9 +234,11 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     final = p[t >= end - 0.3]
     final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
         else float("nan")
+    losses = None if losses_before is None or rec.link_losses is None else \
+        rec.link_losses - losses_before  # diagnostics come at 1 Hz: may miss the last second
     return JobResult(name=name, targets=targets, planned=planned, times=times,
                      measured=measured, measured_track=p, reach_residual=reach,
-                     final_error_m=final_error)
+                     final_error_m=final_error, link_losses=losses)
 
 
 def plot(result: DemoResult, output: Path) -> Path:
@@ -280,7 +294,16 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
               and rec.execute.service_is_ready(), options.startup_timeout_s,
               "the driver's tendon_states, the mock's measured_tip and the ik node", stack)
         for name, targets in jobs:
-            result.jobs.append(_run_job(rec, stack, name, targets, options, log))
+            job = _run_job(rec, stack, name, targets, options, log)
+            for _ in range(options.retries):
+                if not job.link_losses:
+                    break
+                # the driver went safe (motors off) mid-motion: the run measured the
+                # safety reaction, not the tracking; say so and run it again
+                log(f"{name}: the driver lost the link to the mock {job.link_losses} times "
+                    f"(tracking RMS {job.rms_m * 1e3:.1f} mm); running it again")
+                job = _run_job(rec, stack, name, targets, options, log)
+            result.jobs.append(job)
     finally:
         if rec is not None:
             rec.close()
@@ -309,7 +332,8 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
             f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm, after settling "
             f"{job.final_error_m * 1e3:.2f} mm; {clipped} of {len(job.targets)} waypoints "
             f"clipped to the 300 N workspace (max {job.reach_residual.max() * 1e3:.1f} mm "
-            "from the request)")
+            f"from the request); driver link losses during the motion: "
+            f"{'?' if job.link_losses is None else job.link_losses}")
     if result.jobs:
         lines.append(f"overall: tracking RMS {result.rms_m * 1e3:.2f} mm, max "
                      f"{result.max_m * 1e3:.2f} mm over "
