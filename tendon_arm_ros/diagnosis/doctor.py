@@ -79,6 +79,10 @@ class Finding:
     x: np.ndarray = field(default=None, repr=False)
     block: dict[str, Any] = field(default_factory=dict, repr=False)
     plausible: bool = True
+    n_scalar: int = 0
+    sol: Any = field(default=None, repr=False)
+    rows: np.ndarray = field(default=None, repr=False)
+    history: bool = False
 
     @property
     def names(self) -> list[str]:
@@ -162,7 +166,8 @@ class Doctor:
                  min_gain: float = 0.1, min_explained: float = 0.3,
                  ic_threshold: float = 10.0, noise_factor: float = 1.25,
                  noise_floor_m: float | None = None, max_fit_samples: int = 400,
-                 max_load_fit_samples: int = 160,
+                 max_load_fit_samples: int = 100, arm_tolerance: float = 0.005,
+                 extra_noise_factor: float = 1.5,
                  second_candidates: int = 3, progress: Callable[[str], None] | None = None
                  ) -> None:
         names = list(EFFECT_NAMES if candidates is None else candidates)
@@ -179,6 +184,8 @@ class Doctor:
         self.noise_floor_m = noise_floor_m
         self.max_fit_samples = max_fit_samples
         self.max_load_fit_samples = max_load_fit_samples
+        self.arm_tolerance = arm_tolerance
+        self.extra_noise_factor = extra_noise_factor
         self.second_candidates = second_candidates
         self.progress = progress
 
@@ -199,17 +206,19 @@ class Doctor:
         test = np.isin(groups, held)
         return ~test, test
 
-    def _predict_rows(self, block: dict[str, Any], rows: np.ndarray, history: bool) -> np.ndarray:
-        arm = self.arm_
-        model = AugmentedModel(arm, {**dict(arm.effects), **block}) if block or arm.effects \
-            else model_from_params(arm)
+    def _predict_rows(self, block: dict[str, Any], rows: np.ndarray, history: bool,
+                      arm: ArmParams | None = None) -> np.ndarray:
+        arm = self.arm_ if arm is None else arm
+        model = AugmentedModel(arm, {**dict(arm.effects), **block}, self._warm) \
+            if block or arm.effects else model_from_params(arm)
         rec = self.recording_
         if history:  # history effects need the whole sequence in time order
             return model.markers(rec.tensions, rec.marker_stations)[rows]
         return model.markers(rec.tensions[rows], rec.marker_stations)
 
-    def _residuals(self, block: dict[str, Any], rows: np.ndarray, history: bool) -> np.ndarray:
-        pred = self._predict_rows(block, rows, history)
+    def _residuals(self, block: dict[str, Any], rows: np.ndarray, history: bool,
+                   arm: ArmParams | None = None) -> np.ndarray:
+        pred = self._predict_rows(block, rows, history, arm)
         r = pred - self.recording_.markers[rows]
         return np.where(np.isfinite(r), r, 0.0).reshape(-1)
 
@@ -247,6 +256,7 @@ class Doctor:
         n_scalar = int(np.sum(self.recording_.visible()[rows])) * 3
         best = None
         for x0 in starts:
+            self._warm: dict = {}
             # off a bound: trf's bound scaling stalls a start sitting on one
             x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
 
@@ -271,6 +281,7 @@ class Doctor:
         train_rms = math.sqrt(rss / max(n_scalar / 3, 1))
         heldout = self._rms(block, self.test_rows_, history)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
+        base_ic = self._baseline_ic(rows)
         intervals = self._intervals(best, rows, len(params))
         par = {p.name: float(v) for p, v in zip(params, x, strict=True)}
         ints = {p.name: [float(v - h), float(v + h)]
@@ -278,11 +289,63 @@ class Doctor:
         implausible = [p.name for p, v in zip(params, x, strict=True)
                        if not p.plausible[0] <= v <= p.plausible[1]]
         f = Finding(names[0] if len(names) == 1 else names, par, ints, train_rms, heldout,
-                    ic - self.baseline_ic_, False, "", x=x, block=block,
-                    plausible=not implausible)
+                    ic - base_ic, False, "", x=x, block=block,
+                    plausible=not implausible, n_scalar=n_scalar, sol=best, rows=rows,
+                    history=history)
         if implausible:
             f.reason = f"implausible fitted value(s): {', '.join(implausible)}"
         return f
+
+    def _baseline_ic(self, rows: np.ndarray) -> float:
+        key = (rows.size, int(rows.sum()))
+        if key not in self._baseline_ic_cache:
+            r = self._residuals({}, rows, False)
+            n = int(np.sum(self.recording_.visible()[rows])) * 3
+            self._baseline_ic_cache[key] = n * math.log(max(float(r @ r), 1e-300) / n)
+        return self._baseline_ic_cache[key]
+
+    def _nuisance_intervals(self, f: Finding) -> None:
+        """Widen ``f``'s intervals by what the arm file's own tolerance allows: B and the
+        tendon radii of every section are uncertain by ``arm_tolerance`` (relative), and
+        whatever of the fitted effect trades off against them is uncertain too
+        (linearised marginal covariance with a Gaussian prior on the nuisances)."""
+        if f.sol is None or self.arm_tolerance <= 0:
+            return
+        arm, n = self.arm_, self.arm_.n_sections
+        kinds = [k for k in ("B", "r") if not (k == "B" and "stiffness" in f.names)
+                 and not (k == "r" and "routing_radius" in f.names)]
+        if not kinds:
+            return
+        r0 = f.sol.fun
+        step = 1e-4
+        cols = []
+        for kind in kinds:
+            for i in range(n if kind == "B" else arm.n_tendons):
+                if kind == "B":
+                    scale = np.ones(n)
+                    scale[i] += step
+                    a2 = arm.replace(
+                        bending_stiffness=arm.bending_stiffness * scale,
+                        segment_stiffness=tuple(sb * sc for sb, sc in zip(
+                            arm.segment_stiffness, scale, strict=True)))
+                else:  # every tendon's radius on its own (per-channel routing tolerance)
+                    scale = np.ones(arm.n_tendons)
+                    scale[i] += step
+                    a2 = arm.replace(tendon_radii=arm.tendon_radii * scale.reshape(n, -1))
+                cols.append((self._residuals(f.block, f.rows, f.history, a2) - r0) / step)
+        Jc = np.stack(cols, axis=1)
+        Je = f.sol.jac
+        p = Je.shape[1]
+        sigma2 = max(float(r0 @ r0) / max(r0.size - p, 1), (self.noise_floor_ ** 2) / 3.0)
+        J = np.concatenate([Je, Jc], axis=1)
+        A = J.T @ J / sigma2
+        A[p:, p:] += np.eye(Jc.shape[1]) / self.arm_tolerance ** 2
+        cov = np.linalg.pinv(A)[:p, :p]
+        half = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        for k, name in enumerate(f.parameters):
+            v = f.parameters[name]
+            lo, hi = f.intervals[name]
+            f.intervals[name] = [float(min(lo, v - half[k])), float(max(hi, v + half[k]))]
 
     def _intervals(self, sol: Any, rows: np.ndarray, p: int) -> np.ndarray:
         """95 % half-widths, cluster-robust over pose groups."""
@@ -335,18 +398,25 @@ class Doctor:
         return None
 
     # ------------------------------------------------------------------ decide
-    def _judge(self, f: Finding, ref_heldout: float, ref_ic: float, floor: float) -> None:
-        """Set ``accepted`` and ``reason`` of ``f`` against a reference model."""
+    def _judge(self, f: Finding, ref_heldout: float, ref: Finding | None, floor: float,
+               noise_factor: float | None = None) -> None:
+        """Set ``accepted`` and ``reason`` of ``f`` against a reference model (the
+        baseline when ``ref`` is None)."""
+        noise_factor = self.noise_factor if noise_factor is None else noise_factor
         if not math.isfinite(f.heldout_rms_m):
             f.accepted, f.reason = False, f.reason or "no held-out error (fit failed)"
             return
         excess = ref_heldout ** 2 - floor ** 2
         explained = (ref_heldout ** 2 - f.heldout_rms_m ** 2) / excess if excess > 0 else 0.0
         gain = 1.0 - f.heldout_rms_m / ref_heldout
-        dic = f.delta_ic + self.baseline_ic_ - ref_ic
+        if ref is None:
+            dic = f.delta_ic
+        else:  # per-scalar change when the two were fitted on different pose sets
+            n = max(f.n_scalar, ref.n_scalar)
+            dic = (f.delta_ic / f.n_scalar - ref.delta_ic / ref.n_scalar) * n
         fails = []
-        if ref_heldout <= self.noise_factor * floor:
-            fails.append(f"the reference model is already within {self.noise_factor:g}x the "
+        if ref_heldout <= noise_factor * floor:
+            fails.append(f"the reference model is already within {noise_factor:g}x the "
                          f"noise floor ({ref_heldout * 1e3:.2f} vs {floor * 1e3:.2f} mm)")
         if gain < self.min_gain:
             fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
@@ -372,6 +442,7 @@ class Doctor:
         _check_inputs(recording, arm)
         self.recording_ = recording
         self.arm_ = arm
+        self._warm = {}
         parse_effects(arm.effects, arm.n_sections, arm.source)  # fail early on a bad block
         self.groups_ = recording.pose_groups()
         train, test = self._split(recording)
@@ -398,9 +469,9 @@ class Doctor:
         # baseline
         base_pred = model_from_params(arm).markers(recording.tensions, recording.marker_stations)
         self.location_ = locate(recording, arm, base_pred, floor)
+        self._baseline_ic_cache: dict[tuple[int, int], float] = {}
         r_train = self._residuals({}, rows, False)
         n_scalar = int(np.sum(recording.visible()[rows])) * 3
-        self.baseline_ic_ = n_scalar * math.log(max(float(r_train @ r_train), 1e-300) / n_scalar)
         base_train = math.sqrt(float(r_train @ r_train) / max(n_scalar / 3, 1))
         base_held = self._rms({}, self.test_rows_, False)
         per_section = self.location_["per_section_rms_m"]
@@ -413,7 +484,7 @@ class Doctor:
                 continue
             t0 = time.perf_counter()
             f = self._fit_effects([name], self._starts(name))
-            self._judge(f, base_held, self.baseline_ic_, floor)
+            self._judge(f, base_held, None, floor)
             findings.append(f)
             self._say(f"  {name:22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  dIC "
                       f"{f.delta_ic:+10.1f}  {'ACCEPT' if f.accepted else 'reject'}  "
@@ -440,16 +511,16 @@ class Doctor:
         if chosen is not None:
             current = chosen
             while (len(current.names) < self.max_effects
-                   and current.heldout_rms_m > self.noise_factor * floor):
+                   and current.heldout_rms_m > self.extra_noise_factor * floor):
                 others = sorted([f for f in findings if f.effect not in current.names
                                  and math.isfinite(f.delta_ic)], key=lambda f: f.delta_ic)
                 best_next: Finding | None = None
-                ref_ic = current.delta_ic + self.baseline_ic_
                 for other in others[:self.second_candidates]:
                     names = [*current.names, other.effect]
                     start = np.concatenate([current.x, other.x])
                     f = self._fit_effects(names, [start])
-                    self._judge(f, current.heldout_rms_m, ref_ic, floor)
+                    self._judge(f, current.heldout_rms_m, current, floor,
+                                self.extra_noise_factor)
                     combos.append(f)
                     self._say(f"  {'+'.join(names):22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm"
                               f"  {'ACCEPT' if f.accepted else 'reject'}")
@@ -468,6 +539,7 @@ class Doctor:
                 f.accepted = False if chosen is None or f is not chosen else f.accepted
         if chosen is not None:
             chosen.accepted = True
+            self._nuisance_intervals(chosen)
         verdict: str | list[str]
         if chosen is None:
             verdict = "none"

@@ -89,10 +89,10 @@ def _gravity_block(arm: ArmParams, x: np.ndarray) -> Block:
 
 
 def _axial_sections(arm: ArmParams) -> list[int]:
-    """Sections whose axial compression at the tension cap is visible (> 0.2 mm)."""
+    """Sections whose axial compression at the tension cap is visible (> 2 mm)."""
     through = arm.limits.tension_max * 3 * np.arange(arm.n_sections, 0, -1)
     compression = through / (3.0 * arm.axial_stiffness)
-    return [i for i in range(arm.n_sections) if compression[i] > 2e-4]
+    return [i for i in range(arm.n_sections) if compression[i] > 2e-3]
 
 
 def _axial_block(arm: ArmParams, x: np.ndarray) -> Block:

@@ -48,6 +48,7 @@ from .schedule import ScheduleOptions, build_schedule
 
 NULL = "none"
 MARKER_STATIONS = np.array([[1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])
+NUISANCE = 0.001  # relative RMS error of B and r in the truth vs the nominal arm file
 SAMPLES_PER_HOLD = 2  # repeated samples at a hold give the doctor its noise floor
 PRIMARY_EFFECTS = EFFECT_NAMES  # all thirteen are drawn
 
@@ -229,11 +230,11 @@ def _physics_available() -> bool:
 
 
 def _nuisance(arm: ArmParams, rng: np.random.Generator) -> ArmParams:
-    """Small errors in parameters the hidden effect does not touch (0.2 % of B and r)."""
-    b = arm.bending_stiffness * (1.0 + rng.normal(0.0, 0.002, arm.n_sections))
+    """Small errors in B and the tendon radii (0.1 % RMS) on top of the hidden effect."""
+    b = arm.bending_stiffness * (1.0 + rng.normal(0.0, NUISANCE, arm.n_sections))
     return arm.replace(bending_stiffness=b,
                        segment_stiffness=tuple(np.array([v]) for v in b),
-                       tendon_radii=arm.tendon_radii * (1.0 + rng.normal(0.0, 0.002,
+                       tendon_radii=arm.tendon_radii * (1.0 + rng.normal(0.0, NUISANCE,
                                                                           arm.tendon_radii.shape)))
 
 
@@ -245,6 +246,14 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
     for name in spec.effects:
         draw_effect(name, nominal, rng, truth)
     true_arm = _nuisance(nominal.with_variant("consistent"), rng)
+    # the nuisance is part of the truth where it is the same parameter as the effect
+    b_ratio = true_arm.bending_stiffness / nominal.bending_stiffness
+    r_ratio = (true_arm.tendon_radii / nominal.tendon_radii).mean(axis=1)
+    for i in range(nominal.n_sections):
+        if "stiffness" in spec.effects:
+            truth.recover[f"scale_{i + 1}"] *= float(b_ratio[i])
+        if "routing_radius" in spec.effects:
+            truth.recover[f"scale_{i + 1}"] += float(r_ratio[i]) - 1.0
     if "bending_scale" in truth.arm_changes:
         b = true_arm.bending_stiffness * np.asarray(truth.arm_changes["bending_scale"])
         true_arm = true_arm.replace(bending_stiffness=b,

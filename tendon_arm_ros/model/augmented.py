@@ -287,12 +287,17 @@ class AugmentedModel:
     (``tip_pose``, ``backbone``, ``markers``), so the fk node can run it.
     """
 
-    def __init__(self, arm: ArmParams, effects: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, arm: ArmParams, effects: Mapping[str, Any] | None = None,
+                 warm_start: dict | None = None) -> None:
+        """``warm_start``: a dict the model reads and updates with its last fixed point
+        (loads, friction), so that fitting, which evaluates nearby parameters over and
+        over, converges in a few iterations; results agree to ``LOAD_TOLERANCE``."""
         block = arm.effects if effects is None else effects
         self.values = parse_effects(block, arm.n_sections, arm.source)
         self.arm = arm if effects is None else arm.replace(effects=dict(effects))
         self._history = _History()
         self._streaming = False
+        self._warm = warm_start
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray) -> np.ndarray:
@@ -491,6 +496,10 @@ class AugmentedModel:
         ext = np.zeros((T, J, 3))  # body-frame external moment at sub-arc midpoints
         axial = np.zeros((T, J))  # pull of the distal loads along the tangent
         factor = np.ones_like(tj)  # capstan factor of each tendon at each sub-arc
+        warm = self._warm
+        if warm is not None and warm.get("shape") == (T, J) and \
+                warm.get("key") == (v.loads, friction):
+            ext, axial, factor = warm["ext"], warm["axial"], warm["factor"]
         iterations = v.iterations if (v.loads or friction) else 1
         previous = None
         for _ in range(iterations):
@@ -518,6 +527,9 @@ class AugmentedModel:
                 turn = np.linalg.norm(w, axis=-1)  # (T, J)
                 wrap = np.cumsum(turn, axis=1) - 0.5 * turn
                 factor = np.exp(-v.friction * sigma[:, None, :] * wrap[:, :, None])
+        if warm is not None and iterations > 1:
+            warm.update(shape=(T, J), key=(v.loads, friction), ext=ext, axial=axial,
+                        factor=factor)
         phi = np.zeros((T, n))
         np.add.at(phi.T, sec_of, np.linalg.norm(w, axis=-1).T)
         return pos, rot, phi
