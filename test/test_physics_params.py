@@ -77,9 +77,12 @@ def test_errors_from_an_arm_file_name_the_file(tmp_path):
         solve(arm, np.zeros(9))
 
 
-def test_simulate_command_json(capsys):
+def test_simulate_command_json(capsys, tmp_path):
     tensions = ["20", "0", "5", "0", "8", "0", "3", "0", "1"]
-    assert main(["simulate", "--arm", str(EXAMPLE), "--tensions", *tensions, "--json"]) == 0
+    plot = tmp_path / "shape.png"
+    assert main(["simulate", "--arm", str(EXAMPLE), "--tensions", *tensions, "--json",
+                 "--plot", str(plot)]) == 0
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     out = json.loads(capsys.readouterr().out)
     shape = solve(load_arm(EXAMPLE), np.array(tensions, dtype=float))
     assert np.allclose(out["tip_position"], shape.tip_position, atol=1e-12)

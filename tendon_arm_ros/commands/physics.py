@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from ..cli import CommandError
@@ -23,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="kg/m per section (replaces physics.gravity.linear_density)")
     p.add_argument("--tip-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
                    help="tip force in N, base frame (replaces physics.tip_wrench.force)")
+    p.add_argument("--plot", type=Path, metavar="FILE.png",
+                   help="write top and side views of the rod beside the model's backbone")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_simulate)
 
@@ -75,7 +78,13 @@ def run_simulate(args: argparse.Namespace) -> int:
         print("backbone:")
         for p in shape.positions:
             print(f"  [{p[0]:.6f}, {p[1]:.6f}, {p[2]:.6f}]")
+    if args.plot is not None:
+        from ..physics.figures import plot_shape
+
+        written = plot_shape(arm, shape, args.plot)
+        if not args.json:
+            print(f"plot: {written}")
     if not shape.converged:
-        print(f"tendon-arm simulate: warning: {shape.message}", file=__import__("sys").stderr)
+        print(f"tendon-arm simulate: warning: {shape.message}", file=sys.stderr)
         return 1
     return 0
