@@ -44,7 +44,7 @@ class Rig:
     """Mock node + driver process + a tester node with every topic and service."""
 
     def __init__(self, ros, tmp_path, driver_params: dict | None = None,
-                 mock_params: dict | None = None) -> None:
+                 mock_params: dict | None = None, wait_motors: bool = True) -> None:
         self.ros = ros
         self.link = str(tmp_path / "tty_tendon_arm")
         overrides = [Parameter("port_link", value=self.link)]
@@ -73,9 +73,11 @@ class Rig:
         self.clients = {name: self.node.create_client(kind, name) for name, kind in
                         (("enable", SetBool), ("estop", Trigger), ("reset_fault", Trigger),
                          ("tare", Trigger))}
-        ok = wait_for(lambda: len(self.states) > 20 and self.diag_value("control",
-                                                                        "motors_on") == "True",
-                      30.0)
+        if wait_motors:
+            ok = wait_for(lambda: len(self.states) > 20
+                          and self.diag_value("control", "motors_on") == "True", 30.0)
+        else:
+            ok = wait_for(lambda: self.diag_level("link") is not None, 30.0)
         if not ok:
             self.close()
             raise AssertionError(f"driver did not come up: {self.output()}")
@@ -116,6 +118,18 @@ class Rig:
         msg.name = list(names)
         msg.effort = [float(e) for e in efforts]
         self.command_pub.publish(msg)
+
+    def transition(self, transition_id: int) -> bool:
+        """A lifecycle transition through the driver's standard change_state service."""
+        from lifecycle_msgs.srv import ChangeState
+
+        client = self.node.create_client(ChangeState, "driver/change_state")
+        assert client.wait_for_service(timeout_sec=10.0)
+        request = ChangeState.Request()
+        request.transition.id = transition_id
+        future = client.call_async(request)
+        assert wait_for(future.done, 15.0)
+        return future.result().success
 
     def call(self, name: str, request=None):
         client = self.clients[name]
@@ -378,27 +392,39 @@ def test_stalled_motor_faults_and_recovers(rig_factory) -> None:
     rig = rig_factory()
     assert rig.hold(np.full(9, 5.0))
     set_mock(rig, fault_stall_motor=2)
-    rig.command(np.full(9, 40.0))
-    assert wait_for(lambda: "stalled" in rig.diag_message("control"), 10.0), rig.diag
+
+    def stalled() -> bool:
+        rig.command(np.full(9, 40.0))  # tendon_1_2 cannot follow: full duty, no motion
+        return "stalled" in rig.diag_message("control")
+    assert wait_for(stalled, 10.0, period=0.1), rig.diag.get("control")
     assert "tendon_1_2" in rig.diag_message("control")
-    assert rig.diag_level("channels") == 2
+    assert rig.diag_level("channels") == 2 and rig.diag_level("control") == 2
     assert wait_for(lambda: not rig.device_motors_on(), 3.0)
+    assert not rig.call("enable").success  # latched
     set_mock(rig, fault_stall_motor=0)
     assert rig.call("reset_fault").success and rig.call("enable").success
     assert rig.hold(np.full(9, 12.0))
 
 
-def test_tare_zeroes_load_cell_offsets(rig_factory) -> None:
-    rig = rig_factory()
-    assert rig.call("enable", SetBool.Request(data=False)).success
-    assert wait_for(lambda: np.all(rig.true_tension() < 0.01), 20.0), rig.true_tension()
+def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
+    """Configure only (port open, motors never on, tendons slack), tare, then activate."""
+    rig = rig_factory(driver_params={"autostart": False}, wait_motors=False)
+    assert rig.diag_message("link") == "not configured"
+    assert not rig.call("enable").success  # not active yet
+    assert rig.transition(1)  # configure: open + handshake
+    assert wait_for(lambda: rig.diag_value("link", "state") == "ok", 10.0)
+    assert rig.diag_value("control", "motors_on") == "False"
+    assert np.all(rig.true_tension() == 0.0)
     shifted = [o + 500.0 for o in rig.mock.get_parameter("load_cell_offset").value]
     set_mock(rig, load_cell_offset=shifted)  # the load cells drift by +0.5 N
-    assert wait_for(lambda: np.all(np.abs(rig.tension() - 0.5) < 0.15), 5.0), rig.tension()
     response = rig.call("tare")
     assert response.success, response.message
-    assert wait_for(lambda: np.all(np.abs(rig.tension()) < 0.15), 5.0), rig.tension()
-    assert rig.call("enable").success
+    assert rig.transition(3)  # activate: motors on
+    assert wait_for(lambda: len(rig.states) > 20, 10.0)  # states only while active
+    assert rig.diag_value("control", "motors_on") == "True" or wait_for(
+        lambda: rig.diag_value("control", "motors_on") == "True", 5.0)
     refused = rig.call("tare")
     assert not refused.success and "disabled" in refused.message
-    assert rig.hold(np.full(9, 10.0))
+    command = np.full(9, 10.0)
+    assert rig.hold(command)  # the tared calibration reads true tensions
+    assert wait_for(lambda: np.all(np.abs(rig.tension() - command) < 0.3), 3.0)

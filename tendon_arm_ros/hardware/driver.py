@@ -37,6 +37,7 @@ from .controller import ControllerConfig, TensionController, interpolate_efforts
 from .realtime import make_thread_realtime
 
 JOINT_NAMES: tuple[str, ...] = tuple(joint_names(3))
+_READ_TIMEOUT = 0.002  # s, the longest a read waits for the device
 
 
 class CommandError(ValueError):
@@ -217,6 +218,7 @@ class DriverCore:
         self.last_rejection = ""
         self.reconnects = 0
         self.tx_timeouts = 0
+        self.host_stalls = 0
         self._lost_cause = ""
         self.link_losses = 0
         self.safe_since: float | None = None  # monotonic time the last safe state began
@@ -236,7 +238,7 @@ class DriverCore:
         """Open the port and handshake (configure); raises LinkError with the reason."""
         cfg = self.config
         try:
-            port = serial.serial_for_url(cfg.port, baudrate=cfg.baudrate, timeout=0.002,
+            port = serial.serial_for_url(cfg.port, baudrate=cfg.baudrate, timeout=_READ_TIMEOUT,
                                          write_timeout=0.05)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(f"cannot open port {cfg.port!r}: {exc}") from exc
@@ -319,6 +321,7 @@ class DriverCore:
         backoff = self.config.reconnect_min
         next_attempt = 0.0
         last_tick: float | None = None
+        last_read = time.monotonic()
         next_keepalive = 0.0
         while not self._stop.is_set():
             if self.port is None:
@@ -350,6 +353,14 @@ class DriverCore:
                 self._port_lost(f"port {self.config.port!r} vanished: {exc}")
                 continue
             now = time.monotonic()
+            # Time this thread itself did not run (the host was stalled) is not silence
+            # of the device: it does not count toward the link timeout.  The device's
+            # watchdog keeps the arm safe across a host stall.
+            unattended = now - last_read - _READ_TIMEOUT
+            if unattended > 0.01:
+                self._last_valid += unattended
+                self.host_stalls += 1
+            last_read = now
             states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
             if states:
                 self._last_valid = now

@@ -358,7 +358,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "command_latency_p99_ms": f"{st.command_latency_p99_ms:.3f}",
         "command_latency_wall_ms": f"{st.command_latency_wall_ms:.3f}",
         "command_latency_wall_p99_ms": f"{st.command_latency_wall_p99_ms:.3f}",
-        "tx_timeouts": c.tx_timeouts, "scheduling": getattr(c, "scheduling", ""),
+        "tx_timeouts": c.tx_timeouts, "host_stalls": c.host_stalls, "scheduling": getattr(c, "scheduling", ""),
         "skipped_states": st.skipped_states,
         "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"})
     cfg = c.config.controller
