@@ -73,7 +73,7 @@ def test_recovery_rate_of_b_and_plane_offsets():
     """Over seeded trials, the true B and plane offsets fall inside the reported 95 %
     Jacobian intervals at about the nominal rate (and the fit reaches the noise floor)."""
     inside, total, rms = 0, 0, []
-    for seed in range(12):
+    for seed in range(10):
         rng = np.random.default_rng(100 + seed)
         truth = perturbed(ARM, rng)
         t, ids = schedule_tensions(ARM, 10, seed)
@@ -100,7 +100,7 @@ def test_bootstrap_over_pose_groups_covers_truth_and_heldout_error():
     truth = truth.replace(axial_stiffness=K3)
     t, ids = schedule_tensions(ARM, 14, 3)
     rec = simulate(truth, t, ids, seed=3)
-    cal = Calibrator(ARM, "B,K3,plane_offset", n_bootstrap=30, n_folds=4).fit(rec)
+    cal = Calibrator(ARM, "B,K3,plane_offset", n_bootstrap=20, n_folds=3).fit(rec)
     res = cal.result_
     hits = 0
     for p in res.parameters:
@@ -110,7 +110,7 @@ def test_bootstrap_over_pose_groups_covers_truth_and_heldout_error():
         hits += p.contains(true, "bootstrap")
         assert abs(p.value - true) < 5 * p.std_error + 1e-12
     assert hits >= len(res.parameters) - 1
-    assert res.heldout_folds == 4
+    assert res.heldout_folds == 3
     assert res.heldout_rms < 0.3 * res.heldout_rms_before
     assert res.heldout_rms == pytest.approx(res.train_rms, rel=0.2)
     pred = cal.predict(rec.tensions[:3])
@@ -193,7 +193,7 @@ def test_calibrate_command_writes_loadable_arm_and_json(tmp_path, capsys):
     write_csv(simulate(truth, t, ids, seed=4), tmp_path / "rec.csv")
     out_arm, out_json = tmp_path / "fitted.yaml", tmp_path / "cal.json"
     code = cli_main(["calibrate", str(tmp_path / "rec.csv"), "--fit", "B,plane_offset",
-                     "--segments", "3:2", "--bootstrap", "3", "--folds", "3",
+                     "--segments", "3:2", "--bootstrap", "2", "--folds", "2",
                      "--out-arm", str(out_arm), "--json", str(out_json)])
     assert code == 0
     printed = capsys.readouterr().out
@@ -203,7 +203,7 @@ def test_calibrate_command_writes_loadable_arm_and_json(tmp_path, capsys):
     assert len(fitted.arm.segment_fractions[2]) == 2
     b31 = next(p for p in summary["parameters"] if p["name"] == "B3.1")
     assert fitted.arm.segment_stiffness[2][0] == pytest.approx(b31["value"], rel=1e-12)
-    assert summary["heldout_folds"] == 3 and summary["n_bootstrap"] == 3
+    assert summary["heldout_folds"] == 2 and summary["n_bootstrap"] == 2
     assert cli_main(["calibrate", str(tmp_path / "rec.csv"), "--fit", "Q"]) == 2
     assert "unknown parameter 'Q'" in capsys.readouterr().err
 

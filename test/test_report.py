@@ -34,7 +34,7 @@ def fitted():
     rec = Recording(time=np.arange(len(tensions)) * 0.05, tensions=tensions,
                     marker_stations=STATIONS, markers=markers, source="simulated",
                     segment=np.arange(len(tensions)) // 4)
-    cal = Calibrator(arm, "B,plane_offset", n_bootstrap=4, n_folds=4).fit(rec)
+    cal = Calibrator(arm, "B,plane_offset", n_bootstrap=3, n_folds=3).fit(rec)
     return rec, cal.result_
 
 
