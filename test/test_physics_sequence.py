@@ -14,6 +14,7 @@ from tendon_arm_ros.physics import (
     friction_directions,
     reported_tensions,
     simulate_sequence,
+    simulate_sequences,
     solve,
 )
 
@@ -117,3 +118,20 @@ def test_bad_sequences_are_rejected(arm):
     with pytest.raises(CollapseError, match=r"650 N pass through section 3 \(tip\).*"
                                             r"EA = 612 N"):
         solve(arm, crushing)
+
+
+def test_batched_sequences_match_one_by_one(arm):
+    physics = PhysicsParams.from_dict({
+        "friction": {"coefficient": 0.2},
+        "gravity": {"vector": [0.0, 9.81, 0.0], "linear_density": [0.06, 0.04, 0.02]}})
+    a = _cycle(points=3)
+    b = a[:, ::-1].copy()  # another tendon cycled, the rest at 2 N
+    together = simulate_sequences(arm, np.stack([a, b]), physics=physics)
+    assert [len(r) for r in together] == [a.shape[0], b.shape[0]]
+    for seq, shapes in zip((a, b), together, strict=True):
+        alone = simulate_sequence(arm, seq, physics=physics)
+        for s1, s2 in zip(shapes, alone, strict=True):
+            assert s1.converged and s2.converged
+            assert np.abs(s1.positions - s2.positions).max() <= 2e-6
+    with pytest.raises(ValueError, match=r"sequences must be \(R, T, 9\)"):
+        simulate_sequences(arm, a)

@@ -86,7 +86,13 @@ class ScipyShooting:
 def run(quick: bool = False) -> list[BenchRow]:
     from ..model import kinematics as kin
     from ..model.params import default_arm
-    from ..physics import PhysicsParams, solve, solve_many
+    from ..physics import (
+        PhysicsParams,
+        simulate_sequence,
+        simulate_sequences,
+        solve,
+        solve_many,
+    )
     from ..physics.solver import _initial_moment, _setup_for
 
     arm = default_arm()
@@ -155,6 +161,23 @@ def run(quick: bool = False) -> list[BenchRow]:
         SECTION, "batched cold solve with gravity (16 poses), per pose", 1e3 * t_batch / 16, "ms",
         "one cold solve", 1e3 * t_single, "", "solve_many: one vectorised shot per Newton "
         "iteration for the whole batch"))
+
+    # --- many recordings with the same physics (the prover's null runs, for example) ---
+    friction = PhysicsParams.from_dict({"gravity": GRAVITY, "friction": {"coefficient": 0.1}})
+    n_rec, n_samples = (4, 4) if quick else (8, 8)
+    recordings = np.cumsum(rng.uniform(-1.0, 2.0, size=(n_rec, n_samples, 9)), axis=1) + 5.0
+    recordings = np.clip(recordings, 0.0, None)
+    t0 = time.perf_counter()
+    simulate_sequences(arm, recordings, physics=friction)
+    t_many = (time.perf_counter() - t0) / (n_rec * n_samples)
+    t0 = time.perf_counter()
+    for rec in recordings:
+        simulate_sequence(arm, rec, physics=friction)
+    t_one = (time.perf_counter() - t0) / (n_rec * n_samples)
+    rows.append(BenchRow(
+        SECTION, f"simulate_sequences ({n_rec} recordings x {n_samples} samples), per sample",
+        1e3 * t_many, "ms", "simulate_sequence, one recording at a time", 1e3 * t_one, "",
+        "gravity and friction, random walks of the tensions (steps up to 2 N)"))
 
     # --- no external force: one integration, versus the closed-form model ---------------
     t_rod = median_time(lambda: solve(arm, base_t, physics=plain), repeat=repeat, warmup=1)

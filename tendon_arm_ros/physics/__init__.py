@@ -2,7 +2,12 @@
 loads, routing errors, torsion, stiffness profiles and friction (pure numpy/scipy)."""
 
 from .params import PhysicsParams, PhysicsParamsError, SolverOptions
-from .sequence import friction_directions, reported_tensions, simulate_sequence
+from .sequence import (
+    friction_directions,
+    reported_tensions,
+    simulate_sequence,
+    simulate_sequences,
+)
 from .solver import CollapseError, Shape, SolverState, solve, solve_many
 
 __all__ = [
@@ -15,6 +20,7 @@ __all__ = [
     "friction_directions",
     "reported_tensions",
     "simulate_sequence",
+    "simulate_sequences",
     "solve",
     "solve_many",
 ]

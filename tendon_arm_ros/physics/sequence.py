@@ -18,7 +18,7 @@ import numpy as np
 from ..model.kinematics import check_tensions
 from ..model.params import ArmParams
 from .params import PhysicsParams
-from .solver import Shape, solve
+from .solver import Shape, solve, solve_many
 
 
 def friction_directions(tension_sequence: np.ndarray) -> np.ndarray:
@@ -48,6 +48,29 @@ def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
                          friction_direction=directions[k])
         shapes.append(previous)
     return shapes
+
+
+def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
+                       physics: PhysicsParams | None = None) -> list[list[Shape]]:
+    """Many recordings with the same physics at once: sequences (R, T, 9) -> R lists of
+    T shapes.  Sample k of every recording is solved in one vectorised batch
+    (``solve_many``), each warm-started from its own previous sample."""
+    seqs = np.asarray(sequences, dtype=float)
+    if seqs.ndim != 3 or seqs.shape[2] != arm.n_tendons:
+        raise ValueError(f"sequences must be (R, T, {arm.n_tendons}), got shape {seqs.shape}")
+    R, T = seqs.shape[:2]
+    check_tensions(arm, seqs.reshape(-1, arm.n_tendons))
+    directions = np.stack([friction_directions(s) for s in seqs])
+    if physics is None:
+        physics = PhysicsParams.from_arm(arm)
+    out: list[list[Shape]] = [[] for _ in range(R)]
+    previous: list[Shape | None] = [None] * R
+    for k in range(T):
+        previous = solve_many(arm, seqs[:, k], initial=previous, physics=physics,
+                              friction_direction=directions[:, k])
+        for r in range(R):
+            out[r].append(previous[r])
+    return out
 
 
 def reported_tensions(arm: ArmParams, true_tensions: np.ndarray,

@@ -291,6 +291,8 @@ def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None]
                        SolverState(m0[k]), "no external force: the tip moment is carried "
                        "unchanged to the base, one integration") for k in range(P)]
 
+    if initial is not None and len(initial) != P:
+        raise ValueError(f"initial: expected {P} shapes (or None entries), got {len(initial)}")
     warm = np.array([initial is not None and initial[k] is not None for k in range(P)])
     m0 = np.zeros((P, 3))
     if warm.any():
