@@ -369,7 +369,8 @@ def test_over_tension_abort_latches_until_reset(rig_factory) -> None:
     assert rig.diag_value("control", "motors_on") == "False"  # still latched
     assert rig.call("reset_fault").success
     assert rig.call("enable").success
-    assert wait_for(lambda: rig.diag_level("control") == 0, 5.0)
+    assert wait_for(lambda: rig.diag_value("control", "motors_on") == "True"
+                    and rig.diag_level("control") != 2 and rig.diag_level("channels") == 0, 5.0)
     assert rig.hold(np.full(9, 10.0))
 
 

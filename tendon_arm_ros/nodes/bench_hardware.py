@@ -141,6 +141,9 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
     return [
         BenchRow(SECTION, "driver loop rate (mock + driver)", float(c["loop_rate_hz"]), "ticks/s",
                  "bare sleep loop, same rate", bare_rate, "1000 Hz (floor 500)", note),
+        BenchRow(SECTION, "driver loop period p50", float(c["period_p50_ms"]), "ms",
+                 "bare sleep loop period p50", float(np.median(bare[100:]) * 1e3), "1.0 ms",
+                 f"{c.get('skipped_states')} STATE frames answered only by a newer one"),
         BenchRow(SECTION, "driver period jitter p50", float(c["jitter_p50_ms"]), "ms",
                  "bare sleep loop p50", b50, "", note),
         BenchRow(SECTION, "driver period jitter p99", float(c["jitter_p99_ms"]), "ms",
