@@ -99,3 +99,19 @@ def test_render_report_is_reusable_with_any_models(tmp_path, fitted):
         render_report(tmp_path / "x", rec, models, poses=[10_000])
     with pytest.raises(ValueError, match="at least one model"):
         render_report(tmp_path / "x", rec, {})
+
+
+def test_report_command_draws_arm_files(tmp_path, fitted, capsys):
+    from tendon_arm_ros.cli import main as cli_main
+    from tendon_arm_ros.diagnosis.recordings import write_csv
+
+    rec, res = fitted
+    write_csv(rec, tmp_path / "rec.csv")
+    res.initial_arm.save(tmp_path / "nominal.yaml")
+    res.arm.save(tmp_path / "fitted.yaml")
+    assert cli_main(["report", str(tmp_path / "rec.csv"), "--arm", str(tmp_path / "nominal.yaml"),
+                     "--arm", str(tmp_path / "fitted.yaml"), "--out", str(tmp_path / "r")]) == 0
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert f"| fitted | {mm(res.train_rms)} |" in md
+    assert f"| nominal | {mm(res.before.rms)} |" in md
+    assert "report:" in capsys.readouterr().out
