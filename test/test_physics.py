@@ -302,3 +302,22 @@ def test_shape_layout_and_markers(arm):
     assert np.abs(between - fine.positions[[21, 119]]).max() <= 1e-7
     with pytest.raises(ValueError, match=r"section in 1\.\.3"):
         shape.markers(np.array([[4, 0.5]]))
+
+
+def test_multi_segment_sections_are_piecewise_stiffness(arm):
+    """The paper's Section V option (a section of segments with their own B): the rod
+    takes EI piecewise along the section, steps aligned to the segment boundaries,
+    and agrees with the consistent model."""
+    data = arm.to_dict()
+    data["arm"]["sections"][0]["segments"] = [{"fraction": 0.4, "bending_stiffness": 1.5},
+                                              {"fraction": 0.6, "bending_stiffness": 3.0}]
+    data["arm"]["sections"][1]["segments"] = [{"fraction": 1 / 3, "bending_stiffness": 1.0},
+                                              {"fraction": 2 / 3, "bending_stiffness": 1.4}]
+    segmented = params_from_dict(data, source="segmented")
+    t = np.array([30.0, 0.0, 10.0, 0.0, 12.0, 3.0, 4.0, 0.0, 2.0])
+    shape = solve(segmented, t)
+    assert shape.positions.shape[0] == 1 + 20 + 21 + 20  # 21: a step edge at 1/3
+    model = kin.section_end_frames(segmented, t, variant="consistent").position[0]
+    assert np.abs(shape.section_end_positions - model).max() <= 1e-12
+    uniform = kin.section_end_frames(arm, t, variant="consistent").position[0]
+    assert np.abs(shape.section_end_positions - uniform).max() >= 1e-3

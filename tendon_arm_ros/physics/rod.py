@@ -60,8 +60,10 @@ class RodSetup:
     lengths: np.ndarray  # (n,) undeformed
     steps: np.ndarray  # (n,) integration steps per section
     section_start: np.ndarray  # (n,) undeformed arc at the start of each section
-    ei_start: np.ndarray  # (n,)
-    ei_end: np.ndarray  # (n,)
+    ei_start: np.ndarray  # (n,) EI multiplier at the start of each section (ei_profile)
+    ei_end: np.ndarray  # (n,) ... and at its end
+    segment_edges: tuple[np.ndarray, ...]  # per section: cumulative segment fractions [0..1]
+    segment_ei: tuple[np.ndarray, ...]  # per section: EI of each segment (the arm's B)
     gj_ratio: np.ndarray | None  # (n,) GJ = EI / ratio, or None for rigid torsion
     gj_fixed: np.ndarray | None  # (n,) explicit GJ
     ea: np.ndarray  # (n,)
@@ -127,6 +129,20 @@ def _weight_moment(setup: RodSetup, positions: np.ndarray) -> np.ndarray:
     return out
 
 
+def _aligned_steps(base: int, spacers: int, edges: np.ndarray, limit: int = 20) -> int:
+    """The smallest step count >= base that puts every spacer and every segment
+    boundary (the paper's multi-segment sections) on a step boundary, so the
+    integrator never steps across a jump in load or stiffness; ``base`` if none
+    up to ``limit * base`` does."""
+    for steps in range(base, limit * base + 1):
+        if spacers > 0 and steps % spacers:
+            continue
+        marks = edges * steps
+        if np.all(np.abs(marks - np.round(marks)) < 1e-9 * steps):
+            return steps
+    return base
+
+
 def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
     n = arm.n_sections
     if physics.n_sections != n:
@@ -136,10 +152,10 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
     counts = (physics.spacers_per_section if physics.spacers_per_section is not None
               else np.zeros(n, dtype=int))
     spacer_mass = physics.spacer_mass if physics.spacer_mass is not None else np.zeros(n)
-    steps = np.array([base_steps if c <= 0 else int(c * np.ceil(base_steps / c))
-                      for c in counts], dtype=int)
+    edges = tuple(np.concatenate([[0.0], np.cumsum(f)]) for f in arm.segment_fractions)
+    steps = np.array([_aligned_steps(base_steps, int(counts[i]), edges[i]) for i in range(n)],
+                     dtype=int)
     start = np.concatenate([[0.0], np.cumsum(L)[:-1]])
-    EI = arm.effective_bending_stiffness.astype(float)
     prof = physics.ei_profile if physics.ei_profile is not None else np.ones((n, 2))
     ea_factor = 3.0 if physics.axial_reading == "3K" else 1.0
     EA = ea_factor * arm.axial_stiffness * L
@@ -187,7 +203,9 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
     passes = 2 if (torsion or physics.has_helix) else 1
     return RodSetup(
         n=n, lengths=L, steps=steps, section_start=start,
-        ei_start=EI * prof[:, 0], ei_end=EI * prof[:, 1],
+        ei_start=prof[:, 0].astype(float), ei_end=prof[:, 1].astype(float),
+        segment_edges=edges,
+        segment_ei=tuple(np.asarray(b, dtype=float) for b in arm.segment_stiffness),
         gj_ratio=gj_ratio, gj_fixed=gj_fixed, ea=EA, ga=float(physics.shear_stiffness),
         compressed=physics.moment_law == "compressed",
         tendon_radius=radius.reshape(-1), tendon_angle0=angle0, tendon_section=tendon_section,
@@ -279,7 +297,18 @@ def _tables(setup: RodSetup) -> _Tables:
     sec = setup.stage_section
     s_local = setup.stage_s - setup.section_start[sec][:, None]  # (K, 3)
     frac = s_local / setup.lengths[sec][:, None]
-    ei = setup.ei_start[sec][:, None] + (setup.ei_end[sec] - setup.ei_start[sec])[:, None] * frac
+    mult = (setup.ei_start[sec][:, None]
+            + (setup.ei_end[sec] - setup.ei_start[sec])[:, None] * frac)
+    base_ei = np.empty_like(frac)
+    for kk in range(K):
+        i = sec[kk]
+        edges, ei_seg = setup.segment_edges[i], setup.segment_ei[i]
+        # one-sided at a boundary: a step's start takes the segment after it, its end
+        # the segment before it
+        for j, nudge in ((0, 1e-9), (1, 0.0), (2, -1e-9)):
+            m = int(np.searchsorted(edges, frac[kk, j] + nudge, side="right")) - 1
+            base_ei[kk, j] = ei_seg[min(max(m, 0), ei_seg.size - 1)]
+    ei = base_ei * mult
     if setup.torsion:
         gj = (setup.gj_fixed[sec][:, None] * np.ones_like(ei) if setup.gj_fixed is not None
               else ei / setup.gj_ratio[sec][:, None])
