@@ -25,6 +25,7 @@
     position_rate_limit: 0.5
     max_following_error: 0.01
     stall_timeout: 0.5
+    stuck_load_cell_samples: 200
     realtime_priority: 20
     kp: [0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005, 0.0005]
     kd: [1.0e-06, 1.0e-06, 1.0e-06, 1.0e-06, 1.0e-06, 1.0e-06, 1.0e-06, 1.0e-06, 1.0e-06]

@@ -63,6 +63,7 @@ class Rig:
                                        stderr=subprocess.STDOUT, text=True)
         self.node = ros.node("driver_tester", namespace=NS)
         self.states: deque = deque(maxlen=4000)
+        self.malformed: list = []
         self.diag: dict[str, tuple[int, str, dict]] = {}
         self.node.create_subscription(JointState, "tendon_states", self._on_state, 10)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
@@ -84,7 +85,8 @@ class Rig:
 
     # ---------------------------------------------------------------- io
     def _on_state(self, msg: JointState) -> None:
-        assert msg.header.frame_id == "tendon_arm_base" and list(msg.name) == list(JOINT_NAMES)
+        if msg.header.frame_id != "tendon_arm_base" or list(msg.name) != list(JOINT_NAMES):
+            self.malformed.append(msg)
         self.states.append((time.monotonic(), np.array(msg.effort), np.array(msg.position)))
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -232,6 +234,8 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
         assert wait_for(lambda c=command: rig.reached(c), 3.0), \
             f"true {rig.true_tension()} measured {rig.tension()}"
     print(f"settle times {np.round(settle_times, 3)} s (link undisturbed: {clean})")
+    assert not rig.malformed, rig.malformed[0]  # frame id and joint names on every state
+    assert rig.states[-1][0] - rig.states[0][0] > 1.0
     undisturbed = [s for s, c in zip(settle_times, clean, strict=True) if c]
     assert undisturbed, "every step was disturbed by a link loss (machine stalls)"
     assert max(undisturbed) <= 1.0, f"settle times {settle_times}"
@@ -405,6 +409,19 @@ def test_stalled_motor_faults_and_recovers(rig_factory) -> None:
     set_mock(rig, fault_stall_motor=0)
     assert rig.call("reset_fault").success and rig.call("enable").success
     assert rig.hold(np.full(9, 12.0))
+
+
+def test_stuck_load_cell_faults_and_recovers(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 8.0))
+    set_mock(rig, fault_stuck_load_cell=7)  # tendon_3_1 repeats its last reading
+    assert wait_for(lambda: "load cell stuck" in rig.diag_message("control"), 5.0), \
+        rig.diag.get("control")
+    assert "tendon_3_1" in rig.diag_message("control") and rig.diag_level("channels") == 2
+    assert wait_for(lambda: not rig.device_motors_on(), 3.0)
+    set_mock(rig, fault_stuck_load_cell=0)
+    assert rig.call("reset_fault").success and rig.call("enable").success
+    assert rig.hold(np.full(9, 8.0))
 
 
 def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:

@@ -35,6 +35,7 @@ DRIVER_DEFAULTS: dict[str, object] = {
     "position_rate_limit": 0.5,
     "max_following_error": 0.01,
     "stall_timeout": 0.5,
+    "stuck_load_cell_samples": 200,
     "realtime_priority": 20,
     "kp": [5.0e-4] * 9,
     "kd": [1.0e-6] * 9,

@@ -181,6 +181,7 @@ class DriverConfig:
     reconnect_max: float = 1.0
     recovery_frames: int = 50
     stall_timeout: float = 0.5
+    stuck_load_cell_samples: int = 200   # identical raw readings in a row -> fault; 0 = off
     compliance_period: int = 20           # ticks between compliance updates
     tare_samples: int = 100
     realtime_priority: int = 20
@@ -232,6 +233,8 @@ class DriverCore:
         self._skipped = 0
         self._stall_timer = np.zeros(p.N_CHANNELS)
         self._last_counts: np.ndarray | None = None
+        self._last_raw: np.ndarray | None = None
+        self._same_raw = np.zeros(p.N_CHANNELS, dtype=int)
 
     # ------------------------------------------------------------------ link
     def open(self) -> p.Info:
@@ -449,6 +452,7 @@ class DriverCore:
             self._latch(f"tension above abort limit on {names}: "
                         f"{np.round(tension[over], 1).tolist()} N", now)
         self._check_stall(counts, now)
+        self._check_stuck_load_cells(state.load_cell_raw, now)
         motors = (self.enable_requested and not self.fault and not self.estopped
                   and self.link_state == "ok")
         if motors:
@@ -489,6 +493,24 @@ class DriverCore:
             self.channel_fault_names = names
             self._latch(f"motor stalled on {names}: full duty for "
                         f"{self.config.stall_timeout:g} s without encoder motion", now)
+
+    def _check_stuck_load_cells(self, raw: np.ndarray, now: float) -> None:
+        """A live load cell never repeats its raw reading for long (ADC noise is several
+        counts); a frozen one would let the tension loop wind a tendon without limit."""
+        limit = self.config.stuck_load_cell_samples
+        if limit <= 0:
+            return
+        last = self._last_raw
+        self._last_raw = raw
+        if last is None:
+            return
+        self._same_raw = np.where(raw == last, self._same_raw + 1, 0)
+        stuck = self._same_raw >= limit
+        if stuck.any() and self.snapshot.motors_on and not self.fault:
+            names = [JOINT_NAMES[i] for i in np.flatnonzero(stuck)]
+            self.channel_fault_names = names
+            self._latch(f"load cell stuck on {names}: the same raw reading {limit} times "
+                        "in a row", now)
 
     def _latch(self, reason: str, now: float) -> None:
         self.fault = reason
@@ -539,6 +561,7 @@ class DriverCore:
         was = self.fault or ("emergency stop" if self.estopped else "")
         self.fault, self.estopped, self.channel_fault_names = "", False, []
         self._stall_timer[:] = 0
+        self._same_raw[:] = 0
         return True, f"cleared: {was}" if was else "no fault to clear"
 
     def tare(self, timeout: float = 2.0) -> tuple[bool, str]:

@@ -59,6 +59,7 @@ _DESCRIPTIONS = {
     "position_rate_limit": "speed limit of the position reference, m/s",
     "max_following_error": "clamp of the position reference around the encoder, m",
     "stall_timeout": "full duty without encoder motion for this long -> stall fault, s",
+    "stuck_load_cell_samples": "identical raw load-cell readings in a row -> fault (0 = off)",
     "realtime_priority": "SCHED_FIFO priority of the control thread (0 = normal scheduling)",
     "kp": "PD proportional gain per channel, duty per count",
     "kd": "PD derivative gain per channel, duty per count/s",
@@ -140,6 +141,7 @@ class DriverNode(LifecycleNode):
             reconnect_min=self._param("reconnect_backoff_min"),
             reconnect_max=self._param("reconnect_backoff_max"),
             stall_timeout=self._param("stall_timeout"),
+            stuck_load_cell_samples=self._param("stuck_load_cell_samples"),
             realtime_priority=self._param("realtime_priority"))
         stiffness = np.asarray(self._param("tendon_stiffness"), dtype=float)
 
@@ -358,7 +360,8 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "command_latency_p99_ms": f"{st.command_latency_p99_ms:.3f}",
         "command_latency_wall_ms": f"{st.command_latency_wall_ms:.3f}",
         "command_latency_wall_p99_ms": f"{st.command_latency_wall_p99_ms:.3f}",
-        "tx_timeouts": c.tx_timeouts, "host_stalls": c.host_stalls, "scheduling": getattr(c, "scheduling", ""),
+        "tx_timeouts": c.tx_timeouts, "host_stalls": c.host_stalls,
+        "scheduling": getattr(c, "scheduling", ""),
         "skipped_states": st.skipped_states,
         "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"})
     cfg = c.config.controller
@@ -388,6 +391,8 @@ def _check_parameter(name: str, value) -> str:
     if name in positive and not (isinstance(value, (int, float)) and math.isfinite(value)
                                  and value > 0):
         return f"must be a finite number > 0, got {value!r}"
+    if name in ("stuck_load_cell_samples", "realtime_priority") and not 0 <= value <= 100000:
+        return f"must be >= 0, got {value!r}"
     if name in ("tension_min", "tension_max") and not (math.isfinite(value) and value >= 0):
         return f"must be >= 0, got {value!r}"
     if name in arrays:
