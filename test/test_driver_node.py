@@ -1,0 +1,93 @@
+"""Driver node without hardware: lifecycle failures, parameter and command validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.parameter import Parameter
+
+from tendon_arm_ros.hardware import driver as core
+from tendon_arm_ros.hardware.calibration import Calibration
+from tendon_arm_ros.hardware.controller import ControllerConfig
+from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS
+from tendon_arm_ros.nodes.driver_node import DriverNode
+
+pytestmark = pytest.mark.ros
+TMAX = np.full(9, 300.0)
+
+
+def _node(ros, **params) -> DriverNode:
+    return ros.add(DriverNode(context=ros.context, namespace="tendon_arm",
+                              parameter_overrides=[Parameter(k, value=v)
+                                                   for k, v in params.items()]))
+
+
+@pytest.mark.parametrize("port", ["", "/nonexistent/ttyACM7", "loop://"])
+def test_configure_fails_cleanly(ros, port) -> None:
+    node = _node(ros, port=port)
+    assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+    assert node.core is None  # nothing left open; the node keeps running
+
+
+def _core(port: str) -> core.DriverCore:
+    d = DRIVER_DEFAULTS
+    cal = Calibration.from_values(d["metres_per_count"], d["newtons_per_count"],
+                                  d["load_cell_offset"])
+    ctl = ControllerConfig.from_values(kp=d["kp"], kd=d["kd"],
+                                       metres_per_count=d["metres_per_count"],
+                                       tension_min=2.0, tension_max=300.0,
+                                       abort_tension=330.0)
+    return core.DriverCore(core.DriverConfig(port=port, calibration=cal, controller=ctl,
+                                             handshake_timeout=0.2))
+
+
+def test_link_errors_say_what_is_wrong() -> None:
+    with pytest.raises(core.LinkError, match="cannot open port '/nonexistent'"):
+        _core("/nonexistent").open()
+    # loop:// echoes our HELLO: bytes arrive but never a valid INFO -> "corrupt reply"
+    with pytest.raises(core.LinkError, match="corrupt reply"):
+        _core("loop://").open()
+
+
+def test_parameters_rejected_with_reason(ros) -> None:
+    node = _node(ros)
+    for name, value, reason in (("command_timeout", -1.0, "must be a finite number > 0"),
+                                ("kp", [1e-4] * 8, "1 or 9 finite values"),
+                                ("tension_max", -5.0, ">= 0"),
+                                ("newtons_per_count", [0.0] * 9, "> 0")):
+        result = node.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and reason in result.reason, (name, result.reason)
+    assert node.set_parameters([Parameter("command_timeout", value=2.5)])[0].successful
+
+
+def test_service_calls_before_configure_are_refused(ros) -> None:
+    from std_srvs.srv import SetBool
+
+    node = _node(ros)
+    response = node._on_enable(SetBool.Request(data=True), SetBool.Response())
+    assert not response.success and "not active" in response.message
+
+
+@pytest.mark.parametrize("names, efforts, reason", [
+    (core.JOINT_NAMES, [1.0] * 8, "9 names but 8 efforts"),
+    ([*core.JOINT_NAMES[:8], "tendon_1_1"], [1.0] * 9, "duplicate"),
+    (core.JOINT_NAMES, [np.nan] + [1.0] * 8, "finite"),
+    (core.JOINT_NAMES, [301.0] + [1.0] * 8, "tendon_1_1 = 301 N is outside"),
+])
+def test_command_validation(names, efforts, reason) -> None:
+    with pytest.raises(core.CommandError, match=reason):
+        core.constant_setpoint(list(names), efforts, TMAX, 0.0)
+
+
+def test_command_reordered_by_name_and_trajectory_interpolated() -> None:
+    names = list(reversed(core.JOINT_NAMES))
+    sp = core.constant_setpoint(names, list(range(9)), TMAX, 0.0)
+    np.testing.assert_allclose(sp.at(5.0), np.arange(9)[::-1])
+    traj = core.trajectory_setpoint(list(core.JOINT_NAMES), [0.0, 2.0],
+                                    [[0.0] * 9, [20.0] * 9], TMAX, start=10.0, now=10.0)
+    np.testing.assert_allclose(traj.at(11.0), 10.0)
+    assert traj.expires(1.0) == pytest.approx(13.0)
+    with pytest.raises(core.CommandError, match="point 1 has 8 efforts"):
+        core.trajectory_setpoint(list(core.JOINT_NAMES), [0.0, 1.0], [[1.0] * 9, [1.0] * 8],
+                                 TMAX, 0.0, 0.0)
