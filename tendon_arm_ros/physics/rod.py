@@ -244,6 +244,7 @@ for _r, _c, _w, _sgn in ((0, 1, 2, -1), (0, 2, 1, 1), (1, 0, 2, 1), (1, 2, 0, -1
                          (2, 0, 1, -1), (2, 1, 0, 1)):
     _HAT9[_w, 3 * _r + _c] = _sgn
 _I9 = np.eye(3).reshape(9)
+_ONES3 = np.ones(3)
 _TINY = 1e-300  # keeps sin(x)/x finite at x = 0 without a branch (sin(tiny) = tiny)
 
 
@@ -258,14 +259,17 @@ def _hat(w: np.ndarray) -> np.ndarray:
 
 
 def _exp_rotation(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: exp(hat(w)) = cos x I + (sin x / x) W + ((1 - cos x) / x^2) w w^T."""
-    x = np.sqrt(np.einsum("bi,bi->b", w, w)) + _TINY
-    a = np.sin(x) / x
-    half = np.sin(0.5 * x) / x
-    b = 2.0 * half * half
+    """Rodrigues: exp(hat(w)) = cos x I + (sin x / x) W + ((1 - cos x) / x^2) w w^T.
+    (1 - cos x) / x^2 loses relative accuracy for tiny x, but it multiplies w w^T,
+    which is then tinier still: the rotation stays exact to rounding."""
+    x2 = (w * w) @ _ONES3
+    x = np.sqrt(x2) + _TINY
     c = np.cos(x)
-    ww = (w[:, :, None] * w[:, None, :]).reshape(-1, 9)
-    R9 = a[:, None] * (w @ _HAT9) + b[:, None] * ww + c[:, None] * _I9
+    a = np.sin(x) / x
+    b = (1.0 - c) / (x2 + _TINY)
+    R9 = (w @ _HAT9) * a[:, None]
+    R9 += (w[:, :, None] * (w * b[:, None])[:, None, :]).reshape(-1, 9)
+    R9 += c[:, None] * _I9
     return R9.reshape(-1, 3, 3)
 
 
@@ -393,7 +397,7 @@ def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
     v = E_TANGENT + (NB - Ft) * inv_se
     u = (MB - Mt) * tb.inv_bt[kk, j]
     if c.compressed:
-        u = u * np.sqrt(np.einsum("bi,bi->b", v, v))[:, None]
+        u = u * np.sqrt((v * v) @ _ONES3)[:, None]
     if c.two_pass or c.full_lengths:
         q = (v[:, None, :] + (u @ tb.u_to_q[kk, j]).reshape(-1, nt, 3)
              + tb.rp[kk, j])
