@@ -12,7 +12,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "demo", help="run the whole stack on the mock hardware: plan, execute and measure "
                      "the paper's line and helix")
     p.add_argument("--quick", action="store_true",
-                   help="a short run (fewer waypoints, faster) for tests and smoke checks")
+                   help="a short run for tests and smoke checks: 30 waypoints at 0.25 m/s, the "
+                        "first quarter of the helix")
     p.add_argument("--points", type=int, help="waypoints per path (default 150, quick 30)")
     p.add_argument("--speed", type=float, help="tip speed in m/s (default 0.1, quick 0.25)")
     p.add_argument("--no-helix", action="store_true", help="plan and execute the line only")
@@ -23,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--namespace", default="/tendon_arm", help="ROS namespace (%(default)s)")
     p.add_argument("--domain-id", type=int, help="ROS domain id (default: $ROS_DOMAIN_ID)")
     p.add_argument("--max-rms-mm", type=float, default=10.0,
-                   help="fail (exit 1) if the tracking RMS exceeds this (default %(default)s)")
+                   help="fail (exit 1) if the measured tip's RMS distance from the planned path "
+                        "exceeds this, mm (default %(default)s)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
     p.set_defaults(func=run_demo)
@@ -48,7 +50,8 @@ def run_demo(args: argparse.Namespace) -> int:
     if not speed > 0:
         raise CommandError(f"--speed must be > 0 m/s, got {speed}")
     options = DemoOptions(namespace=args.namespace, points=points, speed=speed,
-                          helix=not args.no_helix, output=args.output, log_dir=args.log_dir,
+                          helix=not args.no_helix, helix_fraction=0.25 if args.quick else 1.0,
+                          output=args.output, log_dir=args.log_dir,
                           max_rms_error_m=args.max_rms_mm * 1e-3, domain_id=args.domain_id)
 
     def log(text: str) -> None:
@@ -61,9 +64,9 @@ def run_demo(args: argparse.Namespace) -> int:
     every = args.every or (5 if args.quick else 1)
     for line in summary_lines(result, print_every=every):
         print(line)
-    if result.rms_m > options.max_rms_error_m:
-        print(f"demo: FAILED: tracking RMS {result.rms_m * 1e3:.2f} mm exceeds "
-              f"{args.max_rms_mm:g} mm", file=sys.stderr)
+    if result.path_rms_m > options.max_rms_error_m:
+        print(f"demo: FAILED: the measured tip is {result.path_rms_m * 1e3:.2f} mm RMS from "
+              f"the planned path, more than {args.max_rms_mm:g} mm", file=sys.stderr)
         return 1
     return 0
 

@@ -34,6 +34,7 @@ class DemoOptions:
     points: int = 150
     speed: float = 0.1                 # m/s along the planned tip path
     helix: bool = True
+    helix_fraction: float = 1.0        # the first fraction of the helix (quick: a quarter)
     output: Path = Path("out/demo.png")
     log_dir: Path | None = Path("out/demo_logs")
     max_rms_error_m: float = 0.01      # success criterion on the tracking RMS
@@ -58,6 +59,10 @@ class JobResult:
     reach_residual: np.ndarray     # (N,) |planned - target| (the IK's clipping)
     final_error_m: float           # |measured - planned| after settling at the last point
     link_losses: int | None = None  # the driver's link losses during the motion
+    faults: list[str] = field(default_factory=list)  # faults the driver latched meanwhile
+    lag_s: float = 0.0             # time shift that best aligns measured with planned
+    lagged_rms_m: float = 0.0      # tracking RMS after that shift
+    path_deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) m
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -70,6 +75,10 @@ class JobResult:
     @property
     def max_m(self) -> float:
         return float(self.tracking_error.max())
+
+    @property
+    def path_rms_m(self) -> float:
+        return float(np.sqrt(np.mean(self.path_deviation ** 2)))
 
 
 @dataclass
@@ -86,6 +95,11 @@ class DemoResult:
     def max_m(self) -> float:
         return max(j.max_m for j in self.jobs)
 
+    @property
+    def path_rms_m(self) -> float:
+        e = np.concatenate([j.path_deviation for j in self.jobs])
+        return float(np.sqrt(np.mean(e ** 2)))
+
 
 class _Recorder:
     """The demo's rclpy side: a node, its subscriptions and clients, spun in a thread."""
@@ -98,7 +112,7 @@ class _Recorder:
         from rclpy.context import Context
         from rclpy.executors import MultiThreadedExecutor
         from sensor_msgs.msg import JointState
-        from std_srvs.srv import Trigger
+        from std_srvs.srv import SetBool, Trigger
         from trajectory_msgs.msg import JointTrajectory
 
         from . import messages as m
@@ -120,6 +134,7 @@ class _Recorder:
         self.paths: list = []
         self.sent: list = []
         self.link_losses: int | None = None
+        self.faults: list[str] = []      # latched driver faults seen in /diagnostics
         n = self.node
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         n.create_subscription(PoseStamped, "measured_tip", self._on_measured, m.STATE_QOS)
@@ -132,6 +147,8 @@ class _Recorder:
                               lambda msg: self._append(self.sent, msg), m.COMMAND_QOS)
         self.request_pub = n.create_publisher(PathMsg, "path_request", m.COMMAND_QOS)
         self.execute = n.create_client(Trigger, "execute")
+        self.reset_fault = n.create_client(Trigger, "reset_fault")
+        self.enable = n.create_client(SetBool, "enable")
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -152,6 +169,10 @@ class _Recorder:
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
+            if status.message.startswith(("fault", "emergency")):
+                with self._lock:
+                    if not self.faults or self.faults[-1] != status.message:
+                        self.faults.append(status.message)
             for kv in status.values:
                 if kv.key == "link_losses":
                     self.link_losses = int(kv.value)
@@ -175,6 +196,7 @@ class _Recorder:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def close(self) -> None:
+        self.executor.remove_node(self.node)
         self.executor.shutdown(timeout_sec=5.0)
         self._thread.join(timeout=5.0)
         self.node.destroy_node()
@@ -212,6 +234,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     reach = np.linalg.norm(planned - targets, axis=1)
     n_sent = rec.count(rec.sent)
     losses_before = rec.link_losses
+    faults_before = rec.count(rec.faults)
     from std_srvs.srv import Trigger
 
     future = rec.execute.call_async(Trigger.Request())
@@ -234,11 +257,53 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     final = p[t >= end - 0.3]
     final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
         else float("nan")
+    lag, lagged = _best_lag(t, p, start + times, planned)
+    moving = (t >= start + times[0]) & (t <= start + times[-1])
+    deviation = _distance_to_polyline(p[moving], planned)
     losses = None if losses_before is None or rec.link_losses is None else \
         rec.link_losses - losses_before  # diagnostics come at 1 Hz: may miss the last second
     return JobResult(name=name, targets=targets, planned=planned, times=times,
                      measured=measured, measured_track=p, reach_residual=reach,
-                     final_error_m=final_error, link_losses=losses)
+                     final_error_m=final_error, link_losses=losses,
+                     faults=rec.faults[faults_before:], lag_s=lag,
+                     lagged_rms_m=lagged, path_deviation=deviation)
+
+
+def _best_lag(t: np.ndarray, p: np.ndarray, at: np.ndarray, planned: np.ndarray,
+              max_lag: float = 0.5) -> tuple[float, float]:
+    """The delay (s) of the measured tip behind the plan, and the RMS once it is removed."""
+    best = (0.0, np.inf)
+    for lag in np.arange(0.0, max_lag + 1e-9, 0.01):
+        shifted = np.stack([np.interp(at + lag, t, p[:, k]) for k in range(3)], axis=1)
+        rms = float(np.sqrt(np.mean(np.sum((shifted - planned) ** 2, axis=1))))
+        if rms < best[1]:
+            best = (float(lag), rms)
+    return best
+
+
+def _distance_to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Distance of each point (K, 3) to the polyline through ``vertices`` (N, 3)."""
+    if len(points) == 0:
+        return np.zeros(0)
+    a, b = vertices[:-1], vertices[1:]
+    ab = b - a
+    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    u = np.clip(np.einsum("kj,sj->ks", points, ab) - np.sum(a * ab, axis=1), 0, None)
+    u = np.minimum(u / length2, 1.0)
+    closest = a[None] + u[..., None] * ab[None]
+    return np.sqrt(np.min(np.sum((points[:, None] - closest) ** 2, axis=2), axis=1))
+
+
+def _recover_driver(rec: _Recorder, stack: Stack, log) -> None:
+    """reset_fault (a latched fault turns the motors off) and enable the motors again."""
+    from std_srvs.srv import SetBool, Trigger
+
+    for client, request in ((rec.reset_fault, Trigger.Request()),
+                            (rec.enable, SetBool.Request(data=True))):
+        _wait(client.service_is_ready, 10.0, f"the driver's {client.srv_name}", stack)
+        future = client.call_async(request)
+        _wait(future.done, 10.0, f"the driver's {client.srv_name}", stack)
+        log(f"{client.srv_name}: {future.result().message}")
 
 
 def plot(result: DemoResult, output: Path) -> Path:
@@ -276,7 +341,9 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
     """Run the stack, plan and execute the jobs; always stops every process."""
     jobs = [("line", paper_line(options.points))]
     if options.helix:
-        jobs.append(("helix", paper_helix(options.points)))
+        # ``points`` waypoints over the first ``helix_fraction`` of the paper's helix
+        total = max(2, round(options.points / options.helix_fraction))
+        jobs.append(("helix", paper_helix(total)[: options.points]))
     config = StackConfig(namespace=options.namespace, overrides={
         "ik_node": {"speed": options.speed, "unreachable_policy": "clip"}})
     env = dict(os.environ if options.env is None else options.env)
@@ -296,12 +363,14 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
         for name, targets in jobs:
             job = _run_job(rec, stack, name, targets, options, log)
             for _ in range(options.retries):
-                if not job.link_losses:
+                if not (job.link_losses or job.faults):
                     break
                 # the driver went safe (motors off) mid-motion: the run measured the
-                # safety reaction, not the tracking; say so and run it again
-                log(f"{name}: the driver lost the link to the mock {job.link_losses} times "
-                    f"(tracking RMS {job.rms_m * 1e3:.1f} mm); running it again")
+                # safety reaction, not the tracking; say so, recover and run it again
+                log(f"{name}: the driver went safe during the motion ({job.link_losses} "
+                    f"link losses, faults {job.faults}; tracking RMS {job.rms_m * 1e3:.1f} "
+                    "mm); resetting and running it again")
+                _recover_driver(rec, stack, log)
                 job = _run_job(rec, stack, name, targets, options, log)
             result.jobs.append(job)
     finally:
@@ -330,13 +399,19 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
         lines.append(
             f"  {job.name}: tracking error planned vs measured RMS "
             f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm, after settling "
-            f"{job.final_error_m * 1e3:.2f} mm; {clipped} of {len(job.targets)} waypoints "
+            f"{job.final_error_m * 1e3:.2f} mm; the measured tip lags the plan by "
+            f"{job.lag_s:.2f} s (RMS {job.lagged_rms_m * 1e3:.2f} mm without the lag); "
+            f"distance of the measured tip from the planned path RMS "
+            f"{job.path_rms_m * 1e3:.2f} mm, max {job.path_deviation.max() * 1e3:.2f} mm; "
+            f"{clipped} of {len(job.targets)} waypoints "
             f"clipped to the 300 N workspace (max {job.reach_residual.max() * 1e3:.1f} mm "
             f"from the request); driver link losses during the motion: "
-            f"{'?' if job.link_losses is None else job.link_losses}")
+            f"{'?' if job.link_losses is None else job.link_losses}, faults: "
+            f"{'; '.join(job.faults) or 'none'}")
     if result.jobs:
         lines.append(f"overall: tracking RMS {result.rms_m * 1e3:.2f} mm, max "
-                     f"{result.max_m * 1e3:.2f} mm over "
+                     f"{result.max_m * 1e3:.2f} mm; distance from the planned path RMS "
+                     f"{result.path_rms_m * 1e3:.2f} mm; over "
                      f"{sum(len(j.targets) for j in result.jobs)} waypoints")
     if result.figure is not None:
         lines.append(f"figure: {result.figure}")

@@ -202,6 +202,11 @@ def main(args: list[str] | None = None) -> int:
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # a take interrupted by the shutdown (SIGINT while a message arrives) is not
+        # an error; anything while the context is still up is
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -382,6 +382,9 @@ def main(args: list[str] | None = None) -> int:
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if rclpy.ok():  # only a take interrupted by the shutdown is expected
+            raise
     finally:
         executor.shutdown()
         if node is not None:

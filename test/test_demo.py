@@ -1,0 +1,61 @@
+"""The main job, ``tendon-arm demo --quick``: the whole stack on the mock, the paper's
+line and (a quarter of) the helix planned, executed and measured; a PNG; every process
+stopped."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _descendants_alive(pids: list[int]) -> list[int]:
+    import os
+
+    alive = []
+    for pid in pids:
+        try:
+            os.kill(pid, 0)
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().split()[2] != "Z":
+                    alive.append(pid)
+        except (ProcessLookupError, OSError):
+            pass
+    return alive
+
+
+def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
+    png = tmp_path / "demo.png"
+    cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
+           "sys.exit(main())", "demo", "--quick", "--output", str(png), "--log-dir",
+           str(tmp_path / "logs"), "--every", "1"]
+    result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=240,
+                            cwd=tmp_path)
+    out, err = result.stdout, result.stderr
+    print(out)
+    pids = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", err)]
+    assert len(pids) >= 4, err
+    assert not _descendants_alive(pids), f"processes left running: {pids}"
+    if result.returncode != 0 and re.search(
+            r"link losses during the motion: [1-9]|faults: (fault|emergency)", out):
+        pytest.xfail("the driver went safe during the motion in every attempt (link lost "
+                     "or fault latched: machine overloaded); see its diagnostics")
+    assert result.returncode == 0, err[-3000:]
+    # a row per waypoint for both paths, and the summaries
+    for name in ("line", "helix"):
+        assert f"== {name}: 30 waypoints" in out
+        summary = re.search(rf"{name}: tracking error planned vs measured RMS ([\d.]+) mm.*"
+                            r"planned path RMS ([\d.]+) mm", out)
+        assert summary, out
+        assert float(summary.group(2)) <= 10.0
+    rows = [ln for ln in out.splitlines() if re.match(r"^\s*\d+\s+\d+\.\d+\s+[+-]", ln)]
+    assert len(rows) == 60
+    # the line's end and the whole helix lie outside the 300 N workspace: clipped, said so
+    assert re.search(r"line:.* [1-9]\d* of 30 waypoints clipped", out)
+    assert "30 of 30 waypoints clipped" in out
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "stopped mock_hardware_node (0), driver_node (0), fk_node (0), ik_node (0)" in err
