@@ -85,6 +85,7 @@ class RodSetup:
     passes: int  # fixed-point passes of the local strain solve
     has_external_force: bool
     has_helix_routing: bool
+    model_arm: ArmParams  # the arm as the consistent constant-curvature model (first guesses)
 
     @property
     def total_steps(self) -> int:
@@ -215,6 +216,7 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
         friction=float(physics.friction), torsion=torsion, passes=passes,
         has_external_force=physics.has_external_force,
         has_helix_routing=physics.has_helix,
+        model_arm=arm.with_variant("consistent"),
     )
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model import kinematics as kin
 from ..model.kinematics import check_tensions
 from ..model.params import ArmParams
 from . import rod
@@ -119,10 +120,19 @@ def _frames_to_sections(setup: rod.RodSetup, sol_rot: np.ndarray,
 
 def _initial_moment(setup: rod.RodSetup, tensions: np.ndarray,
                     friction_direction: np.ndarray | None, scale: float = 1.0) -> np.ndarray:
-    """Base moment of the loads on the load-free shape (a cheap, good first guess)."""
-    zero = np.zeros((tensions.shape[0], 3))
-    sol = rod.integrate(setup, tensions, zero, friction_direction, load_scale=0.0)
-    return scale * setup.external_moment_about_base(sol.position)
+    """First guess of the base moment: the moment of the loads on the load-free shape,
+    taken from the consistent constant-curvature model (the same shape when routing
+    is straight, and a cheap close guess otherwise).  ``friction_direction`` is
+    unused: the guess ignores friction."""
+    del friction_direction
+    fractions = [np.arange(1, k + 1) / k for k in setup.steps]
+    union = np.unique(np.concatenate(fractions))
+    bb = kin.backbone(setup.model_arm, tensions, stations=union)
+    K = union.size
+    parts = [bb.position[:, :1]]
+    for i, fr in enumerate(fractions):
+        parts.append(bb.position[:, 1 + i * K + np.searchsorted(union, fr)])
+    return scale * setup.external_moment_about_base(np.concatenate(parts, axis=1))
 
 
 TENSION_STEP = 1e-4  # N, forward-difference step of the warm-start predictor
