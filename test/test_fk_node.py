@@ -183,3 +183,28 @@ def test_parameters_are_validated_on_set_and_a_broken_model_file_keeps_the_old_o
     p = inboxes["tip"].latest().pose.position
     np.testing.assert_allclose([p.x, p.y, p.z], expected, atol=1e-12)
     assert len(inboxes["path"].latest().poses) == 1 + 3 * 3
+
+
+def test_an_augmented_model_file_from_the_doctor_is_served(ros, tmp_path: Path):
+    fk, probe, pub, inboxes = _start(ros)
+    augmented = tmp_path / "augmented.yaml"
+    data = yaml.safe_load(default_arm_path().read_text())
+    data["effects"] = {"gravity": {"vector": [0.0, 0.0, -9.80665], "linear_density": 0.2}}
+    augmented.write_text(yaml.safe_dump(data))
+    results = set_parameters(probe, "/tendon_arm/fk_node", {"model_file": str(augmented)})
+    assert results[0].successful, results[0].reason
+    assert type(fk.config.model).__name__ == "AugmentedModel"
+    expected = load_model(augmented).tip_pose(TENSIONS).position[0]
+    # gravity visibly changes the tip: the node really serves the augmented model
+    assert np.linalg.norm(expected - load_model().tip_pose(TENSIONS).position[0]) > 0.01
+    assert publish_until(pub, _joint_state(TENSIONS), lambda: len(inboxes["tip"]) > 0)
+    p = inboxes["tip"].latest().pose.position
+    np.testing.assert_allclose([p.x, p.y, p.z], expected, atol=1e-9)
+    # a broken effects block is refused with the reason, the augmented model stays
+    data["effects"] = {"gravity": {"vector": [0.0, 0.0], "linear_density": 0.2}}
+    broken = tmp_path / "broken_effects.yaml"
+    broken.write_text(yaml.safe_dump(data))
+    results = set_parameters(probe, "/tendon_arm/fk_node", {"model_file": str(broken)})
+    assert not results[0].successful and "broken_effects.yaml" in results[0].reason
+    assert type(fk.config.model).__name__ == "AugmentedModel"
+    assert fk.get_parameter("model_file").value == str(augmented)

@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a short run for tests and smoke checks: 30 waypoints at 0.25 m/s, the "
                         "first quarter of the helix")
     p.add_argument("--points", type=int, help="waypoints per path (default 150, quick 30)")
-    p.add_argument("--speed", type=float, help="tip speed in m/s (default 0.1, quick 0.25)")
+    p.add_argument("--speed", type=float, help="tip speed in m/s (default 0.15, quick 0.25)")
     p.add_argument("--no-helix", action="store_true", help="plan and execute the line only")
     p.add_argument("--output", type=Path, default=Path("out/demo.png"),
                    help="PNG of planned, FK and measured tip paths (default %(default)s)")
@@ -44,7 +44,7 @@ def run_demo(args: argparse.Namespace) -> int:
     from tendon_arm_ros.nodes.demo import DemoError, DemoOptions, run_demo, summary_lines
 
     points = args.points or (30 if args.quick else 150)
-    speed = args.speed or (0.25 if args.quick else 0.1)
+    speed = args.speed or (0.25 if args.quick else 0.15)
     if points < 2:
         raise CommandError(f"--points must be >= 2, got {points}")
     if not speed > 0:

@@ -32,7 +32,7 @@ class DemoError(RuntimeError):
 class DemoOptions:
     namespace: str = "/tendon_arm"
     points: int = 150
-    speed: float = 0.1                 # m/s along the planned tip path
+    speed: float = 0.15                # m/s along the planned tip path
     helix: bool = True
     helix_fraction: float = 1.0        # the first fraction of the helix (quick: a quarter)
     output: Path = Path("out/demo.png")
