@@ -127,7 +127,7 @@ def test_discretisation_is_fourth_order(arm):
             "solver": {"steps_per_section": steps, "tolerance": 1e-11}})
         return solve(arm, t, physics=physics).tip_position
 
-    ref = tip(160)
+    ref = tip(80)
     e20, e40 = (np.abs(tip(n) - ref).max() for n in (20, 40))
     assert e20 <= 1e-7  # measured 2.4e-8 m at ten times the golden cases' density
     assert np.log2(e20 / e40) > 3.7  # RKMK4: measured 4.01

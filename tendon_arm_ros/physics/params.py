@@ -46,10 +46,11 @@ class SolverOptions:
     max_iterations: int = 25  # Newton iterations per (continuation) solve
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PhysicsParams:
     """Effects of the higher-fidelity simulator.  Arrays are per section (base
-    first) or per tendon (``tendon_1_1 … tendon_n_3`` order).  See docs/physics.md."""
+    first) or per tendon (``tendon_1_1 … tendon_n_3`` order).  See docs/physics.md.
+    Compared by identity (it holds arrays); compare ``to_dict()`` for content."""
 
     n_sections: int = 3
     gravity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s^2, base frame
