@@ -42,7 +42,7 @@
     physics_file: ''
     state_rate: 1000
     watchdog_ms: 100
-    shape_rate: 100.0
+    shape_rate: 50.0
     marker_rate: 100.0
     marker_stations: [1.0, 0.5, 1.0, 1.0, 2.0, 0.5, 2.0, 1.0, 3.0, 0.5, 3.0, 1.0]
     marker_noise: 0.0005

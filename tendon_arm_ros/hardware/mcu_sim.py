@@ -5,8 +5,9 @@
   path length follows the arm's shape.  Tension emerges from the motor position:
   ``T = k (x - slack - (L_rest - L(T)))`` with ``x`` the spool take-up and ``L(T)`` the
   tendon path length of the shape that tension produces.  The shape is quasi-static:
-  a :class:`ShapeProvider` solves it at ``shape_rate`` (100 Hz by default, well above
-  the arm's slowest tension mode of ~0.5 s and the motion-capture rate) and the 1 kHz
+  a :class:`ShapeProvider` solves it at ``shape_rate`` (50 Hz by default: ten times the
+  bandwidth of the tension loop, whose time constant is 80 ms, and only when the tensions
+  moved by more than 20 mN, so a resting arm costs nothing) and the 1 kHz
   motor step uses the linearisation ``L(T) ~ L(T0) + G (T - T0)`` around the last
   solved shape, so the stiff tendon spring never sees a delayed shape.
 * :class:`SimulatedMcu`: the device side of ``protocol.py``: handshake, 1 kHz STATE
@@ -25,6 +26,7 @@ import os
 import threading
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -80,10 +82,18 @@ class ModelShapeProvider:
 
     def solve(self, tensions: np.ndarray) -> ShapeSample:
         t = np.maximum(np.asarray(tensions, dtype=float), 0.0)
-        pose = self.model.tip_pose(t)
-        return ShapeSample(t, self._lengths(t)[0], self.length_gradient(t),
-                           self.model.markers(t, self.marker_stations)[0],
-                           pose.position[0], pose.quaternion()[0])
+        step = 0.5  # N, forward difference (tensions are never negative)
+        lengths = self._lengths(np.vstack([t, t + step * np.eye(p.N_CHANNELS)]))
+        gradient = (lengths[1:] - lengths[0]).T / step  # column j: dL/dT_j
+        # one backbone evaluation gives the markers and the tip frame
+        fractions = np.unique(np.r_[self.marker_stations[:, 1], 1.0])
+        bb = kin.backbone(self.arm, t, stations=fractions)
+        n_frac = fractions.size
+        idx = [1 + (int(sec) - 1) * n_frac + int(np.searchsorted(fractions, fr))
+               for sec, fr in self.marker_stations]
+        tip = kin.Pose(bb.position[:, -1], bb.rotation[:, -1])
+        return ShapeSample(t, lengths[0], gradient, bb.position[0, idx], tip.position[0],
+                           tip.quaternion()[0])
 
     def reported_tensions(self, true_tensions: np.ndarray) -> np.ndarray:
         return np.asarray(true_tensions, dtype=float)
@@ -267,6 +277,7 @@ class SimulatedMcu:
         self.round_trip_us = 0
         self._stuck_raw: tuple[tuple[int, float], float] | None = None
         self.commands_applied = 0
+        self.watchdog_trips = 0
 
     # the host's bytes
     def receive(self, data: bytes, now: float) -> list[bytes]:
@@ -299,6 +310,7 @@ class SimulatedMcu:
         if now - self.last_command > self.watchdog_ms / 1000.0:
             if self.enabled or np.any(self.duty):
                 self.watchdog_tripped = True
+                self.watchdog_trips += 1
             self.duty = np.zeros(p.N_CHANNELS)
             self.enabled = False
         if now - self.last_host_frame > 1.0:
@@ -379,7 +391,7 @@ class PtyMcuServer:
     symlink to it that survives unplug/replug.
     """
 
-    def __init__(self, mcu: SimulatedMcu, *, shape_rate: float = 100.0,
+    def __init__(self, mcu: SimulatedMcu, *, shape_rate: float = 50.0,
                  port_link: str | None = None, max_catch_up: int = 20,
                  realtime_priority: int = 0) -> None:
         self.mcu = mcu
@@ -512,7 +524,7 @@ class PtyMcuServer:
             t0 = time.monotonic()
             tensions = self.mcu.plant.tension.copy()
             # re-solve only when the tensions moved (a resting arm costs nothing)
-            if solved_for is None or np.max(np.abs(tensions - solved_for)) > 0.005:
+            if solved_for is None or np.max(np.abs(tensions - solved_for)) > 0.02:
                 shape = self.mcu.plant.provider.solve(tensions)
                 with self._lock:
                     self.mcu.plant.set_shape(shape)
@@ -535,7 +547,7 @@ class MockConfig:
     sensors: SensorParams = field(default_factory=SensorParams)
     state_rate_hz: int = 1000
     watchdog_ms: int = 100
-    shape_rate: float = 100.0
+    shape_rate: float = 50.0
     telemetry_rate: float = 100.0
     port_link: str | None = None
     seed: int = 0
@@ -571,6 +583,8 @@ class Telemetry:
     tick_periods: np.ndarray   # the device loop's periods since the last report, s
     tx_overflows: int
     shape_converged: bool
+    watchdog_trips: int = 0
+    sample: int = 0            # device tick counter: simulated time in periods
 
 
 def _telemetry(server: PtyMcuServer, periods: np.ndarray) -> Telemetry:
@@ -580,7 +594,7 @@ def _telemetry(server: PtyMcuServer, periods: np.ndarray) -> Telemetry:
                      mcu.plant.tension.copy(), mcu.duty.copy(),
                      bool(mcu.enabled and not mcu.watchdog_tripped), mcu.watchdog_tripped,
                      markers, tip, quat, mcu.commands_applied, periods, server.tx_overflows,
-                     mcu.plant.shape.converged)
+                     mcu.plant.shape.converged, mcu.watchdog_trips, mcu.sample)
 
 
 def _device_process(config: MockConfig, conn) -> None:
@@ -663,6 +677,9 @@ class McuProcess:
         self.port_path: str = value
         self.latest: Telemetry | None = None
         self.tick_periods: list[float] = []
+        #: (device sample, true tensions) at the telemetry rate, for settle times in
+        #: simulated time (immune to this process being descheduled)
+        self.history: deque[tuple[int, np.ndarray]] = deque(maxlen=3000)
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read, name="mcu-telemetry", daemon=True)
@@ -678,6 +695,7 @@ class McuProcess:
                 return
             if kind == "telemetry":
                 self.latest = value
+                self.history.append((value.sample, value.true_tensions))
                 if value.port_path:
                     self.port_path = value.port_path
                 self.tick_periods.extend(value.tick_periods.tolist())
