@@ -145,8 +145,10 @@ def draw_effect(name: str, arm: ArmParams, rng: np.random.Generator, truth: Trut
         lc = truth.physics.setdefault("load_cell", {})
         names = [j[len("tendon_"):] for j in arm.joint_names]
         if name == "load_cell_bias":
+            # a negative bias below the pretension would clip the reported tension at 0
             bias = np.where(chosen, _signs(rng, nt) * np.array(
                 [_loguniform(rng, 0.3, 6.0) for _ in range(nt)]), 0.0)
+            bias = np.maximum(bias, -0.75 * prover_schedule(arm, 0).pretension)
             lc["bias"] = bias.tolist()
             truth.effects_block["load_cell_bias"] = {"bias": bias.tolist()}
             truth.recover.update({f"bias_{k}": float(b) for k, b in zip(names, bias,
