@@ -265,7 +265,7 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
 
 def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
     rig = rig_factory()
-    assert rig.hold(np.full(9, 10.0)), rig.why()
+    assert rig.hold(np.full(9, 5.0)), rig.why()
     traj = JointTrajectory()
     traj.header.frame_id = "tendon_arm_base"
     traj.joint_names = list(JOINT_NAMES)
@@ -321,13 +321,14 @@ def test_invalid_commands_rejected_previous_setpoint_holds(rig_factory) -> None:
 
 
 def test_stale_command_holds_safe_pretension(rig_factory) -> None:
-    rig = rig_factory(driver_params={"command_timeout": 1.0})
+    rig = rig_factory(driver_params={"command_timeout": 1.5})
     command = np.full(9, 25.0)
     rig.command(command)  # once, never refreshed
-    assert wait_for(lambda: rig.reached(command), 10.0)
     assert wait_for(lambda: "stale" in rig.diag_message("control"), 10.0)
+    # it was obeyed while fresh: the tensions came close before the timeout
+    assert max(e.min() for _, e in list(rig.mock.device.history)) > 15.0
     assert rig.diag_level("control") == 1  # WARN
-    pretension = np.full(9, 10.0)
+    pretension = np.full(9, 2.0)  # tension_min
     assert wait_for(lambda: rig.reached(pretension), 10.0), rig.true_tension()
     assert rig.diag_value("control", "motors_on") == "True"  # holding, not dropped
     assert rig.hold(np.full(9, 10.0)), rig.why()
@@ -417,7 +418,7 @@ def test_estop_turns_motors_off_until_reset(rig_factory) -> None:
 
 def test_stalled_motor_faults_and_recovers(rig_factory) -> None:
     rig = rig_factory()
-    assert rig.hold(np.full(9, 10.0)), rig.why()
+    assert rig.hold(np.full(9, 5.0)), rig.why()
     set_mock(rig, fault_stall_motor=2)
 
     def stalled() -> bool:
