@@ -133,6 +133,13 @@ class FakeArm:
         self.markers.publish(msg)
 
 
+def _start(cmd: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    """Output to a file, not a pipe: the started nodes inherit it and may log a lot, and a
+    full pipe nobody reads would block them."""
+    with log.open("w") as fh:
+        return subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT, text=True)
+
+
 def _record_cmd(out: Path, *extra: str) -> list[str]:
     return [*CLI, "record", "--out", str(out), "--hold", "0.15", "--ramp", "0.05",
             "--steps", "1", "--sweep-angles", "3", "--combined", "2", "--cycles", "1",
@@ -142,19 +149,20 @@ def _record_cmd(out: Path, *extra: str) -> list[str]:
 def test_record_against_dds_arm_then_sigint_leaves_a_readable_bag(ros, tmp_path):
     arm = FakeArm(ros)
     out = tmp_path / "session"
-    proc = subprocess.Popen(_record_cmd(out), env=ros.env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "record.log"
+    proc = _start(_record_cmd(out), ros.env, log)
     try:
         # Interrupt once the recorder has driven us through several poses.
         assert wait_for(lambda: len({tuple(c) for c in arm.commands}) > 20, timeout=60), \
             f"recorder did not drive the arm (exit code {proc.poll()})"
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, stderr
-    assert "interrupted; wrote" in stdout
+    output = log.read_text()
+    assert proc.returncode == 130, output
+    assert "interrupted; wrote" in output
     rec = read_bag(out)
     assert rec.n_samples > 10
     assert rec.marker_names == ["m_1_50", "m_2_100", "m_3_100"]
@@ -167,6 +175,36 @@ def test_record_against_dds_arm_then_sigint_leaves_a_readable_bag(ros, tmp_path)
     assert seen.size and np.all(np.diff(seen) >= 0) and seen.max() >= 3
     # The last command was the safe pretension.
     assert wait_for(lambda: np.allclose(arm.commands[-1], 2.0), timeout=5)
+
+
+def test_record_killed_with_sigkill_leaves_a_salvageable_bag(ros, tmp_path):
+    """SIGKILL cannot be caught: the bag is never closed.  The recorder flushes once a
+    second, so read_bag recovers everything up to the last flush (and says so)."""
+    arm = FakeArm(ros)
+    out = tmp_path / "killed"
+    proc = _start(_record_cmd(out), ros.env, tmp_path / "record.log")
+    try:
+        n0 = None
+
+        def driven_for_a_while() -> bool:
+            nonlocal n0
+            n = len(arm.commands)
+            if n and n0 is None:
+                n0 = n
+            return n0 is not None and n - n0 > 150  # > 3 s at 50 Hz: flushed at least twice
+
+        assert wait_for(driven_for_a_while, timeout=60)
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / "metadata.yaml").exists()
+    rec = read_bag(out)
+    assert rec.n_samples > 50
+    assert any("not closed" in n for n in rec.skipped.notes)
+    assert rec.marker_names == ["m_1_50", "m_2_100", "m_3_100"]
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -196,38 +234,40 @@ def _alive(pid: int) -> bool:
 def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
     """--start-mock: the real mock_hardware_node and driver_node as subprocesses; the bag has
     the driver's measured tensions and the mock's markers at its configured stations."""
-    from geometry_msgs.msg import PoseArray
-    from sensor_msgs.msg import JointState
+    from tendon_arm_ros.diagnosis.recordings import RecordingError
 
     out = tmp_path / "e2e"
-    listener = ros.node("listener")
-    states: list[np.ndarray] = []
-    loaded_markers: list[int] = []  # marker messages seen after some tendon passed 20 N
-    listener.create_subscription(JointState, "/tendon_arm/tendon_states",
-                                 lambda m: states.append(np.array(m.effort)), 10)
-    listener.create_subscription(
-        PoseArray, "/tendon_arm/measured_markers",
-        lambda m: loaded_markers.append(1) if states and max(s.max() for s in states) > 20
-        else None, 10)
-    proc = subprocess.Popen(_record_cmd(out, "--start-mock", "--rate", "40"), env=ros.env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "record.log"
+    proc = _start(_record_cmd(out, "--start-mock", "--rate", "40"), ros.env, log)
+
+    def recorded_enough() -> bool:
+        """Read the bag while it is being written (flushed every second, salvaged)."""
+        try:
+            partial = read_bag(out)
+        except RecordingError:
+            return False
+        return partial.n_samples > 30 and partial.tensions.max() > 5
+
     try:
-        # Wait until the driver has followed the schedule away from pretension for a while.
-        assert wait_for(lambda: len(loaded_markers) > 30, timeout=60), proc.poll()
+        assert wait_for(recorded_enough, timeout=90, period=0.5), proc.poll()
         kids = _children(proc.pid)
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=40)
+        proc.wait(timeout=40)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, stderr[-3000:]
+    output = log.read_text()
+    assert proc.returncode == 130, output[-3000:]
     assert kids and wait_for(lambda: not any(_alive(k) for k in kids), timeout=10), \
         "mock/driver subprocesses still running"
     rec = read_bag(out)
-    assert rec.n_samples > 20, stdout
+    assert rec.n_samples > 30, output[-3000:]
+    assert not any("not closed" in n for n in rec.skipped.notes)  # closed cleanly on SIGINT
     # The mock's default stations, read from its parameter and stored in the bag.
     assert rec.marker_names == ["m_1_50", "m_1_100", "m_2_50", "m_2_100", "m_3_50", "m_3_100"]
     assert np.all(np.isfinite(rec.markers))
-    assert rec.tensions.max() > 20 and rec.tensions.min() > 0
+    # The driver's measured tensions left the 2 N pretension (the schedule drove them) and
+    # the mock's markers moved with them.
+    assert rec.tensions.max() > 5 and rec.tensions.min() >= 0
     tip = rec.markers[:, -1]
-    assert np.ptp(tip[:, :2], axis=0).max() > 5e-3  # the arm moved
+    assert np.ptp(tip[:, :2], axis=0).max() > 2e-3

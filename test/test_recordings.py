@@ -298,3 +298,29 @@ def test_settled_keeps_samples_after_each_segment_start():
     keep = rec.settled(0.05)
     assert keep.tolist() == [False, False, False, True, True] * 8
     assert rec.settled(0.0).all()
+
+
+def test_unclosed_bag_is_salvaged_up_to_the_last_flush(tmp_path):
+    """A writer that never closes (its process was killed): no metadata.yaml, no MCAP
+    summary.  read_bag scans the file, says so, and returns everything flushed."""
+    from tendon_arm_ros.diagnosis.recordings import BagWriter
+
+    rec = make_recording(T=30)
+    bag = BagWriter(tmp_path / "killed", "mcap")
+    bag.write_stations(0, rec.marker_stations)
+    for i in range(30):
+        t_ns = round(rec.time[i] * 1e9)
+        bag.write_tensions(t_ns, rec.tensions[i])
+        bag.write_markers(t_ns, rec.markers[i])
+        if i == 19:
+            bag.flush()
+    # no close: samples 20..29 are still in memory when the "process dies"
+    back = read_bag(tmp_path / "killed")
+    assert back.n_samples == 20
+    np.testing.assert_array_equal(back.markers, rec.markers[:20])
+    np.testing.assert_array_equal(back.tensions, rec.tensions[:20])
+    assert any("not closed" in n and "salvaged" in n for n in back.skipped.notes)
+    mcap = tmp_path / "killed" / "killed.mcap"
+    mcap.write_bytes(mcap.read_bytes()[:-7])  # and the last record cut off mid-way
+    cut = read_bag(tmp_path / "killed")
+    assert cut.n_samples >= 19 and any("cut off" in n for n in cut.skipped.notes)

@@ -29,7 +29,7 @@ import math
 import os
 import re
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -534,6 +534,20 @@ class BagWriter:
                                               pose=_pose(self.ts, tip))
         self.write_msg(TOPIC_TIP, MSG_POSE_STAMPED, t_ns, msg)
 
+    def flush(self) -> None:
+        """Put everything written so far on disk, so a killed process leaves it readable
+        (by the salvage scan of :func:`read_bag`).  MCAP: end the open chunk (rosbags keeps
+        up to 1 MiB in memory otherwise).  This uses rosbags' storage object, which has no
+        public flush; without one (another rosbags version) it does nothing."""
+        storage = getattr(self._writer, "storage", None)
+        chunk = getattr(storage, "chunk", None)
+        if chunk is not None and hasattr(storage, "close_chunk") and chunk.msgs:
+            storage.close_chunk()
+        bio = getattr(storage, "bio", None)
+        if bio is not None:
+            bio.flush()
+            os.fsync(bio.fileno())
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
@@ -588,6 +602,108 @@ def _nearest(sorted_times: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.nd
     return pick, np.minimum(d_lo, d_hi)
 
 
+@dataclass
+class _BagSource:
+    """Topics, metadata and a message iterator of a bag, from rosbags or salvaged."""
+
+    topics: dict[str, str]
+    metadata: dict[str, str]
+    message_count: int
+    messages: Callable[[set[str]], Iterator[tuple[str, str, int, bytes]]]
+    close: Callable[[], None]
+    salvage_note: str = ""
+
+
+def _open_bag(p: Path) -> _BagSource:
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+
+    try:
+        reader = Reader(p)
+        reader.open()
+    except (ReaderError, FileNotFoundError, OSError) as exc:
+        mcap = sorted(p.glob("*.mcap")) if p.is_dir() else [p] if p.suffix == ".mcap" else []
+        if len(mcap) == 1:
+            return _salvage_mcap(mcap[0], f"{exc}")
+        raise RecordingError(f"{p}: not a readable rosbag2 bag: {exc}") from None
+    custom = getattr(getattr(reader.storage, "metadata", None), "custom", None) or {}
+
+    def messages(topics: set[str]) -> Iterator[tuple[str, str, int, bytes]]:
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            yield conn.topic, conn.msgtype, int(log_ns), raw
+
+    return _BagSource(topics={c.topic: c.msgtype for c in reader.connections},
+                      metadata={str(k): str(v) for k, v in custom.items()},
+                      message_count=reader.message_count, messages=messages,
+                      close=reader.close)
+
+
+def _salvage_mcap(path: Path, why: str) -> _BagSource:
+    """Scan an MCAP file that was never closed (no summary, footer or metadata.yaml, e.g.
+    the recorder was killed): every complete record up to the truncation is used.  Only
+    uncompressed chunks (what the recorder writes) are supported."""
+    data = path.read_bytes()
+    if not data.startswith(b"\x89MCAP0\r\n"):
+        raise RecordingError(f"{path}: not a readable rosbag2 bag ({why}) and not an MCAP file")
+
+    def uint(size: int) -> Callable[[bytes, int], int]:
+        return lambda b, o: int.from_bytes(b[o:o + size], "little")
+
+    u16, u32, u64 = uint(2), uint(4), uint(8)
+
+    def string(b: bytes, o: int) -> tuple[str, int]:
+        n = u32(b, o)
+        return b[o + 4:o + 4 + n].decode(), o + 4 + n
+
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    found: list[tuple[str, str, int, bytes]] = []
+    truncated = compressed = 0
+
+    def records(b: bytes, pos: int, top: bool) -> None:
+        nonlocal truncated, compressed
+        while pos + 9 <= len(b):
+            op, length = b[pos], u64(b, pos + 1)
+            body = b[pos + 9:pos + 9 + length]
+            if len(body) < length:
+                truncated += 1
+                return
+            pos += 9 + length
+            if op == 0x03:
+                schemas[u16(body, 0)] = string(body, 2)[0]
+            elif op == 0x04:
+                cid, sid = u16(body, 0), u16(body, 2)
+                topic, _ = string(body, 4)
+                channels[cid] = (topic, schemas.get(sid, ""))
+            elif op == 0x05:
+                cid = u16(body, 0)
+                if cid in channels:
+                    found.append((*channels[cid], u64(body, 6), bytes(body[22:])))
+            elif op == 0x06 and top:
+                comp, o = string(body, 28)
+                if comp:
+                    compressed += 1
+                    continue
+                size = u64(body, o)
+                records(body[o + 8:o + 8 + size], 0, False)
+            elif op == 0x02:  # footer: the file was closed after all
+                return
+
+    records(data, 8, True)
+    topics = {t: m for t, m in channels.values()}
+    note = (f"{path}: the bag was not closed ({why.strip()}); salvaged {len(found)} messages "
+            "by scanning the MCAP file" + (f", {compressed} compressed chunks not read"
+                                           if compressed else "")
+            + ("; the last record was cut off" if truncated else ""))
+
+    def messages(wanted: set[str]) -> Iterator[tuple[str, str, int, bytes]]:
+        return iter(sorted((m for m in found if m[0] in wanted), key=lambda m: m[2]))
+
+    return _BagSource(topics=topics, metadata={}, message_count=len(found),
+                      messages=messages, close=lambda: None, salvage_note=note)
+
+
 def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_TOLERANCE,
              marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE,
              negative_tolerance: float = 0.5) -> Recording:
@@ -602,9 +718,6 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
     ``-negative_tolerance`` N) are read as 0 N; lower ones skip the state message.  Both
     are counted in the skip report.
     """
-    from rosbags.rosbag2 import Reader
-    from rosbags.rosbag2.errors import ReaderError
-
     p = Path(path)
     ns = namespace.rstrip("/")
     topic_states, topic_markers = f"{ns}/tendon_states", f"{ns}/measured_markers"
@@ -621,65 +734,59 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
     stations_msgs: list[str] = []
     segment_msgs: list[tuple[int, int]] = []
     metadata: dict[str, str] = {}
+    source = _open_bag(p)
     try:
-        reader = Reader(p)
-        reader.open()
-    except (ReaderError, FileNotFoundError, OSError) as exc:
-        raise RecordingError(f"{p}: not a readable rosbag2 bag: {exc}") from None
-    try:
-        custom = getattr(getattr(reader.storage, "metadata", None), "custom", None) or {}
-        metadata = {str(k): str(v) for k, v in custom.items()}
-        if reader.message_count == 0:
+        metadata = dict(source.metadata)
+        if source.salvage_note:
+            skipped.notes.append(source.salvage_note)
+        if source.message_count == 0:
             raise RecordingError(f"{p}: empty bag (no messages)")
         wanted = {topic_states: MSG_JOINT_STATE, topic_markers: MSG_POSE_ARRAY,
                   topic_tip: MSG_POSE_STAMPED, topic_stations: MSG_STRING,
                   topic_segment: MSG_INT32}
-        conns = []
-        for c in reader.connections:
-            if c.topic in wanted:
-                if c.msgtype != wanted[c.topic]:
-                    raise RecordingError(f"{p}: topic {c.topic} has type {c.msgtype}, "
-                                         f"expected {wanted[c.topic]}")
-                conns.append(c)
-        found = {c.topic for c in conns}
+        for topic, msgtype in source.topics.items():
+            if topic in wanted and msgtype != wanted[topic]:
+                raise RecordingError(f"{p}: topic {topic} has type {msgtype}, "
+                                     f"expected {wanted[topic]}")
+        found = set(source.topics) & set(wanted)
         if topic_states not in found or not ({topic_markers, topic_tip} & found):
-            have = ", ".join(sorted({c.topic for c in reader.connections})) or "none"
+            have = ", ".join(sorted(source.topics)) or "none"
             raise RecordingError(
                 f"{p}: no matching topics: need {topic_states} and {topic_markers} or "
                 f"{topic_tip}; the bag has: {have}")
         counter = Counter()
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            counter[conn.topic] += 1
-            where = f"{p}: {conn.topic} message {counter[conn.topic]}"
+        for topic, msgtype, log_ns, raw in source.messages(found):
+            counter[topic] += 1
+            where = f"{p}: {topic} message {counter[topic]}"
             try:
-                msg = ts.deserialize_cdr(raw, conn.msgtype)
+                msg = ts.deserialize_cdr(raw, msgtype)
             except Exception as exc:  # rosbags raises many types for corrupt CDR
-                skipped.add(f"undecodable {conn.topic} message", f"{where}: {exc}")
+                skipped.add(f"undecodable {topic} message", f"{where}: {exc}")
                 continue
-            if conn.topic == topic_stations:
+            if topic == topic_stations:
                 stations_msgs.append(msg.data)
                 continue
-            if conn.topic == topic_segment:
+            if topic == topic_segment:
                 segment_msgs.append((int(log_ns), int(msg.data)))
                 continue
             if msg.header.frame_id != FRAME_ID:
-                skipped.add(f"{conn.topic} frame_id is not {FRAME_ID}",
+                skipped.add(f"{topic} frame_id is not {FRAME_ID}",
                             f"{where}: frame_id {msg.header.frame_id!r}")
                 continue
             t = _stamp(msg)
-            if conn.topic == topic_states:
+            if topic == topic_states:
                 v = _joint_state_tensions(msg, skipped, where, negative_tolerance)
                 if v is not None:
                     states_t.append(t)
                     states_v.append(v)
-            elif conn.topic == topic_markers:
+            elif topic == topic_markers:
                 pts = [[q.position.x, q.position.y, q.position.z] for q in msg.poses]
                 marker_msgs.append((t, pts))
             else:
                 q = msg.pose.position
                 tip_msgs.append((t, np.array([q.x, q.y, q.z])))
     finally:
-        reader.close()
+        source.close()
     # Marker stations.
     if stations_msgs:
         stations = parse_stations_json(stations_msgs[0], f"{p}: {topic_stations} message 1")

@@ -13,7 +13,8 @@ in ``diagnosis/`` (pure); this module only moves messages.
 ``mock_hardware_node`` and ``driver_node`` as subprocesses, wait for the driver's
 states, run the schedule, and on the end, Ctrl-C (SIGINT), SIGTERM or an error
 command the pretension, close the bag (so it is always readable) and stop the
-subprocesses.
+subprocesses.  The bag is flushed to disk every second, so even a SIGKILL leaves a file
+that ``read_bag`` salvages (everything up to the last flush).
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ from ..diagnosis.schedule import Schedule
 from ..model.params import joint_names
 from . import messages as m
 
-#: Recorded streams: reliable like the publishers (DESIGN section 3), deep enough for bursts.
-RECORD_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+#: Recorded streams: reliable like the publishers (DESIGN section 3), and deep (a few
+#: seconds of the driver's 200 Hz states) so that a recorder starved of CPU for a moment
+#: catches up instead of losing the oldest messages.
+RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE)
 #: Marker stations are latched by their publisher; a late recorder still gets them.
 STATIONS_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -82,6 +85,8 @@ class RecorderNode(Node):
         self.create_subscription(String, "marker_stations", self._on_stations, STATIONS_QOS,
                                  raw=True)
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
+        # Once a second everything recorded goes to disk: a SIGKILL loses at most that.
+        self.create_timer(1.0, self._flush)
 
     # -- parameters ------------------------------------------------------------------------
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
@@ -158,6 +163,11 @@ class RecorderNode(Node):
         self._publish(tensions[0])
         if t >= self.schedule.duration:
             self.done = True
+
+    def _flush(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self.bag.flush()
 
     def rest(self) -> None:
         """Command every tendon to the schedule's pretension (the safe pose)."""
