@@ -1,6 +1,6 @@
 """Static Cosserat rod of the multi-section tendon arm (after Rucker & Webster
 2011, "Statics and dynamics of continuum robots with general tendon routing and
-external loading", IEEE T-RO 27(6)), integrated on SE(3).
+external loading", IEEE T-RO 27(6)), integrated with a Lie-group method.
 
 Formulation.  Arc length ``s`` is the *undeformed* length from the base.  The
 backbone has frame ``R`` and position ``p`` with ``R' = R û`` and ``p' = R v``
@@ -31,9 +31,11 @@ shear and the helix terms).  With straight routing and no external forces
 ``N = M = 0``: every section has constant strain, the tendon loads are pure
 couples, and the rod is exactly the ``consistent`` constant-curvature model.
 
-Integration is Runge-Kutta-Munthe-Kaas of order 4 on SE(3) x R^k (fixed step,
-vectorised over a batch of problems); it is exact whenever the strain is
-constant along a step.
+Integration is Runge-Kutta-Munthe-Kaas of order 4 on SO(3) x R^k (Rodrigues'
+exponential with the dexp^-1 correction for the frame, classical RK4 for position,
+moment and the integrated quantities), fixed step, vectorised over a batch of
+problems.  Frames are exact whenever the strain is constant along a step, and
+positions then carry only the RK4 quadrature error of p' = R v (about 1e-12 m).
 """
 
 from __future__ import annotations
@@ -47,7 +49,6 @@ from .params import DEFAULT_TORSION_RATIO, PhysicsParams
 
 TENDON_ANGLES = np.arange(TENDONS_PER_SECTION) * (2.0 * np.pi / TENDONS_PER_SECTION)
 E_TANGENT = np.array([0.0, 0.0, -1.0])  # body tangent of the straight arm
-_SERIES = 1e-8  # |w|^2 below which the exp-map coefficients use their series
 HELIX_SIGN = -1.0  # right-handed about the tangent (-z body): the +z angle decreases
 PLANE_OFFSET_SIGN = -1.0  # physics plane_offset turns the pattern like beta: angle - offset
 
