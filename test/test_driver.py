@@ -64,6 +64,7 @@ class Rig:
         self.node = ros.node("driver_tester", namespace=NS)
         self.states: deque = deque(maxlen=4000)
         self.malformed: list = []
+        self.stamped: deque = deque(maxlen=4000)  # (driver wall-clock stamp, efforts)
         self.diag: dict[str, tuple[int, str, dict]] = {}
         self.node.create_subscription(JointState, "tendon_states", self._on_state, 10)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
@@ -88,6 +89,8 @@ class Rig:
         if msg.header.frame_id != "tendon_arm_base" or list(msg.name) != list(JOINT_NAMES):
             self.malformed.append(msg)
         self.states.append((time.monotonic(), np.array(msg.effort), np.array(msg.position)))
+        self.stamped.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                             np.array(msg.effort)))
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
@@ -269,15 +272,15 @@ def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
     traj = JointTrajectory()
     traj.header.frame_id = "tendon_arm_base"
     traj.joint_names = list(JOINT_NAMES)
-    for t, e in ((0.0, 10.0), (1.5, 20.0), (2.0, 20.0)):
+    for t, e in ((0.0, 5.0), (1.5, 20.0), (2.0, 20.0)):
         pt = JointTrajectoryPoint()
         pt.time_from_start.sec, pt.time_from_start.nanosec = int(t), int((t % 1) * 1e9)
         pt.effort = [e] * 9
         traj.points.append(pt)
-    t0 = time.monotonic()
+    t0 = time.time()  # the driver stamps its states with the same wall clock
     rig.trajectory_pub.publish(traj)
-    assert wait_for(lambda: time.monotonic() - t0 > 2.3, 10.0)
-    rows = [(t - t0, e) for t, e, _ in list(rig.states) if t > t0]
+    assert wait_for(lambda: time.time() - t0 > 2.3, 10.0)
+    rows = [(t - t0, e) for t, e in list(rig.stamped) if t > t0]
     mid = [e for t, e in rows if 0.7 < t < 0.8]
     assert mid, "no states mid-trajectory"
     # the ramp: 5 + 15 * 0.75/1.5 = 12.5 N half-way (the loop lags by ~tau = 0.08 s)
