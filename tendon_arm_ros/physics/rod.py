@@ -297,6 +297,8 @@ class _Tables:
     t0: np.ndarray  # (K, 3, 9, 3) tendon directions with u = 0, v = v*
     rxt0: np.ndarray  # (K, 3, 9, 3) r x t0
     u_to_q: np.ndarray  # (K, 3, 3, 27) u -> (u x r_i) for the nine tendons, flattened
+    wrench0: np.ndarray  # (K, 3, 9, 6) tau -> (sum tau t0, sum r x tau t0)
+    wrench: np.ndarray  # (K, 3, 27, 6) (tau_i t_i) flattened -> (sum, sum r_i x)
 
 
 def _tables(setup: RodSetup) -> _Tables:
@@ -341,8 +343,15 @@ def _tables(setup: RodSetup) -> _Tables:
     u_to_q = np.transpose(-_hat(r), (0, 1, 4, 2, 3)).reshape(K, 3, 3, 3 * r.shape[2])
     force = setup.stage_force
     hat_force_t = np.swapaxes(_hat(force), -1, -2)
+    nt = r.shape[2]
+    wrench0 = np.concatenate([t0, rxt0], axis=-1)
+    # row 3 i + a of (tau_i t_i): force part identity, moment part hat(r_i)[:, a]
+    wrench = np.zeros((K, 3, nt, 3, 6))
+    wrench[..., :3] = np.eye(3)
+    wrench[..., 3:] = np.swapaxes(_hat(r), -1, -2)
     return _Tables(force=force, hat_force_t=hat_force_t, inv_bt=inv_bt, inv_se=inv_se,
-                   active=active, r=r, rp=rp, t0=t0, rxt0=rxt0, u_to_q=u_to_q)
+                   active=active, r=r, rp=rp, t0=t0, rxt0=rxt0, u_to_q=u_to_q,
+                   wrench0=wrench0, wrench=wrench.reshape(K, 3, 3 * nt, 6))
 
 
 _TABLE_CACHE: dict[int, tuple[RodSetup, _Tables]] = {}
@@ -393,8 +402,8 @@ def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
     else:
         tau = (c.tau_sec * np.exp(c.mu_sign * ys_[:, _W, None]) if c.use_friction
                else c.tau_sec)
-        Ft = tau @ tb.t0[kk, j]
-        Mt = tau @ tb.rxt0[kk, j]
+        FM = tau @ tb.wrench0[kk, j]
+        Ft, Mt = FM[:, :3], FM[:, 3:]
     NB = c.force[kk, j] @ Rs
     MB = (Ms[:, None, :] @ Rs)[:, 0]
     v = E_TANGENT + (NB - Ft) * inv_se
@@ -406,9 +415,9 @@ def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
              + tb.rp[kk, j])
         qn = np.sqrt(np.einsum("bki,bki->bk", q, q))
         if c.two_pass:
-            t = q / qn[..., None]
-            Ft = np.einsum("bk,bki->bi", tau, t)
-            Mt = np.einsum("bk,bki->bi", tau, _cross(tb.r[kk, j], t))
+            pull = (tau / qn)[:, :, None] * q  # tau_i t_i
+            FM = pull.reshape(pull.shape[0], -1) @ tb.wrench[kk, j]
+            Ft, Mt = FM[:, :3], FM[:, 3:]
             v = E_TANGENT + (NB - Ft) * inv_se
             u = (MB - Mt) * tb.inv_bt[kk, j]
             if c.compressed:
