@@ -1,0 +1,160 @@
+"""The Doctor: verdicts, recovered parameters, the JSON schema, export, bad input,
+and the concealment (the doctor's code path never reaches the prover)."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_doctor_data import STATIONS, nominal_arm, recording_with
+
+from tendon_arm_ros.cli import main
+from tendon_arm_ros.diagnosis.doctor import Doctor, DiagnosisError, estimate_noise_floor
+from tendon_arm_ros.diagnosis.recordings import write_csv
+from tendon_arm_ros.model.augmented import AugmentedModel
+from tendon_arm_ros.model.base import load_model
+
+FAST = ["gravity", "tip_load", "stiffness", "load_cell_bias", "friction"]
+GRAVITY = {"gravity": {"vector": [3.0, -1.0, -9.2], "linear_density": [0.03, 0.02, 0.012]}}
+
+
+@pytest.fixture(scope="module")
+def gravity_doctor():
+    rec = recording_with(GRAVITY, seed=1)
+    return Doctor(FAST).fit(rec, nominal_arm())
+
+
+def test_gravity_is_found_with_its_parameters_inside_the_intervals(gravity_doctor):
+    d = gravity_doctor.diagnosis_
+    assert d.verdict == "gravity"
+    chosen = next(f for f in d.findings if f.accepted)
+    truth = {"linear_density_1": 0.03, "linear_density_2": 0.02, "linear_density_3": 0.012,
+             "tilt_x": -3.0 / -9.2, "tilt_y": -1.0 / 9.2}
+    for name, value in truth.items():
+        lo, hi = chosen.intervals[name]
+        assert lo <= value <= hi, (name, value, lo, hi)
+    assert d.final_model["heldout_rms_m"] < 0.2 * d.baseline["heldout_rms_m"]
+    assert "self-weight" in d.statement and "mm ->" in d.statement
+    assert "common world offset" in " ".join(d.location["sentences"])
+
+
+def test_json_schema(gravity_doctor, tmp_path):
+    d = json.loads(json.dumps(gravity_doctor.diagnosis_.to_dict()))
+    assert {"verdict", "findings", "baseline", "final_model", "location"} <= set(d)
+    for f in d["findings"]:
+        assert set(f) == {"effect", "parameters", "intervals", "train_rms_m", "heldout_rms_m",
+                          "delta_ic", "accepted", "reason"}
+        assert set(f["parameters"]) == set(f["intervals"])
+        assert isinstance(f["accepted"], bool) and f["reason"]
+    assert set(d["baseline"]) == {"train_rms_m", "heldout_rms_m", "per_section_rms_m"}
+    assert set(d["baseline"]["per_section_rms_m"]) == {"1", "2", "3"}
+    assert set(d["final_model"]) == {"effects", "heldout_rms_m", "file"}
+    assert sum(f["accepted"] for f in d["findings"]) == 1
+    assert d["final_model"]["effects"].keys() == {"gravity"}
+
+
+def test_export_is_a_model_file_the_fk_node_loads(gravity_doctor, tmp_path):
+    path = gravity_doctor.export(tmp_path / "fitted.yaml")
+    assert gravity_doctor.diagnosis_.final_model["file"] == str(path)
+    model = load_model(path)
+    assert isinstance(model, AugmentedModel)
+    rec = gravity_doctor.recording_
+    np.testing.assert_allclose(model.markers(rec.tensions, STATIONS),
+                               gravity_doctor.predict(rec.tensions, STATIONS), atol=1e-9)
+
+
+def test_null_recording_gives_none():
+    rec = recording_with({}, seed=2)
+    doc = Doctor(FAST).fit(rec, nominal_arm())
+    assert doc.diagnosis_.verdict == "none"
+    assert doc.diagnosis_.final_model["effects"] == {}
+    assert all(not f.accepted for f in doc.diagnosis_.findings)
+    assert "none" in doc.diagnosis_.statement
+
+
+def test_noise_floor_is_measured_from_repeated_samples():
+    rec = recording_with({}, noise=4e-4, seed=3)
+    assert estimate_noise_floor(rec) == pytest.approx(4e-4 * np.sqrt(3), rel=0.1)
+
+
+def test_two_effects_by_forward_selection():
+    effects = {**GRAVITY, "stiffness": {"scale": [1.0, 0.85, 1.0]}}
+    rec = recording_with(effects, seed=4)
+    doc = Doctor(["gravity", "stiffness", "tip_load"]).fit(rec, nominal_arm())
+    assert sorted(doc.diagnosis_.verdict) == ["gravity", "stiffness"]
+    assert set(doc.diagnosis_.final_model["effects"]) == {"gravity", "stiffness"}
+
+
+def test_cli_diagnose_json_export_and_report(tmp_path, capsys):
+    rec = recording_with({"stiffness": {"scale": [1.0, 1.1, 0.9]}}, seed=5)
+    csv = write_csv(rec, tmp_path / "rec.csv")
+    arm_path = tmp_path / "arm.yaml"
+    nominal_arm().save(arm_path)
+    out = tmp_path / "fitted.yaml"
+    code = main(["diagnose", str(csv), "--arm", str(arm_path), "--json", "--export", str(out),
+                 "--effects", "stiffness,routing_radius", "--report", str(tmp_path / "rep")])
+    assert code == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["verdict"] == "stiffness"
+    assert d["final_model"]["file"] == str(out)
+    assert isinstance(load_model(out), AugmentedModel)
+    html = (tmp_path / "rep" / "diagnosis.html").read_text()
+    assert "stiffness" in html and "data:image/png;base64," in html
+    assert (tmp_path / "rep" / "diagnosis_residual_map.png").stat().st_size > 1000
+
+
+def test_bad_inputs_give_clear_errors(tmp_path, capsys):
+    arm_path = tmp_path / "arm.yaml"
+    nominal_arm().save(arm_path)
+    rec = recording_with({}, seed=6)
+    good = write_csv(rec, tmp_path / "good.csv")
+    broken = tmp_path / "broken.csv"
+    lines = good.read_text().splitlines()
+    broken.write_text("\n".join(lines[:5] + [lines[5].replace(",", ",x", 1)] + lines[6:]))
+    assert main(["diagnose", str(broken), "--arm", str(arm_path)]) == 2
+    err = capsys.readouterr().err
+    assert "broken.csv" in err and "error" in err
+    bad_arm = tmp_path / "bad_arm.yaml"
+    bad_arm.write_text(arm_path.read_text().replace("bending_stiffness: 2.2",
+                                                    "bending_stiffness: -2.2"))
+    assert main(["diagnose", str(good), "--arm", str(bad_arm)]) == 2
+    assert "bending_stiffness" in capsys.readouterr().err
+    assert main(["diagnose", str(tmp_path / "missing.csv"), "--arm", str(arm_path)]) == 2
+    assert "missing.csv" in capsys.readouterr().err
+    assert main(["diagnose", str(good), "--arm", str(arm_path), "--effects", "wind"]) == 2
+    assert "unknown effect 'wind'" in capsys.readouterr().err
+    with pytest.raises(DiagnosisError, match="pose groups"):
+        Doctor(FAST).fit(rec.select(rec.pose_groups() < 2), nominal_arm())
+    with pytest.raises(DiagnosisError, match="ArmParams"):
+        Doctor(FAST).fit(rec, str(arm_path))
+
+
+DOCTOR_MODULES = ("doctor.py", "effects.py", "locate.py", "recordings.py", "report.py",
+                  "doctor_report.py", "calibrate.py")
+
+
+def test_the_doctor_never_imports_the_prover():
+    """Concealment: no module on the doctor's path mentions the prover, and
+    diagnosing a file in a fresh interpreter never loads it."""
+    root = Path(__file__).resolve().parents[1] / "tendon_arm_ros" / "diagnosis"
+    for name in DOCTOR_MODULES:
+        tree = ast.parse((root / name).read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom):
+                assert "prove" not in (node.module or ""), name
+                assert all("prove" not in a.name for a in node.names), name
+            if isinstance(node, ast.Import):
+                assert all("prove" not in a.name for a in node.names), name
+    code = ("import sys\n"
+            "from tendon_arm_ros.diagnosis import doctor\n"
+            "from tendon_arm_ros.commands import doctor as cmd\n"
+            "assert 'tendon_arm_ros.diagnosis.prove' not in sys.modules, 'prover loaded'\n"
+            "print('clean')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, cwd=str(root.parents[1]))
+    assert out.returncode == 0 and "clean" in out.stdout, out.stderr
