@@ -207,6 +207,19 @@ def test_record_killed_with_sigkill_leaves_a_salvageable_bag(ros, tmp_path):
     assert rec.marker_names == ["m_1_50", "m_2_100", "m_3_100"]
 
 
+def test_record_without_a_driver_fails_clearly_and_leaves_no_bag(ros, tmp_path):
+    out = tmp_path / "nothing"
+    proc = subprocess.run(_record_cmd(out, "--timeout", "1.5"),  # the last --timeout wins
+                          env=ros.env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "no /tendon_arm/tendon_states within 1.5 s" in proc.stderr
+    assert "--start-mock" in proc.stderr
+    assert not out.exists()
+    bad = subprocess.run([*CLI, "record", "--out", str(out), "--physics", "x.yaml"],
+                         env=ros.env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--physics applies only with --start-mock" in bad.stderr
+
+
 # ----------------------------------------------------------------------------- end to end
 
 def _children(pid: int) -> set[int]:

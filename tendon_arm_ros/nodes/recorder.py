@@ -20,6 +20,7 @@ that ``read_bag`` salvages (everything up to the last flush).
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import sys
 import threading
@@ -296,6 +297,8 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_a
             rclpy.try_shutdown()
             if stack is not None:
                 stack.stop()
+            if bag is not None and not any(bag.counts.values()) and sys.exc_info()[0]:
+                shutil.rmtree(out, ignore_errors=True)  # failed before recording anything
         finally:
             signal.signal(signal.SIGINT, signal.default_int_handler)
             signal.signal(signal.SIGTERM, previous_term)
