@@ -8,3 +8,5 @@
     stations_per_section: 20  # backbone Path stations per section (1..500)
     spacers_per_section: 5    # spacer spheres per section in backbone_markers (1..100)
     publish_markers: true     # visualization_msgs/MarkerArray for RViz
+    visualization_rate: 30.0  # Hz cap on backbone + backbone_markers (0 = every input)
+    negative_tension_tolerance: 0.5  # N below 0 read as a slack tendon

@@ -61,6 +61,15 @@ def test_bringup_runs_the_stack_and_stops_every_process(ros, tmp_path, compose, 
         assert proc.poll() is None
         pids = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", "".join(lines))]
         assert len(pids) == (0 if compose else 4)
+        if not compose:
+            # `tendon-arm watch` sees the live tip pose and its tracking error
+            watch = subprocess.run(
+                [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
+                 "sys.exit(main())", "watch", "--count", "3", "--wait", "30"],
+                env=ros.env, capture_output=True, text=True, timeout=60)
+            assert watch.returncode == 0, watch.stderr
+            rows = [ln for ln in watch.stdout.splitlines() if ln.startswith("t=")]
+            assert len(rows) == 3 and all(" mm" in r and "tip [" in r for r in rows), rows
     finally:
         proc.send_signal(sig)
         try:

@@ -59,7 +59,8 @@ def _received_all(inboxes):
 
 
 def test_tip_pose_path_and_markers_follow_the_model(ros):
-    _fk, _probe, pub, inboxes = _start(ros, stations_per_section=7, spacers_per_section=4)
+    _fk, _probe, pub, inboxes = _start(ros, stations_per_section=7, spacers_per_section=4,
+                                       visualization_rate=1.0)
     # names in a shuffled order: the node maps them by name
     names = list(load_model().arm.joint_names)
     order = [4, 0, 8, 2, 6, 1, 3, 7, 5]
@@ -100,6 +101,14 @@ def test_tip_pose_path_and_markers_follow_the_model(ros):
     np.testing.assert_allclose([tip_arrow_origin.x, tip_arrow_origin.y, tip_arrow_origin.z],
                                expected.position[0], atol=1e-12)
     assert all(mk.header.frame_id == "tendon_arm_base" for mk in markers)
+
+    # tip_pose follows every input; backbone and markers at most visualization_rate (1 Hz)
+    tips_before, paths_before = len(inboxes["tip"]), len(inboxes["path"])
+    for k in range(10):
+        pub.publish(_joint_state(TENSIONS, stamp=(2000 + k, 0)))
+        assert wait_for(lambda n=k: len(inboxes["tip"]) >= tips_before + n + 1, timeout=10)
+    assert len(inboxes["tip"]) - tips_before == 10
+    assert len(inboxes["path"]) - paths_before < 10
 
 
 def test_malformed_joint_states_are_skipped_with_a_throttled_warning(ros):

@@ -9,13 +9,17 @@ Parameters (validated on set; a rejected change keeps the previous model):
 - ``stations_per_section`` (int 1..500, 20): backbone Path stations per section.
 - ``spacers_per_section`` (int 1..100, 5): spacer spheres per section in the markers.
 - ``publish_markers`` (bool, true): publish ``backbone_markers``.
+- ``visualization_rate`` (Hz, 30): at most this many ``backbone`` / ``backbone_markers``
+  per second (``tip_pose`` follows every input; 0 = every input).
 - ``negative_tension_tolerance`` (N, 0.5): measured tensions this far below zero
   (load-cell noise on a slack tendon) read as 0 N; more negative ones are rejected.
 """
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,6 +114,11 @@ class FkNode(Node):
             description="measured tensions this far below 0 N (load-cell noise on a slack "
                         "tendon) read as 0; more negative ones are rejected",
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)]))
+        self.declare_parameter("visualization_rate", 30.0, ParameterDescriptor(
+            description="most backbone / backbone_markers messages per second (Hz); tip_pose "
+                        "follows every input; 0 = every input",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0,
+                                                     step=0.0)]))
         self.declare_parameter("publish_markers", True, ParameterDescriptor(
             description="publish backbone_markers (visualization_msgs/MarkerArray)",
             type=ParameterType.PARAMETER_BOOL))
@@ -117,6 +126,8 @@ class FkNode(Node):
         self.messages_received = 0
         self.messages_rejected = 0
         self._negative_tolerance = float(self.get_parameter("negative_tension_tolerance").value)
+        self._visualization_period = _period(self.get_parameter("visualization_rate").value)
+        self._last_visualization = -math.inf
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", m.STATE_QOS)
@@ -141,8 +152,12 @@ class FkNode(Node):
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
         tolerance = changes.pop("negative_tension_tolerance", None)
+        rate = changes.pop("visualization_rate", None)
+        if rate is not None:
+            self._visualization_period = _period(rate)
         if not changes:
-            self._negative_tolerance = float(tolerance)
+            if tolerance is not None:
+                self._negative_tolerance = float(tolerance)
             return SetParametersResult(successful=True)
         try:
             candidate = build_config(**self._current_values(changes))
@@ -175,10 +190,14 @@ class FkNode(Node):
             stamp = self.get_clock().now().to_msg()
         self._tip_pub.publish(m.pose_stamped(tip.position[0],
                                              m.quaternion_from_rotation(tip.rotation[0]), stamp))
+        now = time.monotonic()
+        if now - self._last_visualization < self._visualization_period:
+            return
         want_path = self._path_pub.get_subscription_count() > 0
         want_markers = cfg.publish_markers and self._marker_pub.get_subscription_count() > 0
         if not (want_path or want_markers):
             return
+        self._last_visualization = now
         line = cfg.model.backbone(tensions, stations_per_section=cfg.stations_per_section)
         if want_path:
             self._path_pub.publish(m.path_from_positions(
@@ -189,6 +208,10 @@ class FkNode(Node):
             self._marker_pub.publish(m.backbone_markers(
                 line.position[0], spacers.position[0, 1:], spacers.position[0, ends],
                 spacers.rotation[0, ends], stamp))
+
+
+def _period(rate: float) -> float:
+    return 1.0 / rate if rate > 0 else 0.0
 
 
 def main(args: list[str] | None = None) -> int:
