@@ -321,3 +321,16 @@ def test_multi_segment_sections_are_piecewise_stiffness(arm):
     assert np.abs(shape.section_end_positions - model).max() <= 1e-12
     uniform = kin.section_end_frames(arm, t, variant="consistent").position[0]
     assert np.abs(shape.section_end_positions - uniform).max() >= 1e-3
+
+
+def test_batched_solves_match_single_solves(arm):
+    physics = PhysicsParams.from_dict({"gravity": {"vector": [0.0, 9.81, 0.0],
+                                                   "linear_density": [0.06, 0.04, 0.02]}})
+    t = np.random.default_rng(5).uniform(0.0, 40.0, size=(4, 9))
+    batch = solve_many(arm, t, physics=physics)
+    for k in range(4):
+        single = solve(arm, t[k], physics=physics)
+        assert batch[k].converged and single.converged
+        assert np.abs(batch[k].positions - single.positions).max() <= 2e-6
+    with pytest.raises(ValueError, match="initial: expected 4 shapes"):
+        solve_many(arm, t, initial=[None], physics=physics)

@@ -186,8 +186,8 @@ def _newton(setup: rod.RodSetup, tensions: np.ndarray, m0: np.ndarray,
         if out_sol is None:
             out_sol = _take(sol, np.arange(A) * n_shots)
         for a, k in enumerate(idx):
-            if norm[a] > best_norm[k]:
-                # the last step overshot: halve it and retry from the previous iterate
+            if not np.isfinite(norm[a]) or norm[a] > best_norm[k]:
+                # the last step overshot (or blew up): halve it, retry from the last iterate
                 lam[k] *= 0.5
                 m[k] = m[k] - lam[k] * step[k]
                 continue
