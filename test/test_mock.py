@@ -107,3 +107,23 @@ def test_console_script_reports_a_bad_arm_file(ros, tmp_path) -> None:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert "arm.yaml" in proc.stderr and time.monotonic() - start < 60
+
+
+def test_physics_file_gives_the_mock_arm_gravity(ros, tmp_path) -> None:
+    """With ``physics_file`` the shape comes from the Cosserat simulator: the hanging arm
+    stretches under its own weight, which the paper's model leaves out."""
+    pytest.importorskip("tendon_arm_ros.physics")
+    import yaml
+
+    from tendon_arm_ros.model.params import load_arm
+
+    data = load_arm().to_dict()
+    data["physics"] = {"gravity": {"vector": [0.0, 0.0, -9.81],
+                                   "linear_density": [0.3, 0.2, 0.1]}}
+    path = tmp_path / "arm_with_gravity.yaml"
+    path.write_text(yaml.safe_dump(data))
+    mock = _mock(ros, physics_file=str(path), marker_noise=0.0)
+    assert wait_for(lambda: mock.device.latest is not None
+                    and mock.device.latest.shape_converged, 20.0)
+    tip = mock.device.latest.tip_position
+    assert tip[2] < -1.40 - 1e-5 and abs(tip[0]) < 1e-9 and abs(tip[1]) < 1e-9

@@ -294,10 +294,11 @@ class DriverCore:
         self.port = None
 
     def _send(self, command: p.Command) -> None:
-        if self.port is None:
+        port = self.port  # the control thread may drop it meanwhile (a closed port raises)
+        if port is None:
             return
         with self._write_lock:
-            self.port.write(self.writer.encode(command))
+            port.write(self.writer.encode(command))
 
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
