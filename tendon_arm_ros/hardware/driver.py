@@ -234,6 +234,7 @@ class DriverCore:
         self._stall_timer = np.zeros(p.N_CHANNELS)
         self._last_counts: np.ndarray | None = None
         self._last_raw: np.ndarray | None = None
+        self._last_sample: int | None = None
         self._same_raw = np.zeros(p.N_CHANNELS, dtype=int)
 
     # ------------------------------------------------------------------ link
@@ -452,7 +453,14 @@ class DriverCore:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
             self._latch(f"tension above abort limit on {names}: "
                         f"{np.round(tension[over], 1).tolist()} N", now)
-        self._check_stall(counts, now)
+        # the time since the last answered STATE, from the device's tick counter: after
+        # a stall several STATEs are answered by one tick, and the loop must know it
+        period = 1.0 / self.info.state_rate_hz if self.info else 1e-3
+        ticks = ((state.sample - self._last_sample) & 0xFFFFFFFF) \
+            if self._last_sample is not None else 1
+        self._last_sample = state.sample
+        dt = period * ticks if 0 < ticks <= 50 else period
+        self._check_stall(counts, dt, now)
         self._check_stuck_load_cells(state.load_cell_raw, now)
         motors = (self.enable_requested and not self.fault and not self.estopped
                   and self.link_state == "ok")
@@ -463,8 +471,7 @@ class DriverCore:
         if (self.compliance_fn is not None and motors
                 and state.sample % cfg.compliance_period == 0):
             self.controller.set_compliance(self.compliance_fn(self.controller.t_ref))
-        out = self.controller.step(counts, tension, command, 1.0 / self.info.state_rate_hz
-                                   if self.info else 1e-3, motors)
+        out = self.controller.step(counts, tension, command, dt, motors)
         self._send(p.Command(motors, state.sample, out.duty))
         if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
             self._latency_for = setpoint
@@ -477,7 +484,7 @@ class DriverCore:
                                  tension, out.tension_setpoint, out.duty, state.status,
                                  state.channel_faults, motors)
 
-    def _check_stall(self, counts: np.ndarray, now: float) -> None:
+    def _check_stall(self, counts: np.ndarray, dt: float, now: float) -> None:
         """A motor driven at full duty whose encoder does not move is stalled."""
         last = self._last_counts
         self._last_counts = counts
@@ -485,7 +492,6 @@ class DriverCore:
         if last is None or not self.snapshot.motors_on:
             self._stall_timer[:] = 0
             return
-        dt = 1.0 / self.info.state_rate_hz if self.info else 1e-3
         stuck = (np.abs(duty) > 0.9) & (np.abs(counts - last) < 1)
         self._stall_timer = np.where(stuck, self._stall_timer + dt, 0.0)
         stalled = self._stall_timer > self.config.stall_timeout
