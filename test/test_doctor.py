@@ -83,11 +83,11 @@ def test_noise_floor_is_measured_from_repeated_samples():
 
 
 def test_two_effects_by_forward_selection():
-    effects = {**GRAVITY, "stiffness": {"scale": [1.0, 0.85, 1.0]}}
+    effects = {"plane_offset": {"offset": [0.0, 0.1, 0.0]}, "stiffness": {"scale": [1.0, 0.85, 1.0]}}
     rec = recording_with(effects, seed=4)
-    doc = Doctor(["gravity", "stiffness", "tip_load"]).fit(rec, nominal_arm())
-    assert sorted(doc.diagnosis_.verdict) == ["gravity", "stiffness"]
-    assert set(doc.diagnosis_.final_model["effects"]) == {"gravity", "stiffness"}
+    doc = Doctor(["plane_offset", "stiffness", "load_cell_gain"]).fit(rec, nominal_arm())
+    assert sorted(doc.diagnosis_.verdict) == ["plane_offset", "stiffness"]
+    assert set(doc.diagnosis_.final_model["effects"]) == {"plane_offset", "stiffness"}
 
 
 def test_cli_diagnose_json_export_and_report(tmp_path, capsys):

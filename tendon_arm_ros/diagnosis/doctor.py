@@ -254,6 +254,9 @@ class Doctor:
         if starts is None:
             starts = [x0_default]
         n_scalar = int(np.sum(self.recording_.visible()[rows])) * 3
+        prior_sd = np.array([p.prior_sd or 0.0 for p in params])
+        prior = np.flatnonzero(prior_sd > 0)
+        sigma = self.noise_floor_ / math.sqrt(3.0)
         best = None
         for x0 in starts:
             self._warm: dict = {}
@@ -261,7 +264,11 @@ class Doctor:
             x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
 
             def fun(z: np.ndarray) -> np.ndarray:
-                return self._residuals(self._blocks(effects, z), rows, history)
+                r = self._residuals(self._blocks(effects, z), rows, history)
+                if prior.size:  # priors in units of the per-coordinate noise
+                    r = np.concatenate([r, sigma * (z[prior] - x0_default[prior])
+                                        / prior_sd[prior]])
+                return r
 
             try:
                 sol = least_squares(fun, x0, bounds=(lo, hi), x_scale=scale, method="trf",
@@ -277,7 +284,8 @@ class Doctor:
                            math.nan, False, "the fit failed (see the log)", plausible=False)
         x = best.x
         block = self._blocks(effects, x)
-        rss = 2.0 * best.cost
+        n_data = best.fun.size - prior.size
+        rss = float(best.fun[:n_data] @ best.fun[:n_data])
         train_rms = math.sqrt(rss / max(n_scalar / 3, 1))
         heldout = self._rms(block, self.test_rows_, history)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
@@ -316,7 +324,8 @@ class Doctor:
                  and not (k == "r" and "routing_radius" in f.names)]
         if not kinds:
             return
-        r0 = f.sol.fun
+        n_data = f.rows.size * self.recording_.n_markers * 3
+        r0 = f.sol.fun[:n_data]
         step = 1e-4
         cols = []
         for kind in kinds:
@@ -334,13 +343,15 @@ class Doctor:
                     a2 = arm.replace(tendon_radii=arm.tendon_radii * scale.reshape(n, -1))
                 cols.append((self._residuals(f.block, f.rows, f.history, a2) - r0) / step)
         Jc = np.stack(cols, axis=1)
+        Jc = np.vstack([Jc, np.zeros((f.sol.fun.size - n_data, Jc.shape[1]))])  # prior rows
         Je = f.sol.jac
+        r0 = f.sol.fun
         p = Je.shape[1]
         sigma2 = max(float(r0 @ r0) / max(r0.size - p, 1), (self.noise_floor_ ** 2) / 3.0)
         J = np.concatenate([Je, Jc], axis=1)
         A = J.T @ J / sigma2
         A[p:, p:] += np.eye(Jc.shape[1]) / self.arm_tolerance ** 2
-        cov = np.linalg.pinv(A)[:p, :p]
+        cov = np.linalg.inv(A + 1e-14 * float(np.trace(A)) * np.eye(A.shape[0]))[:p, :p]
         half = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
         for k, name in enumerate(f.parameters):
             v = f.parameters[name]
@@ -353,9 +364,15 @@ class Doctor:
         r = sol.fun
         groups = self.groups_[rows]
         K3 = self.recording_.n_markers * 3
-        g_scalar = np.repeat(groups, K3)
+        # prior rows (if any) come after the data; they get a cluster each
+        g_scalar = np.concatenate([np.repeat(groups, K3),
+                                   -1 - np.arange(r.size - groups.size * K3)])
+        # a plain inverse (not pinv): a direction the data cannot see must come out with a
+        # huge variance, not with none (pinv would drop it)
+        JtJ = J.T @ J
+        ridge = 1e-14 * max(float(np.trace(JtJ)), 1e-300)
         try:
-            bread = np.linalg.pinv(J.T @ J)
+            bread = np.linalg.inv(JtJ + ridge * np.eye(p))
         except np.linalg.LinAlgError:
             return np.full(p, math.inf)
         meat = np.zeros((p, p))

@@ -37,6 +37,7 @@ class Parameter:
     bounds: tuple[float, float]
     plausible: tuple[float, float]
     scale: float
+    prior_sd: float | None = None  # weak Gaussian prior around ``initial`` (unseen directions)
 
 
 @dataclass(frozen=True)
@@ -64,9 +65,9 @@ def _per_section(arm: ArmParams, stem: str, unit: str, initial: float,
 
 def _per_tendon(arm: ArmParams, stem: str, unit: str, initial: float,
                 bounds: tuple[float, float], plausible: tuple[float, float],
-                scale: float) -> list[Parameter]:
-    return [Parameter(f"{stem}_{name[len('tendon_'):]}", unit, initial, bounds, plausible, scale)
-            for name in joint_names(arm.n_sections)]
+                scale: float, prior_sd: float | None = None) -> list[Parameter]:
+    return [Parameter(f"{stem}_{name[len('tendon_'):]}", unit, initial, bounds, plausible, scale,
+                      prior_sd) for name in joint_names(arm.n_sections)]
 
 
 def gravity_vector(tilt_x: float, tilt_y: float) -> np.ndarray:
@@ -207,7 +208,11 @@ LIBRARY: tuple[Effect, ...] = (
         "a bend at nominally zero tension along the biased tendons' directions; radial "
         "residuals largest at low tension, shrinking in relative terms as tension grows",
         "reported tensions are the true tensions",
-        lambda arm: _per_tendon(arm, "bias", "N", 0.0, (-40.0, 40.0), (-15.0, 15.0), 0.5),
+        # equal biases on a section's three tendons bend nothing: only the axial
+        # compression sees them, which a stiff section hides; a weak prior keeps that
+        # direction at zero and its interval honest (wide)
+        lambda arm: _per_tendon(arm, "bias", "N", 0.0, (-40.0, 40.0), (-15.0, 15.0), 0.5,
+                                prior_sd=5.0),
         lambda arm, x: {"bias": _vec(x)},
         separates={"gravity": "record the pretension pose with the arm hanging and tilted: a "
                               "bias bends it the same way in the base frame in both"},

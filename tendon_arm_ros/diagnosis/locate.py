@@ -64,6 +64,36 @@ def bending_frames(arm: ArmParams, tensions: np.ndarray, marker_stations: np.nda
     return np.einsum("tkab,tkcb->tkca", R, local)
 
 
+def hysteresis(rec: Recording) -> tuple[float, int]:
+    """Model-free loading/unloading gap: RMS distance (m) between the markers measured
+    at the same tensions reached while loading and while unloading, and the number
+    of such tension sets.  The direction of a sample is the sign of the change of the
+    total tension since the last different tension set (holds keep it)."""
+    total = rec.tensions.sum(axis=1)
+    direction = np.zeros(rec.n_samples)
+    last = 0.0
+    for k in range(1, rec.n_samples):
+        change = total[k] - total[k - 1]
+        if abs(change) > 1e-9:
+            last = np.sign(change)
+        direction[k] = last
+    keys = [tuple(np.round(t, 6)) for t in rec.tensions]
+    groups: dict[tuple, dict[float, list[int]]] = {}
+    for k, key in enumerate(keys):
+        if direction[k] != 0:
+            groups.setdefault(key, {}).setdefault(direction[k], []).append(k)
+    gaps = []
+    for by_dir in groups.values():
+        if 1.0 in by_dir and -1.0 in by_dir:
+            up = np.nanmean(rec.markers[by_dir[1.0]], axis=0)
+            down = np.nanmean(rec.markers[by_dir[-1.0]], axis=0)
+            d = np.sum((up - down) ** 2, axis=1)
+            gaps.extend(d[np.isfinite(d)])
+    if not gaps:
+        return math.nan, 0
+    return float(np.sqrt(np.mean(gaps))), len(gaps)
+
+
 def locate(recording: Recording, arm: ArmParams, predicted: np.ndarray,
            noise_floor_m: float | None = None) -> dict[str, Any]:
     """Summary of the residual ``recording.markers - predicted`` (see the module doc)."""
@@ -109,6 +139,7 @@ def locate(recording: Recording, arm: ArmParams, predicted: np.ndarray,
     tip = kin.forward_kinematics(plain, rec.tensions).position
     reach = np.hypot(tip[:, 0], tip[:, 1])
     low = total_tension <= np.quantile(total_tension, 0.1) + 1e-9
+    gap, n_gap = hysteresis(rec)
     out: dict[str, Any] = {
         "rms_m": total,
         "per_marker_rms_m": per_marker,
@@ -121,6 +152,8 @@ def locate(recording: Recording, arm: ArmParams, predicted: np.ndarray,
         else math.nan,
         "unloading_radial_mean_m": float(np.nanmean(radial_mean[unloading])) if unloading.any()
         else math.nan,
+        "hysteresis_m": gap,
+        "hysteresis_pairs": n_gap,
         "correlation": {"total_tension": _corr(total_tension, mag),
                         "horizontal_reach": _corr(reach, mag),
                         "time": _corr(rec.time, mag)},
@@ -161,11 +194,12 @@ def describe(loc: dict[str, Any]) -> list[str]:
     s.append("In each section's bending-plane frame the residual is "
              + ", ".join(f"{k} {100 * v:.0f} %" for k, v in share.items())
              + f" (energy): mostly {dom}.")
-    lo, un = loc["loading_radial_mean_m"], loc["unloading_radial_mean_m"]
-    if math.isfinite(lo) and math.isfinite(un) and abs(lo - un) > 0.25 * loc["rms_m"]:
-        s.append(f"While tension rises the markers fall short of the bend by {lo * mm:+.2f} mm "
-                 f"(radial), while it falls by {un * mm:+.2f} mm: a loading/unloading "
-                 "hysteresis (friction, backlash).")
+    gap = loc["hysteresis_m"]
+    noise = floor or 0.0
+    if math.isfinite(gap) and gap > 2.0 * noise * math.sqrt(2.0 / 3.0) and gap > 0.2 * loc["rms_m"]:
+        s.append(f"The same tensions reached while loading and while unloading give markers "
+                 f"{gap * mm:.2f} mm apart (RMS over {loc['hysteresis_pairs']} markers): a "
+                 "loading/unloading hysteresis (friction, backlash).")
     c = loc["correlation"]
     for key, label in (("total_tension", "total tension"),
                        ("horizontal_reach", "horizontal reach of the tip"), ("time", "time")):

@@ -53,8 +53,11 @@ SAMPLES_PER_HOLD = 2  # repeated samples at a hold give the doctor its noise flo
 PRIMARY_EFFECTS = EFFECT_NAMES  # all thirteen are drawn
 
 
-def prover_schedule(arm: ArmParams, seed: int) -> ScheduleOptions:
-    """The excitation the prover records: the recorder's default schedule, shortened."""
+def prover_schedule(arm: ArmParams, seed: int, quick: bool = False) -> ScheduleOptions:
+    """The excitation the prover records: the recorder's default schedule, shortened
+    (``quick``: shorter still, for the test suite)."""
+    if quick:
+        return ScheduleOptions(steps=2, sweep_angles=6, combined=4, cycles=2, seed=seed)
     return ScheduleOptions(steps=3, sweep_angles=8, combined=8, cycles=2, seed=seed)
 
 
@@ -196,6 +199,8 @@ class TrialSpec:
     effects: tuple[str, ...]
     noise_m: float
     n_samples: int | None = None  # None: the prover schedule's length
+    quick: bool = False  # the short schedule (tests)
+    candidates: tuple[str, ...] | None = None  # the doctor's candidate list (None: all)
 
 
 def plan_trials(n_trials: int, seed: int, pair_fraction: float = 0.1,
@@ -265,7 +270,7 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
                                     * np.asarray(truth.arm_changes["axial_scale"]))
     nominal_for_doctor = nominal.with_variant(truth.arm_changes.get("nominal_variant",
                                                                     "consistent"))
-    schedule = build_schedule(nominal, prover_schedule(nominal, spec.seed))
+    schedule = build_schedule(nominal, prover_schedule(nominal, spec.seed, spec.quick))
     commanded = np.array([p.tensions for p in schedule.sequence])
     pose_ids = np.array([p.pose_id for p in schedule.sequence])
     if spec.n_samples is not None:
@@ -362,7 +367,8 @@ def run_trial(spec: TrialSpec, nominal_path: str | None = None, source: str = "a
         del rec  # the doctor reads the files, nothing else
         t1 = time.perf_counter()
         try:
-            doc = diagnose_file(csv_path, arm_path, seed=spec.seed % 1000)
+            doc = diagnose_file(csv_path, arm_path, seed=spec.seed % 1000,
+                                candidates=spec.candidates)
         except Exception as exc:  # a crash is a failed trial, reported, not a failed run
             return TrialResult(spec.index, truth.effects, [], False, used,
                                error=f"{type(exc).__name__}: {exc}",
@@ -516,7 +522,12 @@ def prove(trials: int = 104, seed: int = 0, jobs: int | None = None, backend: st
 
         with Client(scheduler) as client, joblib.parallel_config(backend="dask"):
             n_jobs = sum(client.nthreads().values()) if jobs is None else n_jobs
-            results = list(joblib.Parallel(n_jobs=n_jobs, return_as="generator")(tasks))
+            results = []
+            for r in joblib.Parallel(n_jobs=n_jobs, return_as="generator")(tasks):
+                results.append(r)
+                if progress:
+                    progress(f"trial {r.index}: {r.truth_label} -> {r.verdict_label} "
+                             f"({'ok' if r.correct else 'WRONG'}; {r.seconds:.1f} s)")
     elif backend in ("loky", "threading", "sequential"):
         if backend == "sequential":
             results = [run_trial(s, nominal_path, source) for s in specs]
