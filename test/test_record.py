@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -150,7 +151,7 @@ def test_record_against_dds_arm_then_sigint_leaves_a_readable_bag(ros, tmp_path)
     arm = FakeArm(ros)
     out = tmp_path / "session"
     log = tmp_path / "record.log"
-    proc = _start(_record_cmd(out), ros.env, log)
+    proc = _start(_record_cmd(out, "--cycles", "5"), ros.env, log)
     try:
         # Interrupt once the recorder has driven us through several poses.
         assert wait_for(lambda: len({tuple(c) for c in arm.commands}) > 20, timeout=60), \
@@ -182,16 +183,15 @@ def test_record_killed_with_sigkill_leaves_a_salvageable_bag(ros, tmp_path):
     second, so read_bag recovers everything up to the last flush (and says so)."""
     arm = FakeArm(ros)
     out = tmp_path / "killed"
-    proc = _start(_record_cmd(out), ros.env, tmp_path / "record.log")
+    # A schedule long enough (30 s) that it cannot end before the kill.
+    proc = _start(_record_cmd(out, "--cycles", "5"), ros.env, tmp_path / "record.log")
     try:
-        n0 = None
+        first: list[float] = []
 
         def driven_for_a_while() -> bool:
-            nonlocal n0
-            n = len(arm.commands)
-            if n and n0 is None:
-                n0 = n
-            return n0 is not None and n - n0 > 150  # > 3 s at 50 Hz: flushed at least twice
+            if arm.commands and not first:
+                first.append(time.monotonic())
+            return bool(first) and time.monotonic() - first[0] > 3.0  # flushed 2-3 times
 
         assert wait_for(driven_for_a_while, timeout=60)
         proc.kill()
@@ -251,7 +251,8 @@ def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
 
     out = tmp_path / "e2e"
     log = tmp_path / "record.log"
-    proc = _start(_record_cmd(out, "--start-mock", "--rate", "40"), ros.env, log)
+    proc = _start(_record_cmd(out, "--start-mock", "--rate", "40", "--cycles", "5"), ros.env,
+                  log)
 
     def recorded_enough() -> bool:
         """Read the bag while it is being written (flushed every second, salvaged)."""
