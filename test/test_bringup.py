@@ -69,7 +69,8 @@ def test_bringup_runs_the_stack_and_stops_every_process(ros, tmp_path, compose, 
                 env=ros.env, capture_output=True, text=True, timeout=60)
             assert watch.returncode == 0, watch.stderr
             rows = [ln for ln in watch.stdout.splitlines() if ln.startswith("t=")]
-            assert len(rows) == 3 and all(" mm" in r and "tip [" in r for r in rows), rows
+            assert len(rows) == 3 and all("tip [" in r for r in rows), rows
+            assert re.search(r"measured \[.*\] m  error +\d+\.\d+ mm", rows[-1]), rows
     finally:
         proc.send_signal(sig)
         try:

@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.add_argument("--namespace", default="/tendon_arm", help="ROS namespace (%(default)s)")
     w.add_argument("--count", type=int, help="stop after N tip poses")
     w.add_argument("--duration", type=float, help="stop after S seconds")
+    w.add_argument("--rate", type=float, default=10.0,
+                   help="at most this many lines per second (0 = every tip pose; "
+                        "default %(default)s)")
     w.add_argument("--wait", type=float, default=None,
                    help="give up with exit 1 if no tip pose arrives within S seconds")
     w.set_defaults(func=run_watch)
@@ -83,8 +86,10 @@ def run_watch(args: argparse.Namespace) -> int:
     def out(line: str) -> None:
         print(line, flush=True)
 
+    if args.rate < 0:
+        raise CommandError(f"--rate must be >= 0, got {args.rate}")
     printed = watch(args.namespace, count=args.count, duration=args.duration, out=out,
-                    wait_timeout=args.wait)
+                    wait_timeout=args.wait, rate=args.rate)
     if printed == 0 and args.wait is not None:
         print(f"tendon-arm watch: no tip_pose on {args.namespace.rstrip('/')}/tip_pose "
               f"within {args.wait:g} s (is the fk node running?)", file=sys.stderr)

@@ -18,10 +18,12 @@ import numpy as np
 
 def watch(namespace: str = "/tendon_arm", count: int | None = None,
           duration: float | None = None, out: Callable[[str], None] = print,
-          wait_timeout: float | None = None) -> int:
+          wait_timeout: float | None = None, rate: float = 10.0) -> int:
     """Print tip poses until ``count`` lines or ``duration`` seconds; the number printed.
 
-    ``wait_timeout``: give up (return 0) if no tip pose arrives within this many seconds.
+    At most ``rate`` lines per second (0 = every tip pose; the fk node publishes at the
+    driver's 200 Hz).  ``wait_timeout``: give up (return 0) if no tip pose arrives
+    within this many seconds.
     """
     import rclpy
     from geometry_msgs.msg import PoseStamped
@@ -37,6 +39,8 @@ def watch(namespace: str = "/tendon_arm", count: int | None = None,
     latest_measured: list[np.ndarray] = []
     printed = 0
     done = threading.Event()
+    period = 1.0 / rate if rate > 0 else 0.0
+    last_print = [-float("inf")]
 
     def on_measured(msg: PoseStamped) -> None:
         with lock:
@@ -46,6 +50,10 @@ def watch(namespace: str = "/tendon_arm", count: int | None = None,
         nonlocal printed
         if done.is_set():
             return
+        now = time.monotonic()
+        if now - last_print[0] < period:
+            return
+        last_print[0] = now
         p = m.position_of(msg)
         q = msg.pose.orientation
         with lock:
