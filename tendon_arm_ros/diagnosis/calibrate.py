@@ -168,6 +168,8 @@ class CalibrationResult:
                             "matrix": np.round(self.correlation, 6).tolist()},
             "n_bootstrap": self.n_bootstrap,
             "warnings": list(self.warnings),
+            "initial_arm_source": self.initial_arm.source,
+            "fitted_arm": self.arm.to_dict(),
         }
 
 
