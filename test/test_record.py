@@ -207,6 +207,18 @@ def test_record_killed_with_sigkill_leaves_a_salvageable_bag(ros, tmp_path):
     assert rec.marker_names == ["m_1_50", "m_2_100", "m_3_100"]
 
 
+def test_record_only_commands_nothing(ros, tmp_path):
+    arm = FakeArm(ros)
+    out = tmp_path / "listen"
+    proc = subprocess.run([*CLI, "record", "--out", str(out), "--record-only", "--duration", "2"],
+                          env=ros.env, capture_output=True, text=True, timeout=90)
+    assert proc.returncode == 0, proc.stderr
+    assert arm.commands == []
+    rec = read_bag(out)
+    assert rec.n_samples > 20 and rec.segment is None
+    np.testing.assert_allclose(rec.tensions, 2.0)  # the fake arm's resting tensions
+
+
 def test_record_without_a_driver_fails_clearly_and_leaves_no_bag(ros, tmp_path):
     out = tmp_path / "nothing"
     proc = subprocess.run(_record_cmd(out, "--timeout", "1.5"),  # the last --timeout wins

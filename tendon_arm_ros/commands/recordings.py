@@ -50,6 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--timeout", type=float, default=20.0,
                      help="s to wait for the driver's tendon_states before giving up (20)")
     rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--record-only", action="store_true",
+                     help="do not command anything: record whatever drives the arm (e.g. an "
+                          "IK execute) until Ctrl-C or --duration")
+    rec.add_argument("--duration", type=float, metavar="S",
+                     help="with --record-only: stop after S seconds")
     rec.set_defaults(func=run_record)
 
     cal = sub.add_parser("calibrate", help="fit arm parameters to a recording")
@@ -201,6 +206,8 @@ def run_record(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.out}: already exists; choose a new bag directory")
     if not args.rate > 0:
         raise CommandError(f"--rate must be > 0, got {args.rate}")
+    if args.duration is not None and not (args.record_only and args.duration > 0):
+        raise CommandError("--duration needs --record-only and a value > 0 s")
     stations = None
     if args.stations:
         stations = parse_stations_arg(args.stations)
@@ -216,7 +223,8 @@ def run_record(args: argparse.Namespace) -> int:
     return record_session(args.out, schedule, namespace=args.namespace,
                           start_mock=args.start_mock, physics_file=args.physics,
                           rate=args.rate, marker_stations=stations,
-                          state_timeout=args.timeout)
+                          state_timeout=args.timeout, drive=not args.record_only,
+                          duration=args.duration)
 
 
 def parse_stations_arg(text: str):

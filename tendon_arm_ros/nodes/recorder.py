@@ -72,6 +72,7 @@ class RecorderNode(Node):
         self._given_stations = marker_stations
         self.stations: np.ndarray | None = None
         self.started_at: float | None = None
+        self.duration: float | None = None  # record-only sessions: stop after this many s
         self.done = False
         self.first_state = threading.Event()
         self._segment: int | None = None
@@ -154,6 +155,10 @@ class RecorderNode(Node):
         if self.started_at is None or self.done:
             return
         t = time.monotonic() - self.started_at
+        if not self.get_parameter("drive").value:
+            # Record only: someone else drives the arm; stop after ``duration`` if given.
+            self.done = self.duration is not None and t >= self.duration
+            return
         tensions, pose_ids = self.schedule.at(t)
         pose = int(pose_ids[0])
         if pose != self._segment:
@@ -210,8 +215,11 @@ def query_mock_stations(node: Node, executor, mock_node: str, timeout: float = 5
 def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_arm",
                    start_mock: bool = False, physics_file: Path | None = None,
                    rate: float = 50.0, marker_stations: np.ndarray | None = None,
-                   state_timeout: float = 20.0) -> int:
-    """Run a recording session; returns the exit code (0 done, 130 interrupted)."""
+                   state_timeout: float = 20.0, drive: bool = True,
+                   duration: float | None = None) -> int:
+    """Run a recording session; returns the exit code (0 done, 130 interrupted).
+
+    ``drive=False`` records without commanding anything (until ``duration`` s or Ctrl-C)."""
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
@@ -248,7 +256,9 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_a
                                       overrides=overrides)).start()
         bag = recs.BagWriter(out, "mcap", metadata=meta, marker_stations=marker_stations)
         node = RecorderNode(bag, schedule, rate=rate, marker_stations=marker_stations,
-                            namespace=namespace)
+                            namespace=namespace,
+                            parameter_overrides=[Parameter("drive", value=drive)])
+        node.duration = duration
         executor.add_node(node)
         log = node.get_logger()
         deadline = time.monotonic() + state_timeout
@@ -266,15 +276,18 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_a
             if found is not None:
                 log.info(f"marker stations from {mock}'s parameter: {found.tolist()}")
                 node.set_stations(found)
-        log.info(f"recording {len(schedule)} poses ({schedule.duration:.1f} s) into {out}")
+        if drive:
+            log.info(f"recording {len(schedule)} poses ({schedule.duration:.1f} s) into {out}")
+        else:
+            log.info(f"recording without driving into {out} "
+                     + (f"for {duration} s" if duration else "until Ctrl-C"))
         node.start()
         last_report = time.monotonic()
         while not node.done:
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() - last_report > 10.0:
                 last_report = time.monotonic()
-                log.info(f"{time.monotonic() - node.started_at:.0f} / "
-                         f"{schedule.duration:.0f} s, {dict(bag.counts)}")
+                log.info(f"{time.monotonic() - node.started_at:.0f} s, {dict(bag.counts)}")
     except KeyboardInterrupt:
         interrupted = True
     except ExternalShutdownException:
@@ -283,7 +296,8 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_a
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut cleanup
         try:
             if node is not None:
-                node.rest()
+                if drive:
+                    node.rest()
                 if node.stations is None and bag is not None and \
                         bag.counts.get(f"{namespace.rstrip('/')}/measured_markers"):
                     print("tendon-arm record: warning: measured_markers recorded but no marker "
