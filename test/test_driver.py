@@ -8,6 +8,7 @@ tensions, the duty the device applies) comes from the device's telemetry.
 
 from __future__ import annotations
 
+import itertools
 import os
 import re
 import signal
@@ -31,7 +32,7 @@ from tendon_arm_ros.hardware.driver import JOINT_NAMES
 from tendon_arm_ros.nodes.mock_hardware_node import MockHardwareNode
 
 pytestmark = pytest.mark.ros
-NS = "tendon_arm"
+_rigs = itertools.count()
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE)
 
@@ -46,6 +47,8 @@ class Rig:
     def __init__(self, ros, tmp_path, driver_params: dict | None = None,
                  mock_params: dict | None = None, wait_motors: bool = True) -> None:
         self.ros = ros
+        # a namespace of its own: other engineers' stacks may share a domain id
+        self.ns = NS = f"tendon_arm_test_{os.getpid()}_{next(_rigs)}"
         self.link = str(tmp_path / "tty_tendon_arm")
         overrides = [Parameter("port_link", value=self.link)]
         overrides += [Parameter(k, value=v) for k, v in (mock_params or {}).items()]
@@ -94,6 +97,8 @@ class Rig:
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for s in msg.status:
+            if s.hardware_id != f"tendon_arm@{self.link}":
+                continue  # another driver on this domain
             self.diag[s.name.removeprefix("tendon_arm driver: ")] = (
                 s.level[0] if isinstance(s.level, bytes) else int(s.level), s.message,
                 {kv.key: kv.value for kv in s.values})

@@ -20,7 +20,8 @@ from tendon_arm_ros.hardware import protocol as p
 from tendon_arm_ros.nodes.mock_hardware_node import MockHardwareNode
 
 pytestmark = pytest.mark.ros
-NS = "tendon_arm"
+# a namespace of its own: other engineers' stacks may share a domain id
+NS = f"tendon_arm_mock_test_{os.getpid()}"
 
 
 def _mock(ros, **params) -> MockHardwareNode:

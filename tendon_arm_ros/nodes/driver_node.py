@@ -309,16 +309,18 @@ class DriverNode(LifecycleNode):
         self._diag_pub.publish(msg)
 
 
-def _status(name: str, level: bytes, message: str, values: dict) -> DiagnosticStatus:
+def _status(name: str, level: bytes, message: str, values: dict,
+            port: str) -> DiagnosticStatus:
+    # hardware_id names the arm by its port: two drivers on one bus stay apart
     return DiagnosticStatus(level=level, name=f"tendon_arm driver: {name}", message=message,
-                            hardware_id="tendon_arm",
+                            hardware_id=f"tendon_arm@{port}",
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
 def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[DiagnosticStatus]:
     """Three statuses: link, control and channels."""
     if c is None:
-        return [_status("link", DiagnosticStatus.WARN, "not configured", {"port": port})]
+        return [_status("link", DiagnosticStatus.WARN, "not configured", {"port": port}, port)]
     s = c.decoder.stats
     link_level = {"ok": DiagnosticStatus.OK, "closed": DiagnosticStatus.WARN}.get(
         c.link_state, DiagnosticStatus.ERROR)
@@ -335,7 +337,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "bad_type": s.bad_type, "seq_gaps": s.seq_gaps, "link_losses": c.link_losses,
         "device_status": f"0x{c.snapshot.device_status:04x}",
         "device_channel_faults": f"0x{c.snapshot.channel_faults:04x}",
-        "reconnects": c.reconnects})
+        "reconnects": c.reconnects}, port)
     st = c.loop_stats()
     snap = c.snapshot
     if c.fault or c.estopped:
@@ -363,7 +365,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "tx_timeouts": c.tx_timeouts, "host_stalls": c.host_stalls,
         "scheduling": getattr(c, "scheduling", ""),
         "skipped_states": st.skipped_states,
-        "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"})
+        "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"}, port)
     cfg = c.config.controller
     values = {}
     for i, name in enumerate(core.JOINT_NAMES):
@@ -376,7 +378,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
     bad = [n for i, n in enumerate(core.JOINT_NAMES)
            if n in c.channel_fault_names or snap.tension[i] > cfg.abort_tension[i]]
     channels = _status("channels", DiagnosticStatus.ERROR if bad else DiagnosticStatus.OK,
-                       f"faults on {bad}" if bad else "all channels within limits", values)
+                       f"faults on {bad}" if bad else "all channels within limits", values, port)
     return [link, control, channels]
 
 
