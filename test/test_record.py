@@ -95,6 +95,7 @@ class FakeArm:
         self.model = ConstantCurvatureModel(ARM)
         self.tensions = np.full(9, 2.0)
         self.commands: list[np.ndarray] = []
+        self.published: dict[tuple[str, int], tuple] = {}  # (kind, stamp ns) -> values
         self.lock = threading.Lock()
         rel = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -118,9 +119,14 @@ class FakeArm:
         msg.header.frame_id = "tendon_arm_base"
         msg.header.stamp = self.node.get_clock().now().to_msg()
 
+    @staticmethod
+    def _ns(msg) -> int:
+        return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
     def _pub_state(self) -> None:
         msg = self.JointState(name=ARM.joint_names, effort=[float(v) for v in self.tensions])
         self._header(msg)
+        self.published[("states", self._ns(msg))] = tuple(msg.effort)
         self.states.publish(msg)
 
     def _pub_markers(self) -> None:
@@ -131,6 +137,7 @@ class FakeArm:
             q = self.Pose()
             q.position.x, q.position.y, q.position.z = (float(v) for v in p)
             msg.poses.append(q)
+        self.published[("markers", self._ns(msg))] = tuple(map(tuple, pts))
         self.markers.publish(msg)
 
 
@@ -217,6 +224,26 @@ def test_record_only_commands_nothing(ros, tmp_path):
     rec = read_bag(out)
     assert rec.n_samples > 20 and rec.segment is None
     np.testing.assert_allclose(rec.tensions, 2.0)  # the fake arm's resting tensions
+    # Every recorded message is, bit for bit, one that was published (raw CDR recording).
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    n = 0
+    with Reader(out) as bag:
+        for conn, _, raw in bag.messages():
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            if conn.topic == "/tendon_arm/tendon_states":
+                values = tuple(msg.effort)
+                key = ("states", FakeArm._ns(msg))
+            elif conn.topic == "/tendon_arm/measured_markers":
+                values = tuple((q.position.x, q.position.y, q.position.z) for q in msg.poses)
+                key = ("markers", FakeArm._ns(msg))
+            else:
+                continue
+            assert arm.published[key] == values
+            n += 1
+    assert n > 60
 
 
 def test_record_without_a_driver_fails_clearly_and_leaves_no_bag(ros, tmp_path):
