@@ -60,6 +60,8 @@ def test_calibration_report_renders_and_matches_json(tmp_path, fitted):
     # The numbers: held-out and train RMS, every parameter and interval, per-section errors.
     for key in ("heldout_rms_m", "heldout_rms_before_m", "rms_train_m", "rms_before_m"):
         assert mm(summary[key]) in md and mm(summary[key]) in html
+    assert (f"| median error, training poses | {mm(summary['before']['median_m'])} | "
+            f"{mm(summary['after']['median_m'])} |") in md
     rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[2:-1]]
             for r in md.splitlines() if re.match(r"^\| (B|plane_offset)\d", r)}
     assert set(rows) == {p["name"] for p in summary["parameters"]}
@@ -113,5 +115,6 @@ def test_report_command_draws_arm_files(tmp_path, fitted, capsys):
                      "--arm", str(tmp_path / "fitted.yaml"), "--out", str(tmp_path / "r")]) == 0
     md = (tmp_path / "r" / "report.md").read_text()
     assert f"| fitted | {mm(res.train_rms)} |" in md
+    assert md.count(f"{mm(res.after.median)} |") >= 1
     assert f"| nominal | {mm(res.before.rms)} |" in md
     assert "report:" in capsys.readouterr().out

@@ -106,9 +106,10 @@ class ErrorSummary:
     per_marker: dict[str, float]
     per_section: dict[str, float]
     n_points: int
+    median: float = math.nan  # median 3-D error: robust to the few outliers that dominate RMS
 
     def to_dict(self) -> dict[str, Any]:
-        return {"rms_m": self.rms, "per_marker_m": self.per_marker,
+        return {"rms_m": self.rms, "median_m": self.median, "per_marker_m": self.per_marker,
                 "per_section_m": self.per_section, "n_points": self.n_points}
 
 
@@ -308,7 +309,8 @@ def error_summary(model: ArmModel, rec: Recording) -> ErrorSummary:
         per_section[str(sec)] = float(np.sqrt(e.mean())) if e.size else math.nan
     total = err2[seen]
     return ErrorSummary(rms=float(np.sqrt(total.mean())) if total.size else math.nan,
-                        per_marker=per_marker, per_section=per_section, n_points=int(total.size))
+                        per_marker=per_marker, per_section=per_section, n_points=int(total.size),
+                        median=float(np.sqrt(np.median(total))) if total.size else math.nan)
 
 
 def correlation_warnings(names: Sequence[str], corr: np.ndarray,

@@ -229,9 +229,10 @@ def render_report(out_dir: str | Path, recording: Recording, models: Mapping[str
     ]
     err_table = Table("RMS 3-D marker error per model",
                       ["model", "all markers", *[f"section {s}" for s in
-                                                 next(iter(summaries.values())).per_section]],
-                      [[label, mm(s.rms), *[mm(v) for v in s.per_section.values()]]
-                       for label, s in summaries.items()])
+                                                 next(iter(summaries.values())).per_section],
+                       "median (all markers)"],
+                      [[label, mm(s.rms), *[mm(v) for v in s.per_section.values()],
+                        mm(s.median)] for label, s in summaries.items()])
     all_tables = [*tables, err_table]
     info = (f"Recording: `{recording.source}`, {recording.n_samples} samples, "
             f"{recording.n_markers} markers ({', '.join(recording.marker_names)}); "
@@ -276,7 +277,9 @@ def calibration_tables(summary: Mapping[str, Any]) -> list[Table]:
                    ["quantity", "before fit", "after fit"],
                    [["training poses", mm(summary["rms_before_m"]), mm(summary["rms_train_m"])],
                     [f"held-out poses ({summary['heldout_folds']}-fold, grouped)",
-                     mm(summary["heldout_rms_before_m"]), mm(summary["heldout_rms_m"])]])
+                     mm(summary["heldout_rms_before_m"]), mm(summary["heldout_rms_m"])],
+                    ["median error, training poses", mm(summary["before"]["median_m"]),
+                     mm(summary["after"]["median_m"])]])
     sections = sorted(summary["before"]["per_section_m"])
     per_section = Table("RMS error per section",
                         ["section", "before fit", "after fit"],
