@@ -455,6 +455,17 @@ def test_stuck_load_cell_faults_and_recovers(rig_factory) -> None:
     assert rig.hold(np.full(9, 8.0)), rig.why()
 
 
+def test_device_watchdog_stops_the_motors_when_the_host_dies(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 15.0)), rig.why()
+    trips = rig.mock.device.latest.watchdog_trips
+    rig.driver.kill()  # no goodbye frame: only the firmware-side watchdog can act
+    assert wait_for(lambda: rig.mock.device.latest.watchdog_trips > trips, 10.0)
+    assert not rig.device_motors_on() and np.all(rig.mock.device.latest.duty == 0)
+    # the tendons relax (the back-driven motors pay out): nothing is wound any further
+    assert wait_for(lambda: np.all(rig.true_tension() < 15.0 * 0.9), 10.0), rig.true_tension()
+
+
 def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
     """Configure only (port open, motors never on, tendons slack), tare, then activate."""
     rig = rig_factory(driver_params={"autostart": False}, wait_motors=False)

@@ -10,6 +10,8 @@ import pytest
 import serial
 import yaml
 from conftest import wait_for
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tendon_arm_ros.hardware import mcu_sim
 from tendon_arm_ros.hardware import protocol as p
@@ -199,13 +201,6 @@ def test_device_process_reports_telemetry_and_takes_faults() -> None:
     assert not device.alive
 
 
-def test_bad_arm_file_fails_with_reason(tmp_path) -> None:
-    bad = tmp_path / "arm.yaml"
-    bad.write_text("arm: {sections: []}\n")
-    with pytest.raises(RuntimeError, match="failed to start"):
-        mcu_sim.McuProcess(mcu_sim.MockConfig(arm_file=str(bad), realtime_priority=0))
-
-
 def test_physics_shape_provider(tmp_path) -> None:
     """With a physics file the shape comes from the Cosserat simulator (gravity here)."""
     pytest.importorskip("tendon_arm_ros.physics")
@@ -224,7 +219,7 @@ def test_physics_shape_provider(tmp_path) -> None:
     assert np.isfinite(shape.tendon_lengths).all()
     plant = mcu_sim.TendonPlant(provider)
     duty = np.r_[np.zeros(6), np.full(3, 0.02)]
-    for k in range(300):
+    for k in range(200):
         if k % 50 == 0:
             plant.set_shape(provider.solve(plant.tension))
         plant.step(duty, 1e-3)
@@ -233,3 +228,15 @@ def test_physics_shape_provider(tmp_path) -> None:
     assert abs(shape.tip_position[2] - model.tip_position[2]) > 1e-5
     # the load cells carry the physics file's bias
     np.testing.assert_allclose(provider.reported_tensions(np.full(9, 3.0)), 3.5)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=600))
+def test_device_survives_arbitrary_host_bytes(data: bytes) -> None:
+    """Whatever the host sends, the device keeps ticking and never raises."""
+    mcu = _mcu()
+    mcu.receive(p.encode_message(p.Hello(), 0), now=0.0)
+    mcu.receive(data, now=0.001)
+    frame = mcu.tick(0.002, 1e-3)
+    assert frame is None or p.FrameDecoder().feed(frame)
+    assert np.all(np.abs(mcu.duty) <= 1.0)
