@@ -41,15 +41,15 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     assert len(pids) >= 4, err
     assert not _descendants_alive(pids), f"processes left running: {pids}"
     if result.returncode != 0 and re.search(
-            r"link losses during the motion: [1-9]|faults: (fault|emergency)", out):
+            r"motion: [1-9]\d* link losses|faults: (fault|emergency)", out):
         pytest.xfail("the driver went safe during the motion in every attempt (link lost "
                      "or fault latched: machine overloaded); see its diagnostics")
     assert result.returncode == 0, err[-3000:]
     # a row per waypoint for both paths, and the summaries
     for name in ("line", "helix"):
         assert f"== {name}: 30 waypoints" in out
-        summary = re.search(rf"{name}: tracking error planned vs measured RMS ([\d.]+) mm.*"
-                            r"planned path RMS ([\d.]+) mm", out)
+        summary = re.search(rf"{name}: planned vs measured tip at the waypoint times: RMS "
+                            r"([\d.]+) mm.*?from the planned path: RMS ([\d.]+) mm", out, re.S)
         assert summary, out
         # the demo's own criterion (exit 0) is 10 mm RMS over both paths; a single quick
         # path at 0.25 m/s on a loaded machine may stray further, but not by centimetres
@@ -57,7 +57,7 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     rows = [ln for ln in out.splitlines() if re.match(r"^\s*\d+\s+\d+\.\d+\s+[+-]", ln)]
     assert len(rows) == 60
     # the line's end and the whole helix lie outside the 300 N workspace: clipped, said so
-    assert re.search(r"line:.* [1-9]\d* of 30 waypoints clipped", out)
+    assert re.search(r"line:.*? [1-9]\d* of 30 waypoints clipped", out, re.S)
     assert "30 of 30 waypoints clipped" in out
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "stopped mock_hardware_node (0), driver_node (0), fk_node (0), ik_node (0)" in err

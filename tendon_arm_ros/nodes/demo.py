@@ -63,6 +63,8 @@ class JobResult:
     lag_s: float = 0.0             # time shift that best aligns measured with planned
     lagged_rms_m: float = 0.0      # tracking RMS after that shift
     path_deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) m
+    fk_track: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # fk_node tips
+    fk_vs_measured_m: float = float("nan")  # RMS |fk_node tip - measured tip| while moving
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -129,6 +131,7 @@ class _Recorder:
         self.executor.add_node(self.node)
         self._lock = threading.Lock()
         self.measured: list[tuple[float, np.ndarray]] = []
+        self.fk_tips: list[tuple[float, np.ndarray]] = []  # fk_node: FK of measured tensions
         self.states = 0
         self.plans: list = []
         self.paths: list = []
@@ -138,6 +141,7 @@ class _Recorder:
         n = self.node
         n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         n.create_subscription(PoseStamped, "measured_tip", self._on_measured, m.STATE_QOS)
+        n.create_subscription(PoseStamped, "tip_pose", self._on_fk_tip, m.STATE_QOS)
         n.create_subscription(JointState, "tendon_states", self._on_state, m.STATE_QOS)
         n.create_subscription(JointTrajectory, "planned_trajectory",
                               lambda msg: self._append(self.plans, msg), m.PLAN_QOS)
@@ -177,6 +181,11 @@ class _Recorder:
                 if kv.key == "link_losses":
                     self.link_losses = int(kv.value)
 
+    def _on_fk_tip(self, msg) -> None:
+        with self._lock:
+            self.fk_tips.append((self.m.stamp_to_seconds(msg.header.stamp),
+                                 self.m.position_of(msg)))
+
     def _on_state(self, _msg) -> None:
         with self._lock:
             self.states += 1
@@ -185,9 +194,10 @@ class _Recorder:
         with self._lock:
             return len(box)
 
-    def measured_between(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    def measured_between(self, t0: float, t1: float, source: str = "measured"
+                         ) -> tuple[np.ndarray, np.ndarray]:
         with self._lock:
-            rows = [(t, p) for t, p in self.measured if t0 <= t <= t1]
+            rows = [(t, p) for t, p in getattr(self, source) if t0 <= t <= t1]
         if not rows:
             return np.zeros(0), np.zeros((0, 3))
         return np.array([t for t, _ in rows]), np.array([p for _, p in rows])
@@ -258,6 +268,13 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
         else float("nan")
     lag, lagged = _best_lag(t, p, start + times, planned)
+    # the fk node's tip (FK of the driver's measured tensions) against the mock's motion
+    # capture: how much of the error is tension tracking, how much model and sensing
+    tf, pf = rec.measured_between(start, end + 0.2, source="fk_tips")
+    fk_vs = float("nan")
+    if len(tf) > 10:
+        at_fk = np.stack([np.interp(tf, t, p[:, k]) for k in range(3)], axis=1)
+        fk_vs = float(np.sqrt(np.mean(np.sum((pf - at_fk) ** 2, axis=1))))
     moving = (t >= start + times[0]) & (t <= start + times[-1])
     deviation = _distance_to_polyline(p[moving], planned)
     losses = None if losses_before is None or rec.link_losses is None else \
@@ -266,7 +283,8 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
                      measured=measured, measured_track=p, reach_residual=reach,
                      final_error_m=final_error, link_losses=losses,
                      faults=rec.faults[faults_before:], lag_s=lag,
-                     lagged_rms_m=lagged, path_deviation=deviation)
+                     lagged_rms_m=lagged, path_deviation=deviation, fk_track=pf,
+                     fk_vs_measured_m=fk_vs)
 
 
 def _best_lag(t: np.ndarray, p: np.ndarray, at: np.ndarray, planned: np.ndarray,
@@ -321,8 +339,11 @@ def plot(result: DemoResult, output: Path) -> Path:
             ax.plot(job.targets[:, i], job.targets[:, j], "k--", lw=1, label="requested")
             ax.plot(job.planned[:, i], job.planned[:, j], "C0-", lw=2,
                     label="planned (FK of IK tensions)")
+            if len(job.fk_track):
+                ax.plot(job.fk_track[:, i], job.fk_track[:, j], "C2-", lw=1, alpha=0.8,
+                        label="FK of measured tensions (fk_node tip_pose)")
             ax.plot(job.measured_track[:, i], job.measured_track[:, j], "C1.", ms=2,
-                    alpha=0.5, label="measured (mock)")
+                    alpha=0.5, label="measured (mock motion capture)")
             ax.plot(job.measured[:, i], job.measured[:, j], "C3x", ms=4,
                     label="measured at waypoint times")
             ax.set_xlabel("xyz"[i] + " (m)")
@@ -358,8 +379,9 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
         stack.start()
         rec = _Recorder(options.namespace, domain)
         _wait(lambda: rec.states > 5 and rec.count(rec.measured) > 5
-              and rec.execute.service_is_ready(), options.startup_timeout_s,
-              "the driver's tendon_states, the mock's measured_tip and the ik node", stack)
+              and rec.execute.service_is_ready() and rec.link_losses is not None,
+              options.startup_timeout_s, "the driver's tendon_states and /diagnostics, the "
+              "mock's measured_tip and the ik node", stack)
         for name, targets in jobs:
             job = _run_job(rec, stack, name, targets, options, log)
             for _ in range(options.retries):
@@ -396,23 +418,27 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
                 f"{me[0]:+.4f} {me[1]:+.4f} {me[2]:+.4f}  {job.tracking_error[k] * 1e3:8.2f}"
                 f"  {job.reach_residual[k] * 1e3:8.1f}")
         clipped = int(np.sum(job.reach_residual > 1e-3))
-        lines.append(
-            f"  {job.name}: tracking error planned vs measured RMS "
-            f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm, after settling "
-            f"{job.final_error_m * 1e3:.2f} mm; the measured tip lags the plan by "
-            f"{job.lag_s:.2f} s (RMS {job.lagged_rms_m * 1e3:.2f} mm without the lag); "
-            f"distance of the measured tip from the planned path RMS "
-            f"{job.path_rms_m * 1e3:.2f} mm, max {job.path_deviation.max() * 1e3:.2f} mm; "
-            f"{clipped} of {len(job.targets)} waypoints "
-            f"clipped to the 300 N workspace (max {job.reach_residual.max() * 1e3:.1f} mm "
-            f"from the request); driver link losses during the motion: "
-            f"{'?' if job.link_losses is None else job.link_losses}, faults: "
-            f"{'; '.join(job.faults) or 'none'}")
+        pad = " " * (len(job.name) + 4)
+        lines += [
+            f"  {job.name}: planned vs measured tip at the waypoint times: RMS "
+            f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm",
+            f"{pad}the measured tip lags the plan by {job.lag_s:.2f} s; without the lag: "
+            f"RMS {job.lagged_rms_m * 1e3:.2f} mm",
+            f"{pad}distance of the measured tip from the planned path: RMS "
+            f"{job.path_rms_m * 1e3:.2f} mm, max {job.path_deviation.max() * 1e3:.2f} mm",
+            f"{pad}settled at the last waypoint: {job.final_error_m * 1e3:.2f} mm; fk_node "
+            f"tip vs measured tip: RMS {job.fk_vs_measured_m * 1e3:.2f} mm",
+            f"{pad}{clipped} of {len(job.targets)} waypoints clipped to the 300 N workspace "
+            f"(max {job.reach_residual.max() * 1e3:.1f} mm from the request)",
+            f"{pad}driver during the motion: "
+            f"{'?' if job.link_losses is None else job.link_losses} link losses, faults: "
+            f"{'; '.join(job.faults) or 'none'}",
+        ]
     if result.jobs:
-        lines.append(f"overall: tracking RMS {result.rms_m * 1e3:.2f} mm, max "
-                     f"{result.max_m * 1e3:.2f} mm; distance from the planned path RMS "
-                     f"{result.path_rms_m * 1e3:.2f} mm; over "
-                     f"{sum(len(j.targets) for j in result.jobs)} waypoints")
+        lines.append(f"overall ({sum(len(j.targets) for j in result.jobs)} waypoints): "
+                     f"planned vs measured at the waypoint times RMS {result.rms_m * 1e3:.2f} "
+                     f"mm, max {result.max_m * 1e3:.2f} mm; distance from the planned path "
+                     f"RMS {result.path_rms_m * 1e3:.2f} mm")
     if result.figure is not None:
         lines.append(f"figure: {result.figure}")
     return lines
