@@ -152,7 +152,8 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
                  "bare sleep loop max", bmax, "", note),
         BenchRow(SECTION, "command-to-PWM latency p50 (stamp -> COMMAND frame)",
                  float(c["command_latency_wall_ms"]), "ms", "DDS pub -> sub, same message",
-                 echo_ms, "", f"p99 {c.get('command_latency_wall_p99_ms')} ms"),
+                 echo_ms, "", f"p99 {c.get('command_latency_wall_p99_ms')} ms; in the driver, "
+                 f"callback -> COMMAND p50 {c.get('command_latency_ms')} ms"),
         BenchRow(SECTION, "device round trip p50 (STATE sent -> COMMAND back)",
                  float(c["round_trip_p50_ms"]), "ms", "one state period", 1.0, "< 1 period",
                  "measured by the simulated device's clock"),
