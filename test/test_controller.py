@@ -29,7 +29,7 @@ def _config(**over) -> ControllerConfig:
     return ControllerConfig.from_values(**values)
 
 
-def _closed_loop(command: np.ndarray, seconds: float = 1.5, delay_ticks: int = 2,
+def _closed_loop(command: np.ndarray, seconds: float = 1.2, delay_ticks: int = 2,
                  config: ControllerConfig | None = None):
     """The controller on the simulated plant (no serial): true tension history (N, 9)."""
     provider = mcu_sim.ModelShapeProvider(ARM)
