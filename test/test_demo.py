@@ -57,7 +57,7 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     rows = [ln for ln in out.splitlines() if re.match(r"^\s*\d+\s+\d+\.\d+\s+[+-]", ln)]
     assert len(rows) == 60
     # the line's end and the whole helix lie outside the 300 N workspace: clipped, said so
-    assert re.search(r"line:.*? [1-9]\d* of 30 waypoints clipped", out, re.S)
+    assert re.search(r"line:.*? [1-9]\d* of 30 waypoints clipped to the reachable", out, re.S)
     assert "30 of 30 waypoints clipped" in out
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "stopped mock_hardware_node (0), driver_node (0), fk_node (0), ik_node (0)" in err

@@ -17,6 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--points", type=int, help="waypoints per path (default 150, quick 30)")
     p.add_argument("--speed", type=float, help="tip speed in m/s (default 0.15, quick 0.25)")
     p.add_argument("--no-helix", action="store_true", help="plan and execute the line only")
+    p.add_argument("--tension-max", type=float,
+                   help="cap the IK's tensions below the arm file's limit (300 N), e.g. 270 to "
+                        "leave the driver room below its 330 N abort limit")
     p.add_argument("--output", type=Path, default=Path("out/demo.png"),
                    help="PNG of planned, FK and measured tip paths (default %(default)s)")
     p.add_argument("--log-dir", type=Path, default=Path("out/demo_logs"),
@@ -52,10 +55,13 @@ def run_demo(args: argparse.Namespace) -> int:
         raise CommandError(f"--points must be >= 2, got {points}")
     if not speed > 0:
         raise CommandError(f"--speed must be > 0 m/s, got {speed}")
+    if args.tension_max is not None and not 0 < args.tension_max <= 1e4:
+        raise CommandError(f"--tension-max must be in (0, 10000] N, got {args.tension_max}")
     options = DemoOptions(namespace=args.namespace, points=points, speed=speed,
                           helix=not args.no_helix, helix_fraction=0.25 if args.quick else 1.0,
                           output=args.output, log_dir=args.log_dir,
-                          max_rms_error_m=args.max_rms_mm * 1e-3, domain_id=args.domain_id)
+                          max_rms_error_m=args.max_rms_mm * 1e-3, domain_id=args.domain_id,
+                          tension_max=args.tension_max)
 
     def log(text: str) -> None:
         print(f"demo: {text}", file=sys.stderr, flush=True)

@@ -46,6 +46,7 @@ class DemoOptions:
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
     retries: int = 1                   # repeat a job whose motion saw driver link losses
+    tension_max: float | None = None   # the IK's cap, N; None = the arm file's (300 N)
 
 
 @dataclass
@@ -365,8 +366,10 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
         # ``points`` waypoints over the first ``helix_fraction`` of the paper's helix
         total = max(2, round(options.points / options.helix_fraction))
         jobs.append(("helix", paper_helix(total)[: options.points]))
-    config = StackConfig(namespace=options.namespace, overrides={
-        "ik_node": {"speed": options.speed, "unreachable_policy": "clip"}})
+    ik = {"speed": options.speed, "unreachable_policy": "clip"}
+    if options.tension_max is not None:
+        ik["tension_max"] = float(options.tension_max)
+    config = StackConfig(namespace=options.namespace, overrides={"ik_node": ik})
     env = dict(os.environ if options.env is None else options.env)
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
@@ -428,7 +431,7 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
             f"{job.path_rms_m * 1e3:.2f} mm, max {job.path_deviation.max() * 1e3:.2f} mm",
             f"{pad}settled at the last waypoint: {job.final_error_m * 1e3:.2f} mm; fk_node "
             f"tip vs measured tip: RMS {job.fk_vs_measured_m * 1e3:.2f} mm",
-            f"{pad}{clipped} of {len(job.targets)} waypoints clipped to the 300 N workspace "
+            f"{pad}{clipped} of {len(job.targets)} waypoints clipped to the reachable workspace "
             f"(max {job.reach_residual.max() * 1e3:.1f} mm from the request)",
             f"{pad}driver during the motion: "
             f"{'?' if job.link_losses is None else job.link_losses} link losses, faults: "
