@@ -16,8 +16,10 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.mark.slow
 def test_config_found_after_a_pip_install(tmp_path):
     prefix = tmp_path / "prefix"
+    # --ignore-installed: without it pip would uninstall the venv's own (editable) copy
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
-                    "--no-build-isolation", "--prefix", str(prefix), str(REPO)],
+                    "--ignore-installed", "--no-build-isolation", "--prefix", str(prefix),
+                    str(REPO)],
                    check=True, capture_output=True, timeout=300, cwd=tmp_path)
     site = next(prefix.glob("lib/python*/site-packages"))
     env = {k: v for k, v in os.environ.items() if k not in ("AMENT_PREFIX_PATH", "PYTHONPATH")}
