@@ -116,11 +116,17 @@ class Diagnosis:
                 "timing_s": self.timing_s}
 
 
-def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6) -> float | None:
+def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6,
+                         hold_tolerance: float = 0.5) -> float | None:
     """3-D RMS of the measurement noise from consecutive samples taken at the same
-    tensions (a hold): their marker differences are noise only.  None if the
-    recording has no such pairs."""
-    same = np.all(np.abs(np.diff(rec.tensions, axis=0)) <= tension_tolerance, axis=1)
+    tensions (a hold): their marker differences are noise only.  Recordings of a
+    real driver never repeat tensions exactly: then consecutive samples of the same
+    schedule segment whose tensions differ by less than ``hold_tolerance`` N are used.
+    None if the recording has no such pairs."""
+    dt = np.max(np.abs(np.diff(rec.tensions, axis=0)), axis=1)
+    same = dt <= tension_tolerance
+    if same.sum() < 3 and rec.segment is not None:
+        same = (dt <= hold_tolerance) & (np.diff(rec.segment) == 0)
     if same.sum() < 3:
         return None
     d = rec.markers[1:][same] - rec.markers[:-1][same]  # (P, K, 3)
