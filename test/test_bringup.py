@@ -84,3 +84,43 @@ def test_bringup_runs_the_stack_and_stops_every_process(ros, tmp_path, compose, 
     assert "shutting down" in text
     assert not [p for p in pids if _alive(p)], f"children still running: {pids}"
     assert wait_for(lambda: not (NODES & graph()), timeout=20), graph()
+
+
+def test_bringup_port_drives_an_existing_device_without_starting_a_mock(ros, tmp_path):
+    """``--port``: a device that is already there (here a mock started on its own,
+    standing in for the real arm's serial port); bringup starts driver, fk and ik only."""
+    from geometry_msgs.msg import PoseStamped
+
+    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
+    from tendon_arm_ros.nodes.messages import STATE_QOS
+
+    device = Stack(StackConfig(nodes=("mock_hardware_node",), link_dir=tmp_path / "dev"),
+                   env=ros.env, log_dir=tmp_path / "device")
+    device.start()
+    link = device.config.pty_link
+    try:
+        assert wait_for(link.exists, timeout=30)
+        cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.nodes.bringup import "
+               "main; sys.exit(main())", "--port", str(link), "--log-dir", str(tmp_path)]
+        proc = subprocess.Popen(cmd, env=ros.env, stderr=subprocess.PIPE, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")),
+                                  daemon=True)
+        reader.start()
+        try:
+            probe = ros.node("port_probe", namespace="/tendon_arm")
+            tips = Inbox(probe, PoseStamped, "tip_pose", STATE_QOS)
+            # the driver found the device: states flow and the fk node turns them into poses
+            assert wait_for(lambda: len(tips) > 5, timeout=60), lines
+        finally:
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=30)
+            reader.join(timeout=5)
+        text = "".join(lines)
+        assert code == 0, text
+        started = re.findall(r"started (\S+) \(pid", text)
+        assert sorted(started) == ["driver_node", "fk_node", "ik_node"], text
+        log = (tmp_path / "driver_node.log").read_text()
+        assert str(link) in log, log[-2000:]
+    finally:
+        device.stop()

@@ -93,6 +93,7 @@ class StackConfig:
     def pty_link(self) -> Path:
         if self.link_dir is None:
             self.link_dir = Path(tempfile.mkdtemp(prefix="tendon_arm_"))
+        self.link_dir.mkdir(parents=True, exist_ok=True)
         return self.link_dir / "mcu"
 
     def ros_args(self, spec: NodeSpec) -> list[str]:
