@@ -124,3 +124,26 @@ def test_bringup_port_drives_an_existing_device_without_starting_a_mock(ros, tmp
         assert str(link) in log, log[-2000:]
     finally:
         device.stop()
+
+
+def test_bringup_stops_everything_when_a_child_dies(ros, tmp_path):
+    cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.nodes.bringup import main; "
+           "sys.exit(main())", "--log-dir", str(tmp_path)]
+    proc = subprocess.Popen(cmd, env=ros.env, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")),
+                              daemon=True)
+    reader.start()
+    try:
+        assert wait_for(lambda: "stack up" in "".join(lines), timeout=60), lines
+        pids = dict(re.findall(r"started (\S+) \(pid (\d+)\)", "".join(lines)))
+        os.kill(int(pids["fk_node"]), signal.SIGKILL)
+        code = proc.wait(timeout=40)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        reader.join(timeout=5)
+    text = "".join(lines)
+    assert code == 1, text
+    assert re.search(r"fk_node exited with -9; stopping the rest", text), text
+    assert not [p for p in map(int, pids.values()) if _alive(p)], text
