@@ -171,3 +171,28 @@ def test_execute_plan_and_parameters_are_answered_while_a_long_plan_is_solved(ro
     assert [v.integer_value for v in got.result().values[:1]] == [150]
     assert len(short.result().plan.poses) == 150
     assert wait_for(lambda: len(s["trajectory"]) >= 2, timeout=120)
+
+
+def test_unreachable_policy_drop_and_reject(ros):
+    from stack_helpers import set_parameters
+
+    s = _start(ros, unreachable_policy="drop")
+    line = paper_line(150)
+    assert publish_until(s["path_request"], _path(line), lambda: len(s["trajectory"]) > 0,
+                         timeout=30, period=1.0)
+    plan = s["ik"].last_plan
+    dropped = int((~plan.kept).sum())
+    # the line's last waypoints lie outside the 300 N workspace: left out, the rest kept
+    assert 0 < dropped < 20 and len(s["trajectory"].latest().points) == 150 - dropped
+    assert plan.residuals_m.max() <= 1e-3
+    assert not plan.kept[-1] and plan.kept[0]
+
+    results = set_parameters(s["probe"], "/tendon_arm/ik_node", {"unreachable_policy": "skip"})
+    assert not results[0].successful and "unreachable_policy" in results[0].reason
+    results = set_parameters(s["probe"], "/tendon_arm/ik_node", {"unreachable_policy": "reject"})
+    assert results[0].successful
+    n = len(s["trajectory"])
+    s["path_request"].publish(_path(line))
+    assert wait_for(lambda: any("path_request rejected" in log.msg and "unreachable" in log.msg
+                                for log in s["rosout"].messages), timeout=30)
+    assert len(s["trajectory"]) == n and s["ik"].last_plan is plan
