@@ -153,24 +153,22 @@ class FkNode(Node):
         changes = {p.name: p.value for p in params}
         tolerance = changes.pop("negative_tension_tolerance", None)
         rate = changes.pop("visualization_rate", None)
-        if rate is not None:
-            self._visualization_period = _period(rate)
-        if not changes:
-            if tolerance is not None:
-                self._negative_tolerance = float(tolerance)
-            return SetParametersResult(successful=True)
-        try:
-            candidate = build_config(**self._current_values(changes))
-        except (ModelConfigError, TypeError) as exc:
-            reason = str(exc)
-            self.get_logger().warning(f"parameter change rejected, keeping "
-                                      f"{self._config.source}: {reason}")
-            return SetParametersResult(successful=False, reason=reason)
-        self._config = candidate
+        if changes:
+            try:
+                candidate = build_config(**self._current_values(changes))
+            except (ModelConfigError, TypeError) as exc:
+                reason = str(exc)
+                self.get_logger().warning(f"parameter change rejected, keeping "
+                                          f"{self._config.source}: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+            self._config = candidate
+            self.get_logger().info(f"model now {candidate.source}, variant "
+                                   f"{candidate.model.arm.variant}")
+        # applied only once the whole set is accepted (a rejected set changes nothing)
         if tolerance is not None:
             self._negative_tolerance = float(tolerance)
-        self.get_logger().info(f"model now {candidate.source}, variant "
-                               f"{candidate.model.arm.variant}")
+        if rate is not None:
+            self._visualization_period = _period(rate)
         return SetParametersResult(successful=True)
 
     def _on_tendon_states(self, msg: JointState) -> None:
