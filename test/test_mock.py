@@ -128,3 +128,19 @@ def test_physics_file_gives_the_mock_arm_gravity(ros, tmp_path) -> None:
                     and mock.device.latest.shape_converged, 20.0)
     tip = mock.device.latest.tip_position
     assert tip[2] < -1.40 - 1e-5 and abs(tip[0]) < 1e-9 and abs(tip[1]) < 1e-9
+
+
+def test_marker_stations_are_latched_for_late_recorders(ros) -> None:
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from tendon_arm_ros.diagnosis.recordings import parse_stations_json
+
+    _mock(ros, marker_stations=[1.0, 0.5, 3.0, 1.0])
+    got: list[str] = []
+    probe = ros.node("stations_probe", namespace=NS)  # subscribes after the mock published
+    probe.create_subscription(String, "marker_stations", lambda m: got.append(m.data),
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    assert wait_for(lambda: got, 15.0)
+    np.testing.assert_array_equal(parse_stations_json(got[0], "test"), [[1, 0.5], [3, 1.0]])

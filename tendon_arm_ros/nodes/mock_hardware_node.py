@@ -16,15 +16,20 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from ..diagnosis.recordings import stations_json
 from ..hardware import mcu_sim
 from ..hardware.defaults import MOCK_DEFAULTS
 from ..model.params import load_arm
 
 FRAME_ID = "tendon_arm_base"
 MARKER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# latched: a recorder that starts later still learns which arc station each marker is
+STATIONS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 _DESCRIPTIONS = {
     "port_link": "optional stable symlink to the pty (kept across unplug/replug)",
@@ -77,9 +82,11 @@ class MockHardwareNode(Node):
                                + (f" (link {link})" if link else ""))
         self._markers_pub = self.create_publisher(PoseArray, "measured_markers", MARKER_QOS)
         self._tip_pub = self.create_publisher(PoseStamped, "measured_tip", MARKER_QOS)
+        self._stations_pub = self.create_publisher(String, "marker_stations", STATIONS_QOS)
+        self._stations_pub.publish(String(data=stations_json(
+            np.asarray(self.get_parameter("marker_stations").value, dtype=float))))
         self.create_timer(1.0 / self.get_parameter("marker_rate").value, self._publish_markers)
         self.create_service(Trigger, "mock/clear_faults", self._on_clear_faults)
-        self._port_path = self.device.port_path
         self._port_path = self.device.port_path
 
     def _build_device(self) -> mcu_sim.McuProcess:
