@@ -24,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--max-effects", type=int, default=2,
                    help="largest combination forward selection may build (default 2)")
     d.add_argument("--seed", type=int, default=0, help="seed of the held-out pose split")
+    d.add_argument("--loss", default="linear", choices=("linear", "soft_l1", "huber", "cauchy"),
+                   help="fit loss; soft_l1 for sessions with transients (scale 3 sigma)")
     d.add_argument("--quiet", action="store_true", help="no progress on stderr")
     d.set_defaults(func=run_diagnose)
 
@@ -61,7 +63,8 @@ def run_diagnose(args: argparse.Namespace) -> int:
     if args.effects:
         candidates = [e.strip() for e in args.effects.split(",") if e.strip()]
     doc = Doctor(candidates, noise_floor_m=args.noise_floor, max_effects=args.max_effects,
-                 seed=args.seed, progress=_progress(args.quiet or args.json)).fit(rec, arm)
+                 seed=args.seed, loss=args.loss,
+                 progress=_progress(args.quiet or args.json)).fit(rec, arm)
     if args.export:
         doc.export(args.export)
     if args.report:

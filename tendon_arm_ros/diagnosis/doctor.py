@@ -133,9 +133,27 @@ def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6,
     d = d[np.all(np.isfinite(d), axis=-1)]
     if d.shape[0] < 3:
         return None
-    # each coordinate difference has variance 2 sigma^2; 3-D RMS is sigma sqrt(3)
-    sigma = np.sqrt(np.mean(d ** 2) / 2.0)
+    # each coordinate difference has variance 2 sigma^2; 3-D RMS is sigma sqrt(3).  The
+    # median absolute deviation ignores pairs where the arm was still moving.
+    sigma = 1.482602218505602 * float(np.median(np.abs(d))) / math.sqrt(2.0)
     return float(sigma * math.sqrt(3.0))
+
+
+def settled_samples(rec: Recording, min_run: int = 6) -> np.ndarray | None:
+    """Mask of the samples in the second half of every run of one schedule segment,
+    when the recording streams many samples per pose (a real session: the first half
+    holds the ramp and the arm settling, which a static model cannot match).  None
+    when the recording has no segments or only a few samples per pose."""
+    if rec.segment is None or rec.n_samples < 2:
+        return None
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(rec.segment) != 0]))
+    lengths = np.diff(np.concatenate([starts, [rec.n_samples]]))
+    if np.median(lengths) < min_run:
+        return None
+    keep = np.zeros(rec.n_samples, dtype=bool)
+    for start, n in zip(starts, lengths, strict=True):
+        keep[start + n // 2:start + n] = True
+    return keep
 
 
 def _check_inputs(rec: Any, arm: Any) -> None:
@@ -173,7 +191,8 @@ class Doctor:
                  ic_threshold: float = 10.0, noise_factor: float = 1.25,
                  noise_floor_m: float | None = None, max_fit_samples: int = 400,
                  max_load_fit_samples: int = 100, arm_tolerance: float = 0.005,
-                 extra_noise_factor: float = 1.5,
+                 extra_noise_factor: float = 1.5, settle: bool = True,
+                 loss: str = "linear",
                  second_candidates: int = 3, progress: Callable[[str], None] | None = None
                  ) -> None:
         names = list(EFFECT_NAMES if candidates is None else candidates)
@@ -192,6 +211,8 @@ class Doctor:
         self.max_load_fit_samples = max_load_fit_samples
         self.arm_tolerance = arm_tolerance
         self.extra_noise_factor = extra_noise_factor
+        self.settle = settle
+        self.loss = loss  # 'soft_l1' etc. for sessions with transients (scale: 3 sigma)
         self.second_candidates = second_candidates
         self.progress = progress
 
@@ -232,7 +253,12 @@ class Doctor:
         pred = self._predict_rows(block, rows, history)
         r = pred - self.recording_.markers[rows]
         seen = np.all(np.isfinite(r), axis=2)
-        return float(np.sqrt(np.mean(np.sum(r[seen] ** 2, axis=1)))) if seen.any() else math.nan
+        if not seen.any():
+            return math.nan
+        e2 = np.sum(r[seen] ** 2, axis=1)
+        if self.loss != "linear":  # robust fits are scored robustly: the best 90 % of points
+            e2 = np.sort(e2)[:max(1, int(0.9 * e2.size))]
+        return float(np.sqrt(np.mean(e2)))
 
     def _blocks(self, effects: list[Effect], x: np.ndarray) -> dict[str, Any]:
         out, k = {}, 0
@@ -278,6 +304,7 @@ class Doctor:
 
             try:
                 sol = least_squares(fun, x0, bounds=(lo, hi), x_scale=scale, method="trf",
+                                    loss=self.loss, f_scale=3.0 * sigma,
                                     diff_step=1e-6, max_nfev=60 * (len(params) + 1),
                                     xtol=1e-10, ftol=1e-10)
             except (ArmParamsError, ValueError, FloatingPointError) as exc:
@@ -291,7 +318,9 @@ class Doctor:
         x = best.x
         block = self._blocks(effects, x)
         n_data = best.fun.size - prior.size
-        rss = float(best.fun[:n_data] @ best.fun[:n_data])
+        r_data = self._residuals(block, rows, history) if self.loss != "linear" \
+            else best.fun[:n_data]
+        rss = float(r_data @ r_data)
         train_rms = math.sqrt(rss / max(n_scalar / 3, 1))
         heldout = self._rms(block, self.test_rows_, history)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
@@ -463,6 +492,14 @@ class Doctor:
     def fit(self, recording: Recording, arm: ArmParams) -> Doctor:
         t_start = time.perf_counter()
         _check_inputs(recording, arm)
+        floor = self.noise_floor_m or estimate_noise_floor(recording)
+        settled = settled_samples(recording) if self.settle else None
+        notes: list[str] = []
+        if settled is not None and settled.sum() >= 10:
+            notes.append(f"used the settled second half of every pose's samples "
+                         f"({int(settled.sum())} of {recording.n_samples}); the rest are "
+                         "ramps and settling, which a static model does not describe")
+            recording = recording.select(settled)
         self.recording_ = recording
         self.arm_ = arm
         self._warm = {}
@@ -481,8 +518,7 @@ class Doctor:
         else:
             self.fit_rows_light_ = rows
         self.test_rows_ = np.flatnonzero(test)
-        floor = self.noise_floor_m or estimate_noise_floor(recording)
-        warnings: list[str] = []
+        warnings: list[str] = list(notes)
         if floor is None:
             floor = DEFAULT_NOISE_FLOOR
             warnings.append(f"the recording has no repeated samples at a hold, so the noise floor "
