@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import wait_for
-from stack_helpers import Inbox, call, publish_until
+from stack_helpers import Inbox, call
 
 from tendon_arm_ros.model.trajectory import paper_helix, paper_line
 
@@ -64,6 +64,12 @@ def _start(ros, **overrides):
         "planned_path": Inbox(probe, Path, "planned_path", PLAN_QOS),
         "rosout": Inbox(probe, Log, "/rosout", 200),
     }
+
+
+def _request(s, points) -> None:
+    """Publish one path_request once the ik node subscribes (exactly one plan follows)."""
+    assert wait_for(lambda: s["path_request"].get_subscription_count() > 0, timeout=10)
+    s["path_request"].publish(_path(points))
 
 
 def _plan_request(start, goal, tolerance=0.0):
@@ -126,8 +132,7 @@ def test_unreachable_or_invalid_requests_give_an_empty_path_and_a_logged_reason(
 def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
     s = _start(ros)
     line = paper_line(150)
-    assert publish_until(s["path_request"], _path(line), lambda: s["ik"].plans_in_progress > 0
-                         or len(s["trajectory"]) > 0, timeout=10, period=0.5)
+    _request(s, line)
     assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=60)
     traj = s["trajectory"].latest()
     assert len(traj.points) == 150
@@ -157,8 +162,8 @@ def test_execute_plan_and_parameters_are_answered_while_a_long_plan_is_solved(ro
     assert s["execute"].wait_for_service(timeout_sec=10)
     assert s["plan"].wait_for_service(timeout_sec=10)
     # the helix lies outside the 300 N workspace: 150 hard waypoints, seconds of solving
-    assert publish_until(s["path_request"], _path(paper_helix(150)),
-                         lambda: s["ik"].plans_in_progress > 0, timeout=10, period=0.5)
+    _request(s, paper_helix(150))
+    assert wait_for(lambda: s["ik"].plans_in_progress > 0, timeout=10)
     ex = s["execute"].call_async(Trigger.Request())
     got = params.get_parameters(["waypoints", "speed"])
     short = s["plan"].call_async(_plan_request(START, REACHABLE_GOAL))
@@ -178,8 +183,8 @@ def test_unreachable_policy_drop_and_reject(ros):
 
     s = _start(ros, unreachable_policy="drop")
     line = paper_line(150)
-    assert publish_until(s["path_request"], _path(line), lambda: len(s["trajectory"]) > 0,
-                         timeout=30, period=1.0)
+    _request(s, line)
+    assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=60)
     plan = s["ik"].last_plan
     dropped = int((~plan.kept).sum())
     # the line's last waypoints lie outside the 300 N workspace: left out, the rest kept
@@ -192,6 +197,7 @@ def test_unreachable_policy_drop_and_reject(ros):
     results = set_parameters(s["probe"], "/tendon_arm/ik_node", {"unreachable_policy": "reject"})
     assert results[0].successful
     n = len(s["trajectory"])
+    assert n == 1
     s["path_request"].publish(_path(line))
     assert wait_for(lambda: any("path_request rejected" in log.msg and "unreachable" in log.msg
                                 for log in s["rosout"].messages), timeout=30)
