@@ -203,7 +203,6 @@ def test_device_process_reports_telemetry_and_takes_faults() -> None:
 
 def test_physics_shape_provider(tmp_path) -> None:
     """With a physics file the shape comes from the Cosserat simulator (gravity here)."""
-    pytest.importorskip("tendon_arm_ros.physics")
     data = ARM.to_dict()
     data["physics"] = {"gravity": {"vector": [0.0, 0.0, -9.81],
                                    "linear_density": [0.3, 0.2, 0.1]},
@@ -228,6 +227,33 @@ def test_physics_shape_provider(tmp_path) -> None:
     assert abs(shape.tip_position[2] - model.tip_position[2]) > 1e-5
     # the load cells carry the physics file's bias
     np.testing.assert_allclose(provider.reported_tensions(np.full(9, 3.0)), 3.5)
+
+
+def test_physics_shape_provider_friction_follows_the_tension_history(tmp_path) -> None:
+    """The mock's Cosserat arm with friction: the same tensions give different tips on
+    the way up and on the way down (hysteresis), because the provider tracks whether
+    each tendon is being pulled in or paid out."""
+    data = ARM.to_dict()
+    data["physics"] = {"friction": {"coefficient": 0.3}}
+    path = tmp_path / "friction_arm.yaml"
+    path.write_text(yaml.safe_dump(data))
+    provider = mcu_sim.shape_provider(load_arm(path), physics=True)
+    up = np.linspace(0.0, 60.0, 7)
+    tips_up = {}
+    for level in up:
+        t = np.zeros(9)
+        t[0] = level
+        t[6] = level / 4
+        tips_up[level] = provider.solve(t).tip_position
+    assert np.all(provider._direction[[0, 6]] == 1.0)
+    gaps = []
+    for level in up[::-1][1:-1]:
+        t = np.zeros(9)
+        t[0] = level
+        t[6] = level / 4
+        gaps.append(np.linalg.norm(provider.solve(t).tip_position - tips_up[level]))
+    assert np.all(provider._direction[[0, 6]] == -1.0)
+    assert min(gaps) > 1e-5 and max(gaps) > 3e-4  # a loop, not a single curve
 
 
 @settings(max_examples=100, deadline=None)

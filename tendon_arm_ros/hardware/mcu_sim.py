@@ -111,10 +111,27 @@ class PhysicsShapeProvider(ModelShapeProvider):
         super().__init__(arm, marker_stations)
         self.physics = importlib.import_module("tendon_arm_ros.physics")
         self._last = None
+        self._last_tensions: np.ndarray | None = None
+        self._direction = np.ones(arm.n_tendons)  # +1 pulled in, -1 paid out (friction)
+
+    # a tension change below this keeps each tendon's friction direction (the plant's
+    # tensions move by small amounts while holding; only a real reversal flips it)
+    FRICTION_DEADBAND_N = 0.05
+
+    def _friction_direction(self, t: np.ndarray) -> np.ndarray:
+        if self._last_tensions is not None:
+            change = t - self._last_tensions
+            moved = np.abs(change) > self.FRICTION_DEADBAND_N
+            self._direction = np.where(moved, np.sign(change), self._direction)
+            self._last_tensions = np.where(moved, t, self._last_tensions)
+        else:
+            self._last_tensions = t.copy()
+        return self._direction
 
     def solve(self, tensions: np.ndarray) -> ShapeSample:
         t = np.maximum(np.asarray(tensions, dtype=float), 0.0)
-        shape = self.physics.solve(self.arm, t, initial=self._last)
+        shape = self.physics.solve(self.arm, t, initial=self._last,
+                                   friction_direction=self._friction_direction(t))
         if shape.converged:
             self._last = shape
         rotation = getattr(shape, "tip_rotation", None)
