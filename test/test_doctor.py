@@ -14,7 +14,7 @@ import pytest
 from test_doctor_data import STATIONS, nominal_arm, recording_with
 
 from tendon_arm_ros.cli import main
-from tendon_arm_ros.diagnosis.doctor import Doctor, DiagnosisError, estimate_noise_floor
+from tendon_arm_ros.diagnosis.doctor import DiagnosisError, Doctor, estimate_noise_floor
 from tendon_arm_ros.diagnosis.recordings import write_csv
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.base import load_model
@@ -83,7 +83,8 @@ def test_noise_floor_is_measured_from_repeated_samples():
 
 
 def test_two_effects_by_forward_selection():
-    effects = {"plane_offset": {"offset": [0.0, 0.1, 0.0]}, "stiffness": {"scale": [1.0, 0.85, 1.0]}}
+    effects = {"plane_offset": {"offset": [0.0, 0.1, 0.0]},
+               "stiffness": {"scale": [1.0, 0.85, 1.0]}}
     rec = recording_with(effects, seed=4)
     doc = Doctor(["plane_offset", "stiffness", "load_cell_gain"]).fit(rec, nominal_arm())
     assert sorted(doc.diagnosis_.verdict) == ["plane_offset", "stiffness"]
@@ -115,7 +116,7 @@ def test_bad_inputs_give_clear_errors(tmp_path, capsys):
     good = write_csv(rec, tmp_path / "good.csv")
     broken = tmp_path / "broken.csv"
     lines = good.read_text().splitlines()
-    broken.write_text("\n".join(lines[:5] + [lines[5].replace(",", ",x", 1)] + lines[6:]))
+    broken.write_text("\n".join([*lines[:5], lines[5].replace(",", ",x", 1), *lines[6:]]))
     assert main(["diagnose", str(broken), "--arm", str(arm_path)]) == 2
     err = capsys.readouterr().err
     assert "broken.csv" in err and "error" in err

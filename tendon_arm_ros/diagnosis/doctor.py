@@ -228,7 +228,7 @@ class Doctor:
             raise DiagnosisError(f"{rec.source}: only {ids.size} pose groups; need >= 4 to hold "
                                  "poses out (record more poses or add a segment column)")
         rng = np.random.default_rng(self.seed)
-        n_out = max(1, int(round(self.holdout_fraction * ids.size)))
+        n_out = max(1, round(self.holdout_fraction * ids.size))
         held = rng.choice(ids, size=n_out, replace=False)
         test = np.isin(groups, held)
         return ~test, test

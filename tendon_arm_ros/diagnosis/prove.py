@@ -210,8 +210,8 @@ def plan_trials(n_trials: int, seed: int, pair_fraction: float = 0.1,
     specs = []
     effects = list(PRIMARY_EFFECTS)
     order = []
-    n_null = max(1, int(round(null_fraction * n_trials)))
-    n_pair = int(round(pair_fraction * n_trials))
+    n_null = max(1, round(null_fraction * n_trials))
+    n_pair = round(pair_fraction * n_trials)
     n_single = n_trials - n_null - n_pair
     while len(order) < n_single:
         order.extend(rng.permutation(effects).tolist())
@@ -274,7 +274,7 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
     commanded = np.array([p.tensions for p in schedule.sequence])
     pose_ids = np.array([p.pose_id for p in schedule.sequence])
     if spec.n_samples is not None:
-        reps = int(math.ceil(spec.n_samples / (len(commanded) * SAMPLES_PER_HOLD)))
+        reps = math.ceil(spec.n_samples / (len(commanded) * SAMPLES_PER_HOLD))
         commanded = np.tile(commanded, (reps, 1))
         pose_ids = np.tile(pose_ids, reps)
     # what the rod feels: the commanded tension, through any backlash

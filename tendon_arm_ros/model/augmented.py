@@ -114,9 +114,9 @@ class EffectValues:
 
     @property
     def loads(self) -> bool:
-        return bool(np.any(self.gravity != 0) and (np.any(self.linear_density > 0)
-                                                   or np.any(self.spacer_mass > 0))
-                    or np.any(self.tip_force != 0) or np.any(self.tip_moment != 0))
+        weight = bool(np.any(self.gravity != 0) and (np.any(self.linear_density > 0)
+                                                     or np.any(self.spacer_mass > 0)))
+        return weight or bool(np.any(self.tip_force != 0) or np.any(self.tip_moment != 0))
 
     @property
     def distributed(self) -> bool:
@@ -166,12 +166,13 @@ def parse_effects(block: Mapping[str, Any], n_sections: int,
             raise ArmParamsError(f"{where}: unknown key {unknown[0]!r} "
                                  f"(allowed: {', '.join(sorted(_KEYS[name]))})")
 
-        def get(key: str, length: int, default: Any = None, **kw: Any) -> np.ndarray:
+        def get(key: str, length: int, default: Any = None, *, body: Mapping = body,
+                where: str = where, **kw: Any) -> np.ndarray:
             if key not in body:
                 if default is None:
                     raise ArmParamsError(f"{where}: missing key {key!r}")
                 return np.asarray(default, dtype=float)
-            return _vector(body[key], length, f"{where}.{key}", **kw)  # noqa: B023
+            return _vector(body[key], length, f"{where}.{key}", **kw)
 
         if name == "gravity":
             values["gravity"] = get("vector", 3, [0.0, 0.0, -STANDARD_GRAVITY], scalar_ok=False)
@@ -404,7 +405,7 @@ class AugmentedModel:
         tk = t[:, None, :] * crosses[None]
         grid = self._grid(arm, fractions)
         sigma = self._pull_directions(arm, t, streaming) if v.friction > 0 else None
-        pos, rot, phi = self._integrate(arm, tk, s, grid, sigma)
+        pos, rot, _phi = self._integrate(arm, tk, s, grid, sigma)
         out_idx = [0]
         arc = [np.zeros(T)]
         start = 0
@@ -447,10 +448,7 @@ class AugmentedModel:
         owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)
         L = arm.lengths
         # coupling weight of tendon (owner i) in section k: paper (s_i/s_k), consistent 1
-        if v.coupling is None:
-            c = 1.0 if arm.variant == "consistent" else 0.0
-        else:
-            c = v.coupling
+        c = (1.0 if arm.variant == "consistent" else 0.0) if v.coupling is None else v.coupling
         # per sub-arc data
         sec_of, u_mid, du = [], [], []
         for k in range(n):
