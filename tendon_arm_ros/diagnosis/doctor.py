@@ -418,10 +418,12 @@ class Doctor:
         G = np.unique(g_scalar).size
         n = r.size
         correction = (G / max(G - 1, 1)) * ((n - 1) / max(n - p, 1))
-        cov_robust = correction * bread @ meat @ bread
-        dof = max(n - p, 1)
-        cov_plain = bread * float(r @ r) / dof
-        var = np.maximum(np.diag(cov_robust), np.diag(cov_plain))
+        with np.errstate(invalid="ignore", over="ignore"):
+            cov_robust = correction * bread @ meat @ bread
+            dof = max(n - p, 1)
+            cov_plain = bread * float(r @ r) / dof
+            var = np.maximum(np.diag(cov_robust), np.diag(cov_plain))
+        var = np.where(np.isfinite(var), var, np.inf)  # unseen direction: unbounded
         return Z95 * np.sqrt(np.maximum(var, 0.0))
 
     def _starts(self, name: str) -> list[np.ndarray] | None:
