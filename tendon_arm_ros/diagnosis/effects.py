@@ -214,7 +214,7 @@ LIBRARY: tuple[Effect, ...] = (
         lambda arm: _per_tendon(arm, "bias", "N", 0.0, (-40.0, 40.0), (-15.0, 15.0), 0.5,
                                 prior_sd=5.0),
         lambda arm, x: {"bias": _vec(x)},
-        separates={"gravity": "record the pretension pose with the arm hanging and tilted: a "
+        separates={"gravity": "the pretension pose with the arm hanging and tilted: a "
                               "bias bends it the same way in the base frame in both"},
         headline="load-cell bias {bias} N",
     ),
