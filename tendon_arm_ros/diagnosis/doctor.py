@@ -566,7 +566,7 @@ class Doctor:
                     warnings.append(
                         f"{chosen.effect} and {rival.effect} both explain this data (held-out "
                         f"{chosen.heldout_rms_m * 1e3:.2f} vs {rival.heldout_rms_m * 1e3:.2f} "
-                        f"mm): not identifiable here; to separate them record {how}.")
+                        f"mm): not identifiable here; to separate them, record {how}.")
         # forward selection
         combos: list[Finding] = []
         if chosen is not None:

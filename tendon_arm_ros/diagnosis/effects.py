@@ -145,7 +145,7 @@ LIBRARY: tuple[Effect, ...] = (
         "assumption 4: negligible friction between spacers and tendons",
         lambda arm: [Parameter("coefficient", "1", 0.0, (0.0, 2.0), (0.0, 0.6), 0.05)],
         lambda arm, x: {"coefficient": float(x[0])},
-        separates={"backlash": "load and unload each tendon in small and large steps: "
+        separates={"backlash": "each tendon loaded and unloaded in small and large steps: "
                                "friction's loop scales with tension and wrap angle, a dead "
                                "band is a fixed tension width"},
         history=True,
@@ -197,7 +197,7 @@ LIBRARY: tuple[Effect, ...] = (
         lambda arm, x: {"scale": _vec(x)},
         separates={"load_cell_gain": "tendons of one section loaded one at a time: a gain error "
                                      "is per channel, a stiffness error per section",
-                   "routing_radius": "load distal tendons alone: a routing-radius error of a "
+                   "routing_radius": "distal tendons loaded alone: a routing-radius error of a "
                                      "section's tendons also changes the proximal sections' "
                                      "bend, a stiffness error does not"},
         headline="stiffness scale {scale}",
@@ -236,7 +236,7 @@ LIBRARY: tuple[Effect, ...] = (
         "radii from Table I",
         lambda arm: _per_section(arm, "scale", "1", 1.0, (0.3, 3.0), (0.6, 1.6), 0.05),
         lambda arm, x: {"scale": _vec(x)},
-        separates={"stiffness": "load distal tendons alone and watch the proximal markers"},
+        separates={"stiffness": "distal tendons loaded alone, watching the proximal markers"},
         headline="routing-radius scale {scale}",
     ),
     Effect(
@@ -250,7 +250,7 @@ LIBRARY: tuple[Effect, ...] = (
         lambda arm: [Parameter("exponent", "1", 1.0 if arm.variant == "consistent" else 0.0,
                                (-1.0, 2.0), (-0.25, 1.25), 0.05)],
         lambda arm, x: {"exponent": float(x[0])},
-        separates={"routing_radius": "load distal tendons alone: the coupling rule scales their "
+        separates={"routing_radius": "distal tendons loaded alone: the coupling rule scales their "
                                      "proximal effect by arc-length ratios, a radius error by "
                                      "a constant"},
         headline="coupling exponent {exponent} (0 paper, 1 consistent)",
@@ -275,7 +275,7 @@ LIBRARY: tuple[Effect, ...] = (
         "ideal transmission",
         lambda arm: [Parameter("width", "N", 0.0, (0.0, 60.0), (0.0, 25.0), 0.5)],
         lambda arm, x: {"width": float(x[0])},
-        separates={"friction": "load and unload each tendon in small and large steps"},
+        separates={"friction": "each tendon loaded and unloaded in small and large steps"},
         history=True,
         headline="dead band {width} N",
     ),
