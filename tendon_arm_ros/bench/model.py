@@ -72,8 +72,8 @@ def _scipy_ik_baseline(arm, solver, waypoints) -> tuple[list[float], list[float]
 
 def run(quick: bool = False) -> list[BenchRow]:
     from ..model import default_arm, forward_kinematics, jacobian
-    from ..model.kinematics import central_difference_jacobian
     from ..model.ik import IKSolver
+    from ..model.kinematics import central_difference_jacobian
     from ..model.trajectory import paper_helix, paper_line
 
     arm = default_arm()

@@ -35,7 +35,7 @@ class ScipyShooting:
         self.ea = 3.0 * arm.axial_stiffness * L
         self.ga = physics.shear_stiffness
         beta = np.cumsum(arm.joint_offsets)
-        angles = (np.arange(3) * 2.0 * np.pi / 3.0)[None, :] + arm.plane_offsets[:, None] \
+        angles = (np.arange(3) * 2.0 * np.pi / 3.0)[None, :] - arm.plane_offsets[:, None] \
             - beta[:, None]
         r = arm.tendon_radii[..., None] * np.stack([np.cos(angles), np.sin(angles),
                                                     np.zeros_like(angles)], axis=-1)

@@ -442,7 +442,7 @@ class AugmentedModel:
         (T, 1 + sum of sub-arcs, ...) and the bending angle per section (T, n)."""
         v = self.values
         n, T = arm.n_sections, tk.shape[0]
-        angles0 = kin.TENDON_ANGLES[None, :] + arm.plane_offsets[:, None]  # own frame (n, 3)
+        angles0 = kin.TENDON_ANGLES[None, :] - arm.plane_offsets[:, None]  # own frame (n, 3)
         own_angle = angles0.reshape(-1)  # (9,)
         radii = arm.tendon_radii.reshape(-1)
         owner = np.repeat(np.arange(n), TENDONS_PER_SECTION)

@@ -295,14 +295,14 @@ class IKSolver:
             t = base.copy()
             # the section's tendon angles in the base frame are shifted by the joint offsets
             shift = -float(np.sum(self.arm.joint_offsets[: sec + 1]))
-            ang = kin.TENDON_ANGLES + self.arm.plane_offsets[sec] + shift
+            ang = kin.TENDON_ANGLES - self.arm.plane_offsets[sec] + shift
             weight = np.maximum(np.cos(ang - az), 0.0)
             t[3 * sec:3 * sec + 3] += level * weight
             seeds.append(self.project(t))
         t = base.copy()
         for sec in range(self.arm.n_sections):
             shift = -float(np.sum(self.arm.joint_offsets[: sec + 1]))
-            ang = kin.TENDON_ANGLES + self.arm.plane_offsets[sec] + shift
+            ang = kin.TENDON_ANGLES - self.arm.plane_offsets[sec] + shift
             t[3 * sec:3 * sec + 3] += 0.5 * level * np.maximum(np.cos(ang - az), 0.0)
         seeds.append(self.project(t))
         return seeds

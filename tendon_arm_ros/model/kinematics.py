@@ -134,7 +134,7 @@ def bending_vectors(arm: ArmParams, t: np.ndarray, s: np.ndarray,
                     variant: str | None = None) -> np.ndarray:
     """Eqs. (9)-(15): (M, n, 2) bending vectors ``B phi (cos theta, sin theta)``."""
     variant = variant or arm.variant
-    angles = TENDON_ANGLES[None, :] + arm.plane_offsets[:, None]  # (n, 3)
+    angles = TENDON_ANGLES[None, :] - arm.plane_offsets[:, None]  # (n, 3)
     directions = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (n, 3, 2)
     own = np.einsum("mij,ij,ijk->mik", t, arm.tendon_radii, directions)  # moment r t, (M, n, 2)
     n = arm.n_sections
@@ -238,7 +238,7 @@ class _UniformKernel:
         if variant not in ("paper", "consistent"):
             raise ValueError(f"unknown variant {variant!r}")
         n = arm.n_sections
-        angles = TENDON_ANGLES[None, :] + arm.plane_offsets[:, None]
+        angles = TENDON_ANGLES[None, :] - arm.plane_offsets[:, None]
         W = np.zeros((2 * n, 3 * n))
         S = np.zeros((n, 3 * n))
         for i in range(n):
@@ -559,7 +559,7 @@ def tendon_lengths(arm: ArmParams, tensions, variant: str | None = None) -> np.n
     n = arm.n_sections
     out = np.zeros((t.shape[0], n, TENDONS_PER_SECTION))
     for i in range(n):
-        angle = TENDON_ANGLES + arm.plane_offsets[i]
+        angle = TENDON_ANGLES - arm.plane_offsets[i]
         for k in range(i, -1, -1):
             d = arm.tendon_radii[i][None, :, None] * np.stack(
                 [np.cos(angle), np.sin(angle)], axis=-1)[None]  # (1, 3, 2)

@@ -60,7 +60,10 @@ class ArmParams:
 
     Arrays are indexed by section, base first.  ``tendon_radii`` is (n, 3): the
     radius of each tendon in its own section (they pass through proximal
-    sections at the same radius and angle).  ``segment_fractions`` and
+    sections at the same radius and angle).  ``plane_offsets`` (the paper's
+    bending-plane offset, eq. (18)) turn a section's tendon pattern in the same
+    sense as the joint offsets beta: tendon j sits at ``(j - 1) 2 pi / 3 - offset``,
+    the convention of the ``physics:`` and ``effects:`` blocks too.  ``segment_fractions`` and
     ``segment_stiffness`` are per-section tuples describing the paper's
     multi-segment option (Section V): a section of k constant-curvature segments
     that share the section's moment but have their own B.

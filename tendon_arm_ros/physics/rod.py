@@ -165,8 +165,9 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
                                   if physics.tendon_radius_error is not None else 0.0))
     if np.any(radius <= 0):
         raise ValueError("tendon_radius_error makes a tendon radius <= 0")
-    plane = arm.plane_offsets + (PLANE_OFFSET_SIGN * physics.plane_offset
-                                 if physics.plane_offset is not None else 0.0)
+    # the arm block's plane_offset and the physics block's turn the pattern the same way
+    plane = PLANE_OFFSET_SIGN * (arm.plane_offsets + (physics.plane_offset if
+                                                      physics.plane_offset is not None else 0.0))
     frame_offset = np.cumsum(arm.joint_offsets)
     angle0 = (TENDON_ANGLES[None, :] + plane[:, None] - frame_offset[:, None]).reshape(-1)
     tendon_section = np.repeat(np.arange(n), TENDONS_PER_SECTION)
