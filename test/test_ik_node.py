@@ -202,3 +202,16 @@ def test_unreachable_policy_drop_and_reject(ros):
     assert wait_for(lambda: any("path_request rejected" in log.msg and "unreachable" in log.msg
                                 for log in s["rosout"].messages), timeout=30)
     assert len(s["trajectory"]) == n and s["ik"].last_plan is plan
+
+
+def test_time_parameterisation_limits_the_tension_rate():
+    from tendon_arm_ros.nodes.messages import time_parameterise
+
+    tips = np.array([[0.0, 0.0, -1.4], [0.01, 0.0, -1.4], [0.0101, 0.0, -1.4]])
+    tensions = np.zeros((3, 9))
+    tensions[2, 4] = 150.0  # a branch switch: the tip barely moves, one tension jumps
+    plain = time_parameterise(tips, 0.05, 1.0)
+    limited = time_parameterise(tips, 0.05, 1.0, tensions=tensions, tension_rate=100.0)
+    assert plain[2] - plain[1] < 0.01
+    assert limited[2] - limited[1] == pytest.approx(1.5)
+    assert limited[1] - limited[0] == pytest.approx(0.2)  # 1 cm at 5 cm/s

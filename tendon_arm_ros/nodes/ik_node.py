@@ -72,6 +72,7 @@ class Planner:
     speed: float
     lead_time: float
     goal_tolerance: float
+    tension_rate: float
     policy: str
 
 
@@ -118,7 +119,8 @@ def build_planner(values: dict[str, object]) -> Planner:
     return Planner(solver=solver, model=ConstantCurvatureModel(arm),
                    waypoints=int(values["waypoints"]), speed=float(values["speed"]),
                    lead_time=float(values["lead_time"]),
-                   goal_tolerance=float(values["goal_tolerance"]), policy=policy)
+                   goal_tolerance=float(values["goal_tolerance"]),
+                   tension_rate=float(values["tension_rate"]), policy=policy)
 
 
 def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
@@ -139,6 +141,10 @@ class IkNode(Node):
         "speed": (0.05, ParameterDescriptor(
             description="tip speed (m/s) used to time-parameterise trajectories",
             floating_point_range=_float_range(1e-4, 5.0))),
+        "tension_rate": (150.0, ParameterDescriptor(
+            description="largest tension change (N/s) of any tendon along a trajectory; "
+                        "steps where the IK changes branch are slowed to it (0 = off)",
+            floating_point_range=_float_range(0.0, 1e5))),
         "lead_time": (1.0, ParameterDescriptor(
             description="minimum time (s) before the first waypoint; longer when the "
                         "arm's current tip is far from it (distance / speed)",
@@ -265,7 +271,8 @@ class IkNode(Node):
         if self._current_tensions is None:
             approach = 0.0  # the arm's pose is unknown: only lead_time
         lead = max(planner.lead_time, approach / planner.speed)
-        times = m.time_parameterise(tips, planner.speed, lead)
+        times = m.time_parameterise(tips, planner.speed, lead, tensions=tensions,
+                                    tension_rate=planner.tension_rate)
         return Plan(targets=targets[kept], tensions=tensions, tip_positions=tips,
                     quaternions=m.quaternion_from_rotation(pose.rotation),
                     residuals_m=residuals[kept], times=times, kept=kept)
