@@ -17,9 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--points", type=int, help="waypoints per path (default 150, quick 30)")
     p.add_argument("--speed", type=float, help="tip speed in m/s (default 0.15, quick 0.25)")
     p.add_argument("--no-helix", action="store_true", help="plan and execute the line only")
-    p.add_argument("--tension-max", type=float,
-                   help="cap the IK's tensions below the arm file's limit (300 N), e.g. 270 to "
-                        "leave the driver room below its 330 N abort limit")
+    p.add_argument("--tension-max", type=float, default=250.0,
+                   help="the IK's tension cap in N (default %(default)s: a margin below the "
+                        "driver's 300 N limit, since its tension loop overshoots 10-15 %% in "
+                        "fast motion and the 330 N abort limit latches a fault)")
     p.add_argument("--output", type=Path, default=Path("out/demo.png"),
                    help="PNG of planned, FK and measured tip paths (default %(default)s)")
     p.add_argument("--log-dir", type=Path, default=Path("out/demo_logs"),

@@ -46,7 +46,11 @@ class DemoOptions:
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
     retries: int = 1                   # repeat a job whose motion saw driver link losses
-    tension_max: float | None = None   # the IK's cap, N; None = the arm file's (300 N)
+    # The IK's cap (N; None = the arm file's 300 N).  The demo plans with a margin below
+    # the driver's 300 N limit: during fast multi-tendon motion near the cap its
+    # tension loop overshoots by 10-15 % (peaks of 339-348 N measured against the
+    # 330 N abort limit, which latches a fault), so 250 N keeps the peaks below it.
+    tension_max: float | None = 250.0
 
 
 @dataclass
