@@ -180,7 +180,9 @@ def test_record_against_dds_arm_then_sigint_leaves_a_readable_bag(ros, tmp_path)
     model = ConstantCurvatureModel(ARM).markers(rec.tensions, np.array(STATIONS))
     assert np.median(np.abs(model - rec.markers)) < 2e-3
     seen = rec.segment[rec.segment >= 0]
-    assert seen.size and np.all(np.diff(seen) >= 0) and seen.max() >= 3
+    # pose ids rise through a cycle and start again with the next one (cycles keep ids)
+    assert seen.size and seen.max() >= 3
+    assert np.sum(np.diff(seen) < 0) <= 4, seen  # at most one restart per further cycle
     # The last command was the safe pretension.
     assert wait_for(lambda: np.allclose(arm.commands[-1], 2.0), timeout=5)
 

@@ -240,8 +240,8 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     _wait(lambda: rec.count(rec.plans) > n_plans and rec.count(rec.paths) > n_plans,
           120.0, f"the {name} plan", stack)
     plan, path = rec.plans[-1], rec.paths[-1]
-    _tensions, times = m.tensions_from_trajectory(plan, [f"tendon_{i}_{j}" for i in (1, 2, 3)
-                                                        for j in (1, 2, 3)])
+    planned_tensions, times = m.tensions_from_trajectory(
+        plan, [f"tendon_{i}_{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
     planned = np.array([m.position_of(ps) for ps in path.poses])
     if len(planned) != len(targets):
         raise DemoError(f"{name}: the ik node planned {len(planned)} of {len(targets)} "
@@ -281,7 +281,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
         at_fk = np.stack([np.interp(tf, t, p[:, k]) for k in range(3)], axis=1)
         fk_vs = float(np.sqrt(np.mean(np.sum((pf - at_fk) ** 2, axis=1))))
     moving = (t >= start + times[0]) & (t <= start + times[-1])
-    deviation = _distance_to_polyline(p[moving], planned)
+    deviation = _distance_to_polyline(p[moving], _commanded_path(planned_tensions))
     losses = None if losses_before is None or rec.link_losses is None else \
         rec.link_losses - losses_before  # diagnostics come at 1 Hz: may miss the last second
     return JobResult(name=name, targets=targets, planned=planned, times=times,
@@ -302,6 +302,22 @@ def _best_lag(t: np.ndarray, p: np.ndarray, at: np.ndarray, planned: np.ndarray,
         if rms < best[1]:
             best = (float(lag), rms)
     return best
+
+
+def _commanded_path(tensions: np.ndarray, substeps: int = 8) -> np.ndarray:
+    """The tip path the driver is asked to follow: the model's FK along the tensions
+    interpolated linearly between waypoints, as the driver interpolates them in time.
+    Between two waypoints where the IK changed solution branch this is not the straight
+    segment between their tips, and the arm really goes the long way round."""
+    from tendon_arm_ros.model import default_arm, forward_kinematics
+
+    T = np.asarray(tensions, dtype=float)
+    if len(T) < 2:
+        return forward_kinematics(default_arm(), T).position
+    u = np.arange(substeps) / substeps
+    dense = (T[:-1, None, :] + u[None, :, None] * (T[1:] - T[:-1])[:, None, :]).reshape(-1, 9)
+    dense = np.vstack([dense, T[-1:]])
+    return forward_kinematics(default_arm(), np.maximum(dense, 0.0)).position
 
 
 def _distance_to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
