@@ -7,7 +7,7 @@
     waypoints: 150                # points of a `plan` line, start and goal included
     speed: 0.05                   # m/s along the achieved tip path
     lead_time: 1.0                # s before the first waypoint (longer if the tip is far)
-    tension_rate: 150.0           # N/s, fastest tension change of any tendon (0 = off)
+    tension_rate: 60.0            # N/s, fastest tension change of any tendon (0 = off)
     goal_tolerance: 0.001         # m, accepted residual when a plan request's tolerance is 0
     tension_min: 2.0              # N: the driver's pretension floor; negative = arm file's limit
     tension_max: -1.0             # N; <= 0 = the arm file's limits.tension_max (300 N)

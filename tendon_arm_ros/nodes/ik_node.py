@@ -141,7 +141,7 @@ class IkNode(Node):
         "speed": (0.05, ParameterDescriptor(
             description="tip speed (m/s) used to time-parameterise trajectories",
             floating_point_range=_float_range(1e-4, 5.0))),
-        "tension_rate": (150.0, ParameterDescriptor(
+        "tension_rate": (60.0, ParameterDescriptor(
             description="largest tension change (N/s) of any tendon along a trajectory; "
                         "steps where the IK changes branch are slowed to it (0 = off)",
             floating_point_range=_float_range(0.0, 1e5))),
