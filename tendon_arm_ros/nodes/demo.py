@@ -46,6 +46,7 @@ class DemoOptions:
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
     retries: int = 1                   # repeat a job whose motion saw driver link losses
+    mock_link_timeout: float = 0.15    # s, the driver's link timeout against the mock
     # The IK's cap (N; None = the arm file's 300 N).  The demo plans with a margin below
     # the driver's 300 N limit: during fast multi-tendon motion near the cap its
     # tension loop overshoots by 10-15 % (peaks of 339-348 N measured against the
@@ -390,7 +391,13 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
     ik = {"speed": options.speed, "unreachable_policy": "clip"}
     if options.tension_max is not None:
         ik["tension_max"] = float(options.tension_max)
-    config = StackConfig(namespace=options.namespace, overrides={"ik_node": ik})
+    # The simulated MCU shares two cores with four ROS processes, so a 50 ms gap in its
+    # stream measures the host's scheduler, not a link; for this tracking demo on the mock
+    # the driver waits 150 ms before it declares the link lost.  (On a real port and in
+    # the driver's fault tests the 50 ms default stands.)
+    driver = {"link_timeout": options.mock_link_timeout}
+    config = StackConfig(namespace=options.namespace,
+                         overrides={"ik_node": ik, "driver_node": driver})
     env = dict(os.environ if options.env is None else options.env)
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
