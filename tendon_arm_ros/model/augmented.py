@@ -316,14 +316,7 @@ class AugmentedModel:
 
     def backbone(self, tensions: np.ndarray, stations_per_section: int = 20,
                  stations: np.ndarray | list[float] | None = None) -> kin.Backbone:
-        if stations is None:
-            if stations_per_section < 1:
-                raise ValueError("stations_per_section must be >= 1")
-            fr = np.arange(1, stations_per_section + 1) / stations_per_section
-        else:
-            fr = np.asarray(stations, dtype=float)
-            if fr.ndim != 1 or fr.size == 0 or np.any((fr <= 0) | (fr > 1)):
-                raise ValueError("stations must be a non-empty list of fractions in (0, 1]")
+        fr = kin.station_fractions(stations_per_section, stations)
         n = self.arm.n_sections
         t = self._prepare(tensions)
         pos, rot, arc = self._shape(t, [fr] * n)

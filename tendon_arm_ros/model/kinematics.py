@@ -442,6 +442,20 @@ def section_end_frames(arm: ArmParams, tensions, variant: str | None = None) -> 
     return Pose(position=bb.position[:, 1:], rotation=bb.rotation[:, 1:])
 
 
+def station_fractions(stations_per_section: int = 20,
+                      stations: list[float] | np.ndarray | None = None) -> np.ndarray:
+    """The arc stations (fractions in (0, 1] of every section) a backbone is evaluated at:
+    ``stations`` as given, or ``stations_per_section`` evenly spaced ending at 1."""
+    if stations is None:
+        if stations_per_section < 1:
+            raise ValueError("stations_per_section must be >= 1")
+        return np.arange(1, stations_per_section + 1) / stations_per_section
+    fr = np.asarray(stations, dtype=float)
+    if fr.ndim != 1 or fr.size == 0 or np.any((fr <= 0) | (fr > 1)):
+        raise ValueError("stations must be a non-empty list of fractions in (0, 1]")
+    return fr
+
+
 def backbone(arm: ArmParams, tensions, variant: str | None = None,
              stations_per_section: int = 20,
              stations: list[float] | np.ndarray | None = None) -> Backbone:
@@ -450,14 +464,7 @@ def backbone(arm: ArmParams, tensions, variant: str | None = None,
     ``stations`` are fractions in (0, 1] applied to every section; by default
     ``stations_per_section`` evenly spaced fractions ending at 1.
     """
-    if stations is None:
-        if stations_per_section < 1:
-            raise ValueError("stations_per_section must be >= 1")
-        fr = np.arange(1, stations_per_section + 1) / stations_per_section
-    else:
-        fr = np.asarray(stations, dtype=float)
-        if fr.ndim != 1 or fr.size == 0 or np.any((fr <= 0) | (fr > 1)):
-            raise ValueError("stations must be a non-empty list of fractions in (0, 1]")
+    fr = station_fractions(stations_per_section, stations)
     s, b = _shape_inputs(arm, tensions, variant)
     M, n, K = s.shape[0], arm.n_sections, fr.size
     dtype = np.result_type(s, float)
