@@ -135,7 +135,7 @@ def test_bad_inputs_give_clear_errors(tmp_path, capsys):
         Doctor(FAST).fit(rec, str(arm_path))
 
 
-DOCTOR_MODULES = ("doctor.py", "effects.py", "locate.py", "recordings.py", "report.py",
+DOCTOR_MODULES = ("doctor.py", "effects.py", "locate.py", "recordings", "report.py",
                   "doctor_report.py", "calibrate.py")
 
 
@@ -143,8 +143,13 @@ def test_the_doctor_never_imports_the_prover():
     """Concealment: no module on the doctor's path mentions the prover, and
     diagnosing a file in a fresh interpreter never loads it."""
     root = Path(__file__).resolve().parents[1] / "tendon_arm_ros" / "diagnosis"
-    for name in DOCTOR_MODULES:
-        tree = ast.parse((root / name).read_text())
+    files = [f for name in DOCTOR_MODULES  # a package name stands for all its modules
+             for f in ([root / name] if name.endswith(".py")
+                       else sorted((root / name).glob("*.py")))]
+    assert len(files) > len(DOCTOR_MODULES)
+    for path in files:
+        name = path.name
+        tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom):
                 assert "prove" not in (node.module or ""), name

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.params import joint_names
+from ...model.params import joint_names
 
 N_TENSIONS = 9
 TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in joint_names(3))
