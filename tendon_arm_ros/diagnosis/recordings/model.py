@@ -1,0 +1,175 @@
+"""The recording data model: tensions and measured marker positions in time order, and
+what a reader skipped (:class:`SkipReport`).  Formats are in the sibling modules."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...model.params import joint_names
+
+N_TENSIONS = 9
+TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in joint_names(3))
+JOINT_NAMES = tuple(joint_names(3))
+FRAME_ID = "tendon_arm_base"
+
+
+class RecordingError(ValueError):
+    """A recording file is unusable; the message names the file, where, and what."""
+
+
+@dataclass
+class SkipReport:
+    """How many samples (rows or messages) a reader skipped, and why."""
+
+    counts: Counter = field(default_factory=Counter)
+    examples: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # data read but not used, not samples lost
+    adjusted: Counter = field(default_factory=Counter)  # values kept after a stated change
+
+    def add(self, reason: str, where: str = "", n: int = 1) -> None:
+        self.counts[reason] += n
+        if where and reason not in self.examples:
+            self.examples[reason] = where
+
+    @property
+    def total(self) -> int:
+        return int(sum(self.counts.values()))
+
+    def __bool__(self) -> bool:
+        return self.total > 0
+
+    def summary(self) -> str:
+        kept = "".join(f"; {n} {reason}" for reason, n in self.adjusted.most_common())
+        if not self.total:
+            return "no samples skipped" + kept
+        parts = []
+        for reason, n in self.counts.most_common():
+            ex = self.examples.get(reason)
+            parts.append(f"{n} {reason}" + (f" (first: {ex})" if ex else ""))
+        return f"{self.total} skipped: " + "; ".join(parts) + kept
+
+    def to_dict(self) -> dict[str, object]:
+        return {"total": self.total, "reasons": dict(self.counts), "first": dict(self.examples),
+                "notes": list(self.notes), "adjusted": dict(self.adjusted)}
+
+
+def station_percent(fraction: float) -> int:
+    return round(float(fraction) * 100.0)
+
+
+@dataclass
+class Recording:
+    """Tensions and measured marker positions over time.
+
+    ``time`` (T,) s, increasing; ``tensions`` (T, 9) N, positive, order
+    ``tendon_1_1 … tendon_3_3``; ``marker_stations`` (K, 2) rows of (section
+    1-based, fraction of that section in (0, 1]); ``markers`` (T, K, 3) m in
+    ``tendon_arm_base``, NaN where a marker was not seen.  ``segment`` is the
+    optional (T,) integer id of the excitation-schedule segment (pose) each
+    sample belongs to; ``skipped`` says what the reader left out and why.
+    """
+
+    time: np.ndarray
+    tensions: np.ndarray
+    marker_stations: np.ndarray
+    markers: np.ndarray
+    metadata: dict[str, str] = field(default_factory=dict)
+    source: str = "<memory>"
+    segment: np.ndarray | None = None
+    skipped: SkipReport = field(default_factory=SkipReport)
+
+    def __post_init__(self) -> None:
+        self.time = np.asarray(self.time, dtype=float).reshape(-1)
+        self.tensions = np.asarray(self.tensions, dtype=float)
+        self.marker_stations = np.asarray(self.marker_stations, dtype=float).reshape(-1, 2)
+        self.markers = np.asarray(self.markers, dtype=float)
+        T, K = self.time.shape[0], self.marker_stations.shape[0]
+        where = self.source
+        if self.tensions.shape != (T, N_TENSIONS):
+            raise RecordingError(f"{where}: tensions must be ({T}, {N_TENSIONS}), "
+                                 f"got {self.tensions.shape}")
+        if self.markers.shape != (T, K, 3):
+            raise RecordingError(f"{where}: markers must be ({T}, {K}, 3), "
+                                 f"got {self.markers.shape}")
+        for sec, frac in self.marker_stations:
+            if sec != int(sec) or sec < 1 or not 0.0 < frac <= 1.0:
+                raise RecordingError(f"{where}: unknown marker station ({sec:g}, {frac:g}); "
+                                     "need section >= 1 and fraction in (0, 1]")
+        names = self.marker_names
+        if len(set(names)) != len(names):
+            raise RecordingError(f"{where}: duplicate marker stations {names}")
+        if self.segment is not None:
+            self.segment = np.asarray(self.segment).astype(int).reshape(-1)
+            if self.segment.shape != (T,):
+                raise RecordingError(f"{where}: segment must have {T} entries, "
+                                     f"got {self.segment.shape}")
+        self.metadata = {str(k): str(v) for k, v in dict(self.metadata).items()}
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time.shape[0])
+
+    @property
+    def n_markers(self) -> int:
+        return int(self.marker_stations.shape[0])
+
+    @property
+    def marker_names(self) -> list[str]:
+        """``m_<section>_<percent>`` per marker (``m_3_100`` is the tip of a 3-section arm)."""
+        return [f"m_{int(s)}_{station_percent(f)}" for s, f in self.marker_stations]
+
+    def tip_index(self, n_sections: int = 3) -> int | None:
+        """Index of the tip marker (station (n_sections, 1.0)), or None."""
+        for k, (s, f) in enumerate(self.marker_stations):
+            if int(s) == n_sections and abs(f - 1.0) < 1e-9:
+                return k
+        return None
+
+    def pose_groups(self, n_blocks: int = 10) -> np.ndarray:
+        """An integer group id per sample, for hold-out by groups of poses.
+
+        The schedule's ``segment`` ids when the recording has them (repeated cycles
+        of one pose share a group, so a held-out group is a pose never seen in
+        training); otherwise ``n_blocks`` contiguous blocks in time (neighbouring
+        samples are correlated through friction and motion, so they go together).
+        """
+        if self.segment is not None:
+            _, ids = np.unique(self.segment, return_inverse=True)
+            return ids.astype(int)
+        T = self.n_samples
+        n = max(1, min(int(n_blocks), T))
+        return np.minimum((np.arange(T) * n) // max(T, 1), n - 1).astype(int)
+
+    def select(self, mask: np.ndarray | Iterable[int]) -> Recording:
+        """A recording with only the samples in ``mask`` (boolean (T,) or indices)."""
+        idx = np.asarray(mask)
+        if idx.dtype == bool:
+            if idx.shape != (self.n_samples,):
+                raise RecordingError(f"{self.source}: mask must have {self.n_samples} entries")
+            idx = np.flatnonzero(idx)
+        idx = idx.astype(int)
+        return Recording(
+            time=self.time[idx], tensions=self.tensions[idx],
+            marker_stations=self.marker_stations.copy(), markers=self.markers[idx],
+            metadata=dict(self.metadata), source=self.source,
+            segment=None if self.segment is None else self.segment[idx],
+            skipped=self.skipped,
+        )
+
+    def settled(self, settle: float) -> np.ndarray:
+        """(T,) True for samples at least ``settle`` s after the start of their schedule
+        segment (the ramp into a pose and the motion after it are left out).  Without
+        segments every sample is kept."""
+        if self.segment is None or settle <= 0:
+            return np.ones(self.n_samples, dtype=bool)
+        change = np.concatenate([[True], self.segment[1:] != self.segment[:-1]])
+        start = np.maximum.accumulate(np.where(change, np.arange(self.n_samples), 0))
+        return (self.time - self.time[start]) >= settle
+
+    def visible(self) -> np.ndarray:
+        """(T, K) True where the marker was seen (all three coordinates finite)."""
+        return np.all(np.isfinite(self.markers), axis=2)
