@@ -29,9 +29,12 @@ def _config(**over) -> ControllerConfig:
     return ControllerConfig.from_values(**values)
 
 
-def _closed_loop(command: np.ndarray, seconds: float = 1.2, delay_ticks: int = 2,
-                 config: ControllerConfig | None = None):
-    """The controller on the simulated plant (no serial): true tension history (N, 9)."""
+def _closed_loop(command, seconds: float = 1.2, delay_ticks: int = 2,
+                 config: ControllerConfig | None = None, rate=None):
+    """The controller on the simulated plant (no serial): true tension history (N, 9).
+
+    ``command`` is a (9,) constant or a function of the time (s) giving the (9,)
+    command; ``rate`` likewise the planned tension rate handed to the controller."""
     provider = mcu_sim.ModelShapeProvider(ARM)
     plant = mcu_sim.TendonPlant(provider)
     ctl = TensionController(config or _config())
@@ -45,7 +48,10 @@ def _closed_loop(command: np.ndarray, seconds: float = 1.2, delay_ticks: int = 2
             ctl.set_compliance(take_up_compliance(lambda t: kin.tendon_lengths(ARM, t),
                                                   ctl.t_ref, stiffness))
         counts = np.floor(plant.angle / (2 * np.pi) * 16384)
-        out = ctl.step(counts, plant.tension, command, 1e-3, True)
+        now = k * 1e-3
+        cmd = command(now) if callable(command) else command
+        planned_rate = rate(now) if callable(rate) else rate
+        out = ctl.step(counts, plant.tension, cmd, 1e-3, True, tension_rate=planned_rate)
         pipeline.append(out.duty)
         plant.step(pipeline.pop(0), 1e-3)
         history.append(plant.tension.copy())
@@ -73,6 +79,76 @@ def test_tolerates_link_latency() -> None:
     command = np.full(9, 20.0)
     history, _ = _closed_loop(command, delay_ticks=8)
     assert np.all(_settle_time(history, command) < 1.0)
+
+
+# a planned trajectory: hold, ramp the nine tendons in different directions, hold
+_RAMP_START, _RAMP_END = 1.0, 2.0  # after a hold: the loop learns its load following
+_RAMP_FROM = np.array([20, 60, 20, 30, 10, 40, 8, 25, 15.0])
+_RAMP_TO = np.array([70, 20, 45, 5, 50, 40, 30, 5, 35.0])
+
+
+def _ramp(now: float) -> np.ndarray:
+    u = np.clip((now - _RAMP_START) / (_RAMP_END - _RAMP_START), 0.0, 1.0)
+    return _RAMP_FROM + u * (_RAMP_TO - _RAMP_FROM)
+
+
+def _ramp_rate(now: float) -> np.ndarray:
+    inside = _RAMP_START <= now < _RAMP_END
+    return (_RAMP_TO - _RAMP_FROM) / (_RAMP_END - _RAMP_START) * inside
+
+
+def _lag_s(history: np.ndarray, plan, window: tuple[float, float]) -> float:
+    """The time shift that best aligns the measured tensions with the plan in ``window``."""
+    times = np.arange(len(history)) * 1e-3
+    sel = (times >= window[0]) & (times <= window[1])
+    lags = np.arange(0.0, 0.2, 1e-3)
+    errors = [np.sqrt(np.mean((history[sel] - np.array([plan(t - lag) for t in times[sel]]))
+                              ** 2)) for lag in lags]
+    return float(lags[int(np.argmin(errors))])
+
+
+def test_feedforward_follows_a_ramp_in_time() -> None:
+    """Without the planned rate the loop trails a ramp by about its time constant; with it
+    the tensions follow the plan in time, within a fraction of a newton mid-ramp."""
+    window = (_RAMP_START + 0.25, _RAMP_END)
+    times = np.arange(int(2.4 * 1000)) * 1e-3
+    plan = np.array([_ramp(t) for t in times])
+    mid = (times >= window[0]) & (times <= window[1])
+    lagging, _ = _closed_loop(_ramp, seconds=2.4)
+    following, _ = _closed_loop(_ramp, seconds=2.4, rate=_ramp_rate)
+    lag_without, lag_with = _lag_s(lagging, _ramp, window), _lag_s(following, _ramp, window)
+    error_without = np.abs(lagging[mid] - plan[mid]).max()
+    error_with = np.abs(following[mid] - plan[mid]).max()
+    assert lag_without > 0.06, f"feedback alone lags {lag_without} s"
+    assert lag_with <= 0.01, f"with feedforward the tensions still lag {lag_with} s"
+    assert error_with < 0.15 * error_without, (error_with, error_without)
+    assert error_with < 0.6, f"mid-ramp error with feedforward {error_with} N"
+    # and it does not overshoot where the ramp stops
+    settle = _settle_time(following, _RAMP_TO)
+    assert np.all(settle < _RAMP_END + 0.3), f"settle times {settle}"
+    overshoot = np.abs(following[times > _RAMP_END] - _RAMP_TO).max()
+    assert overshoot < 2.0, f"{overshoot} N past the end of the ramp"
+
+
+def test_feedforward_ignored_where_the_command_is_clipped_or_slewing() -> None:
+    cfg = _config(tension_rate_limit=100.0)
+    fed, plain = TensionController(cfg), TensionController(cfg)
+    for ctl in (fed, plain):
+        ctl.set_compliance(np.eye(9) * 1e-4)
+        ctl.step(np.zeros(9), np.full(9, 10.0), np.full(9, 10.0), 1e-3, True)
+    # channels 0-2 ask for more than tension_max, 3-5 jump far (the setpoint slews),
+    # 6-8 follow the plan: only those get the feedforward
+    command = np.r_[np.full(3, 400.0), np.full(3, 200.0), np.full(3, 10.05)]
+    rate = np.full(9, 50.0)
+    a = fed.step(np.zeros(9), np.full(9, 10.0), command, 1e-3, True, tension_rate=rate)
+    b = plain.step(np.zeros(9), np.full(9, 10.0), command, 1e-3, True)
+    moved = a.position_reference - b.position_reference
+    np.testing.assert_allclose(moved[:6], 0.0, atol=1e-12)
+    assert np.all(moved[6:] > 0)
+    # a non-finite rate is no feedforward, never a non-finite duty
+    bad = fed.step(np.zeros(9), np.full(9, 10.0), command, 1e-3, True,
+                   tension_rate=np.full(9, np.nan))
+    assert np.all(np.isfinite(bad.duty))
 
 
 def test_duty_saturates() -> None:
@@ -124,7 +200,8 @@ def test_limits_never_exceeded_under_random_commands(commands, tensions, dt) -> 
     counts = np.zeros(9)
     for c in commands:
         cmd = np.nan_to_num(np.asarray(c), nan=0.0, posinf=1e9, neginf=-1e9)
-        out = ctl.step(counts, np.asarray(tensions), cmd, dt, True)
+        # the raw values as a planned rate: NaN, inf and huge rates included
+        out = ctl.step(counts, np.asarray(tensions), cmd, dt, True, tension_rate=np.asarray(c))
         assert np.all(np.isfinite(out.duty))
         assert np.all(np.abs(out.duty) <= cfg.duty_limit)
         assert np.all(out.tension_setpoint <= cfg.tension_max)

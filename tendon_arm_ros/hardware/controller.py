@@ -11,6 +11,13 @@ kept by force feedback):
   plant ``t ~ C^-1 x`` this gives every tension mode the same first-order time
   constant ``tau`` although the tip tendons are ~50x softer than the base ones and
   the three tendons of a section are coupled through the section's compression.
+* feedforward: while a trajectory runs, the planned tension rate ``r = dt_plan/dt``
+  (N/s) moves the reference by the take-up the plan itself needs, ``C r``, plus the
+  growth of the inner loop's own following error: holding a tension ``t`` takes a duty
+  proportional to ``t``, so the PD loop stands ``beta t`` counts behind its reference
+  (``beta``, counts/N, is learned per channel while the tension is held steady).  The
+  feedback term then only corrects errors, and along a ramp the tension follows the plan
+  in time instead of ``tau`` behind it.
 
 Setpoints are limited: ``t_ref`` is clipped to [tension_min, tension_max] (the minimum
 keeps tendons from going slack, the maximum is never commanded) and slews at most
@@ -22,6 +29,7 @@ or saturates).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -87,10 +95,19 @@ class TensionController:
     velocity: np.ndarray = field(init=False)
     _last_counts: np.ndarray | None = field(init=False, default=None)
     _active: bool = field(init=False, default=False)
+    #: counts of following error per newton held (a motor property: survives reset)
+    load_following: np.ndarray = field(init=False)
+
+    # the following-error ratio is learned only where the tension is held within this of
+    # its setpoint and above this floor (N), with this time constant (s)
+    LEARN_SETTLED_N: ClassVar[float] = 0.5
+    LEARN_FLOOR_N: ClassVar[float] = 5.0
+    LEARN_TIME_CONSTANT_S: ClassVar[float] = 0.3
 
     def __post_init__(self) -> None:
         if self.compliance is None:
             self.compliance = np.eye(N_CHANNELS) * 1e-4
+        self.load_following = np.zeros(N_CHANNELS)
         self.reset()
 
     def reset(self) -> None:
@@ -112,7 +129,11 @@ class TensionController:
         return np.clip(tension_command, cfg.tension_min, cfg.tension_max)
 
     def step(self, counts: np.ndarray, tension: np.ndarray, tension_command: np.ndarray,
-             dt: float, enabled: bool) -> ControlOutput:
+             dt: float, enabled: bool, tension_rate: np.ndarray | None = None
+             ) -> ControlOutput:
+        """One tick.  ``tension_rate`` (9,) N/s is the planned rate of ``tension_command``
+        (the slope of the trajectory being executed; None or zeros for a constant command).
+        """
         cfg = self.config
         counts = np.asarray(counts, dtype=float)
         tension = np.asarray(tension, dtype=float)
@@ -138,16 +159,43 @@ class TensionController:
             self._active = True
         target = self.clip_command(tension_command)
         step_max = cfg.tension_rate_limit * dt
-        self.t_ref = self.t_ref + np.clip(target - self.t_ref, -step_max, step_max)
-        ref_velocity = self.compliance @ (self.t_ref - tension) / cfg.tension_time_constant
+        gap = target - self.t_ref
+        self.t_ref = self.t_ref + np.clip(gap, -step_max, step_max)
+        rate = np.zeros(N_CHANNELS) if tension_rate is None else \
+            self._feedforward_rate(tension_rate, tension_command, target, gap, step_max)
+        ref_velocity = self.compliance @ ((self.t_ref - tension) / cfg.tension_time_constant
+                                          + rate)
         ref_velocity = np.clip(ref_velocity, -cfg.position_rate_limit, cfg.position_rate_limit)
-        self.x_ref = self.x_ref + ref_velocity * dt / cfg.metres_per_count
+        self.x_ref = self.x_ref + (ref_velocity / cfg.metres_per_count
+                                   + self.load_following * rate) * dt
         max_err = cfg.max_following_error / cfg.metres_per_count
         self.x_ref = np.clip(self.x_ref, counts - max_err, counts + max_err)
         duty = cfg.kp * (self.x_ref - counts) - cfg.kd * self.velocity
         saturated = np.abs(duty) >= cfg.duty_limit
+        held = ((np.abs(self.t_ref - tension) < self.LEARN_SETTLED_N)
+                & (tension > self.LEARN_FLOOR_N) & (rate == 0) & (np.abs(gap) <= step_max)
+                & ~saturated)
+        if held.any():
+            ratio = (self.x_ref - counts) / np.maximum(tension, self.LEARN_FLOOR_N)
+            gain = min(dt / self.LEARN_TIME_CONSTANT_S, 1.0)
+            learned = self.load_following + gain * (ratio - self.load_following)
+            self.load_following = np.clip(np.where(held, learned, self.load_following), 0.0,
+                                          max_err / cfg.tension_max)
         duty = np.clip(duty, -cfg.duty_limit, cfg.duty_limit)
         return ControlOutput(duty, self.t_ref.copy(), self.x_ref.copy(), saturated, over)
+
+    def _feedforward_rate(self, tension_rate, tension_command, target, gap, step_max
+                          ) -> np.ndarray:
+        """The planned rate where the setpoint really follows it: not where the command
+        is clipped to the tension limits (the setpoint stands still there), nor where the
+        setpoint is still slewing to catch up with the command (its rate is the slew limit,
+        and feedback alone is the tested step response)."""
+        cfg = self.config
+        rate = np.nan_to_num(np.asarray(tension_rate, dtype=float), nan=0.0, posinf=0.0,
+                             neginf=0.0)
+        rate = np.clip(rate, -cfg.tension_rate_limit, cfg.tension_rate_limit)
+        follows = (np.abs(gap) <= step_max) & (np.asarray(tension_command) == target)
+        return np.where(follows, rate, 0.0)
 
 
 def take_up_compliance(tendon_lengths_fn, tensions: np.ndarray, tendon_stiffness: np.ndarray,
