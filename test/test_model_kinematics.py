@@ -21,6 +21,7 @@ from tendon_arm_ros.model import (
     jacobian,
     section_end_frames,
 )
+from tendon_arm_ros.model import kinematics as kin
 from tendon_arm_ros.model.kinematics import tendon_lengths
 from tendon_arm_ros.model.trajectory import coupling_demonstration
 
@@ -35,28 +36,90 @@ def _golden_rows(shared_data):
     return rows
 
 
-def test_matches_golden_vectors(shared_data):
-    for row in _golden_rows(shared_data):
-        t = [float(row[f"t_{i}_{j}"]) for i in (1, 2, 3) for j in (1, 2, 3)]
-        variant = row["variant"]
+def _golden_table(shared_data, variant: str):
+    """Tensions (M, 9), tip positions (M, 3), quaternions (M, 4, w >= 0), arc lengths,
+    bending and plane angles (M, 3) of every golden row of ``variant``."""
+    rows = [r for r in _golden_rows(shared_data) if r["variant"] == variant]
+    assert len(rows) == 40
+
+    def cols(*names):
+        return np.array([[float(r[k]) for k in names] for r in rows])
+
+    t = cols(*(f"t_{i}_{j}" for i in (1, 2, 3) for j in (1, 2, 3)))
+    q = cols("qx", "qy", "qz", "qw")
+    q = np.where(q[:, 3:] < 0, -q, q)
+    return (t, cols("tip_x", "tip_y", "tip_z"), q,
+            cols("arc_length_1", "arc_length_2", "arc_length_3"),
+            cols("bending_angle_1", "bending_angle_2", "bending_angle_3"),
+            cols("plane_angle_1", "plane_angle_2", "plane_angle_3"))
+
+
+def _segmented(arm):
+    """The same arm with every section cut into two segments of its own stiffness: the
+    general (per-segment) FK path instead of the uniform kernel, same shapes."""
+    return arm.replace(segment_fractions=tuple(np.array([0.5, 0.5]) for _ in range(3)),
+                       segment_stiffness=tuple(np.array([b, b]) for b in arm.bending_stiffness))
+
+
+def _fk_by_path(path: str, variant: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tip positions (M, 3) and rotations (M, 3, 3) of every row through one FK path."""
+    if path == "batched kernel":
         pose = forward_kinematics(ARM, t, variant)
-        np.testing.assert_allclose(pose.position[0],
-                                   [float(row[k]) for k in ("tip_x", "tip_y", "tip_z")],
-                                   atol=1e-10)
-        q = pose.quaternion()[0]
-        q_ref = np.array([float(row[k]) for k in ("qx", "qy", "qz", "qw")])
-        if q_ref[3] < 0:
-            q_ref = -q_ref
-        np.testing.assert_allclose(q, q_ref, atol=1e-10)
-        cp = curve_parameters(ARM, t, variant)
-        for i in range(3):
-            assert cp.arc_length[0, i] == pytest.approx(float(row[f"arc_length_{i + 1}"]),
-                                                        abs=1e-11)
-            phi = float(row[f"bending_angle_{i + 1}"])
-            assert cp.bending_angle[0, i] == pytest.approx(phi, abs=1e-11)
-            if phi > 1e-9:
-                d = cp.plane_angle[0, i] - float(row[f"plane_angle_{i + 1}"])
-                assert abs(math.remainder(d, 2 * math.pi)) < 1e-9
+        assert kin._kernel(ARM, variant) is not None
+        return pose.position, pose.rotation
+    if path == "single path":
+        poses = [forward_kinematics(ARM, row, variant) for row in t]
+        return (np.array([p.position[0] for p in poses]),
+                np.array([p.rotation[0] for p in poses]))
+    if path == "forward_kinematics_single":
+        arm = ARM.with_variant(variant)
+        out = [kin.forward_kinematics_single(arm, row.tolist()) for row in t]
+        return np.array([p for p, _ in out]), np.array([r for _, r in out])
+    if path == "complex batch":  # the Jacobian's complex-step evaluation
+        pose = forward_kinematics(ARM, t + 0j, variant)
+        return pose.position.real, pose.rotation.real
+    assert path == "segmented"
+    arm = _segmented(ARM)
+    assert kin._kernel(arm, variant) is None
+    pose = forward_kinematics(arm, t, variant)
+    return pose.position, pose.rotation
+
+
+FK_PATHS = ("batched kernel", "single path", "forward_kinematics_single", "complex batch",
+            "segmented")
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("path", FK_PATHS)
+def test_every_fk_path_matches_every_golden_row(shared_data, variant, path):
+    t, tip, q_ref, *_ = _golden_table(shared_data, variant)
+    position, rotation = _fk_by_path(path, variant, t)
+    np.testing.assert_allclose(position, tip, atol=1e-10, rtol=0)
+    np.testing.assert_allclose(kin.rotation_to_quaternion(rotation), q_ref, atol=1e-10, rtol=0)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_curve_parameters_match_every_golden_row(shared_data, variant):
+    t, _, _, arc, phi_ref, theta_ref = _golden_table(shared_data, variant)
+    for arm in (ARM, _segmented(ARM)):
+        cp = curve_parameters(arm, t, variant)
+        np.testing.assert_allclose(cp.arc_length, arc, atol=1e-11, rtol=0)
+        np.testing.assert_allclose(cp.bending_angle, phi_ref, atol=1e-11, rtol=0)
+        bent = phi_ref > 1e-9
+        d = np.remainder(cp.plane_angle - theta_ref + np.pi, 2 * np.pi) - np.pi
+        assert np.abs(d[bent]).max() < 1e-9
+    # the kernel's own bending (the batched path's curve parameters)
+    s, wx, wy = kin._kernel(ARM, variant).bending(t)
+    np.testing.assert_allclose(s.T, arc, atol=1e-11, rtol=0)
+    np.testing.assert_allclose(np.hypot(wx, wy).T, phi_ref, atol=1e-11, rtol=0)
+
+
+def test_golden_rows_tell_the_variants_apart(shared_data):
+    """Each variant's rows fail the other variant's FK (so a path that computes the wrong
+    coupling, e.g. an inverted ``consistent`` ratio, cannot pass by accident)."""
+    t, tip, *_ = _golden_table(shared_data, "consistent")
+    wrong = forward_kinematics(ARM, t, "paper").position
+    assert np.abs(wrong - tip).max() > 1e-3
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
