@@ -106,27 +106,18 @@ def shared_data() -> Path:
 
 @pytest.fixture(scope="session")
 def paper_reference(shared_data) -> dict:
-    """The top-level blocks of paper_reference.yaml that parse.
-
-    The file as shipped is not valid YAML as a whole (``claimed_speed: "..." (MATLAB)``
-    in section_IV_trajectories), so each top-level block is parsed on its own and a
-    block that does not parse is left out (a test that needs it fails on the KeyError).
-    """
-    import re
-
+    """paper_reference.yaml as a whole; a file that does not parse fails the tests that
+    need it, with the parser's message (line and column)."""
     import yaml
 
-    text = (shared_data / "paper_reference.yaml").read_text()
-    blocks = re.split(r"(?m)^(?=[A-Za-z_][\w]*:)", text)
-    out: dict = {}
-    for block in blocks:
-        try:
-            parsed = yaml.safe_load(block)
-        except yaml.YAMLError:
-            continue
-        if isinstance(parsed, dict):
-            out.update(parsed)
-    return out
+    path = shared_data / "paper_reference.yaml"
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        pytest.fail(f"{path.name} is not valid YAML: {exc}")
+    if not isinstance(data, dict):
+        pytest.fail(f"{path.name}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
 
 
 def pytest_collection_modifyitems(config, items) -> None:
