@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tendon_arm_ros.hardware import mcu_sim
+from tendon_arm_ros import sim as mcu_sim
 from tendon_arm_ros.hardware.controller import (
     ControllerConfig,
     TensionController,

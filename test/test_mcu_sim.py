@@ -13,7 +13,7 @@ from conftest import wait_for
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tendon_arm_ros.hardware import mcu_sim
+from tendon_arm_ros import sim as mcu_sim
 from tendon_arm_ros.hardware import protocol as p
 from tendon_arm_ros.model.params import load_arm
 

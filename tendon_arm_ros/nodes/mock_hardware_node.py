@@ -20,8 +20,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from .. import sim as mcu_sim
 from ..diagnosis.recordings import stations_json
-from ..hardware import mcu_sim
 from ..hardware.defaults import MOCK_DEFAULTS
 from ..model.params import load_arm
 

@@ -33,12 +33,12 @@ from typing import Protocol
 
 import numpy as np
 
+from ..hardware import protocol as p
+from ..hardware.controller import take_up_compliance
+from ..hardware.realtime import make_thread_realtime
 from ..model import kinematics as kin
 from ..model.base import ConstantCurvatureModel
 from ..model.params import ArmParams
-from . import protocol as p
-from .controller import take_up_compliance
-from .realtime import make_thread_realtime
 
 DEFAULT_MARKER_STATIONS = np.array([[s, f] for s in (1, 2, 3) for f in (0.5, 1.0)])
 
@@ -675,7 +675,7 @@ class McuProcess:
         # spawn: it re-imports the parent's __main__), talking over a socket pair
         ours, theirs = socket.socketpair()
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "tendon_arm_ros.hardware.mcu_sim", str(theirs.fileno())],
+            [sys.executable, "-m", "tendon_arm_ros.sim", str(theirs.fileno())],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL,
             env=_child_env())
         theirs.close()
@@ -748,12 +748,3 @@ class McuProcess:
         self._reader.join(timeout=1)
         self._conn.close()
 
-
-if __name__ == "__main__":  # the device process started by McuProcess
-    import sys
-    from multiprocessing.connection import Connection
-
-    from tendon_arm_ros.hardware import mcu_sim as _module  # pickled types by their real name
-
-    _conn = Connection(int(sys.argv[1]))
-    _module._device_process(_conn.recv(), _conn)
