@@ -8,6 +8,8 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
@@ -21,6 +23,12 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-joblib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- not in rosdep's Debian keys: pip keys, like setup.py's install_requires -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-cobs-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

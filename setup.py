@@ -13,7 +13,21 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "pyserial", "PyYAML"],
+    # What the code imports at run time (package.xml's exec_depend names the same for
+    # rosdep); ROS itself (rclpy, the message packages) comes from ROS, not from here.
+    install_requires=[
+        "setuptools",
+        "numpy>=1.26",
+        "scipy>=1.11",
+        "pyserial>=3.5",
+        "PyYAML>=6.0",
+        "rosbags>=0.10",
+        "matplotlib>=3.8",
+        "joblib>=1.3",
+        "tqdm>=4.66",
+        "cobs>=1.2",
+    ],
+    extras_require={"dask": ["dask[distributed]>=2024.1"]},  # tendon-arm prove --backend dask
     zip_safe=True,
     maintainer="tendon_arm_ros maintainers",
     maintainer_email="maintainers@tendon-arm.dev",
