@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from ..cli import CommandError
+from ..interfaces import NAMESPACE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="start mock_hardware_node and driver_node as subprocesses first")
     rec.add_argument("--physics", type=Path, metavar="FILE",
                      help="with --start-mock: the mock's physics_file parameter")
-    rec.add_argument("--namespace", default="/tendon_arm")
+    rec.add_argument("--namespace", default=NAMESPACE)
     rec.add_argument("--hold", type=float, default=1.0, help="s at each pose (default 1.0)")
     rec.add_argument("--ramp", type=float, default=0.5, help="s of ramp into each pose (0.5)")
     rec.add_argument("--steps", type=int, default=4, help="load steps per tendon (4)")

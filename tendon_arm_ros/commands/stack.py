@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..interfaces import NAMESPACE
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -25,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="PNG of planned, FK and measured tip paths (default %(default)s)")
     p.add_argument("--log-dir", type=Path, default=Path("out/demo_logs"),
                    help="each node's output goes to DIR/<node>.log (default %(default)s)")
-    p.add_argument("--namespace", default="/tendon_arm", help="ROS namespace (%(default)s)")
+    p.add_argument("--namespace", default=NAMESPACE, help="ROS namespace (%(default)s)")
     p.add_argument("--domain-id", type=int, help="ROS domain id (default: $ROS_DOMAIN_ID)")
     p.add_argument("--max-rms-mm", type=float, default=10.0,
                    help="fail (exit 1) if the measured tip's RMS distance from the planned path "
@@ -35,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_demo)
 
     w = sub.add_parser("watch", help="print the live tip pose and its tracking error")
-    w.add_argument("--namespace", default="/tendon_arm", help="ROS namespace (%(default)s)")
+    w.add_argument("--namespace", default=NAMESPACE, help="ROS namespace (%(default)s)")
     w.add_argument("--count", type=int, help="stop after N tip poses")
     w.add_argument("--duration", type=float, help="stop after S seconds")
     w.add_argument("--rate", type=float, default=10.0,

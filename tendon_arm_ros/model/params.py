@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-TENDONS_PER_SECTION = 3
+from ..interfaces import TENDONS_PER_SECTION, joint_name
+
 VARIANTS = ("paper", "consistent")
 PACKAGE = "tendon_arm_ros"
 
@@ -169,7 +170,7 @@ class ArmParams:
 
 def joint_names(n_sections: int = 3) -> list[str]:
     """``tendon_<section>_<tendon>``, section first, base = 1."""
-    return [f"tendon_{i}_{j}" for i in range(1, n_sections + 1)
+    return [joint_name(i, j) for i in range(1, n_sections + 1)
             for j in range(1, TENDONS_PER_SECTION + 1)]
 
 

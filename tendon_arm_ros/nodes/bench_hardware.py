@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import interfaces as api
 from ..bench.common import BenchRow
 from ..hardware.driver import JOINT_NAMES
 from ..hardware.realtime import make_thread_realtime
@@ -44,8 +45,9 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import MultiThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
+
+    from ..nodes import messages as msgs
 
     domain = 150 + os.getpid() % 80
     root = str(Path(__file__).resolve().parents[2])  # this package, importable by the children
@@ -60,40 +62,39 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
     try:
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "tendon_arm_ros.nodes.mock_hardware_node", "--ros-args",
-             "-r", "__ns:=/tendon_arm", "-p", f"port_link:={link}"], env=env,
+             "-r", f"__ns:={api.NAMESPACE}", "-p", f"port_link:={link}"], env=env,
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         deadline = time.monotonic() + 60
         while not link.exists() and time.monotonic() < deadline:
             time.sleep(0.05)
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "tendon_arm_ros.nodes.driver_node", "--ros-args",
-             "-r", "__ns:=/tendon_arm", "-p", f"port:={link}", "-p", "autostart:=true",
+             "-r", f"__ns:={api.NAMESPACE}", "-p", f"port:={link}", "-p", "autostart:=true",
              "-p", "diagnostics_rate:=2.0"], env=env,
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        node = rclpy.create_node("bench_hardware", namespace="tendon_arm", context=context)
+        node = rclpy.create_node("bench_hardware", namespace=api.NAMESPACE, context=context)
         executor.add_node(node)
         spin = threading.Thread(target=executor.spin, daemon=True)
         spin.start()
         states: list[float] = []
         echo: list[float] = []
         control: dict[str, str] = {}
-        node.create_subscription(JointState, "tendon_states",
-                                 lambda m: states.append(time.monotonic()), 10)
+        node.create_subscription(JointState, api.TENDON_STATES,
+                                 lambda m: states.append(time.monotonic()), msgs.STATE_QOS)
 
         def on_diag(msg: DiagnosticArray) -> None:
             for s in msg.status:
                 if s.name.endswith("control"):
                     control.clear()
                     control.update({kv.key: kv.value for kv in s.values})
-        node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(DiagnosticArray, api.DIAGNOSTICS, on_diag, msgs.DIAGNOSTICS_QOS)
+        qos = msgs.COMMAND_QOS
         # baseline for the latency: the same message, DDS only, into this process
         node.create_subscription(
-            JointState, "tension_command",
+            JointState, api.TENSION_COMMAND,
             lambda m: echo.append(time.time() - (m.header.stamp.sec
                                                  + m.header.stamp.nanosec * 1e-9)), qos)
-        pub = node.create_publisher(JointState, "tension_command", qos)
+        pub = node.create_publisher(JointState, api.TENSION_COMMAND, qos)
         deadline = time.monotonic() + 60
         while control.get("motors_on") != "True" and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -111,7 +112,7 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
             msg = JointState()
             now = time.time()
             msg.header.stamp.sec, msg.header.stamp.nanosec = int(now), int((now % 1) * 1e9)
-            msg.header.frame_id = "tendon_arm_base"
+            msg.header.frame_id = api.FRAME_ID
             msg.name = list(JOINT_NAMES)
             msg.effort = [10.0 + 5.0 * np.sin(0.5 * k + i) for i in range(9)]
             pub.publish(msg)

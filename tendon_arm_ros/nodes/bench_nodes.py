@@ -22,11 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.bench.common import BenchRow, median_time
 
 from .bringup import Stack, StackConfig
 
 SECTION = "nodes"
+#: The echo process republishes tendon_states here (the bare-DDS baseline).
+ECHO_TOPIC = "tendon_states_echo"
 
 
 def _bench_domain() -> int:
@@ -49,7 +52,7 @@ class LatencyStats:
 class _Session:
     """A context, a node and an executor thread in the benchmark's domain."""
 
-    def __init__(self, domain: int, namespace: str = "/tendon_arm") -> None:
+    def __init__(self, domain: int, namespace: str = api.NAMESPACE) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -107,7 +110,7 @@ def _stamp_latency(session: _Session, out_type, out_topic: str, duration: float,
         with lock:
             latencies.append(now - stamp)
 
-    pub = node.create_publisher(JointState, "tendon_states", m.STATE_QOS)
+    pub = node.create_publisher(JointState, api.TENDON_STATES, m.STATE_QOS)
     sub = node.create_subscription(out_type, out_topic, on_reply, m.STATE_QOS)
     extras = [node.create_subscription(t, topic, lambda _msg: None, m.STATE_QOS)
               for t, topic in extra_subscriptions]
@@ -171,10 +174,10 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
     try:
         stack.start()
         session = _Session(domain)
-        echo_stats = _stamp_latency(session, JointState, "tendon_states_echo", duration, rate)
-        fk_stats = _stamp_latency(session, PoseStamped, "tip_pose", duration, rate)
-        full_stats = _stamp_latency(session, PoseStamped, "tip_pose", duration, rate,
-                                    ((Path, "backbone"), (MarkerArray, "backbone_markers")))
+        echo_stats = _stamp_latency(session, JointState, ECHO_TOPIC, duration, rate)
+        fk_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate)
+        full_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate,
+                                    ((Path, api.BACKBONE), (MarkerArray, api.BACKBONE_MARKERS)))
     finally:
         if session is not None:
             session.close()
@@ -233,9 +236,9 @@ def echo_main() -> int:
     from . import messages as m
 
     rclpy.init()
-    node = rclpy.create_node("echo", namespace="/tendon_arm")
-    pub = node.create_publisher(JointState, "tendon_states_echo", m.STATE_QOS)
-    node.create_subscription(JointState, "tendon_states", pub.publish, m.STATE_QOS)
+    node = rclpy.create_node("echo", namespace=api.NAMESPACE)
+    pub = node.create_publisher(JointState, ECHO_TOPIC, m.STATE_QOS)
+    node.create_subscription(JointState, api.TENDON_STATES, pub.publish, m.STATE_QOS)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -264,7 +267,7 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
     try:
         stack.start()
         session = _Session(domain)
-        client = session.node.create_client(GetPlan, "plan")
+        client = session.node.create_client(GetPlan, api.PLAN)
         if not client.wait_for_service(timeout_sec=30):
             raise RuntimeError("the ik node's plan service did not appear within 30 s")
         req = GetPlan.Request()
@@ -337,9 +340,10 @@ def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
                         latest.update({k: float(v) for k, v in values.items()
                                        if k.endswith(("_ms", "_hz"))})
 
-        session.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-        session.node.create_subscription(Path, "planned_path", plans.append, m.PLAN_QOS)
-        pub = session.node.create_publisher(Path, "path_request", m.COMMAND_QOS)
+        session.node.create_subscription(DiagnosticArray, api.DIAGNOSTICS, on_diag,
+                                         m.DIAGNOSTICS_QOS)
+        session.node.create_subscription(Path, api.PLANNED_PATH, plans.append, m.PLAN_QOS)
+        pub = session.node.create_publisher(Path, api.PATH_REQUEST, m.COMMAND_QOS)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             with lock:

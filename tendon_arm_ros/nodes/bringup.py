@@ -27,9 +27,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tendon_arm_ros.interfaces import NAMESPACE
 from tendon_arm_ros.model.params import config_dir
 
-NAMESPACE = "/tendon_arm"
 STOP_ORDER = ("ik_node", "fk_node", "driver_node", "mock_hardware_node")
 
 

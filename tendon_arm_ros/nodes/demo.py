@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.model.trajectory import paper_helix, paper_line
 
 from .bringup import Stack, StackConfig
@@ -30,7 +31,7 @@ class DemoError(RuntimeError):
 
 @dataclass
 class DemoOptions:
-    namespace: str = "/tendon_arm"
+    namespace: str = api.NAMESPACE
     points: int = 150
     speed: float = 0.15                # m/s along the planned tip path
     helix: bool = True
@@ -145,20 +146,21 @@ class _Recorder:
         self.link_losses: int | None = None
         self.faults: list[str] = []      # latched driver faults seen in /diagnostics
         n = self.node
-        n.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
-        n.create_subscription(PoseStamped, "measured_tip", self._on_measured, m.STATE_QOS)
-        n.create_subscription(PoseStamped, "tip_pose", self._on_fk_tip, m.STATE_QOS)
-        n.create_subscription(JointState, "tendon_states", self._on_state, m.STATE_QOS)
-        n.create_subscription(JointTrajectory, "planned_trajectory",
+        n.create_subscription(DiagnosticArray, api.DIAGNOSTICS, self._on_diagnostics,
+                              m.DIAGNOSTICS_QOS)
+        n.create_subscription(PoseStamped, api.MEASURED_TIP, self._on_measured, m.STATE_QOS)
+        n.create_subscription(PoseStamped, api.TIP_POSE, self._on_fk_tip, m.STATE_QOS)
+        n.create_subscription(JointState, api.TENDON_STATES, self._on_state, m.STATE_QOS)
+        n.create_subscription(JointTrajectory, api.PLANNED_TRAJECTORY,
                               lambda msg: self._append(self.plans, msg), m.PLAN_QOS)
-        n.create_subscription(PathMsg, "planned_path",
+        n.create_subscription(PathMsg, api.PLANNED_PATH,
                               lambda msg: self._append(self.paths, msg), m.PLAN_QOS)
-        n.create_subscription(JointTrajectory, "tension_trajectory",
+        n.create_subscription(JointTrajectory, api.TENSION_TRAJECTORY,
                               lambda msg: self._append(self.sent, msg), m.COMMAND_QOS)
-        self.request_pub = n.create_publisher(PathMsg, "path_request", m.COMMAND_QOS)
-        self.execute = n.create_client(Trigger, "execute")
-        self.reset_fault = n.create_client(Trigger, "reset_fault")
-        self.enable = n.create_client(SetBool, "enable")
+        self.request_pub = n.create_publisher(PathMsg, api.PATH_REQUEST, m.COMMAND_QOS)
+        self.execute = n.create_client(Trigger, api.EXECUTE)
+        self.reset_fault = n.create_client(Trigger, api.RESET_FAULT)
+        self.enable = n.create_client(SetBool, api.ENABLE)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 

@@ -20,7 +20,6 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.lifecycle import Node as LifecycleNode
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -30,14 +29,21 @@ from ..hardware.calibration import Calibration, CalibrationError
 from ..hardware.controller import ControllerConfig, take_up_compliance
 from ..hardware.defaults import DRIVER_DEFAULTS
 from ..hardware.realtime import make_thread_realtime
+from ..interfaces import (
+    DIAGNOSTICS,
+    DRIVER_NODE,
+    ENABLE,
+    ESTOP,
+    FRAME_ID,
+    RESET_FAULT,
+    TARE,
+    TENDON_STATES,
+    TENSION_COMMAND,
+    TENSION_TRAJECTORY,
+)
 from ..model import kinematics as kin
 from ..model.params import ArmParamsError, load_arm
-
-FRAME_ID = "tendon_arm_base"
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE)
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE)
+from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
 
 _DESCRIPTIONS = {
     "port": "serial port: device path, pty path or any pyserial URL (loop://, socket://)",
@@ -72,7 +78,7 @@ _DESCRIPTIONS = {
 
 class DriverNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
-        super().__init__("driver", **kwargs)
+        super().__init__(DRIVER_NODE, **kwargs)
         for name, default in DRIVER_DEFAULTS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=_DESCRIPTIONS[name],
@@ -81,17 +87,17 @@ class DriverNode(LifecycleNode):
         self.core: core.DriverCore | None = None
         self._cb = ReentrantCallbackGroup()
         self._timer_cb = MutuallyExclusiveCallbackGroup()
-        self._state_pub = self.create_lifecycle_publisher(JointState, "tendon_states", STATE_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "tension_command", self._on_command, COMMAND_QOS,
+        self._state_pub = self.create_lifecycle_publisher(JointState, TENDON_STATES, STATE_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, TENSION_COMMAND, self._on_command, COMMAND_QOS,
                                  callback_group=self._cb)
-        self.create_subscription(JointTrajectory, "tension_trajectory", self._on_trajectory,
+        self.create_subscription(JointTrajectory, TENSION_TRAJECTORY, self._on_trajectory,
                                  COMMAND_QOS, callback_group=self._cb)
-        self.create_service(SetBool, "enable", self._on_enable, callback_group=self._cb)
-        self.create_service(Trigger, "estop", self._on_estop, callback_group=self._cb)
-        self.create_service(Trigger, "reset_fault", self._on_reset_fault,
+        self.create_service(SetBool, ENABLE, self._on_enable, callback_group=self._cb)
+        self.create_service(Trigger, ESTOP, self._on_estop, callback_group=self._cb)
+        self.create_service(Trigger, RESET_FAULT, self._on_reset_fault,
                             callback_group=self._cb)
-        self.create_service(Trigger, "tare", self._on_tare, callback_group=self._cb)
+        self.create_service(Trigger, TARE, self._on_tare, callback_group=self._cb)
         self._state_timer = None
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,

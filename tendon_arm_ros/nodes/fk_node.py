@@ -39,6 +39,13 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
+from tendon_arm_ros.interfaces import (
+    BACKBONE,
+    BACKBONE_MARKERS,
+    FK_NODE,
+    TENDON_STATES,
+    TIP_POSE,
+)
 from tendon_arm_ros.model.base import ArmModel, load_model
 from tendon_arm_ros.model.params import VARIANTS
 
@@ -96,7 +103,7 @@ class FkNode(Node):
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", m.NAMESPACE)
-        super().__init__("fk_node", **kwargs)
+        super().__init__(FK_NODE, **kwargs)
         self.declare_parameter("arm_file", "", ParameterDescriptor(
             description="arm YAML; empty for the package's Table I arm"))
         self.declare_parameter("model_file", "", ParameterDescriptor(
@@ -130,10 +137,10 @@ class FkNode(Node):
         self._last_visualization = -math.inf
         self.add_on_set_parameters_callback(self._validate_parameters)
 
-        self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", m.STATE_QOS)
-        self._path_pub = self.create_publisher(Path, "backbone", m.STATE_QOS)
-        self._marker_pub = self.create_publisher(MarkerArray, "backbone_markers", m.STATE_QOS)
-        self.create_subscription(JointState, "tendon_states", self._on_tendon_states,
+        self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS)
+        self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS)
+        self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
                                  m.STATE_QOS)
         self.get_logger().info(f"fk_node ready: {self._config.source}, "
                                f"variant {self._config.model.arm.variant}")

@@ -47,6 +47,16 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from tendon_arm_ros.interfaces import (
+    EXECUTE,
+    IK_NODE,
+    PATH_REQUEST,
+    PLAN,
+    PLANNED_PATH,
+    PLANNED_TRAJECTORY,
+    TENDON_STATES,
+    TENSION_TRAJECTORY,
+)
 from tendon_arm_ros.model.base import ConstantCurvatureModel
 from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.params import VARIANTS, load_arm
@@ -178,7 +188,7 @@ class IkNode(Node):
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", m.NAMESPACE)
-        super().__init__("ik_node", **kwargs)
+        super().__init__(IK_NODE, **kwargs)
         for name, (default, descriptor) in self.PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         self._planner = build_planner(self._values({}))
@@ -192,16 +202,16 @@ class IkNode(Node):
 
         solving = ReentrantCallbackGroup()
         io = MutuallyExclusiveCallbackGroup()
-        self._trajectory_pub = self.create_publisher(JointTrajectory, "planned_trajectory",
+        self._trajectory_pub = self.create_publisher(JointTrajectory, PLANNED_TRAJECTORY,
                                                      m.PLAN_QOS)
-        self._path_pub = self.create_publisher(Path, "planned_path", m.PLAN_QOS)
-        self._driver_pub = self.create_publisher(JointTrajectory, "tension_trajectory",
+        self._path_pub = self.create_publisher(Path, PLANNED_PATH, m.PLAN_QOS)
+        self._driver_pub = self.create_publisher(JointTrajectory, TENSION_TRAJECTORY,
                                                  m.COMMAND_QOS)
-        self.create_service(GetPlan, "plan", self._on_plan, callback_group=solving)
-        self.create_subscription(Path, "path_request", self._on_path_request, m.COMMAND_QOS,
+        self.create_service(GetPlan, PLAN, self._on_plan, callback_group=solving)
+        self.create_subscription(Path, PATH_REQUEST, self._on_path_request, m.COMMAND_QOS,
                                  callback_group=solving)
-        self.create_service(Trigger, "execute", self._on_execute, callback_group=io)
-        self.create_subscription(JointState, "tendon_states", self._on_tendon_states,
+        self.create_service(Trigger, EXECUTE, self._on_execute, callback_group=io)
+        self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
                                  m.STATE_QOS, callback_group=io)
         s = self._planner.solver
         self.get_logger().info(

@@ -1,7 +1,8 @@
 """Message conversion shared by the nodes: pure translation, no mechanics.
 
 JointState ↔ tensions (checked by joint name), poses, paths, trajectories and
-the RViz markers of a backbone, plus the QoS profiles of DESIGN.md section 3.
+the RViz markers of a backbone, plus the rclpy QoS profiles built from the settings
+in :mod:`tendon_arm_ros.interfaces` (docs/design.md, "Interfaces").
 Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
 """
 
@@ -20,19 +21,27 @@ from std_msgs.msg import ColorRGBA, Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-FRAME_ID = "tendon_arm_base"
-NAMESPACE = "/tendon_arm"
+from .. import interfaces
+from ..interfaces import FRAME_ID, QoS
+from ..interfaces import NAMESPACE as NAMESPACE  # re-exported for the nodes
 
-#: Commands: reliable, keep only the latest one.
-COMMAND_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                         reliability=ReliabilityPolicy.RELIABLE)
-#: Streams of states: reliable, depth 10.
-STATE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
-                       reliability=ReliabilityPolicy.RELIABLE)
-#: Plans: a late subscriber still gets the last one.
-PLAN_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+def qos_profile(settings: QoS) -> QoSProfile:
+    """The rclpy profile of a :class:`~tendon_arm_ros.interfaces.QoS` setting."""
+    return QoSProfile(
+        depth=settings.depth, history=HistoryPolicy.KEEP_LAST,
+        reliability=(ReliabilityPolicy.RELIABLE if settings.reliable
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if settings.transient_local
+                    else DurabilityPolicy.VOLATILE))
+
+
+COMMAND_QOS = qos_profile(interfaces.COMMAND_QOS)
+STATE_QOS = qos_profile(interfaces.STATE_QOS)
+PLAN_QOS = qos_profile(interfaces.LATCHED_QOS)
+LATCHED_QOS = PLAN_QOS
+RECORD_QOS = qos_profile(interfaces.RECORD_QOS)
+DIAGNOSTICS_QOS = qos_profile(interfaces.DIAGNOSTICS_QOS)
 
 
 class MessageError(ValueError):

@@ -16,20 +16,22 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from .. import sim as mcu_sim
 from ..diagnosis.recordings import stations_json
 from ..hardware.defaults import MOCK_DEFAULTS
+from ..interfaces import (
+    FRAME_ID,
+    MARKER_STATIONS,
+    MEASURED_MARKERS,
+    MEASURED_TIP,
+    MOCK_CLEAR_FAULTS,
+    MOCK_HARDWARE_NODE,
+)
 from ..model.params import load_arm
-
-FRAME_ID = "tendon_arm_base"
-MARKER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-# latched: a recorder that starts later still learns which arc station each marker is
-STATIONS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from .messages import LATCHED_QOS, STATE_QOS
 
 _DESCRIPTIONS = {
     "port_link": "optional stable symlink to the pty (kept across unplug/replug)",
@@ -65,7 +67,7 @@ _STRUCTURAL = {"arm_file", "physics_file", "state_rate", "watchdog_ms", "shape_r
 
 class MockHardwareNode(Node):
     def __init__(self, **kwargs) -> None:
-        super().__init__("mock_hardware", **kwargs)
+        super().__init__(MOCK_HARDWARE_NODE, **kwargs)
         for name, default in MOCK_DEFAULTS.items():
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=_DESCRIPTIONS[name], read_only=name in _STRUCTURAL))
@@ -80,13 +82,14 @@ class MockHardwareNode(Node):
         link = self.get_parameter("port_link").value
         self.get_logger().info(f"mock hardware serving the arm on {self.device.port_path}"
                                + (f" (link {link})" if link else ""))
-        self._markers_pub = self.create_publisher(PoseArray, "measured_markers", MARKER_QOS)
-        self._tip_pub = self.create_publisher(PoseStamped, "measured_tip", MARKER_QOS)
-        self._stations_pub = self.create_publisher(String, "marker_stations", STATIONS_QOS)
+        self._markers_pub = self.create_publisher(PoseArray, MEASURED_MARKERS, STATE_QOS)
+        self._tip_pub = self.create_publisher(PoseStamped, MEASURED_TIP, STATE_QOS)
+        # latched: a recorder that starts later still learns which arc station each marker is
+        self._stations_pub = self.create_publisher(String, MARKER_STATIONS, LATCHED_QOS)
         self._stations_pub.publish(String(data=stations_json(
             np.asarray(self.get_parameter("marker_stations").value, dtype=float))))
         self.create_timer(1.0 / self.get_parameter("marker_rate").value, self._publish_markers)
-        self.create_service(Trigger, "mock/clear_faults", self._on_clear_faults)
+        self.create_service(Trigger, MOCK_CLEAR_FAULTS, self._on_clear_faults)
         self._port_path = self.device.port_path
 
     def _build_device(self) -> mcu_sim.McuProcess:

@@ -33,33 +33,33 @@ from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from ..diagnosis import recordings as recs
 from ..diagnosis.schedule import Schedule
-from ..model.params import joint_names
+from ..interfaces import (
+    JOINT_NAMES,
+    MARKER_STATIONS,
+    MEASURED_MARKERS,
+    MEASURED_TIP,
+    MOCK_HARDWARE_NODE,
+    NAMESPACE,
+    RECORDER_NODE,
+    TENDON_STATES,
+    TENSION_COMMAND,
+    absolute,
+)
 from . import messages as m
-
-#: Recorded streams: reliable like the publishers (DESIGN section 3), and deep (a few
-#: seconds of the driver's 200 Hz states) so that a recorder starved of CPU for a moment
-#: catches up instead of losing the oldest messages.
-RECORD_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
-                        reliability=ReliabilityPolicy.RELIABLE)
-#: Marker stations are latched by their publisher; a late recorder still gets them.
-STATIONS_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class RecorderNode(Node):
     """Publishes the schedule on ``tension_command`` and records the arm's topics."""
 
     def __init__(self, bag: recs.BagWriter, schedule: Schedule, *, rate: float = 50.0,
-                 marker_stations: np.ndarray | None = None, namespace: str = "/tendon_arm",
+                 marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE,
                  **kwargs) -> None:
-        super().__init__("tendon_arm_recorder", namespace=namespace, **kwargs)
+        super().__init__(RECORDER_NODE, namespace=namespace, **kwargs)
         self.declare_parameter("rate", float(rate), ParameterDescriptor(
             description="tension_command publication rate in Hz (> 0)"))
         self.declare_parameter("drive", True, ParameterDescriptor(
@@ -68,7 +68,7 @@ class RecorderNode(Node):
         self.bag = bag
         self.schedule = schedule
         self._lock = threading.Lock()
-        self._names = joint_names(3)
+        self._names = list(JOINT_NAMES)
         self._given_stations = marker_stations
         self.stations: np.ndarray | None = None
         self.started_at: float | None = None
@@ -77,14 +77,16 @@ class RecorderNode(Node):
         self.first_state = threading.Event()
         self._segment: int | None = None
         self._closed = False
-        self._cmd_pub = self.create_publisher(JointState, "tension_command", m.COMMAND_QOS)
-        topics = {"tendon_states": (JointState, recs.MSG_JOINT_STATE),
-                  "measured_markers": (PoseArray, recs.MSG_POSE_ARRAY),
-                  "measured_tip": (PoseStamped, recs.MSG_POSE_STAMPED)}
+        self._cmd_pub = self.create_publisher(JointState, TENSION_COMMAND, m.COMMAND_QOS)
+        topics = {TENDON_STATES: (JointState, recs.MSG_JOINT_STATE),
+                  MEASURED_MARKERS: (PoseArray, recs.MSG_POSE_ARRAY),
+                  MEASURED_TIP: (PoseStamped, recs.MSG_POSE_STAMPED)}
+        # reliable like the publishers, deep enough to catch up after a CPU stall
         for name, (cls, msgtype) in topics.items():
-            self.create_subscription(cls, name, self._recorder(name, msgtype), RECORD_QOS,
+            self.create_subscription(cls, name, self._recorder(name, msgtype), m.RECORD_QOS,
                                      raw=True)
-        self.create_subscription(String, "marker_stations", self._on_stations, STATIONS_QOS,
+        # latched by the mock: a late recorder still gets them
+        self.create_subscription(String, MARKER_STATIONS, self._on_stations, m.LATCHED_QOS,
                                  raw=True)
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
         # Once a second everything recorded goes to disk: a SIGKILL loses at most that.
@@ -114,11 +116,11 @@ class RecorderNode(Node):
                 self.bag.write_raw(topic, msgtype, self._now_ns(), data)
 
     def _recorder(self, name: str, msgtype: str):
-        topic = f"{self.get_namespace().rstrip('/')}/{name}"
+        topic = absolute(name, self.get_namespace())
 
         def callback(data: bytes) -> None:
             self._write(topic, msgtype, data)
-            if name == "tendon_states":
+            if name == TENDON_STATES:
                 self.first_state.set()
 
         return callback
@@ -131,7 +133,7 @@ class RecorderNode(Node):
             self.get_logger().error(f"ignoring marker_stations: {exc}")
             return
         self.stations = stations
-        self._write(f"{self.get_namespace().rstrip('/')}/marker_stations", recs.MSG_STRING, data)
+        self._write(absolute(MARKER_STATIONS, self.get_namespace()), recs.MSG_STRING, data)
 
     # -- driving ---------------------------------------------------------------------------
     def set_stations(self, stations: np.ndarray) -> None:
@@ -212,7 +214,7 @@ def query_mock_stations(node: Node, executor, mock_node: str, timeout: float = 5
 
 # --------------------------------------------------------------------------- session
 
-def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_arm",
+def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
                    start_mock: bool = False, physics_file: Path | None = None,
                    rate: float = 50.0, marker_stations: np.ndarray | None = None,
                    state_timeout: float = 20.0, drive: bool = True,
@@ -264,14 +266,15 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_a
         deadline = time.monotonic() + state_timeout
         while not node.first_state.is_set():
             if time.monotonic() > deadline:
-                raise TimeoutError(f"no {namespace}/tendon_states within {state_timeout} s: "
-                                   "is the driver running (or use --start-mock)?")
+                raise TimeoutError(f"no {absolute(TENDON_STATES, namespace)} within "
+                                   f"{state_timeout} s: is the driver running (or use "
+                                   "--start-mock)?")
             if stack is not None and stack.exited():
                 raise RuntimeError(f"the stack stopped early: exit codes {stack.exited()}")
             executor.spin_once(timeout_sec=0.05)
         if node.stations is None and marker_stations is None:
             # Nothing published marker_stations: ask the mock for its parameter.
-            mock = f"{namespace.rstrip('/')}/mock_hardware"
+            mock = absolute(MOCK_HARDWARE_NODE, namespace)
             found = query_mock_stations(node, executor, mock)
             if found is not None:
                 log.info(f"marker stations from {mock}'s parameter: {found.tolist()}")
@@ -299,7 +302,7 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = "/tendon_a
                 if drive:
                     node.rest()
                 if node.stations is None and bag is not None and \
-                        bag.counts.get(f"{namespace.rstrip('/')}/measured_markers"):
+                        bag.counts.get(absolute(MEASURED_MARKERS, namespace)):
                     print("tendon-arm record: warning: measured_markers recorded but no marker "
                           "stations were published; pass --stations when reading", file=sys.stderr)
                 node.close_bag()

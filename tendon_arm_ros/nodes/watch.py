@@ -15,8 +15,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .. import interfaces as api
 
-def watch(namespace: str = "/tendon_arm", count: int | None = None,
+
+def watch(namespace: str = api.NAMESPACE, count: int | None = None,
           duration: float | None = None, out: Callable[[str], None] = print,
           wait_timeout: float | None = None, rate: float = 10.0) -> int:
     """Print tip poses until ``count`` lines or ``duration`` seconds; the number printed.
@@ -70,8 +72,8 @@ def watch(namespace: str = "/tendon_arm", count: int | None = None,
         if count is not None and printed >= count:
             done.set()
 
-    node.create_subscription(PoseStamped, "tip_pose", on_tip, m.STATE_QOS)
-    node.create_subscription(PoseStamped, "measured_tip", on_measured, m.STATE_QOS)
+    node.create_subscription(PoseStamped, api.TIP_POSE, on_tip, m.STATE_QOS)
+    node.create_subscription(PoseStamped, api.MEASURED_TIP, on_measured, m.STATE_QOS)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     start = time.monotonic()

@@ -8,14 +8,16 @@ import json
 
 import numpy as np
 
+from ... import interfaces
+from ...interfaces import NAMESPACE as NAMESPACE  # re-exported for the readers
 from .model import FRAME_ID, RecordingError
 
-NAMESPACE = "/tendon_arm"
-TOPIC_STATES = f"{NAMESPACE}/tendon_states"
-TOPIC_MARKERS = f"{NAMESPACE}/measured_markers"
-TOPIC_TIP = f"{NAMESPACE}/measured_tip"
-TOPIC_STATIONS = f"{NAMESPACE}/marker_stations"
-TOPIC_SEGMENT = f"{NAMESPACE}/schedule_segment"
+# the topics as the nodes name them in the stack's namespace
+TOPIC_STATES = interfaces.absolute(interfaces.TENDON_STATES)
+TOPIC_MARKERS = interfaces.absolute(interfaces.MEASURED_MARKERS)
+TOPIC_TIP = interfaces.absolute(interfaces.MEASURED_TIP)
+TOPIC_STATIONS = interfaces.absolute(interfaces.MARKER_STATIONS)
+TOPIC_SEGMENT = interfaces.absolute(interfaces.SCHEDULE_SEGMENT)
 STATIONS_CUSTOM_DATA_KEY = "tendon_arm.marker_stations"
 
 BAG_STORAGES = ("mcap", "sqlite3")

@@ -9,12 +9,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...model.params import joint_names
+from ...interfaces import FRAME_ID as FRAME_ID  # re-exported for the formats
+from ...interfaces import JOINT_NAMES
 
-N_TENSIONS = 9
-TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in joint_names(3))
-JOINT_NAMES = tuple(joint_names(3))
-FRAME_ID = "tendon_arm_base"
+N_TENSIONS = len(JOINT_NAMES)
+TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in JOINT_NAMES)
 
 
 class RecordingError(ValueError):

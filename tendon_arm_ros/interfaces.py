@@ -1,0 +1,91 @@
+"""The names the arm's processes agree on, as plain data (no rclpy): namespace, frame,
+joint names, node names, topics, services and QoS settings (docs/design.md, "Interfaces").
+
+Topic and service names are relative to the stack's namespace (the nodes are started
+with ``__ns:=/tendon_arm``); :func:`absolute` gives the full name a bag records.  The
+nodes build their rclpy ``QoSProfile`` objects from the :class:`QoS` settings here
+(``nodes/messages.py``), so a recorder or a test that subscribes gets the same ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+NAMESPACE = "/tendon_arm"
+FRAME_ID = "tendon_arm_base"
+
+SECTIONS = 3
+TENDONS_PER_SECTION = 3
+
+
+def joint_name(section: int, tendon: int) -> str:
+    """``tendon_<section>_<tendon>``, both from 1, base section = 1."""
+    return f"tendon_{section}_{tendon}"
+
+
+#: Joint (tendon) order of every tension vector: base section first.
+JOINT_NAMES: tuple[str, ...] = tuple(joint_name(i, j) for i in range(1, SECTIONS + 1)
+                                     for j in range(1, TENDONS_PER_SECTION + 1))
+
+# --- node names (the console scripts are <name>_node for driver and mock) -------------
+DRIVER_NODE = "driver"
+MOCK_HARDWARE_NODE = "mock_hardware"
+FK_NODE = "fk_node"
+IK_NODE = "ik_node"
+RECORDER_NODE = "tendon_arm_recorder"
+
+# --- topics -----------------------------------------------------------------------------
+TENSION_COMMAND = "tension_command"          # JointState (effort = tensions, N), to the driver
+TENSION_TRAJECTORY = "tension_trajectory"    # JointTrajectory (effort), to the driver
+TENDON_STATES = "tendon_states"              # JointState from the driver
+TIP_POSE = "tip_pose"                        # PoseStamped from the fk node
+BACKBONE = "backbone"                        # Path from the fk node
+BACKBONE_MARKERS = "backbone_markers"        # MarkerArray from the fk node
+PATH_REQUEST = "path_request"                # Path of tip waypoints, to the ik node
+PLANNED_TRAJECTORY = "planned_trajectory"    # JointTrajectory from the ik node
+PLANNED_PATH = "planned_path"                # Path (achieved tips) from the ik node
+MEASURED_MARKERS = "measured_markers"        # PoseArray from motion capture (the mock)
+MEASURED_TIP = "measured_tip"                # PoseStamped from motion capture (the mock)
+MARKER_STATIONS = "marker_stations"          # String (JSON), latched, from the mock
+SCHEDULE_SEGMENT = "schedule_segment"        # Int32 pose id, from the recorder
+DIAGNOSTICS = "/diagnostics"                 # DiagnosticArray (absolute, ROS convention)
+
+# --- services ---------------------------------------------------------------------------
+PLAN = "plan"                    # nav_msgs/GetPlan, ik node
+EXECUTE = "execute"              # std_srvs/Trigger, ik node
+ENABLE = "enable"                # std_srvs/SetBool, driver
+ESTOP = "estop"                  # std_srvs/Trigger, driver
+RESET_FAULT = "reset_fault"      # std_srvs/Trigger, driver
+TARE = "tare"                    # std_srvs/Trigger, driver
+MOCK_CLEAR_FAULTS = "mock/clear_faults"  # std_srvs/Trigger, mock
+
+
+def absolute(name: str, namespace: str = NAMESPACE) -> str:
+    """The full name of a relative topic or service in ``namespace``."""
+    if name.startswith("/"):
+        return name
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+# --- QoS --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class QoS:
+    """A QoS profile as data: keep-last ``depth``; reliable or best effort; volatile or
+    transient local (a late subscriber still gets the last ``depth`` messages)."""
+
+    depth: int
+    reliable: bool = True
+    transient_local: bool = False
+
+
+#: Commands: reliable, only the latest one matters.
+COMMAND_QOS = QoS(depth=1)
+#: Streams of states (tendon states, tip poses, markers): reliable, depth 10.
+STATE_QOS = QoS(depth=10)
+#: Latched: plans and the marker stations reach subscribers that start later.
+LATCHED_QOS = QoS(depth=1, transient_local=True)
+#: Recorded streams: deep (seconds of 200 Hz states), so that a recorder starved of CPU
+#: for a moment catches up instead of losing the oldest messages.
+RECORD_QOS = QoS(depth=1000)
+#: /diagnostics, as rclpy's default (depth 10, reliable, volatile).
+DIAGNOSTICS_QOS = QoS(depth=10)
