@@ -40,11 +40,11 @@ import numpy as np
 from ..model.base import ArmModel, model_from_params
 from ..model.params import ArmParams
 from .recordings import Recording
+from .uncertainty import Z95, parameter_covariance
 
 KINDS = ("B", "K", "plane_offset", "radius")
 UNITS = {"B": "N m^2", "K": "N/m", "plane_offset": "rad", "radius": "m"}
 LOG_KINDS = {"B", "K", "radius"}
-Z95 = 1.959963984540054
 CORRELATION_WARNING = 0.95
 _SPEC_RE = re.compile(r"^(B|K|plane_offset|radius)(\d*)$")
 
@@ -474,9 +474,8 @@ class Calibrator:
         J = sol.jac
         dof = max(sol.fun.size - p, 1)
         s2 = 2.0 * sol.cost / dof
-        jtj = J.T @ J
-        cov = s2 * np.linalg.pinv(jtj)
-        rank = np.linalg.matrix_rank(jtj)
+        cov = parameter_covariance(J, s2)
+        rank = np.linalg.matrix_rank(J.T @ J)
         if rank < p:
             warnings.append(f"the data determine only {rank} of the {p} parameters "
                             "(singular J^T J): some combinations are not identifiable")

@@ -54,8 +54,8 @@ from ..model.params import ArmParams, ArmParamsError
 from .effects import EFFECTS, Effect, describe_parameters, effect
 from .locate import locate
 from .recordings import Recording, RecordingError
+from .uncertainty import Z95, covariance_from_information
 
-Z95 = 1.959963984540054
 DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
 LOAD_EFFECTS = ("gravity", "tip_load")
 
@@ -386,7 +386,7 @@ class Doctor:
         J = np.concatenate([Je, Jc], axis=1)
         A = J.T @ J / sigma2
         A[p:, p:] += np.eye(Jc.shape[1]) / self.arm_tolerance ** 2
-        cov = np.linalg.inv(A + 1e-14 * float(np.trace(A)) * np.eye(A.shape[0]))[:p, :p]
+        cov = covariance_from_information(A)[:p, :p]
         half = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
         for k, name in enumerate(f.parameters):
             v = f.parameters[name]
@@ -402,12 +402,8 @@ class Doctor:
         # prior rows (if any) come after the data; they get a cluster each
         g_scalar = np.concatenate([np.repeat(groups, K3),
                                    -1 - np.arange(r.size - groups.size * K3)])
-        # a plain inverse (not pinv): a direction the data cannot see must come out with a
-        # huge variance, not with none (pinv would drop it)
-        JtJ = J.T @ J
-        ridge = 1e-14 * max(float(np.trace(JtJ)), 1e-300)
         try:
-            bread = np.linalg.inv(JtJ + ridge * np.eye(p))
+            bread = covariance_from_information(J.T @ J)  # not pinv: see its docstring
         except np.linalg.LinAlgError:
             return np.full(p, math.inf)
         meat = np.zeros((p, p))
