@@ -111,7 +111,9 @@ def test_a_clean_environment_with_only_ros_gets_every_entry_point_from_the_metad
 import importlib, json, pkgutil
 from importlib.metadata import distribution
 import {PACKAGE}
-modules = [m.name for m in pkgutil.walk_packages({PACKAGE}.__path__, "{PACKAGE}.")]
+# every module but the ``python -m`` scripts (running them is not importing them)
+modules = [m.name for m in pkgutil.walk_packages({PACKAGE}.__path__, "{PACKAGE}.")
+           if not m.name.endswith(".__main__")]
 for name in modules:
     importlib.import_module(name)
 scripts = {{ep.name: ep.value for ep in distribution("{PACKAGE}").entry_points
