@@ -1,4 +1,5 @@
-"""The rclpy half of the hardware benchmark: mock + driver as processes, measured."""
+"""The rclpy half of the ``hardware`` section of ``tendon-arm bench``: mock + driver as
+processes, measured (the decoder half is ``bench/hardware.py``)."""
 
 from __future__ import annotations
 
@@ -161,3 +162,7 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
         BenchRow(SECTION, "tendon_states publish rate", state_rate, "msgs/s",
                  "target rate", 100.0, ">= 100 Hz", "received over DDS by another process"),
     ]
+
+
+def run(quick: bool = False) -> list[BenchRow]:
+    return loop_rows(duration=3.0 if quick else 8.0)

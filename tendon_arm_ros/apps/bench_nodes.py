@@ -1,4 +1,4 @@
-"""Benchmarks of the fk and ik nodes over DDS (rclpy; imported lazily by bench/nodes.py).
+"""The ``nodes`` section of ``tendon-arm bench``: the fk and ik nodes over DDS (rclpy).
 
 * fk latency: JointState in → PoseStamped out, measured from the input stamp to
   the arrival of the tip pose whose stamp equals it, at 200 Hz input, with the fk
@@ -25,7 +25,7 @@ import numpy as np
 from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.bench.common import BenchRow, median_time
 
-from .bringup import Stack, StackConfig
+from ..nodes.bringup import Stack, StackConfig
 
 SECTION = "nodes"
 #: The echo process republishes tendon_states here (the bare-DDS baseline).
@@ -96,7 +96,7 @@ def _stamp_latency(session: _Session, out_type, out_topic: str, duration: float,
 
     from tendon_arm_ros.model.params import joint_names
 
-    from . import messages as m
+    from ..nodes import messages as m
 
     node = session.node
     lock = threading.Lock()
@@ -209,7 +209,7 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
 def _spawn_echo(domain: int):
     import subprocess
 
-    code = ("import sys; from tendon_arm_ros.nodes.bench_nodes import echo_main; "
+    code = ("import sys; from tendon_arm_ros.apps.bench_nodes import echo_main; "
             "sys.exit(echo_main())")
     return subprocess.Popen([sys.executable, "-c", code], env=_child_env(domain))
 
@@ -233,7 +233,7 @@ def echo_main() -> int:
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
-    from . import messages as m
+    from ..nodes import messages as m
 
     rclpy.init()
     node = rclpy.create_node("echo", namespace=api.NAMESPACE)
@@ -257,7 +257,7 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
     from tendon_arm_ros.model.params import load_arm
     from tendon_arm_ros.model.trajectory import straight_line
 
-    from . import messages as m
+    from ..nodes import messages as m
 
     start, goal = (-0.05, 0.4, -1.0), (0.1, 0.2, -1.05)
     domain = _bench_domain()
@@ -316,7 +316,7 @@ def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
 
     from tendon_arm_ros.model.trajectory import paper_helix
 
-    from . import messages as m
+    from ..nodes import messages as m
 
     domain = _bench_domain()
     env = _child_env(domain)
@@ -383,3 +383,12 @@ def loop_jitter_rows(duration: float = 8.0) -> list[BenchRow]:
                  "loops/s", "bringup --compose (one process)", composed["loop_rate_hz"],
                  "1 kHz (floor 500 Hz)", note),
     ]
+
+
+def run(quick: bool = False) -> list[BenchRow]:
+    """Every row of the section, each with a same-run baseline."""
+    rows = fk_latency(duration=2.0 if quick else 10.0, rate=200.0)
+    rows += plan_latency(repeat=3 if quick else 10)
+    if not quick:  # two stacks of four processes, ~40 s
+        rows += loop_jitter_rows()
+    return rows

@@ -22,7 +22,7 @@ import numpy as np
 from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.model.trajectory import paper_helix, paper_line
 
-from .bringup import Stack, StackConfig
+from ..nodes.bringup import Stack, StackConfig
 
 
 class DemoError(RuntimeError):
@@ -124,7 +124,7 @@ class _Recorder:
         from std_srvs.srv import SetBool, Trigger
         from trajectory_msgs.msg import JointTrajectory
 
-        from . import messages as m
+        from ..nodes import messages as m
 
         self.m = m
         self.context = Context()

@@ -32,7 +32,7 @@ def watch(namespace: str = api.NAMESPACE, count: int | None = None,
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from . import messages as m
+    from ..nodes import messages as m
 
     context = Context()
     rclpy.init(context=context)

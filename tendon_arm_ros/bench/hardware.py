@@ -1,4 +1,5 @@
-"""Hardware benchmarks: the frame decoder, and the driver loop with the mock running.
+"""Hardware benchmarks: the frame decoder, and the driver loop with the mock running
+(that half needs rclpy and lives in ``apps/bench_hardware.py``).
 
 * decoder throughput (frames/s) against a naive per-byte decoder (a byte-at-a-time
   state machine with pure-Python COBS and a bitwise CRC), on the same stream;
@@ -119,8 +120,5 @@ def decoder_rows(quick: bool) -> list[BenchRow]:
 
 
 def run(quick: bool = False) -> list[BenchRow]:
-    rows = decoder_rows(quick)
-    from ..nodes.bench_hardware import loop_rows  # rclpy: imported only here
-
-    rows += loop_rows(duration=3.0 if quick else 8.0)
-    return rows
+    """The decoder rows; the driver loop rows (rclpy) are ``apps/bench_hardware.py``'s."""
+    return decoder_rows(quick)

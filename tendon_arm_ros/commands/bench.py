@@ -7,7 +7,14 @@ import importlib
 import json
 import sys
 
-SECTIONS = ("model", "hardware", "physics", "nodes", "diagnosis")
+# each section's modules, each with run(quick) -> rows; the ROS halves live in apps/
+SECTIONS = {
+    "model": ("tendon_arm_ros.bench.model",),
+    "hardware": ("tendon_arm_ros.bench.hardware", "tendon_arm_ros.apps.bench_hardware"),
+    "physics": ("tendon_arm_ros.bench.physics",),
+    "nodes": ("tendon_arm_ros.apps.bench_nodes",),
+    "diagnosis": ("tendon_arm_ros.bench.diagnosis",),
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,15 +38,17 @@ def _fmt(v: float | None) -> str:
 def run(args: argparse.Namespace) -> int:
     rows = []
     for name in args.section or SECTIONS:
-        try:
-            module = importlib.import_module(f"tendon_arm_ros.bench.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"tendon_arm_ros.bench.{name}":
-                print(f"bench: section {name!r} not available", file=sys.stderr)
-                continue
-            raise
         print(f"bench: running {name} ...", file=sys.stderr, flush=True)
-        rows.extend(module.run(quick=args.quick))
+        for module_name in SECTIONS[name]:
+            try:
+                module = importlib.import_module(module_name)
+            except ModuleNotFoundError as exc:
+                if exc.name == module_name:
+                    print(f"bench: {module_name} of section {name!r} not available",
+                          file=sys.stderr)
+                    continue
+                raise
+            rows.extend(module.run(quick=args.quick))
     if args.json:
         print(json.dumps([r.to_dict() for r in rows], indent=2))
         return 0

@@ -49,8 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    from tendon_arm_ros.apps.demo import DemoError, DemoOptions, run_demo, summary_lines
     from tendon_arm_ros.cli import CommandError
-    from tendon_arm_ros.nodes.demo import DemoError, DemoOptions, run_demo, summary_lines
 
     points = args.points or (30 if args.quick else 150)
     speed = args.speed or (0.25 if args.quick else 0.15)
@@ -84,8 +84,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 def run_watch(args: argparse.Namespace) -> int:
+    from tendon_arm_ros.apps.watch import watch
     from tendon_arm_ros.cli import CommandError
-    from tendon_arm_ros.nodes.watch import watch
 
     if args.count is not None and args.count < 1:
         raise CommandError(f"--count must be >= 1, got {args.count}")
