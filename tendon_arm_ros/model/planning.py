@@ -1,0 +1,196 @@
+"""Path planning with an augmented model: the IK that closes the doctor's loop.
+
+The mismatch doctor exports an arm file with an ``effects:`` block (gravity, a tip
+load, plane offsets, stiffness profiles, load-cell corrections, friction, ...), which
+:class:`~tendon_arm_ros.model.augmented.AugmentedModel` evaluates.  Planning on it
+directly would cost an augmented FK (a sub-arc integration with a load fixed point)
+for every IK iteration and every column of a numerical Jacobian.  Instead the planner
+solves the *augmented* problem with the *nominal* solver by the offset (virtual
+target) iteration:
+
+    t_k      = argmin |p_nom(t) - (p* - d_k)|          (bounded IK, exact Jacobian)
+    d_{k+1}  = p_aug(c(t_k)) - p_nom(t_k)
+
+where ``c(t)`` is the tension the driver must command so that the arm *feels* ``t``
+(the inverse of the load-cell model: ``c = gain * t + bias``), and ``p_aug`` is
+evaluated on the whole planned path at once, so friction takes its direction from the
+planned tension history (loading vs unloading) rather than from an average.  A fixed
+point satisfies ``p_aug(c(t)) = p*`` exactly: the *residual* is the augmented model's,
+measured, never assumed.  The Jacobian used in each step is the nominal model's
+exact one; the iteration converges when the augmentation's tension sensitivity is
+small against it (gravity sag, friction, sensor corrections on this arm: 2-5
+rounds), and a waypoint that does not converge is reported with its augmented
+residual, like an unreachable one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kinematics as kin
+from .ik import CONVERGED, INVALID_INPUT, UNREACHABLE, IKSolver
+from .params import ArmParams
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """A path planned on an arm model; tensions in newtons, positions in metres."""
+
+    targets: np.ndarray          # (N, 3) requested tip positions
+    tensions: np.ndarray         # (N, 9) what the tendons must feel
+    commanded: np.ndarray        # (N, 9) what the driver commands (the load-cell reading)
+    predicted_tips: np.ndarray   # (N, 3) tip of the planning model at ``commanded``
+    residuals_m: np.ndarray      # (N,) |predicted - target|
+    statuses: list[str]          # converged | unreachable | invalid_input per waypoint
+    rounds: int                  # offset iterations used (0: nominal model)
+    messages: list[str]
+
+    @property
+    def all_converged(self) -> bool:
+        return all(s == CONVERGED for s in self.statuses)
+
+    @property
+    def unreachable_indices(self) -> list[int]:
+        return [k for k, s in enumerate(self.statuses) if s != CONVERGED]
+
+
+def _load_cell_values(model) -> tuple[np.ndarray, np.ndarray]:
+    values = getattr(model, "values", None)
+    n = model.arm.n_tendons
+    bias = np.broadcast_to(np.asarray(getattr(values, "bias", 0.0), dtype=float), (n,))
+    gain = np.broadcast_to(np.asarray(getattr(values, "gain", 1.0), dtype=float), (n,))
+    return bias.copy(), gain.copy()
+
+
+def nominal_arm(model) -> ArmParams:
+    """The constant-curvature arm nearest the model: its stiffness, routing-radius and
+    axial scales folded into the parameters (what the nominal Jacobian can carry)."""
+    effective = getattr(model, "effective_arm", None) or getattr(model, "_effective_arm", None)
+    arm = effective() if callable(effective) else model.arm
+    return arm.replace(effects={}) if getattr(arm, "effects", None) else arm
+
+
+class ModelPlanner:
+    """Bounded path IK on any arm model (the nominal one or the doctor's augmented one).
+
+    ``tension_min``/``tension_max`` bound the *commanded* tensions (the driver's
+    limits); with a load-cell correction the bound on what the tendons feel follows.
+    """
+
+    def __init__(self, model, *, tension_min: float | None = None,
+                 tension_max: float | None = None,
+                 arc_length_min_fraction: float | None = None,
+                 tolerance: float = 1e-4, max_rounds: int = 8, **solver_options) -> None:
+        self.model = model
+        self.augmented = bool(getattr(model.arm, "effects", None))
+        lim = model.arm.limits
+        cmd_min = float(lim.tension_min if tension_min is None else tension_min)
+        cmd_max = float(lim.tension_max if tension_max is None else tension_max)
+        self.bias, self.gain = _load_cell_values(model) if self.augmented else (
+            np.zeros(model.arm.n_tendons), np.ones(model.arm.n_tendons))
+        felt_min = max(0.0, float(np.max((cmd_min - self.bias) / self.gain)))
+        felt_max = float(np.min((cmd_max - self.bias) / self.gain))
+        if not felt_max > felt_min:
+            raise ValueError(f"the load-cell correction leaves no tension range inside "
+                             f"[{cmd_min:g}, {cmd_max:g}] N commanded")
+        self.command_limits = (cmd_min, cmd_max)
+        self.nominal = nominal_arm(model) if self.augmented else model.arm
+        self.solver = IKSolver(self.nominal, tension_min=felt_min, tension_max=felt_max,
+                               arc_length_min_fraction=arc_length_min_fraction,
+                               **solver_options)
+        self.tolerance = float(tolerance)
+        self.max_rounds = int(max_rounds)
+        if self.tolerance <= 0 or self.max_rounds < 1:
+            raise ValueError("tolerance must be > 0 and max_rounds >= 1")
+
+    # ------------------------------------------------------------------ helpers
+    def command_for(self, tensions: np.ndarray) -> np.ndarray:
+        """The load-cell reading at which the tendons feel ``tensions`` (inverse model)."""
+        return self.gain * np.asarray(tensions, dtype=float) + self.bias
+
+    def predict(self, commanded: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """Tip positions (N, 3) of the planning model along commanded tensions (N, 9),
+        in order; ``initial`` (9,) is the state before the path (friction direction of
+        the first waypoint)."""
+        c = np.atleast_2d(np.asarray(commanded, dtype=float))
+        if initial is not None:
+            c = np.vstack([np.asarray(initial, dtype=float).reshape(1, -1), c])
+        reset = getattr(self.model, "reset_history", None)
+        if callable(reset):
+            reset()
+        tips = np.asarray(self.model.tip_pose(c).position).reshape(-1, 3)
+        return tips[1:] if initial is not None else tips
+
+    def _newton_step(self, t: np.ndarray, J: np.ndarray, error: np.ndarray) -> np.ndarray:
+        """One bounded Levenberg-Marquardt step ``min |J d - error|^2 + mu |d|^2`` over the
+        solver's tension and arc-length constraints (the same QP as the IK's)."""
+        from .ik import solve_box_qp
+
+        mu = 1e-4 * float(np.max(np.sum(J * J, axis=0))) + 1e-18
+        H = J.T @ J + mu * np.eye(t.size)
+        g = -J.T @ error
+        h = np.maximum(self.solver._h(t), 0.0)
+        # start from the constraints active at t (most tendons sit on a bound)
+        d, _ = solve_box_qp(H, g, self.solver._G, h, list(np.flatnonzero(h <= 1e-9)))
+        return np.clip(t + d, self.solver.tension_min, self.solver.tension_max)
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, waypoints, warm_start=None, initial_command=None) -> PlannedPath:
+        """Plan ``waypoints`` (N, 3) in order.  ``warm_start``: felt tensions (9,) to start
+        the first waypoint from; ``initial_command``: the commanded tensions before the
+        path (defaults to the command of ``warm_start``)."""
+        W = np.asarray(waypoints, dtype=float)
+        if W.ndim != 2 or W.shape[1] != 3 or W.shape[0] == 0:
+            raise ValueError(f"waypoints must be an (N, 3) array, got shape {W.shape}")
+        first = self.solver.solve_path(W, warm_start=warm_start)
+        t = first.tensions.copy()
+        statuses = list(first.statuses)
+        messages = [r.message for r in first.results]
+        valid = np.array([s != INVALID_INPUT for s in statuses])
+        if initial_command is None and warm_start is not None:
+            initial_command = self.command_for(warm_start)
+        if not self.augmented:
+            tips = first.tip_positions
+            return PlannedPath(W, t, self.command_for(t), tips,
+                               np.linalg.norm(tips - W, axis=1), statuses, 0, messages)
+        rounds = 0
+        predicted = np.full_like(W, np.nan)
+        previous_miss = np.full(len(W), math.inf)
+        relax = np.ones(len(W))
+        for rounds in range(1, self.max_rounds + 1):
+            safe = np.where(valid[:, None], t, self.solver.tension_min)
+            predicted = self.predict(self.command_for(safe), initial_command)
+            miss = np.linalg.norm(predicted - W, axis=1)
+            active = valid & (miss > self.tolerance)
+            if not np.any(active) or rounds == self.max_rounds:
+                break
+            # a waypoint whose miss grew (a friction direction that flips with the step)
+            # takes half steps from then on
+            relax = np.where(miss > previous_miss, 0.5 * relax, relax)
+            previous_miss = miss
+            idx = np.where(active)[0]
+            J = kin.jacobian(self.nominal, t[idx])  # (m, 3, 9), exact (complex step)
+            for j, k in enumerate(idx):
+                t[k] = self._newton_step(t[k], J[j], relax[k] * (W[k] - predicted[k]))
+        residual = np.where(valid, np.linalg.norm(predicted - W, axis=1), math.inf)
+        for k in range(len(W)):
+            if not valid[k]:
+                continue
+            if residual[k] <= max(self.tolerance, self.solver.tolerance):
+                statuses[k], messages[k] = CONVERGED, ""
+            else:
+                statuses[k] = UNREACHABLE
+                messages[k] = (f"closest tip of the augmented model is "
+                               f"{residual[k] * 1000:.1f} mm from the target within commanded "
+                               f"tensions [{self.command_limits[0]:g}, "
+                               f"{self.command_limits[1]:g}] N")
+        return PlannedPath(W, t, self.command_for(t), predicted, residual, statuses, rounds,
+                           messages)
+
+
+def nominal_tip(arm: ArmParams, tensions: np.ndarray) -> np.ndarray:
+    """Tip positions (N, 3) of the constant-curvature model (for reports)."""
+    return np.asarray(kin.forward_kinematics(arm, np.atleast_2d(tensions)).position)
