@@ -205,7 +205,7 @@ def test_unreachable_policy_drop_and_reject(ros):
 
 
 def test_time_parameterisation_limits_the_tension_rate():
-    from tendon_arm_ros.nodes.messages import time_parameterise
+    from tendon_arm_ros.model.timing import time_parameterise
 
     tips = np.array([[0.0, 0.0, -1.4], [0.01, 0.0, -1.4], [0.0101, 0.0, -1.4]])
     tensions = np.zeros((3, 9))

@@ -60,6 +60,7 @@ from tendon_arm_ros.interfaces import (
 from tendon_arm_ros.model.base import ConstantCurvatureModel
 from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.params import VARIANTS, load_arm
+from tendon_arm_ros.model.timing import time_parameterise
 from tendon_arm_ros.model.trajectory import straight_line
 
 from . import messages as m
@@ -281,8 +282,8 @@ class IkNode(Node):
         if self._current_tensions is None:
             approach = 0.0  # the arm's pose is unknown: only lead_time
         lead = max(planner.lead_time, approach / planner.speed)
-        times = m.time_parameterise(tips, planner.speed, lead, tensions=tensions,
-                                    tension_rate=planner.tension_rate)
+        times = time_parameterise(tips, planner.speed, lead, tensions=tensions,
+                                  tension_rate=planner.tension_rate)
         return Plan(targets=targets[kept], tensions=tensions, tip_positions=tips,
                     quaternions=m.quaternion_from_rotation(pose.rotation),
                     residuals_m=residuals[kept], times=times, kept=kept)
