@@ -23,6 +23,14 @@ from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.model.trajectory import paper_helix, paper_line
 
 from ..nodes.bringup import Stack, StackConfig
+from .metrics import (
+    best_lag,
+    commanded_path,
+    distance_to_polyline,
+    resample,
+    rms,
+    rms_distance,
+)
 
 
 class DemoError(RuntimeError):
@@ -79,7 +87,7 @@ class JobResult:
 
     @property
     def rms_m(self) -> float:
-        return float(np.sqrt(np.mean(self.tracking_error ** 2)))
+        return rms(self.tracking_error)
 
     @property
     def max_m(self) -> float:
@@ -87,7 +95,7 @@ class JobResult:
 
     @property
     def path_rms_m(self) -> float:
-        return float(np.sqrt(np.mean(self.path_deviation ** 2)))
+        return rms(self.path_deviation)
 
 
 @dataclass
@@ -97,8 +105,7 @@ class DemoResult:
 
     @property
     def rms_m(self) -> float:
-        e = np.concatenate([j.tracking_error for j in self.jobs])
-        return float(np.sqrt(np.mean(e ** 2)))
+        return rms(np.concatenate([j.tracking_error for j in self.jobs]))
 
     @property
     def max_m(self) -> float:
@@ -106,8 +113,7 @@ class DemoResult:
 
     @property
     def path_rms_m(self) -> float:
-        e = np.concatenate([j.path_deviation for j in self.jobs])
-        return float(np.sqrt(np.mean(e ** 2)))
+        return rms(np.concatenate([j.path_deviation for j in self.jobs]))
 
 
 class _Recorder:
@@ -243,8 +249,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     _wait(lambda: rec.count(rec.plans) > n_plans and rec.count(rec.paths) > n_plans,
           120.0, f"the {name} plan", stack)
     plan, path = rec.plans[-1], rec.paths[-1]
-    planned_tensions, times = m.tensions_from_trajectory(
-        plan, [f"tendon_{i}_{j}" for i in (1, 2, 3) for j in (1, 2, 3)])
+    planned_tensions, times = m.tensions_from_trajectory(plan, api.JOINT_NAMES)
     planned = np.array([m.position_of(ps) for ps in path.poses])
     if len(planned) != len(targets):
         raise DemoError(f"{name}: the ik node planned {len(planned)} of {len(targets)} "
@@ -271,20 +276,19 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     if len(t) < 10:
         raise DemoError(f"{name}: only {len(t)} measured_tip samples during the motion")
     at = start + times
-    measured = np.stack([np.interp(at, t, p[:, k]) for k in range(3)], axis=1)
+    measured = resample(t, p, at)
     final = p[t >= end - 0.3]
     final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
         else float("nan")
-    lag, lagged = _best_lag(t, p, start + times, planned)
+    lag, lagged = best_lag(t, p, start + times, planned)
     # the fk node's tip (FK of the driver's measured tensions) against the mock's motion
     # capture: how much of the error is tension tracking, how much model and sensing
     tf, pf = rec.measured_between(start, end + 0.2, source="fk_tips")
     fk_vs = float("nan")
     if len(tf) > 10:
-        at_fk = np.stack([np.interp(tf, t, p[:, k]) for k in range(3)], axis=1)
-        fk_vs = float(np.sqrt(np.mean(np.sum((pf - at_fk) ** 2, axis=1))))
+        fk_vs = rms_distance(pf, resample(t, p, tf))
     moving = (t >= start + times[0]) & (t <= start + times[-1])
-    deviation = _distance_to_polyline(p[moving], _commanded_path(planned_tensions))
+    deviation = distance_to_polyline(p[moving], commanded_path(planned_tensions))
     losses = None if losses_before is None or rec.link_losses is None else \
         rec.link_losses - losses_before  # diagnostics come at 1 Hz: may miss the last second
     return JobResult(name=name, targets=targets, planned=planned, times=times,
@@ -293,47 +297,6 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
                      faults=rec.faults[faults_before:], lag_s=lag,
                      lagged_rms_m=lagged, path_deviation=deviation, fk_track=pf,
                      fk_vs_measured_m=fk_vs)
-
-
-def _best_lag(t: np.ndarray, p: np.ndarray, at: np.ndarray, planned: np.ndarray,
-              max_lag: float = 0.5) -> tuple[float, float]:
-    """The delay (s) of the measured tip behind the plan, and the RMS once it is removed."""
-    best = (0.0, np.inf)
-    for lag in np.arange(0.0, max_lag + 1e-9, 0.01):
-        shifted = np.stack([np.interp(at + lag, t, p[:, k]) for k in range(3)], axis=1)
-        rms = float(np.sqrt(np.mean(np.sum((shifted - planned) ** 2, axis=1))))
-        if rms < best[1]:
-            best = (float(lag), rms)
-    return best
-
-
-def _commanded_path(tensions: np.ndarray, substeps: int = 8) -> np.ndarray:
-    """The tip path the driver is asked to follow: the model's FK along the tensions
-    interpolated linearly between waypoints, as the driver interpolates them in time.
-    Between two waypoints where the IK changed solution branch this is not the straight
-    segment between their tips, and the arm really goes the long way round."""
-    from tendon_arm_ros.model import default_arm, forward_kinematics
-
-    T = np.asarray(tensions, dtype=float)
-    if len(T) < 2:
-        return forward_kinematics(default_arm(), T).position
-    u = np.arange(substeps) / substeps
-    dense = (T[:-1, None, :] + u[None, :, None] * (T[1:] - T[:-1])[:, None, :]).reshape(-1, 9)
-    dense = np.vstack([dense, T[-1:]])
-    return forward_kinematics(default_arm(), np.maximum(dense, 0.0)).position
-
-
-def _distance_to_polyline(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """Distance of each point (K, 3) to the polyline through ``vertices`` (N, 3)."""
-    if len(points) == 0:
-        return np.zeros(0)
-    a, b = vertices[:-1], vertices[1:]
-    ab = b - a
-    length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
-    u = np.clip(np.einsum("kj,sj->ks", points, ab) - np.sum(a * ab, axis=1), 0, None)
-    u = np.minimum(u / length2, 1.0)
-    closest = a[None] + u[..., None] * ab[None]
-    return np.sqrt(np.min(np.sum((points[:, None] - closest) ** 2, axis=2), axis=1))
 
 
 def _recover_driver(rec: _Recorder, stack: Stack, log) -> None:
