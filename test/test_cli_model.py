@@ -104,7 +104,9 @@ def test_track_line_writes_a_plot(tmp_path):
 def test_bench_model_reports_ratios_against_baselines():
     rows = json.loads(run("bench", "--section", "model", "--quick", "--json").stdout)
     names = {r["name"] for r in rows}
-    assert {"FK, one configuration", "IK per warm-started waypoint, line"} <= names
+    assert {"FK, one configuration", "IK per waypoint along a path, line",
+            "IK per waypoint along a path, reachable helix",
+            "IK per clipped waypoint, paper helix (250 N)"} <= names
     for r in rows:
         assert r["baseline_value"] is not None and r["ratio"] is not None and r["value"] > 0
 

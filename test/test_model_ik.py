@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from tendon_arm_ros.model import curve_parameters, default_arm, forward_kinematics
-from tendon_arm_ros.model.ik import IKSolver, solve_box_qp
-from tendon_arm_ros.model.trajectory import paper_helix, paper_line, straight_line, track
+from tendon_arm_ros.model.ik import ConstantCurvatureKinematics, IKSolver, solve_box_qp
+from tendon_arm_ros.model.trajectory import (
+    paper_helix,
+    paper_line,
+    reachable_helix,
+    straight_line,
+    track,
+)
 
 ARM = default_arm()
 
@@ -148,3 +154,131 @@ def test_active_set_qp_matches_a_reference_solution():
         x, _ = solve_box_qp(H, g, G, h)
         assert np.all(G @ x <= h + 1e-9)
         assert 0.5 * x @ H @ x + g @ x <= _slsqp_reference(H, g, G, h) + 1e-8
+
+
+# --- one branch along a path -------------------------------------------------------------
+
+DEMO_CAP = 250.0  # N, the main job's cap
+
+
+def _demo_solver(**kw) -> IKSolver:
+    return IKSolver(ARM, tension_min=2.0, tension_max=DEMO_CAP, **kw)
+
+
+def _step_limit(solver: IKSolver, W: np.ndarray, path) -> np.ndarray:
+    steps = np.maximum(np.linalg.norm(np.diff(W, axis=0), axis=1),
+                       np.linalg.norm(np.diff(path.tip_positions, axis=0), axis=1))
+    return np.r_[0.0, np.maximum(solver.max_excursion_steps * steps, solver.MIN_EXCURSION)]
+
+
+@pytest.mark.parametrize("name", ["line", "reachable helix", "paper helix"])
+def test_no_excursion_between_waypoints_beyond_a_few_path_steps(name):
+    """The tip, moved by tensions interpolated linearly between neighbouring solutions (as
+    the driver does), stays within 3 path steps of the straight segment between them: the
+    IK does not change branch along the path, not even where every waypoint is clipped."""
+    W = {"line": paper_line(), "reachable helix": reachable_helix(),
+         "paper helix": paper_helix()}[name]
+    solver = _demo_solver()
+    path = solver.solve_path(W)
+    assert path.wide_steps == []
+    limit = _step_limit(solver, W, path)
+    assert np.all(path.excursions_m <= limit + 1e-12), np.max(path.excursions_m / limit[1:].min())
+    # measured independently of the solver's own check: FK along the interpolated tensions
+    u = np.linspace(0, 1, 17)[1:-1, None]
+    for k in range(1, len(W)):
+        a, b = path.tensions[k - 1], path.tensions[k]
+        tips = forward_kinematics(ARM, a + u * (b - a)).position
+        p0, p1 = path.tip_positions[k - 1], path.tip_positions[k]
+        chord = np.linalg.norm(p1 - p0)
+        # distance to the segment is at most the distance to the nearer end point
+        far = np.min(np.linalg.norm(tips[:, None] - np.stack([p0, p1])[None], axis=2), axis=1)
+        assert far.max() <= limit[k] + chord, (k, far.max())
+    for t in path.tensions:
+        _assert_physical(solver, t)
+
+
+def test_a_branch_jump_is_caught_and_resolved_by_continuation():
+    """Two tension sets with the same tip: moving linearly between them swings the tip
+    by millimetres while the path moves by a tenth of one.  A path step that lands on
+    the other set is re-solved through intermediate targets and ends beside the set it
+    came from."""
+    solver = _demo_solver()
+    target = np.array([0.12, 0.05, -1.33])
+    rng = np.random.default_rng(1)
+    solutions = [solver.solve(target, warm_start=rng.uniform(2, 200, 9), search=False)
+                 for _ in range(30)]
+    solutions = [s for s in solutions if s.ok]
+    pairs = [(a, b) for i, a in enumerate(solutions) for b in solutions[i + 1:]]
+    swing = [solver.excursion(a.tensions, b.tensions, a.tip_position, b.tip_position)
+             for a, b in pairs]
+    a, b = pairs[int(np.argmax(swing))]
+    assert max(swing) > 3 * solver.MIN_EXCURSION
+    W = target + np.array([[0.0, 0.0, 0.0], [1e-4, 0.0, 0.0], [2e-4, 0.0, 0.0]])
+
+    class JumpingSolver(IKSolver):
+        """Lands waypoint 1 on the other branch, as a restart from seeds used to."""
+        jumped = False
+
+        def _continue(self, w, start):
+            if not self.jumped and np.allclose(w, W[1]):
+                self.jumped = True
+                return self.solve(w, warm_start=b.tensions, search=False)
+            return super()._continue(w, start)
+
+    jumping = JumpingSolver(ARM, tension_min=2.0, tension_max=DEMO_CAP)
+    path = jumping.solve_path(W, warm_start=a.tensions)
+    assert jumping.jumped
+    assert path.subdivided == [1] and path.wide_steps == []
+    assert path.all_converged
+    assert np.all(path.excursions_m <= _step_limit(jumping, W, path))
+    assert np.abs(path.tensions[1] - a.tensions).max() < np.abs(b.tensions - a.tensions).max()
+
+
+def test_clipped_waypoints_exit_early_near_the_closest_tip():
+    """Along the paper's helix every waypoint is outside the workspace: each stops once it
+    no longer improves, with well under half the iterations of solves run until they are
+    stationary, and ends within 0.5 % of their residual."""
+    W = paper_helix()
+    path = _demo_solver().solve_path(W)
+    assert path.unreachable_indices == list(range(len(W)))
+    patient = _demo_solver(max_iterations=400)
+    patient.STALL_FRACTION = 0.0
+    full = patient.solve_path(W)
+    iterations = sum(r.iterations for r in path.results)
+    assert iterations < 0.5 * sum(r.iterations for r in full.results)
+    assert max(r.iterations for r in path.results[1:]) < patient.max_iterations // 4
+    assert np.all(path.residuals_m <= 1.005 * full.residuals_m)
+
+
+def test_the_ik_takes_any_model_with_fk_and_an_exact_jacobian():
+    """The model enters only through IKKinematics: a model whose tip sits 5 cm further out
+    in x is tracked to the shifted targets with the same tensions."""
+    base = ConstantCurvatureKinematics(ARM)
+    shift = np.array([0.05, 0.0, 0.0])
+
+    class Shifted:
+        def pose(self, t):
+            p, R = base.pose(t)
+            return p + shift, R
+
+        def pose_and_jacobian(self, t, orientation):
+            p, R, J = base.pose_and_jacobian(t, orientation)
+            return p + shift, R, J
+
+        def positions(self, T):
+            return base.positions(T) + shift
+
+    W = straight_line((0.05, 0.05, -1.3), (0.12, -0.04, -1.28), 20)
+    plain = IKSolver(ARM).solve_path(W)
+    shifted = IKSolver(ARM, kinematics=Shifted()).solve_path(W + shift)
+    assert plain.all_converged and shifted.all_converged
+    np.testing.assert_allclose(shifted.tip_positions, W + shift, atol=1e-6)
+    np.testing.assert_allclose(shifted.tensions, plain.tensions, atol=1e-3)
+
+
+def test_path_with_an_invalid_waypoint_keeps_the_rest():
+    W = straight_line((0.05, 0.05, -1.3), (0.12, -0.04, -1.28), 10)
+    W[4] = np.nan
+    path = IKSolver(ARM).solve_path(W)
+    assert path.statuses[4] == "invalid_input" and "finite" in path.results[4].message
+    assert all(s == "converged" for k, s in enumerate(path.statuses) if k != 4)

@@ -74,7 +74,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     from ..model import default_arm, forward_kinematics, jacobian
     from ..model.ik import IKSolver
     from ..model.kinematics import central_difference_jacobian
-    from ..model.trajectory import paper_helix, paper_line
+    from ..model.trajectory import paper_helix, paper_line, reachable_helix, straight_line
 
     arm = default_arm()
     rng = np.random.default_rng(0)
@@ -111,26 +111,43 @@ def run(quick: bool = False) -> list[BenchRow]:
                          "central differences, step 1e-3 (batched)", j_cd * 1e6, "",
                          f"max |exact - CD| = {err:.1e} m/N"))
 
+    # the line at the arm's 300 N cap (as before); the helices at the demo's 250 N cap
     solver = IKSolver(arm)
-    for name, W in (("line", paper_line()), ("helix", paper_helix())):
-        per_point, res_ok = [], []
-        prev = None
-        for w in W:
-            t0 = time.perf_counter()
-            r = solver.solve(w, warm_start=prev)
-            per_point.append(time.perf_counter() - t0)
-            if r.ok:
-                res_ok.append(r.residual_m)
-            prev = r.tensions
-        reached = [dt for dt, r in zip(per_point, range(len(W)), strict=True)]
-        n_base = 8 if quick else 25
-        base_t, base_res = _scipy_ik_baseline(arm, solver, W[:n_base])
-        med = statistics.median(reached)
-        note = (f"{len(res_ok)}/{len(W)} reached, max residual of reached "
-                f"{max(res_ok) if res_ok else float('nan'):.1e} m; scipy baseline on first "
-                f"{n_base} points, its median residual {statistics.median(base_res):.1e} m")
-        rows.append(BenchRow(SECTION, f"IK per warm-started waypoint, {name}", med * 1e3, "ms",
+    demo_solver = IKSolver(arm, tension_min=2.0, tension_max=250.0)
+    n_base = 8 if quick else 25
+    for name, W, ik in (("line", paper_line(), solver),
+                        ("reachable helix", reachable_helix(), demo_solver)):
+        path = ik.solve_path(W)
+        reached = [k for k, st in enumerate(path.statuses) if st == "converged"]
+        base_t, base_res = _scipy_ik_baseline(arm, ik, W[:n_base])
+        note = (f"solve_path: {len(reached)}/{len(W)} reached, max residual of reached "
+                f"{path.residuals_m[reached].max() if reached else float('nan'):.1e} m, "
+                f"largest excursion between waypoints {path.excursions_m.max() * 1e3:.1f} "
+                f"mm; scipy baseline on the first {n_base} points, its median residual "
+                f"{statistics.median(base_res):.1e} m")
+        rows.append(BenchRow(SECTION, f"IK per waypoint along a path, {name}",
+                             statistics.median(path.solve_seconds) * 1e3, "ms",
                              "scipy least_squares, numerical Jacobian",
                              statistics.median(base_t) * 1e3,
                              "<= 1 ms median, >= 30x the baseline", note))
+    # the paper's helix lies outside the bounded workspace: every waypoint is clipped
+    W = paper_helix()
+    path = demo_solver.solve_path(W)
+    clipped = [k for k, st in enumerate(path.statuses) if st != "converged" and k > 0]
+    base_t, base_res = _scipy_ik_baseline(arm, demo_solver, W[:n_base])
+    rows.append(BenchRow(SECTION, "IK per clipped waypoint, paper helix (250 N)",
+                         statistics.median(path.solve_seconds[clipped]) * 1e3, "ms",
+                         "scipy least_squares, numerical Jacobian",
+                         statistics.median(base_t) * 1e3, "<= 5 ms median",
+                         f"{len(clipped)} clipped waypoints, worst "
+                         f"{path.solve_seconds[clipped].max() * 1e3:.1f} ms, up to "
+                         f"{path.residuals_m.max() * 1e3:.0f} mm from the request; largest "
+                         f"excursion {path.excursions_m.max() * 1e3:.1f} mm; scipy's median "
+                         f"residual {statistics.median(base_res) * 1e3:.0f} mm"))
+    # the in-process half of the plan service: 150 points of its benchmark line
+    line = straight_line((-0.05, 0.4, -1.0), (0.1, 0.2, -1.05), 150)
+    plan_s = median_time(lambda: solver.solve_path(line), repeat=3 if quick else 10, warmup=1)
+    rows.append(BenchRow(SECTION, "solve_path, 150-point plan line (in process)",
+                         plan_s * 1e3, "ms", "paper: 10 ms/point x 150", 1500.0,
+                         "<= 150 ms"))
     return rows

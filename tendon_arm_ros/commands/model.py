@@ -33,9 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     ik.add_argument("--json", action="store_true")
     ik.set_defaults(func=run_ik)
 
-    tr = sub.add_parser("track", help="track the paper's Section IV line or helix")
+    tr = sub.add_parser("track", help="track the paper's Section IV line or helix, or the "
+                                      "reachable helix of the same shape (the main job's)")
     _arm_args(tr)
-    tr.add_argument("trajectory", choices=("line", "helix"))
+    tr.add_argument("trajectory", choices=("line", "helix", "reachable-helix"))
     tr.add_argument("--points", type=int, default=150)
     tr.add_argument("--t-max", type=float, help="tension cap in N (default: the arm file's)")
     tr.add_argument("--plot", type=Path, metavar="FILE.png", help="write a plot of the tracking")
@@ -173,13 +174,13 @@ def run_ik(args: argparse.Namespace) -> int:
 
 
 def run_track(args: argparse.Namespace) -> int:
-    from ..model.trajectory import paper_helix, paper_line, track
+    from ..model.trajectory import paper_helix, paper_line, reachable_helix, track
 
     arm = _load(args)
     if args.points < 2:
         raise CommandError(f"--points must be >= 2, got {args.points}")
-    waypoints = paper_line(args.points) if args.trajectory == "line" else \
-        paper_helix(args.points)
+    waypoints = {"line": paper_line, "helix": paper_helix,
+                 "reachable-helix": reachable_helix}[args.trajectory](args.points)
     result = track(_solver(arm, args), waypoints)
     summary = result.summary()
     if args.plot:
