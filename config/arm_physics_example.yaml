@@ -34,20 +34,26 @@ physics:
     linear_density: [0.06, 0.04, 0.02]   # kg per m of undeformed backbone
     spacer_mass: [0.002, 0.0015, 0.001]  # kg per spacer disc
     spacers_per_section: [10, 8, 6]      # at fractions k/n, k = 1..n
-  tip_wrench:
+  # the same effect names and keys as the doctor's effects: block (docs/doctor.md)
+  tip_load:
     force: [0.0, 0.0, 0.0]               # N, base frame (a payload of m kg: [0, 0, -9.81 m])
     moment: [0.0, 0.0, 0.0]              # N m, base frame
-  plane_offset: [0.0, 0.0, 0.0]          # rad, tendon pattern rotation per section (like beta)
-  tendon_radius_error: [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # m
-  helix_rate: [0.0, 0.0, 0.0]            # rad/m, right-handed about the tangent
-  torsion:
-    enabled: false                       # true: finite GJ (else torsion is rigid)
-    torsional_stiffness: null            # N m^2 per section; null -> EI / 1.3
-  ei_profile: [[1.0, 1.0], [1.0, 1.0], [1.0, 1.0]]  # EI multiplier at start / end of section
+  plane_offset:
+    offset: [0.0, 0.0, 0.0]              # rad, tendon pattern rotation per section (like beta)
+  routing_radius:
+    scale: [1.0, 1.0, 1.0]               # tendon radius of each section scaled
+  # torsion:                             # present = finite GJ (else torsion is rigid)
+  #   helix_rate: [0.0, 0.0, 0.0]        # rad/m, right-handed about the tangent
+  #   torsional_stiffness: [...]         # N m^2 per section; omitted -> EI / 1.3
+  nonconstant_curvature:
+    ei_gradient: [0.0, 0.0, 0.0]         # EI(u) = B (1 + g (1/2 - u)) along each section
+  stiffness:
+    scale: [1.0, 1.0, 1.0]               # B of each section scaled
   friction:
     coefficient: 0.05                    # capstan mu (tendon-spacer)
-  load_cell:
-    bias: [0.2, -0.1, 0.0, 0.1, 0.0, -0.2, 0.0, 0.1, 0.0]  # N, added to the reported tension
+  load_cell_bias:
+    bias: [0.2, -0.1, 0.0, 0.1, 0.0, -0.2, 0.0, 0.1, 0.0]  # N: reported = gain * true + bias
+  load_cell_gain:
     gain: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
   constitutive:
     moment_law: compressed               # compressed | textbook

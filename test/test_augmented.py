@@ -175,9 +175,9 @@ def test_friction_hysteresis_and_streaming(arm):
 
 
 @pytest.mark.parametrize("block, message", [
-    ({"gravity": {"vector": [0, 0]}}, "gravity.vector: expected 3 numbers"),
+    ({"gravity": {"vector": [0, 0]}}, "gravity.vector: expected 3 values"),
     ({"wind": {}}, "unknown effect"),
-    ({"stiffness": {"scale": [1, -1, 1]}}, "stiffness.scale: values must be > 0"),
+    ({"stiffness": {"scale": [1, -1, 1]}}, r"stiffness.scale\[1\]: must be > 0"),
     ({"friction": {}}, "friction: missing key 'coefficient'"),
     ({"backlash": {"width": "wide"}}, "backlash.width"),
     ({"nonconstant_curvature": {"ei_gradient": [3, 0, 0]}}, "ei_gradient"),

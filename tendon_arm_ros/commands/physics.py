@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--linear-density", nargs="+", type=float, metavar="RHO",
                    help="kg/m per section (replaces physics.gravity.linear_density)")
     p.add_argument("--tip-force", nargs=3, type=float, metavar=("FX", "FY", "FZ"),
-                   help="tip force in N, base frame (replaces physics.tip_wrench.force)")
+                   help="tip force in N, base frame (replaces physics.tip_load.force)")
     p.add_argument("--plot", type=Path, metavar="FILE.png",
                    help="write top and side views of the rod beside the model's backbone")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -51,9 +51,10 @@ def run_simulate(args: argparse.Namespace) -> int:
                 f"physics.gravity.linear_density in {arm.source}")
         block["gravity"] = gravity
     if args.tip_force is not None:
-        wrench = dict(block.get("tip_wrench") or {})
+        wrench = dict(block.pop("tip_wrench", None) or {})  # the deprecated name, if any
+        wrench.update(block.get("tip_load") or {})
         wrench["force"] = list(args.tip_force)
-        block["tip_wrench"] = wrench
+        block["tip_load"] = wrench
     physics = PhysicsParams.from_dict(block, source=f"{arm.source}: physics",
                                       n_sections=arm.n_sections)
     shape = solve(arm, np.array(args.tensions), physics=physics)

@@ -38,36 +38,28 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from .effect_specs import (
+    EFFECT_NAMES,
+    SPECS,
+    STANDARD_GRAVITY,
+    TORSION_RATIO,
+    EffectSpec,
+    Key,
+    as_vector,
+)
 from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
 
-EFFECT_NAMES = (
-    "gravity", "tip_load", "friction", "torsion", "plane_offset", "nonconstant_curvature",
-    "stiffness", "load_cell_bias", "load_cell_gain", "routing_radius", "coupling",
-    "axial_compliance", "backlash",
-)
-NUMERICS_KEY = "numerics"
-STANDARD_GRAVITY = 9.80665
-# GJ = EI / (1 + nu) with nu = 0.3 when no torsional stiffness is given (the
-# convention of the reference Cosserat solutions).
-DEFAULT_TORSION_RATIO = 1.0 / 1.3
-LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stops
+__all__ = ["DEFAULT_TORSION_RATIO", "EFFECT_NAMES", "STANDARD_GRAVITY", "AugmentedModel",
+           "EffectValues", "parse_effects", "play_operator", "pull_direction"]
 
-_KEYS: dict[str, set[str]] = {
-    "gravity": {"vector", "linear_density", "spacer_mass", "spacers_per_section"},
-    "tip_load": {"force", "moment"},
-    "friction": {"coefficient", "direction"},
-    "torsion": {"helix_rate", "torsional_stiffness"},
-    "plane_offset": {"offset"},
-    "nonconstant_curvature": {"ei_gradient"},
-    "stiffness": {"scale"},
-    "load_cell_bias": {"bias"},
-    "load_cell_gain": {"gain"},
-    "routing_radius": {"scale"},
-    "coupling": {"exponent"},
-    "axial_compliance": {"scale"},
-    "backlash": {"width"},
-    NUMERICS_KEY: {"sub_arcs", "iterations"},
-}
+NUMERICS_KEY = "numerics"
+# GJ = EI / TORSION_RATIO (nu = 0.3) when no torsional stiffness is given (the
+# convention of the reference Cosserat solutions and of the physics: block)
+DEFAULT_TORSION_RATIO = 1.0 / TORSION_RATIO  # multiplies EI
+LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stops
+_NUMERICS = EffectSpec("numerics", (Key("sub_arcs", 1, "1", "sub-arcs per section"),
+                                    Key("iterations", 1, "1", "fixed-point iterations")),
+                       lambda get, body, n, where: {}, simulated=False)
 
 
 @dataclass(frozen=True)
@@ -125,108 +117,45 @@ class EffectValues:
                     or self.friction > 0)
 
 
-def _vector(value: Any, length: int, where: str, *, positive: bool = False,
-            nonnegative: bool = False, scalar_ok: bool = True) -> np.ndarray:
-    if isinstance(value, bool) or value is None:
-        raise ArmParamsError(f"{where}: expected {length} numbers, got {value!r}")
-    if isinstance(value, int | float) and scalar_ok:
-        value = [value] * length
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ArmParamsError(f"{where}: expected {length} numbers, got {value!r}") from None
-    if arr.shape != (length,):
-        raise ArmParamsError(f"{where}: expected {length} numbers, got {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise ArmParamsError(f"{where}: values must be finite, got {value!r}")
-    if positive and np.any(arr <= 0):
-        raise ArmParamsError(f"{where}: values must be > 0, got {value!r}")
-    if nonnegative and np.any(arr < 0):
-        raise ArmParamsError(f"{where}: values must be >= 0, got {value!r}")
-    return arr
-
-
 def parse_effects(block: Mapping[str, Any], n_sections: int,
                   source: str = "<effects>") -> EffectValues:
-    """Validate an ``effects:`` block and return its numbers.  Errors name the key."""
+    """Validate an ``effects:`` block and return its numbers.  Errors name the key.
+    Every effect is parsed by its one specification (:mod:`.effect_specs`), the same
+    parser the simulator's ``physics:`` block uses."""
     if not isinstance(block, Mapping):
         raise ArmParamsError(f"{source}: effects: must be a mapping, got {block!r}")
-    n, nt = n_sections, TENDONS_PER_SECTION * n_sections
     values: dict[str, Any] = {}
     for name, body in block.items():
         where = f"{source}: effects.{name}"
-        if name not in _KEYS:
+        if name == NUMERICS_KEY:
+            _NUMERICS.parse(body, n_sections, where)
+            body = body or {}
+            values["sub_arcs"] = int(as_vector(body["sub_arcs"], 1, f"{where}.sub_arcs",
+                                               positive=True)[0]) if "sub_arcs" in body else None
+            values["iterations"] = int(as_vector(body.get("iterations", 40), 1,
+                                                 f"{where}.iterations", positive=True)[0])
+            continue
+        if name not in SPECS:
             raise ArmParamsError(f"{where}: unknown effect (known: {', '.join(EFFECT_NAMES)})")
-        if body is None:
-            body = {}
-        if not isinstance(body, Mapping):
-            raise ArmParamsError(f"{where}: must be a mapping, got {body!r}")
-        unknown = sorted(set(body) - _KEYS[name])
-        if unknown:
-            raise ArmParamsError(f"{where}: unknown key {unknown[0]!r} "
-                                 f"(allowed: {', '.join(sorted(_KEYS[name]))})")
-
-        def get(key: str, length: int, default: Any = None, *, body: Mapping = body,
-                where: str = where, **kw: Any) -> np.ndarray:
-            if key not in body:
-                if default is None:
-                    raise ArmParamsError(f"{where}: missing key {key!r}")
-                return np.asarray(default, dtype=float)
-            return _vector(body[key], length, f"{where}.{key}", **kw)
-
-        if name == "gravity":
-            values["gravity"] = get("vector", 3, [0.0, 0.0, -STANDARD_GRAVITY], scalar_ok=False)
-            values["linear_density"] = get("linear_density", n, np.zeros(n), nonnegative=True)
-            values["spacer_mass"] = get("spacer_mass", n, np.zeros(n), nonnegative=True)
-            sp = get("spacers_per_section", n, np.zeros(n), nonnegative=True)
-            if np.any(sp != np.round(sp)):
-                raise ArmParamsError(f"{where}.spacers_per_section: must be whole numbers")
-            if np.any((values["spacer_mass"] > 0) & (sp == 0)):
-                raise ArmParamsError(f"{where}: spacer_mass needs spacers_per_section > 0")
-            values["spacers_per_section"] = sp.astype(int)
-        elif name == "tip_load":
-            values["tip_force"] = get("force", 3, np.zeros(3), scalar_ok=False)
-            values["tip_moment"] = get("moment", 3, np.zeros(3), scalar_ok=False)
-        elif name == "friction":
-            values["friction"] = float(get("coefficient", 1, None, nonnegative=True)[0])
-            direction = body.get("direction", "tension")
-            if direction not in ("tension", "length"):
-                raise ArmParamsError(f"{where}.direction: must be 'tension' or 'length', "
-                                     f"got {direction!r}")
-            values["friction_direction"] = direction
-        elif name == "torsion":
-            values["helix_rate"] = get("helix_rate", n, np.zeros(n))
-            if "torsional_stiffness" in body:
-                values["torsional_stiffness"] = get("torsional_stiffness", n, positive=True)
-        elif name == "plane_offset":
-            values["plane_offset"] = get("offset", n)
-        elif name == "nonconstant_curvature":
-            g = get("ei_gradient", n)
-            if np.any(np.abs(g) >= 2.0):
-                raise ArmParamsError(f"{where}.ei_gradient: |g| must be < 2 (EI stays > 0), "
-                                     f"got {g.tolist()}")
-            values["ei_gradient"] = g
-        elif name == "stiffness":
-            values["stiffness_scale"] = get("scale", n, positive=True)
-        elif name == "load_cell_bias":
-            values["bias"] = get("bias", nt)
-        elif name == "load_cell_gain":
-            values["gain"] = get("gain", nt, positive=True)
-        elif name == "routing_radius":
-            values["radius_scale"] = get("scale", n, positive=True)
-        elif name == "coupling":
-            values["coupling"] = float(get("exponent", 1, None)[0])
-        elif name == "axial_compliance":
-            values["axial_scale"] = get("scale", n, positive=True)
-        elif name == "backlash":
-            values["backlash"] = get("width", nt, nonnegative=True)
-        elif name == NUMERICS_KEY:
-            sub = int(get("sub_arcs", 1, [8], positive=True)[0]) if "sub_arcs" in body \
-                else None
-            it = int(get("iterations", 1, [40], positive=True)[0])
-            values["sub_arcs"], values["iterations"] = sub, it
+        values.update({_FIELD[name].get(k, k): v
+                       for k, v in SPECS[name].parse(body, n_sections, where).items()})
     active = frozenset(k for k in block if k != NUMERICS_KEY)
-    return EffectValues(n=n, active=active, **values)
+    return EffectValues(n=n_sections, active=active, **values)
+
+
+# spec key -> EffectValues field, where the field name differs from the key
+_FIELD: dict[str, dict[str, str]] = {
+    "gravity": {"vector": "gravity"},
+    "tip_load": {"force": "tip_force", "moment": "tip_moment"},
+    "friction": {"coefficient": "friction", "direction": "friction_direction"},
+    "plane_offset": {"offset": "plane_offset"},
+    "stiffness": {"scale": "stiffness_scale"},
+    "routing_radius": {"scale": "radius_scale"},
+    "coupling": {"exponent": "coupling"},
+    "axial_compliance": {"scale": "axial_scale"},
+    "backlash": {"width": "backlash"},
+    "torsion": {}, "nonconstant_curvature": {}, "load_cell_bias": {}, "load_cell_gain": {},
+}
 
 
 def _helix_phase(turn: np.ndarray, sec_of: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -343,7 +272,9 @@ class AugmentedModel:
 
     # ----------------------------------------------------------------- internals
     def _prepare(self, tensions: np.ndarray) -> np.ndarray:
-        t = kin.check_tensions(self.arm, tensions).reshape(-1, self.arm.n_tendons)
+        # reported tensions: a biased load cell may read below zero
+        t = kin.check_tensions(self.arm, tensions, allow_negative=True).reshape(
+            -1, self.arm.n_tendons)
         v = self.values
         streaming = np.ndim(tensions) == 1
         self._streaming = streaming

@@ -1,6 +1,15 @@
 """The optional ``physics:`` block of an arm file: every effect the Cosserat
 simulator can add to the arm, each off by default.
 
+The block speaks the one effect vocabulary of :mod:`tendon_arm_ros.model.effect_specs`
+(the same names, keys, meanings and parser as the doctor's ``effects:`` block):
+``gravity``, ``tip_load``, ``friction``, ``torsion``, ``plane_offset``,
+``nonconstant_curvature``, ``stiffness``, ``load_cell_bias``, ``load_cell_gain``,
+``routing_radius``, ``axial_compliance``, ``backlash``; plus ``constitutive`` and
+``solver`` for the rod itself.  The older keys (``tip_wrench``, ``load_cell``,
+``ei_profile``, ``tendon_radius_error``, top-level ``helix_rate``, a list for
+``plane_offset``, ``torsion.enabled``) still load, with a DeprecationWarning.
+
 Every error names the key and the offending value (and the file, when the block
 came from one).  ``PhysicsParams()`` is the plain rod: no gravity, no loads, no
 routing errors, rigid torsion, uniform stiffness, no friction, ideal load cells.
@@ -9,25 +18,33 @@ routing errors, rigid torsion, uniform stiffness, no friction, ideal load cells.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from ..model.effect_specs import SPECS, TORSION_RATIO
 from ..model.params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
 
 MOMENT_LAWS = ("compressed", "textbook")
 AXIAL_READINGS = ("3K", "K")
 DEFAULT_SHEAR_STIFFNESS = 1.0e6  # N, GA (cosserat_golden.json conventions)
-DEFAULT_TORSION_RATIO = 1.3  # GJ = EI / (1 + Poisson 0.3) when torsion is on
+DEFAULT_TORSION_RATIO = TORSION_RATIO  # GJ = EI / 1.3 when torsion is on
 
-_TOP_KEYS = {"gravity", "tip_wrench", "plane_offset", "tendon_radius_error", "helix_rate",
-             "torsion", "ei_profile", "friction", "load_cell", "constitutive", "solver"}
-_GRAVITY_KEYS = {"vector", "linear_density", "spacer_mass", "spacers_per_section"}
+SIMULATED_EFFECTS = tuple(name for name, sp in SPECS.items() if sp.simulated)
+# old key -> what to write instead (they still load, with a DeprecationWarning)
+LEGACY_KEYS = {
+    "tip_wrench": "tip_load: {force, moment}",
+    "load_cell": "load_cell_bias: {bias} and load_cell_gain: {gain}",
+    "ei_profile": "nonconstant_curvature: {ei_gradient} (and stiffness: {scale})",
+    "tendon_radius_error": "routing_radius: {scale}",
+    "helix_rate": "torsion: {helix_rate}",
+}
+_TOP_KEYS = set(SIMULATED_EFFECTS) | set(LEGACY_KEYS) | {"constitutive", "solver"}
 _WRENCH_KEYS = {"force", "moment"}
-_TORSION_KEYS = {"enabled", "torsional_stiffness"}
-_FRICTION_KEYS = {"coefficient"}
+_TORSION_KEYS = {"enabled", "helix_rate", "torsional_stiffness"}
 _LOAD_CELL_KEYS = {"bias", "gain"}
 _CONSTITUTIVE_KEYS = {"moment_law", "axial_reading", "shear_stiffness"}
 _SOLVER_KEYS = {"steps_per_section", "tolerance", "max_iterations"}
@@ -64,7 +81,12 @@ class PhysicsParams:
     helix_rate: np.ndarray | None = None  # (n,) rad/m of undeformed length
     torsion: bool = False  # finite GJ (else torsion is rigid)
     torsional_stiffness: np.ndarray | None = None  # (n,) N m^2; None -> EI / 1.3
-    ei_profile: np.ndarray | None = None  # (n, 2) EI multiplier at start / end of section
+    ei_profile: np.ndarray | None = None  # (n, 2) EI multiplier at start / end (deprecated)
+    ei_gradient: np.ndarray | None = None  # (n,): EI(u) = B (1 + g (1/2 - u))
+    stiffness_scale: np.ndarray | None = None  # (n,) multiplies B
+    radius_scale: np.ndarray | None = None  # (n,) multiplies each section's tendon radius
+    axial_scale: np.ndarray | None = None  # (n,) multiplies K
+    backlash: np.ndarray | None = None  # (3n,) N, dead band on the felt tensions (sequences)
     friction: float = 0.0  # capstan coefficient mu
     load_cell_bias: np.ndarray | None = None  # (3n,) N
     load_cell_gain: np.ndarray | None = None  # (3n,)
@@ -91,6 +113,18 @@ class PhysicsParams:
     def has_helix(self) -> bool:
         return self.helix_rate is not None and bool(np.any(self.helix_rate))
 
+    def ei_multipliers(self) -> np.ndarray:
+        """(n, 2) EI multiplier at the start and the end of every section: the taper
+        ``1 +- g/2`` times the stiffness scale (or the deprecated ``ei_profile``)."""
+        if self.ei_profile is not None:
+            return self.ei_profile
+        n = self.n_sections
+        if self.ei_gradient is None and self.stiffness_scale is None:
+            return np.ones((n, 2))
+        g = self.ei_gradient if self.ei_gradient is not None else np.zeros(n)
+        prof = np.stack([1.0 + g / 2, 1.0 - g / 2], axis=1)
+        return prof if self.stiffness_scale is None else prof * self.stiffness_scale[:, None]
+
     # -- construction -----------------------------------------------------------------
     @classmethod
     def from_arm(cls, arm: ArmParams) -> PhysicsParams:
@@ -106,32 +140,40 @@ class PhysicsParams:
             return cls(n_sections=n)
         if not isinstance(block, Mapping):
             raise PhysicsParamsError(f"{source}: must be a mapping, got {block!r}")
+        if "coupling" in block:
+            raise PhysicsParamsError(
+                f"{source}.coupling: the rod has no coupling rule to change (it is the "
+                "consistent rule); coupling is an effect of the constant-curvature model only")
         _check_keys(block, _TOP_KEYS, source)
         kw: dict[str, Any] = {"n_sections": n}
 
-        g = _sub(block, "gravity", _GRAVITY_KEYS, source)
-        if g is not None:
-            w = f"{source}.gravity"
-            kw["gravity"] = _vector(g.get("vector", [0.0, 0.0, -9.81]), 3, f"{w}.vector")
-            if "linear_density" in g:
-                kw["linear_density"] = _vector(g["linear_density"], n, f"{w}.linear_density",
-                                               nonnegative=True)
-            if "spacer_mass" in g:
-                kw["spacer_mass"] = _vector(g["spacer_mass"], n, f"{w}.spacer_mass",
-                                            nonnegative=True)
-            if "spacers_per_section" in g:
-                counts = _vector(g["spacers_per_section"], n, f"{w}.spacers_per_section",
-                                 nonnegative=True)
-                for i, c in enumerate(counts):
-                    if c != int(c):
-                        raise PhysicsParamsError(f"{w}.spacers_per_section[{i}]: must be a "
-                                                 f"whole number, got {float(c)!r}")
-                kw["spacers_per_section"] = counts.astype(int)
-            if kw.get("spacer_mass") is not None and np.any(kw["spacer_mass"]) and \
-                    kw.get("spacers_per_section") is None:
-                raise PhysicsParamsError(
-                    f"{w}.spacers_per_section: required when spacer_mass is given")
+        for key, instead in LEGACY_KEYS.items():
+            if key in block:
+                _deprecated(f"{source}.{key}", instead)
 
+        def canonical(name: str) -> dict[str, Any] | None:
+            if block.get(name) is None:
+                return None
+            try:
+                return SPECS[name].parse(block[name], n, f"{source}.{name}")
+            except PhysicsParamsError:
+                raise
+            except ArmParamsError as exc:
+                raise PhysicsParamsError(str(exc)) from None
+
+        g = canonical("gravity")
+        if g is not None:
+            kw["gravity"] = g["vector"]
+            if "linear_density" in block["gravity"]:
+                kw["linear_density"] = g["linear_density"]
+            if "spacer_mass" in block["gravity"]:
+                kw["spacer_mass"] = g["spacer_mass"]
+            if "spacers_per_section" in block["gravity"]:
+                kw["spacers_per_section"] = g["spacers_per_section"]
+
+        tl = canonical("tip_load")
+        if tl is not None:
+            kw["tip_force"], kw["tip_moment"] = tl["force"], tl["moment"]
         tw = _sub(block, "tip_wrench", _WRENCH_KEYS, source)
         if tw is not None:
             if "force" in tw:
@@ -139,18 +181,27 @@ class PhysicsParams:
             if "moment" in tw:
                 kw["tip_moment"] = _vector(tw["moment"], 3, f"{source}.tip_wrench.moment")
 
-        if block.get("plane_offset") is not None:
-            kw["plane_offset"] = _vector(block["plane_offset"], n, f"{source}.plane_offset")
+        po = block.get("plane_offset")
+        if isinstance(po, Mapping):
+            kw["plane_offset"] = canonical("plane_offset")["offset"]
+        elif po is not None:
+            _deprecated(f"{source}.plane_offset (a list)", "plane_offset: {offset: [...]}")
+            kw["plane_offset"] = _vector(po, n, f"{source}.plane_offset")
         if block.get("tendon_radius_error") is not None:
             kw["tendon_radius_error"] = _matrix(block["tendon_radius_error"], n,
                                                 TENDONS_PER_SECTION,
                                                 f"{source}.tendon_radius_error")
+        rr = canonical("routing_radius")
+        if rr is not None:
+            kw["radius_scale"] = rr["scale"]
         if block.get("helix_rate") is not None:
             kw["helix_rate"] = _vector(block["helix_rate"], n, f"{source}.helix_rate")
 
         tor = _sub(block, "torsion", _TORSION_KEYS, source)
         if tor is not None:
             enabled = tor.get("enabled", True)
+            if "enabled" in tor:
+                _deprecated(f"{source}.torsion.enabled", "a torsion: block (present = on)")
             if not isinstance(enabled, bool):
                 raise PhysicsParamsError(
                     f"{source}.torsion.enabled: expected true or false, got {enabled!r}")
@@ -159,16 +210,40 @@ class PhysicsParams:
                 kw["torsional_stiffness"] = _vector(tor["torsional_stiffness"], n,
                                                     f"{source}.torsion.torsional_stiffness",
                                                     positive=True)
+            if tor.get("helix_rate") is not None:
+                kw["helix_rate"] = _vector(tor["helix_rate"], n, f"{source}.torsion.helix_rate")
 
         if block.get("ei_profile") is not None:
             kw["ei_profile"] = _matrix(block["ei_profile"], n, 2, f"{source}.ei_profile",
                                        positive=True)
+        nc = canonical("nonconstant_curvature")
+        if nc is not None:
+            kw["ei_gradient"] = nc["ei_gradient"]
+        st = canonical("stiffness")
+        if st is not None:
+            kw["stiffness_scale"] = st["scale"]
+        if kw.get("ei_profile") is not None and (nc is not None or st is not None):
+            raise PhysicsParamsError(f"{source}.ei_profile: give either ei_profile (deprecated) "
+                                     "or nonconstant_curvature/stiffness, not both")
+        ax = canonical("axial_compliance")
+        if ax is not None:
+            kw["axial_scale"] = ax["scale"]
+        bl = canonical("backlash")
+        if bl is not None:
+            kw["backlash"] = bl["width"]
 
-        fr = _sub(block, "friction", _FRICTION_KEYS, source)
-        if fr is not None and fr.get("coefficient") is not None:
-            kw["friction"] = _number(fr["coefficient"], f"{source}.friction.coefficient",
-                                     nonnegative=True)
+        fr = canonical("friction")
+        if fr is not None:
+            if fr["direction"] != "tension":
+                raise PhysicsParamsError(
+                    f"{source}.friction.direction: the simulator reads each tendon's direction "
+                    f"from its tension history ('tension'), got {fr['direction']!r}")
+            kw["friction"] = fr["coefficient"]
 
+        for name, attr in (("load_cell_bias", "bias"), ("load_cell_gain", "gain")):
+            lc_new = canonical(name)
+            if lc_new is not None:
+                kw[name] = lc_new[attr]
         lc = _sub(block, "load_cell", _LOAD_CELL_KEYS, source)
         if lc is not None:
             if lc.get("bias") is not None:
@@ -232,25 +307,33 @@ class PhysicsParams:
         if g:
             out["gravity"] = g
         if np.any(self.tip_force) or np.any(self.tip_moment):
-            out["tip_wrench"] = {"force": _list(self.tip_force),
-                                 "moment": _list(self.tip_moment)}
-        for key in ("plane_offset", "tendon_radius_error", "helix_rate", "ei_profile"):
+            out["tip_load"] = {"force": _list(self.tip_force), "moment": _list(self.tip_moment)}
+        if self.friction:
+            out["friction"] = {"coefficient": float(self.friction)}
+        if self.torsion or self.torsional_stiffness is not None or self.helix_rate is not None:
+            tor: dict[str, Any] = {}
+            if self.helix_rate is not None:
+                tor["helix_rate"] = _list(self.helix_rate)
+            if self.torsional_stiffness is not None:
+                tor["torsional_stiffness"] = _list(self.torsional_stiffness)
+            if not self.torsion:  # helical routing with rigid torsion: the old switch
+                tor["enabled"] = False
+            out["torsion"] = tor
+        for key, name, attr in (("plane_offset", "plane_offset", "offset"),
+                                ("ei_gradient", "nonconstant_curvature", "ei_gradient"),
+                                ("stiffness_scale", "stiffness", "scale"),
+                                ("load_cell_bias", "load_cell_bias", "bias"),
+                                ("load_cell_gain", "load_cell_gain", "gain"),
+                                ("radius_scale", "routing_radius", "scale"),
+                                ("axial_scale", "axial_compliance", "scale"),
+                                ("backlash", "backlash", "width")):
+            val = getattr(self, key)
+            if val is not None:
+                out[name] = {attr: _list(val)}
+        for key in ("tendon_radius_error", "ei_profile"):  # deprecated forms, kept exact
             val = getattr(self, key)
             if val is not None:
                 out[key] = _list(val)
-        if self.torsion or self.torsional_stiffness is not None:
-            out["torsion"] = {"enabled": self.torsion,
-                              "torsional_stiffness": None if self.torsional_stiffness is None
-                              else _list(self.torsional_stiffness)}
-        if self.friction:
-            out["friction"] = {"coefficient": float(self.friction)}
-        lc = {}
-        if self.load_cell_bias is not None:
-            lc["bias"] = _list(self.load_cell_bias)
-        if self.load_cell_gain is not None:
-            lc["gain"] = _list(self.load_cell_gain)
-        if lc:
-            out["load_cell"] = lc
         if (self.moment_law, self.axial_reading, self.shear_stiffness) != (
                 "compressed", "3K", DEFAULT_SHEAR_STIFFNESS):
             out["constitutive"] = {"moment_law": self.moment_law,
@@ -261,6 +344,11 @@ class PhysicsParams:
                              "tolerance": self.solver.tolerance,
                              "max_iterations": self.solver.max_iterations}
         return out
+
+
+def _deprecated(where: str, instead: str) -> None:
+    warnings.warn(f"{where} is deprecated; write {instead} (docs/physics.md)",
+                  DeprecationWarning, stacklevel=4)
 
 
 def _list(a: Any) -> Any:

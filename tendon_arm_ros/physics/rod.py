@@ -158,11 +158,15 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
     steps = np.array([_aligned_steps(base_steps, int(counts[i]), edges[i]) for i in range(n)],
                      dtype=int)
     start = np.concatenate([[0.0], np.cumsum(L)[:-1]])
-    prof = physics.ei_profile if physics.ei_profile is not None else np.ones((n, 2))
+    prof = physics.ei_multipliers()
     ea_factor = 3.0 if physics.axial_reading == "3K" else 1.0
     EA = ea_factor * arm.axial_stiffness * L
-    radius = (arm.tendon_radii + (physics.tendon_radius_error
-                                  if physics.tendon_radius_error is not None else 0.0))
+    if physics.axial_scale is not None:
+        EA = EA * physics.axial_scale
+    radii = arm.tendon_radii if physics.radius_scale is None \
+        else arm.tendon_radii * physics.radius_scale[:, None]
+    radius = (radii + (physics.tendon_radius_error
+                       if physics.tendon_radius_error is not None else 0.0))
     if np.any(radius <= 0):
         raise ValueError("tendon_radius_error makes a tendon radius <= 0")
     # the arm block's plane_offset and the physics block's turn the pattern the same way

@@ -33,14 +33,24 @@ def friction_directions(tension_sequence: np.ndarray) -> np.ndarray:
     return out
 
 
+def felt_tensions(tension_sequence: np.ndarray, physics: PhysicsParams) -> np.ndarray:
+    """The tensions the rod feels along a sequence: through the ``backlash`` dead band
+    when the block has one (a play operator per tendon), else as given."""
+    if physics.backlash is None or not np.any(physics.backlash > 0):
+        return tension_sequence
+    from ..model.augmented import play_operator
+
+    return play_operator(np.asarray(tension_sequence, dtype=float), physics.backlash)
+
+
 def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
                       physics: PhysicsParams | None = None) -> list[Shape]:
     """Quasi-static shapes along a tension sequence (T, 9), each solve warm-started
     from the previous one, friction directions from the tension history."""
-    t = check_tensions(arm, tension_sequence).reshape(-1, arm.n_tendons)
-    directions = friction_directions(t)
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
+    t = felt_tensions(check_tensions(arm, tension_sequence).reshape(-1, arm.n_tendons), physics)
+    directions = friction_directions(t)
     shapes: list[Shape] = []
     previous: Shape | None = None
     for k in range(t.shape[0]):
@@ -60,9 +70,10 @@ def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
         raise ValueError(f"sequences must be (R, T, {arm.n_tendons}), got shape {seqs.shape}")
     R, T = seqs.shape[:2]
     check_tensions(arm, seqs.reshape(-1, arm.n_tendons))
-    directions = np.stack([friction_directions(s) for s in seqs])
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
+    seqs = np.stack([felt_tensions(s, physics) for s in seqs])
+    directions = np.stack([friction_directions(s) for s in seqs])
     out: list[list[Shape]] = [[] for _ in range(R)]
     previous: list[Shape | None] = [None] * R
     for k in range(T):
