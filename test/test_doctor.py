@@ -14,7 +14,12 @@ import pytest
 from test_doctor_data import STATIONS, nominal_arm, recording_with
 
 from tendon_arm_ros.cli import main
-from tendon_arm_ros.diagnosis.doctor import DiagnosisError, Doctor, estimate_noise_floor
+from tendon_arm_ros.diagnosis.doctor import (
+    DiagnosisError,
+    Doctor,
+    estimate_noise_floor,
+    gravity_angles,
+)
 from tendon_arm_ros.diagnosis.recordings import write_csv
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.base import load_model
@@ -33,8 +38,9 @@ def test_gravity_is_found_with_its_parameters_inside_the_intervals(gravity_docto
     d = gravity_doctor.diagnosis_
     assert d.verdict == "gravity"
     chosen = next(f for f in d.findings if f.accepted)
+    tilt, azimuth = gravity_angles(3.0 / 9.2, -1.0 / 9.2)
     truth = {"linear_density_1": 0.03, "linear_density_2": 0.02, "linear_density_3": 0.012,
-             "tilt_x": -3.0 / -9.2, "tilt_y": -1.0 / 9.2}
+             "tilt_deg": tilt, "azimuth_deg": azimuth}
     for name, value in truth.items():
         lo, hi = chosen.intervals[name]
         assert lo <= value <= hi, (name, value, lo, hi)

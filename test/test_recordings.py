@@ -120,8 +120,8 @@ ROW = "{t},1,1,1,1,1,1,1,1,1,0.01,0.02,-1.39"
      r"line 3: time 0.1 is not after the previous row's 0.2"),
     (GOOD_HEADER + "\n" + ROW.format(t=0).replace("0.02", "") + "\n",
      "only some of x, y, z"),
-    (GOOD_HEADER + "\n" + ROW.format(t=0).replace(",1,1,1,1,1,1,1,1,1", ",1,1,-3,1,1,1,1,1,1")
-     + "\n", "negative tension"),
+    (GOOD_HEADER + "\n" + ROW.format(t=0).replace(",1,1,1,1,1,1,1,1,1", ",1,1,-30,1,1,1,1,1,1")
+     + "\n", r"column 't_1_3': tension -30.0 N is more than 20 N below zero"),
     (GOOD_HEADER + "\n" + ROW.format(t=0) + ",7\n", "expected 13 fields, got 14"),
     (GOOD_HEADER + "\n" + ROW.format(t="abc") + "\n", "column 'time': not a number: 'abc'"),
     (GOOD_HEADER + "\n", "no data rows"),

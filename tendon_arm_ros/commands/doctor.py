@@ -26,12 +26,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=int, default=0, help="seed of the held-out pose split")
     d.add_argument("--loss", default="linear", choices=("linear", "soft_l1", "huber", "cauchy"),
                    help="fit loss; soft_l1 for sessions with transients (scale 3 sigma)")
+    d.add_argument("--selection", choices=("conditional", "shortlist"), default="conditional",
+                   help="forward selection conditional on the current model with a second look "
+                        "(default), or the older shortlist ranked against the baseline")
     d.add_argument("--quiet", action="store_true", help="no progress on stderr")
     d.set_defaults(func=run_diagnose)
 
     p = sub.add_parser("prove", help="diagnose recordings with a concealed effect, blind, and "
                                      "score the doctor")
-    p.add_argument("--trials", type=int, default=104, help="number of trials (default 104)")
+    p.add_argument("--trials", type=int, default=160, help="number of trials (default 160)")
+    p.add_argument("--selection", choices=("conditional", "shortlist"), default="conditional",
+                   help="the doctor's selection rule (shortlist: the older one, a baseline)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the full result as JSON")
     p.add_argument("--jobs", type=int, default=None, help="parallel jobs (default: all cores)")
@@ -63,7 +68,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     if args.effects:
         candidates = [e.strip() for e in args.effects.split(",") if e.strip()]
     doc = Doctor(candidates, noise_floor_m=args.noise_floor, max_effects=args.max_effects,
-                 seed=args.seed, loss=args.loss,
+                 seed=args.seed, loss=args.loss, selection=args.selection,
                  progress=_progress(args.quiet or args.json)).fit(rec, arm)
     if args.export:
         doc.export(args.export)
@@ -76,7 +81,8 @@ def run_diagnose(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(d.to_dict(), indent=2, default=float))
         return 0
-    print(f"verdict: {d.verdict if isinstance(d.verdict, str) else ' + '.join(d.verdict)}")
+    print(f"verdict: {d.verdict if isinstance(d.verdict, str) else ' + '.join(d.verdict)}"
+          f" ({d.status.replace('_', ' ')})")
     print(d.statement)
     b = d.baseline
     print(f"baseline: train {b['train_rms_m'] * 1e3:.2f} mm, held-out "
@@ -102,6 +108,6 @@ def run_prove(args: argparse.Namespace) -> int:
         raise ValueError("--trials must be >= 1")
     report = prove(args.trials, args.seed, jobs=args.jobs, backend=args.backend,
                    scheduler=args.scheduler, nominal_path=args.arm, source=args.source,
-                   progress=_progress(args.quiet or args.json))
+                   progress=_progress(args.quiet or args.json), selection=args.selection)
     print(report_json(report) if args.json else report.text())
     return 0

@@ -23,11 +23,20 @@ What it does with a recording (time-ordered tensions and measured markers):
    more than ``ic_threshold``; every fitted parameter is physically plausible;
    and the baseline misses by more than ``noise_factor`` times the noise floor
    in the first place (else the verdict is ``none``);
-4. forward selection adds further effects to the best one while each addition
-   clears the same tests against the model before it;
+4. forward selection, conditional on the current model: at every step every
+   remaining candidate is scored against the current augmented model (a score /
+   Lagrange-multiplier test from the residual Jacobian: the residual sum of squares
+   one Gauss-Newton step over the current and the new parameters would remove), the
+   best few are refitted jointly and the addition must clear the same tests against
+   the model before it; a small beam over the first picks and a backward-elimination
+   pass after every addition give a second look, so a near-tie at step one cannot
+   lock out the true combination.  Every candidate and combination is scored on the
+   same training rows with the same residual and criterion;
 5. effects whose held-out fits are too close to call are reported as not
    identifiable on this data, with the experiment (from the library) that
-   separates them.
+   separates them; a final model that still misses by more than
+   ``explain_factor`` times the noise floor is reported as partly explained, with
+   what is left, where (the locator on the final residual) and what to record.
 
 Parameter intervals are 95 % Wald intervals from the Jacobian with a covariance
 that is robust to residuals correlated within a pose group and to a slightly
@@ -53,11 +62,14 @@ from ..model.base import ArmModel, model_from_params
 from ..model.params import ArmParams, ArmParamsError
 from .effects import EFFECTS, Effect, describe_parameters, effect
 from .locate import locate
-from .recordings import Recording, RecordingError
+from .recordings import NEGATIVE_READING_LIMIT, Recording, RecordingError
 from .uncertainty import Z95, covariance_from_information
 
 DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
 LOAD_EFFECTS = ("gravity", "tip_load")
+SELECTIONS = ("conditional", "shortlist")
+BEAM_REACH = 1.5  # first picks within this factor of the best held-out RMS are followed
+STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
 
 
 class DiagnosisError(ValueError):
@@ -83,6 +95,7 @@ class Finding:
     sol: Any = field(default=None, repr=False)
     rows: np.ndarray = field(default=None, repr=False)
     history: bool = False
+    corr: np.ndarray = field(default=None, repr=False)  # parameter correlation (plain)
 
     @property
     def names(self) -> list[str]:
@@ -106,9 +119,11 @@ class Diagnosis:
     warnings: list[str]
     statement: str
     timing_s: float = 0.0
+    status: str = "explained"  # one of STATUSES
+    remaining: dict[str, Any] | None = None  # what the final model leaves (partly explained)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"verdict": self.verdict,
+        return {"verdict": self.verdict, "status": self.status, "remaining": self.remaining,
                 "findings": [f.to_dict() for f in self.findings],
                 "baseline": self.baseline, "final_model": self.final_model,
                 "location": self.location, "noise_floor_m": self.noise_floor_m,
@@ -170,12 +185,136 @@ def _check_inputs(rec: Any, arm: Any) -> None:
         raise DiagnosisError(f"{rec.source}: marker station section "
                              f"{int(rec.marker_stations[bad][0, 0])} does not exist on the "
                              f"{arm.n_sections}-section arm {arm.source}")
-    if not np.all(np.isfinite(rec.tensions)) or np.any(rec.tensions < 0):
-        raise DiagnosisError(f"{rec.source}: tensions must be finite and >= 0 N")
+    if not np.all(np.isfinite(rec.tensions)):
+        raise DiagnosisError(f"{rec.source}: tensions must be finite")
+    if np.any(rec.tensions < -NEGATIVE_READING_LIMIT):
+        raise DiagnosisError(f"{rec.source}: a tension reads {rec.tensions.min():.1f} N, more "
+                             f"than {NEGATIVE_READING_LIMIT:g} N below zero: not a load-cell "
+                             "offset")
     seen = rec.visible()
     if seen.sum() < 10:
         raise DiagnosisError(f"{rec.source}: only {int(seen.sum())} visible marker samples; "
                              "need at least 10 to diagnose")
+
+
+@dataclass(frozen=True)
+class Rules:
+    """The decision rules a candidate must clear against its reference model."""
+
+    min_gain: float = 0.1  # held-out RMS at least this much lower (relative)
+    min_explained: float = 0.3  # share of the reference's error variance above the noise
+    ic_threshold: float = 10.0  # the information criterion must drop by more than this
+    noise_factor: float = 1.25  # the reference must miss by more than this x the floor
+
+
+def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
+          implausible_reason: str, floor: float, rules: Rules) -> tuple[bool, str]:
+    """Accept a candidate against its reference model only if it clears every gate;
+    returns (accepted, reason), the reason listing every gate it fails."""
+    excess = ref_heldout ** 2 - floor ** 2
+    explained = (ref_heldout ** 2 - heldout ** 2) / excess if excess > 0 else 0.0
+    gain = 1.0 - heldout / ref_heldout
+    fails = []
+    if ref_heldout <= rules.noise_factor * floor:
+        fails.append(f"the reference model is already within {rules.noise_factor:g}x the "
+                     f"noise floor ({ref_heldout * 1e3:.2f} vs {floor * 1e3:.2f} mm)")
+    if gain < rules.min_gain:
+        fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
+                     f"(needs {100 * rules.min_gain:.0f} %)")
+    if explained < rules.min_explained:
+        fails.append(f"explains {100 * max(explained, 0):.0f} % of the error above the noise "
+                     f"(needs {100 * rules.min_explained:.0f} %)")
+    if delta_ic > -rules.ic_threshold:
+        fails.append(f"information criterion changes by {delta_ic:+.1f} "
+                     f"(needs < -{rules.ic_threshold:g})")
+    if not plausible:
+        fails.append(implausible_reason or "implausible fitted parameters")
+    if fails:
+        return False, "; ".join(fails)
+    return True, ("clears every test: held-out RMS "
+                  f"{ref_heldout * 1e3:.2f} -> {heldout * 1e3:.2f} mm "
+                  f"({100 * gain:.0f} % lower, {100 * explained:.0f} % of the excess over "
+                  f"noise), IC {delta_ic:+.1f}, parameters plausible")
+
+
+def gravity_angles(tilt_x: float, tilt_y: float) -> tuple[float, float]:
+    """Gravity direction ``(tilt_x, tilt_y, -1)`` as angles a person reads: the tilt
+    from -z (0 hanging plumb, 90 lying) and the azimuth of the lean from +x toward +y,
+    in degrees (-180, 180]."""
+    return (math.degrees(math.atan(math.hypot(tilt_x, tilt_y))),
+            math.degrees(math.atan2(tilt_y, tilt_x)))
+
+
+def readable_gravity(f: Finding) -> None:
+    """Replace the fit's ``tilt_x``/``tilt_y`` (a projection, unreadable with its
+    interval) by ``tilt_deg`` in [0, 180] and ``azimuth_deg`` in (-180, 180], with 95 %
+    intervals by the delta method that respect those ranges: a tilt interval reaching
+    0 leaves the azimuth undetermined ([-180, 180]); an azimuth interval through +-180
+    is written with lo > hi."""
+    if "tilt_x" not in f.parameters:
+        return
+    tx, ty = f.parameters["tilt_x"], f.parameters["tilt_y"]
+    hx = 0.5 * (f.intervals["tilt_x"][1] - f.intervals["tilt_x"][0]) / Z95
+    hy = 0.5 * (f.intervals["tilt_y"][1] - f.intervals["tilt_y"][0]) / Z95
+    names = list(f.parameters)
+    rho_xy = 0.0
+    if f.corr is not None and f.corr.shape[0] == len(names):
+        rho_xy = float(f.corr[names.index("tilt_x"), names.index("tilt_y")])
+    cov = np.array([[hx * hx, rho_xy * hx * hy], [rho_xy * hx * hy, hy * hy]])
+    tilt, az = gravity_angles(tx, ty)
+    rho = math.hypot(tx, ty)
+    if rho > 1e-9 and np.all(np.isfinite(cov)):
+        g_tilt = np.array([tx, ty]) / (rho * (1.0 + rho * rho))
+        g_az = np.array([-ty, tx]) / (rho * rho)
+        h_tilt = math.degrees(Z95 * math.sqrt(max(float(g_tilt @ cov @ g_tilt), 0.0)))
+        h_az = math.degrees(Z95 * math.sqrt(max(float(g_az @ cov @ g_az), 0.0)))
+    else:
+        h_tilt = math.degrees(math.atan(Z95 * math.sqrt(max(hx * hx + hy * hy, 0.0)))) \
+            if np.all(np.isfinite(cov)) else 180.0
+        h_az = math.inf
+    tilt_iv = [max(0.0, tilt - h_tilt), min(180.0, tilt + h_tilt)]
+    if tilt_iv[0] <= 0.0 or not math.isfinite(h_az) or h_az >= 180.0:
+        az_iv = [-180.0, 180.0]
+    else:
+        def wrap(a: float) -> float:
+            return (a + 180.0) % 360.0 - 180.0
+        az_iv = [wrap(az - h_az), wrap(az + h_az)]
+    params, ints = {}, {}
+    for k, v in f.parameters.items():
+        if k == "tilt_x":
+            params["tilt_deg"], ints["tilt_deg"] = tilt, tilt_iv
+            params["azimuth_deg"], ints["azimuth_deg"] = az, az_iv
+        elif k != "tilt_y":
+            params[k], ints[k] = v, f.intervals[k]
+    f.parameters, f.intervals = params, ints
+
+
+def record_advice(loc: dict[str, Any], rec: Recording) -> str:
+    """Which recording would expose what a model leaves, from where its residual is."""
+    advice = []
+    if rec.n_markers < 3:
+        advice.append("markers at the end of every section and in the middle of the tip "
+                      "section (3_50)")
+    if loc.get("hysteresis_pairs", 0) and loc.get("hysteresis_m", 0.0) > 2 * (
+            loc.get("noise_floor_m") or 0.0):
+        advice.append("each tendon loaded and unloaded in small and large steps (friction "
+                      "vs a dead band)")
+    world = loc.get("world", {})
+    if world.get("mean_share", 0.0) > 0.3:
+        advice.append("the arm hanging and tilted, and poses that bend the tip section both "
+                      "ways (loads and load-cell offsets)")
+    share = {k: v for k, v in loc.get("bending_plane_share", {}).items() if math.isfinite(v)}
+    if share and max(share, key=share.get) == "tangential":
+        advice.append("plane sweeps of every section with a mid-section marker (offsets vs "
+                      "helical routing)")
+    if share and max(share, key=share.get) == "radial":
+        advice.append("distal tendons loaded alone and tendons of one section one at a time "
+                      "(coupling, radius, stiffness, gain)")
+    if share and max(share, key=share.get) == "axial":
+        advice.append("every tendon pulled together in steps (axial compliance)")
+    if not advice:
+        advice.append("repeated cycles with holds of several samples at more poses")
+    return "; ".join(advice)
 
 
 class Doctor:
@@ -193,8 +332,9 @@ class Doctor:
                  max_load_fit_samples: int = 100, arm_tolerance: float = 0.005,
                  extra_noise_factor: float = 1.5, settle: bool = True,
                  loss: str = "linear",
-                 second_candidates: int = 3, progress: Callable[[str], None] | None = None
-                 ) -> None:
+                 second_candidates: int = 3, progress: Callable[[str], None] | None = None,
+                 selection: str = "conditional", beam_width: int = 3,
+                 explain_factor: float = 1.5) -> None:
         names = list(EFFECT_NAMES if candidates is None else candidates)
         for n in names:
             effect(n)
@@ -213,8 +353,14 @@ class Doctor:
         self.extra_noise_factor = extra_noise_factor
         self.settle = settle
         self.loss = loss  # 'soft_l1' etc. for sessions with transients (scale: 3 sigma)
-        self.second_candidates = second_candidates
+        self.second_candidates = second_candidates  # refits per step (both selections)
         self.progress = progress
+        if selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {', '.join(SELECTIONS)}, "
+                             f"got {selection!r}")
+        self.selection = selection  # 'shortlist': the selection before issue 11 (baseline)
+        self.beam_width = beam_width
+        self.explain_factor = explain_factor
 
     # ------------------------------------------------------------------ helpers
     def _say(self, msg: str) -> None:
@@ -277,8 +423,10 @@ class Doctor:
         params = [p for e in effects for p in e.parameters(self.arm_)]
         history = any(e.history for e in effects)
         # load effects iterate the shape to a fixed point: fit them on fewer poses
-        rows = self.fit_rows_light_ if any(n in LOAD_EFFECTS for n in names) and not history \
-            else self.fit_rows_
+        # one yardstick: every candidate on the same rows (the old shortlist selection
+        # fitted the load effects on a lighter subset)
+        rows = self.fit_rows_light_ if self.selection == "shortlist" and not history \
+            and any(n in LOAD_EFFECTS for n in names) else self.fit_rows_
         lo = np.array([p.bounds[0] for p in params])
         hi = np.array([p.bounds[1] for p in params])
         scale = np.array([p.scale for p in params])
@@ -325,6 +473,7 @@ class Doctor:
         heldout = self._rms(block, self.test_rows_, history)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
         base_ic = self._baseline_ic(rows)
+        self._last_corr = np.eye(len(params))
         intervals = self._intervals(best, rows, len(params))
         par = {p.name: float(v) for p, v in zip(params, x, strict=True)}
         ints = {p.name: [float(v - h), float(v + h)]
@@ -334,7 +483,7 @@ class Doctor:
         f = Finding(names[0] if len(names) == 1 else names, par, ints, train_rms, heldout,
                     ic - base_ic, False, "", x=x, block=block,
                     plausible=not implausible, n_scalar=n_scalar, sol=best, rows=rows,
-                    history=history)
+                    history=history, corr=self._last_corr)
         if implausible:
             f.reason = f"implausible fitted value(s): {', '.join(implausible)}"
         return f
@@ -419,17 +568,22 @@ class Doctor:
             dof = max(n - p, 1)
             cov_plain = bread * float(r @ r) / dof
             var = np.maximum(np.diag(cov_robust), np.diag(cov_plain))
+            sd = np.sqrt(np.maximum(np.diag(cov_plain), 1e-300))
+            self._last_corr = np.clip(cov_plain / np.outer(sd, sd), -1.0, 1.0)
         var = np.where(np.isfinite(var), var, np.inf)  # unseen direction: unbounded
         return Z95 * np.sqrt(np.maximum(var, 0.0))
 
-    def _starts(self, name: str) -> list[np.ndarray] | None:
+    def _starts(self, name: str, direction: np.ndarray | None = None
+                ) -> list[np.ndarray] | None:
+        """Starting values: a load starts along the world offset of the residual
+        (``direction``, the baseline's by default); None for the null values."""
         e = EFFECTS[name]
         params = e.parameters(self.arm_)
         x0 = np.array([p.initial for p in params])
-        world = self.location_["world"]
-        mean = np.asarray(world["mean_vector_m"])
-        offset = world["mean_share"] > 0.3 and np.linalg.norm(mean) > 0
-        direction = mean / np.linalg.norm(mean) if offset else np.array([0.0, 0.0, -1.0])
+        if direction is None:
+            direction = self._world_direction(None)
+        offset = direction is not None
+        direction = direction if offset else np.array([0.0, 0.0, -1.0])
         if name == "gravity":
             # start from a hanging arm, or from the common world offset the residual shows
             n = self.arm_.n_sections
@@ -451,53 +605,54 @@ class Doctor:
     def _judge(self, f: Finding, ref_heldout: float, ref: Finding | None, floor: float,
                noise_factor: float | None = None) -> None:
         """Set ``accepted`` and ``reason`` of ``f`` against a reference model (the
-        baseline when ``ref`` is None)."""
+        baseline when ``ref`` is None), by :func:`judge`."""
         noise_factor = self.noise_factor if noise_factor is None else noise_factor
         if not math.isfinite(f.heldout_rms_m):
             f.accepted, f.reason = False, f.reason or "no held-out error (fit failed)"
             return
-        excess = ref_heldout ** 2 - floor ** 2
-        explained = (ref_heldout ** 2 - f.heldout_rms_m ** 2) / excess if excess > 0 else 0.0
-        gain = 1.0 - f.heldout_rms_m / ref_heldout
         if ref is None:
             dic = f.delta_ic
         else:  # per-scalar change when the two were fitted on different pose sets
             n = max(f.n_scalar, ref.n_scalar)
             dic = (f.delta_ic / f.n_scalar - ref.delta_ic / ref.n_scalar) * n
-        fails = []
-        if ref_heldout <= noise_factor * floor:
-            fails.append(f"the reference model is already within {noise_factor:g}x the "
-                         f"noise floor ({ref_heldout * 1e3:.2f} vs {floor * 1e3:.2f} mm)")
-        if gain < self.min_gain:
-            fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
-                         f"(needs {100 * self.min_gain:.0f} %)")
-        if explained < self.min_explained:
-            fails.append(f"explains {100 * max(explained, 0):.0f} % of the error above the noise "
-                         f"(needs {100 * self.min_explained:.0f} %)")
-        if dic > -self.ic_threshold:
-            fails.append(f"information criterion changes by {dic:+.1f} "
-                         f"(needs < -{self.ic_threshold:g})")
-        if not f.plausible:
-            fails.append(f.reason)
-        f.accepted = not fails
-        f.reason = ("clears every test: held-out RMS "
-                    f"{ref_heldout * 1e3:.2f} -> {f.heldout_rms_m * 1e3:.2f} mm "
-                    f"({100 * gain:.0f} % lower, {100 * explained:.0f} % of the excess over "
-                    f"noise), IC {dic:+.1f}, parameters plausible") if not fails \
-            else "; ".join(fails)
+        rules = Rules(self.min_gain, self.min_explained, self.ic_threshold, noise_factor)
+        f.accepted, f.reason = judge(f.heldout_rms_m, ref_heldout, dic, f.plausible,
+                                     f.reason, floor, rules)
 
     # ------------------------------------------------------------------ public
     def fit(self, recording: Recording, arm: ArmParams) -> Doctor:
+        """Diagnose ``recording`` against ``arm``: one method per step."""
         t_start = time.perf_counter()
+        self._prepare(recording, arm)
+        self._baseline()
+        singles = self._candidates()
+        if self.selection == "shortlist":
+            chosen, combos = self._select_shortlist(singles)
+        else:
+            chosen, combos = self._select_conditional(singles)
+        self._identifiability(singles, chosen)
+        self._finalise(singles + combos, chosen)
+        self._conclude(chosen, time.perf_counter() - t_start)
+        return self
+
+    # step 0: inputs, hold-out split, rows, noise floor
+    def _prepare(self, recording: Recording, arm: ArmParams) -> None:
         _check_inputs(recording, arm)
-        floor = self.noise_floor_m or estimate_noise_floor(recording)
         settled = settled_samples(recording) if self.settle else None
-        notes: list[str] = []
+        self.warnings_: list[str] = []
         if settled is not None and settled.sum() >= 10:
-            notes.append(f"used the settled second half of every pose's samples "
-                         f"({int(settled.sum())} of {recording.n_samples}); the rest are "
-                         "ramps and settling, which a static model does not describe")
+            self.warnings_.append(
+                f"used the settled second half of every pose's samples ({int(settled.sum())} of "
+                f"{recording.n_samples}); the rest are ramps and settling, which a static model "
+                "does not describe")
             recording = recording.select(settled)
+        low = recording.tensions < 0
+        if low.any():
+            k = int(np.argmin(recording.tensions.min(axis=0)))
+            self.warnings_.append(
+                f"{int(low.any(axis=1).sum())} samples report a tension below zero (lowest "
+                f"{recording.tensions[:, k].min():.2f} N on {arm.joint_names[k]}): read as data "
+                "(a load cell's bias; the nominal model takes them as slack)")
         self.recording_ = recording
         self.arm_ = arm
         self._warm = {}
@@ -516,126 +671,385 @@ class Doctor:
         else:
             self.fit_rows_light_ = rows
         self.test_rows_ = np.flatnonzero(test)
-        warnings: list[str] = list(notes)
+        floor = self.noise_floor_m or estimate_noise_floor(recording)
+        if floor is None:
+            floor = self._neighbour_noise_floor()
+            if floor is not None:
+                self.warnings_.append(
+                    f"the recording has no repeated samples at a hold; the noise floor "
+                    f"{floor * 1e3:.2f} mm was estimated from the nominal model's residual at "
+                    "neighbouring tensions (record each pose for several samples to measure it)")
         if floor is None:
             floor = DEFAULT_NOISE_FLOOR
-            warnings.append(f"the recording has no repeated samples at a hold, so the noise floor "
-                            f"cannot be measured; assumed {floor * 1e3:.2f} mm (record each "
-                            "pose for several samples)")
+            self.warnings_.append(
+                f"the recording has no repeated samples at a hold, so the noise floor cannot "
+                f"be measured; assumed {floor * 1e3:.2f} mm (record each pose for several "
+                "samples)")
         self.noise_floor_ = floor
-        # baseline
-        base_pred = model_from_params(arm).markers(recording.tensions, recording.marker_stations)
-        self.location_ = locate(recording, arm, base_pred, floor)
+
+    def _neighbour_noise_floor(self) -> float | None:
+        """Noise from a recording without holds: the nominal model's error changes
+        smoothly with the tensions, so the difference of the residuals of two samples at
+        nearly the same tensions is mostly noise (twice its variance).  Each sample is
+        paired with its nearest neighbour in tension space; the median absolute deviation
+        of the pairs whose tensions differ by less than 5 % of the tension range counts."""
+        rec = self.recording_
+        t = np.maximum(rec.tensions, 0.0)
+        pred = model_from_params(self.arm_).markers(t, rec.marker_stations)
+        r = rec.markers - pred
+        d2 = np.sum((t[:, None, :] - t[None, :, :]) ** 2, axis=2)
+        np.fill_diagonal(d2, np.inf)
+        near = np.argmin(d2, axis=1)
+        span = float(np.max(t) - np.min(t)) or 1.0
+        close = np.sqrt(d2[np.arange(t.shape[0]), near]) < 0.05 * span
+        if close.sum() < 10:
+            return None
+        d = (r - r[near])[close]
+        d = d[np.all(np.isfinite(d), axis=-1)]
+        if d.size < 30:
+            return None
+        sigma = 1.482602218505602 * float(np.median(np.abs(d))) / math.sqrt(2.0)
+        return float(sigma * math.sqrt(3.0))
+
+    # step 1: the baseline and where it fails
+    def _baseline(self) -> None:
+        rec, arm, floor = self.recording_, self.arm_, self.noise_floor_
+        base_pred = model_from_params(arm).markers(np.maximum(rec.tensions, 0.0),
+                                                   rec.marker_stations)
+        self.location_ = locate(rec, arm, base_pred, floor)
         self._baseline_ic_cache: dict[tuple[int, int], float] = {}
+        rows = self.fit_rows_
         r_train = self._residuals({}, rows, False)
-        n_scalar = int(np.sum(recording.visible()[rows])) * 3
-        base_train = math.sqrt(float(r_train @ r_train) / max(n_scalar / 3, 1))
-        base_held = self._rms({}, self.test_rows_, False)
-        per_section = self.location_["per_section_rms_m"]
-        self._say(f"baseline: train {base_train * 1e3:.2f} mm, held-out {base_held * 1e3:.2f} mm, "
-                  f"noise floor {floor * 1e3:.2f} mm")
-        # single candidates
+        n_scalar = int(np.sum(rec.visible()[rows])) * 3
+        self.base_train_ = math.sqrt(float(r_train @ r_train) / max(n_scalar / 3, 1))
+        self.base_held_ = self._rms({}, self.test_rows_, False)
+        self._say(f"baseline: train {self.base_train_ * 1e3:.2f} mm, held-out "
+                  f"{self.base_held_ * 1e3:.2f} mm, noise floor {floor * 1e3:.2f} mm")
+
+    # step 2: every candidate on its own against the baseline
+    def _candidates(self) -> list[Finding]:
         findings: list[Finding] = []
         for name in self.candidates:
-            if EFFECTS[name].parameters(arm) == []:
+            if EFFECTS[name].parameters(self.arm_) == []:
                 continue
             t0 = time.perf_counter()
             f = self._fit_effects([name], self._starts(name))
-            self._judge(f, base_held, None, floor)
+            self._judge(f, self.base_held_, None, self.noise_floor_)
             findings.append(f)
             self._say(f"  {name:22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  dIC "
                       f"{f.delta_ic:+10.1f}  {'ACCEPT' if f.accepted else 'reject'}  "
                       f"({time.perf_counter() - t0:.1f} s)")
+        return findings
+
+    # step 3a: the selection before issue 11 (kept as the benchmark's baseline)
+    def _select_shortlist(self, findings: list[Finding]
+                          ) -> tuple[Finding | None, list[Finding]]:
+        floor = self.noise_floor_
         accepted = sorted([f for f in findings if f.accepted], key=lambda f: f.heldout_rms_m)
-        chosen: Finding | None = accepted[0] if accepted else None
-        # identifiability: accepted rivals within reach of the best
-        if chosen is not None:
-            excess = base_held ** 2 - floor ** 2
-            for rival in accepted[1:]:
-                close = (rival.heldout_rms_m ** 2 - chosen.heldout_rms_m ** 2) < 0.15 * excess \
-                    or rival.heldout_rms_m < 1.1 * chosen.heldout_rms_m
-                if close:
-                    how = EFFECTS[chosen.effect].separates.get(rival.effect) or \
-                        EFFECTS[rival.effect].separates.get(chosen.effect) or \
-                        "poses that load each tendon alone, plane sweeps per section and " \
-                        "mid-section markers"
-                    warnings.append(
-                        f"{chosen.effect} and {rival.effect} both explain this data (held-out "
-                        f"{chosen.heldout_rms_m * 1e3:.2f} vs {rival.heldout_rms_m * 1e3:.2f} "
-                        f"mm): not identifiable here; to separate them, record {how}.")
-        # forward selection
+        if not accepted:
+            return None, []
         combos: list[Finding] = []
-        if chosen is not None:
-            current = chosen
+        current = accepted[0]
+        while (len(current.names) < self.max_effects
+               and current.heldout_rms_m > self.extra_noise_factor * floor):
+            others = sorted([f for f in findings if f.effect not in current.names
+                             and math.isfinite(f.delta_ic)], key=lambda f: f.delta_ic)
+            best_next: Finding | None = None
+            for other in others[:self.second_candidates]:
+                names = [*current.names, other.effect]
+                f = self._fit_effects(names, [np.concatenate([current.x, other.x])])
+                self._judge(f, current.heldout_rms_m, current, floor, self.extra_noise_factor)
+                combos.append(f)
+                if f.accepted and (best_next is None
+                                   or f.heldout_rms_m < best_next.heldout_rms_m):
+                    best_next = f
+            if best_next is None:
+                break
+            current = best_next
+        return current, combos
+
+    # step 3b: forward selection conditional on the current model, with a second look
+    def _select_conditional(self, findings: list[Finding]
+                            ) -> tuple[Finding | None, list[Finding]]:
+        floor = self.noise_floor_
+        accepted = sorted([f for f in findings if f.accepted], key=lambda f: f.heldout_rms_m)
+        if not accepted:
+            return None, []
+        self._fitted: dict[frozenset[str], Finding] = {frozenset(f.names): f for f in findings}
+        combos: list[Finding] = []
+        finals: list[Finding] = []
+        # the beam: the first pick and every near-tie of it (a stand-in for a bigger
+        # effect can beat the true one on its own by a little)
+        lead = accepted[0].heldout_rms_m
+        beam = [f for f in accepted[:self.beam_width] if f.heldout_rms_m <= BEAM_REACH * lead]
+        for start in beam:
+            current, seen = start, {frozenset(start.names)}
             while (len(current.names) < self.max_effects
                    and current.heldout_rms_m > self.extra_noise_factor * floor):
-                others = sorted([f for f in findings if f.effect not in current.names
-                                 and math.isfinite(f.delta_ic)], key=lambda f: f.delta_ic)
-                best_next: Finding | None = None
-                for other in others[:self.second_candidates]:
-                    names = [*current.names, other.effect]
-                    start = np.concatenate([current.x, other.x])
-                    f = self._fit_effects(names, [start])
-                    self._judge(f, current.heldout_rms_m, current, floor,
-                                self.extra_noise_factor)
-                    combos.append(f)
-                    self._say(f"  {'+'.join(names):22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm"
-                              f"  {'ACCEPT' if f.accepted else 'reject'}")
-                    if f.accepted and (best_next is None
-                                       or f.heldout_rms_m < best_next.heldout_rms_m):
-                        best_next = f
-                if best_next is None:
+                nxt = self._forward_step(current, combos)
+                if nxt is None:
                     break
-                current = best_next
-            chosen = current
-        for f in findings + combos:
+                nxt = self._backward_step(nxt, combos)
+                key = frozenset(nxt.names)
+                if key in seen:
+                    current = nxt
+                    break
+                seen.add(key)
+                current = nxt
+            finals.append(current)
+        best = min(f.heldout_rms_m for f in finals)
+        close = [f for f in finals if f.heldout_rms_m <= (1.0 + 0.5 * self.min_gain) * best]
+        chosen = min(close, key=lambda f: (len(f.names), f.delta_ic))
+        return chosen, combos
+
+    def _forward_step(self, current: Finding, combos: list[Finding]) -> Finding | None:
+        """Score every remaining candidate against ``current`` (score test), refit the
+        best ``second_candidates`` jointly, and return the best accepted addition."""
+        floor = self.noise_floor_
+        scores = self._score_candidates(current)
+        if not scores:
+            return None
+        ranked = sorted(scores, key=lambda kv: kv[1])
+        self._say("  score test vs " + "+".join(current.names) + ": " + ", ".join(
+            f"{n} {v:+.0f}" for n, v in ranked[:6]))
+        best: Finding | None = None
+        for name, _score in ranked[:self.second_candidates]:
+            names = [*current.names, name]
+            key = frozenset(names)
+            if key in self._fitted:
+                f = self._fitted[key]
+            else:
+                f = self._fit_effects(names, [np.concatenate([current.x, self._start_x(
+                    name, current)])])
+                self._fitted[key] = f
+                combos.append(f)
+            self._judge(f, current.heldout_rms_m, current, floor, self.extra_noise_factor)
+            self._say(f"  {'+'.join(names):30s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  "
+                      f"{'ACCEPT' if f.accepted else 'reject'}")
+            if f.accepted and (best is None or f.heldout_rms_m < best.heldout_rms_m):
+                best = f
+        return best
+
+    def _backward_step(self, f: Finding, combos: list[Finding]) -> Finding:
+        """After an addition, drop every earlier effect the model no longer needs: an
+        effect stays only if adding it back to the rest clears the tests."""
+        floor = self.noise_floor_
+        current = f
+        for name in list(current.names[:-1]):
+            if len(current.names) < 2:
+                break
+            rest = [n for n in current.names if n != name]
+            key = frozenset(rest)
+            reduced = self._fitted.get(key)
+            if reduced is None:
+                reduced = self._fit_effects(rest, [np.concatenate([
+                    current.x[self._slice(current.names, n)] for n in rest])])
+                self._fitted[key] = reduced
+                combos.append(reduced)
+            trial = Finding(current.effect, {}, {}, current.train_rms_m, current.heldout_rms_m,
+                            current.delta_ic, False, "", plausible=current.plausible,
+                            n_scalar=current.n_scalar)
+            self._judge(trial, reduced.heldout_rms_m, reduced, floor, self.extra_noise_factor)
+            if not trial.accepted and math.isfinite(reduced.heldout_rms_m) and reduced.plausible:
+                self._say(f"  backward: {name} no longer needed with {'+'.join(rest)}")
+                current = reduced
+        return current
+
+    def _slice(self, names: list[str], name: str) -> slice:
+        k = 0
+        for n in names:
+            m = len(EFFECTS[n].parameters(self.arm_))
+            if n == name:
+                return slice(k, k + m)
+            k += m
+        raise KeyError(name)
+
+    def _start_x(self, name: str, current: Finding) -> np.ndarray:
+        """Null values of ``name``'s parameters (a direction for loads from the current
+        residual's world offset)."""
+        starts = self._starts(name, self._world_direction(current))
+        if starts:
+            return starts[0]
+        return np.array([p.initial for p in EFFECTS[name].parameters(self.arm_)])
+
+    def _world_direction(self, f: Finding | None) -> np.ndarray | None:
+        """Unit mean residual vector (measured - model) of ``f`` on the training rows,
+        when it holds a sizeable share of the residual; else None."""
+        rows = self.fit_rows_
+        if f is None:
+            world = self.location_["world"]
+            mean, share = np.asarray(world["mean_vector_m"]), world["mean_share"]
+        else:
+            r = -(self._residuals(f.block, rows, f.history).reshape(rows.size, -1, 3))
+            seen = np.all(self.recording_.visible()[rows][..., None], axis=-1)
+            v = r[seen] if seen.any() else r.reshape(-1, 3)
+            mean = v.mean(axis=0)
+            share = float(mean @ mean / max(np.mean(np.sum(v ** 2, axis=1)), 1e-300))
+        if share > 0.3 and np.linalg.norm(mean) > 0:
+            return mean / np.linalg.norm(mean)
+        return None
+
+    def _score_candidates(self, current: Finding) -> list[tuple[str, float]]:
+        """Score test of every remaining candidate against ``current``: the residual sum
+        of squares one Gauss-Newton step over the current and the candidate's parameters
+        removes (its Lagrange-multiplier statistic times sigma^2), as the change of the
+        same information criterion a full refit is judged by."""
+        rows, arm = self.fit_rows_, self.arm_
+        n_data = rows.size * self.recording_.n_markers * 3
+        out: list[tuple[str, float]] = []
+        if current.sol is None:
+            return out
+        r0 = current.sol.fun[:n_data]
+        J0 = current.sol.jac[:n_data]
+        rss = float(r0 @ r0)
+        n_scalar = current.n_scalar
+        for name in self.candidates:
+            if name in current.names or not EFFECTS[name].parameters(arm):
+                continue
+            params = EFFECTS[name].parameters(arm)
+            x0 = self._start_x(name, current)
+            lo = np.array([p.bounds[0] for p in params])
+            hi = np.array([p.bounds[1] for p in params])
+            scale = np.array([p.scale for p in params])
+            x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
+            names = [*current.names, name]
+            effects = [EFFECTS[n] for n in names]
+            history = current.history or EFFECTS[name].history
+            self._warm = {}
+            base = self._residuals(self._blocks(effects, np.concatenate([current.x, x0])),
+                                   rows, history)
+            cols = []
+            for j in range(x0.size):
+                h = 0.1 * scale[j] * (1.0 if x0[j] + 0.1 * scale[j] <= hi[j] else -1.0)
+                z = x0.copy()
+                z[j] += h
+                try:
+                    rj = self._residuals(self._blocks(effects, np.concatenate([current.x, z])),
+                                         rows, history)
+                except (ArmParamsError, ValueError, FloatingPointError):
+                    rj = base
+                cols.append((rj - base) / h)
+            Jc = np.stack(cols, axis=1)
+            J = np.concatenate([J0, Jc], axis=1)
+            try:
+                step, *_ = np.linalg.lstsq(J, -base, rcond=None)
+            except np.linalg.LinAlgError:
+                continue
+            new = base + J @ step
+            drop = max(rss - float(new @ new), 0.0) if np.isfinite(new).all() else 0.0
+            score = n_scalar * math.log(max(rss - drop, 1e-300) / max(rss, 1e-300)) \
+                + x0.size * math.log(max(n_scalar, 2))
+            out.append((name, score))
+        return out
+
+    # step 4: rivals that explain the data as well as the chosen model
+    def _identifiability(self, findings: list[Finding], chosen: Finding | None) -> None:
+        if chosen is None:
+            return
+        floor, base_held = self.noise_floor_, self.base_held_
+        accepted = sorted([f for f in findings if f.accepted], key=lambda f: f.heldout_rms_m)
+        lead = next((f for f in accepted if f.effect in chosen.names), None)
+        if lead is None:
+            return
+        excess = base_held ** 2 - floor ** 2
+        for rival in accepted:
+            if rival.effect in chosen.names:
+                continue
+            close = (rival.heldout_rms_m ** 2 - lead.heldout_rms_m ** 2) < 0.15 * excess \
+                or rival.heldout_rms_m < 1.1 * lead.heldout_rms_m
+            if close:
+                how = EFFECTS[lead.effect].separates.get(rival.effect) or \
+                    EFFECTS[rival.effect].separates.get(lead.effect) or \
+                    "poses that load each tendon alone, plane sweeps per section and " \
+                    "mid-section markers"
+                self.warnings_.append(
+                    f"{lead.effect} and {rival.effect} both explain this data (held-out "
+                    f"{lead.heldout_rms_m * 1e3:.2f} vs {rival.heldout_rms_m * 1e3:.2f} "
+                    f"mm): not identifiable here; to separate them, record {how}.")
+
+    # step 5: mark the chosen model, widen its intervals, readable parameters
+    def _finalise(self, findings: list[Finding], chosen: Finding | None) -> None:
+        for f in findings:
             if f is not chosen:
-                if f.accepted:
-                    f.reason = f"{f.reason} (not chosen: another model fits the held-out poses " \
-                               "better)" if chosen is not None else f.reason
-                f.accepted = False if chosen is None or f is not chosen else f.accepted
+                if f.accepted and chosen is not None:
+                    f.reason = f"{f.reason} (not chosen: another model fits the held-out " \
+                               "poses better)"
+                f.accepted = False
         if chosen is not None:
             chosen.accepted = True
             self._nuisance_intervals(chosen)
-        verdict: str | list[str]
+            if chosen not in findings:
+                findings.append(chosen)
+        for f in findings:
+            if "gravity" in f.names and f.parameters:
+                readable_gravity(f)
+        self.findings_ = findings
+
+    # step 6: verdict, status, what is left, statement
+    def _conclude(self, chosen: Finding | None, seconds: float) -> None:
+        floor, base_held = self.noise_floor_, self.base_held_
         if chosen is None:
-            verdict = "none"
+            verdict: str | list[str] = "none"
             final_effects: dict[str, Any] = {}
             final_held = base_held
         else:
             verdict = chosen.effect
             final_effects = chosen.block
             final_held = chosen.heldout_rms_m
-        self.findings_ = findings + combos
         self.chosen_ = chosen
         self.final_effects_ = final_effects
-        baseline = {"train_rms_m": base_train, "heldout_rms_m": base_held,
-                    "per_section_rms_m": per_section}
-        statement = self._statement(chosen, base_held, floor)
+        remaining = None
+        if final_held > self.explain_factor * floor:
+            status = "partly_explained" if chosen is not None else "not_explained"
+            remaining = self._remaining(chosen, final_held)
+        else:
+            status = "explained" if chosen is not None else "within_noise"
+        baseline = {"train_rms_m": self.base_train_, "heldout_rms_m": base_held,
+                    "per_section_rms_m": self.location_["per_section_rms_m"]}
+        statement = self._statement(chosen, base_held, floor, remaining)
         self.diagnosis_ = Diagnosis(
             verdict=verdict, findings=self.findings_, baseline=baseline,
             final_model={"effects": final_effects, "heldout_rms_m": final_held, "file": None},
-            location=self.location_, noise_floor_m=floor, warnings=warnings,
-            statement=statement, timing_s=time.perf_counter() - t_start)
-        return self
+            location=self.location_, noise_floor_m=floor, warnings=self.warnings_,
+            statement=statement, timing_s=seconds, status=status, remaining=remaining)
 
-    def _statement(self, chosen: Finding | None, base_held: float, floor: float) -> str:
+    def _remaining(self, chosen: Finding | None, final_held: float) -> dict[str, Any]:
+        """What the final model leaves: size above the noise, where (the locator on the
+        final residual) and which recording would expose it."""
+        rec, floor = self.recording_, self.noise_floor_
+        if chosen is None:
+            loc = self.location_
+        else:
+            pred = self._predict_rows(chosen.block, np.arange(rec.n_samples), chosen.history)
+            loc = locate(rec, self.arm_, pred, floor)
+        excess = math.sqrt(max(final_held ** 2 - floor ** 2, 0.0))
+        return {"heldout_rms_m": final_held, "excess_over_noise_m": excess,
+                "noise_factor": final_held / floor, "location": loc,
+                "record": record_advice(loc, rec)}
+
+    def _statement(self, chosen: Finding | None, base_held: float, floor: float,
+                   remaining: dict[str, Any] | None = None) -> str:
         loc_words = " ".join(self.location_["sentences"])
+        left = ""
+        if remaining is not None:
+            where = " ".join(remaining["location"]["sentences"][:2])
+            left = (f" Not fully explained: {remaining['excess_over_noise_m'] * 1e3:.2f} mm above "
+                    f"the noise floor remain ({remaining['noise_factor']:.1f}x the floor). "
+                    f"What is left: {where} To expose it, record {remaining['record']}.")
         if chosen is None:
             return (f"{loc_words} Verdict: none. No candidate effect clears every test "
-                    f"(held-out RMS {base_held * 1e3:.2f} mm, noise floor {floor * 1e3:.2f} mm).")
+                    f"(held-out RMS {base_held * 1e3:.2f} mm, noise floor {floor * 1e3:.2f} "
+                    f"mm).{left}")
         parts = []
         for name in chosen.names:
             e = EFFECTS[name]
-            k = sum(len(EFFECTS[n].parameters(self.arm_)) for n in chosen.names[:chosen.names.index(
-                name)])
-            n = len(e.parameters(self.arm_))
+            sl = self._slice(chosen.names, name)
             parts.append(f"{name} ({e.summary}; expected signature: {e.signature}; the model "
                          f"leaves it out: {e.assumption}), modelled as "
-                         f"{describe_parameters(self.arm_, name, chosen.x[k:k + n])}")
+                         f"{describe_parameters(self.arm_, name, chosen.x[sl])}")
         return (f"{loc_words} Verdict: {' + '.join(parts)}; held-out RMS "
                 f"{base_held * 1e3:.2f} mm -> {chosen.heldout_rms_m * 1e3:.2f} mm "
-                f"(noise floor {floor * 1e3:.2f} mm).")
+                f"(noise floor {floor * 1e3:.2f} mm).{left}")
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "diagnosis_"):

@@ -57,6 +57,7 @@ from .model import (
     FRAME_ID,
     JOINT_NAMES,
     N_TENSIONS,
+    NEGATIVE_READING_LIMIT,
     TENSION_COLUMNS,
     Recording,
     RecordingError,
@@ -65,6 +66,7 @@ from .model import (
 )
 
 __all__ = [
+    "NEGATIVE_READING_LIMIT",
     "BAG_STORAGES",
     "BAG_TOPICS",
     "DEFAULT_MATCH_TOLERANCE",

@@ -12,7 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import TENSION_COLUMNS, Recording, RecordingError, SkipReport, station_percent
+from .model import (
+    NEGATIVE_READING_LIMIT,
+    TENSION_COLUMNS,
+    Recording,
+    RecordingError,
+    SkipReport,
+    station_percent,
+)
 
 _MARKER_RE = re.compile(r"^m_(\d+)_(\d+)_([xyz])$")
 
@@ -125,9 +132,10 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
         for name, v in zip(TENSION_COLUMNS, tv, strict=True):
             if not math.isfinite(v):
                 raise RecordingError(f"{where}: column {name!r}: NaN or empty tension")
-            if v < 0:
-                raise RecordingError(f"{where}: column {name!r}: negative tension {v!r} N "
-                                     "(tensions are positive newtons)")
+            if v < -NEGATIVE_READING_LIMIT:
+                raise RecordingError(f"{where}: column {name!r}: tension {v!r} N is more than "
+                                     f"{NEGATIVE_READING_LIMIT:g} N below zero: not a load-cell "
+                                     "offset (tensions are positive newtons)")
         mv = [[values[i] for i in idx] for idx in marker_idx]
         for (sec, pct), xyz in zip(stations, mv, strict=True):
             finite = [math.isfinite(v) for v in xyz]

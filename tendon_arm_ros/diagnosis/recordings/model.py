@@ -14,6 +14,9 @@ from ...interfaces import JOINT_NAMES
 
 N_TENSIONS = len(JOINT_NAMES)
 TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in JOINT_NAMES)
+# a load cell with a negative bias reads a few newtons below zero when its tendon is
+# slack: such readings are data (load_cell_bias explains them); lower ones are not
+NEGATIVE_READING_LIMIT = 20.0  # N
 
 
 class RecordingError(ValueError):

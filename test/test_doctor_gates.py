@@ -1,0 +1,153 @@
+"""Every gate of the doctor's decision bites: for each one a case that clears every
+other gate and fails that one, so removing or inverting the gate changes the outcome
+(docs/doctor.md has the mutation table these tests were checked against)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_doctor_data import nominal_arm, recording_with
+
+from tendon_arm_ros.diagnosis.doctor import (
+    Doctor,
+    Finding,
+    Rules,
+    gravity_angles,
+    judge,
+    readable_gravity,
+)
+
+FLOOR = 1e-3  # m
+RULES = Rules(min_gain=0.1, min_explained=0.3, ic_threshold=10.0, noise_factor=1.25)
+# a candidate that clears every gate: reference 4 mm, candidate 1.2 mm, IC -200
+PASS = {"heldout": 1.2e-3, "ref_heldout": 4e-3, "delta_ic": -200.0, "plausible": True}
+
+
+def _judge(**changes):
+    case = {**PASS, **changes}
+    return judge(case["heldout"], case["ref_heldout"], case["delta_ic"], case["plausible"],
+                 "implausible fitted value(s): scale_2", FLOOR, RULES)
+
+
+def test_a_candidate_clearing_every_gate_is_accepted():
+    accepted, reason = _judge()
+    assert accepted and reason.startswith("clears every test")
+
+
+def test_noise_floor_gate():
+    # the reference is within 1.25x the floor (1.2 mm vs 1 mm): everything else would pass
+    # (gain 1.2 -> 1.0 is 17 %, explained 100 %, IC -200)
+    accepted, reason = _judge(ref_heldout=1.2e-3, heldout=1.0e-3)
+    assert not accepted
+    assert reason == "the reference model is already within 1.25x the noise floor " \
+                     "(1.20 vs 1.00 mm)"
+
+
+def test_minimum_gain_gate():
+    # 10.0 -> 9.5 mm with the floor at 9.4 mm: 5 % lower, but 84 % of the (small) excess
+    # over the noise and IC -200
+    rules = Rules(min_gain=0.1, min_explained=0.3, ic_threshold=10.0, noise_factor=1.0)
+    accepted, reason = judge(9.5e-3, 10.0e-3, -200.0, True, "", 9.4e-3, rules)
+    assert not accepted
+    assert reason == "held-out RMS improves by only 5 % (needs 10 %)"
+
+
+def test_share_explained_gate():
+    # 4 mm -> 3.5 mm with a 1 mm floor: 12 % lower but only 25 % of the excess
+    accepted, reason = _judge(heldout=3.5e-3)
+    assert not accepted
+    assert reason == "explains 25 % of the error above the noise (needs 30 %)"
+
+
+@pytest.mark.parametrize("delta_ic", [+50.0, -5.0])
+def test_information_criterion_gate(delta_ic):
+    # the held-out numbers would pass; the criterion rises (+50) or falls too little (-5)
+    accepted, reason = _judge(delta_ic=delta_ic)
+    assert not accepted
+    assert reason == f"information criterion changes by {delta_ic:+.1f} (needs < -10)"
+
+
+def test_plausibility_gate():
+    accepted, reason = _judge(plausible=False)
+    assert not accepted and reason == "implausible fitted value(s): scale_2"
+
+
+def test_a_combination_is_judged_by_its_criterion_against_the_model_before_it():
+    """Against a reference model, the criterion is the change from the reference: a
+    combination whose criterion is worse than its reference's is rejected even though
+    both improved on the baseline."""
+    doc = Doctor(["gravity"])
+    ref = Finding("gravity", {}, {}, 1e-3, 4e-3, -1000.0, True, "", n_scalar=3000)
+    better = Finding(["gravity", "friction"], {}, {}, 1e-3, 1.2e-3, -1200.0, False, "",
+                     n_scalar=3000)
+    worse = Finding(["gravity", "friction"], {}, {}, 1e-3, 1.2e-3, -990.0, False, "",
+                    n_scalar=3000)
+    doc._judge(better, ref.heldout_rms_m, ref, FLOOR)
+    doc._judge(worse, ref.heldout_rms_m, ref, FLOOR)
+    assert better.accepted and "IC -200.0" in better.reason
+    assert not worse.accepted and "information criterion changes by +10.0" in worse.reason
+
+
+def test_an_effect_below_the_noise_floor_gives_none():
+    """Real gravity, but the nominal model misses by less than 1.25x the noise floor:
+    the fit would clear every other gate (gain, share, criterion), the verdict is none."""
+    rho = 0.002
+    rec = recording_with({"gravity": {"vector": [3.0, 0.0, -9.3],
+                                      "linear_density": [rho, 0.7 * rho, 0.4 * rho]}},
+                         noise=5e-4, seed=11)
+    d = Doctor(["gravity"]).fit(rec, nominal_arm()).diagnosis_
+    assert d.verdict == "none" and d.status == "within_noise"
+    (f,) = d.findings
+    assert f.reason.startswith("the reference model is already within 1.25x the noise floor")
+    assert ";" not in f.reason  # the noise floor is the only gate it fails
+    assert f.heldout_rms_m < 0.9 * d.baseline["heldout_rms_m"]
+
+
+def test_implausible_fitted_parameters_give_none():
+    """A section 2.6x as stiff as the arm file says is outside what a real arm
+    plausibly has (0.5-2): the fit finds it, the plausibility gate rejects it."""
+    rec = recording_with({"stiffness": {"scale": [1.0, 2.6, 1.0]}}, seed=12)
+    d = Doctor(["stiffness"]).fit(rec, nominal_arm()).diagnosis_
+    (f,) = d.findings
+    assert f.parameters["scale_2"] == pytest.approx(2.6, abs=0.01)
+    assert d.verdict == "none" and d.status == "not_explained"
+    assert f.reason == "implausible fitted value(s): scale_2"
+    assert d.remaining is not None and d.remaining["excess_over_noise_m"] > 0.01
+
+
+# ---------------------------------------------------------------- gravity as angles
+def _gravity_finding(tx, ty, half_x, half_y):
+    return Finding("gravity", {"linear_density_1": 0.03, "tilt_x": tx, "tilt_y": ty},
+                   {"linear_density_1": [0.02, 0.04], "tilt_x": [tx - half_x, tx + half_x],
+                    "tilt_y": [ty - half_y, ty + half_y]}, 0, 0, 0, True, "",
+                   corr=np.eye(3))
+
+
+def test_gravity_direction_reads_as_tilt_and_azimuth_in_degrees():
+    tilt, az = gravity_angles(math.tan(math.radians(30)), 0.0)
+    assert (tilt, az) == pytest.approx((30.0, 0.0))
+    f = _gravity_finding(0.0, -math.tan(math.radians(45)), 0.01, 0.01)
+    readable_gravity(f)
+    assert list(f.parameters) == ["linear_density_1", "tilt_deg", "azimuth_deg"]
+    assert f.parameters["tilt_deg"] == pytest.approx(45.0)
+    assert f.parameters["azimuth_deg"] == pytest.approx(-90.0)
+    lo, hi = f.intervals["tilt_deg"]
+    assert 44.0 < lo < 45.0 < hi < 46.0
+    lo, hi = f.intervals["azimuth_deg"]
+    assert -91.0 < lo < -90.0 < hi < -89.0
+
+
+def test_gravity_intervals_respect_their_range():
+    # a nearly hanging arm with a wide interval: the tilt interval stops at 0 and the
+    # azimuth is then undetermined; it never reads like tilt_x 30 [-346.2, 406.2]
+    f = _gravity_finding(0.05, 0.0, 0.5, 0.5)
+    readable_gravity(f)
+    assert f.intervals["tilt_deg"][0] == 0.0 and f.intervals["tilt_deg"][1] <= 180.0
+    assert f.intervals["azimuth_deg"] == [-180.0, 180.0]
+    # an azimuth interval through +-180 is written with lo > hi
+    f = _gravity_finding(-1.0, 0.02, 0.05, 0.05)
+    readable_gravity(f)
+    lo, hi = f.intervals["azimuth_deg"]
+    assert -180.0 <= hi < 0.0 < lo <= 180.0
