@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from tendon_arm_ros.diagnosis.prove import (
+    EFFECT_GROUPS,
+    FAMILIES,
     TrialSpec,
     generate,
     plan_trials,
@@ -25,12 +28,39 @@ def _specs():
             TrialSpec(2, 13, ("stiffness",), 3e-4, quick=True, candidates=CANDIDATES)]
 
 
-def test_plan_covers_every_effect_and_null():
-    specs = plan_trials(104, 0)
+def test_plan_covers_every_effect_family_and_null():
+    specs = plan_trials(160, 0)
+    assert len(specs) == 160
     kinds = [s.effects for s in specs]
-    singles = {k[0] for k in kinds if len(k) == 1}
-    assert len(singles) == 13 and () in kinds and any(len(k) == 2 for k in kinds)
-    assert len(specs) == 104
+    singles = {s.effects[0] for s in specs if s.family == "single"}
+    assert len(singles) == 13 and () in kinds
+    assert {s.family for s in specs} == set(FAMILIES)
+    for s in specs:
+        if s.family == "paper":  # the paper nominal with an effect on top
+            assert s.effects[0] == "coupling" and len(s.effects) == 2
+        if s.family == "pair":  # two effects from two different groups
+            groups = [g for e in s.effects for g, members in EFFECT_GROUPS.items()
+                      if e in members]
+            assert len(s.effects) == 2 and len(set(groups)) == 2
+    assert {s.markers for s in specs if s.family == "tip_only"} == {"tip"}
+    assert {s.schedule for s in specs if s.family == "no_holds"} == {"random"}
+    nulls = [s for s in specs if s.family == "null"]
+    assert {s.markers for s in nulls} == {"four", "two", "tip"}
+
+
+def test_random_schedule_has_no_holds_and_tip_only_has_one_marker():
+    spec = TrialSpec(7, 23, ("tip_load",), 3e-4, family="tip_only", markers="tip",
+                     schedule="random")
+    rec, _arm, _truth, _source = generate(spec, load_arm(), source="augmented")
+    assert rec.n_markers == 1
+    assert np.all(np.max(np.abs(np.diff(rec.tensions, axis=0)), axis=1) > 0)
+
+
+def test_paper_nominal_with_an_effect_on_top():
+    spec = TrialSpec(8, 24, ("coupling", "gravity"), 3e-4, quick=True, family="paper")
+    _rec, arm, truth, source = generate(spec, load_arm(), source="physics")
+    assert arm.variant == "paper" and truth.effects == ["coupling", "gravity"]
+    assert set(truth.physics) == {"gravity"} and source == "physics+paper nominal"
 
 
 def test_generated_recording_hides_the_truth():
@@ -49,7 +79,7 @@ def test_small_prover_run_with_joblib(capsys):
     report = prove(specs=specs, jobs=2, source="physics")
     s = report.summary()
     assert s["trials"] == 2 and not s["errors"]
-    assert s["sources"] == {"physics": 1, "physics+perturbed": 1}
+    assert s["sources"] == {"physics": 2}  # the rod simulates stiffness too (one vocabulary)
     by_truth = {r.truth_label: r for r in report.results}
     assert by_truth["none"].verdict == []
     assert by_truth["stiffness"].verdict == ["stiffness"]

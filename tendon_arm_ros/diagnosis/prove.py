@@ -41,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from ..model.augmented import EFFECT_NAMES, STANDARD_GRAVITY, AugmentedModel, play_operator
+from ..model.augmented import EFFECT_NAMES, STANDARD_GRAVITY, AugmentedModel
+from ..model.effect_specs import SPECS
 from ..model.params import ArmParams, load_arm
 from .recordings import Recording, write_csv
 from .schedule import ScheduleOptions, build_schedule
@@ -66,10 +67,15 @@ class Truth:
     """The sealed answer of one trial."""
 
     effects: list[str]
-    physics: dict[str, Any]  # physics: block the simulator gets
-    effects_block: dict[str, Any]  # the same truth in the doctor's parameterisation
-    arm_changes: dict[str, Any]  # stiffness / K scale, backlash, nominal variant
+    block: dict[str, Any]  # one effects block: the simulator's physics: block and the
+    #                        doctor's effects: block speak the same vocabulary
+    arm_changes: dict[str, Any]  # the nominal variant (coupling trials)
     recover: dict[str, float]  # doctor parameter name -> true value (checked in intervals)
+
+    @property
+    def physics(self) -> dict[str, Any]:
+        """What the simulator gets: every effect of the block it implements."""
+        return {k: v for k, v in self.block.items() if SPECS[k].simulated}
 
 
 def _loguniform(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -87,87 +93,79 @@ def _some_sections(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def draw_effect(name: str, arm: ArmParams, rng: np.random.Generator, truth: Truth) -> None:
-    """Add one hidden effect at a random magnitude to ``truth``."""
+    """Add one hidden effect at a random magnitude to ``truth`` (its block entry, in the
+    one vocabulary both the simulator and the doctor read)."""
     n = arm.n_sections
+    block = truth.block
     if name == "gravity":
         if rng.random() < 0.5:
-            tilt = np.zeros(2)
+            tilt = 0.0
+            az = 0.0
         else:
-            angle = np.radians(rng.uniform(10.0, 80.0))
-            az = rng.uniform(-np.pi, np.pi)
-            tilt = np.tan(angle) * np.array([np.cos(az), np.sin(az)])
-        d = np.array([tilt[0], tilt[1], -1.0])
-        g = STANDARD_GRAVITY * d / np.linalg.norm(d)
+            tilt = rng.uniform(10.0, 80.0)
+            az = rng.uniform(-180.0, 180.0)
+        t, a = np.radians(tilt), np.radians(az)
+        g = STANDARD_GRAVITY * np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a),
+                                         -np.cos(t)])
         rho = _loguniform(rng, 0.004, 0.08) * np.array([1.0, 0.7, 0.4])[:n] \
             * rng.uniform(0.8, 1.2, n)
-        truth.physics["gravity"] = {"vector": g.tolist(), "linear_density": rho.tolist()}
-        truth.effects_block["gravity"] = {"vector": g.tolist(), "linear_density": rho.tolist()}
+        block["gravity"] = {"vector": g.tolist(), "linear_density": rho.tolist()}
         truth.recover.update({f"linear_density_{i + 1}": float(rho[i]) for i in range(n)})
-        truth.recover.update({"tilt_x": float(tilt[0]), "tilt_y": float(tilt[1])})
+        truth.recover["tilt_deg"] = float(tilt)
+        if tilt > 0:
+            truth.recover["azimuth_deg"] = float(az)
     elif name == "tip_load":
         d = rng.normal(size=3)
         f = _loguniform(rng, 0.004, 0.1) * d / np.linalg.norm(d)
-        truth.physics["tip_wrench"] = {"force": f.tolist()}
-        truth.effects_block["tip_load"] = {"force": f.tolist()}
+        block["tip_load"] = {"force": f.tolist()}
         truth.recover.update({f"force_{a}": float(v) for a, v in zip("xyz", f, strict=True)})
     elif name == "friction":
         mu = _loguniform(rng, 0.02, 0.3)
-        truth.physics["friction"] = {"coefficient": mu}
-        truth.effects_block["friction"] = {"coefficient": mu}
+        block["friction"] = {"coefficient": mu}
         truth.recover["coefficient"] = mu
     elif name == "torsion":
         rate = np.where(_some_sections(rng, n), _signs(rng, n) * np.array(
             [_loguniform(rng, 0.1, 1.5) for _ in range(n)]), 0.0)
-        truth.physics["helix_rate"] = rate.tolist()
-        truth.physics["torsion"] = {"enabled": True}
-        truth.effects_block["torsion"] = {"helix_rate": rate.tolist()}
+        block["torsion"] = {"helix_rate": rate.tolist()}
         truth.recover.update({f"helix_rate_{i + 1}": float(rate[i]) for i in range(n)})
     elif name == "plane_offset":
         off = np.where(_some_sections(rng, n), _signs(rng, n) * np.array(
             [_loguniform(rng, 0.01, 0.25) for _ in range(n)]), 0.0)
-        truth.physics["plane_offset"] = off.tolist()
-        truth.effects_block["plane_offset"] = {"offset": off.tolist()}
+        block["plane_offset"] = {"offset": off.tolist()}
         truth.recover.update({f"offset_{i + 1}": float(off[i]) for i in range(n)})
     elif name == "nonconstant_curvature":
         g = np.where(_some_sections(rng, n), _signs(rng, n) * np.array(
             [_loguniform(rng, 0.1, 1.2) for _ in range(n)]), 0.0)
-        truth.physics["ei_profile"] = [[1.0 + gi / 2, 1.0 - gi / 2] for gi in g]
-        truth.effects_block["nonconstant_curvature"] = {"ei_gradient": g.tolist()}
+        block["nonconstant_curvature"] = {"ei_gradient": g.tolist()}
         truth.recover.update({f"ei_gradient_{i + 1}": float(g[i]) for i in range(n)})
     elif name == "routing_radius":
         scale = np.where(_some_sections(rng, n), 1.0 + _signs(rng, n) * np.array(
             [_loguniform(rng, 0.02, 0.3) for _ in range(n)]), 1.0)
-        err = arm.tendon_radii * (scale[:, None] - 1.0)
-        truth.physics["tendon_radius_error"] = err.tolist()
-        truth.effects_block["routing_radius"] = {"scale": scale.tolist()}
+        block["routing_radius"] = {"scale": scale.tolist()}
         truth.recover.update({f"scale_{i + 1}": float(scale[i]) for i in range(n)})
     elif name in ("load_cell_bias", "load_cell_gain"):
         nt = arm.n_tendons
         chosen = np.zeros(nt, dtype=bool)
         chosen[rng.choice(nt, size=rng.integers(2, nt + 1), replace=False)] = True
-        lc = truth.physics.setdefault("load_cell", {})
         names = [j[len("tendon_"):] for j in arm.joint_names]
         if name == "load_cell_bias":
-            # a negative bias below the pretension would clip the reported tension at 0
+            # a negative bias below the pretension reads below zero when the tendon is at
+            # its pretension: the doctor must take such readings as data
             bias = np.where(chosen, _signs(rng, nt) * np.array(
                 [_loguniform(rng, 0.3, 6.0) for _ in range(nt)]), 0.0)
-            bias = np.maximum(bias, -0.75 * prover_schedule(arm, 0).pretension)
-            lc["bias"] = bias.tolist()
-            truth.effects_block["load_cell_bias"] = {"bias": bias.tolist()}
+            block["load_cell_bias"] = {"bias": bias.tolist()}
             truth.recover.update({f"bias_{k}": float(b) for k, b in zip(names, bias,
                                                                           strict=True)})
         else:
             gain = np.where(chosen, 1.0 + _signs(rng, nt) * np.array(
                 [_loguniform(rng, 0.01, 0.15) for _ in range(nt)]), 1.0)
-            lc["gain"] = gain.tolist()
-            truth.effects_block["load_cell_gain"] = {"gain": gain.tolist()}
+            block["load_cell_gain"] = {"gain": gain.tolist()}
             truth.recover.update({f"gain_{k}": float(v) for k, v in zip(names, gain,
                                                                           strict=True)})
     elif name == "stiffness":
         scale = np.where(_some_sections(rng, n), np.exp(_signs(rng, n) * np.array(
             [_loguniform(rng, 0.02, 0.3) for _ in range(n)])), 1.0)
-        truth.arm_changes["bending_scale"] = scale.tolist()
-        truth.effects_block["stiffness"] = {"scale": scale.tolist()}
+        block["stiffness"] = {"scale": scale.tolist()}
         truth.recover.update({f"scale_{i + 1}": float(scale[i]) for i in range(n)})
     elif name == "axial_compliance":
         from .effects import _axial_sections
@@ -176,20 +174,36 @@ def draw_effect(name: str, arm: ArmParams, rng: np.random.Generator, truth: Trut
         scale = np.ones(n)
         for i in secs:
             scale[i] = float(np.exp(rng.choice([-1, 1]) * rng.uniform(0.1, 0.7)))
-        truth.arm_changes["axial_scale"] = scale.tolist()
-        truth.effects_block["axial_compliance"] = {"scale": scale.tolist()}
+        block["axial_compliance"] = {"scale": scale.tolist()}
         truth.recover.update({f"scale_{i + 1}": float(scale[i]) for i in secs})
     elif name == "backlash":
         width = _loguniform(rng, 0.5, 10.0)
-        truth.arm_changes["backlash"] = width
-        truth.effects_block["backlash"] = {"width": width}
+        block["backlash"] = {"width": width}
         truth.recover["width"] = width
     elif name == "coupling":
+        # the rod is the consistent rule; the nominal file the doctor gets says paper
         truth.arm_changes["nominal_variant"] = "paper"
-        truth.effects_block["coupling"] = {"exponent": 1.0}
+        block["coupling"] = {"exponent": 1.0}
         truth.recover["exponent"] = 1.0
     else:
         raise ValueError(f"unknown effect {name!r}")
+
+
+MARKER_LAYOUTS = {
+    "four": MARKER_STATIONS,
+    "two": np.array([[2, 1.0], [3, 1.0]]),
+    "tip": np.array([[3, 1.0]]),
+}
+# effects grouped by where they come from: two-effect draws take one from each of two
+# groups, as a real arm combines (a load with a sensor error, friction with gravity ...)
+EFFECT_GROUPS = {
+    "loads": ("gravity", "tip_load"),
+    "sensors": ("load_cell_bias", "load_cell_gain", "backlash"),
+    "routing": ("plane_offset", "torsion", "routing_radius"),
+    "material": ("stiffness", "nonconstant_curvature", "axial_compliance"),
+    "transmission": ("friction",),
+}
+FAMILIES = ("single", "paper", "pair", "two_markers", "tip_only", "no_holds", "null")
 
 
 @dataclass(frozen=True)
@@ -201,31 +215,73 @@ class TrialSpec:
     n_samples: int | None = None  # None: the prover schedule's length
     quick: bool = False  # the short schedule (tests)
     candidates: tuple[str, ...] | None = None  # the doctor's candidate list (None: all)
+    family: str = "single"
+    markers: str = "four"  # MARKER_LAYOUTS key
+    schedule: str = "holds"  # 'holds' (the prover schedule) or 'random' (no holds)
+    selection: str = "conditional"  # the doctor's selection rule
 
 
-def plan_trials(n_trials: int, seed: int, pair_fraction: float = 0.1,
-                null_fraction: float = 0.12) -> list[TrialSpec]:
-    """Trials cycling through every effect, with null and two-effect trials mixed in."""
+def plan_trials(n_trials: int, seed: int, selection: str = "conditional") -> list[TrialSpec]:
+    """Trials over the families: single effects (every effect in turn) on the
+    ``consistent`` nominal; the ``paper`` nominal (config/arm.yaml) with an effect on
+    top (right answer: coupling + the effect); two effects from two different groups;
+    two-marker and tip-only recordings; a random schedule without holds; nulls
+    (across the layouts and schedules).  Shares: 10 % null, 32 % single, 16 % paper,
+    22 % pair, 6 % two markers, 6 % tip only, 8 % no holds."""
     rng = np.random.default_rng(seed)
-    specs = []
+    shares = {"null": 0.10, "paper": 0.16, "pair": 0.22, "two_markers": 0.06,
+              "tip_only": 0.06, "no_holds": 0.08}
+    counts = {f: max(1, round(v * n_trials)) for f, v in shares.items()}
+    counts["single"] = max(0, n_trials - sum(counts.values()))
     effects = list(PRIMARY_EFFECTS)
-    order = []
-    n_null = max(1, round(null_fraction * n_trials))
-    n_pair = round(pair_fraction * n_trials)
-    n_single = n_trials - n_null - n_pair
-    while len(order) < n_single:
-        order.extend(rng.permutation(effects).tolist())
-    kinds: list[tuple[str, ...]] = [(e,) for e in order[:n_single]]
-    kinds += [()] * n_null
-    pairable = [e for e in effects if e not in ("coupling",)]
-    for _ in range(n_pair):
-        a, b = rng.choice(pairable, size=2, replace=False)
-        kinds.append((str(a), str(b)))
+    on_top = [e for e in effects if e != "coupling"]
+
+    def cycle(pool: list[str], k: int) -> list[str]:
+        out: list[str] = []
+        while len(out) < k:
+            out.extend(rng.permutation(pool).tolist())
+        return out[:k]
+
+    kinds: list[tuple[str, tuple[str, ...], str, str]] = []  # family, effects, markers, sched
+    kinds += [("single", (e,), "four", "holds") for e in cycle(effects, counts["single"])]
+    kinds += [("paper", ("coupling", e), "four", "holds")
+              for e in cycle(on_top, counts["paper"])]
+    groups = list(EFFECT_GROUPS)
+    for _ in range(counts["pair"]):
+        ga, gb = rng.choice(groups, size=2, replace=False)
+        kinds.append(("pair", (str(rng.choice(EFFECT_GROUPS[ga])),
+                               str(rng.choice(EFFECT_GROUPS[gb]))), "four", "holds"))
+    kinds += [("two_markers", (e,), "two", "holds") for e in cycle(on_top, counts["two_markers"])]
+    kinds += [("tip_only", (e,), "tip", "holds") for e in cycle(on_top, counts["tip_only"])]
+    kinds += [("no_holds", (e,), "four", "random") for e in cycle(on_top, counts["no_holds"])]
+    layouts = [("four", "holds"), ("two", "holds"), ("tip", "holds"), ("four", "random")]
+    kinds += [("null", (), *layouts[i % len(layouts)]) for i in range(counts["null"])]
     kinds = [kinds[i] for i in rng.permutation(len(kinds))]
-    for i, k in enumerate(kinds):
-        specs.append(TrialSpec(i, int(rng.integers(2**31)), k,
-                               float(rng.uniform(2e-4, 5e-4))))
-    return specs
+    return [TrialSpec(i, int(rng.integers(2**31)), k[1], float(rng.uniform(2e-4, 5e-4)),
+                      family=k[0], markers=k[2], schedule=k[3], selection=selection)
+            for i, k in enumerate(kinds)]
+
+
+def random_schedule(arm: ArmParams, rng: np.random.Generator, n_samples: int = 240,
+                    waypoints: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """A random tension path without holds: random waypoints (one to three sections
+    loaded, up to the schedule's level) joined by straight lines, one sample per step, so
+    no two samples share their tensions.  Returns the tensions and a segment id per
+    sample (the path between two waypoints)."""
+    from .schedule import default_levels
+
+    levels = np.repeat(default_levels(arm), 3)
+    pts = [np.full(arm.n_tendons, 2.0)]
+    for _ in range(waypoints):
+        active = rng.random(arm.n_tendons) < 0.4
+        pts.append(2.0 + active * rng.uniform(0.0, 1.0, arm.n_tendons) * levels)
+    per = max(2, n_samples // waypoints)
+    seq, seg = [], []
+    for k in range(waypoints):
+        frac = np.arange(per)[:, None] / per
+        seq.append(pts[k] + frac * (pts[k + 1] - pts[k]))
+        seg.append(np.full(per, k))
+    return np.concatenate(seq), np.concatenate(seg)
 
 
 def _physics_available() -> bool:
@@ -249,7 +305,7 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
              ) -> tuple[Recording, ArmParams, Truth, str]:
     """The recording of one trial, the nominal arm the doctor gets, and the truth."""
     rng = np.random.default_rng(spec.seed)
-    truth = Truth(list(spec.effects), {}, {}, {}, {})
+    truth = Truth(list(spec.effects), {}, {}, {})
     for name in spec.effects:
         draw_effect(name, nominal, rng, truth)
     true_arm = _nuisance(nominal.with_variant("consistent"), rng)
@@ -261,60 +317,53 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
             truth.recover[f"scale_{i + 1}"] *= float(b_ratio[i])
         if "routing_radius" in spec.effects:
             truth.recover[f"scale_{i + 1}"] += float(r_ratio[i]) - 1.0
-    if "bending_scale" in truth.arm_changes:
-        b = true_arm.bending_stiffness * np.asarray(truth.arm_changes["bending_scale"])
-        true_arm = true_arm.replace(bending_stiffness=b,
-                                    segment_stiffness=tuple(np.array([v]) for v in b))
-    if "axial_scale" in truth.arm_changes:
-        true_arm = true_arm.replace(axial_stiffness=true_arm.axial_stiffness
-                                    * np.asarray(truth.arm_changes["axial_scale"]))
     nominal_for_doctor = nominal.with_variant(truth.arm_changes.get("nominal_variant",
                                                                     "consistent"))
-    schedule = build_schedule(nominal, prover_schedule(nominal, spec.seed, spec.quick))
-    commanded = np.array([p.tensions for p in schedule.sequence])
-    pose_ids = np.array([p.pose_id for p in schedule.sequence])
+    stations = MARKER_LAYOUTS[spec.markers]
+    repeats = SAMPLES_PER_HOLD
+    if spec.schedule == "random":
+        commanded, pose_ids = random_schedule(nominal, rng)
+        step = 0.1
+        repeats = 1
+    else:
+        schedule = build_schedule(nominal, prover_schedule(nominal, spec.seed, spec.quick))
+        commanded = np.array([p.tensions for p in schedule.sequence])
+        pose_ids = np.array([p.pose_id for p in schedule.sequence])
+        step = schedule.step_duration / SAMPLES_PER_HOLD
     if spec.n_samples is not None:
-        reps = math.ceil(spec.n_samples / (len(commanded) * SAMPLES_PER_HOLD))
+        reps = math.ceil(spec.n_samples / (len(commanded) * repeats))
         commanded = np.tile(commanded, (reps, 1))
         pose_ids = np.tile(pose_ids, reps)
-    # what the rod feels: the commanded tension, through any backlash
-    felt = commanded
-    if "backlash" in truth.arm_changes:
-        felt = play_operator(commanded, np.full(nominal.n_tendons, truth.arm_changes["backlash"]))
     use_physics = source == "physics" or (source == "auto" and _physics_available())
     if use_physics:
         from ..physics import PhysicsParams, reported_tensions, simulate_sequence
 
-        phys_arm = true_arm.replace(physics=truth.physics)
         physics = PhysicsParams.from_dict(truth.physics, n_sections=nominal.n_sections)
-        shapes = simulate_sequence(phys_arm, felt, physics=physics)
-        markers = np.stack([s.markers(MARKER_STATIONS) for s in shapes])
-        reported = reported_tensions(phys_arm, commanded, physics)
+        shapes = simulate_sequence(true_arm, commanded, physics=physics)
+        markers = np.stack([s.markers(stations) for s in shapes])
+        reported = reported_tensions(true_arm, commanded, physics)
         used = "physics"
-    else:
-        block = {k: v for k, v in truth.effects_block.items()
-                 if k not in ("stiffness", "axial_compliance", "backlash", "coupling",
-                              "load_cell_bias", "load_cell_gain")}
-        model = AugmentedModel(true_arm, block)
-        markers = model.markers(felt, MARKER_STATIONS)
-        lc = truth.physics.get("load_cell", {})
-        gain = np.asarray(lc.get("gain", np.ones(nominal.n_tendons)))
-        bias = np.asarray(lc.get("bias", np.zeros(nominal.n_tendons)))
-        reported = gain * commanded + bias
+    else:  # the doctor's own model as the generator (it reads the same block)
+        model = AugmentedModel(true_arm, {k: v for k, v in truth.block.items() if k not in
+                                          ("coupling", "load_cell_bias", "load_cell_gain")})
+        lc_bias = truth.block.get("load_cell_bias", {}).get("bias", 0.0)
+        lc_gain = truth.block.get("load_cell_gain", {}).get("gain", 1.0)
+        reported = np.asarray(lc_gain) * commanded + np.asarray(lc_bias)
+        markers = model.markers(commanded, stations)
         used = "augmented"
-    if "backlash" in spec.effects or "coupling" in spec.effects or "stiffness" in spec.effects \
-            or "axial_compliance" in spec.effects:
-        used += "+perturbed"
-    reported = np.maximum(reported, 0.0)
-    markers = np.repeat(markers, SAMPLES_PER_HOLD, axis=0)
+    if "coupling" in spec.effects:
+        used += "+paper nominal"
+    # a load cell cannot report much below zero (a slack tendon reads its bias)
+    reported = np.maximum(reported, -5.0)
+    markers = np.repeat(markers, repeats, axis=0)
     markers = markers + rng.normal(0.0, spec.noise_m, markers.shape)
-    reported = np.repeat(reported, SAMPLES_PER_HOLD, axis=0)
-    segment = np.repeat(pose_ids, SAMPLES_PER_HOLD)
+    reported = np.repeat(reported, repeats, axis=0)
+    segment = np.repeat(pose_ids, repeats)
     if spec.n_samples is not None:
         markers, reported, segment = (markers[:spec.n_samples], reported[:spec.n_samples],
                                       segment[:spec.n_samples])
-    t = np.arange(reported.shape[0]) * (schedule.step_duration / SAMPLES_PER_HOLD)
-    rec = Recording(time=t, tensions=reported, marker_stations=MARKER_STATIONS,
+    t = np.arange(reported.shape[0]) * step
+    rec = Recording(time=t, tensions=reported, marker_stations=stations,
                     markers=markers, segment=segment,
                     metadata={"generator": "tendon-arm prove", "trial": str(spec.index)},
                     source=f"trial_{spec.index}.csv")
@@ -335,6 +384,8 @@ class TrialResult:
     generate_seconds: float = 0.0
     warnings: list[str] = field(default_factory=list)
     error: str = ""
+    family: str = "single"
+    status: str = ""
 
     @property
     def truth_label(self) -> str:
@@ -368,11 +419,11 @@ def run_trial(spec: TrialSpec, nominal_path: str | None = None, source: str = "a
         t1 = time.perf_counter()
         try:
             doc = diagnose_file(csv_path, arm_path, seed=spec.seed % 1000,
-                                candidates=spec.candidates)
+                                candidates=spec.candidates, selection=spec.selection)
         except Exception as exc:  # a crash is a failed trial, reported, not a failed run
             return TrialResult(spec.index, truth.effects, [], False, used,
                                error=f"{type(exc).__name__}: {exc}",
-                               generate_seconds=t_gen)
+                               generate_seconds=t_gen, family=spec.family)
         seconds = time.perf_counter() - t1
     d = doc.diagnosis_.to_dict()
     verdict = _as_list(d["verdict"])
@@ -382,10 +433,19 @@ def run_trial(spec: TrialSpec, nominal_path: str | None = None, source: str = "a
         chosen = next(f for f in d["findings"] if f["accepted"])
         for name, value in truth.recover.items():
             lo, hi = chosen["intervals"].get(name, [math.nan, math.nan])
-            recovered[name] = bool(lo <= value <= hi)
+            recovered[name] = _inside(name, value, lo, hi)
     return TrialResult(spec.index, truth.effects, verdict, correct, used, recovered,
                        d["baseline"]["heldout_rms_m"], d["final_model"]["heldout_rms_m"],
-                       seconds, t_gen, d["warnings"])
+                       seconds, t_gen, d["warnings"], family=spec.family,
+                       status=d.get("status", ""))
+
+
+def _inside(name: str, value: float, lo: float, hi: float) -> bool:
+    """``value`` in ``[lo, hi]``; an azimuth interval may wrap through +-180 degrees
+    (``lo > hi``)."""
+    if name.startswith("azimuth") and lo > hi:
+        return bool(value >= lo or value <= hi)
+    return bool(lo <= value <= hi)
 
 
 @dataclass
@@ -424,6 +484,21 @@ class ProofReport:
                 "median_reduction": float(np.median(red)) if red else None,
                 "sources": sorted({r.source for r in rs}),
             }
+        per_family: dict[str, dict[str, Any]] = {}
+        fam: dict[str, list[TrialResult]] = defaultdict(list)
+        for r in res:
+            fam[r.family].append(r)
+        for name, rs in sorted(fam.items()):
+            red = [1 - r.final_heldout_m / r.baseline_heldout_m for r in rs
+                   if r.truth and math.isfinite(r.baseline_heldout_m) and r.baseline_heldout_m > 0]
+            rec = [all(r.recovered.values()) for r in rs if r.recovered]
+            per_family[name] = {
+                "trials": len(rs), "correct": sum(r.correct for r in rs),
+                "accuracy": sum(r.correct for r in rs) / len(rs),
+                "trials_all_parameters_in_interval": (sum(rec) / len(rec)) if rec else None,
+                "reduced_50pct_fraction": float(np.mean(np.array(red) >= 0.5)) if red else None,
+                "partly_explained": sum(r.status == "partly_explained" for r in rs)}
+        two = [r for r in res if len(r.truth) == 2]
         all_rec = [v for r in res if r.correct for v in r.recovered.values()]
         trial_rec = [all(r.recovered.values()) for r in res if r.correct and r.recovered]
         reductions = [1 - r.final_heldout_m / r.baseline_heldout_m for r in present
@@ -433,6 +508,8 @@ class ProofReport:
             "backend": self.backend, "labels": labels,
             "top1_accuracy": sum(r.correct for r in res) / max(len(res), 1),
             "single_effect_accuracy": sum(r.correct for r in single) / max(len(single), 1),
+            "two_effect_accuracy": sum(r.correct for r in two) / max(len(two), 1),
+            "per_family": per_family,
             "null_trials": len(nulls),
             "null_false_positive_rate": (sum(bool(r.verdict) for r in nulls) / len(nulls))
             if nulls else None,
@@ -457,6 +534,10 @@ class ProofReport:
 
     def text(self) -> str:
         s = self.summary()
+
+        def pct(v: float | None) -> str:
+            return "-" if v is None else f"{100 * v:.1f} %"
+
         out = [f"tendon-arm prove: {s['trials']} trials in {s['seconds']:.0f} s "
                f"({s['jobs']} jobs, {s['backend']}); sources: "
                + ", ".join(f"{k} {v}" for k, v in s["sources"].items()), ""]
@@ -482,12 +563,15 @@ class ProofReport:
                        f"{pin:>13}  {tin:>13}  {e['median_heldout_before_m'] * 1e3:8.2f} mm -> "
                        f"{e['median_heldout_after_m'] * 1e3:6.2f} mm {red:>18}")
         out.append("")
-
-        def pct(v: float | None) -> str:
-            return "-" if v is None else f"{100 * v:.1f} %"
-
+        out.append(f"{'family':14s} trials  top-1  all-params-in-95%  reduced>=50%  partly")
+        for name, e in s["per_family"].items():
+            out.append(f"{name:14s} {e['trials']:6d}  {pct(e['accuracy']):>6}  "
+                       f"{pct(e['trials_all_parameters_in_interval']):>17}  "
+                       f"{pct(e['reduced_50pct_fraction']):>12}  {e['partly_explained']:6d}")
+        out.append("")
         out += [f"top-1 correct (all trials): {pct(s['top1_accuracy'])}   "
-                f"(single-effect trials: {pct(s['single_effect_accuracy'])})",
+                f"(single-effect trials: {pct(s['single_effect_accuracy'])}; two-effect "
+                f"trials: {pct(s['two_effect_accuracy'])})",
                 f"null false-positive rate: {pct(s['null_false_positive_rate'])} "
                 f"of {s['null_trials']} null trials",
                 f"parameter recovery (true value in the 95 % interval, correct diagnoses): "
@@ -504,14 +588,15 @@ class ProofReport:
         return "\n".join(out)
 
 
-def prove(trials: int = 104, seed: int = 0, jobs: int | None = None, backend: str = "loky",
+def prove(trials: int = 160, seed: int = 0, jobs: int | None = None, backend: str = "loky",
           scheduler: str | None = None, nominal_path: str | None = None, source: str = "auto",
           progress: Callable[[str], None] | None = None,
-          specs: Sequence[TrialSpec] | None = None) -> ProofReport:
+          specs: Sequence[TrialSpec] | None = None, selection: str = "conditional"
+          ) -> ProofReport:
     """Run the trials in parallel (joblib; Dask with ``backend='dask'``)."""
     import joblib
 
-    specs = list(specs) if specs is not None else plan_trials(trials, seed)
+    specs = list(specs) if specs is not None else plan_trials(trials, seed, selection)
     n_jobs = -1 if jobs is None else int(jobs)
     t0 = time.perf_counter()
     tasks = (joblib.delayed(run_trial)(s, nominal_path, source) for s in specs)
