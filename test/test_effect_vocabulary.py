@@ -95,7 +95,7 @@ def test_old_physics_keys_load_with_a_deprecation_warning(old, new):
 
 
 def test_the_simulator_says_which_effect_it_does_not_have():
-    with pytest.raises(PhysicsParamsError, match="physics.coupling: the rod has no coupling"):
+    with pytest.raises(PhysicsParamsError, match=r"physics.coupling: the rod has no coupling"):
         PhysicsParams.from_dict({"coupling": {"exponent": 1.0}})
     with pytest.raises(PhysicsParamsError, match=r"physics.stiffness.scale\[1\]: must be > 0"):
         PhysicsParams.from_dict({"stiffness": {"scale": [1.0, -1.0, 1.0]}})

@@ -66,7 +66,6 @@ from .model import (
 )
 
 __all__ = [
-    "NEGATIVE_READING_LIMIT",
     "BAG_STORAGES",
     "BAG_TOPICS",
     "DEFAULT_MATCH_TOLERANCE",
@@ -78,6 +77,7 @@ __all__ = [
     "MSG_POSE_STAMPED",
     "MSG_STRING",
     "NAMESPACE",
+    "NEGATIVE_READING_LIMIT",
     "N_TENSIONS",
     "STATIONS_CUSTOM_DATA_KEY",
     "TENSION_COLUMNS",
