@@ -215,3 +215,37 @@ def test_time_parameterisation_limits_the_tension_rate():
     assert plain[2] - plain[1] < 0.01
     assert limited[2] - limited[1] == pytest.approx(1.5)
     assert limited[1] - limited[0] == pytest.approx(0.2)  # 1 cm at 5 cm/s
+
+
+def test_an_augmented_arm_file_is_planned_on_the_augmented_model(ros, tmp_path):
+    """The doctor's export (an effects: block) loaded by the ik node: the published
+    trajectory is what the augmented model needs (it reaches the waypoints on that
+    model, evaluated independently here); the nominal plan misses by centimetres."""
+    from tendon_arm_ros.model.augmented import AugmentedModel
+    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.nodes.messages import tensions_from_trajectory
+
+    effects = {"gravity": {"vector": [1.7, 0.0, -9.66], "linear_density": [0.06, 0.04, 0.02]},
+               "friction": {"coefficient": 0.04},
+               "load_cell_bias": {"bias": [0.5, -0.3, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 0.4]}}
+    arm = load_arm().with_variant("consistent").replace(effects=effects)
+    fitted = tmp_path / "fitted.yaml"
+    arm.save(fitted)
+    line = paper_line(40)[:30]
+    s = _start(ros, arm_file=str(fitted), tension_max=250.0)
+    _request(s, line)
+    assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=60)
+    traj = s["trajectory"].latest()
+    commanded, _times = tensions_from_trajectory(traj, arm.joint_names)
+    assert commanded.shape == (30, 9) and np.all(commanded <= 250.0 + 1e-9)
+    reached = AugmentedModel(arm).tip_pose(commanded).position
+    miss = np.linalg.norm(reached - line, axis=1)
+    assert np.sqrt(np.mean(miss ** 2)) < 5e-4, miss
+    # the path it publishes is the augmented model's prediction, not the nominal FK
+    np.testing.assert_allclose(_positions(s["planned_path"].latest()), reached, atol=1e-6)
+    # planned with the nominal model, the same arm misses by more than 3 mm
+    from tendon_arm_ros.model.ik import IKSolver
+
+    t_nom = IKSolver(arm.replace(effects={}), tension_max=250.0).solve_path(line).tensions
+    miss_nominal = np.linalg.norm(AugmentedModel(arm).tip_pose(t_nom).position - line, axis=1)
+    assert np.sqrt(np.mean(miss_nominal ** 2)) > 3e-3

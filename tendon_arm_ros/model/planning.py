@@ -34,6 +34,11 @@ from . import kinematics as kin
 from .ik import CONVERGED, INVALID_INPUT, UNREACHABLE, IKSolver
 from .params import ArmParams
 
+# Accept an augmented plan when the augmented model's tip is this close (m): the model's
+# own accuracy against an arm is millimetres, and the offset iteration gets here in 2-4
+# rounds (the nominal solver keeps its own, tighter tolerance).
+AUGMENTED_TOLERANCE = 2e-4
+
 
 @dataclass(frozen=True)
 class PlannedPath:
@@ -83,7 +88,8 @@ class ModelPlanner:
     def __init__(self, model, *, tension_min: float | None = None,
                  tension_max: float | None = None,
                  arc_length_min_fraction: float | None = None,
-                 tolerance: float = 1e-4, max_rounds: int = 8, **solver_options) -> None:
+                 tolerance: float = AUGMENTED_TOLERANCE, max_rounds: int = 6,
+                 solver_tolerance: float | None = None, **solver_options) -> None:
         self.model = model
         self.augmented = bool(getattr(model.arm, "effects", None))
         lim = model.arm.limits
@@ -100,7 +106,8 @@ class ModelPlanner:
         self.nominal = nominal_arm(model) if self.augmented else model.arm
         self.solver = IKSolver(self.nominal, tension_min=felt_min, tension_max=felt_max,
                                arc_length_min_fraction=arc_length_min_fraction,
-                               **solver_options)
+                               **({} if solver_tolerance is None else
+                                  {"tolerance": solver_tolerance}), **solver_options)
         self.tolerance = float(tolerance)
         self.max_rounds = int(max_rounds)
         if self.tolerance <= 0 or self.max_rounds < 1:
@@ -110,6 +117,10 @@ class ModelPlanner:
     def command_for(self, tensions: np.ndarray) -> np.ndarray:
         """The load-cell reading at which the tendons feel ``tensions`` (inverse model)."""
         return self.gain * np.asarray(tensions, dtype=float) + self.bias
+
+    def felt(self, commanded: np.ndarray) -> np.ndarray:
+        """What the tendons feel at a load-cell reading (the load-cell model)."""
+        return np.maximum((np.asarray(commanded, dtype=float) - self.bias) / self.gain, 0.0)
 
     def predict(self, commanded: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """Tip positions (N, 3) of the planning model along commanded tensions (N, 9),
@@ -158,8 +169,6 @@ class ModelPlanner:
                                np.linalg.norm(tips - W, axis=1), statuses, 0, messages)
         rounds = 0
         predicted = np.full_like(W, np.nan)
-        previous_miss = np.full(len(W), math.inf)
-        relax = np.ones(len(W))
         for rounds in range(1, self.max_rounds + 1):
             safe = np.where(valid[:, None], t, self.solver.tension_min)
             predicted = self.predict(self.command_for(safe), initial_command)
@@ -167,14 +176,13 @@ class ModelPlanner:
             active = valid & (miss > self.tolerance)
             if not np.any(active) or rounds == self.max_rounds:
                 break
-            # a waypoint whose miss grew (a friction direction that flips with the step)
-            # takes half steps from then on
-            relax = np.where(miss > previous_miss, 0.5 * relax, relax)
-            previous_miss = miss
+            # a step that reverses a tendon's motion flips its friction direction and moves
+            # the next waypoint: such changes travel one waypoint per round, so a path with
+            # friction takes a few more rounds than one with loads alone
             idx = np.where(active)[0]
             J = kin.jacobian(self.nominal, t[idx])  # (m, 3, 9), exact (complex step)
             for j, k in enumerate(idx):
-                t[k] = self._newton_step(t[k], J[j], relax[k] * (W[k] - predicted[k]))
+                t[k] = self._newton_step(t[k], J[j], W[k] - predicted[k])
         residual = np.where(valid, np.linalg.norm(predicted - W, axis=1), math.inf)
         for k in range(len(W)):
             if not valid[k]:
@@ -190,7 +198,3 @@ class ModelPlanner:
         return PlannedPath(W, t, self.command_for(t), predicted, residual, statuses, rounds,
                            messages)
 
-
-def nominal_tip(arm: ArmParams, tensions: np.ndarray) -> np.ndarray:
-    """Tip positions (N, 3) of the constant-curvature model (for reports)."""
-    return np.asarray(kin.forward_kinematics(arm, np.atleast_2d(tensions)).position)

@@ -57,9 +57,10 @@ from tendon_arm_ros.interfaces import (
     TENDON_STATES,
     TENSION_TRAJECTORY,
 )
-from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.base import ArmModel, model_from_params
 from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.params import VARIANTS, load_arm
+from tendon_arm_ros.model.planning import AUGMENTED_TOLERANCE, ModelPlanner
 from tendon_arm_ros.model.timing import time_parameterise
 from tendon_arm_ros.model.trajectory import straight_line
 
@@ -78,7 +79,8 @@ class Planner:
     """The solver and settings of one parameter set (swapped whole on a change)."""
 
     solver: IKSolver
-    model: ConstantCurvatureModel
+    model: ArmModel
+    path_planner: ModelPlanner
     waypoints: int
     speed: float
     lead_time: float
@@ -116,18 +118,23 @@ def build_planner(values: dict[str, object]) -> Planner:
     lim = arm.limits
     t_min = float(values["tension_min"])
     t_max = float(values["tension_max"])
-    solver = IKSolver(arm,
-                      tension_min=lim.tension_min if t_min < 0 else t_min,
-                      tension_max=lim.tension_max if t_max <= 0 else t_max,
-                      arc_length_min_fraction=(lim.arc_length_min_fraction
-                                               if float(values["arc_length_min_fraction"]) <= 0
-                                               else float(values["arc_length_min_fraction"])),
-                      tolerance=float(values["ik_tolerance"]),
-                      max_iterations=int(values["max_iterations"]))
+    # an arm file with an effects: block (the doctor's export) is planned on the augmented
+    # model; the bounds are the commanded tensions' (docs/ros.md, ik node)
+    model = model_from_params(arm)
+    path_planner = ModelPlanner(
+        model, tension_min=lim.tension_min if t_min < 0 else t_min,
+        tension_max=lim.tension_max if t_max <= 0 else t_max,
+        arc_length_min_fraction=(lim.arc_length_min_fraction
+                                 if float(values["arc_length_min_fraction"]) <= 0
+                                 else float(values["arc_length_min_fraction"])),
+        tolerance=max(float(values["ik_tolerance"]), AUGMENTED_TOLERANCE),
+        solver_tolerance=float(values["ik_tolerance"]),
+        max_iterations=int(values["max_iterations"]))
+    solver = path_planner.solver
     for name in ("speed", "goal_tolerance"):
         if not float(values[name]) > 0:
             raise ValueError(f"{name} must be > 0, got {values[name]}")
-    return Planner(solver=solver, model=ConstantCurvatureModel(arm),
+    return Planner(solver=solver, model=model, path_planner=path_planner,
                    waypoints=int(values["waypoints"]), speed=float(values["speed"]),
                    lead_time=float(values["lead_time"]),
                    goal_tolerance=float(values["goal_tolerance"]),
@@ -240,22 +247,24 @@ class IkNode(Node):
         t = self._current_tensions
         if t is None:
             t = np.zeros(planner.solver.arm.n_tendons)
-        return planner.model.tip_pose(t).position[0]
+        return planner.path_planner.predict(t)[0]
 
     def _solve(self, planner: Planner, targets: np.ndarray, tolerance: float,
                policy: str) -> Plan:
         """Solve ``targets`` in order; apply ``policy`` to waypoints beyond ``tolerance``."""
-        warm = self._current_tensions
+        current = self._current_tensions  # what the load cells read now
+        warm = None if current is None else planner.path_planner.felt(current)
         with self._lock:
             self.plans_in_progress += 1
         try:
-            result = planner.solver.solve_path(targets, warm_start=warm)
+            result = planner.path_planner.plan(targets, warm_start=warm,
+                                               initial_command=current)
         finally:
             with self._lock:
                 self.plans_in_progress -= 1
-        for k, r in enumerate(result.results):
-            if r.status == INVALID_INPUT:
-                raise PlanError(f"waypoint {k} is invalid: {r.message}")
+        for k, status in enumerate(result.statuses):
+            if status == INVALID_INPUT:
+                raise PlanError(f"waypoint {k} is invalid: {result.messages[k]}")
         residuals = np.asarray(result.residuals_m, dtype=float)
         far = residuals > tolerance
         n = len(targets)
@@ -264,7 +273,7 @@ class IkNode(Node):
             summary = (f"{int(far.sum())} of {n} waypoints are unreachable within "
                        f"{tolerance * 1e3:g} mm (worst: waypoint {worst} at "
                        f"{np.round(targets[worst], 4).tolist()} m, "
-                       f"{residuals[worst] * 1e3:.1f} mm; {result.results[worst].message})")
+                       f"{residuals[worst] * 1e3:.1f} mm; {result.messages[worst]})")
             if policy == "reject":
                 raise PlanError(summary)
             if policy == "drop":
@@ -275,9 +284,9 @@ class IkNode(Node):
                 self.get_logger().warning(summary + "; the plan follows the closest "
                                           "reachable tips")
         kept = ~far if policy == "drop" else np.ones(n, dtype=bool)
-        tensions = result.tensions[kept]
-        pose = planner.model.tip_pose(tensions)
-        tips = pose.position
+        tensions = result.commanded[kept]  # what the driver commands (load-cell reading)
+        tips = result.predicted_tips[kept]
+        pose = planner.model.tip_pose(tensions)  # rotations, on the planning model
         approach = float(np.linalg.norm(tips[0] - self._current_tip(planner)))
         if self._current_tensions is None:
             approach = 0.0  # the arm's pose is unknown: only lead_time
