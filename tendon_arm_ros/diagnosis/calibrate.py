@@ -17,6 +17,13 @@ with a section number: ``B1``, ``plane_offset3``):
   axis, i.e. an offset of the bending plane (eq. (18)).
 * ``radius`` (m): the routing radius of the section's three tendons (one scale).
 
+Displacement-driven arms (an ``actuation:`` block, ``model/displacement.py``) add, per
+section, ``stiffness`` (the tendons' series stiffness, N/m) and ``pretension`` (N); the
+``measurement:`` block (``model/measurement.py``) adds ``registration`` (the rigid map
+from the base to the measuring frame: three translations and a rotation applied on top
+of the file's, six scalars) and ``marker_offset`` (how far beyond the tip the tip
+marker sits).  The model inputs are the recording's displacements for such arms.
+
 Positive quantities are fitted as logarithms (so bounds are ratios and the
 intervals are asymmetric in the natural unit).  The residual is model minus
 measured marker position, every visible marker coordinate of every sample.
@@ -38,15 +45,24 @@ from typing import Any
 import numpy as np
 
 from ..model.base import ArmModel, model_from_params
+from ..model.displacement import actuation_of
+from ..model.measurement import Measurement, measurement_block, parse_measurement
 from ..model.params import ArmParams
 from .recordings import Recording
 from .uncertainty import Z95, parameter_covariance
 
-KINDS = ("B", "K", "plane_offset", "radius")
-UNITS = {"B": "N m^2", "K": "N/m", "plane_offset": "rad", "radius": "m"}
-LOG_KINDS = {"B", "K", "radius"}
+KINDS = ("B", "K", "plane_offset", "radius", "stiffness", "pretension", "registration",
+         "marker_offset")
+UNITS = {"B": "N m^2", "K": "N/m", "plane_offset": "rad", "radius": "m", "stiffness": "N/m",
+         "pretension": "N", "registration": "m or rad", "marker_offset": "m"}
+LOG_KINDS = {"B", "K", "radius", "stiffness"}
+GLOBAL_KINDS = {"registration": ("x", "y", "z", "rx", "ry", "rz"), "marker_offset": ("",)}
+# bounds of the linear kinds around their initial value (log kinds: log_bound)
+LINEAR_BOUNDS = {"pretension": (0.0, 50.0), "marker_offset": (-0.05, 0.05)}
+REGISTRATION_BOUNDS = (0.2, math.pi)  # m for the translations, rad for the rotation
 CORRELATION_WARNING = 0.95
-_SPEC_RE = re.compile(r"^(B|K|plane_offset|radius)(\d*)$")
+_SPEC_RE = re.compile(r"^(B|K|plane_offset|radius|stiffness|pretension|registration"
+                      r"|marker_offset)(\d*)$")
 
 
 class CalibrationError(ValueError):
@@ -63,6 +79,9 @@ class ParameterSpec:
 
     @property
     def name(self) -> str:
+        if self.kind in GLOBAL_KINDS:
+            label = GLOBAL_KINDS[self.kind][self.section - 1]
+            return f"{self.kind}_{label}" if label else self.kind
         base = f"{self.kind}{self.section}"
         return base if self.segment is None else f"{base}.{self.segment + 1}"
 
@@ -186,6 +205,13 @@ def parse_fit_spec(spec: str | Sequence[str], n_sections: int) -> list[tuple[str
             raise CalibrationError(f"unknown parameter {tok!r} in --fit; use {', '.join(KINDS)}, "
                                    "optionally with a section number (e.g. B1, plane_offset3)")
         kind, sec = m.group(1), m.group(2)
+        if kind in GLOBAL_KINDS:
+            if sec:
+                raise CalibrationError(f"{tok!r}: {kind} is one set for the whole arm; "
+                                       "no section number")
+            out.extend((kind, j + 1) for j in range(len(GLOBAL_KINDS[kind]))
+                       if (kind, j + 1) not in out)
+            continue
         sections = [int(sec)] if sec else list(range(1, n_sections + 1))
         for s in sections:
             if not 1 <= s <= n_sections:
@@ -245,6 +271,12 @@ def split_sections(arm: ArmParams, segments: Mapping[int, int]) -> ArmParams:
 def _specs_for(arm: ArmParams, kinds: list[tuple[str, int]]) -> list[ParameterSpec]:
     specs = []
     for kind, sec in kinds:
+        if kind in ("stiffness", "pretension") and not arm.displacement_driven:
+            raise CalibrationError(f"{kind}: the arm {arm.source} is driven by tension (no "
+                                   "actuation block with mode: displacement)")
+        if kind in GLOBAL_KINDS:
+            specs.append(ParameterSpec(kind, sec))
+            continue
         k = len(arm.segment_fractions[sec - 1])
         if kind == "B" and k > 1:
             specs.extend(ParameterSpec("B", sec, j) for j in range(k))
@@ -255,6 +287,16 @@ def _specs_for(arm: ArmParams, kinds: list[tuple[str, int]]) -> list[ParameterSp
 
 def get_value(arm: ArmParams, spec: ParameterSpec) -> float:
     i = spec.section - 1
+    if spec.kind in ("stiffness", "pretension"):
+        act = actuation_of(arm)
+        per = act.series_stiffness if spec.kind == "stiffness" else act.pretension
+        return float(np.mean(per[3 * i:3 * i + 3]))
+    if spec.kind == "registration":
+        m = parse_measurement(arm.measurement, arm.source)
+        # translations absolute; the rotation is fitted as a change on top of the file's
+        return float(m.translation[i]) if i < 3 else 0.0
+    if spec.kind == "marker_offset":
+        return float(parse_measurement(arm.measurement, arm.source).tip_marker_offset)
     if spec.kind == "B":
         if spec.segment is None:
             return float(arm.effective_bending_stiffness[i])
@@ -274,8 +316,31 @@ def apply_values(arm: ArmParams, specs: Sequence[ParameterSpec],
     off = arm.plane_offsets.copy()
     radii = arm.tendon_radii.copy()
     seg_b = [b.copy() for b in arm.segment_stiffness]
+    actuation = dict(arm.actuation)
+    measurement = dict(arm.measurement)
+    act = actuation_of(arm) if arm.displacement_driven else None
+    stiffness = None if act is None else act.series_stiffness.copy()
+    pretension = None if act is None else act.pretension.copy()
+    meas = parse_measurement(arm.measurement, arm.source)
+    translation, delta, offset = meas.translation.copy(), np.zeros(3), meas.tip_marker_offset
+    touched_measurement = False
     for spec, v in zip(specs, values, strict=True):
         i = spec.section - 1
+        if spec.kind in ("stiffness", "pretension"):
+            target = stiffness if spec.kind == "stiffness" else pretension
+            cols = slice(3 * i, 3 * i + 3)
+            mean = float(np.mean(target[cols]))
+            target[cols] = target[cols] * (v / mean) if mean > 0 else v
+            continue
+        if spec.kind in GLOBAL_KINDS:
+            touched_measurement = True
+            if spec.kind == "marker_offset":
+                offset = float(v)
+            elif i < 3:
+                translation[i] = v
+            else:
+                delta[i - 3] = v
+            continue
         if spec.kind == "B":
             if spec.segment is None:
                 seg_b[i] = np.full(len(seg_b[i]), float(v))
@@ -289,13 +354,24 @@ def apply_values(arm: ArmParams, specs: Sequence[ParameterSpec],
             radii[i] = arm.tendon_radii[i] * (v / np.mean(arm.tendon_radii[i]))
     for i, (f, b) in enumerate(zip(arm.segment_fractions, seg_b, strict=True)):
         B[i] = 1.0 / float(np.sum(f / b))  # the section's series stiffness, for the YAML
+    if act is not None:
+        actuation["series_stiffness"] = [float(v) for v in stiffness]
+        actuation["pretension"] = [float(v) for v in pretension]
+    if touched_measurement:
+        from scipy.spatial.transform import Rotation
+
+        rot = Rotation.from_rotvec(delta) * Rotation.from_rotvec(meas.rotation_vector)
+        measurement = measurement_block(Measurement(
+            frame=meas.frame, tip_marker_offset=offset, translation=translation,
+            rotation_vector=rot.as_rotvec()))
     return arm.replace(bending_stiffness=B, axial_stiffness=K, plane_offsets=off,
-                       tendon_radii=radii, segment_stiffness=tuple(seg_b))
+                       tendon_radii=radii, segment_stiffness=tuple(seg_b),
+                       actuation=actuation, measurement=measurement)
 
 
 def error_summary(model: ArmModel, rec: Recording) -> ErrorSummary:
     """RMS of the 3-D error per marker and per section, over the visible markers."""
-    pred = model.markers(rec.tensions, rec.marker_stations)
+    pred = model.markers(rec.model_inputs(model.arm), rec.marker_stations)
     err2 = np.sum((pred - rec.markers) ** 2, axis=2)  # (T, K), NaN where not seen
     seen = np.isfinite(err2)
     per_marker = {}
@@ -398,6 +474,13 @@ class Calibrator:
         self.tolerance = float(tolerance)
         self.random_state = int(random_state)
         self.progress = progress
+        if model_factory is model_from_params and arm.displacement_driven and not arm.effects:
+            warm: dict = {}  # the same displacements at nearby parameters: warm Newton
+
+            def model_factory(a: ArmParams, warm: dict = warm) -> ArmModel:
+                from ..model.displacement import DisplacementModel
+
+                return DisplacementModel(a, warm_start=warm)
         self.model_factory = model_factory
         self.start_arm_ = split_sections(arm, self.segments)
         self.specs_ = _specs_for(self.start_arm_, parse_fit_spec(fit, arm.n_sections))
@@ -414,14 +497,20 @@ class Calibrator:
     def _bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = np.empty_like(x0), np.empty_like(x0)
         for j, s in enumerate(self.specs_):
-            w = math.log(self.log_bound) if s.log else self.plane_offset_bound
+            if s.kind in LINEAR_BOUNDS:
+                lo[j], hi[j] = LINEAR_BOUNDS[s.kind]
+                continue
+            if s.kind == "registration":
+                w = REGISTRATION_BOUNDS[0 if s.section <= 3 else 1]
+            else:
+                w = math.log(self.log_bound) if s.log else self.plane_offset_bound
             lo[j], hi[j] = x0[j] - w, x0[j] + w
         return lo, hi
 
     def _residual_fn(self, rec: Recording) -> Callable[[np.ndarray], np.ndarray]:
         seen = np.repeat(rec.visible()[..., None], 3, axis=2)
         target = rec.markers[seen]
-        tensions, stations = rec.tensions, rec.marker_stations
+        tensions, stations = rec.model_inputs(self.arm), rec.marker_stations
 
         def residuals(x: np.ndarray) -> np.ndarray:
             arm = apply_values(self.start_arm_, self.specs_, self._from_x(x))
@@ -507,7 +596,7 @@ class Calibrator:
                 m_f = self.model_factory(apply_values(self.start_arm_, self.specs_,
                                                       self._from_x(sol_f.x)))
                 for model, acc in ((m_f, err_fit), (init_model, err_init)):
-                    e = np.sum((model.markers(test.tensions, test.marker_stations)
+                    e = np.sum((model.markers(test.model_inputs(self.arm), test.marker_stations)
                                 - test.markers) ** 2, axis=2)
                     acc.append(e[np.isfinite(e)])
                 bar.update()
@@ -582,4 +671,4 @@ class Calibrator:
         if not hasattr(self, "model_"):
             raise CalibrationError("call fit() before predict()")
         st = self.marker_stations_ if marker_stations is None else marker_stations
-        return self.model_.markers(np.asarray(tensions, dtype=float), st)
+        return self.model_.markers(np.asarray(tensions, dtype=float), st)  # or displacements

@@ -185,8 +185,16 @@ def _check_inputs(rec: Any, arm: Any) -> None:
         raise DiagnosisError(f"{rec.source}: marker station section "
                              f"{int(rec.marker_stations[bad][0, 0])} does not exist on the "
                              f"{arm.n_sections}-section arm {arm.source}")
+    if arm.displacement_driven:  # the model's inputs are displacements (m, any sign)
+        q = getattr(rec, "displacements", None)
+        if q is None or not np.all(np.isfinite(q)):
+            raise DiagnosisError(f"{rec.source}: the arm {arm.source} is driven by "
+                                 "displacement: the recording needs finite q_* columns")
     if not np.all(np.isfinite(rec.tensions)):
-        raise DiagnosisError(f"{rec.source}: tensions must be finite")
+        raise DiagnosisError(f"{rec.source}: tensions must be finite"
+                             + (" (for a displacement-driven arm: the tensions its "
+                                "calibrated model solves for, docs/real_data.md)"
+                                if arm.displacement_driven else ""))
     if np.any(rec.tensions < -NEGATIVE_READING_LIMIT):
         raise DiagnosisError(f"{rec.source}: a tension reads {rec.tensions.min():.1f} N, more "
                              f"than {NEGATIVE_READING_LIMIT:g} N below zero: not a load-cell "
@@ -385,9 +393,10 @@ class Doctor:
         model = AugmentedModel(arm, {**dict(arm.effects), **block}, self._warm) \
             if block or arm.effects else model_from_params(arm)
         rec = self.recording_
+        inputs = rec.model_inputs(arm)  # displacements for a displacement-driven arm
         if history:  # history effects need the whole sequence in time order
-            return model.markers(rec.tensions, rec.marker_stations)[rows]
-        return model.markers(rec.tensions[rows], rec.marker_stations)
+            return model.markers(inputs, rec.marker_stations)[rows]
+        return model.markers(inputs[rows], rec.marker_stations)
 
     def _residuals(self, block: dict[str, Any], rows: np.ndarray, history: bool,
                    arm: ArmParams | None = None) -> np.ndarray:
@@ -620,10 +629,14 @@ class Doctor:
                                      f.reason, floor, rules)
 
     # ------------------------------------------------------------------ public
-    def fit(self, recording: Recording, arm: ArmParams) -> Doctor:
-        """Diagnose ``recording`` against ``arm``: one method per step."""
+    def fit(self, recording: Recording, arm: ArmParams,
+            heldout: np.ndarray | None = None) -> Doctor:
+        """Diagnose ``recording`` against ``arm``: one method per step.  ``heldout``:
+        optional (T,) boolean mask of the samples to judge on (e.g. a separate validation
+        recording appended to the training one); by default whole pose groups are drawn
+        at random (``holdout_fraction``)."""
         t_start = time.perf_counter()
-        self._prepare(recording, arm)
+        self._prepare(recording, arm, heldout)
         self._baseline()
         singles = self._candidates()
         if self.selection == "shortlist":
@@ -636,8 +649,14 @@ class Doctor:
         return self
 
     # step 0: inputs, hold-out split, rows, noise floor
-    def _prepare(self, recording: Recording, arm: ArmParams) -> None:
+    def _prepare(self, recording: Recording, arm: ArmParams,
+                 heldout: np.ndarray | None = None) -> None:
         _check_inputs(recording, arm)
+        if heldout is not None:
+            heldout = np.asarray(heldout, dtype=bool)
+            if heldout.shape != (recording.n_samples,) or heldout.all() or not heldout.any():
+                raise DiagnosisError(f"{recording.source}: heldout must be a boolean mask of "
+                                     f"{recording.n_samples} samples with both kinds")
         settled = settled_samples(recording) if self.settle else None
         self.warnings_: list[str] = []
         if settled is not None and settled.sum() >= 10:
@@ -646,6 +665,7 @@ class Doctor:
                 f"{recording.n_samples}); the rest are ramps and settling, which a static model "
                 "does not describe")
             recording = recording.select(settled)
+            heldout = None if heldout is None else heldout[settled]
         low = recording.tensions < 0
         if low.any():
             k = int(np.argmin(recording.tensions.min(axis=0)))
@@ -658,7 +678,7 @@ class Doctor:
         self._warm = {}
         parse_effects(arm.effects, arm.n_sections, arm.source)  # fail early on a bad block
         self.groups_ = recording.pose_groups()
-        train, test = self._split(recording)
+        train, test = self._split(recording) if heldout is None else (~heldout, heldout)
         rows = np.flatnonzero(train)
         if rows.size > self.max_fit_samples:
             rng = np.random.default_rng(self.seed + 1)
@@ -714,8 +734,9 @@ class Doctor:
     # step 1: the baseline and where it fails
     def _baseline(self) -> None:
         rec, arm, floor = self.recording_, self.arm_, self.noise_floor_
-        base_pred = model_from_params(arm).markers(np.maximum(rec.tensions, 0.0),
-                                                   rec.marker_stations)
+        inputs = rec.model_inputs(arm) if arm.displacement_driven \
+            else np.maximum(rec.tensions, 0.0)
+        base_pred = model_from_params(arm).markers(inputs, rec.marker_stations)
         self.location_ = locate(rec, arm, base_pred, floor)
         self._baseline_ic_cache: dict[tuple[int, int], float] = {}
         rows = self.fit_rows_

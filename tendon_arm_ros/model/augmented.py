@@ -47,6 +47,7 @@ from .effect_specs import (
     Key,
     as_vector,
 )
+from .measurement import measured_markers, parse_measurement
 from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
 
 __all__ = ["DEFAULT_TORSION_RATIO", "EFFECT_NAMES", "STANDARD_GRAVITY", "AugmentedModel",
@@ -261,17 +262,23 @@ class AugmentedModel:
         if np.any((ms[:, 0] < 1) | (ms[:, 0] > n)) or np.any((ms[:, 1] <= 0) | (ms[:, 1] > 1)):
             raise ValueError(f"marker stations must be (section 1..{n}, fraction in (0, 1])")
         t = self._prepare(tensions)
-        pos, _rot, _arc = self._shape(t, per_section)
+        pos, rot, _arc = self._shape(t, per_section)
         offsets = np.cumsum([1] + [len(p) for p in per_section])
         idx = [offsets[int(sec) - 1] + int(np.searchsorted(per_section[int(sec) - 1], f))
                for sec, f in ms]
-        return pos[:, idx]
+        if not self.arm.measurement:
+            return pos[:, idx]
+        return measured_markers(parse_measurement(self.arm.measurement, self.arm.source),
+                                pos[:, idx], rot[:, idx], ms, n)
 
     def reset_history(self) -> None:
         self._history = _History()
 
     # ----------------------------------------------------------------- internals
     def _prepare(self, tensions: np.ndarray) -> np.ndarray:
+        if self.arm.displacement_driven:
+            self._streaming = np.ndim(tensions) == 1
+            return self._displacement_tensions(tensions)
         # reported tensions: a biased load cell may read below zero
         t = kin.check_tensions(self.arm, tensions, allow_negative=True).reshape(
             -1, self.arm.n_tendons)
@@ -287,6 +294,47 @@ class AugmentedModel:
             if streaming:
                 self._history.backlash_state = t[-1].copy()
         return np.maximum(t, 0.0)
+
+    def _displacement_tensions(self, displacements: np.ndarray) -> np.ndarray:
+        """Tensions for a displacement-driven arm (``model/displacement.py``, (D1)),
+        with the path lengths of this model's own shape (loads, friction, ... included):
+        Newton from the constant-curvature solution, with the constant-curvature
+        Jacobian of the path lengths as the (quasi-Newton) matrix."""
+        from .displacement import QuadraticPaths, check_displacements, solve_tensions
+
+        q = check_displacements(self.arm, displacements)
+        arm = self._effective_arm()
+        warm = self._warm
+        start = None
+        if warm is not None and warm.get("q") is not None and warm["q"].shape == q.shape \
+                and np.array_equal(warm["q"], q):
+            start = warm["t"]
+        if not self.values.active - {"load_cell_bias", "load_cell_gain", "backlash"}:
+            # no effect changes the mechanics (load-cell effects do not apply to servos)
+            t = solve_tensions(arm, q, initial=start)
+        else:
+            # the constant-curvature arm nearest to this model, for the Newton matrix
+            cc = arm.replace(variant="consistent",
+                             plane_offsets=arm.plane_offsets + self.values.plane_offset)
+            t = solve_tensions(cc, q) if start is None else start
+            paths = QuadraticPaths(cc)
+            ends = [np.array([1.0])] * arm.n_sections
+            streaming = self._streaming
+
+            def lengths(tt: np.ndarray) -> np.ndarray:
+                # trial shapes must not advance the friction history of a stream
+                self._want_lengths, self._streaming = True, False
+                try:
+                    self._shape(tt, ends)
+                finally:
+                    self._want_lengths, self._streaming = False, streaming
+                return self._lengths_out
+
+            t = solve_tensions(arm, q, lengths=lengths, length_jacobian=paths.jacobian,
+                               initial=t, tolerance=1e-6, max_iterations=30, strict=False)
+        if warm is not None:
+            warm.update(q=q.copy(), t=t)
+        return t
 
     def _effective_arm(self) -> ArmParams:
         v = self.values
@@ -452,6 +500,12 @@ class AugmentedModel:
         if warm is not None and iterations > 1:
             warm.update(shape=(T, J), key=(v.loads, friction), ext=ext, axial=axial,
                         factor=factor)
+        if getattr(self, "_want_lengths", False):
+            # path length of every tendon: s - w . d per sub-arc it crosses (the
+            # constant-curvature formula of model/displacement.py, sub-arc by sub-arc)
+            crossing = (sec_of[:, None] <= owner[None, :]).astype(float)  # (J, 9)
+            along = np.einsum("tjc,jqc->tjq", w, dirs) * radii[None, None, :]
+            self._lengths_out = seg_len @ crossing - np.einsum("tjq,jq->tq", along, crossing)
         phi = np.zeros((T, n))
         np.add.at(phi.T, sec_of, np.linalg.norm(w, axis=-1).T)
         return pos, rot, phi

@@ -14,6 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from . import kinematics as kin
+from .measurement import measured_markers, parse_measurement
 from .params import ArmParams, load_arm
 
 
@@ -30,15 +31,20 @@ class ArmModel(Protocol):
 
 
 def marker_positions_from_backbone(bb_fn, tensions: np.ndarray,
-                                   marker_stations: np.ndarray) -> np.ndarray:
-    """Positions (M, K, 3) of markers at ``(section, fraction)`` stations (section 1-based)."""
+                                   marker_stations: np.ndarray,
+                                   arm: ArmParams | None = None) -> np.ndarray:
+    """Positions (M, K, 3) of markers at ``(section, fraction)`` stations (section 1-based),
+    as the arm file's ``measurement:`` block says they are measured (``model/measurement.py``)."""
     ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
     fractions = np.unique(ms[:, 1])
     bb = bb_fn(tensions, stations=fractions)
     n_frac = fractions.size
     idx = [1 + (int(sec) - 1) * n_frac + int(np.searchsorted(fractions, fr))
            for sec, fr in ms]
-    return bb.position[:, idx]
+    if arm is None or not arm.measurement:
+        return bb.position[:, idx]
+    return measured_markers(parse_measurement(arm.measurement, arm.source),
+                            bb.position[:, idx], bb.rotation[:, idx], ms, arm.n_sections)
 
 
 class ConstantCurvatureModel:
@@ -59,14 +65,20 @@ class ConstantCurvatureModel:
                             stations=stations)
 
     def markers(self, tensions: np.ndarray, marker_stations: np.ndarray) -> np.ndarray:
-        return marker_positions_from_backbone(self.backbone, tensions, marker_stations)
+        return marker_positions_from_backbone(self.backbone, tensions, marker_stations,
+                                              self.arm)
 
     def jacobian(self, tensions: np.ndarray, orientation: bool = False) -> np.ndarray:
         return kin.jacobian(self.arm, tensions, orientation=orientation)
 
 
 def model_from_params(arm: ArmParams, variant: str | None = None) -> ArmModel:
-    """The constant-curvature model, or the augmented one when the file has ``effects``."""
+    """The constant-curvature model, or the augmented one when the file has ``effects``;
+    both take displacements when the file's ``actuation`` says ``mode: displacement``."""
+    if arm.displacement_driven and not arm.effects:
+        from .displacement import DisplacementModel
+
+        return DisplacementModel(arm if variant is None else arm.with_variant(variant))
     if arm.effects:
         from .augmented import AugmentedModel  # written by the mismatch doctor
 

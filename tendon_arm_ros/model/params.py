@@ -4,7 +4,10 @@ The arm file is plain YAML with an ``arm`` block (sections, base first), an
 optional ``limits`` block (IK and driver bounds), an optional ``physics`` block
 (effects the higher-fidelity simulator adds, parsed by ``physics/``) and an
 optional ``effects`` block (an augmented model exported by the mismatch doctor,
-parsed by ``model/augmented.py``).  Every error names the file, the key and the
+parsed by ``model/augmented.py``), an optional ``actuation`` block (tendons driven
+by displacement through a series stiffness, parsed by ``model/displacement.py``) and
+an optional ``measurement`` block (where the markers sit and how the measuring
+frame is registered to the base, parsed by ``model/measurement.py``).  Every error names the file, the key and the
 offending value.
 """
 
@@ -26,7 +29,7 @@ from ..interfaces import TENDONS_PER_SECTION, joint_name
 VARIANTS = ("paper", "consistent")
 PACKAGE = "tendon_arm_ros"
 
-_TOP_KEYS = {"arm", "limits", "physics", "effects", "metadata"}
+_TOP_KEYS = {"arm", "limits", "physics", "effects", "metadata", "actuation", "measurement"}
 _ARM_KEYS = {"name", "variant", "sections"}
 _SECTION_KEYS = {
     "name",
@@ -85,6 +88,15 @@ class ArmParams:
     physics: Mapping[str, Any] = field(default_factory=dict)
     effects: Mapping[str, Any] = field(default_factory=dict)
     source: str = "<memory>"
+    actuation: Mapping[str, Any] = field(default_factory=dict)
+    measurement: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def displacement_driven(self) -> bool:
+        """True when the arm file's ``actuation`` block says ``mode: displacement``:
+        the model's input is then the nine tendon displacements (m, positive = pulled
+        in), not tensions."""
+        return str(self.actuation.get("mode", "tension")) == "displacement"
 
     @property
     def n_sections(self) -> int:
@@ -162,6 +174,10 @@ class ArmParams:
             out["physics"] = _plain(self.physics)
         if self.effects:
             out["effects"] = _plain(self.effects)
+        if self.actuation:
+            out["actuation"] = _plain(self.actuation)
+        if self.measurement:
+            out["measurement"] = _plain(self.measurement)
         return out
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -320,7 +336,7 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
     _check_keys(limits_block, _LIMIT_KEYS, f"{source}: limits")
     limits = Limits(**{k: _number(v, f"{source}: limits.{k}", nonnegative=True)
                        for k, v in limits_block.items()})
-    for key in ("physics", "effects"):
+    for key in ("physics", "effects", "actuation", "measurement"):
         if data.get(key) is not None and not isinstance(data[key], Mapping):
             raise ArmParamsError(f"{source}: {key}: must be a mapping, got {data[key]!r}")
     params = ArmParams(
@@ -339,9 +355,22 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
         physics=dict(data.get("physics") or {}),
         effects=dict(data.get("effects") or {}),
         source=source,
+        actuation=dict(data.get("actuation") or {}),
+        measurement=dict(data.get("measurement") or {}),
     )
     _validate_arrays(params)
+    _validate_blocks(params)
     return params
+
+
+def _validate_blocks(p: ArmParams) -> None:
+    """Parse the ``actuation`` and ``measurement`` blocks once, so a broken one fails
+    when the file is loaded (naming the key), not at the first evaluation."""
+    from .displacement import parse_actuation
+    from .measurement import parse_measurement
+
+    parse_actuation(p.actuation, p.n_sections, p.source)
+    parse_measurement(p.measurement, p.source)
 
 
 def config_dir() -> Path:

@@ -1,0 +1,289 @@
+"""The whole chain on a real robot's recordings: convert, calibrate, diagnose, export.
+
+``tendon-arm real-chain`` (``docs/real_data.md``) runs it; :func:`run_chain` is
+the pure function behind it::
+
+    report = run_chain(train_csv, val_csv, mapping_yaml, arm_yaml, out_dir)
+
+1. both recordings are read through the mapping (:mod:`.third_party`);
+2. the nominal arm is scored on ``val``;
+3. :class:`~.calibrate.Calibrator` fits the arm (stiffnesses, offsets, the series
+   springs and the registration to the measuring frame) on ``train`` and is scored
+   on ``val``;
+4. the mismatch doctor (:class:`~.doctor.Doctor`, public API) looks for the physics
+   the calibrated arm leaves out, fitting on ``train`` and judging every candidate on
+   the poses of ``val`` (appended as held-out samples).  It works in the arm's base
+   frame: the markers are mapped back through the fitted registration, and the
+   tensions it reads are the ones the calibrated model solves for (the robot has no
+   load cells);
+5. the exported arm file (effects plus the registration) is scored on ``val``.
+
+Every score is the authors' measure (:func:`offset_free_rmse`): the Euclidean tip
+RMSE after removing the mean offset between measured and predicted tips over the
+scored recording; the RMS without that shift (the fitted registration alone) is
+reported beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model.base import model_from_params
+from ..model.measurement import Measurement, measurement_block, parse_measurement, to_base_frame
+from ..model.params import ArmParams, load_arm
+from .calibrate import Calibrator
+from .doctor import Doctor
+from .recordings import Recording
+from .third_party import load_mapping, read_third_party
+
+DEFAULT_FIT = ("registration,stiffness,pretension,B,plane_offset2,plane_offset3,"
+               "marker_offset")
+ASSUMED_NOISE_FLOOR_M = 5e-4
+# the doctor's candidates that make sense without load cells (the rest model the sensor)
+DISPLACEMENT_CANDIDATES = ("gravity", "friction", "stiffness", "nonconstant_curvature",
+                           "torsion", "coupling", "axial_compliance", "routing_radius",
+                           "plane_offset", "tip_load")
+
+
+@dataclass
+class ChainReport:
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    calibration: dict[str, Any] = field(default_factory=dict)
+    diagnosis: dict[str, Any] = field(default_factory=dict)
+    registration: dict[str, Any] = field(default_factory=dict)
+    timing_s: dict[str, float] = field(default_factory=dict)
+    files: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"table": self.rows, "calibration": self.calibration,
+                "diagnosis": self.diagnosis, "registration": self.registration,
+                "timing_s": self.timing_s, "files": self.files}
+
+    def table(self) -> str:
+        lines = ["| model | val RMSE, mean offset removed (mm) | val RMS, own registration (mm) |",
+                 "|---|---|---|"]
+        for r in self.rows:
+            lines.append(f"| {r['model']} | {r['val_rmse_offset_free_mm']:.2f} | "
+                         f"{r['val_rms_registered_mm']:.2f} |")
+        return "\n".join(lines)
+
+
+def offset_free_rmse(measured: np.ndarray, predicted: np.ndarray) -> float:
+    """Euclidean RMSE (m) after removing the mean offset between the measured and the
+    predicted points (three translations, nothing else), over the visible samples."""
+    d = np.asarray(measured, dtype=float) - np.asarray(predicted, dtype=float)
+    d = d.reshape(-1, 3)
+    d = d[np.all(np.isfinite(d), axis=1)]
+    if d.shape[0] == 0:
+        return math.nan
+    d = d - d.mean(axis=0)
+    return float(np.sqrt(np.mean(np.sum(d ** 2, axis=1))))
+
+
+def plain_rms(measured: np.ndarray, predicted: np.ndarray) -> float:
+    d = (np.asarray(measured, dtype=float) - np.asarray(predicted, dtype=float)).reshape(-1, 3)
+    d = d[np.all(np.isfinite(d), axis=1)]
+    return float(np.sqrt(np.mean(np.sum(d ** 2, axis=1)))) if d.size else math.nan
+
+
+def predict(arm: ArmParams, rec: Recording) -> np.ndarray:
+    return model_from_params(arm).markers(rec.model_inputs(arm), rec.marker_stations)
+
+
+def center_registration(arm: ArmParams, rec: Recording) -> ArmParams:
+    """The arm with the registration's translation set to the mean offset between the
+    recording and the model (closed form, the rotation kept): a start for calibration."""
+    m = parse_measurement(arm.measurement, arm.source)
+    pred = predict(arm, rec)
+    shift = np.nanmean((rec.markers - pred).reshape(-1, 3), axis=0)
+    return arm.replace(measurement=measurement_block(Measurement(
+        m.frame, m.tip_marker_offset, m.translation + shift, m.rotation_vector)))
+
+
+def in_base_frame(arm: ArmParams, rec: Recording) -> tuple[ArmParams, Recording]:
+    """The recording's markers mapped into ``tendon_arm_base`` through the arm's
+    registration, and the arm without it (the tip marker offset kept)."""
+    m = parse_measurement(arm.measurement, arm.source)
+    base_arm = arm.replace(measurement={"frame": "tendon_arm_base",
+                                        "tip_marker_offset": m.tip_marker_offset})
+    out = rec.select(np.arange(rec.n_samples))
+    out.markers = to_base_frame(m, rec.markers)
+    out.metadata["frame"] = "tendon_arm_base"
+    return base_arm, out
+
+
+def with_model_tensions(arm: ArmParams, rec: Recording) -> Recording:
+    """The recording with ``tensions`` filled by the model's solution of (D1)
+    (docs/real_data.md: a displacement-driven robot has no load cells)."""
+    out = rec.select(np.arange(rec.n_samples))
+    out.tensions = model_from_params(arm).tensions(rec.displacements)
+    out.metadata["tensions"] = f"solved by the calibrated model of {Path(arm.source).name}"
+    return out
+
+
+def concatenate(first: Recording, second: Recording) -> tuple[Recording, np.ndarray]:
+    """``second`` appended to ``first`` (its time shifted after ``first`` if needed,
+    its pose groups renumbered); returns the recording and the mask of ``second``."""
+    shift = 0.0
+    if second.time[0] <= first.time[-1]:
+        shift = first.time[-1] - second.time[0] + 1.0
+    seg_a = first.segment if first.segment is not None else first.pose_groups()
+    seg_b = second.segment if second.segment is not None else second.pose_groups()
+    disp = None
+    if first.displacements is not None and second.displacements is not None:
+        disp = np.vstack([first.displacements, second.displacements])
+    rec = Recording(
+        time=np.concatenate([first.time, second.time + shift]),
+        tensions=np.vstack([first.tensions, second.tensions]),
+        marker_stations=first.marker_stations,
+        markers=np.concatenate([first.markers, second.markers]),
+        metadata={**first.metadata, "appended": second.source}, source=first.source,
+        segment=np.concatenate([seg_a, seg_b + int(seg_a.max()) + 1]),
+        displacements=disp)
+    mask = np.zeros(rec.n_samples, dtype=bool)
+    mask[first.n_samples:] = True
+    return rec, mask
+
+
+def _row(name: str, arm: ArmParams, val: Recording) -> dict[str, Any]:
+    pred = predict(arm, val)
+    return {"model": name, "val_rmse_offset_free_mm": 1e3 * offset_free_rmse(val.markers, pred),
+            "val_rms_registered_mm": 1e3 * plain_rms(val.markers, pred)}
+
+
+def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[str],
+              mapping_path: str | os.PathLike[str], arm_path: str | os.PathLike[str],
+              out_dir: str | os.PathLike[str], *, fit: str = DEFAULT_FIT,
+              max_fit_samples: int = 800, doctor_options: dict[str, Any] | None = None,
+              figures: bool = True, progress=None) -> ChainReport:
+    """Run the chain (module docstring); writes ``calibrated_arm.yaml``,
+    ``diagnosed_arm.yaml``, ``report.json`` and figures into ``out_dir``."""
+    say = progress or (lambda msg: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    report = ChainReport()
+    t0 = time.perf_counter()
+    mapping = load_mapping(mapping_path)
+    train = read_third_party(train_path, mapping)
+    val = read_third_party(val_path, mapping)
+    nominal = center_registration(load_arm(arm_path), train)
+    report.timing_s["read"] = time.perf_counter() - t0
+    report.rows.append(_row("nominal arm file", nominal, val))
+    say(f"nominal: val {report.rows[-1]['val_rmse_offset_free_mm']:.2f} mm")
+
+    t1 = time.perf_counter()
+    fit_rec = train
+    if train.n_samples > max_fit_samples:  # every pose group keeps its share
+        fit_rec = train.select(np.arange(0, train.n_samples,
+                                         math.ceil(train.n_samples / max_fit_samples)))
+    cal = Calibrator(nominal, fit, n_folds=0, max_nfev=60).fit(fit_rec)
+    calibrated = cal.arm_
+    report.timing_s["calibrate"] = time.perf_counter() - t1
+    report.rows.append(_row("after calibration", calibrated, val))
+    say(f"calibrated: val {report.rows[-1]['val_rmse_offset_free_mm']:.2f} mm "
+        f"({report.timing_s['calibrate']:.1f} s)")
+    cal_path = out / "calibrated_arm.yaml"
+    calibrated.save(cal_path)
+    res = cal.result_
+    report.calibration = {
+        "fit": fit, "samples": fit_rec.n_samples, "train_rms_mm": 1e3 * res.after.rms,
+        "parameters": {p.name: p.value for p in res.parameters},
+        "warnings": list(res.warnings), "file": str(cal_path)}
+    meas = parse_measurement(calibrated.measurement, calibrated.source)
+    report.registration = {
+        "translation_m": meas.translation.tolist(), "rotation_vector_rad": meas.rotation_vector
+        .tolist(), "rotation_deg": float(np.degrees(np.linalg.norm(meas.rotation_vector))),
+        "tip_marker_offset_m": meas.tip_marker_offset,
+        "val_rms_registered_mm": report.rows[-1]["val_rms_registered_mm"]}
+
+    t2 = time.perf_counter()
+    base_arm, train_b = in_base_frame(calibrated, train)
+    _, val_b = in_base_frame(calibrated, val)
+    both, heldout = concatenate(with_model_tensions(base_arm, train_b),
+                                with_model_tensions(base_arm, val_b))
+    # Samples of these recordings are never repeated at a hold, so the noise cannot be
+    # measured (the doctor's fallback would read the motion between neighbouring samples
+    # as noise); the floor is stated instead: a motion-capture marker, 0.5 mm 3-D.
+    options = {"candidates": list(DISPLACEMENT_CANDIDATES), "max_effects": 2,
+               "settle": False, "noise_floor_m": ASSUMED_NOISE_FLOOR_M,
+               **(doctor_options or {})}
+    doctor = Doctor(**options).fit(both, base_arm, heldout=heldout)
+    report.timing_s["diagnose"] = time.perf_counter() - t2
+    diag = doctor.diagnosis_
+    effects = dict(doctor.final_effects_)
+    diagnosed = calibrated.replace(effects={**dict(calibrated.effects), **effects}) \
+        if effects else calibrated
+    diag_path = out / "diagnosed_arm.yaml"
+    diagnosed.save(diag_path)
+    report.rows.append(_row("after the doctor", diagnosed, val))
+    say(f"doctor: verdict {diag.verdict}, val {report.rows[-1]['val_rmse_offset_free_mm']:.2f}"
+        f" mm ({report.timing_s['diagnose']:.1f} s)")
+    report.diagnosis = {**diag.to_dict(), "file": str(diag_path)}
+    report.timing_s["total"] = time.perf_counter() - t0
+    report.files = {"calibrated_arm": str(cal_path), "diagnosed_arm": str(diag_path)}
+    if figures:
+        report.files.update(_figures(out, val, {r["model"]: a for r, a in
+                                                zip(report.rows, (nominal, calibrated, diagnosed),
+                                                    strict=True)}))
+    (out / "report.json").write_text(json.dumps(report.to_dict(), indent=2, default=_json))
+    report.files["report"] = str(out / "report.json")
+    return report
+
+
+def _json(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return str(obj)
+
+
+def _figures(out: Path, val: Recording, arms: dict[str, ArmParams]) -> dict[str, str]:
+    """Tip error along ``val`` per model, and measured vs predicted tip paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = {}
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    paths = {}
+    for name, arm in arms.items():
+        pred = predict(arm, val)[:, 0]
+        d = val.markers[:, 0] - pred
+        d = d - np.nanmean(d, axis=0)
+        err = 1e3 * np.linalg.norm(d, axis=1)
+        ax.plot(err, lw=0.8, label=f"{name} (RMSE {np.sqrt(np.nanmean(err ** 2)):.1f} mm)")
+        paths[name] = pred + np.nanmean(val.markers[:, 0] - pred, axis=0)
+    ax.set_xlabel("val sample")
+    ax.set_ylabel("tip error, mean offset removed (mm)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = out / "val_tip_error.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    files["val_tip_error"] = str(p)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+    meas = 1e3 * val.markers[:, 0]
+    for ax, (i, j) in zip(axes, ((0, 1), (0, 2)), strict=True):
+        ax.plot(meas[:, i], meas[:, j], "k.", ms=2, label="measured")
+        for name, pr in paths.items():
+            ax.plot(1e3 * pr[:, i], 1e3 * pr[:, j], lw=0.7, label=name)
+        ax.set_xlabel("xyz"[i] + " (mm)")
+        ax.set_ylabel("xyz"[j] + " (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    p = out / "val_tip_paths.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    files["val_tip_paths"] = str(p)
+    return files
