@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "tendon_arm_ros.commands.physics",    # simulate
     "tendon_arm_ros.commands.recordings",  # convert, record, calibrate
     "tendon_arm_ros.commands.doctor",     # diagnose, prove
+    "tendon_arm_ros.commands.real",       # real-chain
     "tendon_arm_ros.commands.stack",      # demo, watch (rclpy, imported lazily)
     "tendon_arm_ros.commands.bench",      # bench
 )

@@ -19,7 +19,7 @@ from tendon_arm_ros.diagnosis.calibrate import (
 from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
 from tendon_arm_ros.diagnosis.schedule import ScheduleOptions, build_schedule
 from tendon_arm_ros.model.base import ConstantCurvatureModel, load_model
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.params import default_arm, load_arm
 
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 0.5], [2, 1.0], [3, 0.5], [3, 1.0]])
 ARM = load_arm()
@@ -54,8 +54,11 @@ def perturbed(arm, rng):
 def test_fit_spec_parsing():
     assert parse_fit_spec("B,plane_offset3", 3) == [("B", 1), ("B", 2), ("B", 3),
                                                       ("plane_offset", 3)]
-    with pytest.raises(CalibrationError, match="unknown parameter 'stiffness'"):
-        parse_fit_spec("stiffness", 3)
+    with pytest.raises(CalibrationError, match="unknown parameter 'stifness'"):
+        parse_fit_spec("stifness", 3)
+    # the series springs exist only on displacement-driven arms
+    with pytest.raises(CalibrationError, match="driven by tension"):
+        Calibrator(default_arm(), "stiffness")
     with pytest.raises(CalibrationError, match="section 4 does not exist"):
         parse_fit_spec("B4", 3)
     with pytest.raises(CalibrationError, match="expected SECTION:K"):

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tendon_arm_ros.model import displacement as disp
 from tendon_arm_ros.model import kinematics as kin
 from tendon_arm_ros.model import load_arm, model_from_params
-from tendon_arm_ros.model import displacement as disp
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.ik import IKSolver
 from tendon_arm_ros.model.measurement import parse_measurement, to_base_frame

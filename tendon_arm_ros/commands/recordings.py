@@ -22,6 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     out.add_argument("--bag", type=Path, metavar="OUT_DIR", help="write a rosbag2 bag")
     cv.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
                     help="storage of --bag (default mcap)")
+    cv.add_argument("--mapping", type=Path, metavar="MAP.yaml",
+                    help="read a third-party CSV through this column mapping (which column "
+                         "is which tendon, units, sign, markers; docs/real_data.md)")
     _bag_read_args(cv)
     cv.set_defaults(func=run_convert)
 
@@ -114,7 +117,14 @@ def _read(args: argparse.Namespace):
 def run_convert(args: argparse.Namespace) -> int:
     from ..diagnosis.recordings import write_bag, write_csv
 
-    rec = _read(args)
+    if args.mapping is not None:
+        from ..diagnosis.third_party import read_third_party
+
+        rec = read_third_party(args.recording, args.mapping)
+        if rec.skipped:
+            print(f"{args.recording}: {rec.skipped.summary()}", file=sys.stderr)
+    else:
+        rec = _read(args)
     if args.csv:
         write_csv(rec, args.csv)
         print(f"wrote {args.csv}: {rec.n_samples} samples, {rec.n_markers} markers")

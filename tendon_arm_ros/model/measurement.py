@@ -86,11 +86,12 @@ def parse_measurement(block: Mapping[str, Any] | None, source: str = "<measureme
         raise ArmParamsError(f"{where}: unknown key {unknown[0]!r} "
                              f"(allowed: {', '.join(sorted(_KEYS))})")
     offset = block.get("tip_marker_offset", 0.0)
-    if isinstance(offset, str):
+    if isinstance(offset, str):  # PyYAML reads 8.0e-3 without a sign as a string
         try:
             offset = float(offset)
         except ValueError:
-            pass
+            raise ArmParamsError(f"{where}.tip_marker_offset: expected a number (m), "
+                                 f"got {offset!r}") from None
     if isinstance(offset, bool) or not isinstance(offset, int | float) \
             or not np.isfinite(offset):
         raise ArmParamsError(f"{where}.tip_marker_offset: expected a finite number (m), "

@@ -7,8 +7,8 @@ optional ``effects`` block (an augmented model exported by the mismatch doctor,
 parsed by ``model/augmented.py``), an optional ``actuation`` block (tendons driven
 by displacement through a series stiffness, parsed by ``model/displacement.py``) and
 an optional ``measurement`` block (where the markers sit and how the measuring
-frame is registered to the base, parsed by ``model/measurement.py``).  Every error names the file, the key and the
-offending value.
+frame is registered to the base, parsed by ``model/measurement.py``).  Every error
+names the file, the key and the offending value.
 """
 
 from __future__ import annotations

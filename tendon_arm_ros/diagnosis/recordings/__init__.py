@@ -54,6 +54,7 @@ from .bag_schema import (
 from .bag_writer import BagWriter, write_bag
 from .csv_io import read_csv, write_csv
 from .model import (
+    DISPLACEMENT_COLUMNS,
     FRAME_ID,
     JOINT_NAMES,
     N_TENSIONS,
@@ -69,6 +70,7 @@ __all__ = [
     "BAG_STORAGES",
     "BAG_TOPICS",
     "DEFAULT_MATCH_TOLERANCE",
+    "DISPLACEMENT_COLUMNS",
     "FRAME_ID",
     "JOINT_NAMES",
     "MSG_INT32",

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .model import (
+    DISPLACEMENT_COLUMNS,
     NEGATIVE_READING_LIMIT,
     TENSION_COLUMNS,
     Recording,
@@ -45,13 +46,21 @@ def _parse_header(path: Path, header: list[str], line_no: int
         if c in seen:
             raise RecordingError(f"{where}: duplicate column {c!r}")
         seen[c] = i
-    for required in ("time", *TENSION_COLUMNS):
+    has_q = [c for c in DISPLACEMENT_COLUMNS if c in seen]
+    if has_q and len(has_q) != len(DISPLACEMENT_COLUMNS):
+        missing = next(c for c in DISPLACEMENT_COLUMNS if c not in seen)
+        raise RecordingError(f"{where}: missing column {missing!r} (displacement columns come "
+                             "as all nine or none)")
+    has_t = [c for c in TENSION_COLUMNS if c in seen]
+    # a displacement-driven recording may leave the tensions out (no load cells)
+    needed = ("time",) if has_q and not has_t else ("time", *TENSION_COLUMNS)
+    for required in needed:
         if required not in seen:
             raise RecordingError(f"{where}: missing column {required!r}")
     stations: list[tuple[int, int]] = []
     axes: dict[tuple[int, int], dict[str, int]] = {}
     for i, c in enumerate(cols):
-        if c in ("time", "segment", *TENSION_COLUMNS):
+        if c in ("time", "segment", *TENSION_COLUMNS, *DISPLACEMENT_COLUMNS):
             continue
         m = _MARKER_RE.match(c)
         if not m:
@@ -59,7 +68,8 @@ def _parse_header(path: Path, header: list[str], line_no: int
                 raise RecordingError(f"{where}: unknown marker column {c!r}; expected "
                                      "m_<section>_<percent>_x|_y|_z with percent in 1..100")
             raise RecordingError(f"{where}: unknown column {c!r} (allowed: time, "
-                                 f"{', '.join(TENSION_COLUMNS)}, segment, m_<sec>_<pct>_x|y|z)")
+                                 f"{', '.join(TENSION_COLUMNS)}, q_1_1 … q_3_3, segment, "
+                                 "m_<sec>_<pct>_x|y|z)")
         sec, pct = int(m.group(1)), int(m.group(2))
         if sec < 1 or not 1 <= pct <= 100:
             raise RecordingError(f"{where}: unknown station in column {c!r}: section must be "
@@ -105,8 +115,9 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
     header_line = first + 1
     cols, stations, marker_idx, seg_col = _parse_header(p, rows[0], header_line)
     n_cols = len(rows[0])
-    t_idx = [cols[c] for c in TENSION_COLUMNS]
-    times, tens, marks, segs = [], [], [], []
+    t_idx = [cols[c] for c in TENSION_COLUMNS] if TENSION_COLUMNS[0] in cols else None
+    q_idx = [cols[c] for c in DISPLACEMENT_COLUMNS] if DISPLACEMENT_COLUMNS[0] in cols else None
+    times, tens, marks, segs, disps = [], [], [], [], []
     skipped = SkipReport()
     for r, row in enumerate(rows[1:]):
         line_no = header_line + 1 + r
@@ -128,8 +139,14 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
         if times and t <= times[-1]:
             raise RecordingError(f"{where}: time {t!r} is not after the previous row's "
                                  f"{times[-1]!r}; rows must be in increasing time order")
-        tv = [values[i] for i in t_idx]
-        for name, v in zip(TENSION_COLUMNS, tv, strict=True):
+        tv = [values[i] for i in t_idx] if t_idx else [math.nan] * len(TENSION_COLUMNS)
+        if q_idx:
+            qv = [values[i] for i in q_idx]
+            for name, v in zip(DISPLACEMENT_COLUMNS, qv, strict=True):
+                if not math.isfinite(v):
+                    raise RecordingError(f"{where}: column {name!r}: NaN or empty displacement")
+            disps.append(qv)
+        for name, v in zip(TENSION_COLUMNS, tv if t_idx else [], strict=True):
             if not math.isfinite(v):
                 raise RecordingError(f"{where}: column {name!r}: NaN or empty tension")
             if v < -NEGATIVE_READING_LIMIT:
@@ -163,6 +180,7 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
         metadata=metadata, source=str(p),
         segment=np.array(segs) if seg_col is not None else None,
         skipped=skipped,
+        displacements=np.array(disps) if q_idx else None,
     )
 
 
@@ -188,7 +206,13 @@ def write_csv(rec: Recording, path: str | os.PathLike[str]) -> Path:
     """Write ``rec`` as CSV; values with 17 significant digits, so reading back is exact."""
     _check_csv_stations(rec)
     p = Path(path)
-    header = ["time", *TENSION_COLUMNS]
+    measured = bool(np.all(np.isfinite(rec.tensions)))
+    if not measured and rec.displacements is None:
+        raise RecordingError(f"{rec.source}: tensions are not finite and there are no "
+                             "displacements: nothing drives this recording")
+    with_q = rec.displacements is not None
+    header = ["time", *(TENSION_COLUMNS if measured else ()),
+              *(DISPLACEMENT_COLUMNS if with_q else ())]
     if rec.segment is not None:
         header.append("segment")
     for name in rec.marker_names:
@@ -199,7 +223,11 @@ def write_csv(rec: Recording, path: str | os.PathLike[str]) -> Path:
         w = csv.writer(fh)
         w.writerow(header)
         for i in range(rec.n_samples):
-            row = [repr(float(rec.time[i]))] + [repr(float(v)) for v in rec.tensions[i]]
+            row = [repr(float(rec.time[i]))]
+            if measured:
+                row.extend(repr(float(v)) for v in rec.tensions[i])
+            if with_q:
+                row.extend(repr(float(v)) for v in rec.displacements[i])
             if rec.segment is not None:
                 row.append(str(int(rec.segment[i])))
             for xyz in rec.markers[i]:

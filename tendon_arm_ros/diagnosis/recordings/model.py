@@ -17,6 +17,7 @@ TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in JOINT_NAMES)
 # a load cell with a negative bias reads a few newtons below zero when its tendon is
 # slack: such readings are data (load_cell_bias explains them); lower ones are not
 NEGATIVE_READING_LIMIT = 20.0  # N
+DISPLACEMENT_COLUMNS = tuple(f"q_{name[len('tendon_'):]}" for name in JOINT_NAMES)
 
 
 class RecordingError(ValueError):
@@ -83,6 +84,7 @@ class Recording:
     source: str = "<memory>"
     segment: np.ndarray | None = None
     skipped: SkipReport = field(default_factory=SkipReport)
+    displacements: np.ndarray | None = None  # (T, 9) m, positive = pulled in
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, dtype=float).reshape(-1)
@@ -109,7 +111,22 @@ class Recording:
             if self.segment.shape != (T,):
                 raise RecordingError(f"{where}: segment must have {T} entries, "
                                      f"got {self.segment.shape}")
+        if self.displacements is not None:
+            self.displacements = np.asarray(self.displacements, dtype=float)
+            if self.displacements.shape != (T, N_TENSIONS):
+                raise RecordingError(f"{where}: displacements must be ({T}, {N_TENSIONS}), "
+                                     f"got {self.displacements.shape}")
         self.metadata = {str(k): str(v) for k, v in dict(self.metadata).items()}
+
+    def model_inputs(self, arm) -> np.ndarray:
+        """What the arm's model takes: the displacements for a displacement-driven arm
+        (``arm.displacement_driven``), else the tensions."""
+        if getattr(arm, "displacement_driven", False):
+            if self.displacements is None:
+                raise RecordingError(f"{self.source}: the arm {arm.source} is driven by "
+                                     "displacement but the recording has no q_* columns")
+            return self.displacements
+        return self.tensions
 
     @property
     def n_samples(self) -> int:
@@ -160,6 +177,7 @@ class Recording:
             metadata=dict(self.metadata), source=self.source,
             segment=None if self.segment is None else self.segment[idx],
             skipped=self.skipped,
+            displacements=None if self.displacements is None else self.displacements[idx],
         )
 
     def settled(self, settle: float) -> np.ndarray:

@@ -1,0 +1,53 @@
+"""``tendon-arm real-chain``: convert, calibrate, diagnose and export a real robot's
+recordings in one go (``docs/real_data.md``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    rc = sub.add_parser("real-chain", help="a real robot's recordings: read them through a "
+                                           "mapping, calibrate on train, diagnose, judge on val")
+    rc.add_argument("--train", type=Path, required=True, help="training recording (CSV)")
+    rc.add_argument("--val", type=Path, required=True, help="validation recording (CSV)")
+    rc.add_argument("--mapping", type=Path, required=True, metavar="MAP.yaml",
+                    help="column mapping of the files (docs/real_data.md)")
+    rc.add_argument("--arm", type=Path, required=True, help="the robot's nominal arm file")
+    rc.add_argument("--out", type=Path, required=True, metavar="DIR",
+                    help="where the arm files, report.json and figures go")
+    rc.add_argument("--fit", default=None, help="calibration parameters (default: "
+                                                "registration, series springs, B, offsets)")
+    rc.add_argument("--no-figures", action="store_true")
+    rc.add_argument("--json", action="store_true", help="print report.json to stdout")
+    rc.set_defaults(func=run_real_chain)
+
+
+def run_real_chain(args: argparse.Namespace) -> int:
+    from ..diagnosis.real_chain import DEFAULT_FIT, run_chain
+
+    def say(msg: str) -> None:
+        print(msg, file=sys.stderr)
+
+    report = run_chain(args.train, args.val, args.mapping, args.arm, args.out,
+                       fit=args.fit or DEFAULT_FIT, figures=not args.no_figures, progress=say)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2, default=str))
+        return 0
+    print(report.table())
+    reg = report.registration
+    print(f"registration (base -> measuring frame): translation "
+          f"{[round(1e3 * v, 2) for v in reg['translation_m']]} mm, rotation "
+          f"{reg['rotation_deg']:.2f} deg, tip marker {1e3 * reg['tip_marker_offset_m']:.2f} mm "
+          "beyond the tip")
+    print(f"doctor: {report.diagnosis['statement']}")
+    for w in report.diagnosis.get("warnings", []):
+        print(f"  warning: {w}")
+    t = report.timing_s
+    print(f"time: calibrate {t['calibrate']:.1f} s, diagnose {t['diagnose']:.1f} s, "
+          f"total {t['total']:.1f} s")
+    print(f"wrote {', '.join(sorted(report.files.values()))}")
+    return 0
