@@ -13,11 +13,9 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.lifecycle import Node as LifecycleNode
 from sensor_msgs.msg import JointState
@@ -44,45 +42,67 @@ from ..interfaces import (
 from ..model import kinematics as kin
 from ..model.params import ArmParamsError, load_arm
 from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
+from .parameters import ParameterSpec, declare, table
+from .run import run_node
 
-_DESCRIPTIONS = {
-    "port": "serial port: device path, pty path or any pyserial URL (loop://, socket://)",
-    "baudrate": "UART baud rate (ignored by ptys and USB CDC)",
-    "autostart": "configure and activate at start-up",
-    "arm_file": "arm YAML for the take-up compliance of the tension loop ('' = Table I)",
-    "state_publish_rate": "tendon_states publish rate, Hz",
-    "diagnostics_rate": "/diagnostics publish rate, Hz",
-    "command_timeout": "a command older than this (s) holds the safe pretension",
-    "link_timeout": "no valid frame for this long (s) -> motors off, link ERROR",
-    "handshake_timeout": "time to wait for the device's INFO reply, s",
-    "reconnect_backoff_min": "first reconnect delay, s (doubles up to the max)",
-    "reconnect_backoff_max": "longest reconnect delay, s",
-    "tension_min": "pretension floor held while enabled, N (commands below are raised)",
-    "tension_max": "largest tension ever commanded, N (0 = the arm file's limit)",
-    "abort_tension": "measured tension above this -> motors off, fault latched, N",
-    "tension_time_constant": "time constant of the outer tension loop, s",
-    "tension_rate_limit": "slew limit of the tension setpoint, N/s",
-    "position_rate_limit": "speed limit of the position reference, m/s",
-    "max_following_error": "clamp of the position reference around the encoder, m",
-    "stall_timeout": "full duty without encoder motion for this long -> stall fault, s",
-    "stuck_load_cell_samples": "identical raw load-cell readings in a row -> fault (0 = off)",
-    "realtime_priority": "SCHED_FIFO priority of the control thread (0 = normal scheduling)",
-    "kp": "PD proportional gain per channel, duty per count",
-    "kd": "PD derivative gain per channel, duty per count/s",
-    "metres_per_count": "tendon take-up per encoder count per channel, m",
-    "newtons_per_count": "load-cell gain per channel, N per raw count",
-    "load_cell_offset": "load-cell offset per channel, raw counts (tare adds to it)",
-    "tendon_stiffness": "tendon spring stiffness per channel, N/m (tension loop model)",
-}
+_D = DRIVER_DEFAULTS  # the values: hardware/defaults.py (shared with the mock)
+#: The driver's parameters, read at configure (command_timeout also while active).
+PARAMETERS = table([
+    ParameterSpec("port", _D["port"],
+                  "serial port: device path, pty path or any pyserial URL (loop://, socket://)"),
+    ParameterSpec("baudrate", _D["baudrate"], "UART baud rate (ignored by ptys and USB CDC)"),
+    ParameterSpec("autostart", _D["autostart"], "configure and activate at start-up"),
+    ParameterSpec("arm_file", _D["arm_file"],
+                  "arm YAML for the take-up compliance of the tension loop ('' = Table I)"),
+    ParameterSpec("state_publish_rate", _D["state_publish_rate"], "tendon_states publish rate, Hz"),
+    ParameterSpec("diagnostics_rate", _D["diagnostics_rate"], "/diagnostics publish rate, Hz"),
+    ParameterSpec("command_timeout", _D["command_timeout"],
+                  "a command older than this (s) holds the safe pretension"),
+    ParameterSpec("link_timeout", _D["link_timeout"],
+                  "no valid frame for this long (s) -> motors off, link ERROR"),
+    ParameterSpec("handshake_timeout", _D["handshake_timeout"],
+                  "time to wait for the device's INFO reply, s"),
+    ParameterSpec("reconnect_backoff_min", _D["reconnect_backoff_min"],
+                  "first reconnect delay, s (doubles up to the max)"),
+    ParameterSpec("reconnect_backoff_max", _D["reconnect_backoff_max"],
+                  "longest reconnect delay, s"),
+    ParameterSpec("tension_min", _D["tension_min"],
+                  "pretension floor held while enabled, N (commands below are raised)"),
+    ParameterSpec("tension_max", _D["tension_max"],
+                  "largest tension ever commanded, N (0 = the arm file's limit)"),
+    ParameterSpec("abort_tension", _D["abort_tension"],
+                  "measured tension above this -> motors off, fault latched, N"),
+    ParameterSpec("tension_time_constant", _D["tension_time_constant"],
+                  "time constant of the outer tension loop, s"),
+    ParameterSpec("tension_rate_limit", _D["tension_rate_limit"],
+                  "slew limit of the tension setpoint, N/s"),
+    ParameterSpec("position_rate_limit", _D["position_rate_limit"],
+                  "speed limit of the position reference, m/s"),
+    ParameterSpec("max_following_error", _D["max_following_error"],
+                  "clamp of the position reference around the encoder, m"),
+    ParameterSpec("stall_timeout", _D["stall_timeout"],
+                  "full duty without encoder motion for this long -> stall fault, s"),
+    ParameterSpec("stuck_load_cell_samples", _D["stuck_load_cell_samples"],
+                  "identical raw load-cell readings in a row -> fault (0 = off)"),
+    ParameterSpec("realtime_priority", _D["realtime_priority"],
+                  "SCHED_FIFO priority of the control thread (0 = normal scheduling)"),
+    ParameterSpec("kp", _D["kp"], "PD proportional gain per channel, duty per count"),
+    ParameterSpec("kd", _D["kd"], "PD derivative gain per channel, duty per count/s"),
+    ParameterSpec("metres_per_count", _D["metres_per_count"],
+                  "tendon take-up per encoder count per channel, m"),
+    ParameterSpec("newtons_per_count", _D["newtons_per_count"],
+                  "load-cell gain per channel, N per raw count"),
+    ParameterSpec("load_cell_offset", _D["load_cell_offset"],
+                  "load-cell offset per channel, raw counts (tare adds to it)"),
+    ParameterSpec("tendon_stiffness", _D["tendon_stiffness"],
+                  "tendon spring stiffness per channel, N/m (tension loop model)"),
+])
 
 
 class DriverNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(DRIVER_NODE, **kwargs)
-        for name, default in DRIVER_DEFAULTS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=_DESCRIPTIONS[name],
-                dynamic_typing=False))
+        declare(self, PARAMETERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.core: core.DriverCore | None = None
         self._cb = ReentrantCallbackGroup()
@@ -111,7 +131,7 @@ class DriverNode(LifecycleNode):
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
         for prm in params:
-            if prm.name not in DRIVER_DEFAULTS:
+            if prm.name not in PARAMETERS:
                 continue
             v = prm.value
             reason = _check_parameter(prm.name, v)
@@ -430,20 +450,7 @@ def main(args: list[str] | None = None) -> int:
     # The executor and DDS threads inherit SCHED_FIFO 10 (the control thread takes 20):
     # a GIL holder preempted by a normal process would stall the control thread.
     make_thread_realtime(int(os.environ.get("TENDON_ARM_REALTIME_PRIORITY", "10")))
-    rclpy.init(args=args)
-    node = DriverNode()
-    executor = MultiThreadedExecutor(num_threads=3)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(DriverNode, args, name="driver_node", threads=3, startup_errors=())
 
 
 if __name__ == "__main__":

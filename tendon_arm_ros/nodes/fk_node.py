@@ -23,17 +23,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
-from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -50,8 +42,33 @@ from tendon_arm_ros.model.base import ArmModel, load_model
 from tendon_arm_ros.model.params import VARIANTS
 
 from . import messages as m
+from .parameters import ParameterSpec, declare, table
+from .run import run_node
 
 WARN_THROTTLE_S = 2.0
+
+
+#: The fk node's parameters; a model change is checked by building the model it describes.
+PARAMETERS = table([
+    ParameterSpec("arm_file", "", "arm YAML; empty for the package's Table I arm"),
+    ParameterSpec("model_file", "",
+                  "augmented model YAML (arm file with an effects: block) exported by the "
+                  "mismatch doctor; overrides arm_file when set"),
+    ParameterSpec("variant", "", "coupling variant: paper | consistent | empty for the file's",
+                  choices=("", *VARIANTS)),
+    ParameterSpec("stations_per_section", 20, "backbone Path stations per section",
+                  range=(1, 500)),
+    ParameterSpec("spacers_per_section", 5, "spacer spheres per section in backbone_markers",
+                  range=(1, 100)),
+    ParameterSpec("negative_tension_tolerance", 0.5,
+                  "measured tensions this far below 0 N (load-cell noise on a slack tendon) "
+                  "read as 0; more negative ones are rejected", range=(0.0, 10.0)),
+    ParameterSpec("visualization_rate", 30.0,
+                  "most backbone / backbone_markers messages per second (Hz); tip_pose "
+                  "follows every input; 0 = every input", range=(0.0, 1000.0)),
+    ParameterSpec("publish_markers", True,
+                  "publish backbone_markers (visualization_msgs/MarkerArray)"),
+])
 
 
 class ModelConfigError(ValueError):
@@ -104,31 +121,7 @@ class FkNode(Node):
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", m.NAMESPACE)
         super().__init__(FK_NODE, **kwargs)
-        self.declare_parameter("arm_file", "", ParameterDescriptor(
-            description="arm YAML; empty for the package's Table I arm"))
-        self.declare_parameter("model_file", "", ParameterDescriptor(
-            description="augmented model YAML (arm file with an effects: block) exported by "
-                        "the mismatch doctor; overrides arm_file when set"))
-        self.declare_parameter("variant", "", ParameterDescriptor(
-            description="coupling variant: paper | consistent | empty for the file's"))
-        self.declare_parameter("stations_per_section", 20, ParameterDescriptor(
-            description="backbone Path stations per section",
-            integer_range=[IntegerRange(from_value=1, to_value=500, step=1)]))
-        self.declare_parameter("spacers_per_section", 5, ParameterDescriptor(
-            description="spacer spheres per section in backbone_markers",
-            integer_range=[IntegerRange(from_value=1, to_value=100, step=1)]))
-        self.declare_parameter("negative_tension_tolerance", 0.5, ParameterDescriptor(
-            description="measured tensions this far below 0 N (load-cell noise on a slack "
-                        "tendon) read as 0; more negative ones are rejected",
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)]))
-        self.declare_parameter("visualization_rate", 30.0, ParameterDescriptor(
-            description="most backbone / backbone_markers messages per second (Hz); tip_pose "
-                        "follows every input; 0 = every input",
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0,
-                                                     step=0.0)]))
-        self.declare_parameter("publish_markers", True, ParameterDescriptor(
-            description="publish backbone_markers (visualization_msgs/MarkerArray)",
-            type=ParameterType.PARAMETER_BOOL))
+        declare(self, PARAMETERS)
         self._config = build_config(**self._current_values({}))
         self.messages_received = 0
         self.messages_rejected = 0
@@ -220,26 +213,7 @@ def _period(rate: float) -> float:
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FkNode()
-        rclpy.spin(node)
-    except ModelConfigError as exc:
-        print(f"fk_node: {exc}", file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # a take interrupted by the shutdown (SIGINT while a message arrives) is not
-        # an error; anything while the context is still up is
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(FkNode, args, name="fk_node", startup_errors=(ModelConfigError,))
 
 
 if __name__ == "__main__":

@@ -30,17 +30,10 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-import rclpy
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -65,6 +58,9 @@ from tendon_arm_ros.model.timing import time_parameterise
 from tendon_arm_ros.model.trajectory import straight_line
 
 from . import messages as m
+from .parameters import ParameterSpec, declare, table
+from .parameters import values as parameter_values
+from .run import run_node
 
 POLICIES = ("clip", "drop", "reject")
 STRAIGHT_ARM_WARNING = "no tendon_states received yet; assuming the straight arm (zero tension)"
@@ -141,64 +137,53 @@ def build_planner(values: dict[str, object]) -> Planner:
                    tension_rate=float(values["tension_rate"]), policy=policy)
 
 
-def _float_range(lo: float, hi: float) -> list[FloatingPointRange]:
-    return [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+#: The ik node's parameters; a change is checked by building the planner it describes.
+PARAMETERS = table([
+    ParameterSpec("arm_file", "", "arm YAML; empty for the package's Table I arm"),
+    ParameterSpec("variant", "", "coupling variant: paper | consistent | empty for the file's",
+                  choices=("", *VARIANTS)),
+    ParameterSpec("waypoints", 150, "points of a plan service line (start and goal included)",
+                  range=(2, 100000)),
+    ParameterSpec("speed", 0.05, "tip speed (m/s) used to time-parameterise trajectories",
+                  range=(1e-4, 5.0)),
+    ParameterSpec("tension_rate", 60.0,
+                  "largest tension change (N/s) of any tendon along a trajectory; steps "
+                  "where the IK changes branch are slowed to it (0 = off)", range=(0.0, 1e5)),
+    ParameterSpec("lead_time", 1.0,
+                  "minimum time (s) before the first waypoint; longer when the arm's "
+                  "current tip is far from it (distance / speed)", range=(0.0, 60.0)),
+    ParameterSpec("goal_tolerance", 1e-3,
+                  "largest accepted waypoint residual (m) when a plan request's tolerance "
+                  "is 0", range=(1e-9, 1.0)),
+    ParameterSpec("tension_min", 2.0,
+                  "lowest tension (N) the IK may use: the driver's pretension floor (its "
+                  "tension_min, 2 N), so that the plan is what the driver commands; "
+                  "negative = the arm file's limit", range=(-1.0, 1e4)),
+    ParameterSpec("tension_max", -1.0,
+                  "highest tension (N) the IK may use; <= 0 = the arm file's limit",
+                  range=(-1.0, 1e4)),
+    ParameterSpec("arc_length_min_fraction", -1.0,
+                  "every section keeps this fraction of its length; <= 0 = the arm file's "
+                  "limit", range=(-1.0, 1.0)),
+    ParameterSpec("ik_tolerance", 1e-6, "IK convergence tolerance on the tip position (m)",
+                  range=(1e-12, 0.1)),
+    ParameterSpec("max_iterations", 100, "IK iterations per start", range=(1, 10000)),
+    ParameterSpec("unreachable_policy", "clip",
+                  "path_request waypoints the IK cannot reach: clip (follow the closest "
+                  "reachable tip), drop (leave them out) or reject (no plan)",
+                  choices=POLICIES),
+])
 
 
 class IkNode(Node):
     """Plans tension trajectories with the bounded IK and hands them to the driver."""
 
-    PARAMETERS: ClassVar[dict[str, tuple[object, ParameterDescriptor]]] = {
-        "arm_file": ("", ParameterDescriptor(
-            description="arm YAML; empty for the package's Table I arm")),
-        "variant": ("", ParameterDescriptor(
-            description="coupling variant: paper | consistent | empty for the file's")),
-        "waypoints": (150, ParameterDescriptor(
-            description="points of a plan service line (start and goal included)",
-            integer_range=[IntegerRange(from_value=2, to_value=100000, step=1)])),
-        "speed": (0.05, ParameterDescriptor(
-            description="tip speed (m/s) used to time-parameterise trajectories",
-            floating_point_range=_float_range(1e-4, 5.0))),
-        "tension_rate": (60.0, ParameterDescriptor(
-            description="largest tension change (N/s) of any tendon along a trajectory; "
-                        "steps where the IK changes branch are slowed to it (0 = off)",
-            floating_point_range=_float_range(0.0, 1e5))),
-        "lead_time": (1.0, ParameterDescriptor(
-            description="minimum time (s) before the first waypoint; longer when the "
-                        "arm's current tip is far from it (distance / speed)",
-            floating_point_range=_float_range(0.0, 60.0))),
-        "goal_tolerance": (1e-3, ParameterDescriptor(
-            description="largest accepted waypoint residual (m) when a plan request's "
-                        "tolerance is 0",
-            floating_point_range=_float_range(1e-9, 1.0))),
-        "tension_min": (2.0, ParameterDescriptor(
-            description="lowest tension (N) the IK may use: the driver's pretension floor "
-                        "(its tension_min, 2 N), so that the plan is what the driver "
-                        "commands; negative = the arm file's limit",
-            floating_point_range=_float_range(-1.0, 1e4))),
-        "tension_max": (-1.0, ParameterDescriptor(
-            description="highest tension (N) the IK may use; <= 0 = the arm file's limit",
-            floating_point_range=_float_range(-1.0, 1e4))),
-        "arc_length_min_fraction": (-1.0, ParameterDescriptor(
-            description="every section keeps this fraction of its length; <= 0 = the arm "
-                        "file's limit",
-            floating_point_range=_float_range(-1.0, 1.0))),
-        "ik_tolerance": (1e-6, ParameterDescriptor(
-            description="IK convergence tolerance on the tip position (m)",
-            floating_point_range=_float_range(1e-12, 0.1))),
-        "max_iterations": (100, ParameterDescriptor(
-            description="IK iterations per start",
-            integer_range=[IntegerRange(from_value=1, to_value=10000, step=1)])),
-        "unreachable_policy": ("clip", ParameterDescriptor(
-            description="path_request waypoints the IK cannot reach: clip (follow the "
-                        "closest reachable tip), drop (leave them out) or reject (no plan)")),
-    }
+    PARAMETERS: ClassVar[dict[str, ParameterSpec]] = PARAMETERS
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", m.NAMESPACE)
         super().__init__(IK_NODE, **kwargs)
-        for name, (default, descriptor) in self.PARAMETERS.items():
-            self.declare_parameter(name, default, descriptor)
+        declare(self, self.PARAMETERS)
         self._planner = build_planner(self._values({}))
         self.add_on_set_parameters_callback(self._validate_parameters)
 
@@ -229,9 +214,7 @@ class IkNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
     def _values(self, changes: dict[str, object]) -> dict[str, object]:
-        values = {n: self.get_parameter(n).value for n in self.PARAMETERS}
-        values.update({k: v for k, v in changes.items() if k in values})
-        return values
+        return parameter_values(self, self.PARAMETERS, changes)
 
     def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
         try:
@@ -397,27 +380,8 @@ class IkNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    executor = MultiThreadedExecutor(num_threads=4)
-    try:
-        node = IkNode()
-        executor.add_node(node)
-        executor.spin()
-    except ValueError as exc:  # bad parameters at start-up
-        print(f"ik_node: {exc}", file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        if rclpy.ok():  # only a take interrupted by the shutdown is expected
-            raise
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    # a ValueError while the node starts is a bad parameter: printed, exit 1
+    return run_node(IkNode, args, name="ik_node", threads=4)
 
 
 if __name__ == "__main__":

@@ -10,10 +10,8 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
@@ -32,51 +30,74 @@ from ..interfaces import (
 )
 from ..model.params import load_arm
 from .messages import LATCHED_QOS, STATE_QOS
+from .parameters import ParameterSpec, declare, table
+from .run import run_node
 
-_DESCRIPTIONS = {
-    "port_link": "optional stable symlink to the pty (kept across unplug/replug)",
-    "port_path": "OUTPUT: the pty slave path a driver opens (read-only)",
-    "arm_file": "arm YAML of the simulated arm ('' = Table I)",
-    "physics_file": "arm YAML with a physics: block -> shape from tendon_arm_ros.physics "
-                    "('' = the paper's constant-curvature model)",
-    "state_rate": "STATE frames per second (the device's loop rate), Hz",
-    "watchdog_ms": "firmware watchdog: no COMMAND for this long -> duty 0",
-    "shape_rate": "quasi-static shape solves per second, Hz",
-    "marker_rate": "measured_markers / measured_tip publish rate, Hz",
-    "marker_stations": "flat list of (section 1..3, arc fraction in (0, 1]) pairs",
-    "marker_noise": "motion-capture noise, m (standard deviation)",
-    "load_cell_noise": "load-cell noise, N (standard deviation)",
-    "counts_per_rev": "encoder counts per spool revolution",
-    "spool_radius": "spool radius, m",
-    "tendon_stiffness": "spring stiffness of each tendon, N/m",
-    "newtons_per_count": "true load-cell gain per channel, N per raw count",
-    "load_cell_offset": "true load-cell offset per channel, raw counts",
-    "realtime_priority": "SCHED_FIFO priority of the device loop (0 = normal scheduling)",
-    "seed": "random seed of the noise and fault draws",
-    "fault_drop_fraction": "fraction of frames dropped (STATE not sent, COMMAND ignored)",
-    "fault_corrupt_fraction": "fraction of STATE frames with one byte flipped",
-    "fault_stall_motor": "1..9: block that motor's rotor; 0: none",
-    "fault_stuck_load_cell": "1..9: that load cell repeats one reading; 0: none",
-    "fault_stuck_load_cell_newtons": "the stuck reading, N (< 0: its last reading)",
-    "fault_unplugged": "true: the port vanishes (pty closed); false: plugged back in",
-}
-_STRUCTURAL = {"arm_file", "physics_file", "state_rate", "watchdog_ms", "shape_rate",
-               "marker_rate", "marker_stations", "counts_per_rev", "spool_radius",
-               "tendon_stiffness", "port_link", "seed", "realtime_priority"}
+_D = MOCK_DEFAULTS  # the values: hardware/defaults.py (shared with the driver)
+#: The mock's parameters; the read-only ones shape the simulated device at start-up,
+#: the noise, the load-cell offsets and the fault_* ones change it while it runs.
+PARAMETERS = table([
+    ParameterSpec("port_link", _D["port_link"],
+                  "optional stable symlink to the pty (kept across unplug/replug)", read_only=True),
+    ParameterSpec("port_path", _D["port_path"],
+                  "OUTPUT: the pty slave path a driver opens (read-only)"),
+    ParameterSpec("arm_file", _D["arm_file"],
+                  "arm YAML of the simulated arm ('' = Table I)", read_only=True),
+    ParameterSpec("physics_file", _D["physics_file"],
+                  "arm YAML with a physics: block -> shape from tendon_arm_ros.physics "
+                  "('' = the paper's constant-curvature model)",
+                  read_only=True),
+    ParameterSpec("state_rate", _D["state_rate"],
+                  "STATE frames per second (the device's loop rate), Hz", read_only=True),
+    ParameterSpec("watchdog_ms", _D["watchdog_ms"],
+                  "firmware watchdog: no COMMAND for this long -> duty 0", read_only=True),
+    ParameterSpec("shape_rate", _D["shape_rate"],
+                  "quasi-static shape solves per second, Hz", read_only=True),
+    ParameterSpec("marker_rate", _D["marker_rate"],
+                  "measured_markers / measured_tip publish rate, Hz", read_only=True),
+    ParameterSpec("marker_stations", _D["marker_stations"],
+                  "flat list of (section 1..3, arc fraction in (0, 1]) pairs", read_only=True),
+    ParameterSpec("marker_noise", _D["marker_noise"],
+                  "motion-capture noise, m (standard deviation)"),
+    ParameterSpec("load_cell_noise", _D["load_cell_noise"],
+                  "load-cell noise, N (standard deviation)"),
+    ParameterSpec("counts_per_rev", _D["counts_per_rev"],
+                  "encoder counts per spool revolution", read_only=True),
+    ParameterSpec("spool_radius", _D["spool_radius"], "spool radius, m", read_only=True),
+    ParameterSpec("tendon_stiffness", _D["tendon_stiffness"],
+                  "spring stiffness of each tendon, N/m", read_only=True),
+    ParameterSpec("newtons_per_count", _D["newtons_per_count"],
+                  "true load-cell gain per channel, N per raw count"),
+    ParameterSpec("load_cell_offset", _D["load_cell_offset"],
+                  "true load-cell offset per channel, raw counts"),
+    ParameterSpec("realtime_priority", _D["realtime_priority"],
+                  "SCHED_FIFO priority of the device loop (0 = normal scheduling)", read_only=True),
+    ParameterSpec("seed", _D["seed"], "random seed of the noise and fault draws", read_only=True),
+    ParameterSpec("fault_drop_fraction", _D["fault_drop_fraction"],
+                  "fraction of frames dropped (STATE not sent, COMMAND ignored)"),
+    ParameterSpec("fault_corrupt_fraction", _D["fault_corrupt_fraction"],
+                  "fraction of STATE frames with one byte flipped"),
+    ParameterSpec("fault_stall_motor", _D["fault_stall_motor"],
+                  "1..9: block that motor's rotor; 0: none"),
+    ParameterSpec("fault_stuck_load_cell", _D["fault_stuck_load_cell"],
+                  "1..9: that load cell repeats one reading; 0: none"),
+    ParameterSpec("fault_stuck_load_cell_newtons", _D["fault_stuck_load_cell_newtons"],
+                  "the stuck reading, N (< 0: its last reading)"),
+    ParameterSpec("fault_unplugged", _D["fault_unplugged"],
+                  "true: the port vanishes (pty closed); false: plugged back in"),
+])
 
 
 class MockHardwareNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(MOCK_HARDWARE_NODE, **kwargs)
-        for name, default in MOCK_DEFAULTS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=_DESCRIPTIONS[name], read_only=name in _STRUCTURAL))
+        declare(self, PARAMETERS)
         self._ready = False
         self._own_set = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.device = self._build_device()
         self._ready = True
-        self._apply_faults({n: self.get_parameter(n).value for n in MOCK_DEFAULTS
+        self._apply_faults({n: self.get_parameter(n).value for n in PARAMETERS
                             if n.startswith("fault_")})
         self._publish_port_path()
         link = self.get_parameter("port_link").value
@@ -166,7 +187,7 @@ class MockHardwareNode(Node):
             self.get_logger().warning(f"fault injection: {active}")
 
     def _on_clear_faults(self, request, response):
-        cleared = [Parameter(n, value=MOCK_DEFAULTS[n]) for n in MOCK_DEFAULTS
+        cleared = [Parameter(n, value=spec.default) for n, spec in PARAMETERS.items()
                    if n.startswith("fault_")]
         self.set_parameters(cleared)
         response.success, response.message = True, "all injected faults cleared"
@@ -213,25 +234,8 @@ class MockHardwareNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     sys.setswitchinterval(0.0005)  # the 1 kHz device thread must not wait 5 ms for the GIL
-    rclpy.init(args=args)
-    try:
-        node = MockHardwareNode()
-    except (ValueError, RuntimeError, OSError) as exc:
-        print(f"mock_hardware_node: {exc}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
-    executor = MultiThreadedExecutor(num_threads=2)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(MockHardwareNode, args, name="mock_hardware_node", threads=2,
+                    startup_errors=(ValueError, RuntimeError, OSError), startup_exit_code=2)
 
 
 if __name__ == "__main__":

@@ -25,12 +25,13 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -51,6 +52,14 @@ from ..interfaces import (
     absolute,
 )
 from . import messages as m
+from .parameters import ParameterSpec, declare, table
+
+#: The recorder's parameters (``rate``'s default is the constructor's ``rate``).
+PARAMETERS = table([
+    ParameterSpec("rate", 50.0, "tension_command publication rate in Hz (> 0)"),
+    ParameterSpec("drive", True,
+                  "publish the schedule on tension_command (false: record only)"),
+])
 
 
 class RecorderNode(Node):
@@ -60,10 +69,7 @@ class RecorderNode(Node):
                  marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE,
                  **kwargs) -> None:
         super().__init__(RECORDER_NODE, namespace=namespace, **kwargs)
-        self.declare_parameter("rate", float(rate), ParameterDescriptor(
-            description="tension_command publication rate in Hz (> 0)"))
-        self.declare_parameter("drive", True, ParameterDescriptor(
-            description="publish the schedule on tension_command (false: record only)"))
+        declare(self, [replace(PARAMETERS["rate"], default=float(rate)), PARAMETERS["drive"]])
         self.add_on_set_parameters_callback(self._validate)
         self.bag = bag
         self.schedule = schedule
