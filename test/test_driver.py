@@ -234,41 +234,60 @@ def settle_time(samples: list[tuple[float, np.ndarray]], command: np.ndarray, t0
 
 def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
     """Commanded tensions on all nine tendons reached within 2 % (or 0.2 N) and settled
-    within 1 s.  The settle time is measured on the true tensions in the device's own
-    time (its tick counter), so that this machine's load cannot stretch it; the
-    driver-side settle time (wall clock, published tensions) is printed beside it.
-    A step during which the link dropped or the device watchdog fired (machine stalls
-    of > 50 ms) is reported but not held to the 1 s."""
+    within 1 s, on every one of four steps.  The settle time is measured on the true
+    tensions in the device's own time (its tick counter), so that a stall of the device
+    process cannot stretch it; the driver-side settle time (wall clock, published
+    tensions) is printed beside it.  A step during which the motors went off because the
+    host stalled for longer than the link timeout or the device watchdog (a link loss or
+    a watchdog trip: what a loaded machine does, not the control law) measures the safety
+    reaction, so that step is repeated, up to ``attempts`` times per command, and every
+    command must settle within 1 s on an attempt without one."""
     rig = rig_factory()
     steps = [np.array([40, 10, 25, 15, 30, 5, 8, 12, 20.0]),
              np.array([12, 30, 6, 25, 8, 18, 15, 5, 10.0]),
              np.array([25, 25, 25, 10, 10, 10, 6, 6, 6.0]),
              np.array([8, 8, 8, 20, 20, 20, 12, 12, 12.0])]
-    device_settle, wall_settle, clean = [], [], []
-    for command in steps:
-        before = rig.disturbances()
-        rig.command(command)
-        t0_wall = time.monotonic()
-        t0_dev = rig.mock.device.latest.sample * 1e-3
+    attempts = 6
+    log = []  # (step, attempt, device settle s, published settle s, disturbances)
+    settled_clean: dict[int, float] = {}
+    for attempt in range(attempts):
+        for k, command in enumerate(steps):
+            if k in settled_clean:
+                continue
+            if attempt > 0:  # a repeated step starts where it started the first time
+                assert rig.hold(steps[k - 1], 20.0), rig.why()
+            before = rig.disturbances()
+            rig.command(command)
+            t0_wall = time.monotonic()
+            t0_dev = rig.mock.device.latest.sample * 1e-3
 
-        def settled(c=command, t=t0_dev) -> bool:
-            rig.command(c)
+            def settled(c=command, t=t0_dev) -> bool:
+                rig.command(c)
+                hist = [(s * 1e-3, e) for s, e in list(rig.mock.device.history)]
+                return settle_time(hist, c, t) is not None
+            assert wait_for(settled, 20.0, period=0.1), f"not settled on {command}: {rig.why()}"
             hist = [(s * 1e-3, e) for s, e in list(rig.mock.device.history)]
-            return settle_time(hist, c, t) is not None
-        assert wait_for(settled, 20.0, period=0.1), f"not settled on {command}: {rig.why()}"
-        hist = [(s * 1e-3, e) for s, e in list(rig.mock.device.history)]
-        device_settle.append(settle_time(hist, command, t0_dev))
-        assert wait_for(lambda c=command, t=t0_wall: settle_time(
-            [(tt, e) for tt, e, _ in list(rig.states)], c, t) is not None, 10.0)
-        published = [(t, e) for t, e, _ in list(rig.states)]
-        wall_settle.append(settle_time(published, command, t0_wall))
-        clean.append(rig.disturbances()[::2] == before[::2])  # link losses, watchdog trips
-    print(f"settle times: device {np.round(device_settle, 3)} s, published "
-          f"{np.round(wall_settle, 3)} s (undisturbed: {clean})")
+            device = settle_time(hist, command, t0_dev)
+            assert wait_for(lambda c=command, t=t0_wall: settle_time(
+                [(tt, e) for tt, e, _ in list(rig.states)], c, t) is not None, 10.0)
+            published = settle_time([(t, e) for t, e, _ in list(rig.states)], command, t0_wall)
+            after = rig.disturbances()
+            changed = [name for name, b, a in zip(("link losses", "host stalls",
+                                                   "watchdog trips"), before, after,
+                                                  strict=True) if b != a]
+            log.append((k, attempt, device, published, changed))
+            # host stalls (> 10 ms without the loop) are reported; they cost it little
+            if not {"link losses", "watchdog trips"} & set(changed):
+                settled_clean[k] = device
+        if len(settled_clean) == len(steps):
+            break
+    print("settle times (step, attempt, device s, published s, disturbed by):\n  "
+          + "\n  ".join(f"{k} {a} {d:.3f} {p:.3f} {x or ''}" for k, a, d, p, x in log))
     assert not rig.malformed, rig.malformed[0]  # frame id and joint names on every state
-    undisturbed = [s for s, c in zip(device_settle, clean, strict=True) if c]
-    assert undisturbed, "every step was disturbed by a machine stall (link loss / watchdog)"
-    assert max(undisturbed) <= 1.0, f"settle times {device_settle} (undisturbed {clean})"
+    missing = [k for k in range(len(steps)) if k not in settled_clean]
+    assert not missing, (f"steps {missing} were disturbed by the machine in all {attempts} "
+                         f"attempts: {log}")
+    assert max(settled_clean.values()) <= 1.0, f"settle times {settled_clean}: {log}"
 
 
 def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
@@ -284,13 +303,21 @@ def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
         traj.points.append(pt)
     t0 = time.time()  # the driver stamps its states with the same wall clock
     rig.trajectory_pub.publish(traj)
-    assert wait_for(lambda: time.time() - t0 > 2.3, 10.0)
-    rows = [(t - t0, e) for t, e in list(rig.stamped) if t > t0]
-    mid = [e for t, e in rows if 0.7 < t < 0.8]
-    assert mid, "no states mid-trajectory"
-    # the ramp: 5 + 15 * 0.75/1.5 = 12.5 N half-way (the loop lags by ~tau = 0.08 s)
-    assert np.all((np.mean(mid, axis=0) > 9.0) & (np.mean(mid, axis=0) < 14.0)), mid[-1]
-    assert wait_for(lambda: rig.reached(np.full(9, 20.0)), 10.0)
+    assert wait_for(lambda: rig.reached(np.full(9, 20.0)), 15.0), rig.why()
+    # Interpolated, the 5 -> 20 N ramp over 1.5 s passes 20 % and 80 % of the way
+    # 0.9 s apart in the driver's own stamps, wherever the delivery put its start; a
+    # jump to 20 N (slew limit, then the ~0.08 s loop) does it in ~0.15 s.  Measured on
+    # the published tensions, so a delay of the message or a stall of the test does not
+    # enter; +-0.3 s covers the driver's loop missing its period under load.
+    rows = [(t, float(np.mean(e))) for t, e in list(rig.stamped) if t > t0]
+
+    def crossing(level: float) -> float:
+        return next(t for t, e in rows if e >= level)
+    rise = crossing(5.0 + 0.8 * 15.0) - crossing(5.0 + 0.2 * 15.0)
+    print(f"20-80 % of the ramp in {rise:.3f} s, half-way {crossing(12.5) - t0:.3f} s after "
+          "the publish")
+    assert 0.6 <= rise <= 1.2, f"20-80 % of the ramp took {rise:.3f} s (0.9 s planned)"
+    assert crossing(12.5) - t0 >= 0.7, "half-way before the ramp's half time: not interpolated"
 
 
 # ---------------------------------------------------------------------- faults
