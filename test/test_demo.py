@@ -40,11 +40,17 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     pids = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", err)]
     assert len(pids) >= 4, err
     assert not _descendants_alive(pids), f"processes left running: {pids}"
-    if result.returncode != 0 and re.search(
-            r"motion: [1-9]\d* link losses|faults: (fault|emergency)", out):
-        pytest.xfail("the driver went safe during the motion in every attempt (link lost "
-                     "or fault latched: machine overloaded); see its diagnostics")
-    assert result.returncode == 0, err[-3000:]
+    # a latched fault (the 330 N abort), a lost link or a path off the criterion: a
+    # failure, with the demo's own account of the driver during each motion
+    driver = "\n".join(ln.strip() for ln in out.splitlines() if "driver during the motion" in ln
+                       or "FAILED" in ln or "went safe" in ln)
+    assert result.returncode == 0, f"demo exit {result.returncode}\n{driver}\n{err[-3000:]}"
+    assert out.count("driver during the motion: 0 link losses, faults: none") == 2, driver
+    # the demo repeats a motion during which the link was lost (the host stalled past the
+    # link timeout: the safety reaction was measured, not the tracking), never a fault
+    repeated = [ln for ln in err.splitlines() if "went safe during the motion" in ln]
+    print("\n".join(repeated))
+    assert all("faults []" in ln for ln in repeated), f"the driver latched a fault: {repeated}"
     # a row per waypoint for both paths, and the summaries
     for name in ("line", "helix"):
         assert f"== {name}: 30 waypoints" in out

@@ -57,11 +57,11 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
             f"{a['max'] * 1e3:.2f} mm; settled at the goal: {a['final'] * 1e3:.2f} mm; "
             f"driver link losses during the motion: {a['link_losses']}" for a in attempts))
         clean = [a for a in attempts if a["link_losses"] == 0]
-        if not clean:
-            # the driver went safe (motors off) in every attempt: what was measured is its
-            # safety reaction, not the tracking; say so rather than pass or blame the plan
-            pytest.xfail(f"the driver lost its 50 ms link to the mock during every attempt "
-                         f"({[a['link_losses'] for a in attempts]} losses): machine overloaded")
+        # the driver went safe (motors off) in every attempt: what was measured is its
+        # safety reaction, not the tracking; a failure, with what happened
+        assert clean, (f"the driver lost its link to the mock during every attempt "
+                       f"({[a['link_losses'] for a in attempts]} link losses); driver log in "
+                       f"{tmp_path / 'logs'}")
         a = clean[0]
         # Tolerances: the driver holds each tension to +-2 % (or 0.2 N) after a 1 s settle
         # (issue 3), which at these tensions moves the tip by a few mm; the mock's motion
@@ -112,7 +112,9 @@ def _plan_execute_measure(ik, plan_client, execute_client, measured, sent, diagn
     assert wait_for(lambda: len(sent) > n_sent, timeout=10)
     start = m.stamp_to_seconds(sent.latest().header.stamp)
     end = start + plan.times[-1]
-    assert wait_for(lambda: m.stamp_to_seconds(measured.latest().header.stamp) > end + 0.5,
+    # settled: the samples from 0.2 s after the last point until 0.8 s (before the
+    # driver's 1 s command timeout); waits for them, however late they arrive
+    assert wait_for(lambda: m.stamp_to_seconds(measured.latest().header.stamp) > end + 0.8,
                     timeout=plan.times[-1] + 30)
     n_diag = len(diagnostics)
     assert wait_for(lambda: len(diagnostics) > n_diag, timeout=5)  # covers the motion
@@ -122,7 +124,9 @@ def _plan_execute_measure(ik, plan_client, execute_client, measured, sent, diagn
     p = np.array([q for _, q in samples])
     tracked = np.stack([np.interp(start + plan.times, t, p[:, k]) for k in range(3)], axis=1)
     errors = np.linalg.norm(tracked - plan.tip_positions, axis=1)
-    settled = p[(t > end + 0.2) & (t <= end + 0.5)].mean(axis=0)
+    after = p[(t > end + 0.2) & (t < end + 0.8)]
+    assert len(after) >= 3, f"{len(after)} measured tips in the 0.6 s after the motion"
+    settled = after.mean(axis=0)
     before = p[t <= start]
     return {
         "rms": float(np.sqrt(np.mean(errors ** 2))),
