@@ -118,16 +118,3 @@ def paper_reference(shared_data) -> dict:
     if not isinstance(data, dict):
         pytest.fail(f"{path.name}: expected a mapping at the top level, got {type(data).__name__}")
     return data
-
-
-def pytest_collection_modifyitems(config, items) -> None:
-    """Tests that run real nodes over DDS with real-time loops (the ``ros`` fixture) get
-    one rerun on failure: on a loaded 2-core machine a scheduler stall of more than the
-    driver's 50 ms link timeout sends it to its safe state, which is correct behaviour but
-    not what the test is checking.  A rerun shows as ``R`` in the summary; a test that
-    fails twice fails."""
-    if not config.pluginmanager.hasplugin("rerunfailures"):
-        return
-    for item in items:
-        if "ros" in getattr(item, "fixturenames", ()) and not item.get_closest_marker("flaky"):
-            item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
