@@ -98,15 +98,19 @@ def test_gravity_found_on_the_mock_and_the_fk_node_gets_better(ros, tmp_path):
     err_before = float(np.median(np.linalg.norm(before - measured, axis=1)))
     err_after = float(np.median(np.linalg.norm(after - measured, axis=1)))
     assert err_after < 0.5 * err_before, (err_before, err_after)
-    # the drop the diagnosis claims for the tip marker, reproduced by the node
-    base = doc.recording_
-    claim = {}
-    for label, pred in (("before", None), ("after", doc.predict(base.tensions,
-                                                                  base.marker_stations))):
-        if pred is None:
-            from tendon_arm_ros.model.base import model_from_params
-            pred = model_from_params(nominal).markers(base.tensions, base.marker_stations)
-        claim[label] = float(np.median(np.linalg.norm(pred[:, tip_k] - base.markers[:, tip_k],
-                                                      axis=1)))
-    assert err_before == pytest.approx(claim["before"], rel=0.5)
-    assert err_after == pytest.approx(claim["after"], rel=1.0, abs=1e-3)
+    # the drop the diagnosis claims for the tip marker on these very samples (its fitted
+    # model and the nominal one), reproduced by the node within 20 %: the node runs the
+    # exported file, so only a wrong export (or a wrong model in the node) moves it
+    from tendon_arm_ros.model.base import model_from_params
+
+    stations = settled.marker_stations
+    claimed = {"before": model_from_params(nominal).markers(settled.tensions[pick], stations),
+               "after": doc.predict(settled.tensions[pick], stations)}
+    claim = {k: float(np.median(np.linalg.norm(v[:, tip_k] - measured, axis=1)))
+             for k, v in claimed.items()}
+    print(f"tip error (median of 16 settled samples): fk node {err_before * 1e3:.2f} -> "
+          f"{err_after * 1e3:.2f} mm; the diagnosis claims {claim['before'] * 1e3:.2f} -> "
+          f"{claim['after'] * 1e3:.2f} mm")
+    assert err_before == pytest.approx(claim["before"], rel=0.2)
+    assert err_after == pytest.approx(claim["after"], rel=0.2)
+    assert err_before / err_after == pytest.approx(claim["before"] / claim["after"], rel=0.2)
