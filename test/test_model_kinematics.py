@@ -302,6 +302,10 @@ def test_tendon_lengths_shorten_the_pulled_tendon():
         ([1.0] * 4 + [float("inf")] + [1.0] * 4, "tension tendon_2_2 is not finite"),
         ([1.0, -2.0] + [1.0] * 7, "tension tendon_1_2 is negative"),
         (np.zeros((2, 7)), "expected 9 tensions per row, got 7"),
+        ([[1.0] * 9, [1.0] * 6 + [-0.5, 1.0, 1.0]],
+         r"tension tendon_3_1 in row 1 is negative \(-0.5 N\)"),
+        ([[1.0] * 9, [1.0] * 9, [1.0] * 2 + [float("nan")] + [1.0] * 6],
+         "tension tendon_1_3 in row 2 is not finite"),
         (["a"] * 9, "tensions must be numbers"),
     ],
 )

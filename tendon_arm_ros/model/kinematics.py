@@ -105,15 +105,17 @@ def check_tensions(arm: ArmParams, tensions: np.ndarray | list[float], *,
         raise TensionError(f"tensions must have 1 to 3 dimensions, got shape {t.shape}")
     if not np.iscomplexobj(t):
         t = t.astype(float, copy=False)
-        bad = ~np.isfinite(t)
+        flat = t.reshape(t.shape[0], -1)
+        where = "" if t.shape[0] == 1 else " in row {}"
+        bad = ~np.isfinite(flat)
         if bad.any():
-            k = int(np.argwhere(bad.reshape(t.shape[0], -1))[0][1])
-            raise TensionError(f"tension {arm.joint_names[k]} is not finite")
-        if not allow_negative and (t < 0).any():
-            k = int(np.argwhere((t < 0).reshape(t.shape[0], -1))[0][1])
+            row, k = (int(v) for v in np.argwhere(bad)[0])
+            raise TensionError(f"tension {arm.joint_names[k]}{where.format(row)} is not finite")
+        if not allow_negative and (flat < 0).any():
+            row, k = (int(v) for v in np.argwhere(flat < 0)[0])
             raise TensionError(
-                f"tension {arm.joint_names[k]} is negative ({t.reshape(t.shape[0], -1)[0, k]!r} N)"
-                "; tensions are positive newtons"
+                f"tension {arm.joint_names[k]}{where.format(row)} is negative "
+                f"({float(flat[row, k])!r} N); tensions are positive newtons"
             )
     return t
 
