@@ -88,10 +88,12 @@ def test_gravity_found_on_the_mock_and_the_fk_node_gets_better(ros, tmp_path):
     d = doc.diagnosis_
     assert "gravity" in (d.verdict if isinstance(d.verdict, list) else [d.verdict]), d.statement
     exported = doc.export(tmp_path / "fitted.yaml")
-    # the fk node, before (nominal arm) and after (exported model), on held samples
+    # the fk node, before (nominal arm) and after (exported model)
     tip_k = rec.tip_index()
     settled = doc.recording_  # the samples the doctor used: settled holds
-    pick = np.linspace(0, settled.n_samples - 1, 16).astype(int)
+    # held-out samples (the fit never saw them), as the report's claim
+    held = doc.test_rows_
+    pick = held[np.linspace(0, held.size - 1, 16).astype(int)]
     measured = settled.markers[pick, tip_k]
     before, after = _fk_tips(ros, [nominal_file, exported], settled.tensions[pick])
     # medians: a streamed session keeps a few unsettled samples
@@ -108,7 +110,9 @@ def test_gravity_found_on_the_mock_and_the_fk_node_gets_better(ros, tmp_path):
                "after": doc.predict(settled.tensions[pick], stations)}
     claim = {k: float(np.median(np.linalg.norm(v[:, tip_k] - measured, axis=1)))
              for k, v in claimed.items()}
-    print(f"tip error (median of 16 settled samples): fk node {err_before * 1e3:.2f} -> "
+    print(f"report: held-out RMS {d.baseline['heldout_rms_m'] * 1e3:.2f} -> "
+          f"{d.final_model['heldout_rms_m'] * 1e3:.2f} mm (every marker)")
+    print(f"tip error (median of 16 held-out samples): fk node {err_before * 1e3:.2f} -> "
           f"{err_after * 1e3:.2f} mm; the diagnosis claims {claim['before'] * 1e3:.2f} -> "
           f"{claim['after'] * 1e3:.2f} mm")
     assert err_before == pytest.approx(claim["before"], rel=0.2)
