@@ -4,7 +4,14 @@
   simulator on the same poses: how much cheaper the model the doctor fits is;
 * one full diagnosis (13 candidates, forward selection) of a 500-sample,
   4-marker recording against the recordings engineer's calibration (B and plane
-  offsets, no bootstrap) of the same recording.
+  offsets, no bootstrap) of the same recording;
+* the same diagnosis with the selection conditional on the current model against the
+  older shortlist selection, on a recording of the ``paper`` nominal file with gravity
+  on top (right answer: coupling + gravity).
+
+The prover's default run, new selection against the old one on the same plan, is the
+opt-in section ``prove`` (``tendon-arm bench --section prove``; it takes two full
+prover runs).
 """
 
 from __future__ import annotations
@@ -16,11 +23,11 @@ import numpy as np
 from .common import BenchRow, median_time
 
 
-def _recording(n_samples: int):
+def _recording(n_samples: int, effects: tuple[str, ...] = ("gravity",)):
     from ..diagnosis.prove import TrialSpec, generate
     from ..model.params import load_arm
 
-    spec = TrialSpec(0, 7, ("gravity",), 3e-4, n_samples=n_samples)
+    spec = TrialSpec(0, 7, effects, 3e-4, n_samples=n_samples)
     rec, arm, _truth, source = generate(spec, load_arm(), source="augmented")
     return rec, arm, source
 
@@ -59,4 +66,18 @@ def run(quick: bool = False) -> list[BenchRow]:
                          f"(verdict {doc.diagnosis_.verdict})", t_doc, "s",
                          "calibrate B + plane offsets, same recording", t_cal,
                          target="<= 20 s", note=f"truth gravity, generator {source}"))
+    rec, nominal, source = _recording(n, ("coupling", "gravity"))
+    timings, verdicts = {}, {}
+    for selection in ("conditional", "shortlist"):
+        t0 = time.perf_counter()
+        doc = Doctor(selection=selection).fit(rec, nominal)
+        timings[selection] = time.perf_counter() - t0
+        v = doc.diagnosis_.verdict
+        verdicts[selection] = v if isinstance(v, str) else "+".join(v)
+    rows.append(BenchRow("diagnosis", f"diagnose {rec.n_samples}-sample 4-marker paper-nominal "
+                         f"recording, conditional selection (verdict {verdicts['conditional']})",
+                         timings["conditional"], "s",
+                         f"shortlist selection, same recording (verdict {verdicts['shortlist']})",
+                         timings["shortlist"], target="<= 20 s",
+                         note=f"truth coupling+gravity, generator {source}"))
     return rows

@@ -14,13 +14,15 @@ SECTIONS = {
     "physics": ("tendon_arm_ros.bench.physics",),
     "nodes": ("tendon_arm_ros.apps.bench_nodes",),
     "diagnosis": ("tendon_arm_ros.bench.diagnosis",),
+    "prove": ("tendon_arm_ros.bench.prove",),
 }
+OPT_IN = {"prove"}  # two full prover runs: only when asked for by --section
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="run the benchmarks (ratios against same-run baselines)")
     p.add_argument("--section", action="append", choices=SECTIONS,
-                   help="run only this section (repeatable); default: all")
+                   help="run only this section (repeatable); default: all but prove")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=run)
@@ -37,7 +39,7 @@ def _fmt(v: float | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     rows = []
-    for name in args.section or SECTIONS:
+    for name in args.section or [s for s in SECTIONS if s not in OPT_IN]:
         print(f"bench: running {name} ...", file=sys.stderr, flush=True)
         for module_name in SECTIONS[name]:
             try:

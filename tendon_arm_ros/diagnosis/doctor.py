@@ -336,7 +336,7 @@ class Doctor:
                  holdout_fraction: float = 0.3, seed: int = 0, max_effects: int = 2,
                  min_gain: float = 0.1, min_explained: float = 0.3,
                  ic_threshold: float = 10.0, noise_factor: float = 1.25,
-                 noise_floor_m: float | None = None, max_fit_samples: int = 400,
+                 noise_floor_m: float | None = None, max_fit_samples: int | None = None,
                  max_load_fit_samples: int = 100, arm_tolerance: float = 0.005,
                  extra_noise_factor: float = 1.5, settle: bool = True,
                  loss: str = "linear",
@@ -355,7 +355,10 @@ class Doctor:
         self.ic_threshold = ic_threshold
         self.noise_factor = noise_factor
         self.noise_floor_m = noise_floor_m
-        self.max_fit_samples = max_fit_samples
+        # one yardstick for every candidate: 200 training rows (the shortlist selection
+        # used 400, and 100 for the load effects)
+        self.max_fit_samples = max_fit_samples if max_fit_samples is not None else \
+            (400 if selection == "shortlist" else 200)
         self.max_load_fit_samples = max_load_fit_samples
         self.arm_tolerance = arm_tolerance
         self.extra_noise_factor = extra_noise_factor
