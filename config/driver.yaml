@@ -4,7 +4,7 @@
 # The driver's calibration (metres_per_count, newtons_per_count, load_cell_offset) matches
 # the mock's factory sensors; on a real arm measure them per channel (docs/hardware.md).
 # port / port_link: the mock makes a symlink at port_link to its pty; the driver opens it.
-/**/driver:
+/**/driver_node:
   ros__parameters:
     port: /tmp/tendon_arm_mock_tty
     baudrate: 2000000
@@ -35,7 +35,7 @@
     newtons_per_count: [0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001, 0.001]
     load_cell_offset: [1520.0, -830.0, 410.0, 2210.0, -1460.0, 95.0, -300.0, 1780.0, 640.0]
     tendon_stiffness: [20000.0, 20000.0, 20000.0, 20000.0, 20000.0, 20000.0, 20000.0, 20000.0, 20000.0]
-/**/mock_hardware:
+/**/mock_hardware_node:
   ros__parameters:
     port_link: /tmp/tendon_arm_mock_tty
     arm_file: ''

@@ -13,6 +13,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from .commands import CommandLineError
+
 COMMAND_MODULES = (
     "tendon_arm_ros.commands.model",      # fk, ik, track
     "tendon_arm_ros.commands.physics",    # simulate
@@ -22,10 +24,6 @@ COMMAND_MODULES = (
     "tendon_arm_ros.commands.stack",      # demo, watch (rclpy, imported lazily)
     "tendon_arm_ros.commands.bench",      # bench
 )
-
-
-class CommandError(Exception):
-    """A user-facing failure: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
-    except (CommandError, ValueError, OSError) as exc:
+    except (CommandLineError, ValueError, OSError) as exc:
         # ValueError covers ArmParamsError, TensionError and bad input files.
         print(f"tendon-arm {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -27,9 +27,10 @@ def joint_name(section: int, tendon: int) -> str:
 JOINT_NAMES: tuple[str, ...] = tuple(joint_name(i, j) for i in range(1, SECTIONS + 1)
                                      for j in range(1, TENDONS_PER_SECTION + 1))
 
-# --- node names (the console scripts are <name>_node for driver and mock) -------------
-DRIVER_NODE = "driver"
-MOCK_HARDWARE_NODE = "mock_hardware"
+# --- node names: each node is named like its executable (``ros2 run tendon_arm_ros
+# driver_node`` starts the node /tendon_arm/driver_node) ---------------------------------
+DRIVER_NODE = "driver_node"
+MOCK_HARDWARE_NODE = "mock_hardware_node"
 FK_NODE = "fk_node"
 IK_NODE = "ik_node"
 RECORDER_NODE = "tendon_arm_recorder"

@@ -16,7 +16,7 @@ from stack_helpers import Inbox
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-NODES = {"mock_hardware", "driver", "fk_node", "ik_node"}
+NODES = {"mock_hardware_node", "driver_node", "fk_node", "ik_node"}
 
 
 def _alive(pid: int) -> bool:

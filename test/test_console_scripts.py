@@ -80,10 +80,10 @@ def test_each_node_executable_starts_and_joins_the_graph(install, ros, tmp_path)
     lib = Path(install["prefix"]) / "lib" / PACKAGE
     link = tmp_path / "mcu"
     commands = {
-        "mock_hardware": [lib / "mock_hardware_node", "-p", f"port_link:={link}"],
+        "mock_hardware_node": [lib / "mock_hardware_node", "-p", f"port_link:={link}"],
         "fk_node": [lib / "fk_node"],
         "ik_node": [lib / "ik_node"],
-        "driver": [lib / "driver_node", "-p", f"port:={link}", "-p", "autostart:=true"],
+        "driver_node": [lib / "driver_node", "-p", f"port:={link}", "-p", "autostart:=true"],
     }
     probe = ros.node("scripts_probe")
     procs: dict[str, subprocess.Popen] = {}
@@ -93,7 +93,7 @@ def test_each_node_executable_starts_and_joins_the_graph(install, ros, tmp_path)
             args = [str(exe), "--ros-args", "-r", "__ns:=/tendon_arm", *params]
             procs[name] = subprocess.Popen(args, env=env, stdout=logs[name],
                                            stderr=subprocess.STDOUT, cwd=install["root"])
-            if name == "mock_hardware":
+            if name == "mock_hardware_node":
                 assert wait_for(link.exists, timeout=30), "the mock opened no pty"
 
         def graph() -> set[str]:

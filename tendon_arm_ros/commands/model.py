@@ -9,7 +9,7 @@ import math
 import sys
 from pathlib import Path
 
-from ..cli import CommandError
+from . import CommandLineError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -70,7 +70,7 @@ def _read_tension_csv(path: Path, n: int) -> list[list[float]]:
     try:
         text = path.read_text()
     except OSError as exc:
-        raise CommandError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+        raise CommandLineError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     rows: list[list[float]] = []
     first = True
     for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
@@ -82,12 +82,13 @@ def _read_tension_csv(path: Path, n: int) -> list[list[float]]:
         except ValueError:
             if is_first and not any(_is_number(v) for v in row):
                 continue  # the optional header row
-            raise CommandError(f"{path}: row {lineno}: not a number in {row!r}") from None
+            raise CommandLineError(f"{path}: row {lineno}: not a number in {row!r}") from None
         if len(values) != n:
-            raise CommandError(f"{path}: row {lineno}: expected {n} tensions, got {len(values)}")
+            raise CommandLineError(f"{path}: row {lineno}: expected {n} tensions, got "
+                                   f"{len(values)}")
         rows.append(values)
     if not rows:
-        raise CommandError(f"{path}: no tension rows found")
+        raise CommandLineError(f"{path}: no tension rows found")
     return rows
 
 
@@ -126,7 +127,7 @@ def run_fk(args: argparse.Namespace) -> int:
             rec = fk_record(arm, t)
         except ValueError as exc:
             where = f"row {k + 1}: " if args.input else ""
-            raise CommandError(f"{where}{exc}") from exc
+            raise CommandLineError(f"{where}{exc}") from exc
         if args.json:
             print(json.dumps(rec))
         else:
@@ -178,7 +179,7 @@ def run_track(args: argparse.Namespace) -> int:
 
     arm = _load(args)
     if args.points < 2:
-        raise CommandError(f"--points must be >= 2, got {args.points}")
+        raise CommandLineError(f"--points must be >= 2, got {args.points}")
     waypoints = {"line": paper_line, "helix": paper_helix,
                  "reachable-helix": reachable_helix}[args.trajectory](args.points)
     result = track(_solver(arm, args), waypoints)
@@ -245,7 +246,7 @@ def run_coupling(args: argparse.Namespace) -> int:
 
     arm = _load(args)
     if args.steps < 2 or not (math.isfinite(args.max_tension) and args.max_tension > 0):
-        raise CommandError("need --steps >= 2 and a finite --max-tension > 0")
+        raise CommandLineError("need --steps >= 2 and a finite --max-tension > 0")
     demo = coupling_demonstration(arm, np.linspace(0.0, args.max_tension, args.steps))
     if args.json:
         print(json.dumps({k: np.asarray(v).tolist() for k, v in demo.items()}))

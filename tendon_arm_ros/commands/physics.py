@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..cli import CommandError
+from . import CommandLineError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,7 +46,7 @@ def run_simulate(args: argparse.Namespace) -> int:
             gravity["linear_density"] = list(args.linear_density)
         if args.gravity is not None and not gravity.get("linear_density") \
                 and not gravity.get("spacer_mass"):
-            raise CommandError(
+            raise CommandLineError(
                 "--gravity needs a mass: give --linear-density RHO1 .. RHOn (kg/m) or put "
                 f"physics.gravity.linear_density in {arm.source}")
         block["gravity"] = gravity

@@ -10,8 +10,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..cli import CommandError
 from ..interfaces import NAMESPACE
+from . import CommandLineError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -141,7 +141,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     rec = _read(args)
     if args.settle > 0:
         if rec.segment is None:
-            raise CommandError(f"{args.recording}: --settle needs schedule segments "
+            raise CommandLineError(f"{args.recording}: --settle needs schedule segments "
                                "(a 'segment' column or /tendon_arm/schedule_segment)")
         keep = rec.settled(args.settle)
         print(f"{args.recording}: --settle {args.settle}: using {int(keep.sum())} of "
@@ -212,13 +212,13 @@ def run_record(args: argparse.Namespace) -> int:
     from ..model.params import load_arm
 
     if args.physics and not args.start_mock:
-        raise CommandError("--physics applies only with --start-mock")
+        raise CommandLineError("--physics applies only with --start-mock")
     if args.out.exists():
-        raise CommandError(f"{args.out}: already exists; choose a new bag directory")
+        raise CommandLineError(f"{args.out}: already exists; choose a new bag directory")
     if not args.rate > 0:
-        raise CommandError(f"--rate must be > 0, got {args.rate}")
+        raise CommandLineError(f"--rate must be > 0, got {args.rate}")
     if args.duration is not None and not (args.record_only and args.duration > 0):
-        raise CommandError("--duration needs --record-only and a value > 0 s")
+        raise CommandLineError("--duration needs --record-only and a value > 0 s")
     stations = None
     if args.stations:
         stations = parse_stations_arg(args.stations)
@@ -247,8 +247,8 @@ def parse_stations_arg(text: str):
         try:
             rows.append((int(sec), float(frac)))
         except ValueError:
-            raise CommandError(f"--stations {tok!r}: expected SECTION:FRACTION, "
+            raise CommandLineError(f"--stations {tok!r}: expected SECTION:FRACTION, "
                                "e.g. 3:1.0") from None
         if not sep or rows[-1][0] < 1 or not 0 < rows[-1][1] <= 1:
-            raise CommandError(f"--stations {tok!r}: need section >= 1 and fraction in (0, 1]")
+            raise CommandLineError(f"--stations {tok!r}: need section >= 1 and fraction in (0, 1]")
     return np.array(rows, dtype=float)

@@ -50,16 +50,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     from tendon_arm_ros.apps.demo import DemoError, DemoOptions, run_demo, summary_lines
-    from tendon_arm_ros.cli import CommandError
+
+    from . import CommandLineError
 
     points = args.points or (30 if args.quick else 150)
     speed = args.speed or (0.25 if args.quick else 0.15)
     if points < 2:
-        raise CommandError(f"--points must be >= 2, got {points}")
+        raise CommandLineError(f"--points must be >= 2, got {points}")
     if not speed > 0:
-        raise CommandError(f"--speed must be > 0 m/s, got {speed}")
+        raise CommandLineError(f"--speed must be > 0 m/s, got {speed}")
     if args.tension_max is not None and not 0 < args.tension_max <= 1e4:
-        raise CommandError(f"--tension-max must be in (0, 10000] N, got {args.tension_max}")
+        raise CommandLineError(f"--tension-max must be in (0, 10000] N, got {args.tension_max}")
     options = DemoOptions(namespace=args.namespace, points=points, speed=speed,
                           helix=not args.no_helix, helix_fraction=0.25 if args.quick else 1.0,
                           output=args.output, log_dir=args.log_dir,
@@ -72,7 +73,7 @@ def run_demo(args: argparse.Namespace) -> int:
     try:
         result = run_demo(options, log=log)
     except DemoError as exc:
-        raise CommandError(f"{exc} (node logs in {args.log_dir})") from exc
+        raise CommandLineError(f"{exc} (node logs in {args.log_dir})") from exc
     every = args.every or (5 if args.quick else 1)
     for line in summary_lines(result, print_every=every):
         print(line)
@@ -85,18 +86,19 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def run_watch(args: argparse.Namespace) -> int:
     from tendon_arm_ros.apps.watch import watch
-    from tendon_arm_ros.cli import CommandError
+
+    from . import CommandLineError
 
     if args.count is not None and args.count < 1:
-        raise CommandError(f"--count must be >= 1, got {args.count}")
+        raise CommandLineError(f"--count must be >= 1, got {args.count}")
     if args.duration is not None and not args.duration > 0:
-        raise CommandError(f"--duration must be > 0 s, got {args.duration}")
+        raise CommandLineError(f"--duration must be > 0 s, got {args.duration}")
 
     def out(line: str) -> None:
         print(line, flush=True)
 
     if args.rate < 0:
-        raise CommandError(f"--rate must be >= 0, got {args.rate}")
+        raise CommandLineError(f"--rate must be >= 0, got {args.rate}")
     printed = watch(args.namespace, count=args.count, duration=args.duration, out=out,
                     wait_timeout=args.wait, rate=args.rate)
     if printed == 0 and args.wait is not None:

@@ -10,8 +10,10 @@ import numpy as np
 from .protocol import N_CHANNELS
 
 
-class CalibrationError(ValueError):
-    """A calibration table that cannot be used (wrong length, non-finite, zero gain)."""
+class SensorCalibrationError(ValueError):
+    """A sensor calibration table (counts <-> SI) that cannot be used (wrong length,
+    non-finite, zero gain).  Fitting a calibration fails with diagnosis/calibrate.py's
+    ``CalibrationError``."""
 
 
 def channel_array(value, name: str, *, positive: bool = False) -> np.ndarray:
@@ -19,15 +21,16 @@ def channel_array(value, name: str, *, positive: bool = False) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise CalibrationError(f"{name}: not a number or list of numbers ({value!r})") from exc
+        raise SensorCalibrationError(
+            f"{name}: not a number or list of numbers ({value!r})") from exc
     if arr.ndim == 0:
         arr = np.full(N_CHANNELS, float(arr))
     if arr.shape != (N_CHANNELS,):
-        raise CalibrationError(f"{name}: expected 1 or {N_CHANNELS} values, got {arr.size}")
+        raise SensorCalibrationError(f"{name}: expected 1 or {N_CHANNELS} values, got {arr.size}")
     if not np.all(np.isfinite(arr)):
-        raise CalibrationError(f"{name}: values must be finite, got {arr.tolist()}")
+        raise SensorCalibrationError(f"{name}: values must be finite, got {arr.tolist()}")
     if positive and np.any(arr <= 0):
-        raise CalibrationError(f"{name}: values must be > 0, got {arr.tolist()}")
+        raise SensorCalibrationError(f"{name}: values must be > 0, got {arr.tolist()}")
     return arr
 
 

@@ -23,7 +23,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from ..hardware import driver as core
-from ..hardware.calibration import Calibration, CalibrationError
+from ..hardware.calibration import Calibration, SensorCalibrationError
 from ..hardware.controller import ControllerConfig, take_up_compliance
 from ..hardware.defaults import DRIVER_DEFAULTS
 from ..hardware.realtime import make_thread_realtime
@@ -194,7 +194,8 @@ class DriverNode(LifecycleNode):
         try:
             self.core = self._build_core()
             info = self.core.open()
-        except (core.LinkError, CalibrationError, ArmParamsError, ValueError, OSError) as exc:
+        except (core.LinkError, SensorCalibrationError, ArmParamsError, ValueError,
+                OSError) as exc:
             self.get_logger().error(f"configure failed: {exc}")
             self.core = None
             return TransitionCallbackReturn.FAILURE

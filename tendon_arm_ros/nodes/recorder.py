@@ -329,14 +329,3 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
     print(f"{'interrupted; ' if interrupted else ''}wrote {out}: "
           + json.dumps(counts))
     return 130 if interrupted else 0
-
-
-def main(args: list[str] | None = None) -> int:
-    """``python -m tendon_arm_ros.nodes.recorder`` = ``tendon-arm record``."""
-    from ..cli import main as cli_main
-
-    return cli_main(["record", *(sys.argv[1:] if args is None else args)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())
