@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter
 from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS, MOCK_DEFAULTS
 from tendon_arm_ros.nodes import driver_node, fk_node, ik_node, mock_hardware_node, recorder
-from tendon_arm_ros.nodes.parameters import ParameterSpec, table
+from tendon_arm_ros.nodes.parameters import NodeParameter, table
 
 REPO = Path(__file__).resolve().parents[1]
 TABLES = {api.DRIVER_NODE: driver_node.PARAMETERS,
@@ -58,23 +58,23 @@ def test_the_driver_and_mock_tables_are_their_defaults():
 
 
 def test_a_spec_checks_type_range_and_choices():
-    rate = ParameterSpec("rate", 1.0, "a rate", range=(0.0, 10.0))
+    rate = NodeParameter("rate", 1.0, "a rate", range=(0.0, 10.0))
     assert rate.violation(2.5) == ""
     assert "outside [0.0, 10.0]" in rate.violation(11.0)
     assert "not of the type" in rate.violation(2)       # rclpy refuses an int for a double
-    count = ParameterSpec("count", 3, "a count", range=(1, 9))
+    count = NodeParameter("count", 3, "a count", range=(1, 9))
     assert count.violation(True)                         # a bool is not an int here
     assert count.descriptor().integer_range[0].to_value == 9
-    policy = ParameterSpec("policy", "clip", "what to do", choices=("clip", "drop"))
+    policy = NodeParameter("policy", "clip", "what to do", choices=("clip", "drop"))
     assert "not one of" in policy.violation("keep")
     assert policy.descriptor().additional_constraints == "one of: clip, drop"
-    gains = ParameterSpec("gains", [1.0, 2.0], "per channel")
+    gains = NodeParameter("gains", [1.0, 2.0], "per channel")
     assert gains.violation([0.5] * 9) == ""
     assert gains.violation(["a"])
     with pytest.raises(ValueError, match="twice"):
         table([rate, rate])
     with pytest.raises(TypeError, match="a range needs a number"):
-        ParameterSpec("name", "x", "text", range=(0, 1)).descriptor()
+        NodeParameter("name", "x", "text", range=(0, 1)).descriptor()
 
 
 @pytest.mark.ros

@@ -42,7 +42,7 @@ from tendon_arm_ros.model.base import ArmModel, load_model
 from tendon_arm_ros.model.params import VARIANTS
 
 from . import messages as m
-from .parameters import ParameterSpec, declare, table
+from .parameters import NodeParameter, declare, table
 from .run import run_node
 
 WARN_THROTTLE_S = 2.0
@@ -50,23 +50,23 @@ WARN_THROTTLE_S = 2.0
 
 #: The fk node's parameters; a model change is checked by building the model it describes.
 PARAMETERS = table([
-    ParameterSpec("arm_file", "", "arm YAML; empty for the package's Table I arm"),
-    ParameterSpec("model_file", "",
+    NodeParameter("arm_file", "", "arm YAML; empty for the package's Table I arm"),
+    NodeParameter("model_file", "",
                   "augmented model YAML (arm file with an effects: block) exported by the "
                   "mismatch doctor; overrides arm_file when set"),
-    ParameterSpec("variant", "", "coupling variant: paper | consistent | empty for the file's",
+    NodeParameter("variant", "", "coupling variant: paper | consistent | empty for the file's",
                   choices=("", *VARIANTS)),
-    ParameterSpec("stations_per_section", 20, "backbone Path stations per section",
+    NodeParameter("stations_per_section", 20, "backbone Path stations per section",
                   range=(1, 500)),
-    ParameterSpec("spacers_per_section", 5, "spacer spheres per section in backbone_markers",
+    NodeParameter("spacers_per_section", 5, "spacer spheres per section in backbone_markers",
                   range=(1, 100)),
-    ParameterSpec("negative_tension_tolerance", 0.5,
+    NodeParameter("negative_tension_tolerance", 0.5,
                   "measured tensions this far below 0 N (load-cell noise on a slack tendon) "
                   "read as 0; more negative ones are rejected", range=(0.0, 10.0)),
-    ParameterSpec("visualization_rate", 30.0,
+    NodeParameter("visualization_rate", 30.0,
                   "most backbone / backbone_markers messages per second (Hz); tip_pose "
                   "follows every input; 0 = every input", range=(0.0, 1000.0)),
-    ParameterSpec("publish_markers", True,
+    NodeParameter("publish_markers", True,
                   "publish backbone_markers (visualization_msgs/MarkerArray)"),
 ])
 

@@ -58,7 +58,7 @@ from tendon_arm_ros.model.timing import time_parameterise
 from tendon_arm_ros.model.trajectory import straight_line
 
 from . import messages as m
-from .parameters import ParameterSpec, declare, table
+from .parameters import NodeParameter, declare, table
 from .parameters import values as parameter_values
 from .run import run_node
 
@@ -139,36 +139,36 @@ def build_planner(values: dict[str, object]) -> Planner:
 
 #: The ik node's parameters; a change is checked by building the planner it describes.
 PARAMETERS = table([
-    ParameterSpec("arm_file", "", "arm YAML; empty for the package's Table I arm"),
-    ParameterSpec("variant", "", "coupling variant: paper | consistent | empty for the file's",
+    NodeParameter("arm_file", "", "arm YAML; empty for the package's Table I arm"),
+    NodeParameter("variant", "", "coupling variant: paper | consistent | empty for the file's",
                   choices=("", *VARIANTS)),
-    ParameterSpec("waypoints", 150, "points of a plan service line (start and goal included)",
+    NodeParameter("waypoints", 150, "points of a plan service line (start and goal included)",
                   range=(2, 100000)),
-    ParameterSpec("speed", 0.05, "tip speed (m/s) used to time-parameterise trajectories",
+    NodeParameter("speed", 0.05, "tip speed (m/s) used to time-parameterise trajectories",
                   range=(1e-4, 5.0)),
-    ParameterSpec("tension_rate", 60.0,
+    NodeParameter("tension_rate", 60.0,
                   "largest tension change (N/s) of any tendon along a trajectory; steps "
                   "where the IK changes branch are slowed to it (0 = off)", range=(0.0, 1e5)),
-    ParameterSpec("lead_time", 1.0,
+    NodeParameter("lead_time", 1.0,
                   "minimum time (s) before the first waypoint; longer when the arm's "
                   "current tip is far from it (distance / speed)", range=(0.0, 60.0)),
-    ParameterSpec("goal_tolerance", 1e-3,
+    NodeParameter("goal_tolerance", 1e-3,
                   "largest accepted waypoint residual (m) when a plan request's tolerance "
                   "is 0", range=(1e-9, 1.0)),
-    ParameterSpec("tension_min", 2.0,
+    NodeParameter("tension_min", 2.0,
                   "lowest tension (N) the IK may use: the driver's pretension floor (its "
                   "tension_min, 2 N), so that the plan is what the driver commands; "
                   "negative = the arm file's limit", range=(-1.0, 1e4)),
-    ParameterSpec("tension_max", -1.0,
+    NodeParameter("tension_max", -1.0,
                   "highest tension (N) the IK may use; <= 0 = the arm file's limit",
                   range=(-1.0, 1e4)),
-    ParameterSpec("arc_length_min_fraction", -1.0,
+    NodeParameter("arc_length_min_fraction", -1.0,
                   "every section keeps this fraction of its length; <= 0 = the arm file's "
                   "limit", range=(-1.0, 1.0)),
-    ParameterSpec("ik_tolerance", 1e-6, "IK convergence tolerance on the tip position (m)",
+    NodeParameter("ik_tolerance", 1e-6, "IK convergence tolerance on the tip position (m)",
                   range=(1e-12, 0.1)),
-    ParameterSpec("max_iterations", 100, "IK iterations per start", range=(1, 10000)),
-    ParameterSpec("unreachable_policy", "clip",
+    NodeParameter("max_iterations", 100, "IK iterations per start", range=(1, 10000)),
+    NodeParameter("unreachable_policy", "clip",
                   "path_request waypoints the IK cannot reach: clip (follow the closest "
                   "reachable tip), drop (leave them out) or reject (no plan)",
                   choices=POLICIES),
@@ -178,7 +178,7 @@ PARAMETERS = table([
 class IkNode(Node):
     """Plans tension trajectories with the bounded IK and hands them to the driver."""
 
-    PARAMETERS: ClassVar[dict[str, ParameterSpec]] = PARAMETERS
+    PARAMETERS: ClassVar[dict[str, NodeParameter]] = PARAMETERS
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", m.NAMESPACE)

@@ -1,4 +1,4 @@
-"""One parameter style for every node: a table of :class:`ParameterSpec` rows, declared
+"""One parameter style for every node: a table of :class:`NodeParameter` rows, declared
 through :func:`declare` with ``ParameterDescriptor`` ranges (docs/design.md, "Nodes").
 
 A spec's ``range`` becomes an ``IntegerRange`` or ``FloatingPointRange`` (inclusive), so
@@ -18,7 +18,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 
 
 @dataclass(frozen=True)
-class ParameterSpec:
+class NodeParameter:
     """One row of a node's parameter table."""
 
     name: str
@@ -74,9 +74,9 @@ class ParameterSpec:
         return ""
 
 
-def table(specs: Iterable[ParameterSpec]) -> dict[str, ParameterSpec]:
+def table(specs: Iterable[NodeParameter]) -> dict[str, NodeParameter]:
     """The rows by name; a name twice is a programming error."""
-    out: dict[str, ParameterSpec] = {}
+    out: dict[str, NodeParameter] = {}
     for spec in specs:
         if spec.name in out:
             raise ValueError(f"parameter {spec.name} is in the table twice")
@@ -84,14 +84,14 @@ def table(specs: Iterable[ParameterSpec]) -> dict[str, ParameterSpec]:
     return out
 
 
-def declare(node, specs: Mapping[str, ParameterSpec] | Sequence[ParameterSpec]) -> None:
+def declare(node, specs: Mapping[str, NodeParameter] | Sequence[NodeParameter]) -> None:
     """Declare every row on ``node`` (its default, or the value given at start-up)."""
     rows = specs.values() if isinstance(specs, Mapping) else specs
     for spec in rows:
         node.declare_parameter(spec.name, spec.default, spec.descriptor())
 
 
-def values(node, specs: Mapping[str, ParameterSpec],
+def values(node, specs: Mapping[str, NodeParameter],
            changes: Mapping[str, object] | None = None) -> dict[str, object]:
     """The node's current values of the rows, with ``changes`` (a set being checked)
     applied on top."""

@@ -52,12 +52,12 @@ from ..interfaces import (
     absolute,
 )
 from . import messages as m
-from .parameters import ParameterSpec, declare, table
+from .parameters import NodeParameter, declare, table
 
 #: The recorder's parameters (``rate``'s default is the constructor's ``rate``).
 PARAMETERS = table([
-    ParameterSpec("rate", 50.0, "tension_command publication rate in Hz (> 0)"),
-    ParameterSpec("drive", True,
+    NodeParameter("rate", 50.0, "tension_command publication rate in Hz (> 0)"),
+    NodeParameter("drive", True,
                   "publish the schedule on tension_command (false: record only)"),
 ])
 
