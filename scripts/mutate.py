@@ -58,7 +58,8 @@ class Mutation:
 M = "tendon_arm_ros/model/"
 H = "tendon_arm_ros/hardware/"
 KIN_TESTS = ("test/test_model_kinematics.py",)
-DOCTOR_TESTS = ("test/test_doctor.py",)
+D = "tendon_arm_ros/diagnosis/doctor.py"
+DOCTOR_TESTS = ("test/test_doctor_gates.py",)
 
 # The issue 15 table first (re-checked on every run), then what the new tests pin down.
 NAMED: tuple[Mutation, ...] = (
@@ -88,16 +89,17 @@ NAMED: tuple[Mutation, ...] = (
     Mutation("rod weight doubled", "tendon_arm_ros/physics/rod.py",
              "m = mass_after[i] + rho[i] * (L[i] - sl)",
              "m = mass_after[i] + 2.0 * rho[i] * (L[i] - sl)", ("test/test_physics.py",)),
-    Mutation("doctor: noise-floor gate removed", "tendon_arm_ros/diagnosis/doctor.py",
-             "if ref_heldout <= noise_factor * floor:", "if False:", DOCTOR_TESTS),
-    Mutation("doctor: minimum-gain gate removed", "tendon_arm_ros/diagnosis/doctor.py",
-             "if gain < self.min_gain:", "if False:", DOCTOR_TESTS),
-    Mutation("doctor: share-explained gate removed", "tendon_arm_ros/diagnosis/doctor.py",
-             "if explained < self.min_explained:", "if False:", DOCTOR_TESTS),
-    Mutation("doctor: information-criterion sign flipped", "tendon_arm_ros/diagnosis/doctor.py",
-             "if dic > -self.ic_threshold:", "if -dic > -self.ic_threshold:", DOCTOR_TESTS),
-    Mutation("doctor: plausibility gate removed", "tendon_arm_ros/diagnosis/doctor.py",
-             "if not f.plausible:", "if False:", DOCTOR_TESTS),
+    Mutation("doctor: noise-floor gate removed", D, "if ref_heldout <= rules.noise_factor * floor:",
+             "if False:", DOCTOR_TESTS),
+    Mutation("doctor: minimum-gain gate removed", D, "if gain < rules.min_gain:", "if False:",
+             DOCTOR_TESTS),
+    Mutation("doctor: share-explained gate removed", D, "if explained < rules.min_explained:",
+             "if False:", DOCTOR_TESTS),
+    Mutation("doctor: information-criterion sign flipped", D,
+             "if delta_ic > -rules.ic_threshold:", "if -delta_ic > -rules.ic_threshold:",
+             DOCTOR_TESTS),
+    Mutation("doctor: plausibility gate removed", D, "    if not plausible:\n",
+             "    if False:\n", DOCTOR_TESTS),
     Mutation("friction coefficient doubled in the rod", "tendon_arm_ros/physics/rod.py",
              "mu_sign = -setup.friction * direction", "mu_sign = -2.0 * setup.friction * direction",
              ("test/test_friction.py", "test/test_physics_sequence.py")),
@@ -111,8 +113,7 @@ NAMED: tuple[Mutation, ...] = (
              "factor = np.exp(-v.friction * sigma", "factor = np.exp(-2.0 * v.friction * sigma",
              ("test/test_friction.py", "test/test_augmented.py")),
     Mutation("paper helix turns 3 times instead of 2", M + "trajectory.py",
-             "0.7 * np.cos(4 * np.pi * t), 0.7 * np.sin(4 * np.pi * t)",
-             "0.7 * np.cos(6 * np.pi * t), 0.7 * np.sin(6 * np.pi * t)",
+             "PAPER_HELIX_TURNS = 2.0", "PAPER_HELIX_TURNS = 3.0",
              ("test/test_paper_trajectories.py",)),
     Mutation("paper line end point moved", M + "trajectory.py",
              "PAPER_LINE_END = (0.5, -0.4, -1.2)", "PAPER_LINE_END = (0.5, -0.4, -1.1)",
@@ -120,13 +121,13 @@ NAMED: tuple[Mutation, ...] = (
 )
 
 # Operator sweep: every comparison, arithmetic and boolean operator of these functions
-# flipped one at a time (``--sweep``), against the tests of that module.  (The doctor's
-# decision rules are the named gate mutations: its tests take minutes per mutant.)
+# flipped one at a time (``--sweep``), against the tests of that module.
 SWEEP: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
     (M + "kinematics.py", ("bending", "single", "arc_lengths", "bending_vectors"), KIN_TESTS),
     (H + "controller.py", ("clip_command", "step", "_feedforward_rate", "interpolate_efforts"),
      ("test/test_controller.py",)),
     (H + "protocol.py", ("feed", "_check", "encode_frame"), ("test/test_protocol.py",)),
+    (D, ("judge",), DOCTOR_TESTS),
 )
 
 _SWAP_CMP = {ast.Lt: ast.GtE, ast.GtE: ast.Lt, ast.Gt: ast.LtE, ast.LtE: ast.Gt,
