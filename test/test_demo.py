@@ -52,14 +52,16 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     print("\n".join(repeated))
     assert all("faults []" in ln for ln in repeated), f"the driver latched a fault: {repeated}"
     # a row per waypoint for both paths, and the summaries
+    from tendon_arm_ros.apps.demo import DemoOptions
+
+    criterion_mm = DemoOptions.max_rms_error_m * 1e3
     for name in ("line", "helix"):
         assert f"== {name}: 30 waypoints" in out
         summary = re.search(rf"{name}: planned vs measured tip at the waypoint times: RMS "
                             r"([\d.]+) mm.*?from the planned path: RMS ([\d.]+) mm", out, re.S)
         assert summary, out
-        # the demo's own criterion (exit 0) is 10 mm RMS over both paths; a single quick
-        # path at 0.25 m/s on a loaded machine may stray further, but not by centimetres
-        assert float(summary.group(2)) <= 20.0
+        # the demo's own criterion, on each path (its exit status holds both together)
+        assert float(summary.group(2)) <= criterion_mm, (name, summary.group(0))
     rows = [ln for ln in out.splitlines() if re.match(r"^\s*\d+\s+\d+\.\d+\s+[+-]", ln)]
     assert len(rows) == 60
     # the line's end and the whole helix lie outside the 300 N workspace: clipped, said so

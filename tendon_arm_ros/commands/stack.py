@@ -29,9 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="each node's output goes to DIR/<node>.log (default %(default)s)")
     p.add_argument("--namespace", default=NAMESPACE, help="ROS namespace (%(default)s)")
     p.add_argument("--domain-id", type=int, help="ROS domain id (default: $ROS_DOMAIN_ID)")
-    p.add_argument("--max-rms-mm", type=float, default=10.0,
+    p.add_argument("--max-rms-mm", type=float, default=None,
                    help="fail (exit 1) if the measured tip's RMS distance from the planned path "
-                        "exceeds this, mm (default %(default)s)")
+                        "exceeds this, mm (default: the demo's criterion, "
+                        "DemoOptions.max_rms_error_m)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
     p.set_defaults(func=run_demo)
@@ -64,7 +65,9 @@ def run_demo(args: argparse.Namespace) -> int:
     options = DemoOptions(namespace=args.namespace, points=points, speed=speed,
                           helix=not args.no_helix, helix_fraction=0.25 if args.quick else 1.0,
                           output=args.output, log_dir=args.log_dir,
-                          max_rms_error_m=args.max_rms_mm * 1e-3, domain_id=args.domain_id,
+                          max_rms_error_m=(DemoOptions.max_rms_error_m if args.max_rms_mm is None
+                                           else args.max_rms_mm * 1e-3),
+                          domain_id=args.domain_id,
                           tension_max=args.tension_max)
 
     def log(text: str) -> None:
@@ -79,7 +82,8 @@ def run_demo(args: argparse.Namespace) -> int:
         print(line)
     if result.path_rms_m > options.max_rms_error_m:
         print(f"demo: FAILED: the measured tip is {result.path_rms_m * 1e3:.2f} mm RMS from "
-              f"the planned path, more than {args.max_rms_mm:g} mm", file=sys.stderr)
+              f"the planned path, more than {options.max_rms_error_m * 1e3:g} mm",
+              file=sys.stderr)
         return 1
     return 0
 
