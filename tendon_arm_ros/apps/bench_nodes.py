@@ -193,6 +193,11 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
                  "echo node round trip p50", echo_stats.p50_ms, "", note),
         BenchRow(SECTION, "fk node latency p99 (JointState -> tip_pose)", fk_stats.p99_ms, "ms",
                  "echo node round trip p99", echo_stats.p99_ms, target, note),
+        BenchRow(SECTION, "fk node latency p50, Path+MarkerArray subscribed", full_stats.p50_ms,
+                 "ms", "echo node round trip p50", echo_stats.p50_ms,
+                 "within 1.5x the echo node (ratio >= 0.67)",
+                 "visuals on their own timer and callback group; "
+                 f"{full_stats.received} of {full_stats.sent} tip poses answered"),
         BenchRow(SECTION, "fk node latency p99, Path+MarkerArray subscribed", full_stats.p99_ms,
                  "ms", "echo node round trip p99", echo_stats.p99_ms, target,
                  "RViz-like load: backbone Path (61 poses) and markers also published"),

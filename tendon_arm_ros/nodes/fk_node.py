@@ -9,23 +9,23 @@ Parameters (validated on set; a rejected change keeps the previous model):
 - ``stations_per_section`` (int 1..500, 20): backbone Path stations per section.
 - ``spacers_per_section`` (int 1..100, 5): spacer spheres per section in the markers.
 - ``publish_markers`` (bool, true): publish ``backbone_markers``.
-- ``visualization_rate`` (Hz, 30): at most this many ``backbone`` / ``backbone_markers``
-  per second (``tip_pose`` follows every input; 0 = every input).
+- ``visualization_rate`` (Hz, 30): ``backbone`` / ``backbone_markers`` are drawn from the
+  latest input on a timer at this rate, in their own callback group (``tip_pose`` follows
+  every input in its own; 0 = draw every input).
 - ``negative_tension_tolerance`` (N, 0.5): measured tensions this far below zero
   (load-cell noise on a slack tendon) read as 0 N; more negative ones are rejected.
 """
 
 from __future__ import annotations
 
-import math
 import sys
-import time
 from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -64,8 +64,9 @@ PARAMETERS = table([
                   "measured tensions this far below 0 N (load-cell noise on a slack tendon) "
                   "read as 0; more negative ones are rejected", range=(0.0, 10.0)),
     NodeParameter("visualization_rate", 30.0,
-                  "most backbone / backbone_markers messages per second (Hz); tip_pose "
-                  "follows every input; 0 = every input", range=(0.0, 1000.0)),
+                  "rate (Hz) of the timer that draws backbone / backbone_markers from the "
+                  "latest input, in their own callback group; tip_pose follows every input "
+                  "in its own; 0 = draw every input", range=(0.0, 1000.0)),
     NodeParameter("publish_markers", True,
                   "publish backbone_markers (visualization_msgs/MarkerArray)"),
 ])
@@ -127,14 +128,24 @@ class FkNode(Node):
         self.messages_rejected = 0
         self._negative_tolerance = float(self.get_parameter("negative_tension_tolerance").value)
         self._visualization_period = _period(self.get_parameter("visualization_rate").value)
-        self._last_visualization = -math.inf
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS)
         self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS)
+        # the tip first, in its own group; the visuals (several ms of message building)
+        # in another, from the latest tensions at their own rate, so that under a
+        # multi-threaded executor they never hold up a tip pose
+        self._tip_group = MutuallyExclusiveCallbackGroup()
+        self._visual_group = MutuallyExclusiveCallbackGroup()
+        self._latest: tuple[int, np.ndarray, object, FkConfig] | None = None
+        self._visualized = -1  # sequence number of the last input drawn
+        self._visual_timer = None
+        self._every_input = self.create_guard_condition(self._publish_visuals,
+                                                        callback_group=self._visual_group)
+        self._start_visual_timer()
         self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
-                                 m.STATE_QOS)
+                                 m.STATE_QOS, callback_group=self._tip_group)
         self.get_logger().info(f"fk_node ready: {self._config.source}, "
                                f"variant {self._config.model.arm.variant}")
 
@@ -169,7 +180,17 @@ class FkNode(Node):
             self._negative_tolerance = float(tolerance)
         if rate is not None:
             self._visualization_period = _period(rate)
+            self._start_visual_timer()
         return SetParametersResult(successful=True)
+
+    def _start_visual_timer(self) -> None:
+        if self._visual_timer is not None:
+            self.destroy_timer(self._visual_timer)
+            self._visual_timer = None
+        if self._visualization_period > 0:  # else every input triggers _every_input
+            self._visual_timer = self.create_timer(self._visualization_period,
+                                                   self._publish_visuals,
+                                                   callback_group=self._visual_group)
 
     def _on_tendon_states(self, msg: JointState) -> None:
         cfg = self._config
@@ -188,14 +209,22 @@ class FkNode(Node):
             stamp = self.get_clock().now().to_msg()
         self._tip_pub.publish(m.pose_stamped(tip.position[0],
                                              m.quaternion_from_rotation(tip.rotation[0]), stamp))
-        now = time.monotonic()
-        if now - self._last_visualization < self._visualization_period:
+        self._latest = (self.messages_received, tensions, stamp, cfg)
+        if self._visualization_period == 0:
+            self._every_input.trigger()
+
+    def _publish_visuals(self) -> None:
+        """backbone and backbone_markers of the latest input, if it is new and anyone
+        listens (in the visualisation callback group)."""
+        latest = self._latest
+        if latest is None or latest[0] == self._visualized:
             return
+        seq, tensions, stamp, cfg = latest
         want_path = self._path_pub.get_subscription_count() > 0
         want_markers = cfg.publish_markers and self._marker_pub.get_subscription_count() > 0
         if not (want_path or want_markers):
             return
-        self._last_visualization = now
+        self._visualized = seq
         line = cfg.model.backbone(tensions, stations_per_section=cfg.stations_per_section)
         if want_path:
             self._path_pub.publish(m.path_from_positions(
@@ -213,7 +242,9 @@ def _period(rate: float) -> float:
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_node(FkNode, args, name="fk_node", startup_errors=(ModelConfigError,))
+    # two threads: the tip's callback group and the visualisation's
+    return run_node(FkNode, args, name="fk_node", threads=2,
+                    startup_errors=(ModelConfigError,))
 
 
 if __name__ == "__main__":
