@@ -14,9 +14,9 @@ from tendon_arm_ros.model.augmented import (
     AugmentedModel,
     parse_effects,
     play_operator,
-    pull_direction,
 )
 from tendon_arm_ros.model.base import ConstantCurvatureModel, load_model
+from tendon_arm_ros.model.friction import pull_direction
 from tendon_arm_ros.model.params import ArmParamsError, load_arm
 
 STATIONS = np.array([[1, 1.0], [2, 0.5], [2, 1.0], [3, 0.5], [3, 1.0]])

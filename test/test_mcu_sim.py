@@ -245,14 +245,14 @@ def test_physics_shape_provider_friction_follows_the_tension_history(tmp_path) -
         t[0] = level
         t[6] = level / 4
         tips_up[level] = provider.solve(t).tip_position
-    assert np.all(provider._direction[[0, 6]] == 1.0)
+    assert np.all(provider.friction_direction[[0, 6]] == 1.0)
     gaps = []
     for level in up[::-1][1:-1]:
         t = np.zeros(9)
         t[0] = level
         t[6] = level / 4
         gaps.append(np.linalg.norm(provider.solve(t).tip_position - tips_up[level]))
-    assert np.all(provider._direction[[0, 6]] == -1.0)
+    assert np.all(provider.friction_direction[[0, 6]] == -1.0)
     assert min(gaps) > 1e-5 and max(gaps) > 3e-4  # a loop, not a single curve
 
 

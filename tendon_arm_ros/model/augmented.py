@@ -47,6 +47,7 @@ from .effect_specs import (
     Key,
     as_vector,
 )
+from .friction import PullDirection, pull_direction
 from .measurement import measured_markers, parse_measurement
 from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
 
@@ -187,28 +188,12 @@ def play_operator(x: np.ndarray, width: np.ndarray) -> np.ndarray:
     return out
 
 
-def pull_direction(signal: np.ndarray, initial: np.ndarray | None = None,
-                   tolerance: float = 0.0) -> np.ndarray:
-    """+1 while each column of ``signal`` (T, 9) rises (the tendon is pulled in),
-    -1 while it falls (paid out); unchanged keeps the last direction; the first
-    sample counts as pulled in (tendons are tensioned from slack)."""
-    sigma = np.empty_like(signal, dtype=float)
-    last = np.ones(signal.shape[1]) if initial is None else initial.astype(float).copy()
-    sigma[0] = last
-    diff = np.diff(signal, axis=0)
-    for k in range(diff.shape[0]):
-        last = np.where(np.abs(diff[k]) > tolerance, np.sign(diff[k]), last)
-        sigma[k + 1] = last
-    return sigma
-
-
 @dataclass
 class _History:
     """What history effects remember between streamed (single-sample) calls."""
 
     backlash_state: np.ndarray | None = None
-    last_signal: np.ndarray | None = None
-    sigma: np.ndarray | None = None
+    pull: PullDirection | None = None
 
 
 class AugmentedModel:
@@ -355,12 +340,10 @@ class AugmentedModel:
             signal = -kin.tendon_lengths(arm, t, variant="consistent")  # shortening = rising
         else:
             signal = t
-        if streaming and h.last_signal is not None:
-            sigma = pull_direction(np.vstack([h.last_signal, signal]), h.sigma, 0.0)[1:]
-        else:
-            sigma = pull_direction(signal, None, 0.0)
+        pull = h.pull if streaming and h.pull is not None else PullDirection()
+        sigma = pull.update(signal)
         if streaming:
-            h.last_signal, h.sigma = signal[-1].copy(), sigma[-1].copy()
+            h.pull = pull
         return sigma
 
     def _shape(self, t: np.ndarray, fractions: list[np.ndarray]):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model.friction import pull_direction
 from ..model.kinematics import check_tensions
 from ..model.params import ArmParams
 from .params import PhysicsParams
@@ -22,15 +23,12 @@ from .solver import Shape, solve, solve_many
 
 
 def friction_directions(tension_sequence: np.ndarray) -> np.ndarray:
-    """+1 (pulled in) or -1 (paid out) per sample and tendon, (T, 9)."""
+    """+1 (pulled in) or -1 (paid out) per sample and tendon, (T, 9), by the rule of
+    :mod:`tendon_arm_ros.model.friction` (no dead band)."""
     t = np.asarray(tension_sequence, dtype=float)
     if t.ndim != 2:
         raise ValueError(f"tension_sequence must be (T, 9), got shape {t.shape}")
-    out = np.ones_like(t)
-    for k in range(1, t.shape[0]):
-        change = np.sign(t[k] - t[k - 1])
-        out[k] = np.where(change == 0.0, out[k - 1], change)
-    return out
+    return pull_direction(t)
 
 
 def felt_tensions(tension_sequence: np.ndarray, physics: PhysicsParams) -> np.ndarray:

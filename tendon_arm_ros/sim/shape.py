@@ -14,6 +14,7 @@ from .. import physics
 from ..hardware import protocol as p
 from ..hardware.controller import take_up_compliance
 from ..model import kinematics as kin
+from ..model.friction import PullDirection
 from ..model.params import ArmParams
 
 DEFAULT_MARKER_STATIONS = np.array([[s, f] for s in (1, 2, 3) for f in (0.5, 1.0)])
@@ -84,30 +85,24 @@ class PhysicsShapeProvider(ModelShapeProvider):
     def __init__(self, arm: ArmParams, marker_stations: np.ndarray = DEFAULT_MARKER_STATIONS):
         super().__init__(arm, marker_stations)
         self._last: physics.Shape | None = None
-        self._last_tensions: np.ndarray | None = None
-        self._direction = np.ones(arm.n_tendons)  # +1 pulled in, -1 paid out (friction)
+        self._pull = PullDirection(self.FRICTION_DEADBAND_N)
 
     # a tension change below this keeps each tendon's friction direction (the plant's
     # tensions move by small amounts while holding; only a real reversal flips it)
     FRICTION_DEADBAND_N = 0.05
 
-    def _friction_direction(self, t: np.ndarray) -> np.ndarray:
-        if self._last_tensions is not None:
-            change = t - self._last_tensions
-            moved = np.abs(change) > self.FRICTION_DEADBAND_N
-            self._direction = np.where(moved, np.sign(change), self._direction)
-            self._last_tensions = np.where(moved, t, self._last_tensions)
-        else:
-            self._last_tensions = t.copy()
-        return self._direction
+    @property
+    def friction_direction(self) -> np.ndarray | None:
+        """Per tendon +1 (pulled in) / -1 (paid out) at the last solve; None before it."""
+        return self._pull.direction
 
     def solve(self, tensions: np.ndarray) -> ShapeSample:
         t = np.maximum(np.asarray(tensions, dtype=float), 0.0)
         shape = physics.solve(self.arm, t, initial=self._last,
-                              friction_direction=self._friction_direction(t))
+                              friction_direction=self._pull.update(t))
         if shape.converged:
             self._last = shape
-        quat = kin.Pose(np.zeros((1, 3)), shape.tip_rotation[None]).quaternion()[0]
+        quat = kin.rotation_to_quaternion(shape.tip_rotation)
         return ShapeSample(t, np.asarray(shape.tendon_lengths, dtype=float),
                            self.length_gradient(t),
                            np.asarray(shape.markers(self.marker_stations)),

@@ -1,0 +1,51 @@
+"""Which way each tendon slides through its spacers: the direction friction acts in.
+
+A tendon being pulled in (toward its motor) loses tension along its path like a rope on
+a capstan, ``exp(-mu Theta)``; one being paid out gains it.  The direction is read from
+the tendon's history, in one rule for every model that has friction (the Cosserat
+simulator, the augmented model, the simulated device): +1 (pulled in) while its signal
+(the tension, or minus the path length) rises, -1 (paid out) while it falls; a change of
+at most ``dead_band`` since the direction was last decided keeps it (a pause, or a
+wobble smaller than the dead band, is no reversal); the first sample counts as pulled in
+(tendons are tensioned from slack).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class PullDirection:
+    """The pull direction of each tendon along a history fed in pieces (streaming).
+
+    ``update`` takes the next samples (T, n) or one sample (n,) and returns their
+    directions in the same shape; the state carries over between calls.
+    """
+
+    def __init__(self, dead_band: float = 0.0) -> None:
+        if not dead_band >= 0.0:
+            raise ValueError(f"dead_band must be >= 0, got {dead_band!r}")
+        self.dead_band = float(dead_band)
+        self.direction: np.ndarray | None = None  # +1 / -1 per tendon
+        self.reference: np.ndarray | None = None  # the signal when it was last decided
+
+    def update(self, signal: np.ndarray) -> np.ndarray:
+        s = np.asarray(signal, dtype=float)
+        rows = np.atleast_2d(s)
+        out = np.empty_like(rows)
+        for k, row in enumerate(rows):
+            if self.reference is None:
+                self.reference, self.direction = row.copy(), np.ones_like(row)
+            else:
+                change = row - self.reference
+                moved = np.abs(change) > self.dead_band
+                self.direction = np.where(moved, np.sign(change), self.direction)
+                self.reference = np.where(moved, row, self.reference)
+            out[k] = self.direction
+        return out.reshape(s.shape)
+
+
+def pull_direction(signal: np.ndarray, dead_band: float = 0.0) -> np.ndarray:
+    """+1 (pulled in) / -1 (paid out) for every sample of a whole history ``signal``
+    (T, n), by the rule of this module."""
+    return PullDirection(dead_band).update(signal)
