@@ -543,13 +543,43 @@ def central_difference_jacobian(arm: ArmParams, tensions, step: float = 1e-3,
 
 
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices → (..., 4) quaternions (x, y, z, w), w >= 0."""
+    """(..., 3, 3) rotation matrices → (..., 4) quaternions (x, y, z, w), w >= 0.
+
+    The one converter of the package: scipy's ``Rotation`` for batches; a single (3, 3)
+    matrix by Shepperd's method in Python floats, the same numbers without scipy's
+    per-call overhead (about 5 µs instead of 60 µs, which would be most of the fk
+    node's latency for one pose).
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape == (3, 3):
+        return _quaternion_one(R.tolist())
     from scipy.spatial.transform import Rotation
 
     shape = R.shape[:-2]
     q = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
     q = np.where(q[:, 3:4] < 0, -q, q)
     return q.reshape(*shape, 4)
+
+
+def _quaternion_one(m: list[list[float]]) -> np.ndarray:
+    """Shepperd's method for one matrix, in Python floats (a few microseconds)."""
+    tr = m[0][0] + m[1][1] + m[2][2]
+    diag = (m[0][0], m[1][1], m[2][2], tr)
+    case = max(range(4), key=diag.__getitem__)
+    q = [0.0, 0.0, 0.0, 0.0]
+    if case == 3:
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
+    else:
+        i, j, k = case, (case + 1) % 3, (case + 2) % 3
+        s = 2.0 * math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k])
+        q[i] = 0.25 * s
+        q[j] = (m[j][i] + m[i][j]) / s
+        q[k] = (m[k][i] + m[i][k]) / s
+        q[3] = (m[k][j] - m[j][k]) / s
+    norm = math.sqrt(sum(v * v for v in q))
+    sign = -1.0 if q[3] < 0 else 1.0
+    return np.array([sign * v / norm for v in q])
 
 
 def tendon_lengths(arm: ArmParams, tensions, variant: str | None = None) -> np.ndarray:

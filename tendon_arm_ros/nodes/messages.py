@@ -8,7 +8,6 @@ Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -24,6 +23,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from .. import interfaces
 from ..interfaces import FRAME_ID, QoS
 from ..interfaces import NAMESPACE as NAMESPACE  # re-exported for the nodes
+from ..model.kinematics import rotation_to_quaternion as quaternion_from_rotation  # noqa: F401
 
 
 def qos_profile(settings: QoS) -> QoSProfile:
@@ -239,64 +239,3 @@ def backbone_markers(backbone_positions: np.ndarray, spacer_positions: np.ndarra
             arrow.points = [_point(origin), _point(origin + axis_length * R[:, axis])]
             markers.append(arrow)
     return MarkerArray(markers=markers)
-
-
-def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices → (..., 4) quaternions (x, y, z, w), w >= 0.
-
-    Shepperd's method in plain numpy: the same numbers as the model's
-    ``rotation_to_quaternion`` (scipy) without its per-call overhead, which is most of
-    the fk node's latency for one pose.
-    """
-    R = np.asarray(R, dtype=float)
-    shape = R.shape[:-2]
-    if R.ndim == 2:
-        return _quaternion_one(R.tolist())
-    M = R.reshape(-1, 3, 3)
-    tr = M[:, 0, 0] + M[:, 1, 1] + M[:, 2, 2]
-    diag = np.stack([M[:, 0, 0], M[:, 1, 1], M[:, 2, 2], tr], axis=1)
-    largest = np.argmax(diag, axis=1)
-    q = np.empty((M.shape[0], 4))
-    for case in range(4):
-        sel = largest == case
-        if not sel.any():
-            continue
-        m = M[sel]
-        if case == 3:
-            s = 2.0 * np.sqrt(1.0 + tr[sel])
-            q[sel] = np.stack([(m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s,
-                               (m[:, 1, 0] - m[:, 0, 1]) / s, 0.25 * s], axis=1)
-        else:
-            i, j, k = case, (case + 1) % 3, (case + 2) % 3
-            s = 2.0 * np.sqrt(1.0 + m[:, i, i] - m[:, j, j] - m[:, k, k])
-            qi = 0.25 * s
-            qj = (m[:, j, i] + m[:, i, j]) / s
-            ql = (m[:, k, i] + m[:, i, k]) / s
-            qw = (m[:, k, j] - m[:, j, k]) / s
-            out = np.empty((m.shape[0], 4))
-            out[:, i], out[:, j], out[:, k], out[:, 3] = qi, qj, ql, qw
-            q[sel] = out
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q = np.where(q[:, 3:4] < 0, -q, q)
-    return q.reshape(*shape, 4)
-
-
-def _quaternion_one(m: list[list[float]]) -> np.ndarray:
-    """Shepperd's method for one matrix, in Python floats (a few microseconds)."""
-    tr = m[0][0] + m[1][1] + m[2][2]
-    diag = (m[0][0], m[1][1], m[2][2], tr)
-    case = max(range(4), key=diag.__getitem__)
-    q = [0.0, 0.0, 0.0, 0.0]
-    if case == 3:
-        s = 2.0 * math.sqrt(1.0 + tr)
-        q = [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
-    else:
-        i, j, k = case, (case + 1) % 3, (case + 2) % 3
-        s = 2.0 * math.sqrt(1.0 + m[i][i] - m[j][j] - m[k][k])
-        q[i] = 0.25 * s
-        q[j] = (m[j][i] + m[i][j]) / s
-        q[k] = (m[k][i] + m[i][k]) / s
-        q[3] = (m[k][j] - m[j][k]) / s
-    norm = math.sqrt(sum(v * v for v in q))
-    sign = -1.0 if q[3] < 0 else 1.0
-    return np.array([sign * v / norm for v in q])
