@@ -3,7 +3,7 @@
 # bending stiffness in N m rad^-1 (read as EI in N m^2), K the axial stiffness in N/m.
 arm:
   name: paper_table_I
-  variant: paper            # paper | consistent (DESIGN.md section 2)
+  variant: paper            # paper | consistent (docs/design.md §3)
   sections:
     - name: base
       length: 0.60

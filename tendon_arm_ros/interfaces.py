@@ -1,5 +1,5 @@
 """The names the arm's processes agree on, as plain data (no rclpy): namespace, frame,
-joint names, node names, topics, services and QoS settings (docs/design.md, "Interfaces").
+joint names, node names, topics, services and QoS settings (docs/design.md §4).
 
 Topic and service names are relative to the stack's namespace (the nodes are started
 with ``__ns:=/tendon_arm``); :func:`absolute` gives the full name a bag records.  The

@@ -1,6 +1,6 @@
 """Shared fixtures.  ROS tests get a fresh rclpy Context, a domain id of their
 own, a spinning executor in a thread, and tear down nodes → executor → thread
-→ context (DESIGN section 7)."""
+→ context (docs/design.md §9)."""
 
 from __future__ import annotations
 

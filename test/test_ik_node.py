@@ -137,7 +137,7 @@ def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
     traj = s["trajectory"].latest()
     assert len(traj.points) == 150
     plan = s["ik"].last_plan
-    # the paper's line ends 4 cm outside the 300 N workspace (DESIGN section 8): clipped,
+    # the paper's line ends 4 cm outside the 300 N workspace (docs/design.md §10): clipped,
     # reported, and the reachable start is met
     assert plan.residuals_m[0] < 1e-6
     assert 0.01 < plan.residuals_m[-1] < 0.08

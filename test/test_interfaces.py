@@ -104,3 +104,27 @@ def test_the_subcommands_and_nodes_do_not_import_the_command_line():
     back = {f: sorted(m for m in mods if m in ("..cli", "tendon_arm_ros.cli", ".cli"))
             for f, mods in imports.items() if f != "tendon_arm_ros/cli.py"}
     assert not {f: m for f, m in back.items() if m}, back
+
+
+def test_citations_point_at_sections_of_the_projects_own_design_document():
+    """Code, docs and tests cite docs/design.md §n (a section that exists), never the
+    design notes outside the repository."""
+    import re
+
+    headings = set(re.findall(r"^## (\d+)\. ", (REPO / "docs" / "design.md").read_text(),
+                              re.MULTILINE))
+    outside, dangling = [], []
+    for folder in ("tendon_arm_ros", "test", "docs", "config", "scripts"):
+        for path in sorted((REPO / folder).rglob("*")):
+            if path.suffix not in (".py", ".md", ".yaml", ".sh"):
+                continue
+            text = path.read_text()
+            rel = path.relative_to(REPO)
+            if re.search(r"DESIGN(\.md)?\s*(section|§)", text):
+                outside.append(str(rel))
+            dangling += [f"{rel}: §{n}" for n in re.findall(r"docs/design\.md §(\d+)", text)
+                         if n not in headings]
+    readme = (REPO / "README.md").read_text()
+    assert not re.search(r"DESIGN(\.md)?\s*(section|§)", readme)
+    assert not outside, outside
+    assert not dangling, dangling

@@ -63,7 +63,7 @@ def test_unreachable_targets_are_reported_with_the_closest_tip(target):
 
 
 def test_helix_start_stays_19mm_away_whatever_the_cap():
-    """DESIGN section 8: with every arc >= 50 % of L the helix start is ~19 mm away,
+    """docs/design.md §10: with every arc >= 50 % of L the helix start is ~19 mm away,
     closest with ~490 N on one base tendon, for caps of 490 N and more."""
     start = paper_helix()[0]
     residuals = []
@@ -78,7 +78,7 @@ def test_helix_start_stays_19mm_away_whatever_the_cap():
 
 def test_no_negative_arc_lengths_even_with_a_high_cap():
     """Unbounded least squares 'reaches' Section IV targets with negative arc lengths
-    at a 1 kN cap (DESIGN section 8); the bounded IK never does."""
+    at a 1 kN cap (docs/design.md §10); the bounded IK never does."""
     solver = IKSolver(ARM, tension_max=1000.0)
     for w in paper_helix(12):
         res = solver.solve(w)
@@ -111,7 +111,7 @@ def test_solver_rejects_bad_bounds():
 
 
 def test_paper_line_tracking_under_the_default_limits():
-    """DESIGN section 8: with a 300 N cap the line's start is reached and its end
+    """docs/design.md §10: with a 300 N cap the line's start is reached and its end
     misses by about 4 cm."""
     result = track(IKSolver(ARM), paper_line())
     s = result.summary()

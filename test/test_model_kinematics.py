@@ -1,4 +1,4 @@
-"""The model against the golden vectors, the conventions of DESIGN section 2 and its
+"""The model against the golden vectors, the conventions of docs/design.md §3 and its
 own properties."""
 
 from __future__ import annotations

@@ -234,7 +234,7 @@ def test_each_effect_switched_off_is_exactly_the_baseline(arm):
 
 
 def test_constitutive_choices_are_explicit(arm):
-    """DESIGN section 2: the textbook moment law differs by millimetres, reading K as
+    """docs/design.md §3: the textbook moment law differs by millimetres, reading K as
     EA/L by tens of centimetres."""
     t = np.array([60.0, 0.0, 20.0, 0.0, 40.0, 10.0, 30.0, 0.0, 10.0])
     base = solve(arm, t)

@@ -52,7 +52,7 @@ def naive_fk(arm, tensions) -> tuple[np.ndarray, np.ndarray]:
 
 def _scipy_ik_baseline(arm, solver, waypoints) -> tuple[list[float], list[float]]:
     """scipy least_squares (trf, box bounds, 2-point numerical Jacobian) per waypoint,
-    warm-started — the reference of DESIGN section 8."""
+    warm-started — the reference of docs/design.md §10."""
     from scipy.optimize import least_squares
 
     from ..model import forward_kinematics

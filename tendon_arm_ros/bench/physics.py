@@ -16,7 +16,7 @@ import numpy as np
 from .common import BenchRow, median_time
 
 SECTION = "physics"
-ANCHORS = ("DESIGN §8 anchors: tdcr-modeling C++ Cosserat ≈ 100 ms per 2-section solve, "
+ANCHORS = ("docs/design.md §10 anchors: tdcr-modeling C++ Cosserat ≈ 100 ms per 2-section solve, "
            "sub-segment Cosserat ≈ 1 s, PyElastica-style dynamic relaxation: seconds per pose")
 GRAVITY = {"vector": [9.81, 0.0, 0.0], "linear_density": [0.06, 0.04, 0.02]}
 

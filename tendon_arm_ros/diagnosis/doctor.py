@@ -1,4 +1,4 @@
-"""The mismatch doctor: locate, explain, decide, model (DESIGN section 6).
+"""The mismatch doctor: locate, explain, decide, model (docs/design.md §8).
 
 :class:`Doctor` is an estimator in the scikit-learn style::
 

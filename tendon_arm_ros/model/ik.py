@@ -2,7 +2,7 @@
 
 The paper (Section IV) steps tensions with the pseudo-inverse of a
 central-difference Jacobian and no bounds.  Unbounded, the model "reaches"
-targets with negative or over-compressed arc lengths (DESIGN section 8), so
+targets with negative or over-compressed arc lengths (docs/design.md §10), so
 here every iterate satisfies
 
 * ``tension_min <= t <= tension_max`` for all nine tendons, and

@@ -188,7 +188,7 @@ def arc_transform(length: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.nda
     """Position (..., 3) and rotation (..., 3, 3) of the end of a constant-curvature
     arc of ``length`` whose rotation vector in the plane is ``w = phi (cos theta,
     sin theta)``.  ``p = (lambda (1 - cos phi) cos theta, lambda (1 - cos phi) sin theta,
-    -lambda sin phi)`` and ``R = Rz(theta) Ry(-phi) Rz(-theta)`` (DESIGN section 2)."""
+    -lambda sin phi)`` and ``R = Rz(theta) Ry(-phi) Rz(-theta)`` (docs/design.md §3)."""
     wx, wy = w[..., 0], w[..., 1]
     x2 = wx * wx + wy * wy
     sinc, g1 = _sinc_g1(x2)

@@ -1,6 +1,6 @@
 """IK trajectory service: tip waypoints → tension trajectories for the driver.
 
-Interfaces (DESIGN.md section 3, relative to the node's namespace):
+Interfaces (docs/design.md §4, relative to the node's namespace):
 
 - service ``plan`` (nav_msgs/srv/GetPlan): a straight line of ``waypoints`` points
   from ``start`` to ``goal``, solved with the bounded IK; the response is the

@@ -2,7 +2,7 @@
 
 JointState ↔ tensions (checked by joint name), poses, paths, trajectories and
 the RViz markers of a backbone, plus the rclpy QoS profiles built from the settings
-in :mod:`tendon_arm_ros.interfaces` (docs/design.md, "Interfaces").
+in :mod:`tendon_arm_ros.interfaces` (docs/design.md §4).
 Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
 """
 

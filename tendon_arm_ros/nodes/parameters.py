@@ -1,5 +1,5 @@
 """One parameter style for every node: a table of :class:`NodeParameter` rows, declared
-through :func:`declare` with ``ParameterDescriptor`` ranges (docs/design.md, "Nodes").
+through :func:`declare` with ``ParameterDescriptor`` ranges (docs/design.md §5).
 
 A spec's ``range`` becomes an ``IntegerRange`` or ``FloatingPointRange`` (inclusive), so
 rclpy itself refuses an out-of-range value, at start-up and on every set, and

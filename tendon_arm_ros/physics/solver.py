@@ -43,7 +43,7 @@ class SolverState:
 @dataclass(frozen=True)
 class Shape:
     """A static solution of the rod.  ``rotations`` are the model's section frames
-    (material frame times Rz(-sum of joint offsets), DESIGN section 2)."""
+    (material frame times Rz(-sum of joint offsets), docs/design.md §3)."""
 
     arc: np.ndarray  # (S,) undeformed arc length from the base
     positions: np.ndarray  # (S, 3)
