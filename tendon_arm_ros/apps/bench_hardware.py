@@ -4,7 +4,6 @@ processes, measured (the decoder half is ``bench/hardware.py``)."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -18,6 +17,7 @@ from .. import interfaces as api
 from ..bench.common import BenchRow
 from ..hardware.driver import JOINT_NAMES
 from ..hardware.realtime import make_thread_realtime
+from .bench_nodes import stop_process
 
 SECTION = "hardware"
 
@@ -127,12 +127,7 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
         c = dict(control)
     finally:
         for proc in reversed(procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+            stop_process(proc, timeout=10.0)
         executor.shutdown(timeout_sec=2)
         if context.ok():
             context.shutdown()

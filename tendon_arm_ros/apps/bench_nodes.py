@@ -182,7 +182,7 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
         if session is not None:
             session.close()
         stack.stop()
-        _stop(echo)
+        stop_process(echo)
     model = load_model()
     t = np.linspace(0, 40, 9)
     fk_call_ms = median_time(lambda: model.tip_pose(t), repeat=500) * 1e3
@@ -219,14 +219,15 @@ def _spawn_echo(domain: int):
     return subprocess.Popen([sys.executable, "-c", code], env=_child_env(domain))
 
 
-def _stop(proc) -> None:
+def stop_process(proc, timeout: float = 5.0) -> None:
+    """SIGINT, then SIGKILL after ``timeout`` s: a benchmark's child never outlives it."""
     import signal
     import subprocess
 
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
-            proc.wait(timeout=5)
+            proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -372,7 +373,7 @@ def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
     finally:
         if session is not None:
             session.close()
-        _stop(proc)
+        stop_process(proc)
 
 
 def loop_jitter_rows(duration: float = 8.0) -> list[BenchRow]:
