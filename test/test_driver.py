@@ -54,7 +54,11 @@ class Rig:
         overrides += [Parameter(k, value=v) for k, v in (mock_params or {}).items()]
         self.mock = ros.add(MockHardwareNode(context=ros.context, namespace=NS,
                                              parameter_overrides=overrides))
-        params = {"port": self.link, "autostart": True, "diagnostics_rate": 5.0}
+        # 150 ms link timeout: on this shared machine a 50 ms gap in the mock's stream is
+        # the scheduler, and a lost link now keeps the motors off until enable; the link
+        # fault tests set the 50 ms default back
+        params = {"port": self.link, "autostart": True, "diagnostics_rate": 5.0,
+                  "link_timeout": 0.15}
         params.update(driver_params or {})
         args = [sys.executable, "-m", "tendon_arm_ros.nodes.driver_node", "--ros-args",
                 "-r", f"__ns:=/{NS}"]
@@ -290,18 +294,27 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
     assert max(settled_clean.values()) <= 1.0, f"settle times {settled_clean}: {log}"
 
 
+def trajectory(points, stamp: float | None = None) -> JointTrajectory:
+    """A tension trajectory of (time_from_start, effort for all nine) points."""
+    traj = JointTrajectory()
+    traj.header.frame_id = "tendon_arm_base"
+    if stamp is not None:
+        traj.header.stamp.sec = int(stamp)
+        traj.header.stamp.nanosec = int((stamp % 1) * 1e9)
+    traj.joint_names = list(JOINT_NAMES)
+    for t, e in points:
+        pt = JointTrajectoryPoint()
+        pt.time_from_start.sec, pt.time_from_start.nanosec = int(t), int((t % 1) * 1e9)
+        pt.effort = [float(e)] * 9
+        traj.points.append(pt)
+    return traj
+
+
 def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
     rig = rig_factory()
     assert rig.hold(np.full(9, 5.0)), rig.why()
-    traj = JointTrajectory()
-    traj.header.frame_id = "tendon_arm_base"
-    traj.joint_names = list(JOINT_NAMES)
-    for t, e in ((0.0, 5.0), (1.5, 20.0), (2.0, 20.0)):
-        pt = JointTrajectoryPoint()
-        pt.time_from_start.sec, pt.time_from_start.nanosec = int(t), int((t % 1) * 1e9)
-        pt.effort = [e] * 9
-        traj.points.append(pt)
-    t0 = time.time()  # the driver stamps its states with the same wall clock
+    traj = trajectory(((0.0, 5.0), (1.5, 20.0), (2.0, 20.0)))
+    t0 = time.time()  # the driver stamps its states with the node's clock (system time)
     rig.trajectory_pub.publish(traj)
     assert wait_for(lambda: rig.reached(np.full(9, 20.0)), 15.0), rig.why()
     # Interpolated, the 5 -> 20 N ramp over 1.5 s passes 20 % and 80 % of the way
@@ -318,6 +331,100 @@ def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
           "the publish")
     assert 0.6 <= rise <= 1.2, f"20-80 % of the ramp took {rise:.3f} s (0.9 s planned)"
     assert crossing(12.5) - t0 >= 0.7, "half-way before the ramp's half time: not interpolated"
+
+
+def _states_after(rig: Rig, t: float) -> list[np.ndarray]:
+    return [e for s, e in list(rig.stamped) if s > t]
+
+
+def test_trajectory_ramps_to_its_first_point_and_holds_the_last(rig_factory) -> None:
+    """As joint_trajectory_controller: from the command in force to points[0] over its
+    time_from_start (not a jump at the slew limit), then the last point held long after
+    command_timeout (a trajectory is not a dead-man command)."""
+    rig = rig_factory(driver_params={"command_timeout": 0.5})
+    assert rig.hold(np.full(9, 5.0)), rig.why()
+    t0 = time.time()
+    rig.trajectory_pub.publish(trajectory(((2.0, 25.0),)))  # one point, 2 s out
+    assert wait_for(lambda: _states_after(rig, t0 + 2.2), 15.0), rig.why()
+    mid = [e for s, e in list(rig.stamped) if t0 + 0.9 < s < t0 + 1.1]
+    assert mid, "no states half-way"
+    # 5 + 20 * 1/2 = 15 N half-way (the loop lags ~0.1 s): a jump would be at 25 N
+    assert np.all((np.mean(mid, axis=0) > 11.0) & (np.mean(mid, axis=0) < 18.0)), mid[-1]
+    goal = np.full(9, 25.0)
+    assert wait_for(lambda: rig.reached(goal), 10.0), rig.why()
+    # long after the last point (4x command_timeout): still holding the goal
+    assert wait_for(lambda: _states_after(rig, t0 + 2.0 + 4 * 0.5)
+                    and rig.diag_value("control", "command") == "holding", 15.0), rig.why()
+    assert rig.reached(goal), rig.why()
+    assert rig.diag_level("control") == 0, rig.diag.get("control")
+    assert "holding the trajectory's last point" in rig.diag_message("control")
+
+
+def test_trajectory_stamps_far_in_the_past_start_now_far_ahead_are_rejected(
+        rig_factory) -> None:
+    rig = rig_factory(driver_params={"command_timeout": 60.0})
+    assert rig.hold(np.full(9, 6.0)), rig.why()
+    rejected = int(rig.diag_value("control", "rejected_commands"))
+    # an hour ahead: rejected with the reason, the previous command holds
+    rig.trajectory_pub.publish(trajectory(((1.0, 30.0),), stamp=time.time() + 3600.0))
+    assert wait_for(lambda: rig.diag_value("control", "rejected_commands")
+                    == str(rejected + 1), 10.0), rig.diag.get("control")
+    assert "s ahead of the driver's clock" in rig.diag_value("control", "last_rejection")
+    assert rig.diag_value("control", "command") == "active"
+    assert wait_for(lambda: rig.reached(np.full(9, 6.0)), 10.0), rig.why()
+    # an hour in the past: starts now from the command in force, ramping to points[0]
+    t0 = time.time()
+    rig.trajectory_pub.publish(trajectory(((2.0, 26.0),), stamp=t0 - 3600.0))
+    assert wait_for(lambda: _states_after(rig, t0 + 1.2), 15.0), rig.why()
+    mid = [e for s, e in list(rig.stamped) if t0 + 0.9 < s < t0 + 1.1]
+    assert mid and np.all(np.mean(mid, axis=0) < 20.0), mid  # not at its last point
+    assert wait_for(lambda: rig.reached(np.full(9, 26.0)), 10.0), rig.why()
+
+
+def test_link_loss_drops_the_trajectory_and_nothing_moves_until_enable(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 5.0)), rig.why()
+    rig.trajectory_pub.publish(trajectory(((4.0, 40.0), (8.0, 40.0))))
+    assert wait_for(lambda: rig.diag_value("control", "command") == "trajectory"
+                    and rig.true_tension().min() > 10.0, 10.0), rig.why()  # mid-motion
+    set_mock(rig, fault_unplugged=True)
+    assert wait_for(lambda: rig.diag_level("link") == 2, 10.0), rig.diag.get("link")
+    set_mock(rig, fault_unplugged=False)
+    assert wait_for(lambda: rig.diag_level("link") == 0, 15.0), rig.diag.get("link")
+    # reconnected: the motors stay off, the old trajectory is gone
+    n = len(rig.states)
+    assert wait_for(lambda: len(rig.states) > n + 400, 15.0)  # 0.4 s+ of fresh readings
+    assert rig.diag_value("control", "motors_on") == "False"
+    assert not rig.device_motors_on() and np.all(rig.mock.device.latest.duty == 0)
+    assert "link lost" in rig.diag_value("control", "dropped")
+    assert "call enable" in rig.diag_message("control")
+    refused = int(rig.diag_value("control", "rejected_commands"))
+    rig.trajectory_pub.publish(trajectory(((1.0, 30.0),)))  # motors off: refused
+    assert wait_for(lambda: rig.diag_value("control", "rejected_commands")
+                    == str(refused + 1), 10.0), rig.diag.get("control")
+    assert "motors off" in rig.diag_value("control", "last_rejection")
+    # enable: the pretension, not the old trajectory's 40 N
+    assert rig.call("enable").success
+    t0 = time.time()
+    assert wait_for(lambda: _states_after(rig, t0 + 8.0), 20.0), rig.why()
+    assert rig.diag_value("control", "command") == "none"
+    assert rig.reached(np.full(9, 2.0)), rig.why()
+    assert max(e.max() for e in _states_after(rig, t0)) < 10.0
+
+
+def test_trajectory_during_estop_is_refused_and_never_runs(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 5.0)), rig.why()
+    assert rig.call("estop").success
+    refused = int(rig.diag_value("control", "rejected_commands"))
+    rig.trajectory_pub.publish(trajectory(((1.0, 30.0),)))
+    assert wait_for(lambda: rig.diag_value("control", "rejected_commands")
+                    == str(refused + 1), 10.0), rig.diag.get("control")
+    assert "emergency stop" in rig.diag_value("control", "last_rejection")
+    assert rig.call("reset_fault").success and rig.call("enable").success
+    t0 = time.time()
+    assert wait_for(lambda: _states_after(rig, t0 + 2.0), 20.0), rig.why()
+    assert max(e.max() for e in _states_after(rig, t0)) < 10.0  # the 30 N never ran
 
 
 # ---------------------------------------------------------------------- faults
@@ -388,18 +495,23 @@ def _link_fault_and_recovery(rig: Rig, fault: dict, clear: dict, expect: str) ->
         assert int(detected.group(1)) <= 250, message
     set_mock(rig, **clear)
     assert wait_for(lambda: rig.diag_level("link") == 0, 10.0), rig.diag.get("link")
+    # never move unasked: the motors stay off until enable
+    assert wait_for(lambda: "call enable" in rig.diag_message("control"), 10.0), \
+        rig.diag.get("control")
+    assert not rig.device_motors_on()
+    assert rig.call("enable").success
     assert wait_for(lambda: rig.diag_value("control", "motors_on") == "True", 10.0)
     assert rig.hold(command), f"no recovery of the tensions: {rig.why()}"
 
 
 def test_no_reply_goes_safe_and_recovers(rig_factory) -> None:
-    rig = rig_factory()
+    rig = rig_factory(driver_params={"link_timeout": 0.05})
     _link_fault_and_recovery(rig, {"fault_drop_fraction": 1.0}, {"fault_drop_fraction": 0.0},
                              "no reply")
 
 
 def test_corrupt_reply_goes_safe_and_recovers(rig_factory) -> None:
-    rig = rig_factory()
+    rig = rig_factory(driver_params={"link_timeout": 0.05})
     _link_fault_and_recovery(rig, {"fault_corrupt_fraction": 1.0},
                              {"fault_corrupt_fraction": 0.0}, "corrupt reply")
     assert int(rig.diag_value("link", "bad_crc")) + int(rig.diag_value("link", "bad_cobs")) \
@@ -407,7 +519,7 @@ def test_corrupt_reply_goes_safe_and_recovers(rig_factory) -> None:
 
 
 def test_port_vanishing_reconnects_without_restart(rig_factory) -> None:
-    rig = rig_factory()
+    rig = rig_factory(driver_params={"link_timeout": 0.05})
     reconnects = int(rig.diag_value("link", "reconnects"))
     _link_fault_and_recovery(rig, {"fault_unplugged": True}, {"fault_unplugged": False},
                              "vanished")

@@ -80,14 +80,17 @@ def test_command_validation(names, efforts, reason) -> None:
         core.constant_setpoint(list(names), efforts, TMAX, 0.0)
 
 
-def test_command_reordered_by_name_and_trajectory_interpolated() -> None:
+def test_command_reordered_by_name_and_trajectory_validated() -> None:
     names = list(reversed(core.JOINT_NAMES))
     sp = core.constant_setpoint(names, list(range(9)), TMAX, 0.0)
-    np.testing.assert_allclose(sp.at(5.0), np.arange(9)[::-1])
-    traj = core.trajectory_setpoint(list(core.JOINT_NAMES), [0.0, 2.0],
-                                    [[0.0] * 9, [20.0] * 9], TMAX, start=10.0, now=10.0)
-    np.testing.assert_allclose(traj.at(11.0), 10.0)
-    assert traj.expires(1.0) == pytest.approx(13.0)
+    np.testing.assert_allclose(sp.tensions, np.arange(9)[::-1])
+    assert sp.expires(1.0) == pytest.approx(1.0)
+    traj = core.trajectory_command(names, [0.0, 2.0], [list(range(9)), [20.0] * 9], TMAX,
+                                   start=10.0, now=10.0)
+    np.testing.assert_allclose(traj.efforts[0], np.arange(9)[::-1])
     with pytest.raises(core.CommandError, match="point 1 has 8 efforts"):
-        core.trajectory_setpoint(list(core.JOINT_NAMES), [0.0, 1.0], [[1.0] * 9, [1.0] * 8],
-                                 TMAX, 0.0, 0.0)
+        core.trajectory_command(list(core.JOINT_NAMES), [0.0, 1.0], [[1.0] * 9, [1.0] * 8],
+                                TMAX, 0.0, 0.0)
+    with pytest.raises(core.CommandError, match="strictly increasing"):
+        core.trajectory_command(list(core.JOINT_NAMES), [1.0, 1.0], [[1.0] * 9] * 2,
+                                TMAX, 0.0, 0.0)

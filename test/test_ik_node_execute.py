@@ -19,15 +19,18 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
     from nav_msgs.srv import GetPlan
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
-    from std_srvs.srv import Trigger
+    from std_srvs.srv import SetBool, Trigger
     from trajectory_msgs.msg import JointTrajectory
 
     from tendon_arm_ros.nodes import messages as m
     from tendon_arm_ros.nodes.bringup import Stack, StackConfig
     from tendon_arm_ros.nodes.ik_node import IkNode
 
-    stack = Stack(StackConfig(nodes=("mock_hardware_node", "driver_node")), env=ros.env,
-                  log_dir=tmp_path / "logs")
+    # 150 ms link timeout as in the demo: a 50 ms gap in the mock's stream on this shared
+    # machine is the scheduler, and a lost link keeps the motors off until enable
+    stack = Stack(StackConfig(nodes=("mock_hardware_node", "driver_node"),
+                              overrides={"driver_node": {"link_timeout": 0.15}}),
+                  env=ros.env, log_dir=tmp_path / "logs")
     stack.start()
     try:
         ik = ros.add(IkNode(context=ros.context, parameter_overrides=[
@@ -45,10 +48,11 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
         diagnostics = Inbox(probe, DiagnosticArray, "/diagnostics", 10)
         plan_client = probe.create_client(GetPlan, "plan")
         execute_client = probe.create_client(Trigger, "execute")
+        enable_client = probe.create_client(SetBool, "enable")
         attempts = []
         for _attempt in range(3):
-            outcome = _plan_execute_measure(ik, plan_client, execute_client, measured, sent,
-                                            diagnostics)
+            outcome = _plan_execute_measure(ik, plan_client, execute_client, enable_client,
+                                            measured, sent, diagnostics)
             attempts.append(outcome)
             if outcome["link_losses"] == 0:
                 break
@@ -85,18 +89,22 @@ def _link_losses(diagnostics) -> int | None:
     return None
 
 
-def _plan_execute_measure(ik, plan_client, execute_client, measured, sent, diagnostics):
+def _plan_execute_measure(ik, plan_client, execute_client, enable_client, measured, sent,
+                          diagnostics):
     """Plan from the arm's current tip to GOAL, execute, and measure along the path and
-    after settling; first wait until the arm hangs straight (after a finished trajectory
-    the driver holds the pretension once its command_timeout passes)."""
+    5 s after arriving (the driver holds the last point); first wait until the arm hangs
+    straight (at the start, or after the driver went safe in an earlier attempt)."""
     from nav_msgs.srv import GetPlan
-    from std_srvs.srv import Trigger
+    from std_srvs.srv import SetBool, Trigger
 
     from tendon_arm_ros.nodes import messages as m
 
     assert wait_for(lambda: _link_losses(diagnostics) is not None, timeout=10)
     assert wait_for(lambda: np.linalg.norm(m.position_of(measured.latest())[:2]) < 0.01,
                     timeout=15)
+    # a lost link in an earlier attempt left the motors off until enable
+    enabled = call(enable_client, SetBool.Request(data=True))
+    assert enabled.success, enabled.message
     losses_before = _link_losses(diagnostics)
     request = GetPlan.Request()  # unset start: from the arm's current tip
     request.goal.header.frame_id = m.FRAME_ID
@@ -112,10 +120,10 @@ def _plan_execute_measure(ik, plan_client, execute_client, measured, sent, diagn
     assert wait_for(lambda: len(sent) > n_sent, timeout=10)
     start = m.stamp_to_seconds(sent.latest().header.stamp)
     end = start + plan.times[-1]
-    # settled: the samples from 0.2 s after the last point until 0.8 s (before the
-    # driver's 1 s command timeout); waits for them, however late they arrive
-    assert wait_for(lambda: m.stamp_to_seconds(measured.latest().header.stamp) > end + 0.8,
-                    timeout=plan.times[-1] + 30)
+    # held: the samples 5 s to 5.5 s after the last point (the driver holds it); waits
+    # for them, however late they arrive
+    assert wait_for(lambda: m.stamp_to_seconds(measured.latest().header.stamp) > end + 5.5,
+                    timeout=plan.times[-1] + 40)
     n_diag = len(diagnostics)
     assert wait_for(lambda: len(diagnostics) > n_diag, timeout=5)  # covers the motion
     samples = [(m.stamp_to_seconds(msg.header.stamp), m.position_of(msg))
@@ -124,14 +132,14 @@ def _plan_execute_measure(ik, plan_client, execute_client, measured, sent, diagn
     p = np.array([q for _, q in samples])
     tracked = np.stack([np.interp(start + plan.times, t, p[:, k]) for k in range(3)], axis=1)
     errors = np.linalg.norm(tracked - plan.tip_positions, axis=1)
-    after = p[(t > end + 0.2) & (t < end + 0.8)]
-    assert len(after) >= 3, f"{len(after)} measured tips in the 0.6 s after the motion"
+    after = p[(t > end + 5.0) & (t <= end + 5.5)]
+    assert len(after) >= 3, f"{len(after)} measured tips in the 0.5 s, 5 s after the motion"
     settled = after.mean(axis=0)
     before = p[t <= start]
     return {
         "rms": float(np.sqrt(np.mean(errors ** 2))),
         "max": float(errors.max()),
-        "final": float(np.linalg.norm(settled - plan.tip_positions[-1])),
+        "final": float(np.linalg.norm(settled - np.array(GOAL))),  # the goal itself
         "moved": float(np.linalg.norm(settled - before[-1])) if len(before) else 0.0,
         "link_losses": _link_losses(diagnostics) - losses_before,
     }

@@ -23,6 +23,7 @@ DRIVER_DEFAULTS: dict[str, object] = {
     "state_publish_rate": 200.0,
     "diagnostics_rate": 1.0,
     "command_timeout": 1.0,
+    "trajectory_max_start_delay": 5.0,
     "link_timeout": 0.05,
     "handshake_timeout": 0.5,
     "reconnect_backoff_min": 0.05,

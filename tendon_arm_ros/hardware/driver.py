@@ -10,11 +10,15 @@ latest command counts.
 Safety, in the thread:
 
 * no valid frame for ``link_timeout`` (50 ms), corrupt frames only, or the port
-  vanishing -> motors off, link ERROR; reconnect with exponential backoff, re-handshake,
-  and resume (motors back on only if they were enabled before) without a restart;
+  vanishing -> motors off, link ERROR; reconnect with exponential backoff and
+  re-handshake without a restart; the motors stay off until ``enable``;
 * a measured tension above ``abort_tension`` -> motors off, fault latched until
   :meth:`DriverCore.reset_fault`;  ``estop`` -> motors off at once, latched likewise;
-* a setpoint older than ``command_timeout`` -> hold the safe pretension ``tension_min``.
+* any of these, and ``enable false``, drops the command (a running trajectory too):
+  nothing resumes by itself after a recovery;
+* a streamed ``tension_command`` older than ``command_timeout`` -> hold the safe
+  pretension ``tension_min``; a trajectory holds its last point instead
+  (hardware/trajectory.py).
 """
 
 from __future__ import annotations
@@ -33,8 +37,9 @@ import serial
 from ..model.params import joint_names
 from . import protocol as p
 from .calibration import Calibration
-from .controller import ControllerConfig, TensionController, interpolate_efforts
+from .controller import ControllerConfig, TensionController
 from .realtime import make_thread_realtime
+from .trajectory import Spliced, TrajectoryError, resolve_start, splice
 
 JOINT_NAMES: tuple[str, ...] = tuple(joint_names(3))
 _READ_TIMEOUT = 0.002  # s, the longest a read waits for the device
@@ -49,24 +54,34 @@ class LinkError(RuntimeError):
 
 
 # --------------------------------------------------------------------- setpoints
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Setpoint:
-    """An accepted command: constant tensions, or a time-parameterised trajectory."""
+    """A streamed ``tension_command``: constant tensions, stale after ``command_timeout``."""
 
-    times: np.ndarray           # (N,) s after ``start`` (N = 1 for a constant command)
-    efforts: np.ndarray         # (N, 9) N
-    start: float                # time.monotonic() at which times[0] is measured from
+    tensions: np.ndarray        # (9,) N
     received: float             # time.monotonic() when accepted
-    sent_wall: float | None = None  # sender's wall-clock stamp (s), for latency
-
-    def at(self, now: float) -> np.ndarray:
-        if self.efforts.shape[0] == 1:
-            return self.efforts[0]
-        return interpolate_efforts(self.times, self.efforts, now - self.start)
+    sent_wall: float | None = None  # sender's stamp (s), for latency
+    epoch: int = 0              # DriverCore.epoch it was accepted in
 
     def expires(self, timeout: float) -> float:
         """Monotonic time after which this setpoint is stale."""
-        return max(self.received, self.start + float(self.times[-1])) + timeout
+        return self.received + timeout
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryCommand:
+    """An accepted ``tension_trajectory``: run by hardware/trajectory.py's semantics.
+
+    Compared by identity: the control loop splices each new object once.  No points
+    means "hold the command in force" (a cancelled trajectory).
+    """
+
+    times: np.ndarray           # (N,) s after ``start``
+    efforts: np.ndarray         # (N, 9) N
+    start: float                # node-clock time at which ``times`` are measured from
+    received: float             # time.monotonic() when accepted
+    sent_wall: float | None = None
+    epoch: int = 0
 
 
 def _order(names: Sequence[str], where: str) -> np.ndarray:
@@ -98,19 +113,20 @@ def _check_efforts(values, where: str, tension_max: np.ndarray) -> np.ndarray:
 
 
 def constant_setpoint(names: Sequence[str], efforts: Sequence[float], tension_max: np.ndarray,
-                      now: float, sent_wall: float | None = None) -> Setpoint:
+                      now: float, sent_wall: float | None = None, epoch: int = 0) -> Setpoint:
     """Validate a JointState-style command (names + efforts); raises CommandError."""
     where = "tension_command"
     if len(names) and len(names) != len(efforts):
         raise CommandError(f"{where}: {len(names)} names but {len(efforts)} efforts")
     order = _order(names, where)
     e = _check_efforts(efforts, where, tension_max)[order]
-    return Setpoint(np.zeros(1), e[None, :], now, now, sent_wall)
+    return Setpoint(e, now, sent_wall, epoch)
 
 
-def trajectory_setpoint(names: Sequence[str], times: Sequence[float],
-                        efforts: Sequence[Sequence[float]], tension_max: np.ndarray,
-                        start: float, now: float, sent_wall: float | None = None) -> Setpoint:
+def trajectory_command(names: Sequence[str], times: Sequence[float],
+                       efforts: Sequence[Sequence[float]], tension_max: np.ndarray,
+                       start: float, now: float, sent_wall: float | None = None,
+                       epoch: int = 0) -> TrajectoryCommand:
     """Validate a JointTrajectory-style command; raises CommandError."""
     where = "tension_trajectory"
     if len(times) == 0:
@@ -128,7 +144,7 @@ def trajectory_setpoint(names: Sequence[str], times: Sequence[float],
             raise CommandError(f"{where}: point {k} has {len(e)} efforts for {len(names)} "
                                "joints")
         rows.append(_check_efforts(e, f"{where} point {k}", tension_max)[order])
-    return Setpoint(t, np.array(rows), start, now, sent_wall)
+    return TrajectoryCommand(t, np.array(rows), start, now, sent_wall, epoch)
 
 
 def _p(values, q: float) -> float:
@@ -156,13 +172,15 @@ class LoopStats:
 class Snapshot:
     """What the node publishes; replaced as a whole by the control thread."""
 
-    wall_time: float = 0.0
+    stamp: float = 0.0          # node-clock time of the reading (s)
     sample: int = 0
     position: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
     tension: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
     tension_setpoint: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
     duty: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))
+    desired: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))  # N
+    desired_rate: np.ndarray = field(default_factory=lambda: np.zeros(p.N_CHANNELS))  # N/s
     device_status: int = 0
     channel_faults: int = 0
     motors_on: bool = False
@@ -185,6 +203,7 @@ class DriverConfig:
     compliance_period: int = 20           # ticks between compliance updates
     tare_samples: int = 100
     realtime_priority: int = 20
+    max_start_delay: float = 5.0          # s, a trajectory starting later is rejected
 
 
 class DriverCore:
@@ -192,8 +211,12 @@ class DriverCore:
 
     def __init__(self, config: DriverConfig,
                  compliance_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                 log: Callable[[str, str], None] | None = None) -> None:
+                 log: Callable[[str, str], None] | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
         self.config = config
+        # trajectory times and state stamps are on this clock (the node's: sim time
+        # works); the link and dead-man timeouts stay on time.monotonic()
+        self.clock = clock or time.monotonic
         self.calibration = config.calibration
         self.controller = TensionController(config.controller)
         self.compliance_fn = compliance_fn
@@ -206,15 +229,20 @@ class DriverCore:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         # hand-offs from callbacks: single reference assignments
-        self.setpoint: Setpoint | None = None
+        self.setpoint: Setpoint | TrajectoryCommand | None = None
         self.enable_requested = False
+        # every event that must stop motion (link loss, e-stop, fault, disable) starts a
+        # new epoch; a command accepted in an older epoch is never run
+        self.epoch = 0
+        self.drop_reason = ""
+        self.running: tuple[TrajectoryCommand, Spliced] | None = None  # set by the thread
         self.snapshot = Snapshot()
         # safety state (written by the thread, read by the node)
         self.link_state = "closed"       # closed | ok | lost | disconnected
         self.link_reason = ""
         self.fault: str = ""             # latched: '' or the reason
         self.estopped = False
-        self.command_state = "none"      # none | active | stale
+        self.command_state = "none"      # none | active | stale | trajectory | holding
         self.rejected_commands = 0
         self.last_rejection = ""
         self.reconnects = 0
@@ -310,7 +338,7 @@ class DriverCore:
         self._thread.start()
 
     def stop(self) -> None:
-        self.enable_requested = False
+        self._drop("driver stopped")
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -407,9 +435,21 @@ class DriverCore:
         if self.safe_since is None:
             self.safe_since = now
 
+    def _drop(self, reason: str) -> None:
+        """Stop for good: motors stay off until ``enable``, no command survives."""
+        self.epoch += 1
+        self.enable_requested = False
+        had = self.setpoint is not None
+        self.setpoint = None
+        self.running = None
+        self.drop_reason = reason
+        if had:
+            self._log("warn", f"command dropped ({reason}); motors stay off until enable")
+
     def _link_lost(self, reason: str) -> None:
         self.link_state, self.link_reason = "lost", reason
         self.link_losses += 1
+        self._drop(f"link lost: {reason}")
         self._enter_safe(time.monotonic())
         self._log("error", f"link lost, motors off: {reason}")
         with contextlib.suppress(serial.SerialException, OSError):
@@ -420,6 +460,7 @@ class DriverCore:
         if self.link_state != "disconnected":
             self.link_losses += 1
             self._log("error", f"{reason}; motors off, reconnecting")
+            self._drop(f"link lost: {reason}")
         self.link_state, self.link_reason = "disconnected", reason
         self._lost_cause = reason
         self._enter_safe(time.monotonic())
@@ -436,18 +477,34 @@ class DriverCore:
         if self._tare_request is not None:
             self._collect_tare(state.load_cell_raw)
         setpoint = self.setpoint
+        if setpoint is not None and setpoint.epoch != self.epoch:
+            setpoint = None  # accepted just before a drop: never run
+        clock_now = self.clock()
+        rate = np.zeros(p.N_CHANNELS)
         if setpoint is None:
             command = cfg.controller.tension_min
             self.command_state = "none"
+            self.running = None
+        elif isinstance(setpoint, TrajectoryCommand):
+            running = self.running
+            if running is None or running[0] is not setpoint:
+                # spliced from the setpoint in force: the command does not step
+                running = (setpoint, splice(setpoint.times, setpoint.efforts, setpoint.start,
+                                            clock_now, self.controller.t_ref.copy()))
+                self.running = running
+            command, rate = running[1].sample(clock_now)
+            self.command_state = "trajectory" if clock_now < running[1].end else "holding"
         elif now > setpoint.expires(cfg.command_timeout):
             command = cfg.controller.tension_min
             if self.command_state != "stale":
                 self._log("warn", f"command older than {cfg.command_timeout:g} s: holding "
                                   "the safe pretension")
             self.command_state = "stale"
+            self.running = None
         else:
-            command = setpoint.at(now)
+            command = setpoint.tensions
             self.command_state = "active"
+            self.running = None
         over = tension > cfg.controller.abort_tension
         if over.any() and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
@@ -471,17 +528,18 @@ class DriverCore:
         if (self.compliance_fn is not None and motors
                 and state.sample % cfg.compliance_period == 0):
             self.controller.set_compliance(self.compliance_fn(self.controller.t_ref))
-        out = self.controller.step(counts, tension, command, dt, motors)
+        out = self.controller.step(counts, tension, command, dt, motors, tension_rate=rate)
         self._send(p.Command(motors, state.sample, out.duty))
         if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
             self._latency_for = setpoint
             self._latency.append((time.monotonic() - setpoint.received) * 1e3)
             if setpoint.sent_wall:
                 self._latency_wall.append((time.time() - setpoint.sent_wall) * 1e3)
-        self.snapshot = Snapshot(time.time(), state.sample,
+        self.snapshot = Snapshot(clock_now, state.sample,
                                  self.calibration.displacement(counts),
                                  self.controller.velocity * cfg.controller.metres_per_count,
-                                 tension, out.tension_setpoint, out.duty, state.status,
+                                 tension, out.tension_setpoint, out.duty,
+                                 self.controller.clip_command(command), rate, state.status,
                                  state.channel_faults, motors)
 
     def _check_stall(self, counts: np.ndarray, dt: float, now: float) -> None:
@@ -521,7 +579,7 @@ class DriverCore:
 
     def _latch(self, reason: str, now: float) -> None:
         self.fault = reason
-        self.enable_requested = False
+        self._drop(f"fault: {reason}")
         self._enter_safe(now)
         self._log("error", f"fault latched, motors off: {reason}")
 
@@ -535,7 +593,7 @@ class DriverCore:
     # ------------------------------------------------------------------ requests
     def set_enabled(self, enabled: bool) -> tuple[bool, str]:
         if not enabled:
-            self.enable_requested = False
+            self._drop("motors disabled")
             return True, "motors disabled"
         if self.estopped or self.fault:
             return False, ("cannot enable: " + ("emergency stop" if self.estopped else
@@ -548,9 +606,78 @@ class DriverCore:
             return True, f"enabled; motors start when the link recovers ({self.link_reason})"
         return True, "motors enabled"
 
+    def cannot_run(self) -> str:
+        """'' if a trajectory would run now, else why not."""
+        if self.estopped:
+            return "emergency stop latched (reset_fault, then enable)"
+        if self.fault:
+            return f"fault latched: {self.fault} (reset_fault, then enable)"
+        if self.port is None or self.link_state != "ok":
+            return f"link {self.link_state}" + (f": {self.link_reason}" if self.link_reason
+                                                 else "")
+        if not self.enable_requested:
+            why = f" since {self.drop_reason}" if self.drop_reason else ""
+            return f"motors off{why} (call enable)"
+        return ""
+
+    def submit_command(self, names: Sequence[str], efforts: Sequence[float],
+                       sent_wall: float | None = None) -> Setpoint:
+        """Validate a streamed tension command and make it the one in force (a running
+        trajectory ends here); raises CommandError with the reason."""
+        command = constant_setpoint(names, efforts, self.config.controller.tension_max,
+                                    time.monotonic(), sent_wall, self.epoch)
+        self.setpoint = command
+        return command
+
+    def submit_trajectory(self, names: Sequence[str], times: Sequence[float],
+                          efforts: Sequence[Sequence[float]], stamp: float | None,
+                          sent_wall: float | None = None) -> tuple[TrajectoryCommand, str]:
+        """Validate and hand a trajectory to the loop, replacing the running command.
+
+        ``stamp`` is its start on :attr:`clock` (None = now).  Returns the command and a
+        warning ('' if none); raises CommandError with the reason it was refused.
+        """
+        epoch = self.epoch  # before the checks: a drop after them voids this command
+        why = self.cannot_run()
+        if why:
+            raise CommandError(f"tension_trajectory refused: {why}")
+        now = self.clock()
+        try:
+            start, warning = resolve_start(stamp, now, self.config.max_start_delay)
+        except TrajectoryError as exc:
+            raise CommandError(f"tension_trajectory: {exc}") from exc
+        command = trajectory_command(names, times, efforts, self.config.controller.tension_max,
+                                     start, time.monotonic(), sent_wall, epoch)
+        self.setpoint = command
+        return command, warning
+
+    def hold(self) -> TrajectoryCommand | None:
+        """Hold the command in force (a cancelled trajectory); None if nothing runs."""
+        if self.cannot_run():
+            return None
+        command = TrajectoryCommand(np.zeros(0), np.zeros((0, p.N_CHANNELS)), self.clock(),
+                                    time.monotonic(), None, self.epoch)
+        self.setpoint = command
+        return command
+
+    def trajectory_status(self, command: TrajectoryCommand) -> tuple[str, str]:
+        """What became of ``command``: (state, detail).
+
+        state: ``pending`` (not adopted yet), ``running``, ``holding`` (past its last
+        point), ``replaced`` (a newer command took over) or ``dropped`` (detail: why).
+        """
+        if command.epoch != self.epoch:
+            return "dropped", self.drop_reason
+        if self.setpoint is not command:
+            return "replaced", "replaced by a newer command"
+        running = self.running
+        if running is None or running[0] is not command:
+            return "pending", ""
+        return ("running" if self.clock() < running[1].end else "holding"), ""
+
     def estop(self) -> tuple[bool, str]:
         self.estopped = True
-        self.enable_requested = False
+        self._drop("emergency stop")
         self._enter_safe(time.monotonic())
         try:  # do not wait for the next tick
             self._send(p.Command(False, 0))

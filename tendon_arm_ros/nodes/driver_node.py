@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -57,7 +56,11 @@ PARAMETERS = table([
     NodeParameter("state_publish_rate", _D["state_publish_rate"], "tendon_states publish rate, Hz"),
     NodeParameter("diagnostics_rate", _D["diagnostics_rate"], "/diagnostics publish rate, Hz"),
     NodeParameter("command_timeout", _D["command_timeout"],
-                  "a command older than this (s) holds the safe pretension"),
+                  "a streamed tension_command older than this (s) holds the safe pretension "
+                  "(trajectories hold their last point instead)"),
+    NodeParameter("trajectory_max_start_delay", _D["trajectory_max_start_delay"],
+                  "a tension_trajectory stamped to start more than this (s) ahead of the "
+                  "node's clock is rejected"),
     NodeParameter("link_timeout", _D["link_timeout"],
                   "no valid frame for this long (s) -> motors off, link ERROR"),
     NodeParameter("handshake_timeout", _D["handshake_timeout"],
@@ -168,13 +171,18 @@ class DriverNode(LifecycleNode):
             reconnect_max=self._param("reconnect_backoff_max"),
             stall_timeout=self._param("stall_timeout"),
             stuck_load_cell_samples=self._param("stuck_load_cell_samples"),
-            realtime_priority=self._param("realtime_priority"))
+            realtime_priority=self._param("realtime_priority"),
+            max_start_delay=self._param("trajectory_max_start_delay"))
         stiffness = np.asarray(self._param("tendon_stiffness"), dtype=float)
 
         def compliance(t: np.ndarray) -> np.ndarray:
             return take_up_compliance(lambda tt: kin.tendon_lengths(arm, tt), t, stiffness)
 
-        return core.DriverCore(config, compliance, self._log)
+        return core.DriverCore(config, compliance, self._log, clock=self._clock_seconds)
+
+    def _clock_seconds(self) -> float:
+        """The node's clock (ROS time: simulated with use_sim_time), in seconds."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _log(self, level: str, message: str) -> None:
         # rclpy ties a severity to each call site: one call per level
@@ -258,31 +266,37 @@ class DriverNode(LifecycleNode):
             self.get_logger().warning("tension_command ignored: driver not configured")
             return
         try:
-            sp = core.constant_setpoint(list(msg.name), list(msg.effort), self._tension_max(),
-                                        time.monotonic(), _stamp_seconds(msg.header.stamp))
+            self.core.submit_command(list(msg.name), list(msg.effort),
+                                     _stamp_seconds(msg.header.stamp))
         except core.CommandError as exc:
             self._reject(str(exc))
-            return
-        self.core.setpoint = sp
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         if self.core is None:
             self.get_logger().warning("tension_trajectory ignored: driver not configured")
             return
-        now = time.monotonic()
-        stamp = _stamp_seconds(msg.header.stamp)
-        start = now if stamp is None else now + (stamp - time.time())
         try:
-            sp = core.trajectory_setpoint(
-                list(msg.joint_names),
-                [pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9
-                 for pt in msg.points],
-                [list(pt.effort) for pt in msg.points], self._tension_max(), start, now,
-                stamp)
+            self._submit(msg)
         except core.CommandError as exc:
             self._reject(str(exc))
-            return
-        self.core.setpoint = sp
+
+    def _submit(self, msg: JointTrajectory) -> core.TrajectoryCommand:
+        """Hand ``msg`` to the loop (it replaces the running command); CommandError if
+        the driver cannot or will not run it, with the reason."""
+        if not self._active:
+            raise core.CommandError("tension_trajectory refused: driver is not active "
+                                    "(configure and activate it)")
+        stamp = _stamp_seconds(msg.header.stamp)
+        command, warning = self.core.submit_trajectory(
+            list(msg.joint_names),
+            [pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9 for pt in msg.points],
+            [list(pt.effort) for pt in msg.points], stamp, stamp)
+        if warning:
+            self.get_logger().warning(f"tension_trajectory: {warning}")
+        self.get_logger().info(
+            f"tension_trajectory accepted: {len(msg.points)} points, last at "
+            f"{command.times[-1]:.2f} s, starting in {command.start - self._clock_seconds():.2f} s")
+        return command
 
     # ------------------------------------------------------------------ services
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
@@ -321,7 +335,7 @@ class DriverNode(LifecycleNode):
         self._last_published_sample = snap.sample
         msg = JointState()
         msg.header.frame_id = FRAME_ID
-        msg.header.stamp = _to_stamp(snap.wall_time)
+        msg.header.stamp = _to_stamp(snap.stamp)
         msg.name = list(core.JOINT_NAMES)
         msg.position = snap.position.tolist()
         msg.velocity = snap.velocity.tolist()
@@ -355,8 +369,18 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
             and c.link_losses == 0 and s.bad_frames > 0.01 * max(s.frames, 1):
         link_level = DiagnosticStatus.WARN
     info = c.info
-    link = _status("link", link_level, c.link_state + (f": {c.link_reason}" if c.link_reason
-                                                       else ""), {
+    link_message = c.link_state + (f": {c.link_reason}" if c.link_reason else "")
+    snap = c.snapshot
+    age = c.clock() - snap.stamp if snap.sample else math.nan
+    if c.link_state != "ok":
+        # staleness (docs/hardware.md): no tendon_states are published without fresh
+        # readings; this says since when
+        link_message += ("; tendon_states paused, last state "
+                         + (f"{age:.1f} s old (stamp {snap.stamp:.3f})" if snap.sample
+                            else "never"))
+    link = _status("link", link_level, link_message, {
+        "state_stamp": f"{snap.stamp:.6f}" if snap.sample else "",
+        "state_age_s": f"{age:.3f}",
         "state": c.link_state, "port": port,
         "firmware": ".".join(map(str, info.firmware_version)) if info else "",
         "frames_ok": s.frames, "bad_crc": s.bad_crc, "bad_cobs": s.bad_cobs,
@@ -366,20 +390,23 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "device_channel_faults": f"0x{c.snapshot.channel_faults:04x}",
         "reconnects": c.reconnects}, port)
     st = c.loop_stats()
-    snap = c.snapshot
     if c.fault or c.estopped:
         level, message = DiagnosticStatus.ERROR, ("emergency stop" if c.estopped
                                                   else f"fault: {c.fault}")
     elif c.command_state == "stale":
         level, message = DiagnosticStatus.WARN, "command stale: holding safe pretension"
     elif not snap.motors_on:
+        why = c.cannot_run()
         level, message = DiagnosticStatus.WARN if active else DiagnosticStatus.OK, \
-            "motors off"
+            "motors off" + (f": {why}" if why and active else "")
+    elif c.command_state == "holding":
+        level, message = DiagnosticStatus.OK, "running, holding the trajectory's last point"
     else:
         level, message = DiagnosticStatus.OK, f"running, command {c.command_state}"
     control = _status("control", level, message, {
         "motors_on": snap.motors_on, "enable_requested": c.enable_requested,
         "fault": c.fault, "estop": c.estopped, "command": c.command_state,
+        "dropped": c.drop_reason,
         "rejected_commands": c.rejected_commands, "last_rejection": c.last_rejection,
         "loop_rate_hz": f"{st.rate_hz:.1f}", "period_p50_ms": f"{st.period_p50_ms:.3f}",
         "jitter_p50_ms": f"{st.jitter_p50_ms:.3f}", "jitter_p99_ms": f"{st.jitter_p99_ms:.3f}",
@@ -412,6 +439,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
 def _check_parameter(name: str, value) -> str:
     """'' if acceptable, else the reason it is rejected."""
     positive = {"state_publish_rate", "diagnostics_rate", "command_timeout", "link_timeout",
+                "trajectory_max_start_delay",
                 "handshake_timeout", "reconnect_backoff_min", "reconnect_backoff_max",
                 "abort_tension", "tension_time_constant", "tension_rate_limit",
                 "position_rate_limit", "max_following_error", "stall_timeout", "baudrate"}
