@@ -29,6 +29,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tendon_arm_ros.hardware.driver import JOINT_NAMES
+from tendon_arm_ros.interfaces import DRIVER_NODE
 from tendon_arm_ros.nodes.mock_hardware_node import MockHardwareNode
 
 pytestmark = pytest.mark.ros
@@ -137,7 +138,7 @@ class Rig:
         """A lifecycle transition through the driver's standard change_state service."""
         from lifecycle_msgs.srv import ChangeState
 
-        client = self.node.create_client(ChangeState, "driver/change_state")
+        client = self.node.create_client(ChangeState, f"{DRIVER_NODE}/change_state")
         assert client.wait_for_service(timeout_sec=10.0)
         request = ChangeState.Request()
         request.transition.id = transition_id

@@ -407,7 +407,7 @@ class DriverCore:
                 except serial.SerialTimeoutException:
                     self.tx_timeouts += 1  # device not reading: the link timeout decides
                 except (serial.SerialException, OSError) as exc:
-                    self._port_lost(f"write to {self.config.port!r} failed: {exc}")
+                    self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
                     continue
                 self._compute.append(time.monotonic() - now)
             elif now - self._last_valid > self.config.link_timeout:
@@ -426,7 +426,7 @@ class DriverCore:
                     except serial.SerialTimeoutException:
                         self.tx_timeouts += 1
                     except (serial.SerialException, OSError) as exc:
-                        self._port_lost(f"write to {self.config.port!r} failed: {exc}")
+                        self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
                     next_keepalive = now + 0.02
 
     def _enter_safe(self, now: float) -> None:
