@@ -240,3 +240,65 @@ def test_interpolate_efforts() -> None:
     np.testing.assert_allclose(interpolate_efforts(times, efforts, 0.5), 5.0)
     np.testing.assert_allclose(interpolate_efforts(times, efforts, 2.0), 20.0)
     np.testing.assert_allclose(interpolate_efforts(times, efforts, 9.0), 30.0)
+
+
+def _follow_plan(times: np.ndarray, efforts: np.ndarray, feedforward: bool,
+                 seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Execute a tension trajectory with the controller on the simulated plant, as the
+    driver does (linear interpolation, the segment's slope as the planned rate); the
+    plant's tip (its quasi-static shape) at every millisecond."""
+    provider = mcu_sim.ModelShapeProvider(ARM)
+    plant = mcu_sim.TendonPlant(provider)
+    ctl = TensionController(_config())
+    pipeline = [np.zeros(9)] * 2
+    tips, stamps = [], []
+    for k in range(int(seconds * 1000)):
+        now = k * 1e-3
+        if k % 10 == 0:
+            shape = provider.solve(plant.tension)
+            plant.set_shape(shape)
+        if k % 20 == 0:
+            ctl.set_compliance(take_up_compliance(lambda t: kin.tendon_lengths(ARM, t),
+                                                  ctl.t_ref, np.full(9, 2e4)))
+        command = interpolate_efforts(times, efforts, now)
+        rate = None
+        if feedforward:
+            seg = int(np.searchsorted(times, now, side="right"))
+            inside = 0 < seg < len(times)
+            rate = (efforts[seg] - efforts[seg - 1]) / (times[seg] - times[seg - 1]) \
+                if inside else np.zeros(9)
+        counts = np.floor(plant.angle / (2 * np.pi) * 16384)
+        out = ctl.step(counts, plant.tension, command, 1e-3, True, tension_rate=rate)
+        pipeline.append(out.duty)
+        plant.step(pipeline.pop(0), 1e-3)
+        if k % 10 == 0:
+            tips.append(shape.tip_position)
+            stamps.append(now)
+    return np.array(stamps), np.array(tips)
+
+
+def test_the_tip_follows_a_planned_line_in_time_with_feedforward() -> None:
+    """The paper's line at 0.15 m/s, planned by the IK and timed like the ik node does:
+    with feedforward the tip is where the plan says at the waypoint times (the residue is
+    the 10 ms shape update of the simulated arm); feedback alone trails by ~0.1 s."""
+    from tendon_arm_ros.model.ik import IKSolver
+    from tendon_arm_ros.model.timing import time_parameterise
+    from tendon_arm_ros.model.trajectory import straight_line
+
+    W = straight_line((-0.05, 0.35, -1.25), (0.2, 0.0, -1.3), 40)
+    path = IKSolver(ARM, tension_min=2.0, tension_max=250.0).solve_path(W)
+    assert path.all_converged
+    times = time_parameterise(path.tip_positions, 0.15, 1.0, tensions=path.tensions,
+                              tension_rate=60.0)
+    # start from the first point, held (as the driver's ramp to points[0] leaves it)
+    times = np.r_[0.0, times]
+    efforts = np.vstack([path.tensions[:1], path.tensions])
+    seconds = times[-1] + 0.3
+    errors = {}
+    for ff in (False, True):
+        stamps, tips = _follow_plan(times, efforts, ff, seconds)
+        at = np.stack([np.interp(times[2:], stamps, tips[:, k]) for k in range(3)], axis=1)
+        errors[ff] = float(np.sqrt(np.mean(np.sum((at - path.tip_positions[1:]) ** 2,
+                                                  axis=1))))
+    assert errors[True] < 0.25 * errors[False], errors
+    assert errors[True] < 2e-3, errors  # m RMS at the waypoint times
