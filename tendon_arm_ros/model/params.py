@@ -202,32 +202,35 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
-def _number(value: Any, where: str, *, positive: bool = False,
-            nonnegative: bool = False) -> float:
+def checked_number(value: Any, where: str, *, positive: bool = False,
+                   nonnegative: bool = False,
+                   error: type[ArmParamsError] = ArmParamsError) -> float:
+    """A finite number read from an arm file, else ``error`` naming ``where`` and the value
+    (shared by the arm, ``effects:`` and ``physics:`` blocks)."""
     if isinstance(value, str):
         # PyYAML (YAML 1.1) reads ``1.0e6`` (no sign in the exponent) as a string.
         try:
             value = float(value)
         except ValueError:
-            raise ArmParamsError(f"{where}: expected a number, got {value!r}") from None
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ArmParamsError(f"{where}: expected a number, got {value!r}")
+            raise error(f"{where}: expected a number, got {value!r}") from None
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise error(f"{where}: expected a number, got {value!r}")
     v = float(value)
     if not math.isfinite(v):
-        raise ArmParamsError(f"{where}: must be finite, got {value!r}")
+        raise error(f"{where}: must be finite, got {value!r}")
     if positive and v <= 0.0:
-        raise ArmParamsError(f"{where}: must be > 0, got {value!r}")
+        raise error(f"{where}: must be > 0, got {value!r}")
     if nonnegative and v < 0.0:
-        raise ArmParamsError(f"{where}: must be >= 0, got {value!r}")
+        raise error(f"{where}: must be >= 0, got {value!r}")
     return v
 
 
-def _check_keys(block: Mapping[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(set(block) - allowed)
+def check_keys(block: Mapping[str, Any], allowed: set[str], where: str,
+               error: type[ArmParamsError] = ArmParamsError) -> None:
+    """``error`` naming the first key of ``block`` that is not ``allowed``."""
+    unknown = sorted(str(k) for k in set(block) - allowed)
     if unknown:
-        raise ArmParamsError(
-            f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})"
-        )
+        raise error(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
 
 
 def _validate_arrays(p: ArmParams) -> None:
@@ -271,11 +274,11 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
     if not isinstance(data, Mapping):
         raise ArmParamsError(f"{source}: top level must be a mapping with an 'arm' key, "
                              f"got {type(data).__name__}")
-    _check_keys(data, _TOP_KEYS, source)
+    check_keys(data, _TOP_KEYS, source)
     arm = data.get("arm")
     if not isinstance(arm, Mapping):
         raise ArmParamsError(f"{source}: 'arm' must be a mapping with a 'sections' list")
-    _check_keys(arm, _ARM_KEYS, f"{source}: arm")
+    check_keys(arm, _ARM_KEYS, f"{source}: arm")
     sections = arm.get("sections")
     if not isinstance(sections, list) or not sections:
         raise ArmParamsError(f"{source}: arm.sections: must be a non-empty list, got {sections!r}")
@@ -286,29 +289,29 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
         where = f"{source}: arm.sections[{i}]"
         if not isinstance(sec, Mapping):
             raise ArmParamsError(f"{where}: must be a mapping, got {sec!r}")
-        _check_keys(sec, _SECTION_KEYS, where)
+        check_keys(sec, _SECTION_KEYS, where)
         for key in ("length", "tendon_radius", "axial_stiffness", "bending_stiffness"):
             if key not in sec:
                 raise ArmParamsError(f"{where}: missing key {key!r}")
         cols["name"].append(str(sec.get("name", f"section_{i + 1}")))
-        cols["length"].append(_number(sec["length"], f"{where}.length", positive=True))
+        cols["length"].append(checked_number(sec["length"], f"{where}.length", positive=True))
         radius = sec["tendon_radius"]
         if isinstance(radius, list):
             if len(radius) != TENDONS_PER_SECTION:
                 raise ArmParamsError(f"{where}.tendon_radius: expected one radius or a list of "
                                      f"{TENDONS_PER_SECTION}, got {len(radius)} values")
-            radii = [_number(r, f"{where}.tendon_radius[{k}]", positive=True)
+            radii = [checked_number(r, f"{where}.tendon_radius[{k}]", positive=True)
                      for k, r in enumerate(radius)]
         else:
-            radii = [_number(radius, f"{where}.tendon_radius", positive=True)] * 3
+            radii = [checked_number(radius, f"{where}.tendon_radius", positive=True)] * 3
         cols["tendon_radius"].append(radii)
         cols["axial_stiffness"].append(
-            _number(sec["axial_stiffness"], f"{where}.axial_stiffness", positive=True))
-        b = _number(sec["bending_stiffness"], f"{where}.bending_stiffness", positive=True)
+            checked_number(sec["axial_stiffness"], f"{where}.axial_stiffness", positive=True))
+        b = checked_number(sec["bending_stiffness"], f"{where}.bending_stiffness", positive=True)
         cols["bending_stiffness"].append(b)
-        cols["joint_offset"].append(_number(sec.get("joint_offset", 0.0),
+        cols["joint_offset"].append(checked_number(sec.get("joint_offset", 0.0),
                                             f"{where}.joint_offset"))
-        cols["plane_offset"].append(_number(sec.get("plane_offset", 0.0),
+        cols["plane_offset"].append(checked_number(sec.get("plane_offset", 0.0),
                                             f"{where}.plane_offset"))
         segments = sec.get("segments")
         if segments is None:
@@ -322,9 +325,9 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
                 w = f"{where}.segments[{k}]"
                 if not isinstance(seg, Mapping):
                     raise ArmParamsError(f"{w}: must be a mapping with fraction, bending_stiffness")
-                _check_keys(seg, _SEGMENT_KEYS, w)
-                fr.append(_number(seg.get("fraction"), f"{w}.fraction", positive=True))
-                bs.append(_number(seg.get("bending_stiffness"), f"{w}.bending_stiffness",
+                check_keys(seg, _SEGMENT_KEYS, w)
+                fr.append(checked_number(seg.get("fraction"), f"{w}.fraction", positive=True))
+                bs.append(checked_number(seg.get("bending_stiffness"), f"{w}.bending_stiffness",
                                   positive=True))
             if abs(sum(fr) - 1.0) > 1e-9:
                 raise ArmParamsError(f"{where}.segments: fractions must sum to 1, got {sum(fr)!r}")
@@ -333,8 +336,8 @@ def params_from_dict(data: Any, source: str = "<dict>") -> ArmParams:
     limits_block = data.get("limits", {}) or {}
     if not isinstance(limits_block, Mapping):
         raise ArmParamsError(f"{source}: limits: must be a mapping, got {limits_block!r}")
-    _check_keys(limits_block, _LIMIT_KEYS, f"{source}: limits")
-    limits = Limits(**{k: _number(v, f"{source}: limits.{k}", nonnegative=True)
+    check_keys(limits_block, _LIMIT_KEYS, f"{source}: limits")
+    limits = Limits(**{k: checked_number(v, f"{source}: limits.{k}", nonnegative=True)
                        for k, v in limits_block.items()})
     for key in ("physics", "effects", "actuation", "measurement"):
         if data.get(key) is not None and not isinstance(data[key], Mapping):

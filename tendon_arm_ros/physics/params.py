@@ -17,16 +17,22 @@ routing errors, rigid torsion, uniform stiffness, no friction, ideal load cells.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from ..model.effect_specs import SPECS, TORSION_RATIO
-from ..model.params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
+from ..model.params import (
+    TENDONS_PER_SECTION,
+    ArmParams,
+    ArmParamsError,
+    check_keys,
+    checked_number,
+)
 
 MOMENT_LAWS = ("compressed", "textbook")
 AXIAL_READINGS = ("3K", "K")
@@ -52,6 +58,10 @@ _SOLVER_KEYS = {"steps_per_section", "tolerance", "max_iterations"}
 
 class PhysicsParamsError(ArmParamsError):
     """A ``physics:`` block is invalid; the message names the key and the value."""
+
+
+_number = partial(checked_number, error=PhysicsParamsError)
+_check_keys = partial(check_keys, error=PhysicsParamsError)
 
 
 @dataclass(frozen=True)
@@ -356,13 +366,6 @@ def _list(a: Any) -> Any:
     return arr.tolist()
 
 
-def _check_keys(block: Mapping[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(str(k) for k in set(block) - allowed)
-    if unknown:
-        raise PhysicsParamsError(
-            f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
-
-
 def _sub(block: Mapping[str, Any], key: str, allowed: set[str],
          source: str) -> Mapping[str, Any] | None:
     val = block.get(key)
@@ -372,25 +375,6 @@ def _sub(block: Mapping[str, Any], key: str, allowed: set[str],
         raise PhysicsParamsError(f"{source}.{key}: must be a mapping, got {val!r}")
     _check_keys(val, allowed, f"{source}.{key}")
     return val
-
-
-def _number(value: Any, where: str, *, positive: bool = False,
-            nonnegative: bool = False) -> float:
-    if isinstance(value, str):
-        try:
-            value = float(value)  # YAML 1.1 reads 1.0e6 as a string
-        except ValueError:
-            raise PhysicsParamsError(f"{where}: expected a number, got {value!r}") from None
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise PhysicsParamsError(f"{where}: expected a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise PhysicsParamsError(f"{where}: must be finite, got {value!r}")
-    if positive and v <= 0.0:
-        raise PhysicsParamsError(f"{where}: must be > 0, got {value!r}")
-    if nonnegative and v < 0.0:
-        raise PhysicsParamsError(f"{where}: must be >= 0, got {value!r}")
-    return v
 
 
 def _vector(value: Any, size: int, where: str, **checks: bool) -> np.ndarray:
