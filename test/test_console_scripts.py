@@ -1,6 +1,7 @@
-"""colcon build of a clean clone of HEAD: the install tree has every executable where
-``ros2 run`` looks (via the ament index), and each node's executable starts and
-appears in the ROS graph."""
+"""colcon build of a clean clone of HEAD: both packages (the repository root and the
+interface package under ``interfaces/``) build, the install tree has every executable
+where ``ros2 run`` looks (via the ament index), and each node's executable starts and
+appears in the ROS graph with the environment of ``install/setup.bash``."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from conftest import REPO, wait_for
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 PACKAGE = "tendon_arm_ros"
+INTERFACES = "tendon_arm_interfaces"
 EXECUTABLES = {"driver_node", "mock_hardware_node", "fk_node", "ik_node", "bringup",
                "tendon-arm"}
 
@@ -31,23 +33,29 @@ def install(tmp_path_factory) -> dict[str, object]:
                    check=True)
     env = dict(os.environ)
     env.pop("AMENT_PREFIX_PATH", None)
+    # ROS from PyPI: the interface package finds ament_cmake and rosidl in the venv
+    env["CMAKE_PREFIX_PATH"] = sys.prefix
     # colcon uses the python it runs with: the venv's, so scripts get its shebang
     colcon = [sys.executable, "-m", "colcon"]
-    listed = subprocess.run([*colcon, "list"], cwd=root, env=env, capture_output=True,
-                            text=True, check=True)
-    build = subprocess.run([*colcon, "build", "--base-paths", "src"], cwd=root, env=env,
+    # the repository root is a package, and colcon does not look inside a package
+    base_paths = ["--base-paths", "src", f"src/{PACKAGE}/interfaces"]
+    listed = subprocess.run([*colcon, "list", *base_paths], cwd=root, env=env,
+                            capture_output=True, text=True, check=True)
+    build = subprocess.run([*colcon, "build", *base_paths], cwd=root, env=env,
                            capture_output=True, text=True)
     assert build.returncode == 0, build.stdout + build.stderr
     prefix = root / "install" / PACKAGE
-    site = next(prefix.glob("lib/python3*/site-packages"))
-    env["AMENT_PREFIX_PATH"] = str(prefix)
-    env["PYTHONPATH"] = os.pathsep.join([str(site), env.get("PYTHONPATH", "")]).rstrip(
-        os.pathsep)
+    # the environment a user gets from `source install/setup.bash`
+    sourced = subprocess.run(["bash", "-c", "source install/setup.bash && env -0"], cwd=root,
+                             env=env, capture_output=True, check=True).stdout
+    env = dict(line.split("=", 1) for line in sourced.decode().split("\0") if "=" in line)
     return {"root": root, "prefix": prefix, "env": env, "list": listed.stdout}
 
 
 def test_colcon_sees_an_ament_python_package_and_installs_every_executable(install):
     assert f"{PACKAGE}\tsrc/{PACKAGE}\t(ros.ament_python)" in install["list"], install["list"]
+    assert (f"{INTERFACES}\tsrc/{PACKAGE}/interfaces/{INTERFACES}\t(ros.ament_cmake)"
+            in install["list"]), install["list"]
     env = install["env"]
     code = ("import json; from ament_index_python.packages import get_package_prefix, "
             "get_package_share_directory; import tendon_arm_ros; print(json.dumps(["
@@ -72,6 +80,27 @@ def test_colcon_sees_an_ament_python_package_and_installs_every_executable(insta
         result = subprocess.run([str(lib / name), "--help"], env=env, capture_output=True,
                                 text=True, timeout=60, cwd=install["root"])
         assert result.returncode == 0 and "usage" in result.stdout.lower(), result.stderr
+
+
+def test_the_interface_package_is_installed_and_its_types_serialise(install):
+    code = ("import json; from ament_index_python.packages import get_package_prefix; "
+            "import tendon_arm_interfaces; from rclpy.serialization import "
+            "serialize_message, deserialize_message; "
+            "from tendon_arm_interfaces.action import FollowTensionTrajectory as F; "
+            "g = F.Goal(); g.trajectory.joint_names = ['tendon_1_1']; "
+            "b = serialize_message(g); "
+            "print(json.dumps([get_package_prefix('tendon_arm_interfaces'), "
+            "tendon_arm_interfaces.__file__, "
+            "deserialize_message(b, F.Goal).trajectory.joint_names]))")
+    out = subprocess.run([sys.executable, "-c", code], env=install["env"],
+                         capture_output=True, text=True, cwd=install["root"])
+    assert out.returncode == 0, out.stderr
+    import json
+
+    prefix, module, names = json.loads(out.stdout)
+    assert Path(prefix) == install["root"] / "install" / INTERFACES
+    assert Path(module).is_relative_to(Path(prefix))
+    assert names == ["tendon_1_1"]
 
 
 def test_each_node_executable_starts_and_joins_the_graph(install, ros, tmp_path):
