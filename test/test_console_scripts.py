@@ -1,7 +1,7 @@
 """colcon build of a clean clone of HEAD: both packages (the repository root and the
 interface package under ``interfaces/``) build, the install tree has every executable
 where ``ros2 run`` looks (via the ament index), and each node's executable starts and
-appears in the ROS graph with the environment of ``install/setup.bash``."""
+appears in the ROS graph with the environment of ``install/setup.sh``."""
 
 from __future__ import annotations
 
@@ -45,8 +45,8 @@ def install(tmp_path_factory) -> dict[str, object]:
                            capture_output=True, text=True)
     assert build.returncode == 0, build.stdout + build.stderr
     prefix = root / "install" / PACKAGE
-    # the environment a user gets from `source install/setup.bash`
-    sourced = subprocess.run(["bash", "-c", "source install/setup.bash && env -0"], cwd=root,
+    # the environment a user gets from `. install/setup.sh` (setup.bash needs colcon-bash)
+    sourced = subprocess.run(["sh", "-c", ". install/setup.sh && env -0"], cwd=root,
                              env=env, capture_output=True, check=True).stdout
     env = dict(line.split("=", 1) for line in sourced.decode().split("\0") if "=" in line)
     return {"root": root, "prefix": prefix, "env": env, "list": listed.stdout}
