@@ -8,6 +8,7 @@ from scipy.stats import norm
 
 from tendon_arm_ros.diagnosis import calibrate, doctor
 from tendon_arm_ros.diagnosis.uncertainty import (
+    PERCENTILES95,
     Z95,
     covariance_from_information,
     parameter_covariance,
@@ -18,6 +19,7 @@ def test_z95_is_the_two_sided_95_percent_normal_quantile():
     assert norm.cdf(Z95) - norm.cdf(-Z95) == pytest.approx(0.95, abs=1e-12)
     assert abs(Z95 - 1.959963984540054) < 1e-12
     assert calibrate.Z95 is Z95 and doctor.Z95 is Z95  # one constant, not two copies
+    np.testing.assert_allclose(PERCENTILES95, (2.5, 97.5), atol=1e-12, rtol=0)
 
 
 def test_parameter_covariance_is_the_spread_of_least_squares_estimates():

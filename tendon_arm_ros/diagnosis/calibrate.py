@@ -49,7 +49,7 @@ from ..model.displacement import actuation_of
 from ..model.measurement import Measurement, measurement_block, parse_measurement
 from ..model.params import ArmParams
 from .recordings import Recording
-from .uncertainty import Z95, parameter_covariance
+from .uncertainty import PERCENTILES95, Z95, parameter_covariance
 
 KINDS = ("B", "K", "plane_offset", "radius", "stiffness", "pretension", "registration",
          "marker_offset")
@@ -621,7 +621,7 @@ class Calibrator:
 
         if boot_arr is not None and len(boot) >= 10:
             wide = [s.name for j, s in enumerate(self.specs_)
-                    if np.ptp(np.percentile(boot_arr[:, j], [2.5, 97.5])) > 2 * 2 * Z95 * sd[j]]
+                    if np.ptp(np.percentile(boot_arr[:, j], PERCENTILES95)) > 2 * 2 * Z95 * sd[j]]
             if wide:
                 warnings.append("bootstrap intervals are more than twice the Jacobian ones for "
                                 f"{', '.join(wide)}: the residuals are correlated within poses "
@@ -641,7 +641,7 @@ class Calibrator:
                 se = float(sd[j])
             ci_boot = None
             if boot_arr is not None:
-                q = np.percentile(boot_arr[:, j], [2.5, 97.5])
+                q = np.percentile(boot_arr[:, j], PERCENTILES95)
                 ci_boot = (math.exp(q[0]), math.exp(q[1])) if s.log else (float(q[0]),
                                                                           float(q[1]))
             estimates.append(ParameterEstimate(

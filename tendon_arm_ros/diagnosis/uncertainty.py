@@ -1,13 +1,17 @@
-"""What a least-squares fit knows about its parameters: the 95 % normal quantile and the
-parameter covariance from the Jacobian, shared by the calibrator and the doctor."""
+"""What a least-squares fit knows about its parameters: the 95 % interval constants and
+the parameter covariance from the Jacobian, shared by the calibrator and the doctor."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.stats import norm
 
+#: the confidence level of every interval the calibrator and the doctor report
+LEVEL = 0.95
 #: two-sided 95 % quantile of the standard normal distribution (1.95996...)
-Z95 = float(norm.ppf(0.975))
+Z95 = float(norm.ppf(0.5 + LEVEL / 2))
+#: the percentiles that bound a 95 % interval of a bootstrap sample (2.5, 97.5)
+PERCENTILES95 = (50.0 * (1.0 - LEVEL), 50.0 * (1.0 + LEVEL))
 
 #: relative ridge added to an information matrix before it is inverted (a conditioning
 #: guard only: far below any variance a fit reports)
