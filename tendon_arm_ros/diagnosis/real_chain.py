@@ -44,13 +44,14 @@ from .doctor import Doctor
 from .recordings import Recording
 from .third_party import load_mapping, read_third_party
 
-DEFAULT_FIT = ("registration,stiffness,pretension,B,plane_offset2,plane_offset3,"
+DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")
 ASSUMED_NOISE_FLOOR_M = 5e-4
-# the doctor's candidates that make sense without load cells (the rest model the sensor)
+# the doctor's candidates that make sense without load cells (bias and gain model the
+# sensor; backlash acts on the servo displacement, model/augmented.py)
 DISPLACEMENT_CANDIDATES = ("gravity", "friction", "stiffness", "nonconstant_curvature",
                            "torsion", "coupling", "axial_compliance", "routing_radius",
-                           "plane_offset", "tip_load")
+                           "plane_offset", "tip_load", "backlash")
 
 
 @dataclass

@@ -285,10 +285,28 @@ class AugmentedModel:
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
         Jacobian of the path lengths as the (quasi-Newton) matrix."""
-        from .displacement import QuadraticPaths, check_displacements, solve_tensions
+        from .displacement import (
+            QuadraticPaths,
+            actuation_of,
+            check_displacements,
+            solve_tensions,
+        )
 
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
+        v = self.values
+        if np.any(v.backlash > 0):
+            # the dead band in tension (N) is, behind a series spring k, a play of width
+            # band / k on the servo's displacement: the arm does not follow a reversal
+            # until the servo has moved the spring through the band
+            width = v.backlash / actuation_of(arm).series_stiffness
+            h = self._history
+            if self._streaming and h.backlash_state is not None:
+                q = play_operator(np.vstack([h.backlash_state, q]), width)[1:]
+            else:
+                q = play_operator(q, width)
+            if self._streaming:
+                h.backlash_state = q[-1].copy()
         warm = self._warm
         start = None
         if warm is not None and warm.get("q") is not None and warm["q"].shape == q.shape \

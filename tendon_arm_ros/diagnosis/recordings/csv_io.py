@@ -146,7 +146,8 @@ def read_csv(path: str | os.PathLike[str]) -> Recording:
                 if not math.isfinite(v):
                     raise RecordingError(f"{where}: column {name!r}: NaN or empty displacement")
             disps.append(qv)
-        for name, v in zip(TENSION_COLUMNS, tv if t_idx else [], strict=True):
+        measured = zip(TENSION_COLUMNS, tv, strict=True) if t_idx else ()
+        for name, v in measured:
             if not math.isfinite(v):
                 raise RecordingError(f"{where}: column {name!r}: NaN or empty tension")
             if v < -NEGATIVE_READING_LIMIT:
