@@ -170,3 +170,45 @@ def test_the_doctor_never_imports_the_prover():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, cwd=str(root.parents[1]))
     assert out.returncode == 0 and "clean" in out.stdout, out.stderr
+
+
+def test_noise_floor_of_a_recording_without_holds():
+    """A tension path that never holds still: no repeated samples, segments that keep
+    moving (nothing to settle into); the floor comes from second differences of the
+    residual along straight stretches, even with a real effect in the residual."""
+    from tendon_arm_ros.diagnosis.doctor import settled_samples
+    from tendon_arm_ros.diagnosis.recordings import Recording
+
+    arm = nominal_arm()
+    rng = np.random.default_rng(8)
+    ends = 2.0 + rng.uniform(0.0, 40.0, (21, 9)) * (rng.random((21, 9)) < 0.4)
+    frac = np.arange(10)[:, None] / 10
+    t = np.concatenate([ends[k] + frac * (ends[k + 1] - ends[k]) for k in range(20)])
+    truth = AugmentedModel(arm, {"stiffness": {"scale": [1.0, 0.9, 1.1]}})
+    noise = 4e-4
+    markers = truth.markers(t, STATIONS) + rng.normal(0.0, noise, (t.shape[0], 4, 3))
+    rec = Recording(time=np.arange(t.shape[0]) * 0.1, tensions=t, marker_stations=STATIONS,
+                    markers=markers, segment=np.repeat(np.arange(20), 10), source="path.csv")
+    assert estimate_noise_floor(rec) is None and settled_samples(rec) is None
+    doc = Doctor(["stiffness"])
+    doc._prepare(rec, arm)
+    assert doc.noise_floor_ == pytest.approx(noise * np.sqrt(3), rel=0.15)
+    assert "second differences" in " ".join(doc.warnings_)
+
+
+def test_load_cell_readings_below_zero_are_data():
+    """A negative bias makes a slack tendon read below zero: the recording loads, the
+    doctor warns and load_cell_bias explains it; absurd readings stay a clear error."""
+    bias = [0.0, 0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    rec = recording_with({"load_cell_bias": {"bias": bias}}, seed=9)
+    assert rec.tensions.min() < -0.5
+    d = Doctor(["load_cell_bias", "stiffness"]).fit(rec, nominal_arm()).diagnosis_
+    assert d.verdict == "load_cell_bias"
+    assert any("below zero" in w for w in d.warnings)
+    # what the data sees is the bias relative to the section's other channels (equal
+    # biases on a section's three tendons bend nothing)
+    p = next(f for f in d.findings if f.accepted).parameters
+    assert p["bias_1_3"] - 0.5 * (p["bias_1_1"] + p["bias_1_2"]) == pytest.approx(-3.0, abs=0.3)
+    rec.tensions[3, 2] = -25.0
+    with pytest.raises(DiagnosisError, match="more than 20 N below zero"):
+        Doctor(["load_cell_bias"]).fit(rec, nominal_arm())

@@ -154,7 +154,8 @@ def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6,
     return float(sigma * math.sqrt(3.0))
 
 
-def settled_samples(rec: Recording, min_run: int = 6) -> np.ndarray | None:
+def settled_samples(rec: Recording, min_run: int = 6,
+                    hold_tolerance: float = 0.5) -> np.ndarray | None:
     """Mask of the samples in the second half of every run of one schedule segment,
     when the recording streams many samples per pose (a real session: the first half
     holds the ramp and the arm settling, which a static model cannot match).  None
@@ -166,8 +167,16 @@ def settled_samples(rec: Recording, min_run: int = 6) -> np.ndarray | None:
     if np.median(lengths) < min_run:
         return None
     keep = np.zeros(rec.n_samples, dtype=bool)
+    moving = []
     for start, n in zip(starts, lengths, strict=True):
         keep[start + n // 2:start + n] = True
+        second = rec.tensions[start + n // 2:start + n]
+        if second.shape[0] > 1:
+            moving.append(float(np.max(np.abs(np.diff(second, axis=0)))))
+    # a segment is a pose only if its tensions hold still in its second half; a path
+    # that keeps moving (no holds) has nothing to settle into
+    if moving and np.median(moving) > hold_tolerance:
+        return None
     return keep
 
 
@@ -397,6 +406,10 @@ class Doctor:
             if block or arm.effects else model_from_params(arm)
         rec = self.recording_
         inputs = rec.model_inputs(arm)  # displacements for a displacement-driven arm
+        if inputs is rec.tensions and not isinstance(model, AugmentedModel):
+            # the nominal model reads a load cell's reading below zero as slack; the
+            # augmented model takes the readings (its load-cell effects explain them)
+            inputs = np.maximum(inputs, 0.0)
         if history:  # history effects need the whole sequence in time order
             return model.markers(inputs, rec.marker_stations)[rows]
         return model.markers(inputs[rows], rec.marker_stations)
@@ -700,8 +713,9 @@ class Doctor:
             if floor is not None:
                 self.warnings_.append(
                     f"the recording has no repeated samples at a hold; the noise floor "
-                    f"{floor * 1e3:.2f} mm was estimated from the nominal model's residual at "
-                    "neighbouring tensions (record each pose for several samples to measure it)")
+                    f"{floor * 1e3:.2f} mm was estimated from the second differences of the "
+                    "nominal model's residual along straight stretches of the tension path "
+                    "(record each pose for several samples to measure it)")
         if floor is None:
             floor = DEFAULT_NOISE_FLOOR
             self.warnings_.append(
@@ -711,27 +725,24 @@ class Doctor:
         self.noise_floor_ = floor
 
     def _neighbour_noise_floor(self) -> float | None:
-        """Noise from a recording without holds: the nominal model's error changes
-        smoothly with the tensions, so the difference of the residuals of two samples at
-        nearly the same tensions is mostly noise (twice its variance).  Each sample is
-        paired with its nearest neighbour in tension space; the median absolute deviation
-        of the pairs whose tensions differ by less than 5 % of the tension range counts."""
+        """Noise from a recording without holds: along a straight stretch of the tension
+        path (three consecutive samples whose tensions change linearly, to 0.5 N) the
+        nominal model's error changes smoothly, so the second difference of the residual,
+        ``r[k-1] - 2 r[k] + r[k+1]``, is noise only (variance 6 sigma^2 per coordinate,
+        to first order in the step).  The median absolute deviation ignores the corners."""
         rec = self.recording_
-        t = np.maximum(rec.tensions, 0.0)
+        if rec.n_samples < 12:
+            return None
+        t = rec.model_inputs(self.arm_) if self.arm_.displacement_driven \
+            else np.maximum(rec.tensions, 0.0)
         pred = model_from_params(self.arm_).markers(t, rec.marker_stations)
         r = rec.markers - pred
-        d2 = np.sum((t[:, None, :] - t[None, :, :]) ** 2, axis=2)
-        np.fill_diagonal(d2, np.inf)
-        near = np.argmin(d2, axis=1)
-        span = float(np.max(t) - np.min(t)) or 1.0
-        close = np.sqrt(d2[np.arange(t.shape[0]), near]) < 0.05 * span
-        if close.sum() < 10:
-            return None
-        d = (r - r[near])[close]
+        straight = np.max(np.abs(t[:-2] - 2.0 * t[1:-1] + t[2:]), axis=1) <= 0.5
+        d = (r[:-2] - 2.0 * r[1:-1] + r[2:])[straight]
         d = d[np.all(np.isfinite(d), axis=-1)]
         if d.size < 30:
             return None
-        sigma = 1.482602218505602 * float(np.median(np.abs(d))) / math.sqrt(2.0)
+        sigma = 1.482602218505602 * float(np.median(np.abs(d))) / math.sqrt(6.0)
         return float(sigma * math.sqrt(3.0))
 
     # step 1: the baseline and where it fails

@@ -122,7 +122,7 @@ def locate(recording: Recording, arm: ArmParams, predicted: np.ndarray,
     mean_share = float(np.sum(mean_vec ** 2) / max(np.mean(np.sum(flat ** 2, axis=1)), 1e-30)) \
         if flat.size else math.nan
     # bending-plane components
-    frames = bending_frames(arm, rec.tensions, rec.marker_stations)
+    frames = bending_frames(arm, np.maximum(rec.tensions, 0.0), rec.marker_stations)
     comp = np.einsum("tkca,tka->tkc", frames, np.where(np.isfinite(res), res, 0.0))
     comp = np.where(seen[..., None], comp, np.nan)
     comp_rms = {k: _rms(comp[..., i]) for i, k in enumerate(("radial", "tangential", "axial"))}
@@ -136,7 +136,7 @@ def locate(recording: Recording, arm: ArmParams, predicted: np.ndarray,
     loading, unloading = dt > 1e-6, dt < -1e-6
     radial_mean = np.nanmean(comp[..., 0], axis=1)
     plain = arm.replace(effects={})
-    tip = kin.forward_kinematics(plain, rec.tensions).position
+    tip = kin.forward_kinematics(plain, np.maximum(rec.tensions, 0.0)).position
     reach = np.hypot(tip[:, 0], tip[:, 1])
     low = total_tension <= np.quantile(total_tension, 0.1) + 1e-9
     gap, n_gap = hysteresis(rec)
