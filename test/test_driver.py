@@ -134,6 +134,19 @@ class Rig:
         msg.effort = [float(e) for e in efforts]
         self.command_pub.publish(msg)
 
+    def node_set(self, params: dict):
+        """Set the driver's parameters atomically over its parameter service."""
+        from rcl_interfaces.srv import SetParametersAtomically
+
+        client = self.node.create_client(SetParametersAtomically,
+                                         f"{DRIVER_NODE}/set_parameters_atomically")
+        assert client.wait_for_service(timeout_sec=10.0)
+        request = SetParametersAtomically.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in params.items()])
+        future = client.call_async(request)
+        assert wait_for(future.done, 15.0)
+        return future.result().result
+
     def transition(self, transition_id: int) -> bool:
         """A lifecycle transition through the driver's standard change_state service."""
         from lifecycle_msgs.srv import ChangeState
@@ -604,6 +617,32 @@ def test_device_watchdog_stops_the_motors_when_the_host_dies(rig_factory) -> Non
     assert not rig.device_motors_on() and np.all(rig.mock.device.latest.duty == 0)
     # the tendons relax (the back-driven motors pay out): nothing is wound any further
     assert wait_for(lambda: np.all(rig.true_tension() < 15.0 * 0.9), 10.0), rig.true_tension()
+
+
+def _median_interval(stamps: list[float]) -> float:
+    return float(np.median(np.diff(np.asarray(stamps))))
+
+
+def test_parameters_hold_while_active(rig_factory) -> None:
+    """Run-time parameters take effect at once; configure-time ones are refused while the
+    driver is configured, with the reason, and the old value holds."""
+    rig = rig_factory()
+    result = rig.node_set({"kp": [1e-3] * 9})
+    assert not result.successful and "read at configure" in result.reason, result.reason
+    # tendon_states at 20 Hz instead of 200 Hz: the stamps are 50 ms apart, not 5 ms
+    assert rig.node_set({"state_publish_rate": 20.0}).successful
+    n = len(rig.stamped)
+    assert wait_for(lambda: len(rig.stamped) > n + 25, 20.0)
+    assert _median_interval([s for s, _ in list(rig.stamped)[n + 5:]]) > 0.03
+    assert rig.node_set({"state_publish_rate": 200.0}).successful
+    n = len(rig.stamped)
+    assert wait_for(lambda: len(rig.stamped) > n + 200, 20.0)
+    assert _median_interval([s for s, _ in list(rig.stamped)[n + 50:]]) < 0.02
+    # the dead-man timeout of a streamed command, changed at run time
+    assert rig.node_set({"command_timeout": 0.3}).successful
+    rig.command(np.full(9, 12.0))  # once
+    assert wait_for(lambda: rig.diag_value("control", "command") == "stale", 10.0), \
+        rig.diag.get("control")
 
 
 def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:

@@ -50,15 +50,48 @@ def test_link_errors_say_what_is_wrong() -> None:
         _core("loop://").open()
 
 
-def test_parameters_rejected_with_reason(ros) -> None:
+def test_every_number_parameter_has_a_range() -> None:
+    from tendon_arm_ros.nodes.driver_node import PARAMETERS
+
+    for name, row in PARAMETERS.items():
+        d = row.descriptor()
+        if isinstance(row.default, (str, bool)):
+            continue  # a path / URL / switch: no range to give
+        assert d.integer_range or d.floating_point_range, f"{name} has no range"
+        assert row.violation(row.default) == "", name
+
+
+@pytest.mark.parametrize("changes, reason", [
+    ({"command_timeout": -1.0}, "out of range"),
+    ({"realtime_priority": 5000}, "out of range"),  # SCHED_FIFO is 1..99
+    ({"kp": [1e-4] * 8}, "1 or 9 finite values"),
+    ({"kp": [-1.0] * 9}, "kp: -1.0 is outside"),
+    ({"newtons_per_count": [0.0] * 9}, "outside"),
+    ({"tension_max": -5.0}, "out of range"),
+    # constraints between parameters, checked when set (the next configure would fail)
+    ({"abort_tension": 100.0}, "abort_tension 100 N must be above tension_max 300 N "
+                               "(0 = the arm file's limit)"),
+    ({"tension_max": 1000.0}, "abort_tension 330 N must be above tension_max 1000 N"),
+    ({"tension_min": 400.0}, "tension_min 400 N must be below tension_max 300 N"),
+    ({"reconnect_backoff_min": 2.0}, "must not exceed reconnect_backoff_max 1 s"),
+    ({"autostart": True}, "read-only"),  # acts at start-up only
+])
+def test_parameters_rejected_with_reason(ros, changes, reason) -> None:
     node = _node(ros)
-    for name, value, reason in (("command_timeout", -1.0, "must be a finite number > 0"),
-                                ("kp", [1e-4] * 8, "1 or 9 finite values"),
-                                ("tension_max", -5.0, ">= 0"),
-                                ("newtons_per_count", [0.0] * 9, "> 0")):
-        result = node.set_parameters([Parameter(name, value=value)])[0]
-        assert not result.successful and reason in result.reason, (name, result.reason)
+    result = node.set_parameters_atomically([Parameter(k, value=v) for k, v in changes.items()])
+    assert not result.successful and reason in result.reason, (changes, result.reason)
+    for name in changes:  # the old value holds
+        assert node.get_parameter(name).value == DRIVER_DEFAULTS[name]
+
+
+def test_parameters_that_fit_together_are_accepted(ros) -> None:
+    node = _node(ros)
+    # raising the limit and the abort threshold together is one consistent change
+    result = node.set_parameters_atomically([Parameter("tension_max", value=1000.0),
+                                             Parameter("abort_tension", value=1100.0)])
+    assert result.successful, result.reason
     assert node.set_parameters([Parameter("command_timeout", value=2.5)])[0].successful
+    assert node.set_parameters([Parameter("port", value="/dev/ttyACM0")])[0].successful
 
 
 def test_service_calls_before_configure_are_refused(ros) -> None:

@@ -7,6 +7,7 @@ own thread; this node only translates messages, parameters and services.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -41,64 +42,89 @@ from ..interfaces import (
 from ..model import kinematics as kin
 from ..model.params import ArmParamsError, load_arm
 from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
-from .parameters import NodeParameter, declare, table
+from .parameters import NodeParameter, declare, table, values
 from .run import run_node
 
 _D = DRIVER_DEFAULTS  # the values: hardware/defaults.py (shared with the mock)
-#: The driver's parameters, read at configure (command_timeout also while active).
+#: Parameters that take effect while the driver runs; every other one is read at
+#: configure and refused while the driver is configured (cleanup first).
+LIVE_PARAMETERS = frozenset({
+    "state_publish_rate", "diagnostics_rate", "command_timeout", "trajectory_max_start_delay",
+    "link_timeout", "handshake_timeout", "reconnect_backoff_min", "reconnect_backoff_max",
+    "stall_timeout", "stuck_load_cell_samples"})
+#: The driver's parameters; ranges are inclusive (per element for the per-channel lists).
 PARAMETERS = table([
     NodeParameter("port", _D["port"],
-                  "serial port: device path, pty path or any pyserial URL (loop://, socket://)"),
-    NodeParameter("baudrate", _D["baudrate"], "UART baud rate (ignored by ptys and USB CDC)"),
-    NodeParameter("autostart", _D["autostart"], "configure and activate at start-up"),
+                  "serial port: device path, pty path or any pyserial URL (loop://, socket://); "
+                  "read at configure"),
+    NodeParameter("baudrate", _D["baudrate"], "UART baud rate (ignored by ptys and USB CDC)",
+                  range=(1200, 20_000_000)),
+    NodeParameter("autostart", _D["autostart"], "configure and activate at start-up",
+                  read_only=True),
     NodeParameter("arm_file", _D["arm_file"],
-                  "arm YAML for the take-up compliance of the tension loop ('' = Table I)"),
-    NodeParameter("state_publish_rate", _D["state_publish_rate"], "tendon_states publish rate, Hz"),
-    NodeParameter("diagnostics_rate", _D["diagnostics_rate"], "/diagnostics publish rate, Hz"),
+                  "arm YAML for the take-up compliance of the tension loop ('' = Table I); "
+                  "read at configure"),
+    NodeParameter("state_publish_rate", _D["state_publish_rate"],
+                  "tendon_states publish rate, Hz", range=(1.0, 1000.0)),
+    NodeParameter("diagnostics_rate", _D["diagnostics_rate"], "/diagnostics publish rate, Hz",
+                  range=(0.1, 100.0)),
     NodeParameter("command_timeout", _D["command_timeout"],
                   "a streamed tension_command older than this (s) holds the safe pretension "
-                  "(trajectories hold their last point instead)"),
+                  "(trajectories hold their last point instead)", range=(0.01, 3600.0)),
     NodeParameter("trajectory_max_start_delay", _D["trajectory_max_start_delay"],
                   "a tension_trajectory stamped to start more than this (s) ahead of the "
-                  "node's clock is rejected"),
+                  "node's clock is rejected", range=(0.0, 60.0)),
     NodeParameter("link_timeout", _D["link_timeout"],
-                  "no valid frame for this long (s) -> motors off, link ERROR"),
+                  "no valid frame for this long (s) -> motors off, link ERROR",
+                  range=(0.005, 5.0)),
     NodeParameter("handshake_timeout", _D["handshake_timeout"],
-                  "time to wait for the device's INFO reply, s"),
+                  "time to wait for the device's INFO reply, s", range=(0.01, 30.0)),
     NodeParameter("reconnect_backoff_min", _D["reconnect_backoff_min"],
-                  "first reconnect delay, s (doubles up to the max)"),
+                  "first reconnect delay, s (doubles up to the max)", range=(0.001, 60.0)),
     NodeParameter("reconnect_backoff_max", _D["reconnect_backoff_max"],
-                  "longest reconnect delay, s"),
+                  "longest reconnect delay, s (>= reconnect_backoff_min)",
+                  range=(0.001, 600.0)),
     NodeParameter("tension_min", _D["tension_min"],
-                  "pretension floor held while enabled, N (commands below are raised)"),
+                  "pretension floor held while enabled, N (commands below are raised; below "
+                  "tension_max)", range=(0.0, 1000.0)),
     NodeParameter("tension_max", _D["tension_max"],
-                  "largest tension ever commanded, N (0 = the arm file's limit)"),
+                  "largest tension ever commanded, N (0 = the arm file's limit; below "
+                  "abort_tension)", range=(0.0, 10000.0)),
     NodeParameter("abort_tension", _D["abort_tension"],
-                  "measured tension above this -> motors off, fault latched, N"),
+                  "measured tension above this -> motors off, fault latched, N (above "
+                  "tension_max)", range=(1.0, 20000.0)),
     NodeParameter("tension_time_constant", _D["tension_time_constant"],
-                  "time constant of the outer tension loop, s"),
+                  "time constant of the outer tension loop, s", range=(0.001, 10.0)),
     NodeParameter("tension_rate_limit", _D["tension_rate_limit"],
-                  "slew limit of the tension setpoint, N/s"),
+                  "slew limit of the tension setpoint, N/s", range=(0.1, 1.0e5)),
     NodeParameter("position_rate_limit", _D["position_rate_limit"],
-                  "speed limit of the position reference, m/s"),
+                  "speed limit of the position reference, m/s", range=(1.0e-4, 10.0)),
     NodeParameter("max_following_error", _D["max_following_error"],
-                  "clamp of the position reference around the encoder, m"),
+                  "clamp of the position reference around the encoder, m",
+                  range=(1.0e-5, 1.0)),
     NodeParameter("stall_timeout", _D["stall_timeout"],
-                  "full duty without encoder motion for this long -> stall fault, s"),
+                  "full duty without encoder motion for this long -> stall fault, s",
+                  range=(0.01, 60.0)),
     NodeParameter("stuck_load_cell_samples", _D["stuck_load_cell_samples"],
-                  "identical raw load-cell readings in a row -> fault (0 = off)"),
+                  "identical raw load-cell readings in a row -> fault (0 = off)",
+                  range=(0, 1_000_000)),
     NodeParameter("realtime_priority", _D["realtime_priority"],
-                  "SCHED_FIFO priority of the control thread (0 = normal scheduling)"),
-    NodeParameter("kp", _D["kp"], "PD proportional gain per channel, duty per count"),
-    NodeParameter("kd", _D["kd"], "PD derivative gain per channel, duty per count/s"),
+                  "SCHED_FIFO priority of the control thread (0 = normal scheduling)",
+                  range=(0, 99)),
+    NodeParameter("kp", _D["kp"], "PD proportional gain per channel, duty per count",
+                  range=(1.0e-9, 1.0)),
+    NodeParameter("kd", _D["kd"], "PD derivative gain per channel, duty per count/s",
+                  range=(0.0, 1.0)),
     NodeParameter("metres_per_count", _D["metres_per_count"],
-                  "tendon take-up per encoder count per channel, m"),
+                  "tendon take-up per encoder count per channel, m", range=(1.0e-9, 1.0e-2)),
     NodeParameter("newtons_per_count", _D["newtons_per_count"],
-                  "load-cell gain per channel, N per raw count"),
+                  "load-cell gain per channel, N per raw count", range=(1.0e-9, 10.0)),
     NodeParameter("load_cell_offset", _D["load_cell_offset"],
-                  "load-cell offset per channel, raw counts (tare adds to it)"),
+                  "load-cell offset per channel, raw counts (tare adds to it)",
+                  range=(-2.0 ** 31, 2.0 ** 31)),
     NodeParameter("tendon_stiffness", _D["tendon_stiffness"],
-                  "tendon spring stiffness per channel, N/m (tension loop model)"),
+                  "tendon spring stiffness per channel, N/m (tension loop model)",
+                  range=(1.0, 1.0e9)),
 ])
 
 
@@ -133,16 +159,41 @@ class DriverNode(LifecycleNode):
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
-        for prm in params:
-            if prm.name not in PARAMETERS:
-                continue
-            v = prm.value
-            reason = _check_parameter(prm.name, v)
-            if reason:
-                return SetParametersResult(successful=False, reason=f"{prm.name}: {reason}")
-            if prm.name == "command_timeout" and self.core is not None:
-                self.core.config.command_timeout = float(v)
+        changes = {prm.name: _plain(prm.value) for prm in params if prm.name in PARAMETERS}
+        reason = ""
+        for name, value in changes.items():
+            reason = reason or PARAMETERS[name].violation(value) or _check_parameter(name, value)
+        fixed = sorted(set(changes) - LIVE_PARAMETERS)
+        if not reason and fixed and self.core is not None:
+            reason = (f"{', '.join(fixed)}: read at configure, and the driver is configured: "
+                      "deactivate and cleanup it (lifecycle), set, then configure again")
+        if not reason:
+            reason = cross_check(values(self, PARAMETERS, changes))
+        if reason:
+            self.get_logger().warning(f"parameter change rejected: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        self._apply_live(changes)
         return SetParametersResult(successful=True)
+
+    def _apply_live(self, changes: dict[str, object]) -> None:
+        """Run-time parameters take effect at once (the others at the next configure)."""
+        if "diagnostics_rate" in changes:
+            self._diag_timer.timer_period_ns = int(1e9 / changes["diagnostics_rate"])
+        if "state_publish_rate" in changes and self._state_timer is not None:
+            self._state_timer.timer_period_ns = int(1e9 / changes["state_publish_rate"])
+        if self.core is None:
+            return
+        config = self.core.config  # read by the control thread on every use
+        for name, field_name in (("command_timeout", "command_timeout"),
+                                 ("trajectory_max_start_delay", "max_start_delay"),
+                                 ("link_timeout", "link_timeout"),
+                                 ("handshake_timeout", "handshake_timeout"),
+                                 ("reconnect_backoff_min", "reconnect_min"),
+                                 ("reconnect_backoff_max", "reconnect_max"),
+                                 ("stall_timeout", "stall_timeout"),
+                                 ("stuck_load_cell_samples", "stuck_load_cell_samples")):
+            if name in changes:
+                setattr(config, field_name, changes[name])
 
     def _param(self, name: str):
         return self.get_parameter(name).value
@@ -436,28 +487,61 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
     return [link, control, channels]
 
 
+def _plain(value):
+    """rclpy gives number arrays as array.array; the table checks lists."""
+    return value if isinstance(value, (str, bool, int, float)) else list(value)
+
+
+_PER_CHANNEL = ("kp", "kd", "metres_per_count", "newtons_per_count", "load_cell_offset",
+                "tendon_stiffness")
+
+
 def _check_parameter(name: str, value) -> str:
-    """'' if acceptable, else the reason it is rejected."""
-    positive = {"state_publish_rate", "diagnostics_rate", "command_timeout", "link_timeout",
-                "trajectory_max_start_delay",
-                "handshake_timeout", "reconnect_backoff_min", "reconnect_backoff_max",
-                "abort_tension", "tension_time_constant", "tension_rate_limit",
-                "position_rate_limit", "max_following_error", "stall_timeout", "baudrate"}
-    arrays = {"kp", "kd", "metres_per_count", "newtons_per_count", "load_cell_offset",
-              "tendon_stiffness"}
-    if name in positive and not (isinstance(value, (int, float)) and math.isfinite(value)
-                                 and value > 0):
-        return f"must be a finite number > 0, got {value!r}"
-    if name in ("stuck_load_cell_samples", "realtime_priority") and not 0 <= value <= 100000:
-        return f"must be >= 0, got {value!r}"
-    if name in ("tension_min", "tension_max") and not (math.isfinite(value) and value >= 0):
-        return f"must be >= 0, got {value!r}"
-    if name in arrays:
+    """'' if acceptable on its own (beyond the table's type and range), else why not."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{name}: must be finite, got {value!r}"
+    if name in _PER_CHANNEL:
         arr = np.asarray(value, dtype=float)
         if arr.size not in (1, 9) or not np.all(np.isfinite(arr)):
-            return f"needs 1 or 9 finite values, got {list(value)}"
-        if name != "load_cell_offset" and name != "kd" and np.any(arr <= 0):
-            return f"values must be > 0, got {list(value)}"
+            return f"{name}: needs 1 or 9 finite values (one per tendon), got {list(value)}"
+    return ""
+
+
+@functools.lru_cache(maxsize=8)
+def _arm_tension_max(arm_file: str) -> float:
+    return float(load_arm(arm_file or None).limits.tension_max)
+
+
+def cross_check(v: dict[str, object]) -> str:
+    """'' if the parameter values ``v`` (all of them) fit together, else why not: the
+    constraints configure would otherwise fail on, checked when a value is set."""
+    try:
+        arm_max = _arm_tension_max(v["arm_file"])
+    except (ArmParamsError, OSError, ValueError) as exc:
+        return f"arm_file: {exc}"
+    tension_max = v["tension_max"] or arm_max
+    where = f"tension_max {tension_max:g} N" + ("" if v["tension_max"] else
+                                                 " (0 = the arm file's limit)")
+    if v["tension_min"] >= tension_max:
+        return f"tension_min {v['tension_min']:g} N must be below {where}"
+    if v["abort_tension"] <= tension_max:
+        return (f"abort_tension {v['abort_tension']:g} N must be above {where}; to raise "
+                "both, set them in one call")
+    if v["reconnect_backoff_min"] > v["reconnect_backoff_max"]:
+        return (f"reconnect_backoff_min {v['reconnect_backoff_min']:g} s must not exceed "
+                f"reconnect_backoff_max {v['reconnect_backoff_max']:g} s")
+    try:  # everything else configure checks (e.g. the per-channel limits)
+        ControllerConfig.from_values(
+            kp=v["kp"], kd=v["kd"], metres_per_count=v["metres_per_count"],
+            tension_min=v["tension_min"], tension_max=tension_max,
+            abort_tension=v["abort_tension"], tension_time_constant=v["tension_time_constant"],
+            tension_rate_limit=v["tension_rate_limit"],
+            position_rate_limit=v["position_rate_limit"],
+            max_following_error=v["max_following_error"])
+        Calibration.from_values(v["metres_per_count"], v["newtons_per_count"],
+                                v["load_cell_offset"])
+    except (ValueError, SensorCalibrationError) as exc:
+        return str(exc)
     return ""
 
 

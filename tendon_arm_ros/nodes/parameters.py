@@ -24,7 +24,7 @@ class NodeParameter:
     name: str
     default: object
     description: str
-    range: tuple[float, float] | None = None   # inclusive; scalars only
+    range: tuple[float, float] | None = None   # inclusive; a number list: every element
     choices: tuple[str, ...] | None = None     # the accepted values of a string
     read_only: bool = False                    # fixed once the node has started
 
@@ -35,10 +35,14 @@ class NodeParameter:
                 repr(c) if c == "" else c for c in self.choices)
         if self.range is not None:
             lo, hi = self.range
-            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
+            # rclpy enforces a range on scalars only; a number list's range is shown by
+            # the descriptor and checked by the node (violation())
+            sample = self.default[0] if isinstance(self.default, list) and self.default \
+                else self.default
+            if isinstance(sample, bool) or not isinstance(sample, (int, float)):
                 raise TypeError(f"parameter {self.name}: a range needs a number default, "
                                 f"got {self.default!r}")
-            if isinstance(self.default, int):
+            if isinstance(sample, int):
                 d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
             else:
                 d.floating_point_range = [FloatingPointRange(from_value=float(lo),
@@ -67,8 +71,10 @@ class NodeParameter:
                     f"{default!r}")
         if self.range is not None:
             lo, hi = self.range
-            if not lo <= value <= hi:
-                return f"{self.name}: {value!r} is outside [{lo}, {hi}]"
+            outside = [v for v in (value if isinstance(value, list) else [value])
+                       if not lo <= v <= hi]  # NaN is outside too
+            if outside:
+                return f"{self.name}: {outside[0]!r} is outside [{lo}, {hi}]"
         if self.choices is not None and value not in self.choices:
             return f"{self.name}: {value!r} is not one of {list(self.choices)}"
         return ""
