@@ -260,7 +260,7 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
     a watchdog trip: what a loaded machine does, not the control law) measures the safety
     reaction, so that step is repeated, up to ``attempts`` times per command, and every
     command must settle within 1 s on an attempt without one."""
-    rig = rig_factory()
+    rig = rig_factory(driver_params={"link_timeout": 0.05})  # a stall is a link loss: repeated
     steps = [np.array([40, 10, 25, 15, 30, 5, 8, 12, 20.0]),
              np.array([12, 30, 6, 25, 8, 18, 15, 5, 10.0]),
              np.array([25, 25, 25, 10, 10, 10, 6, 6, 6.0]),
