@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from conftest import wait_for
@@ -127,18 +128,37 @@ def test_bringup_port_drives_an_existing_device_without_starting_a_mock(ros, tmp
         device.stop()
 
 
-def test_bringup_stops_everything_when_a_child_dies(ros, tmp_path):
+def _start_bringup(ros, tmp_path, *extra: str):
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.nodes.bringup import main; "
-           "sys.exit(main())", "--log-dir", str(tmp_path)]
+           "sys.exit(main())", "--log-dir", str(tmp_path), *extra]
     proc = subprocess.Popen(cmd, env=ros.env, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")),
                               daemon=True)
     reader.start()
+    return proc, lines, reader
+
+
+def _pids(lines: list[str], verb: str = "started") -> dict[str, int]:
+    return {n: int(p) for n, p in re.findall(rf"{verb} (\S+) \(pid (\d+)\)", "".join(lines))}
+
+
+def test_bringup_respawns_a_child_and_gives_up_after_its_limit(ros, tmp_path):
+    proc, lines, reader = _start_bringup(ros, tmp_path, "--respawn-limit", "1",
+                                         "--respawn-delay", "0.2")
+    pids: list[int] = []
     try:
         assert wait_for(lambda: "stack up" in "".join(lines), timeout=60), lines
-        pids = dict(re.findall(r"started (\S+) \(pid (\d+)\)", "".join(lines)))
-        os.kill(int(pids["fk_node"]), signal.SIGKILL)
+        started = _pids(lines)
+        pids = list(started.values())
+        os.kill(started["fk_node"], signal.SIGKILL)
+        assert wait_for(lambda: "fk_node" in _pids(lines, "respawned"), timeout=30), lines
+        text = "".join(lines)
+        assert "fk_node exited with -9; respawning in 0.2 s (restart 1 of 1)" in text, text
+        again = _pids(lines, "respawned")["fk_node"]
+        pids.append(again)
+        assert again != started["fk_node"] and proc.poll() is None
+        os.kill(again, signal.SIGKILL)  # the limit is reached: the stack stops
         code = proc.wait(timeout=40)
     finally:
         if proc.poll() is None:
@@ -146,5 +166,82 @@ def test_bringup_stops_everything_when_a_child_dies(ros, tmp_path):
         reader.join(timeout=5)
     text = "".join(lines)
     assert code == 1, text
-    assert re.search(r"fk_node exited with -9; stopping the rest", text), text
-    assert not [p for p in map(int, pids.values()) if _alive(p)], text
+    assert re.search(r"fk_node exited with -9 and is not respawned \(1 restarts allowed\); "
+                     r"stopping the rest", text), text
+    assert not [p for p in pids if _alive(p)], text
+
+
+def test_mock_killed_mid_motion_is_respawned_and_nothing_moves_until_enable(ros, tmp_path):
+    """The mock dies during a trajectory; bringup respawns it, the driver reconnects, and
+    the motors stay off: no motion until enable, and the old trajectory never resumes."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from stack_helpers import call
+    from std_srvs.srv import SetBool
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from tendon_arm_ros.interfaces import JOINT_NAMES
+    from tendon_arm_ros.nodes.messages import COMMAND_QOS, STATE_QOS
+
+    proc, lines, reader = _start_bringup(ros, tmp_path, "--respawn-delay", "0.5",
+                                         "-p", "driver_node:link_timeout:=0.25")
+    try:
+        probe = ros.node("respawn_probe", namespace="/tendon_arm")
+        states = Inbox(probe, JointState, "tendon_states", STATE_QOS)
+        diagnostics = Inbox(probe, DiagnosticArray, "/diagnostics", 10)
+        trajectories = probe.create_publisher(JointTrajectory, "tension_trajectory",
+                                              COMMAND_QOS)
+        enable = probe.create_client(SetBool, "enable")
+
+        def control(key: str) -> str | None:
+            for msg in reversed(diagnostics.messages):
+                for status in msg.status:
+                    values = {kv.key: kv.value for kv in status.values}
+                    if key in values:
+                        return values[key]
+            return None
+
+        def stamp(msg) -> float:
+            return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+        assert wait_for(lambda: control("motors_on") == "True" and len(states) > 20, 90), lines
+        traj = JointTrajectory(joint_names=list(JOINT_NAMES))
+        for t in (4.0, 10.0):
+            point = JointTrajectoryPoint(effort=[30.0] * 9)
+            point.time_from_start.sec = int(t)
+            traj.points.append(point)
+        t0 = time.time()
+        trajectories.publish(traj)
+        assert wait_for(lambda: min(states.latest().effort) > 8.0, 20), states.latest()
+        reconnects = int(control("reconnects"))
+        os.kill(_pids(lines)["mock_hardware_node"], signal.SIGKILL)  # mid-motion
+        assert wait_for(lambda: "mock_hardware_node" in _pids(lines, "respawned"), 30), lines
+        assert wait_for(lambda: int(control("reconnects")) > reconnects
+                        and control("state") == "ok", 40), lines
+        # reconnected to the new mock: fresh readings, motors off, the arm slack
+        n = len(states)
+        assert wait_for(lambda: len(states) > n + 200, 30)
+        assert control("motors_on") == "False" and "link lost" in control("dropped")
+        assert max(max(m.effort) for m in states.messages[n:]) < 5.0
+        response = call(enable, SetBool.Request(data=True))
+        assert response.success, response.message
+        enabled = time.time()
+        assert wait_for(lambda: control("motors_on") == "True", 20), lines
+        # long past the old trajectory's end: the pretension only, never its 30 N
+        settled = max(t0 + 12.0, enabled + 2.0)
+        assert wait_for(lambda: stamp(states.latest()) > settled, 40)
+        after = [m for m in states.messages if stamp(m) > t0 + 10.5]
+        assert control("command") == "none"
+        # (enabling a slack arm overshoots its 2 N pretension by a few newtons; the old
+        # trajectory would hold 30 N here)
+        assert after and max(max(m.effort) for m in after) < 20.0
+        assert max(states.latest().effort) < 5.0, states.latest().effort
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            code = proc.wait(timeout=40)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+        reader.join(timeout=5)
+    assert code == 0, "".join(lines)

@@ -5,10 +5,14 @@ must not share a GIL with IK solves (docs/ros.md has the jitter measured both
 ways).  ``--compose`` runs them all in this process on one MultiThreadedExecutor;
 ``--port DEVICE`` drives a real serial device instead of the mock.  Ctrl-C or
 SIGTERM stops every child: ik, fk, driver, then the mock, each given SIGINT,
-then SIGTERM, then SIGKILL after a deadline.
+then SIGTERM, then SIGKILL after a deadline.  A child that exits on its own is
+respawned like launch's ``respawn`` (back-off 1 s doubling to 10 s, at most
+``--respawn-limit`` times), so a dead mock comes back and the driver's reconnect
+is what a user sees (its motors stay off until ``enable``).
 
     bringup [--namespace /tendon_arm] [--port /dev/ttyACM0] [--compose]
             [--arm-file arm.yaml] [--params-file extra.yaml ...] [-p node:name:=value ...]
+            [--respawn-limit 5] [--respawn-delay 1.0]
 """
 
 from __future__ import annotations
@@ -122,12 +126,31 @@ def _die_with_parent() -> None:
         _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
+@dataclass(frozen=True)
+class RespawnPolicy:
+    """Restart a child that exits, like launch's ``respawn``: after ``delay`` seconds,
+    doubling with every restart of that child up to ``max_delay``, at most ``limit``
+    restarts per child (0 = never restart)."""
+
+    limit: int = 5
+    delay: float = 1.0
+    max_delay: float = 10.0
+
+    def delay_after(self, restarts: int) -> float:
+        return min(self.delay * 2.0 ** restarts, self.max_delay)
+
+
 class Stack:
     """The stack as child processes; a context manager that always stops them."""
 
     def __init__(self, config: StackConfig, *, env: dict[str, str] | None = None,
-                 log_dir: Path | None = None, stop_timeout: float = 8.0) -> None:
+                 log_dir: Path | None = None, stop_timeout: float = 8.0,
+                 respawn: RespawnPolicy | None = None) -> None:
         self.config = config
+        self.respawn = respawn or RespawnPolicy(limit=0)
+        self.restarts: dict[str, int] = {}
+        self._specs: dict[str, NodeSpec] = {}
+        self._due: dict[str, float] = {}  # child -> monotonic time of its restart
         self.env = dict(os.environ if env is None else env)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
         self.log_dir = log_dir
@@ -153,15 +176,19 @@ class Stack:
         return self
 
     def _spawn(self, spec: NodeSpec) -> None:
+        self._specs[spec.name] = spec
         out = None
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-            out = open(self.log_dir / f"{spec.name}.log", "w")  # noqa: SIM115 (closed in stop)
+            # appended: a respawned child's log follows its predecessor's
+            mode = "a" if spec.name in self.restarts else "w"
+            out = open(self.log_dir / f"{spec.name}.log", mode)  # noqa: SIM115 (closed in stop)
             self._logs.append(out)
         self.children[spec.name] = subprocess.Popen(
             self.command(spec), env=self.env, stdout=out, stderr=subprocess.STDOUT if out
             else None, start_new_session=True, preexec_fn=_die_with_parent)
-        print(f"bringup: started {spec.name} (pid {self.children[spec.name].pid})",
+        verb = "respawned" if spec.name in self.restarts else "started"
+        print(f"bringup: {verb} {spec.name} (pid {self.children[spec.name].pid})",
               file=sys.stderr, flush=True)
 
     def _wait_for_pty(self, timeout: float = 30.0) -> None:
@@ -179,6 +206,31 @@ class Stack:
     def exited(self) -> dict[str, int]:
         """Children that have stopped, with their exit codes."""
         return {n: p.returncode for n, p in self.children.items() if p.poll() is not None}
+
+    def supervise(self) -> dict[str, int]:
+        """Respawn children that exited, within the policy; call it periodically.
+
+        Returns the children that exited and will not be restarted (their limit is
+        reached), with their exit codes; empty while the stack is whole or recovering.
+        """
+        now = time.monotonic()
+        given_up: dict[str, int] = {}
+        for name, code in self.exited().items():
+            restarts = self.restarts.get(name, 0)
+            if restarts >= self.respawn.limit:
+                given_up[name] = code
+                continue
+            if name not in self._due:
+                delay = self.respawn.delay_after(restarts)
+                self._due[name] = now + delay
+                print(f"bringup: {name} exited with {code}; respawning in {delay:g} s "
+                      f"(restart {restarts + 1} of {self.respawn.limit})", file=sys.stderr,
+                      flush=True)
+            elif now >= self._due[name]:
+                del self._due[name]
+                self.restarts[name] = restarts + 1
+                self._spawn(self._specs[name])
+        return given_up
 
     def stop(self) -> dict[str, int]:
         """Stop every child (SIGINT, then SIGTERM, then SIGKILL); their exit codes."""
@@ -293,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-p", "--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                    help="set one parameter of one node, e.g. ik_node:speed:=0.1")
     p.add_argument("--log-dir", type=Path, help="write each child's output to DIR/<node>.log")
+    p.add_argument("--respawn-limit", type=int, default=5, metavar="N",
+                   help="restart a node that exits at most N times (0 = stop the stack "
+                        "instead; default %(default)s); not with --compose")
+    p.add_argument("--respawn-delay", type=float, default=1.0, metavar="S",
+                   help="first restart after S seconds, doubling per restart up to 10 s "
+                        "(default %(default)s)")
     return p
 
 
@@ -319,14 +377,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         finally:
             if config.link_dir is not None:
                 _cleanup_dir(config.link_dir)
-    stack = Stack(config, log_dir=args.log_dir)
+    stack = Stack(config, log_dir=args.log_dir, respawn=RespawnPolicy(
+        limit=args.respawn_limit, delay=args.respawn_delay))
     try:
         stack.start()
         print("bringup: stack up; Ctrl-C to stop", file=sys.stderr, flush=True)
         while not stop.wait(0.2):
-            dead = stack.exited()
+            dead = stack.supervise()
             if dead:
-                print(f"bringup: {', '.join(f'{n} exited with {c}' for n, c in dead.items())}; "
+                print(f"bringup: {', '.join(f'{n} exited with {c}' for n, c in dead.items())}"
+                      f" and is not respawned ({args.respawn_limit} restarts allowed); "
                       "stopping the rest", file=sys.stderr, flush=True)
                 return 1
         return 0
