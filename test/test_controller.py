@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tendon_arm_ros import sim as mcu_sim
+from tendon_arm_ros import sim
 from tendon_arm_ros.hardware.controller import (
     ControllerConfig,
     TensionController,
@@ -35,8 +35,8 @@ def _closed_loop(command, seconds: float = 1.2, delay_ticks: int = 2,
 
     ``command`` is a (9,) constant or a function of the time (s) giving the (9,)
     command; ``rate`` likewise the planned tension rate handed to the controller."""
-    provider = mcu_sim.ModelShapeProvider(ARM)
-    plant = mcu_sim.TendonPlant(provider)
+    provider = sim.ModelShapeProvider(ARM)
+    plant = sim.TendonPlant(provider)
     ctl = TensionController(config or _config())
     stiffness = np.full(9, 2e4)
     pipeline = [np.zeros(9)] * delay_ticks  # frames in flight on the link
@@ -247,8 +247,8 @@ def _follow_plan(times: np.ndarray, efforts: np.ndarray, feedforward: bool,
     """Execute a tension trajectory with the controller on the simulated plant, as the
     driver does (linear interpolation, the segment's slope as the planned rate); the
     plant's tip (its quasi-static shape) at every millisecond."""
-    provider = mcu_sim.ModelShapeProvider(ARM)
-    plant = mcu_sim.TendonPlant(provider)
+    provider = sim.ModelShapeProvider(ARM)
+    plant = sim.TendonPlant(provider)
     ctl = TensionController(_config())
     pipeline = [np.zeros(9)] * 2
     tips, stamps = [], []

@@ -1,4 +1,4 @@
-"""The layers of the package import only downwards (README.md, "Layout").
+"""The layers of the package import only downwards (docs/design.md, section 2).
 
 ``model/`` is the paper's mechanics and imports no other layer; ``hardware/`` is the host
 side of the serial link and imports nothing of the simulator (``physics/``, ``sim/``); no

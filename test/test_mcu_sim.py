@@ -13,18 +13,18 @@ from conftest import wait_for
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tendon_arm_ros import sim as mcu_sim
+from tendon_arm_ros import sim
 from tendon_arm_ros.hardware import protocol as p
 from tendon_arm_ros.model.params import load_arm
 
 ARM = load_arm()
 
 
-def _mcu(**kw) -> mcu_sim.SimulatedMcu:
-    return mcu_sim.SimulatedMcu(mcu_sim.TendonPlant(mcu_sim.ModelShapeProvider(ARM)), **kw)
+def _mcu(**kw) -> sim.SimulatedMcu:
+    return sim.SimulatedMcu(sim.TendonPlant(sim.ModelShapeProvider(ARM)), **kw)
 
 
-def _settle_plant(plant: mcu_sim.TendonPlant, duty: np.ndarray, seconds: float) -> None:
+def _settle_plant(plant: sim.TendonPlant, duty: np.ndarray, seconds: float) -> None:
     provider = plant.provider
     for k in range(int(seconds * 1000)):
         if k % 10 == 0:
@@ -33,7 +33,7 @@ def _settle_plant(plant: mcu_sim.TendonPlant, duty: np.ndarray, seconds: float) 
 
 
 def test_tension_emerges_from_motor_position() -> None:
-    plant = mcu_sim.TendonPlant(mcu_sim.ModelShapeProvider(ARM))
+    plant = sim.TendonPlant(sim.ModelShapeProvider(ARM))
     assert np.all(plant.tension == 0)  # slack at rest
     duty = np.zeros(9)
     duty[0] = 0.05  # 0.25 N m: wind tendon_1_1 in against its spring
@@ -48,7 +48,7 @@ def test_tension_emerges_from_motor_position() -> None:
 def test_shape_shortens_paths_and_couples_tendons() -> None:
     """Pulling all three tip tendons compresses the soft tip: the same take-up gives much
     less tension than on the stiff base tendons (spring in series with the arm)."""
-    plant = mcu_sim.TendonPlant(mcu_sim.ModelShapeProvider(ARM))
+    plant = sim.TendonPlant(sim.ModelShapeProvider(ARM))
     take_up = np.full(9, 0.002 + plant.params.initial_slack)
     plant.angle = take_up / plant.params.spool_radius
     for _ in range(50):  # the fixed point of shape and tension
@@ -85,7 +85,7 @@ def test_streams_only_after_hello_and_reports_round_trip() -> None:
 
 
 def test_sensors_quantise_offset_and_noise() -> None:
-    sensors = mcu_sim.SensorParams(load_cell_offset=np.full(9, 1000.0), load_cell_noise=0.05)
+    sensors = sim.SensorParams(load_cell_offset=np.full(9, 1000.0), load_cell_noise=0.05)
     mcu = _mcu(sensors=sensors)
     mcu.plant.angle = np.full(9, 1.2345)
     counts = mcu.encoder_counts()
@@ -138,7 +138,7 @@ def _handshake(port: serial.SerialBase, token: int = 5) -> p.Info:
 
 def test_real_bytes_over_a_pty_with_link_and_unplug(tmp_path) -> None:
     link = tmp_path / "tty_arm"
-    server = mcu_sim.PtyMcuServer(_mcu(), port_link=str(link))
+    server = sim.PtyMcuServer(_mcu(), port_link=str(link))
     server.start()
     try:
         assert os.path.realpath(link) == server.port_path
@@ -179,7 +179,7 @@ def test_real_bytes_over_a_pty_with_link_and_unplug(tmp_path) -> None:
 
 
 def test_device_process_reports_telemetry_and_takes_faults() -> None:
-    device = mcu_sim.McuProcess(mcu_sim.MockConfig(realtime_priority=0))
+    device = sim.McuProcess(sim.MockConfig(realtime_priority=0))
     try:
         assert device.port_path.startswith("/dev/")
         assert wait_for(lambda: device.latest is not None, 10.0)
@@ -210,13 +210,13 @@ def test_physics_shape_provider(tmp_path) -> None:
     path = tmp_path / "physics_arm.yaml"
     path.write_text(yaml.safe_dump(data))
     arm = load_arm(path)
-    provider = mcu_sim.shape_provider(arm, physics=True)
-    assert isinstance(provider, mcu_sim.PhysicsShapeProvider)
+    provider = sim.shape_provider(arm, physics=True)
+    assert isinstance(provider, sim.PhysicsShapeProvider)
     shape = provider.solve(np.full(9, 5.0))
-    model = mcu_sim.ModelShapeProvider(arm).solve(np.full(9, 5.0))
+    model = sim.ModelShapeProvider(arm).solve(np.full(9, 5.0))
     assert shape.converged and shape.markers.shape == (6, 3)
     assert np.isfinite(shape.tendon_lengths).all()
-    plant = mcu_sim.TendonPlant(provider)
+    plant = sim.TendonPlant(provider)
     duty = np.r_[np.zeros(6), np.full(3, 0.02)]
     for k in range(200):
         if k % 50 == 0:
@@ -237,7 +237,7 @@ def test_physics_shape_provider_friction_follows_the_tension_history(tmp_path) -
     data["physics"] = {"friction": {"coefficient": 0.3}}
     path = tmp_path / "friction_arm.yaml"
     path.write_text(yaml.safe_dump(data))
-    provider = mcu_sim.shape_provider(load_arm(path), physics=True)
+    provider = sim.shape_provider(load_arm(path), physics=True)
     up = np.linspace(0.0, 60.0, 7)
     tips_up = {}
     for level in up:

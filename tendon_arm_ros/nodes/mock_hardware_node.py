@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from .. import sim as mcu_sim
+from .. import sim
 from ..diagnosis.recordings import stations_json
 from ..hardware.defaults import MOCK_DEFAULTS
 from ..interfaces import (
@@ -113,7 +113,7 @@ class MockHardwareNode(Node):
         self.create_service(Trigger, MOCK_CLEAR_FAULTS, self._on_clear_faults)
         self._port_path = self.device.port_path
 
-    def _build_device(self) -> mcu_sim.McuProcess:
+    def _build_device(self) -> sim.McuProcess:
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         arm_file = g("physics_file") or g("arm_file") or None
         arm = load_arm(arm_file)  # fails here, with the file's reason, before any process
@@ -126,21 +126,21 @@ class MockHardwareNode(Node):
                   | (stations[:, 1] <= 0) | (stations[:, 1] > 1)):
             raise ValueError(f"marker_stations: sections must be 1..{arm.n_sections} and "
                              f"fractions in (0, 1], got {stations.tolist()}")
-        sensors = mcu_sim.SensorParams(
+        sensors = sim.SensorParams(
             counts_per_rev=g("counts_per_rev"),
             newtons_per_count=np.asarray(g("newtons_per_count"), dtype=float),
             load_cell_offset=np.asarray(g("load_cell_offset"), dtype=float),
             load_cell_noise=g("load_cell_noise"), marker_noise=g("marker_noise"))
-        config = mcu_sim.MockConfig(
+        config = sim.MockConfig(
             arm_file=arm_file, physics=bool(g("physics_file")),
             marker_stations=tuple(map(tuple, stations.tolist())),
-            plant=mcu_sim.PlantParams(spool_radius=g("spool_radius"),
+            plant=sim.PlantParams(spool_radius=g("spool_radius"),
                                       tendon_stiffness=g("tendon_stiffness")),
             sensors=sensors, state_rate_hz=g("state_rate"), watchdog_ms=g("watchdog_ms"),
             shape_rate=g("shape_rate"), telemetry_rate=max(g("marker_rate"), 50.0),
             port_link=g("port_link") or None, seed=g("seed"),
             realtime_priority=g("realtime_priority"))
-        return mcu_sim.McuProcess(config)
+        return sim.McuProcess(config)
 
     # ------------------------------------------------------------------ faults
     def _on_set_parameters(self, params) -> SetParametersResult:
