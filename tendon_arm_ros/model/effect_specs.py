@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import TENDONS_PER_SECTION, ArmParamsError
+from .params import TENDONS_PER_SECTION, ArmParamsError, checked_number
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 TORSION_RATIO = 1.3  # GJ = EI / (1 + Poisson 0.3) when no torsional stiffness is given
@@ -106,20 +106,7 @@ def as_vector(value: Any, length: int, where: str, *, positive: bool = False,
     out = np.empty(length)
     for k, v in enumerate(value):
         at = where if length == 1 else f"{where}[{k}]"
-        if isinstance(v, str):
-            try:
-                v = float(v)  # YAML 1.1 reads 1.0e6 as a string
-            except ValueError:
-                raise ArmParamsError(f"{at}: expected a number, got {v!r}") from None
-        if isinstance(v, bool) or not isinstance(v, int | float | np.number):
-            raise ArmParamsError(f"{at}: expected a number, got {v!r}")
-        if not np.isfinite(v):
-            raise ArmParamsError(f"{at}: must be finite, got {v!r}")
-        if positive and v <= 0:
-            raise ArmParamsError(f"{at}: must be > 0, got {v!r}")
-        if nonnegative and v < 0:
-            raise ArmParamsError(f"{at}: must be >= 0, got {v!r}")
-        out[k] = float(v)
+        out[k] = checked_number(v, at, positive=positive, nonnegative=nonnegative)
     return out
 
 
