@@ -165,7 +165,10 @@ def _tangent_angle(r0: np.ndarray, r1: np.ndarray) -> float:
 @pytest.mark.parametrize("d", [1, -1])
 def test_rod_is_the_closed_form_capstan(arm, moment_law, mu, d):
     t = _straight_then_bent(arm)
-    shape = _rod(arm, t, mu, np.full(9, d), moment_law)
+    # per tendon: the others (straight, never wrapped) are given the opposite direction
+    direction = np.full(9, -d)
+    direction[6] = d
+    shape = _rod(arm, t, mu, direction, moment_law)
     phi = _closed_form_bend(arm, mu, d, moment_law)
     without = _closed_form_bend(arm, 1e-12, d, moment_law)
     assert abs(phi - without) > 0.02  # friction changes the bend by 0.03 to 0.14 rad
