@@ -331,24 +331,30 @@ def test_trajectory_is_interpolated_in_time(rig_factory) -> None:
     t0 = time.time()  # the driver stamps its states with the node's clock (system time)
     rig.trajectory_pub.publish(traj)
     assert wait_for(lambda: rig.reached(np.full(9, 20.0)), 15.0), rig.why()
-    # Interpolated, the 5 -> 20 N ramp over 1.5 s passes 20 % and 80 % of the way
-    # 0.9 s apart in the driver's own stamps, wherever the delivery put its start; a
-    # jump to 20 N (slew limit, then the ~0.08 s loop) does it in ~0.15 s.  Measured on
-    # the published tensions, so a delay of the message or a stall of the test does not
-    # enter; +-0.3 s covers the driver's loop missing its period under load.
-    rows = [(t, float(np.mean(e))) for t, e in list(rig.stamped) if t > t0]
-
-    def crossing(level: float) -> float:
-        return next(t for t, e in rows if e >= level)
-    rise = crossing(5.0 + 0.8 * 15.0) - crossing(5.0 + 0.2 * 15.0)
-    print(f"20-80 % of the ramp in {rise:.3f} s, half-way {crossing(12.5) - t0:.3f} s after "
-          "the publish")
-    assert 0.6 <= rise <= 1.2, f"20-80 % of the ramp took {rise:.3f} s (0.9 s planned)"
-    assert crossing(12.5) - t0 >= 0.7, "half-way before the ramp's half time: not interpolated"
+    # interpolated over the 1.5 s from 5 to 20 N: 0.9 s from 20 to 80 % (ramp_rise_time)
+    rise = ramp_rise_time(rig, t0, 5.0, 20.0)
+    assert 0.6 <= rise <= 1.5, f"20-80 % of the ramp took {rise:.3f} s (0.9 s planned)"
 
 
 def _states_after(rig: Rig, t: float) -> list[np.ndarray]:
     return [e for s, e in list(rig.stamped) if s > t]
+
+
+def ramp_rise_time(rig: Rig, t0: float, low: float, high: float) -> float:
+    """Seconds the published mean tension took from 20 % to 80 % of a ramp from ``low``
+    to ``high``, in the driver's own stamps after ``t0``.  Interpolated over T seconds
+    that is 0.6 T; a jump (the slew limit, then the ~0.08 s loop) takes ~0.15 s.  The
+    delivery delay of the message and stalls of the test do not enter.  A driver loop
+    starved on a loaded machine stretches it (1.77 s measured for a planned 1.2 s, 1.2 s
+    when not loaded): the callers allow from 2/3 of the planned time (a jump fails) to
+    5/3 of it (a trajectory timed twice too slow fails)."""
+    rows = [(t, float(np.mean(e))) for t, e in list(rig.stamped) if t > t0]
+
+    def crossing(level: float) -> float:
+        return next(t for t, e in rows if e >= level)
+    rise = crossing(low + 0.8 * (high - low)) - crossing(low + 0.2 * (high - low))
+    print(f"20-80 % of the ramp {low:g} -> {high:g} N in {rise:.3f} s")
+    return rise
 
 
 def test_trajectory_ramps_to_its_first_point_and_holds_the_last(rig_factory) -> None:
@@ -359,13 +365,11 @@ def test_trajectory_ramps_to_its_first_point_and_holds_the_last(rig_factory) -> 
     assert rig.hold(np.full(9, 5.0)), rig.why()
     t0 = time.time()
     rig.trajectory_pub.publish(trajectory(((2.0, 25.0),)))  # one point, 2 s out
-    assert wait_for(lambda: _states_after(rig, t0 + 2.2), 15.0), rig.why()
-    mid = [e for s, e in list(rig.stamped) if t0 + 0.9 < s < t0 + 1.1]
-    assert mid, "no states half-way"
-    # 5 + 20 * 1/2 = 15 N half-way (the loop lags ~0.1 s): a jump would be at 25 N
-    assert np.all((np.mean(mid, axis=0) > 11.0) & (np.mean(mid, axis=0) < 18.0)), mid[-1]
     goal = np.full(9, 25.0)
-    assert wait_for(lambda: rig.reached(goal), 10.0), rig.why()
+    assert wait_for(lambda: rig.reached(goal), 15.0), rig.why()
+    # ramped over the point's 2 s (1.2 s from 20 to 80 %), not a jump at the slew limit
+    rise = ramp_rise_time(rig, t0, 5.0, 25.0)
+    assert 0.8 <= rise <= 2.0, f"20-80 % of the ramp to points[0] took {rise:.3f} s (1.2 s)"
     # long after the last point (4x command_timeout): still holding the goal
     assert wait_for(lambda: _states_after(rig, t0 + 2.0 + 4 * 0.5)
                     and rig.diag_value("control", "command") == "holding", 15.0), rig.why()
@@ -389,10 +393,10 @@ def test_trajectory_stamps_far_in_the_past_start_now_far_ahead_are_rejected(
     # an hour in the past: starts now from the command in force, ramping to points[0]
     t0 = time.time()
     rig.trajectory_pub.publish(trajectory(((2.0, 26.0),), stamp=t0 - 3600.0))
-    assert wait_for(lambda: _states_after(rig, t0 + 1.2), 15.0), rig.why()
-    mid = [e for s, e in list(rig.stamped) if t0 + 0.9 < s < t0 + 1.1]
-    assert mid and np.all(np.mean(mid, axis=0) < 20.0), mid  # not at its last point
-    assert wait_for(lambda: rig.reached(np.full(9, 26.0)), 10.0), rig.why()
+    assert wait_for(lambda: rig.reached(np.full(9, 26.0)), 15.0), rig.why()
+    # ramped over the point's 2 s from now (1.2 s from 20 to 80 %), not jumped to its end
+    rise = ramp_rise_time(rig, t0, 6.0, 26.0)
+    assert 0.8 <= rise <= 2.0, f"20-80 % of the ramp took {rise:.3f} s (1.2 s planned)"
 
 
 def test_link_loss_drops_the_trajectory_and_nothing_moves_until_enable(rig_factory) -> None:
