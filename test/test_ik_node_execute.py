@@ -11,6 +11,8 @@ from stack_helpers import Inbox, call
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 GOAL = (0.15, 0.10, -1.30)
+EXECUTE_RMS_M = 0.003  # planned vs measured tip at the waypoint times (docs/ros.md)
+EXECUTE_SETTLED_M = 0.0006  # held at the goal after the motion (docs/ros.md)
 
 
 def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
@@ -67,12 +69,12 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
                        f"({[a['link_losses'] for a in attempts]} link losses); driver log in "
                        f"{tmp_path / 'logs'}")
         a = clean[0]
-        # Tolerances: the driver holds each tension to +-2 % (or 0.2 N) after a 1 s settle
-        # (issue 3), which at these tensions moves the tip by a few mm; the mock's motion
-        # capture adds 0.5 mm noise; while moving at 0.05 m/s the tension loop (80 ms
-        # time constant plus the motor) lags the plan by ~0.1-0.2 s, i.e. 5-10 mm.
-        assert a["final"] < 0.005
-        assert a["rms"] < 0.015
+        # At the claims (docs/ros.md): with the planned tension rate fed forward the
+        # measured tip is on the plan at the waypoint times to <= 3 mm RMS (measured 1.9
+        # and 2.8 mm), and holds the goal to <= 0.6 mm (measured 0.1-0.4 mm; the mock's
+        # motion capture adds 0.5 mm noise per sample, averaged here).
+        assert a["final"] <= EXECUTE_SETTLED_M
+        assert a["rms"] <= EXECUTE_RMS_M
         # and it really moved: the goal is 14 cm from the straight arm's tip
         assert a["moved"] > 0.1
     finally:
