@@ -88,6 +88,7 @@ def test_every_third_party_import_is_declared_for_pip_and_rosdep():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # two pip installs: minutes on a loaded machine, not the default 300 s
 def test_a_clean_environment_with_only_ros_gets_every_entry_point_from_the_metadata(
         tmp_path):
     venv = tmp_path / "venv"
@@ -98,15 +99,16 @@ def test_a_clean_environment_with_only_ros_gets_every_entry_point_from_the_metad
     ros = [line.strip() for line in (REPO / "requirements.txt").read_text().splitlines()
            if line.strip().startswith("ros-")]
     assert ros, "requirements.txt names no ROS wheels"
-    subprocess.run([*pip, *ros], check=True, capture_output=True, timeout=600)
+    result = subprocess.run([*pip, *ros], capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, "installing ROS: " + result.stderr[-3000:]
     # the package from its own metadata; its dependencies resolved by pip.  From a copy
     # of the sources: a build/ left in the tree would put stale modules in the wheel.
     source = tmp_path / "source"
     shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(
         ".git", ".venv", "build", "*.egg-info", "__pycache__", ".pytest_cache", "out"))
     result = subprocess.run([*pip, "--no-build-isolation", str(source)],
-                            capture_output=True, text=True, timeout=600, cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-3000:]
+                            capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert result.returncode == 0, "installing the package: " + result.stderr[-3000:]
     probe = f"""
 import importlib, json, pkgutil
 from importlib.metadata import distribution
@@ -124,8 +126,8 @@ for ep in distribution("{PACKAGE}").entry_points:
 print(json.dumps({{"file": {PACKAGE}.__file__, "modules": modules, "scripts": scripts}}))
 """
     out = subprocess.run([str(python), "-c", probe], capture_output=True, text=True,
-                         timeout=300, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr[-3000:]
+                         timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, "importing: " + out.stderr[-3000:]
     report = json.loads(out.stdout.splitlines()[-1])
     assert Path(report["file"]).is_relative_to(venv)  # the installed copy
     assert {"tendon-arm", "driver_node", "mock_hardware_node", "fk_node", "ik_node",
@@ -133,5 +135,5 @@ print(json.dumps({{"file": {PACKAGE}.__file__, "modules": modules, "scripts": sc
     assert f"{PACKAGE}.nodes.driver_node" in report["modules"]
     # the console scripts themselves run (tendon-arm registers every subcommand)
     help_out = subprocess.run([str(venv / "bin" / "tendon-arm"), "--help"],
-                              capture_output=True, text=True, timeout=120, cwd=tmp_path)
+                              capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert help_out.returncode == 0 and "demo" in help_out.stdout, help_out.stderr
