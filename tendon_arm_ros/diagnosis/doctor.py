@@ -68,7 +68,7 @@ from .uncertainty import Z95, covariance_from_information
 DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
 LOAD_EFFECTS = ("gravity", "tip_load")
 SELECTIONS = ("conditional", "shortlist")
-BEAM_REACH = 1.5  # first picks within this factor of the best held-out RMS are followed
+BEAM_REACH = 1.25  # first picks within this factor of the best held-out RMS are followed
 STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
 
 
