@@ -808,15 +808,23 @@ class Doctor:
                             ) -> tuple[Finding | None, list[Finding]]:
         floor = self.noise_floor_
         accepted = sorted([f for f in findings if f.accepted], key=lambda f: f.heldout_rms_m)
-        if not accepted:
+        # a candidate that fails only the plausibility gate may be compensating for a
+        # second effect (a radius scale of 2 standing in for the coupling rule): it may
+        # start a path, but the model a path ends in must be plausible
+        provisional = [f for f in findings if not f.accepted and not f.plausible
+                       and self._passes_if_plausible(f)]
+        starts = sorted(accepted + provisional, key=lambda f: f.heldout_rms_m)
+        if not starts:
             return None, []
         self._fitted: dict[frozenset[str], Finding] = {frozenset(f.names): f for f in findings}
         combos: list[Finding] = []
         finals: list[Finding] = []
         # the beam: the first pick and every near-tie of it (a stand-in for a bigger
         # effect can beat the true one on its own by a little)
-        lead = accepted[0].heldout_rms_m
-        beam = [f for f in accepted[:self.beam_width] if f.heldout_rms_m <= BEAM_REACH * lead]
+        lead = starts[0].heldout_rms_m
+        beam = [f for f in starts[:self.beam_width] if f.heldout_rms_m <= BEAM_REACH * lead]
+        if accepted and accepted[0] not in beam:
+            beam.append(accepted[0])
         for start in beam:
             current, seen = start, {frozenset(start.names)}
             while (len(current.names) < self.max_effects
@@ -831,11 +839,22 @@ class Doctor:
                     break
                 seen.add(key)
                 current = nxt
-            finals.append(current)
+            if current.plausible:
+                finals.append(current)
+        if not finals:
+            return None, combos
         best = min(f.heldout_rms_m for f in finals)
         close = [f for f in finals if f.heldout_rms_m <= (1.0 + 0.5 * self.min_gain) * best]
         chosen = min(close, key=lambda f: (len(f.names), f.delta_ic))
         return chosen, combos
+
+    def _passes_if_plausible(self, f: Finding) -> bool:
+        """True when ``f`` fails the baseline's tests only by an implausible value."""
+        if not math.isfinite(f.heldout_rms_m):
+            return False
+        rules = Rules(self.min_gain, self.min_explained, self.ic_threshold, self.noise_factor)
+        return judge(f.heldout_rms_m, self.base_held_, f.delta_ic, True, "",
+                     self.noise_floor_, rules)[0]
 
     def _forward_step(self, current: Finding, combos: list[Finding]) -> Finding | None:
         """Score every remaining candidate against ``current`` (score test), refit the
