@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -27,6 +28,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_real_chain(args: argparse.Namespace) -> int:
+    # The chain's linear algebra is thousands of 9 x 9 problems: BLAS threads only contend
+    # for the cores (on the shared 2-core host: 555 s wall for 33 s of CPU with the default
+    # threads, 47 s with one).  Set before numpy loads; a user's own setting wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     from ..diagnosis.real_chain import DEFAULT_FIT, run_chain
 
     def say(msg: str) -> None:
