@@ -45,6 +45,7 @@ BACKBONE_MARKERS = "backbone_markers"        # MarkerArray from the fk node
 PATH_REQUEST = "path_request"                # Path of tip waypoints, to the ik node
 PLANNED_TRAJECTORY = "planned_trajectory"    # JointTrajectory from the ik node
 PLANNED_PATH = "planned_path"                # Path (achieved tips) from the ik node
+PLAN_STATUS = "plan_status"                  # tendon_arm_interfaces/PlanReport, ik node
 MEASURED_MARKERS = "measured_markers"        # PoseArray from motion capture (the mock)
 MEASURED_TIP = "measured_tip"                # PoseStamped from motion capture (the mock)
 MARKER_STATIONS = "marker_stations"          # String (JSON), latched, from the mock
@@ -53,6 +54,7 @@ DIAGNOSTICS = "/diagnostics"                 # DiagnosticArray (absolute, ROS co
 
 # --- services ---------------------------------------------------------------------------
 PLAN = "plan"                    # nav_msgs/GetPlan, ik node
+PLAN_PATH = "plan_path"          # tendon_arm_interfaces/srv/PlanPath, ik node
 EXECUTE = "execute"              # std_srvs/Trigger, ik node
 ENABLE = "enable"                # std_srvs/SetBool, driver
 ESTOP = "estop"                  # std_srvs/Trigger, driver
@@ -85,6 +87,8 @@ COMMAND_QOS = QoS(depth=1)
 STATE_QOS = QoS(depth=10)
 #: Latched: plans and the marker stations reach subscribers that start later.
 LATCHED_QOS = QoS(depth=1, transient_local=True)
+#: Plan reports: the last few reach a client that subscribes after its request.
+PLAN_STATUS_QOS = QoS(depth=10, transient_local=True)
 #: Recorded streams: deep (seconds of 200 Hz states), so that a recorder starved of CPU
 #: for a moment catches up instead of losing the oldest messages.
 RECORD_QOS = QoS(depth=1000)

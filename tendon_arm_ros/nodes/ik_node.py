@@ -8,10 +8,16 @@ Interfaces (docs/design.md §4, relative to the node's namespace):
   zero position) means "from the arm's current tip" (the closest tip within the
   limits to it).  ``tolerance`` (m; 0 = the
   ``goal_tolerance`` parameter) is how far any achieved waypoint may be from its
-  target; a plan that cannot keep it, or invalid input, gives an empty path and
-  a logged reason.
+  target; a plan that cannot keep it, or invalid input, gives an empty path, and
+  the reason goes to ``plan_status``.
+- service ``plan_path`` (tendon_arm_interfaces/srv/PlanPath): waypoints and options
+  in, a PlanStatus (code, reason, waypoint), the achieved path, per-waypoint
+  residuals and the trajectory out.
 - subscription ``path_request`` (nav_msgs/Path): arbitrary waypoints (the helix);
   unreachable waypoints are handled by ``unreachable_policy``.
+- publication ``plan_status`` (tendon_arm_interfaces/msg/PlanReport): the outcome of
+  every request of the three, keyed by the request's stamp.  Goal orientations must be
+  the identity ("unspecified"; ``model/plan_request.py`` says why).
 - publications ``planned_trajectory`` (JointTrajectory, effort = tensions,
   time-parameterised at ``speed``) and ``planned_path`` (Path), transient local.
 - service ``execute`` (std_srvs/Trigger): sends the last plan to ``tension_trajectory``.
@@ -23,13 +29,14 @@ being solved.
 
 from __future__ import annotations
 
-import math
 import sys
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import SetParametersResult
@@ -38,18 +45,24 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
+from tendon_arm_interfaces.msg import PlanReport, PlanStatus
+from tendon_arm_interfaces.srv import PlanPath
 from trajectory_msgs.msg import JointTrajectory
 
 from tendon_arm_ros.interfaces import (
     EXECUTE,
+    FRAME_ID,
     IK_NODE,
     PATH_REQUEST,
     PLAN,
+    PLAN_PATH,
+    PLAN_STATUS,
     PLANNED_PATH,
     PLANNED_TRAJECTORY,
     TENDON_STATES,
     TENSION_TRAJECTORY,
 )
+from tendon_arm_ros.model import plan_request as pr
 from tendon_arm_ros.model.base import ArmModel, model_from_params
 from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.params import VARIANTS, load_arm
@@ -66,8 +79,9 @@ POLICIES = ("clip", "drop", "reject")
 STRAIGHT_ARM_WARNING = "no tendon_states received yet; assuming the straight arm (zero tension)"
 
 
-class PlanError(ValueError):
-    """A request that gives no plan; the text says why."""
+#: PlanPath's unreachable_policy option -> the policy (None: the node's parameter).
+POLICY_OPTIONS = {PlanPath.Request.POLICY_DEFAULT: None, PlanPath.Request.POLICY_CLIP: "clip",
+                  PlanPath.Request.POLICY_DROP: "drop", PlanPath.Request.POLICY_REJECT: "reject"}
 
 
 @dataclass(frozen=True)
@@ -94,6 +108,24 @@ class Plan:
     residuals_m: np.ndarray     # (N,) |achieved - target|
     times: np.ndarray           # (N,) time from start, s
     kept: np.ndarray            # (N_request,) bool: which requested waypoints are in the plan
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one plan request came to: a PlanStatus name (``model/plan_request.py``), the
+    reason, the waypoint it is about, the plan (None when there is none) and the residual
+    of every requested waypoint (empty when nothing was solved)."""
+
+    status: str
+    reason: str
+    waypoint: int = -1
+    plan: Plan | None = None
+    residuals_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    kept: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+    @classmethod
+    def refused(cls, error: pr.PlanRequestError) -> Outcome:
+        return cls(error.status, error.reason, error.waypoint)
 
 
 def build_planner(values: dict[str, object]) -> Planner:
@@ -200,7 +232,9 @@ class IkNode(Node):
         self._path_pub = self.create_publisher(Path, PLANNED_PATH, m.PLAN_QOS)
         self._driver_pub = self.create_publisher(JointTrajectory, TENSION_TRAJECTORY,
                                                  m.COMMAND_QOS)
+        self._status_pub = self.create_publisher(PlanReport, PLAN_STATUS, m.PLAN_STATUS_QOS)
         self.create_service(GetPlan, PLAN, self._on_plan, callback_group=solving)
+        self.create_service(PlanPath, PLAN_PATH, self._on_plan_path, callback_group=solving)
         self.create_subscription(Path, PATH_REQUEST, self._on_path_request, m.COMMAND_QOS,
                                  callback_group=solving)
         self.create_service(Trigger, EXECUTE, self._on_execute, callback_group=io)
@@ -233,7 +267,7 @@ class IkNode(Node):
         return planner.path_planner.predict(t)[0]
 
     def _solve(self, planner: Planner, targets: np.ndarray, tolerance: float,
-               policy: str) -> Plan:
+               policy: str) -> Outcome:
         """Solve ``targets`` in order; apply ``policy`` to waypoints beyond ``tolerance``."""
         current = self._current_tensions  # what the load cells read now
         warm = None if current is None else planner.path_planner.felt(current)
@@ -247,25 +281,27 @@ class IkNode(Node):
                 self.plans_in_progress -= 1
         for k, status in enumerate(result.statuses):
             if status == INVALID_INPUT:
-                raise PlanError(f"waypoint {k} is invalid: {result.messages[k]}")
+                raise pr.PlanRequestError(pr.INVALID_INPUT,
+                                          f"waypoint {k} is invalid: {result.messages[k]}", k)
         residuals = np.asarray(result.residuals_m, dtype=float)
         far = residuals > tolerance
         n = len(targets)
+        worst = int(np.argmax(residuals))
+        status, waypoint = pr.OK, -1
+        reason = (f"all {n} waypoints within {tolerance * 1e3:g} mm (worst: waypoint {worst}, "
+                  f"{residuals[worst] * 1e3:.3g} mm)")
         if far.any():
-            worst = int(np.argmax(residuals))
             summary = (f"{int(far.sum())} of {n} waypoints are unreachable within "
                        f"{tolerance * 1e3:g} mm (worst: waypoint {worst} at "
                        f"{np.round(targets[worst], 4).tolist()} m, "
                        f"{residuals[worst] * 1e3:.1f} mm; {result.messages[worst]})")
-            if policy == "reject":
-                raise PlanError(summary)
-            if policy == "drop":
-                if far.all():
-                    raise PlanError(summary + "; nothing left to plan")
-                self.get_logger().warning(summary + "; dropped from the plan")
-            else:
-                self.get_logger().warning(summary + "; the plan follows the closest "
-                                          "reachable tips")
+            if policy == "reject" or (policy == "drop" and far.all()):
+                tail = "; nothing left to plan" if policy == "drop" else ""
+                return Outcome(pr.UNREACHABLE, summary + tail, worst, residuals_m=residuals,
+                               kept=np.zeros(n, dtype=bool))
+            status, waypoint = pr.PARTIAL, worst
+            reason = summary + ("; dropped from the plan" if policy == "drop" else
+                                "; the plan follows the closest reachable tips")
         kept = ~far if policy == "drop" else np.ones(n, dtype=bool)
         tensions = result.commanded[kept]  # what the driver commands (load-cell reading)
         tips = result.predicted_tips[kept]
@@ -276,70 +312,137 @@ class IkNode(Node):
         lead = max(planner.lead_time, approach / planner.speed)
         times = time_parameterise(tips, planner.speed, lead, tensions=tensions,
                                   tension_rate=planner.tension_rate)
-        return Plan(targets=targets[kept], tensions=tensions, tip_positions=tips,
+        plan = Plan(targets=targets[kept], tensions=tensions, tip_positions=tips,
                     quaternions=m.quaternion_from_rotation(pose.rotation),
                     residuals_m=residuals[kept], times=times, kept=kept)
+        return Outcome(status, reason, waypoint, plan, residuals, kept)
 
-    def _publish_plan(self, plan: Plan) -> Path:
+    def _plan_messages(self, plan: Plan) -> tuple[JointTrajectory, Path]:
         stamp = self.get_clock().now().to_msg()
         names = self._planner.solver.arm.joint_names
-        trajectory = m.trajectory_from_tensions(plan.tensions, plan.times, names, stamp)
-        path = m.path_from_positions(plan.tip_positions, plan.quaternions, stamp)
-        with self._lock:
-            self._last_plan = plan
-            self._last_trajectory = trajectory
-        self._trajectory_pub.publish(trajectory)
-        self._path_pub.publish(path)
-        return path
+        return (m.trajectory_from_tensions(plan.tensions, plan.times, names, stamp),
+                m.path_from_positions(plan.tip_positions, plan.quaternions, stamp))
+
+    def _conclude(self, request: str, outcome: Outcome, stamp: Time, goal: PoseStamped,
+                  publish: bool = True) -> tuple[JointTrajectory, Path]:
+        """Log the outcome, report it on ``plan_status`` and, when there is a plan and
+        ``publish``, make it the plan ``execute`` sends; the plan's messages (empty when
+        there is none)."""
+        now = self.get_clock().now().to_msg()
+        trajectory, path = JointTrajectory(header=m.header(now)), Path(header=m.header(now))
+        if outcome.plan is None:
+            self.get_logger().error(f"{request} rejected ({outcome.status}): {outcome.reason}")
+        else:
+            trajectory, path = self._plan_messages(outcome.plan)
+            if publish:
+                with self._lock:
+                    self._last_plan = outcome.plan
+                    self._last_trajectory = trajectory
+                self._trajectory_pub.publish(trajectory)
+                self._path_pub.publish(path)
+            plan = outcome.plan
+            what = (f"{len(plan.targets)} waypoints to {np.round(plan.targets[-1], 4).tolist()}"
+                    " m" if request == PLAN else
+                    f"{len(plan.targets)} of {len(outcome.kept)} requested waypoints")
+            text = (f"{request}: planned {what}, {plan.times[-1]:.2f} s long"
+                    f"{'' if publish else ' (dry run, not published)'} ({outcome.status}): "
+                    f"{outcome.reason}")
+            # one call site per severity: rclpy refuses a site whose severity changes
+            if outcome.status == pr.PARTIAL:
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
+        self._status_pub.publish(PlanReport(
+            header=m.header(now), request=request, request_stamp=stamp, goal=goal,
+            status=self._status_message(outcome),
+            residuals=[float(r) for r in outcome.residuals_m]))
+        return trajectory, path
+
+    @staticmethod
+    def _status_message(outcome: Outcome) -> PlanStatus:
+        return PlanStatus(code=getattr(PlanStatus, outcome.status), reason=outcome.reason,
+                          waypoint=outcome.waypoint)
+
+    def _checked_pose(self, msg: PoseStamped, what: str) -> np.ndarray:
+        """The position of one request pose: frame, finite position, identity orientation."""
+        pr.check_frames([msg.header.frame_id], FRAME_ID, [what])
+        position = m.position_of(msg)
+        if not np.all(np.isfinite(position)):
+            raise pr.PlanRequestError(pr.INVALID_INPUT, f"{what} position "
+                                      f"{position.tolist()} (m) must be finite")
+        pr.check_orientations(m.quaternion_of(msg), [what])
+        return position
+
+    def _line_targets(self, planner: Planner, request: GetPlan.Request) -> np.ndarray:
+        goal = self._checked_pose(request.goal, "goal")
+        start_unset = (request.start.header.frame_id == ""
+                       and not np.any(m.position_of(request.start)))
+        if start_unset:
+            if self._current_tensions is None:
+                self.get_logger().info(STRAIGHT_ARM_WARNING)
+            # the closest tip within the limits: a slack arm (tensions under the
+            # pretension floor) sits a few mm outside them
+            start = planner.solver.solve(self._current_tip(planner),
+                                         warm_start=self._current_tensions).tip_position
+        else:
+            start = self._checked_pose(request.start, "start")
+        return straight_line(start, goal, planner.waypoints)
+
+    @staticmethod
+    def _path_targets(msg: Path) -> np.ndarray:
+        positions, quaternions, frames = m.waypoints_of_path(msg)
+        pr.check_frames([msg.header.frame_id, *frames], FRAME_ID,
+                        ["the path", *(f"waypoint {k}" for k in range(len(frames)))])
+        positions = pr.check_positions(positions)
+        pr.check_orientations(quaternions)
+        return positions
 
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response
                  ) -> GetPlan.Response:
         planner = self._planner
-        response.plan = Path(header=m.header(self.get_clock().now().to_msg()))
         try:
-            m.check_frame(request.goal.header.frame_id, "goal")
-            goal = m.position_of(request.goal)
-            start_unset = (request.start.header.frame_id == ""
-                           and not np.any(m.position_of(request.start)))
-            if start_unset:
-                if self._current_tensions is None:
-                    self.get_logger().info(STRAIGHT_ARM_WARNING)
-                # the closest tip within the limits: a slack arm (tensions under the
-                # pretension floor) sits a few mm outside them
-                start = planner.solver.solve(self._current_tip(planner),
-                                             warm_start=self._current_tensions).tip_position
-            else:
-                m.check_frame(request.start.header.frame_id, "start")
-                start = m.position_of(request.start)
-            if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
-                raise PlanError("start and goal positions must be finite")
-            tolerance = float(request.tolerance)
-            if not math.isfinite(tolerance) or tolerance < 0:
-                raise PlanError(f"tolerance {tolerance} must be a finite number >= 0 (m)")
-            tolerance = tolerance or planner.goal_tolerance
-            targets = straight_line(start, goal, planner.waypoints)
-            plan = self._solve(planner, targets, tolerance, policy="reject")
-        except ValueError as exc:  # PlanError, MessageError, bad geometry
-            self.get_logger().error(f"plan rejected: {exc}")
-            return response
-        response.plan = self._publish_plan(plan)
-        self.get_logger().info(
-            f"planned {len(targets)} waypoints to {np.round(goal, 4).tolist()} m, worst "
-            f"residual {plan.residuals_m.max() * 1e3:.3g} mm, {plan.times[-1]:.2f} s long")
+            targets = self._line_targets(planner, request)
+            tolerance = pr.check_tolerance(request.tolerance, planner.goal_tolerance)
+            outcome = self._solve(planner, targets, tolerance, policy="reject")
+        except pr.PlanRequestError as exc:
+            outcome = Outcome.refused(exc)
+        _, response.plan = self._conclude(PLAN, outcome, request.goal.header.stamp,
+                                          request.goal)
         return response
 
     def _on_path_request(self, msg: Path) -> None:
         planner = self._planner
         try:
-            targets = m.positions_from_path(msg)
-            plan = self._solve(planner, targets, planner.goal_tolerance, planner.policy)
-        except ValueError as exc:
-            self.get_logger().error(f"path_request rejected: {exc}")
-            return
-        self._publish_plan(plan)
-        self.get_logger().info(
-            f"planned {len(plan.targets)} of {len(targets)} requested waypoints, worst "
-            f"residual {plan.residuals_m.max() * 1e3:.3g} mm, {plan.times[-1]:.2f} s long")
+            targets = self._path_targets(msg)
+            outcome = self._solve(planner, targets, planner.goal_tolerance, planner.policy)
+        except pr.PlanRequestError as exc:
+            outcome = Outcome.refused(exc)
+        self._conclude(PATH_REQUEST, outcome, msg.header.stamp,
+                       msg.poses[-1] if msg.poses else PoseStamped())
+
+    def _on_plan_path(self, request: PlanPath.Request, response: PlanPath.Response
+                      ) -> PlanPath.Response:
+        planner = self._planner
+        waypoints = request.waypoints
+        try:
+            if request.unreachable_policy not in POLICY_OPTIONS:
+                raise pr.PlanRequestError(
+                    pr.INVALID_OPTION, f"unreachable_policy {request.unreachable_policy} is "
+                    f"not one of {sorted(POLICY_OPTIONS)} (default, clip, drop, reject)")
+            policy = POLICY_OPTIONS[request.unreachable_policy] or planner.policy
+            tolerance = pr.check_tolerance(request.tolerance, planner.goal_tolerance)
+            targets = self._path_targets(waypoints)
+            outcome = self._solve(planner, targets, tolerance, policy)
+        except pr.PlanRequestError as exc:
+            outcome = Outcome.refused(exc)
+        response.trajectory, response.achieved_path = self._conclude(
+            PLAN_PATH, outcome, waypoints.header.stamp,
+            waypoints.poses[-1] if waypoints.poses else PoseStamped(),
+            publish=not request.dry_run)
+        response.status = self._status_message(outcome)
+        response.residuals = [float(r) for r in outcome.residuals_m]
+        response.kept = [bool(k) for k in outcome.kept]
+        return response
 
     # -- execution and state ----------------------------------------------------------------
     def _on_execute(self, request: Trigger.Request, response: Trigger.Response
@@ -348,7 +451,7 @@ class IkNode(Node):
             trajectory, plan = self._last_trajectory, self._last_plan
         if trajectory is None or plan is None:
             response.success, response.message = False, (
-                "no plan yet: call plan or publish a path_request first")
+                "no plan yet: call plan or plan_path, or publish a path_request first")
         elif self._driver_pub.get_subscription_count() == 0:
             response.success, response.message = False, (
                 f"no driver subscribes to {self._driver_pub.topic_name}")

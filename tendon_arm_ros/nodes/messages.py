@@ -40,6 +40,7 @@ COMMAND_QOS = qos_profile(interfaces.COMMAND_QOS)
 STATE_QOS = qos_profile(interfaces.STATE_QOS)
 PLAN_QOS = qos_profile(interfaces.LATCHED_QOS)
 LATCHED_QOS = PLAN_QOS
+PLAN_STATUS_QOS = qos_profile(interfaces.PLAN_STATUS_QOS)
 RECORD_QOS = qos_profile(interfaces.RECORD_QOS)
 DIAGNOSTICS_QOS = qos_profile(interfaces.DIAGNOSTICS_QOS)
 
@@ -156,18 +157,19 @@ def path_from_positions(positions: np.ndarray, quaternions_xyzw: np.ndarray | No
     return Path(header=h, poses=poses)
 
 
-def positions_from_path(msg: Path) -> np.ndarray:
-    """(N, 3) waypoint positions of a Path, checking frames and finiteness."""
-    check_frame(msg.header.frame_id, "Path")
-    for k, ps in enumerate(msg.poses):
-        check_frame(ps.header.frame_id, f"Path pose {k}")
+def quaternion_of(msg: PoseStamped | Pose) -> np.ndarray:
+    """The (4,) orientation (x, y, z, w) of a pose, as sent (not normalised)."""
+    q = msg.pose.orientation if isinstance(msg, PoseStamped) else msg.orientation
+    return np.array([q.x, q.y, q.z, q.w], dtype=float)
+
+
+def waypoints_of_path(msg: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(N, 3) positions, (N, 4) orientations (x, y, z, w) and the N frame ids of a
+    Path's poses, as sent (the planner checks them)."""
     positions = np.array([position_of(ps) for ps in msg.poses], dtype=float).reshape(-1, 3)
-    if positions.shape[0] == 0:
-        raise MessageError("Path has no poses")
-    bad = ~np.isfinite(positions).all(axis=1)
-    if bad.any():
-        raise MessageError(f"Path pose {int(np.argmax(bad))} has a non-finite position")
-    return positions
+    quaternions = np.array([quaternion_of(ps) for ps in msg.poses],
+                           dtype=float).reshape(-1, 4)
+    return positions, quaternions, [ps.header.frame_id for ps in msg.poses]
 
 
 # --- trajectories -----------------------------------------------------------------------

@@ -1,10 +1,12 @@
-# Published on plan_status for every request to the nav_msgs/GetPlan `plan` service
-# and every path_request, so that a standard client can read why a plan failed.
+# Published on plan_status for every plan request the ik node answers: the
+# nav_msgs/GetPlan `plan` service, path_request and plan_path, so that a client of the
+# standard interfaces can read why a plan failed.
 
-std_msgs/Header header              # when the request was answered
-string request                      # "plan" or "path_request"
-builtin_interfaces/Time request_stamp  # the key: the request's goal (plan) or path
-                                       #   (path_request) header stamp
-geometry_msgs/PoseStamped goal      # the requested goal (last waypoint of a path_request)
+std_msgs/Header header                 # when the request was answered
+string request                         # "plan", "path_request" or "plan_path"
+builtin_interfaces/Time request_stamp  # the key: the header stamp of the request's goal
+                                       #   (plan) or path (path_request, plan_path)
+geometry_msgs/PoseStamped goal         # the requested goal (plan), or the last waypoint
 PlanStatus status
-float64[] residuals                 # m, per planned waypoint (empty without a plan)
+float64[] residuals                    # m, |achieved - requested| per requested waypoint
+                                       #   (empty when the request was refused unsolved)
