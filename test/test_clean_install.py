@@ -1,9 +1,10 @@
 """The package installs with its own dependencies: into a fresh virtual environment
 that holds nothing but ROS (what ``rosdep`` gives a ROS machine; here CI's ROS wheels from
-requirements.txt), ``pip install`` resolves the rest from setup.py's metadata, and
-every module and console-script entry point imports.  Statically, every third-party
-module the code imports (also inside functions) is declared: in ``install_requires``
-for pip and as an ``exec_depend`` in package.xml for rosdep."""
+requirements.txt, and the workspace's interface package), ``pip install`` resolves the
+rest from setup.py's metadata, and every module and console-script entry point imports.
+Statically, every third-party module the code imports (also inside functions) is
+declared: in ``install_requires`` for pip and as an ``exec_depend`` in package.xml for
+rosdep."""
 
 from __future__ import annotations
 
@@ -87,6 +88,19 @@ def test_every_third_party_import_is_declared_for_pip_and_rosdep():
     assert not missing_rosdep, f"not an exec_depend of package.xml: {missing_rosdep}"
 
 
+def _install_interface_package(venv: Path) -> None:
+    """The workspace's own interface package, as colcon gives it to a ROS machine: the
+    files scripts/setup.sh built and installed into this venv, copied to the same places
+    under ``venv`` (its libraries to lib/, where the ROS wheels' start-up hook looks)."""
+    prefix = Path(sys.prefix)
+    manifest = prefix / "build" / "tendon_arm_interfaces" / "install_manifest.txt"
+    assert manifest.is_file(), "scripts/setup.sh has not built tendon_arm_interfaces"
+    for line in manifest.read_text().splitlines():
+        target = venv / Path(line).relative_to(prefix)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(line, target)
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)  # two pip installs: minutes on a loaded machine, not the default 300 s
 def test_a_clean_environment_with_only_ros_gets_every_entry_point_from_the_metadata(
@@ -101,6 +115,7 @@ def test_a_clean_environment_with_only_ros_gets_every_entry_point_from_the_metad
     assert ros, "requirements.txt names no ROS wheels"
     result = subprocess.run([*pip, *ros], capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, "installing ROS: " + result.stderr[-3000:]
+    _install_interface_package(venv)
     # the package from its own metadata; its dependencies resolved by pip.  From a copy
     # of the sources: a build/ left in the tree would put stale modules in the wheel.
     source = tmp_path / "source"
