@@ -183,3 +183,31 @@ def test_base_frame_view_and_appended_validation(train, val):
     assert mask.sum() == val.n_samples and both.n_samples == 2063
     assert np.all(np.diff(both.time) > 0)
     assert not set(both.segment[mask]) & set(both.segment[~mask])
+
+
+def _slice_csv(src: Path, dst: Path, step: int) -> Path:
+    lines = src.read_text().splitlines()
+    dst.write_text("\n".join([lines[0], *lines[1::step]]) + "\n")
+    return dst
+
+
+def test_the_whole_chain_on_a_slice(data_dir, tmp_path):
+    """real-chain end to end on every 4th row of both files (a scratch copy, not
+    committed): calibrated beats nominal on val, the doctor runs with one tip marker and
+    val's poses held out, and every file of the report is written."""
+    from tendon_arm_ros.diagnosis.real_chain import run_chain
+
+    train = _slice_csv(data_dir / f"{PREFIX}train.csv", tmp_path / "train.csv", 4)
+    val = _slice_csv(data_dir / f"{PREFIX}val.csv", tmp_path / "val.csv", 4)
+    report = run_chain(train, val, MAPPING, ARM, tmp_path / "out", max_fit_samples=200,
+                       doctor_options={"candidates": ["backlash", "stiffness"]})
+    rows = {r["model"]: r["val_rmse_offset_free_mm"] for r in report.rows}
+    assert rows["after calibration"] < 0.8 * rows["nominal arm file"]
+    assert rows["after the doctor"] <= rows["after calibration"] + 0.3
+    assert report.diagnosis["verdict"] is not None and report.diagnosis["statement"]
+    assert {f["effect"] for f in report.diagnosis["findings"]} >= {"backlash", "stiffness"}
+    for path in report.files.values():
+        assert Path(path).is_file()
+    again = load_arm(report.files["diagnosed_arm"])
+    assert again.displacement_driven and again.measurement["registration"]
+    assert abs(report.registration["rotation_deg"] - 180.0) < 10.0
