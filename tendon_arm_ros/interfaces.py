@@ -46,6 +46,7 @@ PATH_REQUEST = "path_request"                # Path of tip waypoints, to the ik 
 PLANNED_TRAJECTORY = "planned_trajectory"    # JointTrajectory from the ik node
 PLANNED_PATH = "planned_path"                # Path (achieved tips) from the ik node
 PLAN_STATUS = "plan_status"                  # tendon_arm_interfaces/PlanReport, ik node
+EXECUTED_TRAJECTORY = "executed_trajectory"  # JointTrajectory the driver accepted (ik node)
 MEASURED_MARKERS = "measured_markers"        # PoseArray from motion capture (the mock)
 MEASURED_TIP = "measured_tip"                # PoseStamped from motion capture (the mock)
 MARKER_STATIONS = "marker_stations"          # String (JSON), latched, from the mock
@@ -60,6 +61,9 @@ ENABLE = "enable"                # std_srvs/SetBool, driver
 ESTOP = "estop"                  # std_srvs/Trigger, driver
 RESET_FAULT = "reset_fault"      # std_srvs/Trigger, driver
 TARE = "tare"                    # std_srvs/Trigger, driver
+
+# --- actions ----------------------------------------------------------------------------
+FOLLOW_TENSION_TRAJECTORY = "follow_tension_trajectory"  # tendon_arm_interfaces, driver
 MOCK_CLEAR_FAULTS = "mock/clear_faults"  # std_srvs/Trigger, mock
 
 

@@ -671,3 +671,90 @@ def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
     command = np.full(9, 10.0)
     assert rig.hold(command), rig.why()  # the tared calibration reads true tensions
     assert wait_for(lambda: np.all(np.abs(rig.tension() - command) < 0.3), 10.0)
+
+
+# ---------------------------------------------------------------------- the action
+def _send_goal(rig: Rig, traj: JointTrajectory, feedback: list | None = None, **goal_fields):
+    """Send a FollowTensionTrajectory goal; (goal handle, result future)."""
+    from rclpy.action import ActionClient
+    from tendon_arm_interfaces.action import FollowTensionTrajectory
+
+    client = getattr(rig, "_follow", None) or ActionClient(
+        rig.node, FollowTensionTrajectory, "follow_tension_trajectory")
+    rig._follow = client
+    assert client.wait_for_server(timeout_sec=10.0)
+    goal = FollowTensionTrajectory.Goal(trajectory=traj, **goal_fields)
+    sent = client.send_goal_async(goal, feedback_callback=(
+        (lambda fb: feedback.append(fb.feedback)) if feedback is not None else None))
+    assert wait_for(sent.done, 15.0)
+    handle = sent.result()
+    assert handle.accepted
+    return handle, handle.get_result_async()
+
+
+def test_action_runs_a_trajectory_with_feedback_and_a_result(rig_factory) -> None:
+    from tendon_arm_interfaces.action import FollowTensionTrajectory
+    from tendon_arm_interfaces.msg import TensionTolerance
+
+    r = FollowTensionTrajectory.Result
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 5.0)), rig.why()
+    feedback: list = []
+    handle, result = _send_goal(
+        rig, trajectory(((1.0, 15.0), (1.5, 15.0))), feedback,
+        goal_tolerance=[TensionTolerance(name=n, tension=1.0) for n in JOINT_NAMES])
+    assert wait_for(result.done, 30.0), rig.why()
+    assert result.result().result.error_code == r.SUCCESSFUL, result.result().result
+    assert feedback and list(feedback[-1].joint_names) == list(JOINT_NAMES)
+    last = feedback[-1]
+    np.testing.assert_allclose(last.desired.effort, 15.0)
+    np.testing.assert_allclose(np.array(last.desired.effort) - np.array(last.actual.effort),
+                               last.error.effort)
+    assert rig.reached(np.full(9, 15.0)), rig.why()  # and it holds there
+    # cancel mid-motion: the goal ends cancelled, the command in force is held
+    handle, result = _send_goal(rig, trajectory(((4.0, 35.0),)))
+    assert wait_for(lambda: rig.diag_value("control", "command") == "trajectory"
+                    and rig.true_tension().min() > 20.0, 15.0), rig.why()
+    cancel = handle.cancel_goal_async()
+    assert wait_for(cancel.done, 10.0) and wait_for(result.done, 15.0)
+    assert "cancelled" in result.result().result.error_string
+    assert wait_for(lambda: rig.diag_value("control", "command") == "holding", 10.0)
+    held = rig.true_tension()
+    assert np.all(held < 34.0) and np.all(held > 19.0), held  # not at 35 N, not dropped
+    # a newer goal replaces the running one; a path tolerance that cannot hold aborts
+    _first, first_result = _send_goal(rig, trajectory(((5.0, 10.0),)))
+    _second, second_result = _send_goal(
+        rig, trajectory(((0.5, 40.0),)),
+        path_tolerance=[TensionTolerance(name="tendon_1_1", tension=0.01)])
+    assert wait_for(first_result.done, 15.0) and wait_for(second_result.done, 15.0)
+    assert first_result.result().result.error_code == r.REPLACED
+    aborted = second_result.result().result
+    assert aborted.error_code == r.PATH_TOLERANCE_VIOLATED, aborted
+    assert "tendon_1_1" in aborted.error_string
+
+
+def test_action_refuses_with_the_reason_while_the_driver_cannot_run(rig_factory) -> None:
+    from tendon_arm_interfaces.action import FollowTensionTrajectory
+
+    r = FollowTensionTrajectory.Result
+    rig = rig_factory()
+    assert rig.call("estop").success
+    _, result = _send_goal(rig, trajectory(((1.0, 20.0),)))
+    assert wait_for(result.done, 15.0)
+    refused = result.result().result
+    assert refused.error_code == r.FAULTED and "emergency stop" in refused.error_string
+    assert rig.call("reset_fault").success  # motors still off: not enabled
+    _, result = _send_goal(rig, trajectory(((1.0, 20.0),)))
+    assert wait_for(result.done, 15.0)
+    refused = result.result().result
+    assert refused.error_code == r.NOT_ENABLED and "call enable" in refused.error_string
+    assert rig.call("enable").success
+    _, result = _send_goal(rig, trajectory(((1.0, 20.0),), stamp=time.time() + 3600.0))
+    assert wait_for(result.done, 15.0)
+    refused = result.result().result
+    assert refused.error_code == r.INVALID_GOAL and "ahead" in refused.error_string
+    bad = trajectory(((1.0, 20.0),))
+    bad.joint_names[0] = "tendon_9_9"
+    _, result = _send_goal(rig, bad)
+    assert wait_for(result.done, 15.0)
+    assert result.result().result.error_code == r.INVALID_JOINTS

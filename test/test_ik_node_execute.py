@@ -41,7 +41,7 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
         probe = ros.node("execute_probe", namespace="/tendon_arm")
         measured = Inbox(probe, PoseStamped, "measured_tip", m.STATE_QOS)
         states = Inbox(probe, JointState, "tendon_states", m.STATE_QOS)
-        sent = Inbox(probe, JointTrajectory, "tension_trajectory", m.COMMAND_QOS)
+        sent = Inbox(probe, JointTrajectory, "executed_trajectory", m.PLAN_QOS)
         assert wait_for(lambda: len(states) > 20 and len(measured) > 20, timeout=40), \
             f"driver/mock not streaming; logs in {tmp_path / 'logs'}"
         # the ik node knows the arm's current tensions from the driver
@@ -145,3 +145,53 @@ def _plan_execute_measure(ik, plan_client, execute_client, enable_client, measur
         "moved": float(np.linalg.norm(settled - before[-1])) if len(before) else 0.0,
         "link_losses": _link_losses(diagnostics) - losses_before,
     }
+
+
+def test_execute_during_estop_is_refused_with_the_reason_and_never_runs(ros, tmp_path):
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.srv import GetPlan
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import SetBool, Trigger
+
+    from tendon_arm_ros.nodes import messages as m
+    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
+    from tendon_arm_ros.nodes.ik_node import IkNode
+
+    stack = Stack(StackConfig(nodes=("mock_hardware_node", "driver_node"),
+                              overrides={"driver_node": {"link_timeout": 0.15}}),
+                  env=ros.env, log_dir=tmp_path / "logs")
+    stack.start()
+    try:
+        ik = ros.add(IkNode(context=ros.context, parameter_overrides=[
+            Parameter("waypoints", value=20), Parameter("speed", value=0.1)]))
+        probe = ros.node("estop_probe", namespace="/tendon_arm")
+        states = Inbox(probe, JointState, "tendon_states", m.STATE_QOS)
+        measured = Inbox(probe, PoseStamped, "measured_tip", m.STATE_QOS)
+        assert wait_for(lambda: len(states) > 20 and ik._current_tensions is not None, 40), \
+            f"driver not streaming; logs in {tmp_path / 'logs'}"
+        request = GetPlan.Request()
+        request.goal.header.frame_id = m.FRAME_ID
+        request.goal.pose = m.pose(np.array(GOAL))
+        assert len(call(probe.create_client(GetPlan, "plan"), request).plan.poses) == 20
+        execute = probe.create_client(Trigger, "execute")
+        assert call(probe.create_client(Trigger, "estop"), Trigger.Request()).success
+        refused = call(execute, Trigger.Request())
+        assert not refused.success, refused.message
+        assert "refused" in refused.message and "emergency stop" in refused.message, \
+            refused.message
+        # after reset_fault + enable nothing of that plan runs: the arm stays straight
+        assert call(probe.create_client(Trigger, "reset_fault"), Trigger.Request()).success
+        assert call(probe.create_client(SetBool, "enable"), SetBool.Request(data=True)).success
+        t0 = m.stamp_to_seconds(measured.latest().header.stamp)
+        assert wait_for(lambda: m.stamp_to_seconds(measured.latest().header.stamp)
+                        > t0 + ik.last_plan.times[-1] + 1.0, 60)
+        after = [m.position_of(p) for p in measured.messages
+                 if m.stamp_to_seconds(p.header.stamp) > t0]
+        assert max(np.linalg.norm(np.array(after)[:, :2], axis=1)) < 0.01  # never moved
+        # and an execute the driver can run is answered as accepted
+        accepted = call(execute, Trigger.Request())
+        assert accepted.success and "the driver runs 20 points" in accepted.message, \
+            accepted.message
+    finally:
+        stack.stop()

@@ -161,8 +161,8 @@ class _Recorder:
                               lambda msg: self._append(self.plans, msg), m.PLAN_QOS)
         n.create_subscription(PathMsg, api.PLANNED_PATH,
                               lambda msg: self._append(self.paths, msg), m.PLAN_QOS)
-        n.create_subscription(JointTrajectory, api.TENSION_TRAJECTORY,
-                              lambda msg: self._append(self.sent, msg), m.COMMAND_QOS)
+        n.create_subscription(JointTrajectory, api.EXECUTED_TRAJECTORY,
+                              lambda msg: self._append(self.sent, msg), m.PLAN_QOS)
         self.request_pub = n.create_publisher(PathMsg, api.PATH_REQUEST, m.COMMAND_QOS)
         self.execute = n.create_client(Trigger, api.EXECUTE)
         self.reset_fault = n.create_client(Trigger, api.RESET_FAULT)

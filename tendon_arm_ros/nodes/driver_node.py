@@ -11,16 +11,19 @@ import functools
 import math
 import os
 import sys
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.lifecycle import Node as LifecycleNode
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
-from trajectory_msgs.msg import JointTrajectory
+from tendon_arm_interfaces.action import FollowTensionTrajectory
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..hardware import driver as core
 from ..hardware.calibration import Calibration, SensorCalibrationError
@@ -32,6 +35,7 @@ from ..interfaces import (
     DRIVER_NODE,
     ENABLE,
     ESTOP,
+    FOLLOW_TENSION_TRAJECTORY,
     FRAME_ID,
     RESET_FAULT,
     TARE,
@@ -147,6 +151,10 @@ class DriverNode(LifecycleNode):
         self.create_service(Trigger, RESET_FAULT, self._on_reset_fault,
                             callback_group=self._cb)
         self.create_service(Trigger, TARE, self._on_tare, callback_group=self._cb)
+        self._follow = ActionServer(
+            self, FollowTensionTrajectory, FOLLOW_TENSION_TRAJECTORY, self._execute_goal,
+            goal_callback=lambda _goal: GoalResponse.ACCEPT,  # refusals come with a reason
+            cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=self._cb)
         self._state_timer = None
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,
@@ -349,6 +357,87 @@ class DriverNode(LifecycleNode):
             f"{command.times[-1]:.2f} s, starting in {command.start - self._clock_seconds():.2f} s")
         return command
 
+    # ------------------------------------------------------------------ action
+    def _refusal_code(self, reason: str) -> int:
+        """The result code for a trajectory the driver cannot or will not run."""
+        r = FollowTensionTrajectory.Result
+        c = self.core
+        if c is not None and (c.estopped or c.fault):
+            return r.FAULTED
+        if c is not None and c.link_state != "ok":
+            return r.LINK_LOST
+        if "joint name" in reason or "joints" in reason:
+            return r.INVALID_JOINTS
+        if c is None or not self._active or "motors off" in reason:
+            return r.NOT_ENABLED
+        return r.INVALID_GOAL
+
+    def _execute_goal(self, goal_handle):
+        """Run one goal: feedback (desired / actual / error tensions) until the last
+        point is reached within the goal tolerance, a tolerance is violated, the driver
+        goes safe, a newer command replaces it or the client cancels."""
+        r = FollowTensionTrajectory.Result
+        request = goal_handle.request
+        try:
+            if self.core is None:
+                raise core.CommandError("driver is not configured")
+            path_tol = _tolerances(request.path_tolerance)
+            goal_tol = _tolerances(request.goal_tolerance)
+            command = self._submit(request.trajectory)
+        except core.CommandError as exc:
+            self._reject(str(exc))
+            goal_handle.abort()
+            return r(error_code=self._refusal_code(str(exc)), error_string=str(exc))
+        grace = request.goal_time_tolerance.sec + request.goal_time_tolerance.nanosec * 1e-9
+        grace = grace or 1.0  # s: the server's default
+        end = command.start + (float(command.times[-1]) if command.times.size else 0.0)
+        names = list(core.JOINT_NAMES)
+        while True:
+            c = self.core
+            if c is None:
+                goal_handle.abort()
+                return r(error_code=r.NOT_ENABLED, error_string="driver cleaned up")
+            if goal_handle.is_cancel_requested:
+                if c.setpoint is command:
+                    c.hold()  # as joint_trajectory_controller: hold where the command is
+                goal_handle.canceled()
+                return r(error_code=r.SUCCESSFUL, error_string="cancelled: holding the "
+                                                                "command in force")
+            state, detail = c.trajectory_status(command)
+            if state == "dropped":
+                goal_handle.abort()
+                code = (r.LINK_LOST if detail.startswith("link") else r.FAULTED
+                        if detail.startswith(("fault", "emergency")) else r.NOT_ENABLED)
+                return r(error_code=code, error_string=f"stopped: {detail}")
+            if state == "replaced":
+                goal_handle.abort()
+                return r(error_code=r.REPLACED, error_string=detail)
+            snap = c.snapshot
+            error = snap.desired - snap.tension
+            elapsed = c.clock() - command.start
+            feedback = FollowTensionTrajectory.Feedback(joint_names=names)
+            feedback.header.stamp = _to_stamp(snap.stamp)
+            feedback.desired = _point(snap.desired, elapsed)
+            feedback.actual = _point(snap.tension, elapsed)
+            feedback.error = _point(error, elapsed)
+            goal_handle.publish_feedback(feedback)
+            if state in ("running", "holding"):
+                over = (path_tol > 0) & (np.abs(error) > path_tol)
+                if state == "running" and over.any():
+                    c.hold()
+                    goal_handle.abort()
+                    return r(error_code=r.PATH_TOLERANCE_VIOLATED, error_string=_violation(
+                        "path", over, error, path_tol))
+                missed = (goal_tol > 0) & (np.abs(error) > goal_tol)
+                if state == "holding" and not missed.any():
+                    goal_handle.succeed()
+                    return r(error_code=r.SUCCESSFUL, error_string="")
+                if state == "holding" and c.clock() > end + grace:
+                    goal_handle.abort()
+                    return r(error_code=r.GOAL_TOLERANCE_VIOLATED, error_string=_violation(
+                        "goal", missed, error, goal_tol) + f" {grace:g} s after the last point")
+            time.sleep(1.0 / _FEEDBACK_RATE)
+
     # ------------------------------------------------------------------ services
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
         if self.core is None or (request.data and not self._active):
@@ -487,6 +576,33 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
     return [link, control, channels]
 
 
+_FEEDBACK_RATE = 20.0  # Hz, action feedback
+
+
+def _tolerances(rows) -> np.ndarray:
+    """Per-joint tolerances (N) from TensionTolerance rows; 0 = not checked."""
+    tol = np.zeros(len(core.JOINT_NAMES))
+    for row in rows:
+        if row.name not in core.JOINT_NAMES:
+            raise core.CommandError(f"tolerance for unknown joint {row.name!r}")
+        tol[core.JOINT_NAMES.index(row.name)] = row.tension
+    return tol
+
+
+def _violation(which: str, over: np.ndarray, error: np.ndarray, tol: np.ndarray) -> str:
+    i = int(np.flatnonzero(over)[0])
+    return (f"{which} tolerance violated on {core.JOINT_NAMES[i]}: error {error[i]:+.2f} N, "
+            f"tolerance {tol[i]:g} N")
+
+
+def _point(effort: np.ndarray, elapsed: float) -> JointTrajectoryPoint:
+    point = JointTrajectoryPoint(effort=[float(e) for e in effort])
+    t = max(elapsed, 0.0)
+    point.time_from_start.sec = int(t)
+    point.time_from_start.nanosec = int((t % 1) * 1e9)
+    return point
+
+
 def _plain(value):
     """rclpy gives number arrays as array.array; the table checks lists."""
     return value if isinstance(value, (str, bool, int, float)) else list(value)
@@ -563,7 +679,8 @@ def main(args: list[str] | None = None) -> int:
     # The executor and DDS threads inherit SCHED_FIFO 10 (the control thread takes 20):
     # a GIL holder preempted by a normal process would stall the control thread.
     make_thread_realtime(int(os.environ.get("TENDON_ARM_REALTIME_PRIORITY", "10")))
-    return run_node(DriverNode, args, name="driver_node", threads=3, startup_errors=())
+    # one thread more than before: a running goal's feedback loop occupies one
+    return run_node(DriverNode, args, name="driver_node", threads=4, startup_errors=())
 
 
 if __name__ == "__main__":

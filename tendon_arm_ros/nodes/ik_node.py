@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -40,17 +41,22 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
+from tendon_arm_interfaces.action import FollowTensionTrajectory
 from tendon_arm_interfaces.msg import PlanReport, PlanStatus
 from tendon_arm_interfaces.srv import PlanPath
 from trajectory_msgs.msg import JointTrajectory
 
 from tendon_arm_ros.interfaces import (
     EXECUTE,
+    EXECUTED_TRAJECTORY,
+    FOLLOW_TENSION_TRAJECTORY,
     FRAME_ID,
     IK_NODE,
     PATH_REQUEST,
@@ -60,7 +66,6 @@ from tendon_arm_ros.interfaces import (
     PLANNED_PATH,
     PLANNED_TRAJECTORY,
     TENDON_STATES,
-    TENSION_TRAJECTORY,
 )
 from tendon_arm_ros.model import plan_request as pr
 from tendon_arm_ros.model.base import ArmModel, model_from_params
@@ -207,6 +212,18 @@ PARAMETERS = table([
 ])
 
 
+EXECUTE_TIMEOUT = 10.0  # s for the driver to accept or refuse a plan
+
+
+def _wait(predicate, timeout: float, period: float = 0.005) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(period)
+    return True
+
+
 class IkNode(Node):
     """Plans tension trajectories with the bounded IK and hands them to the driver."""
 
@@ -230,8 +247,12 @@ class IkNode(Node):
         self._trajectory_pub = self.create_publisher(JointTrajectory, PLANNED_TRAJECTORY,
                                                      m.PLAN_QOS)
         self._path_pub = self.create_publisher(Path, PLANNED_PATH, m.PLAN_QOS)
-        self._driver_pub = self.create_publisher(JointTrajectory, TENSION_TRAJECTORY,
-                                                 m.COMMAND_QOS)
+        # the driver's action: its answer says whether it runs the plan, and why not
+        self._follow = ActionClient(self, FollowTensionTrajectory, FOLLOW_TENSION_TRAJECTORY,
+                                    callback_group=ReentrantCallbackGroup())
+        self._executed_pub = self.create_publisher(JointTrajectory, EXECUTED_TRAJECTORY,
+                                                   m.PLAN_QOS)
+        self.execution: ClientGoalHandle | None = None  # the last goal the driver accepted
         self._status_pub = self.create_publisher(PlanReport, PLAN_STATUS, m.PLAN_STATUS_QOS)
         self.create_service(GetPlan, PLAN, self._on_plan, callback_group=solving)
         self.create_service(PlanPath, PLAN_PATH, self._on_plan_path, callback_group=solving)
@@ -452,20 +473,52 @@ class IkNode(Node):
         if trajectory is None or plan is None:
             response.success, response.message = False, (
                 "no plan yet: call plan or plan_path, or publish a path_request first")
-        elif self._driver_pub.get_subscription_count() == 0:
+        elif not self._follow.server_is_ready():
             response.success, response.message = False, (
-                f"no driver subscribes to {self._driver_pub.topic_name}")
+                f"no driver serves the action {FOLLOW_TENSION_TRAJECTORY}")
         else:
-            # stamped now: the driver starts the trajectory when it receives it
-            command = JointTrajectory(header=m.header(self.get_clock().now().to_msg()),
-                                      joint_names=trajectory.joint_names,
-                                      points=trajectory.points)
-            self._driver_pub.publish(command)
-            response.success = True
-            response.message = (f"sent {len(trajectory.points)} points lasting "
-                                f"{plan.times[-1]:.2f} s to {self._driver_pub.topic_name}")
-        self.get_logger().info(f"execute: {response.message}")
+            response.success, response.message = self._execute(trajectory, plan)
+        if response.success:  # rclpy ties a severity to each call site
+            self.get_logger().info(f"execute: {response.message}")
+        else:
+            self.get_logger().error(f"execute: {response.message}")
         return response
+
+    def _execute(self, trajectory: JointTrajectory, plan: Plan,
+                 timeout: float = EXECUTE_TIMEOUT) -> tuple[bool, str]:
+        """Send the plan as a goal; (accepted, why) once the driver runs it (its first
+        feedback) or refuses it (its result, with the reason)."""
+        # stamped now: the driver starts it on receipt
+        command = JointTrajectory(header=m.header(self.get_clock().now().to_msg()),
+                                  joint_names=trajectory.joint_names, points=trajectory.points)
+        running = threading.Event()
+        sent = self._follow.send_goal_async(FollowTensionTrajectory.Goal(trajectory=command),
+                                            feedback_callback=lambda _fb: running.set())
+        if not _wait(sent.done, timeout):
+            return False, f"the driver did not answer the goal within {timeout:g} s"
+        handle = sent.result()
+        if not handle.accepted:
+            return False, "the driver rejected the goal"
+        result = handle.get_result_async()
+        result.add_done_callback(self._log_result)
+        if not _wait(lambda: running.is_set() or result.done(), timeout):
+            return False, f"the driver accepted the goal but gave no feedback within {timeout:g} s"
+        if result.done() and result.result().result.error_code != 0:
+            r = result.result().result
+            return False, f"the driver refused the plan: {r.error_string} (code {r.error_code})"
+        self.execution = handle
+        self._executed_pub.publish(command)
+        return True, (f"the driver runs {len(trajectory.points)} points lasting "
+                      f"{plan.times[-1]:.2f} s (action {FOLLOW_TENSION_TRAJECTORY}: feedback, "
+                      "result, cancel)")
+
+    def _log_result(self, future) -> None:
+        r = future.result().result
+        if r.error_code == 0:
+            self.get_logger().info(f"execution finished: {r.error_string or 'goal reached'}")
+        else:
+            self.get_logger().warning(f"execution ended: {r.error_string} "
+                                      f"(code {r.error_code})")
 
     def _on_tendon_states(self, msg: JointState) -> None:
         try:
