@@ -1011,6 +1011,13 @@ class Doctor:
                 continue
             close = (rival.heldout_rms_m ** 2 - lead.heldout_rms_m ** 2) < 0.15 * excess \
                 or rival.heldout_rms_m < 1.1 * lead.heldout_rms_m
+            # in a combination, the rival in the lead's place was fitted too: if it does
+            # clearly worse there, the data did separate them
+            swapped = getattr(self, "_fitted", {}).get(
+                frozenset([*(n for n in chosen.names if n != lead.effect), rival.effect]))
+            if swapped is not None and len(chosen.names) > 1 and \
+                    swapped.heldout_rms_m > 1.1 * chosen.heldout_rms_m:
+                close = False
             if close:
                 how = EFFECTS[lead.effect].separates.get(rival.effect) or \
                     EFFECTS[rival.effect].separates.get(lead.effect) or \
