@@ -758,3 +758,34 @@ def test_action_refuses_with_the_reason_while_the_driver_cannot_run(rig_factory)
     _, result = _send_goal(rig, bad)
     assert wait_for(result.done, 15.0)
     assert result.result().result.error_code == r.INVALID_JOINTS
+
+
+# ---------------------------------------------------------------------- staleness
+def test_during_a_link_outage_nothing_old_is_published_as_current(rig_factory) -> None:
+    """No tendon_states (and so no fk tip) without a fresh reading; the link status says
+    since when; after the recovery the stream resumes with fresh stamps."""
+    from geometry_msgs.msg import PoseStamped
+
+    from tendon_arm_ros.nodes.fk_node import FkNode
+
+    rig = rig_factory()
+    rig.ros.add(FkNode(context=rig.ros.context, namespace=rig.ns))
+    tips: deque = deque(maxlen=4000)
+    rig.node.create_subscription(PoseStamped, "tip_pose", lambda msg: tips.append(
+        msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9), 10)
+    assert wait_for(lambda: len(tips) > 20, 20.0), "fk node not publishing"
+    set_mock(rig, fault_drop_fraction=1.0)
+    assert wait_for(lambda: "tendon_states paused" in rig.diag_message("link"), 10.0), \
+        rig.diag.get("link")
+    last_good = float(rig.diag_value("link", "state_stamp"))
+    # two more diagnostics later (>= 2 periods of the outage), still nothing newer
+    seen = []
+    assert wait_for(lambda: seen.append(rig.diag_value("link", "state_age_s")) or
+                    len({s for s in seen if s}) >= 3, 10.0)
+    assert float(rig.diag_value("link", "state_age_s")) > 0.2
+    assert max(s for s, _ in list(rig.stamped)) <= last_good + 1e-6
+    assert max(tips) <= last_good + 1e-6
+    assert rig.diag_level("link") == 2
+    set_mock(rig, fault_drop_fraction=0.0)
+    assert wait_for(lambda: rig.diag_level("link") == 0, 15.0), rig.diag.get("link")
+    assert wait_for(lambda: max(tips) > last_good + 0.2, 10.0)  # fresh again
