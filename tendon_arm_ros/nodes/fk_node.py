@@ -10,8 +10,8 @@ Parameters (validated on set; a rejected change keeps the previous model):
 - ``spacers_per_section`` (int 1..100, 5): spacer spheres per section in the markers.
 - ``publish_markers`` (bool, true): publish ``backbone_markers``.
 - ``visualization_rate`` (Hz, 30): ``backbone`` / ``backbone_markers`` are drawn from the
-  latest input on a timer at this rate, in their own callback group (``tip_pose`` follows
-  every input in its own; 0 = draw every input).
+  latest input by a timer thread of their own at this rate (``tip_pose`` follows every
+  input in the subscription's callback; 0 = draw every input).
 - ``negative_tension_tolerance`` (N, 0.5): measured tensions this far below zero
   (load-cell noise on a slack tendon) read as 0 N; more negative ones are rejected.
 """
@@ -19,13 +19,13 @@ Parameters (validated on set; a rejected change keeps the previous model):
 from __future__ import annotations
 
 import sys
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -64,9 +64,9 @@ PARAMETERS = table([
                   "measured tensions this far below 0 N (load-cell noise on a slack tendon) "
                   "read as 0; more negative ones are rejected", range=(0.0, 10.0)),
     NodeParameter("visualization_rate", 30.0,
-                  "rate (Hz) of the timer that draws backbone / backbone_markers from the "
-                  "latest input, in their own callback group; tip_pose follows every input "
-                  "in its own; 0 = draw every input", range=(0.0, 1000.0)),
+                  "rate (Hz) of the timer thread that draws backbone / backbone_markers from "
+                  "the latest input; tip_pose follows every input; 0 = draw every input",
+                  range=(0.0, 1000.0)),
     NodeParameter("publish_markers", True,
                   "publish backbone_markers (visualization_msgs/MarkerArray)"),
 ])
@@ -133,19 +133,21 @@ class FkNode(Node):
         self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS)
         self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS)
-        # the tip first, in its own group; the visuals (several ms of message building)
-        # in another, from the latest tensions at their own rate, so that under a
-        # multi-threaded executor they never hold up a tip pose
-        self._tip_group = MutuallyExclusiveCallbackGroup()
-        self._visual_group = MutuallyExclusiveCallbackGroup()
-        self._latest: tuple[int, np.ndarray, object, FkConfig] | None = None
+        # The tip first: its callback only computes and publishes the tip pose.  The
+        # visuals (several ms of message building) are drawn from the latest input by a
+        # timer thread of their own at visualization_rate, so a tip pose never waits
+        # behind them in the executor (a multi-threaded executor would cost every tip
+        # pose its thread hand-over instead).
+        self._latest: tuple[int, np.ndarray, object] | None = None
         self._visualized = -1  # sequence number of the last input drawn
-        self._visual_timer = None
-        self._every_input = self.create_guard_condition(self._publish_visuals,
-                                                        callback_group=self._visual_group)
-        self._start_visual_timer()
+        self._visual_wake = threading.Event()
+        self._visual_lock = threading.Lock()  # a drawing, or a change of parameters
+        self._visual_stop = threading.Event()
         self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
-                                 m.STATE_QOS, callback_group=self._tip_group)
+                                 m.STATE_QOS)
+        self._visual_thread = threading.Thread(target=self._visual_loop,
+                                               name="fk_node visuals", daemon=True)
+        self._visual_thread.start()
         self.get_logger().info(f"fk_node ready: {self._config.source}, "
                                f"variant {self._config.model.arm.variant}")
 
@@ -172,7 +174,9 @@ class FkNode(Node):
                 self.get_logger().warning(f"parameter change rejected, keeping "
                                           f"{self._config.source}: {reason}")
                 return SetParametersResult(successful=False, reason=reason)
-            self._config = candidate
+            with self._visual_lock:  # no backbone of the old parameters after this, and
+                self._config = candidate  # none of an input from before the change
+                self._latest = None
             self.get_logger().info(f"model now {candidate.source}, variant "
                                    f"{candidate.model.arm.variant}")
         # applied only once the whole set is accepted (a rejected set changes nothing)
@@ -180,17 +184,30 @@ class FkNode(Node):
             self._negative_tolerance = float(tolerance)
         if rate is not None:
             self._visualization_period = _period(rate)
-            self._start_visual_timer()
+            self._visual_wake.set()  # the timer thread picks up the new period now
         return SetParametersResult(successful=True)
 
-    def _start_visual_timer(self) -> None:
-        if self._visual_timer is not None:
-            self.destroy_timer(self._visual_timer)
-            self._visual_timer = None
-        if self._visualization_period > 0:  # else every input triggers _every_input
-            self._visual_timer = self.create_timer(self._visualization_period,
-                                                   self._publish_visuals,
-                                                   callback_group=self._visual_group)
+    def _visual_loop(self) -> None:
+        """The visualisation timer: every ``visualization_rate`` period (or every input
+        when it is 0) draw the latest input, until the node is destroyed."""
+        while not self._visual_stop.is_set():
+            period = self._visualization_period
+            self._visual_wake.wait(period if period > 0 else 0.5)
+            self._visual_wake.clear()
+            if self._visual_stop.is_set():
+                break
+            try:
+                self._publish_visuals()
+            except Exception as exc:  # the context went down under a publish
+                if self.context.ok():
+                    self.get_logger().error(f"visualisation stopped: {exc}")
+                break
+
+    def destroy_node(self) -> None:
+        self._visual_stop.set()
+        self._visual_wake.set()
+        self._visual_thread.join(timeout=2.0)
+        super().destroy_node()
 
     def _on_tendon_states(self, msg: JointState) -> None:
         cfg = self._config
@@ -209,17 +226,22 @@ class FkNode(Node):
             stamp = self.get_clock().now().to_msg()
         self._tip_pub.publish(m.pose_stamped(tip.position[0],
                                              m.quaternion_from_rotation(tip.rotation[0]), stamp))
-        self._latest = (self.messages_received, tensions, stamp, cfg)
+        self._latest = (self.messages_received, tensions, stamp)
         if self._visualization_period == 0:
-            self._every_input.trigger()
+            self._visual_wake.set()
 
     def _publish_visuals(self) -> None:
         """backbone and backbone_markers of the latest input, if it is new and anyone
-        listens (in the visualisation callback group)."""
+        listens (in the visualisation thread)."""
+        with self._visual_lock:
+            self._draw_latest()
+
+    def _draw_latest(self) -> None:
         latest = self._latest
         if latest is None or latest[0] == self._visualized:
             return
-        seq, tensions, stamp, cfg = latest
+        seq, tensions, stamp = latest
+        cfg = self._config
         want_path = self._path_pub.get_subscription_count() > 0
         want_markers = cfg.publish_markers and self._marker_pub.get_subscription_count() > 0
         if not (want_path or want_markers):
@@ -242,9 +264,10 @@ def _period(rate: float) -> float:
 
 
 def main(args: list[str] | None = None) -> int:
-    # two threads: the tip's callback group and the visualisation's
-    return run_node(FkNode, args, name="fk_node", threads=2,
-                    startup_errors=(ModelConfigError,))
+    # the visualisation thread hands the GIL back within 0.5 ms (not Python's 5 ms) when
+    # a tendon_states arrives while it builds messages
+    sys.setswitchinterval(0.0005)
+    return run_node(FkNode, args, name="fk_node", startup_errors=(ModelConfigError,))
 
 
 if __name__ == "__main__":
