@@ -789,3 +789,43 @@ def test_during_a_link_outage_nothing_old_is_published_as_current(rig_factory) -
     set_mock(rig, fault_drop_fraction=0.0)
     assert wait_for(lambda: rig.diag_level("link") == 0, 15.0), rig.diag.get("link")
     assert wait_for(lambda: max(tips) > last_good + 0.2, 10.0)  # fresh again
+
+
+# ---------------------------------------------------------------------- node clock
+def test_trajectory_times_are_on_the_node_clock_with_sim_time(ros, rig_factory) -> None:
+    """use_sim_time: the test's /clock runs at a tenth of real time; the trajectory's ramp
+    follows it (half-way at 1 of 2 simulated seconds), where wall time would be 10 s on."""
+    import threading
+
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock
+
+    sim_start = 1000.0
+    sim_now = [sim_start]
+    stop = threading.Event()
+
+    def run_clock(pub) -> None:
+        t0 = time.monotonic()
+        while not stop.wait(0.005):
+            sim_now[0] = sim_start + 0.1 * (time.monotonic() - t0)
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = int(sim_now[0]), int((sim_now[0] % 1) * 1e9)
+            pub.publish(msg)
+
+    # the clock runs before the driver starts: its timers are on sim time
+    pub = ros.node("sim_clock").create_publisher(Clock, "/clock", QoSProfile(depth=10))
+    ticker = threading.Thread(target=run_clock, args=(pub,), daemon=True)
+    ticker.start()
+    try:
+        rig = rig_factory(driver_params={"use_sim_time": True})
+        assert rig.hold(np.full(9, 5.0)), rig.why()
+        assert abs(max(s for s, _ in list(rig.stamped)) - sim_now[0]) < 1.0  # sim stamps
+        start = sim_now[0] + 0.5
+        rig.trajectory_pub.publish(trajectory(((2.0, 25.0),), stamp=start))
+        assert wait_for(lambda: _states_after(rig, start + 1.1), 60.0), rig.why()
+        mid = [e for s, e in list(rig.stamped) if start + 0.9 < s < start + 1.1]
+        assert mid, "no states half-way"
+        assert np.all((np.mean(mid, axis=0) > 12.0) & (np.mean(mid, axis=0) < 18.0)), mid[-1]
+    finally:
+        stop.set()
+        ticker.join(timeout=2.0)
