@@ -39,6 +39,7 @@ if [ ! -f "$iface_stamp" ] || [ "$(cat "$iface_stamp")" != "$iface_want" ]; then
   if ! (export PATH="$venv/bin:$PATH" CMAKE_PREFIX_PATH="$venv" AMENT_PREFIX_PATH="$venv"
         cmake -S "$iface_src" -B "$build" -DCMAKE_INSTALL_PREFIX="$venv" \
           -DPython3_EXECUTABLE="$venv/bin/python" -DBUILD_TESTING=OFF \
+          -DTENDON_ARM_INTERFACES_PYTHON_ONLY=ON \
         && cmake --build "$build" -j "$(nproc)" && cmake --install "$build") >"$log" 2>&1
   then
     tail -n 40 "$log" >&2

@@ -26,6 +26,20 @@ find_package(nav_msgs REQUIRED)
 find_package(trajectory_msgs REQUIRED)
 find_package(action_msgs REQUIRED)
 
+# scripts/setup.sh builds for rclpy only: without the C++ types and typesupports the
+# build takes about half the CPU time. A plain (colcon) build makes all of them.
+option(TENDON_ARM_INTERFACES_PYTHON_ONLY
+  "generate only the C and Python types that rclpy uses, not the C++ ones" OFF)
+if(TENDON_ARM_INTERFACES_PYTHON_ONLY)
+  set(generators "")
+  foreach(entry IN LISTS AMENT_EXTENSIONS_rosidl_generate_idl_interfaces)
+    if(NOT entry MATCHES "^rosidl_(generator_cpp|typesupport_cpp|typesupport_fastrtps_cpp|typesupport_introspection_cpp):")
+      list(APPEND generators "${entry}")
+    endif()
+  endforeach()
+  set(AMENT_EXTENSIONS_rosidl_generate_idl_interfaces "${generators}")
+endif()
+
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TensionTolerance.msg"
   "msg/PlanStatus.msg"
