@@ -829,3 +829,19 @@ def test_trajectory_times_are_on_the_node_clock_with_sim_time(ros, rig_factory) 
     finally:
         stop.set()
         ticker.join(timeout=2.0)
+
+
+def test_deactivate_drops_the_trajectory_and_activate_does_not_resume_it(rig_factory) -> None:
+    rig = rig_factory()
+    assert rig.hold(np.full(9, 5.0)), rig.why()
+    rig.trajectory_pub.publish(trajectory(((4.0, 30.0), (10.0, 30.0))))
+    assert wait_for(lambda: rig.diag_value("control", "command") == "trajectory"
+                    and rig.true_tension().min() > 8.0, 10.0), rig.why()
+    assert rig.transition(4)  # deactivate: motors off
+    assert wait_for(lambda: not rig.device_motors_on(), 10.0)
+    assert wait_for(lambda: rig.diag_value("control", "dropped") == "motors disabled", 10.0)
+    assert rig.transition(3)  # activate: motors on, holding the pretension only
+    t0 = time.time()
+    assert wait_for(lambda: _states_after(rig, t0 + 3.0), 20.0), rig.why()
+    assert rig.diag_value("control", "command") == "none"
+    assert max(e.max() for e in _states_after(rig, t0 + 2.0)) < 10.0, rig.why()
