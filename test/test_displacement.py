@@ -228,3 +228,50 @@ def test_round_trip_through_yaml(arm, tmp_path):
     q = _displacements(5)
     np.testing.assert_allclose(model_from_params(again).markers(q, np.array([[3, 1.0]])),
                                model_from_params(arm).markers(q, np.array([[3, 1.0]])))
+
+
+def _displacement_session(arm, truth: dict, seed: int = 0, poses: int = 60,
+                          noise: float = 2e-4):
+    """A recording of a displacement-driven arm with one tip marker: poses of random
+    section bends, each held for three samples, markers from ``truth`` plus noise;
+    tensions solved by the nominal model (the robot has no load cells)."""
+    from tendon_arm_ros.diagnosis.recordings import Recording
+
+    rng = np.random.default_rng(seed)
+    q = []
+    for _ in range(poses):
+        pose = np.zeros(9)
+        for sec in range(3):
+            angle, pull = rng.uniform(0, 2 * np.pi), rng.uniform(0.0, 0.004)
+            pose[3 * sec:3 * sec + 3] = pull * np.cos(angle - np.arange(3) * 2 * np.pi / 3)
+        q.extend([pose] * 3)
+    q = np.array(q)
+    stations = np.array([[3, 1.0]])
+    markers = AugmentedModel(arm, truth).markers(q, stations) \
+        + rng.normal(0.0, noise / np.sqrt(3), (q.shape[0], 1, 3))
+    return Recording(time=np.arange(q.shape[0]) * 0.5,
+                     tensions=model_from_params(arm).tensions(q), marker_stations=stations,
+                     markers=markers, segment=np.repeat(np.arange(poses), 3),
+                     displacements=q)
+
+
+def test_doctor_finds_gravity_on_a_displacement_driven_arm(arm):
+    """The doctor through its public API on a displacement-driven arm with only a tip
+    marker: hidden self-weight is found (over stiffness, which a hanging arm's weight
+    mimics) and the accepted model predicts held-out poses near the noise.  The arm
+    hangs: the doctor's gravity direction (tilt_x, tilt_y, -1) cannot point at the base
+    (an upright arm), which the doctor lane has been told."""
+    from tendon_arm_ros.diagnosis.doctor import Doctor
+
+    plain = arm.replace(measurement={"tip_marker_offset": 0.008})
+    truth = {"gravity": {"vector": [0.0, 0.0, -9.80665], "linear_density": [0.06] * 3}}
+    rec = _displacement_session(plain, truth, poses=45)
+    doc = Doctor(candidates=["gravity", "stiffness"], seed=1).fit(rec, plain)
+    d = doc.diagnosis_
+    verdict = d.verdict if isinstance(d.verdict, list) else [d.verdict]
+    assert verdict[0] == "gravity"
+    assert d.final_model["heldout_rms_m"] < 0.3 * d.baseline["heldout_rms_m"]
+    held = doc.test_rows_
+    pred = doc.predict(rec.displacements, rec.marker_stations)[held]
+    err = np.sqrt(np.mean(np.sum((pred - rec.markers[held]) ** 2, axis=2)))
+    assert err < 2.0 * d.noise_floor_m

@@ -333,8 +333,10 @@ class AugmentedModel:
                     self._want_lengths, self._streaming = False, streaming
                 return self._lengths_out
 
+            # tight: fits difference this model numerically, and a loose solve would
+            # turn their derivatives into noise
             t = solve_tensions(arm, q, lengths=lengths, length_jacobian=paths.jacobian,
-                               initial=t, tolerance=1e-6, max_iterations=30, strict=False)
+                               initial=t, tolerance=1e-9, max_iterations=60, strict=False)
         if warm is not None:
             warm.update(q=q.copy(), t=t)
         return t
