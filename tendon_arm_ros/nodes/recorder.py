@@ -253,7 +253,9 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
                      "start_mock": str(start_mock),
                      "physics_file": str(physics_file) if physics_file else ""})
         if start_mock:
-            overrides = {}
+            # as in the demo: a 50 ms gap in the simulated device's stream on a shared
+            # host is the scheduler, and a lost link keeps the motors off until enable
+            overrides: dict[str, dict[str, object]] = {"driver_node": {"link_timeout": 0.15}}
             if physics_file is not None:
                 if not Path(physics_file).is_file():
                     raise FileNotFoundError(f"--physics {physics_file}: no such file")
