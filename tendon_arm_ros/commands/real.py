@@ -49,6 +49,8 @@ def run_real_chain(args: argparse.Namespace) -> int:
           f"{[round(1e3 * v, 2) for v in reg['translation_m']]} mm, rotation "
           f"{reg['rotation_deg']:.2f} deg, tip marker {1e3 * reg['tip_marker_offset_m']:.2f} mm "
           "beyond the tip")
+    for w in report.calibration.get("warnings", []):
+        print(f"  calibration: {w}")
     print(f"doctor: {report.diagnosis['statement']}")
     for w in report.diagnosis.get("warnings", []):
         print(f"  warning: {w}")

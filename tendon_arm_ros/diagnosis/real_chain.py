@@ -197,7 +197,9 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     report.calibration = {
         "fit": fit, "samples": fit_rec.n_samples, "train_rms_mm": 1e3 * res.after.rms,
         "parameters": {p.name: p.value for p in res.parameters},
-        "warnings": list(res.warnings), "file": str(cal_path)}
+        # the calibrator's own grouped folds are off: val is the held-out recording
+        "warnings": [w for w in res.warnings if not w.startswith("fewer than two pose groups")],
+        "file": str(cal_path)}
     meas = parse_measurement(calibrated.measurement, calibrated.source)
     report.registration = {
         "translation_m": meas.translation.tolist(), "rotation_vector_rad": meas.rotation_vector
