@@ -298,8 +298,17 @@ def main(argv: list[str] | None = None) -> int:
         check_baseline({t for m in todo for t in m.tests}, args.timeout)
 
     t0 = time.monotonic()
+    done = [0]
+
+    def run(m: Mutation) -> Outcome:
+        o = run_one(m, args.timeout)
+        done[0] += 1
+        print(f"[{done[0]}/{len(todo)} {time.monotonic() - t0:5.0f} s] {o.status}: {m.name}",
+              file=sys.stderr, flush=True)
+        return o
+
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        outcomes = list(pool.map(lambda m: run_one(m, args.timeout), todo))
+        outcomes = list(pool.map(run, todo))
     print("| mutation | where | result | caught by |")
     print("|---|---|---|---|")
     for o in outcomes:
