@@ -302,3 +302,36 @@ def test_the_tip_follows_a_planned_line_in_time_with_feedforward() -> None:
                                                   axis=1))))
     assert errors[True] < 0.25 * errors[False], errors
     assert errors[True] < 2e-3, errors  # m RMS at the waypoint times
+
+
+def test_velocity_estimate_is_a_first_order_low_pass() -> None:
+    """The encoder velocity behind the D term: a steady count rate is approached from
+    below without overshoot, as exp(-2 pi f t) (the filter's exact discrete form)."""
+    cfg = _config()
+    ctl = TensionController(cfg)
+    rate, dt = 1000.0, 1e-3  # counts per second
+    tension = np.full(9, 10.0)
+    estimates = []
+    for k in range(200):
+        ctl.step(np.full(9, rate * k * dt), tension, tension, dt, True)
+        estimates.append(ctl.velocity[0])
+    est = np.array(estimates)
+    assert np.all(np.diff(est) >= -1e-9) and est.max() <= rate * (1 + 1e-12)
+    t = np.arange(200) * dt  # the first tick has no previous count: rate 0 until then
+    np.testing.assert_allclose(est, rate * (1 - np.exp(-2 * np.pi * cfg.velocity_filter_hz
+                                                         * t)), rtol=1e-9, atol=1e-9)
+
+
+def test_learned_load_following_stays_within_the_following_error() -> None:
+    """The load-following gain learned while a tension is held never asks more than the
+    maximum following error at the tension limit, however far the motor lags."""
+    cfg = _config()
+    ctl = TensionController(cfg)
+    counts, tension = np.zeros(9), np.full(9, 10.0)
+    ctl.step(counts, tension, tension, 1e-3, True)  # enabled: t_ref = 10 N, x_ref = counts
+    ctl.x_ref = counts + 1500.0  # the motor lags its reference (duty 0.75: not saturated)
+    for _ in range(3000):
+        ctl.step(counts, tension, tension, 1e-3, True)
+    bound = cfg.max_following_error / cfg.metres_per_count / cfg.tension_max
+    assert np.all(ctl.load_following <= bound * (1 + 1e-12))
+    assert np.all(ctl.load_following >= 0.99 * bound)  # it did learn, up to the bound

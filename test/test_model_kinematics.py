@@ -114,6 +114,25 @@ def test_curve_parameters_match_every_golden_row(shared_data, variant):
     np.testing.assert_allclose(np.hypot(wx, wy).T, phi_ref, atol=1e-11, rtol=0)
 
 
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_fk_paths_agree_near_straight(variant):
+    """Bending angles from 1e-5 to 3e-3 rad, across the switch to the even series of
+    sin x / x and (1 - cos x) / x^2 at x^2 = 1e-6: the single path's series, the batched
+    kernel's and the segmented path's agree to rounding (the golden rows bend a section
+    either not at all or far more, so they never reach the series)."""
+    pattern = np.array([0.3, 0.0, 0.1, 0.0, 0.2, 0.05, 0.1, 0.0, 0.02])
+    t = np.geomspace(0.05, 6.0, 40)[:, None] * pattern
+    phi = curve_parameters(ARM, t, variant).bending_angle
+    assert phi.min() < 5e-5 and phi.max() > 2e-3 and np.any((phi > 8e-4) & (phi < 1e-3))
+    single = [kin._kernel(ARM, variant).single(row.tolist()) for row in t]
+    p_single = np.array([p for p, _ in single])
+    r_single = np.array([r for _, r in single])
+    for pose in (forward_kinematics(ARM, t, variant),
+                 forward_kinematics(_segmented(ARM), t, variant)):
+        np.testing.assert_allclose(p_single, pose.position, atol=1e-12, rtol=0)  # 2.5e-14
+        np.testing.assert_allclose(r_single, pose.rotation, atol=1e-12, rtol=0)
+
+
 def test_golden_rows_tell_the_variants_apart(shared_data):
     """Each variant's rows fail the other variant's FK (so a path that computes the wrong
     coupling, e.g. an inverted ``consistent`` ratio, cannot pass by accident)."""

@@ -155,3 +155,15 @@ def test_decoder_recovers_every_untouched_frame(corruptions, seed) -> None:
         if k not in touched and (k - 1) not in touched:
             assert k in seqs, f"untouched frame {k} lost"
     assert dec.stats.frames == len(out)
+
+
+def test_known_type_with_the_wrong_payload_size_or_not_accepted_is_rejected() -> None:
+    """A frame whose CRC and length field agree is still dropped when its type is one the
+    decoder does not accept, or its payload is not that type's size."""
+    state_size = p.PAYLOAD_SIZES[p.FrameType.STATE]
+    host = p.FrameDecoder(accept={p.FrameType.STATE})  # the host takes only STATE frames
+    short_state = p.encode_frame(p.FrameType.STATE, 1, bytes(state_size - 2))
+    command = p.encode_message(p.Command(True, 1), 2)  # right size, not for the host
+    frames = host.feed(short_state + command + p.encode_message(_state(1), 3))
+    assert [f.seq for f in frames] == [3]
+    assert host.stats.bad_type == 2 and host.stats.bad_crc == 0
