@@ -163,7 +163,7 @@ def _row(name: str, arm: ArmParams, val: Recording) -> dict[str, Any]:
 def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[str],
               mapping_path: str | os.PathLike[str], arm_path: str | os.PathLike[str],
               out_dir: str | os.PathLike[str], *, fit: str = DEFAULT_FIT,
-              max_fit_samples: int = 800, doctor_options: dict[str, Any] | None = None,
+              max_fit_samples: int = 1000, doctor_options: dict[str, Any] | None = None,
               figures: bool = True, progress=None) -> ChainReport:
     """Run the chain (module docstring); writes ``calibrated_arm.yaml``,
     ``diagnosed_arm.yaml``, ``report.json`` and figures into ``out_dir``."""
