@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "tendon_arm_ros.commands.doctor",     # diagnose, prove
     "tendon_arm_ros.commands.real",       # real-chain
     "tendon_arm_ros.commands.stack",      # demo, watch (rclpy, imported lazily)
+    "tendon_arm_ros.commands.loop",       # loop: diagnose, re-plan, rerun (rclpy, lazily)
     "tendon_arm_ros.commands.bench",      # bench
 )
 

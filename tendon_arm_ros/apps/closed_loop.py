@@ -1,0 +1,354 @@
+"""Close the loop: diagnose the arm from a run, plan with the diagnosis, run again.
+
+The demonstration a lab shows a visitor (``tendon-arm loop``):
+
+1. the mock hardware runs with a *hidden* ``physics:`` block (by default a base tilted
+   10 degrees with the backbone's self-weight, plus capstan friction at the spacers);
+   the ik and fk nodes know only the nominal arm file;
+2. the paper's line and the reachable helix are planned with the nominal model and
+   executed through the real driver;
+3. the same session then runs the doctor's identification schedule through the driver
+   (``tendon-arm record``: tendon steps, a plane sweep and combined poses, each held),
+   and the mismatch doctor diagnoses that bag against the nominal arm file and exports
+   the augmented model.  (The path runs themselves are not what the doctor reads: at
+   0.15 m/s the mock's motion capture trails the driver's tensions by 0.1-0.25 s, so
+   even the true physics misses moving samples by ~2 cm; a lab identifies on holds.)
+4. the ik and fk nodes are switched to the exported model (a parameter set, as an
+   operator would do) and the same paths are executed again.
+
+Printed and plotted: the tip error at the waypoint times (measured tip against the
+requested waypoint) before and after, per path, with the doctor's verdict between.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from tendon_arm_ros import interfaces as api
+from tendon_arm_ros.model.params import ArmParams, load_arm
+from tendon_arm_ros.model.trajectory import paper_line, reachable_helix
+
+from .demo import (
+    DemoError,
+    DemoOptions,
+    JobResult,
+    _Recorder,
+    _recover_driver,
+    _run_job,
+    _wait,
+)
+
+
+def tilted_weight_and_friction(tilt_deg: float = 10.0, friction: float = 0.03) -> dict:
+    """The default hidden physics: the base tilted by ``tilt_deg`` about +y (gravity no
+    longer along the backbone), the backbone's self-weight, and tendon friction."""
+    a = np.radians(tilt_deg)
+    return {
+        "gravity": {"vector": [float(9.81 * np.sin(a)), 0.0, float(-9.81 * np.cos(a))],
+                    "linear_density": [0.06, 0.04, 0.02]},
+        "friction": {"coefficient": float(friction)},
+    }
+
+
+REACHED_M = 1e-3
+
+
+@dataclass
+class LoopOptions:
+    namespace: str = api.NAMESPACE
+    points: int = 60
+    speed: float = 0.15
+    helix: bool = True
+    arm: ArmParams | None = None          # nominal arm (default: Table I, consistent rule)
+    hidden: dict | None = None            # the mock's physics: block
+    effects: list[str] | None = None      # the doctor's candidates (None: its library)
+    max_effects: int = 3
+    max_samples: int = 1200               # the doctor reads at most this many samples
+    hold_s: float = 1.5                   # identification schedule: hold per pose
+    ramp_s: float = 0.4
+    combined_poses: int = 4
+    work_dir: Path = Path("out/loop")
+    output: Path = Path("out/loop.png")
+    tension_max: float = 250.0
+    settle_s: float = 0.6
+    env: dict[str, str] | None = None
+    domain_id: int | None = None
+    startup_timeout_s: float = 60.0
+    log_dir: Path | None = None
+
+
+@dataclass
+class PhaseResult:
+    label: str                            # "nominal model" / "doctor's model"
+    jobs: list[JobResult] = field(default_factory=list)
+
+    def errors(self, job: JobResult) -> np.ndarray:
+        """Measured tip against the *requested* waypoint, at the waypoint times."""
+        return np.linalg.norm(job.measured - job.targets, axis=1)
+
+    def rms_m(self, job: JobResult, keep: np.ndarray | None = None) -> float:
+        e = self.errors(job) if keep is None else self.errors(job)[keep]
+        return float(np.sqrt(np.mean(e ** 2)))
+
+
+@dataclass
+class LoopResult:
+    before: PhaseResult
+    after: PhaseResult
+    verdict: object = None
+    statement: str = ""
+    claimed_rms_m: dict = field(default_factory=dict)  # the diagnosis' before/after claim
+    exported: Path | None = None
+    bag: Path | None = None
+    figure: Path | None = None
+    seconds: dict = field(default_factory=dict)
+
+    def scored(self, index: int) -> np.ndarray:
+        """Waypoints both plans reach (a clipped waypoint measures the workspace, not the
+        model): their planning models put the tip within 1 mm of the request."""
+        b, a = self.before.jobs[index], self.after.jobs[index]
+        return (b.reach_residual <= REACHED_M) & (a.reach_residual <= REACHED_M)
+
+    def rows(self) -> list[tuple[str, float, float, float, int, int]]:
+        """(path, before mm, after mm, reduction %, scored, waypoints) per path."""
+        out = []
+        for k, (b, a) in enumerate(zip(self.before.jobs, self.after.jobs, strict=True)):
+            keep = self.scored(k)
+            if not keep.any():
+                continue
+            rb, ra = self.before.rms_m(b, keep) * 1e3, self.after.rms_m(a, keep) * 1e3
+            out.append((b.name, rb, ra, 100.0 * (1.0 - ra / rb) if rb > 0 else 0.0,
+                        int(keep.sum()), len(keep)))
+        return out
+
+
+def _write_files(options: LoopOptions, work: Path) -> tuple[ArmParams, Path, Path]:
+    nominal = options.arm or load_arm().with_variant("consistent")
+    nominal_file = work / "nominal_arm.yaml"
+    nominal.save(nominal_file)
+    hidden = options.hidden if options.hidden is not None else tilted_weight_and_friction()
+    data = nominal.to_dict()
+    data["physics"] = hidden
+    hidden_file = work / "hidden_physics.yaml"
+    hidden_file.write_text(yaml.safe_dump(data, sort_keys=False))
+    return nominal, nominal_file, hidden_file
+
+
+def _identification_session(bag: Path, nominal_file: Path, options: LoopOptions, env: dict,
+                            log_path: Path) -> None:
+    """``tendon-arm record`` through the running driver: the doctor's excitation schedule
+    (tendon steps, a plane sweep, combined poses, each held), recorded into ``bag``."""
+    cmd = [sys.executable, "-c",
+           "import sys; from tendon_arm_ros.cli import main; sys.exit(main())",
+           "record", "--out", str(bag), "--arm", str(nominal_file),
+           "--namespace", options.namespace, "--hold", f"{options.hold_s:g}",
+           "--ramp", f"{options.ramp_s:g}", "--steps", "1", "--sweep-angles", "3",
+           "--combined", str(options.combined_poses), "--cycles", "1", "--rate", "40",
+           "--timeout", "40"]
+    with log_path.open("w") as fh:
+        proc = subprocess.run(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                              timeout=600)
+    if proc.returncode != 0:
+        tail = log_path.read_text()[-1500:]
+        raise DemoError(f"the identification session failed (exit {proc.returncode}): {tail}")
+
+
+def _set_parameters(rec: _Recorder, node: str, values: dict, timeout: float = 20.0) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(rec.node, node)
+    if not client.wait_for_services(timeout_sec=timeout):
+        raise DemoError(f"the parameter services of {node} are not available")
+    future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    _wait(future.done, timeout, f"set_parameters on {node}")
+    for name, result in zip(values, future.result().results, strict=True):
+        if not result.successful:
+            raise DemoError(f"{node} refused {name}: {result.reason}")
+
+
+def _diagnose(bag: Path, nominal_file: Path, options: LoopOptions, work: Path, env: dict,
+              log) -> tuple[dict, Path]:
+    """``tendon-arm diagnose`` on the session, as a user runs it, in a process of its own
+    at a lower priority (the driver keeps its link while the doctor computes)."""
+    from tendon_arm_ros.diagnosis.recordings import read_recording, write_csv
+
+    recording = read_recording(bag)
+    step = max(1, int(np.ceil(recording.n_samples / options.max_samples)))
+    if step > 1:  # the session streams at the driver's rate; every step-th sample suffices
+        recording = recording.select(np.arange(0, recording.n_samples, step))
+    session = write_csv(recording, work / "identification_session.csv")
+    log(f"doctor: {recording.n_samples} samples (every {step}), {recording.n_markers} markers")
+    exported = work / "fitted_arm.yaml"
+    cmd = ["nice", "-n", "10", sys.executable, "-c",
+           "import sys; from tendon_arm_ros.cli import main; sys.exit(main())",
+           "diagnose", str(session), "--arm", str(nominal_file), "--json", "--quiet",
+           "--loss", "soft_l1", "--max-effects", str(options.max_effects),
+           "--export", str(exported)]
+    if options.effects:
+        cmd += ["--effects", ",".join(options.effects)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    if proc.returncode != 0 or not exported.is_file():
+        raise DemoError(f"tendon-arm diagnose failed (exit {proc.returncode}): "
+                        f"{(proc.stderr or proc.stdout)[-1500:]}")
+    (work / "diagnosis.json").write_text(proc.stdout)
+    return json.loads(proc.stdout), exported
+
+
+def _run_phase(rec: _Recorder, stack, label: str, jobs, options: DemoOptions, log
+               ) -> PhaseResult:
+    phase = PhaseResult(label)
+    for name, targets in jobs:
+        job = _run_job(rec, stack, name, targets, options, log)
+        if job.link_losses or job.faults:
+            raise DemoError(f"{label}, {name}: the driver went safe during the motion "
+                            f"({job.link_losses} link losses, faults {job.faults})")
+        phase.jobs.append(job)
+    return phase
+
+
+def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
+    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
+
+    work = options.work_dir
+    work.mkdir(parents=True, exist_ok=True)
+    _nominal, nominal_file, hidden_file = _write_files(options, work)
+    demo = DemoOptions(namespace=options.namespace, points=options.points,
+                       speed=options.speed, helix=options.helix,
+                       tension_max=options.tension_max, settle_s=options.settle_s,
+                       log_dir=options.log_dir)
+    jobs = _jobs(demo)
+    ik = {"speed": options.speed, "unreachable_policy": "clip", "arm_file": str(nominal_file),
+          "tension_max": float(options.tension_max)}
+    config = StackConfig(namespace=options.namespace, arm_file=str(nominal_file), overrides={
+        "mock_hardware_node": {"physics_file": str(hidden_file)},
+        "ik_node": ik, "fk_node": {"model_file": str(nominal_file)},
+        "driver_node": {"link_timeout": demo.mock_link_timeout}})
+    env = dict(os.environ if options.env is None else options.env)
+    if options.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(options.domain_id)
+    domain = int(env["ROS_DOMAIN_ID"]) if env.get("ROS_DOMAIN_ID") else None
+    stack = Stack(config, env=env, log_dir=options.log_dir)
+    rec = None
+    bag = work / "identification_bag"
+    if bag.exists():
+        import shutil
+
+        shutil.rmtree(bag)
+    seconds: dict[str, float] = {}
+    t0 = time.monotonic()
+    try:
+        log("starting the mock (hidden physics), driver, fk and ik (nominal arm file) ...")
+        stack.start()
+        rec = _Recorder(options.namespace, domain)
+        _wait(lambda: rec.states > 5 and rec.count(rec.measured) > 5
+              and rec.execute.service_is_ready() and rec.link_losses is not None,
+              options.startup_timeout_s, "the stack", stack)
+        before = _run_phase(rec, stack, "nominal model", jobs, demo, log)
+        seconds["run (nominal)"] = time.monotonic() - t0
+        t1 = time.monotonic()
+        log("identification session: the excitation schedule through the driver, recorded")
+        _identification_session(bag, nominal_file, options, env, work / "record.log")
+        seconds["record"] = time.monotonic() - t1
+        t1 = time.monotonic()
+        diagnosis, exported = _diagnose(bag, nominal_file, options, work, env, log)
+        seconds["diagnose"] = time.monotonic() - t1
+        log(f"doctor: {diagnosis.get('statement', '')}")
+        t2 = time.monotonic()
+        # whatever happened to the driver meanwhile (a link loss turns the motors off and
+        # keeps them off), the operator resets and enables it before the next run
+        _recover_driver(rec, stack, log)
+        _set_parameters(rec, f"{options.namespace}/{api.IK_NODE}", {"arm_file": str(exported)})
+        _set_parameters(rec, f"{options.namespace}/{api.FK_NODE}", {"model_file": str(exported)})
+        after = _run_phase(rec, stack, "doctor's model", jobs, demo, log)
+        seconds["run (doctor's model)"] = time.monotonic() - t2
+    finally:
+        if rec is not None:
+            rec.close()
+        codes = stack.stop()
+        log("stopped " + ", ".join(f"{n} ({c})" for n, c in codes.items()))
+    seconds["total"] = time.monotonic() - t0
+    result = LoopResult(before=before, after=after, verdict=diagnosis.get("verdict"),
+                        statement=diagnosis.get("statement", ""),
+                        claimed_rms_m=_claimed(diagnosis), exported=exported, bag=bag,
+                        seconds=seconds)
+    result.figure = plot(result, options.output)
+    return result
+
+
+def _jobs(options: DemoOptions) -> list[tuple[str, np.ndarray]]:
+    jobs = [("line", paper_line(options.points))]
+    if options.helix:
+        jobs.append(("helix", reachable_helix(options.points)))
+    return jobs
+
+
+def _claimed(diagnosis: dict) -> dict:
+    """The held-out RMS the diagnosis claims for its baseline and its final model (m)."""
+    return {"baseline": (diagnosis.get("baseline") or {}).get("heldout_rms_m"),
+            "final": (diagnosis.get("final_model") or {}).get("heldout_rms_m")}
+
+
+def summary_lines(result: LoopResult) -> list[str]:
+    lines = ["", "tip error at the waypoint times (measured tip vs requested waypoint, RMS):",
+             f"  {'path':<8}{'nominal model':>16}{'doctor model':>16}{'reduction':>12}"]
+    for name, before, after, red, scored, total in result.rows():
+        lines.append(f"  {name:<8}{before:>13.2f} mm{after:>13.2f} mm{red:>11.0f} %"
+                     f"   ({scored} of {total} waypoints reached by both plans)")
+    verdict = result.verdict if isinstance(result.verdict, str) else \
+        " + ".join(map(str, result.verdict or []))
+    lines += ["", f"doctor's verdict: {verdict}", f"  {result.statement}",
+              f"exported model: {result.exported}",
+              "time: " + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())]
+    if result.figure:
+        lines.append(f"figure: {result.figure}")
+    return lines
+
+
+def plot(result: LoopResult, output: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    n = len(result.before.jobs)
+    fig, axes = plt.subplots(n, 3, figsize=(15, 4.8 * n), squeeze=False)
+    for row, b, a in zip(axes, result.before.jobs, result.after.jobs, strict=True):
+        for ax, (i, j, view) in zip(row[:2], [(0, 1, "top (x-y)"), (0, 2, "side (x-z)")],
+                                    strict=True):
+            ax.plot(b.targets[:, i], b.targets[:, j], "k--", lw=1, label="requested")
+            ax.plot(b.measured[:, i], b.measured[:, j], "C3.-", ms=3, lw=0.8,
+                    label=f"measured, nominal model ({result.before.rms_m(b) * 1e3:.1f} mm)")
+            ax.plot(a.measured[:, i], a.measured[:, j], "C2.-", ms=3, lw=0.8,
+                    label=f"measured, doctor's model ({result.after.rms_m(a) * 1e3:.1f} mm)")
+            ax.set_xlabel("xyz"[i] + " (m)")
+            ax.set_ylabel("xyz"[j] + " (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.grid(True, alpha=0.3)
+            ax.set_title(f"{b.name}, {view}", fontsize=10)
+        row[0].legend(loc="best", fontsize=8)
+        ax = row[2]
+        ax.plot(b.times, result.before.errors(b) * 1e3, "C3-", label="nominal model")
+        ax.plot(a.times, result.after.errors(a) * 1e3, "C2-", label="doctor's model")
+        ax.set_xlabel("time from the trajectory start (s)")
+        ax.set_ylabel("tip error at the waypoint (mm)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(f"{b.name}: tip error at the waypoint times", fontsize=10)
+    verdict = result.verdict if isinstance(result.verdict, str) else \
+        " + ".join(map(str, result.verdict or []))
+    fig.suptitle(f"closing the loop: the doctor's verdict '{verdict}'", fontsize=12)
+    fig.tight_layout()
+    fig.savefig(output, dpi=100)
+    plt.close(fig)
+    return output
