@@ -212,3 +212,36 @@ def test_load_cell_readings_below_zero_are_data():
     rec.tensions[3, 2] = -25.0
     with pytest.raises(DiagnosisError, match="more than 20 N below zero"):
         Doctor(["load_cell_bias"]).fit(rec, nominal_arm())
+
+
+def test_holds_of_a_real_driver_are_settled_although_its_tension_loop_creeps():
+    """A session through the real driver: each pose ramps in, then holds while the
+    tension loop still creeps by a fraction of a newton, with load-cell noise on top.
+    Those holds are poses (their second halves are used); the same segments moving
+    from pose to pose all the way are not."""
+    from tendon_arm_ros.diagnosis.doctor import settled_samples
+    from tendon_arm_ros.diagnosis.recordings import Recording
+
+    rng = np.random.default_rng(3)
+    poses = 2.0 + rng.uniform(0.0, 200.0, (16, 9)) * (rng.random((16, 9)) < 0.4)
+    n = 60
+    u = np.arange(n)[:, None] / n
+    held, moving = [], []
+    for k in range(1, 16):
+        ramp = np.clip(u / 0.3, 0.0, 1.0)
+        creep = 0.8 * (1.0 - np.exp(-u / 0.4))  # N, still settling during the hold
+        held.append(poses[k - 1] + ramp * (poses[k] - poses[k - 1]) + creep
+                    + rng.normal(0.0, 0.3, (n, 9)))
+        moving.append(poses[k - 1] + u * (poses[k] - poses[k - 1])
+                      + rng.normal(0.0, 0.3, (n, 9)))
+    segment = np.repeat(np.arange(15), n)
+    for tensions, expect_holds in ((np.concatenate(held), True),
+                                   (np.concatenate(moving), False)):
+        rec = Recording(time=np.arange(len(tensions)) * 0.02, tensions=tensions,
+                        marker_stations=STATIONS, markers=np.zeros((len(tensions), 4, 3)),
+                        segment=segment, source="session.csv")
+        mask = settled_samples(rec)
+        assert (mask is not None) == expect_holds
+        if expect_holds:
+            assert mask.sum() == 15 * (n - n // 2)
+            assert not mask[segment == 0][: n // 2].any()

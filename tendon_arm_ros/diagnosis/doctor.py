@@ -154,6 +154,11 @@ def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6,
     return float(sigma * math.sqrt(3.0))
 
 
+# a schedule segment holds when its tensions drift by at most this fraction of the median
+# step between poses over its second half
+HOLD_DRIFT_FRACTION = 0.05
+
+
 def settled_samples(rec: Recording, min_run: int = 6,
                     hold_tolerance: float = 0.5) -> np.ndarray | None:
     """Mask of the samples in the second half of every run of one schedule segment,
@@ -167,15 +172,24 @@ def settled_samples(rec: Recording, min_run: int = 6,
     if np.median(lengths) < min_run:
         return None
     keep = np.zeros(rec.n_samples, dtype=bool)
-    moving = []
+    drift, means = [], []
     for start, n in zip(starts, lengths, strict=True):
         keep[start + n // 2:start + n] = True
         second = rec.tensions[start + n // 2:start + n]
-        if second.shape[0] > 1:
-            moving.append(float(np.max(np.abs(np.diff(second, axis=0)))))
-    # a segment is a pose only if its tensions hold still in its second half; a path
-    # that keeps moving (no holds) has nothing to settle into
-    if moving and np.median(moving) > hold_tolerance:
+        means.append(second.mean(axis=0))
+        if second.shape[0] >= 4:
+            q = max(1, second.shape[0] // 4)
+            drift.append(float(np.max(np.abs(second[-q:].mean(axis=0)
+                                             - second[:q].mean(axis=0)))))
+    # a segment is a pose only if its tensions hold still in its second half: their drift
+    # between its first and last quarter is small against the steps between poses (a
+    # real driver's tension loop is still creeping by a fraction of a newton there); a
+    # path that keeps moving (no holds) drifts by a good part of a step and has nothing
+    # to settle into
+    change = np.max(np.abs(np.diff(np.array(means), axis=0)), axis=1) if len(means) > 1 \
+        else np.zeros(0)
+    step = float(np.median(change)) if change.size else 0.0
+    if drift and np.median(drift) > max(hold_tolerance, HOLD_DRIFT_FRACTION * step):
         return None
     return keep
 
