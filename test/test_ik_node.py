@@ -141,13 +141,20 @@ def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
     # reported, and the reachable start is met
     assert plan.residuals_m[0] < 1e-6
     assert 0.01 < plan.residuals_m[-1] < 0.08
-    assert wait_for(lambda: any("unreachable" in log.msg for log in s["rosout"].messages), 5)
+    # the outcome is reported on plan_status (transient local: nothing lost to discovery)
+    from tendon_arm_interfaces.msg import PlanReport, PlanStatus
+
+    from tendon_arm_ros.nodes.messages import PLAN_STATUS_QOS
+
+    reports = Inbox(s["probe"], PlanReport, "plan_status", PLAN_STATUS_QOS)
+    assert wait_for(lambda: any(r.status.code == PlanStatus.PARTIAL and "unreachable"
+                                in r.status.reason for r in reports.messages), timeout=10)
     # a bad path is rejected with a reason and the last plan stays
     bad = _path(line[:3])
     bad.poses[1].header.frame_id = "camera"
     s["path_request"].publish(bad)
-    assert wait_for(lambda: any("path_request rejected" in log.msg and "camera" in log.msg
-                                for log in s["rosout"].messages), timeout=10)
+    assert wait_for(lambda: any(r.status.code == PlanStatus.WRONG_FRAME and "camera"
+                                in r.status.reason for r in reports.messages), timeout=10)
     assert s["ik"].last_plan is plan
 
 
