@@ -258,8 +258,13 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     n_sent = rec.count(rec.sent)
     losses_before = rec.link_losses
     faults_before = rec.count(rec.faults)
-    from std_srvs.srv import Trigger
+    from std_srvs.srv import SetBool, Trigger
 
+    # a lost link (a scheduler stall of the shared host) leaves the driver's motors off
+    # until enable: enable before every motion, as a user would
+    _wait(rec.enable.service_is_ready, 10.0, f"the driver's {rec.enable.srv_name}", stack)
+    enabled = rec.enable.call_async(SetBool.Request(data=True))
+    _wait(enabled.done, 10.0, f"the driver's {rec.enable.srv_name}", stack)
     future = rec.execute.call_async(Trigger.Request())
     _wait(future.done, 30.0, f"the {name} execute service", stack)
     result = future.result()
