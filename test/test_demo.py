@@ -1,6 +1,6 @@
 """The main job, ``tendon-arm demo --quick``: the whole stack on the mock, the paper's
-line and (a quarter of) the helix planned, executed and measured; a PNG; every process
-stopped."""
+line and (a quarter of) the reachable helix planned, executed and measured, the paper's
+helix planned and reported; a PNG; every process stopped."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ import sys
 import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+QUICK_MAX_RMS_MM = 5.0  # planned vs measured at the waypoint times, 0.25 m/s
 
 
 def _descendants_alive(pids: list[int]) -> list[int]:
@@ -32,7 +34,9 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     png = tmp_path / "demo.png"
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
            "sys.exit(main())", "demo", "--quick", "--output", str(png), "--log-dir",
-           str(tmp_path / "logs"), "--every", "1"]
+           str(tmp_path / "logs"), "--every", "1",
+           # quick runs at 0.25 m/s: the full run's 3 mm at the waypoint times is for 0.15 m/s
+           "--max-rms-mm", str(QUICK_MAX_RMS_MM)]
     result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=240,
                             cwd=tmp_path)
     out, err = result.stdout, result.stderr
@@ -41,31 +45,35 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
     assert len(pids) >= 4, err
     assert not _descendants_alive(pids), f"processes left running: {pids}"
     # a latched fault (the 330 N abort), a lost link or a path off the criterion: a
-    # failure, with the demo's own account of the driver during each motion
+    # failure, with the demo's own account of the driver during each motion (a motion is
+    # never repeated)
     driver = "\n".join(ln.strip() for ln in out.splitlines() if "driver during the motion" in ln
-                       or "FAILED" in ln or "went safe" in ln)
+                       or "FAILED" in ln)
     assert result.returncode == 0, f"demo exit {result.returncode}\n{driver}\n{err[-3000:]}"
     assert out.count("driver during the motion: 0 link losses, faults: none") == 2, driver
-    # the demo repeats a motion during which the link was lost (the host stalled past the
-    # link timeout: the safety reaction was measured, not the tracking), never a fault
-    repeated = [ln for ln in err.splitlines() if "went safe during the motion" in ln]
-    print("\n".join(repeated))
-    assert all("faults []" in ln for ln in repeated), f"the driver latched a fault: {repeated}"
     # a row per waypoint for both paths, and the summaries
     from tendon_arm_ros.apps.demo import DemoOptions
 
-    criterion_mm = DemoOptions.max_rms_error_m * 1e3
+    path_criterion_mm = DemoOptions.max_path_rms_m * 1e3
     for name in ("line", "helix"):
         assert f"== {name}: 30 waypoints" in out
         summary = re.search(rf"{name}: planned vs measured tip at the waypoint times: RMS "
-                            r"([\d.]+) mm.*?from the planned path: RMS ([\d.]+) mm", out, re.S)
+                            r"([\d.]+) mm.*?from the planned path: RMS ([\d.]+) mm.*?"
+                            r"peak measured tension ([\d.]+) N.*?(\d+) link losses, faults: "
+                            r"none", out, re.S)
         assert summary, out
-        # the demo's own criterion, on each path (its exit status holds both together)
-        assert float(summary.group(2)) <= criterion_mm, (name, summary.group(0))
+        # the demo's own criteria, on each path (its exit status holds them together)
+        assert float(summary.group(1)) <= QUICK_MAX_RMS_MM, (name, summary.group(0))
+        assert float(summary.group(2)) <= path_criterion_mm, (name, summary.group(0))
+        assert float(summary.group(3)) <= 1.05 * 250.0
+        assert summary.group(4) == "0"
     rows = [ln for ln in out.splitlines() if re.match(r"^\s*\d+\s+\d+\.\d+\s+[+-]", ln)]
     assert len(rows) == 60
-    # the line's end and the whole helix lie outside the 300 N workspace: clipped, said so
+    # the line's end lies outside the 250 N workspace: clipped, said so; the helix executed
+    # is reached everywhere, the paper's own is planned and its reach reported
     assert re.search(r"line:.*? [1-9]\d* of 30 waypoints clipped to the reachable", out, re.S)
-    assert "30 of 30 waypoints clipped" in out
+    assert re.search(r"helix:.*? 0 of 30 waypoints clipped", out, re.S)
+    assert re.search(r"paper helix \(planned, not executed\): 0% of 150 waypoints reachable"
+                     r".*?is [\d.]+ mm from the closest reachable tip", out)
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "stopped mock_hardware_node (0), driver_node (0), fk_node (0), ik_node (0)" in err

@@ -1,11 +1,13 @@
-"""The main job: the whole stack on the mock hardware, the paper's line and helix.
+"""The main job: the whole stack on the mock hardware, the paper's line and a helix.
 
 Starts the stack through :class:`~tendon_arm_ros.nodes.bringup.Stack` (mock, driver,
 fk, ik as separate processes), asks the ik node to plan each path (``path_request``;
-waypoints outside the default 300 N workspace are clipped to the closest reachable
-tip and reported), executes it through the driver (``execute``) and records the
-mock's ``measured_tip``.  For every waypoint it compares the planned tip (FK of the
-planned tensions) with the measured tip at the waypoint's scheduled time.
+waypoints outside the bounded workspace are clipped to the closest reachable tip and
+reported), executes it through the driver (``execute``) and records the mock's
+``measured_tip`` and the driver's ``tendon_states``.  For every waypoint it compares
+the planned tip (FK of the planned tensions) with the measured tip at the waypoint's
+scheduled time.  The helix executed is the paper's shape scaled into the workspace
+(``reachable_helix``); the paper's own helix is planned too and its reach reported.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from tendon_arm_ros import interfaces as api
-from tendon_arm_ros.model.trajectory import paper_helix, paper_line
+from tendon_arm_ros.model.trajectory import paper_helix, paper_line, reachable_helix
 
 from ..nodes.bringup import Stack, StackConfig
 from .metrics import (
@@ -46,7 +48,11 @@ class DemoOptions:
     helix_fraction: float = 1.0        # the first fraction of the helix (quick: a quarter)
     output: Path = Path("out/demo.png")
     log_dir: Path | None = Path("out/demo_logs")
-    max_rms_error_m: float = 0.01      # success criterion on the tracking RMS
+    # pass criteria: planned vs measured tip at the waypoint times, distance from the
+    # commanded path (both RMS per path), the peak measured tension over the plan's cap
+    max_rms_error_m: float = 0.003
+    max_path_rms_m: float = 0.002
+    max_peak_over_cap: float = 0.05
     # recorded after the last waypoint; shorter than the driver's command_timeout (1 s),
     # after which a finished trajectory is a stale command and the driver holds pretension
     settle_s: float = 0.6
@@ -54,13 +60,12 @@ class DemoOptions:
     env: dict[str, str] | None = None  # for the children (ROS_DOMAIN_ID, ...)
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
-    retries: int = 1                   # repeat a job whose motion saw driver link losses
-    mock_link_timeout: float = 0.15    # s, the driver's link timeout against the mock
-    # The IK's cap (N; None = the arm file's 300 N).  The demo plans with a margin below
-    # the driver's 300 N limit: during fast multi-tendon motion near the cap its
-    # tension loop overshoots by 10-15 % (peaks of 339-348 N measured against the
-    # 330 N abort limit, which latches a fault), so 250 N keeps the peaks below it.
+    # None: the driver's own link timeout (its 50 ms default)
+    mock_link_timeout: float | None = None
+    # The IK's cap (N; None = the arm file's 300 N), a margin below the driver's 300 N
+    # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0
+    paper_helix: bool = True           # also plan (not execute) the paper's own helix
 
 
 @dataclass
@@ -80,6 +85,9 @@ class JobResult:
     path_deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) m
     fk_track: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # fk_node tips
     fk_vs_measured_m: float = float("nan")  # RMS |fk_node tip - measured tip| while moving
+    peak_tension: float = float("nan")  # N, largest measured tension during the motion
+    peak_joint: str = ""
+    tension_cap: float = float("nan")   # N, the largest tension in the plan's limits
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -99,9 +107,49 @@ class JobResult:
 
 
 @dataclass
+class ReachReport:
+    """A path that is planned, not executed: how much of it the bounded IK reaches."""
+
+    name: str
+    targets: np.ndarray
+    reach_residual: np.ndarray     # (N,) |planned - target|
+    tolerance_m: float = 1e-3
+
+    @property
+    def reachable_fraction(self) -> float:
+        return float(np.mean(self.reach_residual <= self.tolerance_m))
+
+    @property
+    def worst_index(self) -> int:
+        return int(np.argmax(self.reach_residual))
+
+
+@dataclass
 class DemoResult:
     jobs: list[JobResult] = field(default_factory=list)
     figure: Path | None = None
+    reports: list[ReachReport] = field(default_factory=list)
+
+    def failures(self, options: DemoOptions) -> list[str]:
+        """Why the run misses its targets (empty: it passes)."""
+        out = []
+        for j in self.jobs:
+            if j.rms_m > options.max_rms_error_m:
+                out.append(f"{j.name}: planned vs measured tip at the waypoint times "
+                           f"{j.rms_m * 1e3:.2f} mm RMS > {options.max_rms_error_m * 1e3:g} mm")
+            if j.path_rms_m > options.max_path_rms_m:
+                out.append(f"{j.name}: {j.path_rms_m * 1e3:.2f} mm RMS from the commanded path "
+                           f"> {options.max_path_rms_m * 1e3:g} mm")
+            limit = j.tension_cap * (1 + options.max_peak_over_cap)
+            if not j.peak_tension <= limit:
+                out.append(f"{j.name}: peak tension {j.peak_tension:.1f} N on {j.peak_joint} "
+                           f"> {limit:.1f} N (the plan's cap + "
+                           f"{options.max_peak_over_cap:.0%})")
+            if j.faults:
+                out.append(f"{j.name}: the driver latched {'; '.join(j.faults)}")
+            if j.link_losses:
+                out.append(f"{j.name}: the driver lost its link {j.link_losses} times")
+        return out
 
     @property
     def rms_m(self) -> float:
@@ -146,6 +194,8 @@ class _Recorder:
         self.measured: list[tuple[float, np.ndarray]] = []
         self.fk_tips: list[tuple[float, np.ndarray]] = []  # fk_node: FK of measured tensions
         self.states = 0
+        self.tensions: list[tuple[float, np.ndarray]] = []  # measured, from tendon_states
+        self.diagnostics_at = 0.0  # receipt time (node clock) of the last /diagnostics
         self.plans: list = []
         self.paths: list = []
         self.sent: list = []
@@ -186,6 +236,7 @@ class _Recorder:
                                   self.m.position_of(msg)))
 
     def _on_diagnostics(self, msg) -> None:
+        self.diagnostics_at = self.now()
         for status in msg.status:
             if status.message.startswith(("fault", "emergency")):
                 with self._lock:
@@ -200,9 +251,23 @@ class _Recorder:
             self.fk_tips.append((self.m.stamp_to_seconds(msg.header.stamp),
                                  self.m.position_of(msg)))
 
-    def _on_state(self, _msg) -> None:
+    def _on_state(self, msg) -> None:
+        effort = np.asarray(msg.effort, dtype=float)
+        if effort.shape != (len(api.JOINT_NAMES),) or list(msg.name) != list(api.JOINT_NAMES):
+            return
         with self._lock:
             self.states += 1
+            self.tensions.append((self.m.stamp_to_seconds(msg.header.stamp), effort))
+
+    def peak_tension(self, t0: float, t1: float) -> tuple[float, str]:
+        """The largest measured tension (N) between t0 and t1, and its joint."""
+        with self._lock:
+            rows = [e for t, e in self.tensions if t0 <= t <= t1]
+        if not rows:
+            return float("nan"), ""
+        peaks = np.max(rows, axis=0)
+        k = int(np.argmax(peaks))
+        return float(peaks[k]), api.JOINT_NAMES[k]
 
     def count(self, box: list) -> int:
         with self._lock:
@@ -294,14 +359,43 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
         fk_vs = rms_distance(pf, resample(t, p, tf))
     moving = (t >= start + times[0]) & (t <= start + times[-1])
     deviation = distance_to_polyline(p[moving], commanded_path(planned_tensions))
+    # diagnostics come at 1 Hz: wait for one sent after the motion, so losses at its end count
+    with contextlib.suppress(DemoError):
+        _wait(lambda: rec.diagnostics_at > end + 0.2, 5.0, "the driver's diagnostics", stack)
     losses = None if losses_before is None or rec.link_losses is None else \
-        rec.link_losses - losses_before  # diagnostics come at 1 Hz: may miss the last second
+        rec.link_losses - losses_before
+    peak, peak_joint = rec.peak_tension(start, end)
     return JobResult(name=name, targets=targets, planned=planned, times=times,
                      measured=measured, measured_track=p, reach_residual=reach,
                      final_error_m=final_error, link_losses=losses,
                      faults=rec.faults[faults_before:], lag_s=lag,
                      lagged_rms_m=lagged, path_deviation=deviation, fk_track=pf,
-                     fk_vs_measured_m=fk_vs)
+                     fk_vs_measured_m=fk_vs, peak_tension=peak, peak_joint=peak_joint,
+                     tension_cap=_tension_cap(options))
+
+
+def _tension_cap(options: DemoOptions) -> float:
+    if options.tension_max is not None:
+        return float(options.tension_max)
+    from tendon_arm_ros.model.params import load_arm
+
+    return float(load_arm().limits.tension_max)
+
+
+def _plan_only(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray, log
+               ) -> ReachReport:
+    """Ask the ik node for a plan of ``targets`` and report its reach; nothing runs."""
+    m = rec.m
+    n_paths = rec.count(rec.paths)
+    log(f"{name}: planning {len(targets)} waypoints (not executed) ...")
+    rec.request_pub.publish(m.path_from_positions(targets, None,
+                                                  rec.node.get_clock().now().to_msg()))
+    _wait(lambda: rec.count(rec.paths) > n_paths, 120.0, f"the {name} plan", stack)
+    planned = np.array([m.position_of(ps) for ps in rec.paths[-1].poses])
+    if len(planned) != len(targets):
+        raise DemoError(f"{name}: the ik node planned {len(planned)} of {len(targets)} "
+                        "waypoints (unreachable_policy is not clip?)")
+    return ReachReport(name, targets, np.linalg.norm(planned - targets, axis=1))
 
 
 def _recover_driver(rec: _Recorder, stack: Stack, log) -> None:
@@ -355,17 +449,14 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
     """Run the stack, plan and execute the jobs; always stops every process."""
     jobs = [("line", paper_line(options.points))]
     if options.helix:
-        # ``points`` waypoints over the first ``helix_fraction`` of the paper's helix
+        # ``points`` waypoints over the first ``helix_fraction`` of the helix
         total = max(2, round(options.points / options.helix_fraction))
-        jobs.append(("helix", paper_helix(total)[: options.points]))
+        jobs.append(("helix", reachable_helix(total)[: options.points]))
     ik = {"speed": options.speed, "unreachable_policy": "clip"}
     if options.tension_max is not None:
         ik["tension_max"] = float(options.tension_max)
-    # The simulated MCU shares two cores with four ROS processes, so a 50 ms gap in its
-    # stream measures the host's scheduler, not a link; for this tracking demo on the mock
-    # the driver waits 150 ms before it declares the link lost.  (On a real port and in
-    # the driver's fault tests the 50 ms default stands.)
-    driver = {"link_timeout": options.mock_link_timeout}
+    driver = {} if options.mock_link_timeout is None else \
+        {"link_timeout": options.mock_link_timeout}
     config = StackConfig(namespace=options.namespace,
                          overrides={"ik_node": ik, "driver_node": driver})
     env = dict(os.environ if options.env is None else options.env)
@@ -384,18 +475,10 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
               options.startup_timeout_s, "the driver's tendon_states and /diagnostics, the "
               "mock's measured_tip and the ik node", stack)
         for name, targets in jobs:
-            job = _run_job(rec, stack, name, targets, options, log)
-            for _ in range(options.retries):
-                if not (job.link_losses or job.faults):
-                    break
-                # the driver went safe (motors off) mid-motion: the run measured the
-                # safety reaction, not the tracking; say so, recover and run it again
-                log(f"{name}: the driver went safe during the motion ({job.link_losses} "
-                    f"link losses, faults {job.faults}; tracking RMS {job.rms_m * 1e3:.1f} "
-                    "mm); resetting and running it again")
-                _recover_driver(rec, stack, log)
-                job = _run_job(rec, stack, name, targets, options, log)
-            result.jobs.append(job)
+            result.jobs.append(_run_job(rec, stack, name, targets, options, log))
+        if options.paper_helix:
+            result.reports.append(_plan_only(rec, stack, "paper helix", paper_helix(150),
+                                             log))
     finally:
         if rec is not None:
             rec.close()
@@ -431,10 +514,20 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
             f"tip vs measured tip: RMS {job.fk_vs_measured_m * 1e3:.2f} mm",
             f"{pad}{clipped} of {len(job.targets)} waypoints clipped to the reachable workspace "
             f"(max {job.reach_residual.max() * 1e3:.1f} mm from the request)",
+            f"{pad}peak measured tension {job.peak_tension:.1f} N on {job.peak_joint} "
+            f"(plan's cap {job.tension_cap:g} N)",
             f"{pad}driver during the motion: "
             f"{'?' if job.link_losses is None else job.link_losses} link losses, faults: "
             f"{'; '.join(job.faults) or 'none'}",
         ]
+    for report in result.reports:
+        k = report.worst_index
+        lines.append(
+            f"  {report.name} (planned, not executed): "
+            f"{report.reachable_fraction:.0%} of {len(report.targets)} waypoints reachable "
+            f"within {report.tolerance_m * 1e3:g} mm; worst waypoint {k} at "
+            f"{np.round(report.targets[k], 3).tolist()} m is "
+            f"{report.reach_residual[k] * 1e3:.1f} mm from the closest reachable tip")
     if result.jobs:
         lines.append(f"overall ({sum(len(j.targets) for j in result.jobs)} waypoints): "
                      f"planned vs measured at the waypoint times RMS {result.rms_m * 1e3:.2f} "

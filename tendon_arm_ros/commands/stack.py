@@ -12,7 +12,8 @@ from ..interfaces import NAMESPACE
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo", help="run the whole stack on the mock hardware: plan, execute and measure "
-                     "the paper's line and helix")
+                     "the paper's line and its helix scaled into the workspace (the paper's "
+                     "own helix is planned and its reach reported)")
     p.add_argument("--quick", action="store_true",
                    help="a short run for tests and smoke checks: 30 waypoints at 0.25 m/s, the "
                         "first quarter of the helix")
@@ -21,8 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-helix", action="store_true", help="plan and execute the line only")
     p.add_argument("--tension-max", type=float, default=250.0,
                    help="the IK's tension cap in N (default %(default)s: a margin below the "
-                        "driver's 300 N limit, since its tension loop overshoots 10-15 %% in "
-                        "fast motion and the 330 N abort limit latches a fault)")
+                        "driver's 300 N limit and its 330 N abort limit)")
     p.add_argument("--output", type=Path, default=Path("out/demo.png"),
                    help="PNG of planned, FK and measured tip paths (default %(default)s)")
     p.add_argument("--log-dir", type=Path, default=Path("out/demo_logs"),
@@ -30,9 +30,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--namespace", default=NAMESPACE, help="ROS namespace (%(default)s)")
     p.add_argument("--domain-id", type=int, help="ROS domain id (default: $ROS_DOMAIN_ID)")
     p.add_argument("--max-rms-mm", type=float, default=None,
-                   help="fail (exit 1) if the measured tip's RMS distance from the planned path "
-                        "exceeds this, mm (default: the demo's criterion, "
+                   help="fail (exit 1) if planned vs measured tip at the waypoint times exceeds "
+                        "this RMS on a path, mm (default: the demo's criterion, "
                         "DemoOptions.max_rms_error_m)")
+    p.add_argument("--max-path-rms-mm", type=float, default=None,
+                   help="fail (exit 1) if the measured tip's RMS distance from the commanded "
+                        "path exceeds this on a path, mm (default: the demo's criterion, "
+                        "DemoOptions.max_path_rms_m)")
+    p.add_argument("--link-timeout", type=float, default=None,
+                   help="the driver's link timeout in s (default: the driver's, 50 ms)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
     p.set_defaults(func=run_demo)
@@ -62,13 +68,22 @@ def run_demo(args: argparse.Namespace) -> int:
         raise CommandLineError(f"--speed must be > 0 m/s, got {speed}")
     if args.tension_max is not None and not 0 < args.tension_max <= 1e4:
         raise CommandLineError(f"--tension-max must be in (0, 10000] N, got {args.tension_max}")
+    for name in ("max_rms_mm", "max_path_rms_mm"):
+        value = getattr(args, name)
+        if value is not None and not value > 0:
+            raise CommandLineError(f"--{name.replace('_', '-')} must be > 0 mm, got {value}")
+    if args.link_timeout is not None and not 0 < args.link_timeout <= 10:
+        raise CommandLineError(f"--link-timeout must be in (0, 10] s, got {args.link_timeout}")
     options = DemoOptions(namespace=args.namespace, points=points, speed=speed,
                           helix=not args.no_helix, helix_fraction=0.25 if args.quick else 1.0,
                           output=args.output, log_dir=args.log_dir,
                           max_rms_error_m=(DemoOptions.max_rms_error_m if args.max_rms_mm is None
                                            else args.max_rms_mm * 1e-3),
-                          domain_id=args.domain_id,
-                          tension_max=args.tension_max)
+                          max_path_rms_m=(DemoOptions.max_path_rms_m
+                                          if args.max_path_rms_mm is None
+                                          else args.max_path_rms_mm * 1e-3),
+                          domain_id=args.domain_id, tension_max=args.tension_max,
+                          mock_link_timeout=args.link_timeout, paper_helix=not args.no_helix)
 
     def log(text: str) -> None:
         print(f"demo: {text}", file=sys.stderr, flush=True)
@@ -80,12 +95,10 @@ def run_demo(args: argparse.Namespace) -> int:
     every = args.every or (5 if args.quick else 1)
     for line in summary_lines(result, print_every=every):
         print(line)
-    if result.path_rms_m > options.max_rms_error_m:
-        print(f"demo: FAILED: the measured tip is {result.path_rms_m * 1e3:.2f} mm RMS from "
-              f"the planned path, more than {options.max_rms_error_m * 1e3:g} mm",
-              file=sys.stderr)
-        return 1
-    return 0
+    failures = result.failures(options)
+    for reason in failures:
+        print(f"demo: FAILED: {reason}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 def run_watch(args: argparse.Namespace) -> int:
