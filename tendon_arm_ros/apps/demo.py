@@ -66,6 +66,12 @@ class DemoOptions:
     # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0
     paper_helix: bool = True           # also plan (not execute) the paper's own helix
+    # The mock's motion capture: its tip is the last quasi-static shape solve, handed to
+    # the node and stamped when published; at the defaults (50 Hz shapes, 100 Hz
+    # samples) that is ~20 ms old on average, which at 0.15 m/s reads as 3 mm of lag
+    # that the arm does not have.  The demo samples the mock faster (Hz).
+    mock_shape_rate: float = 200.0
+    mock_marker_rate: float = 200.0
 
 
 @dataclass
@@ -457,8 +463,11 @@ def run_demo(options: DemoOptions, log=print) -> DemoResult:
         ik["tension_max"] = float(options.tension_max)
     driver = {} if options.mock_link_timeout is None else \
         {"link_timeout": options.mock_link_timeout}
+    mock = {"shape_rate": float(options.mock_shape_rate),
+            "marker_rate": float(options.mock_marker_rate)}
     config = StackConfig(namespace=options.namespace,
-                         overrides={"ik_node": ik, "driver_node": driver})
+                         overrides={"ik_node": ik, "driver_node": driver,
+                                    "mock_hardware_node": mock})
     env = dict(os.environ if options.env is None else options.env)
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
