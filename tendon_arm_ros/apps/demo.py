@@ -258,12 +258,15 @@ class _Recorder:
                                  self.m.position_of(msg)))
 
     def _on_state(self, msg) -> None:
-        effort = np.asarray(msg.effort, dtype=float)
-        if effort.shape != (len(api.JOINT_NAMES),) or list(msg.name) != list(api.JOINT_NAMES):
-            return
+        try:  # by joint name; measured, so a slack tendon may read a little below 0 N
+            effort = self.m.tensions_from_joint_state(msg, api.JOINT_NAMES,
+                                                      negative_tolerance=1.0)
+        except ValueError:
+            effort = None
         with self._lock:
             self.states += 1
-            self.tensions.append((self.m.stamp_to_seconds(msg.header.stamp), effort))
+            if effort is not None:
+                self.tensions.append((self.m.stamp_to_seconds(msg.header.stamp), effort))
 
     def peak_tension(self, t0: float, t1: float) -> tuple[float, str]:
         """The largest measured tension (N) between t0 and t1, and its joint."""
