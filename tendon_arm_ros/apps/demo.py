@@ -60,8 +60,11 @@ class DemoOptions:
     env: dict[str, str] | None = None  # for the children (ROS_DOMAIN_ID, ...)
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
-    # None: the driver's own link timeout (its 50 ms default)
-    mock_link_timeout: float | None = None
+    # The driver's link timeout against the mock (s; None = the driver's 50 ms default).
+    # At 50 ms the driver lost the link to the mock twice in the first 10 s of a run on
+    # this shared 2-core machine (load average 10-14): the simulated MCU's stream has
+    # gaps from the host's scheduler, not from a link.  The demo keeps 150 ms.
+    mock_link_timeout: float | None = 0.15
     # The IK's cap (N; None = the arm file's 300 N), a margin below the driver's 300 N
     # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0

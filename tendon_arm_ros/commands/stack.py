@@ -38,7 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "path exceeds this on a path, mm (default: the demo's criterion, "
                         "DemoOptions.max_path_rms_m)")
     p.add_argument("--link-timeout", type=float, default=None,
-                   help="the driver's link timeout in s (default: the driver's, 50 ms)")
+                   help="the driver's link timeout against the mock in s (default: "
+                        "DemoOptions.mock_link_timeout, 150 ms; the driver's own is 50 ms)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
     p.set_defaults(func=run_demo)
@@ -83,7 +84,10 @@ def run_demo(args: argparse.Namespace) -> int:
                                           if args.max_path_rms_mm is None
                                           else args.max_path_rms_mm * 1e-3),
                           domain_id=args.domain_id, tension_max=args.tension_max,
-                          mock_link_timeout=args.link_timeout, paper_helix=not args.no_helix)
+                          mock_link_timeout=(DemoOptions.mock_link_timeout
+                                             if args.link_timeout is None
+                                             else args.link_timeout),
+                          paper_helix=not args.no_helix)
 
     def log(text: str) -> None:
         print(f"demo: {text}", file=sys.stderr, flush=True)
