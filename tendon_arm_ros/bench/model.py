@@ -150,4 +150,31 @@ def run(quick: bool = False) -> list[BenchRow]:
     rows.append(BenchRow(SECTION, "solve_path, 150-point plan line (in process)",
                          plan_s * 1e3, "ms", "paper: 10 ms/point x 150", 1500.0,
                          "<= 150 ms"))
+    rows.append(_augmented_planning_row(quick))
     return rows
+
+
+def _augmented_planning_row(quick: bool) -> BenchRow:
+    """Planning on the doctor's augmented model (model/planning.py) against the nominal
+    model, the same 150-point reachable helix at the demo's 250 N cap."""
+    from tendon_arm_ros.model.augmented import AugmentedModel
+    from tendon_arm_ros.model.base import ConstantCurvatureModel
+    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.model.planning import ModelPlanner
+    from tendon_arm_ros.model.trajectory import reachable_helix
+
+    arm = load_arm().with_variant("consistent")
+    effects = {"gravity": {"vector": [1.7, 0.0, -9.66], "linear_density": [0.06, 0.04, 0.02]},
+               "friction": {"coefficient": 0.03}}
+    waypoints = reachable_helix(150)
+    nominal = ModelPlanner(ConstantCurvatureModel(arm), tension_max=250.0)
+    augmented = ModelPlanner(AugmentedModel(arm.replace(effects=effects)), tension_max=250.0)
+    repeat = 2 if quick else 5
+    t_nominal = median_time(lambda: nominal.plan(waypoints), repeat=repeat, warmup=1)
+    plan = augmented.plan(waypoints)
+    t_augmented = median_time(lambda: augmented.plan(waypoints), repeat=repeat, warmup=0)
+    return BenchRow(SECTION, "plan on the augmented model (gravity + friction), 150-point "
+                    "reachable helix", t_augmented * 1e3, "ms", "nominal model, same path",
+                    t_nominal * 1e3, "within 2x of nominal",
+                    f"{plan.rounds} rounds; {sum(s == 'converged' for s in plan.statuses)}/150 "
+                    f"within {plan.residuals_m.max() * 1e3:.2f} mm on the augmented model")
