@@ -229,10 +229,14 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
     jobs = _jobs(demo)
     ik = {"speed": options.speed, "unreachable_policy": "clip", "arm_file": str(nominal_file),
           "tension_max": float(options.tension_max)}
+    # the mock and driver exactly as the demo runs them (its motion-capture rate, link
+    # timeout), plus the hidden physics
+    mock = {"physics_file": str(hidden_file), "shape_rate": float(demo.mock_shape_rate),
+            "marker_rate": float(demo.mock_marker_rate)}
+    driver = {} if demo.mock_link_timeout is None else {"link_timeout": demo.mock_link_timeout}
     config = StackConfig(namespace=options.namespace, arm_file=str(nominal_file), overrides={
-        "mock_hardware_node": {"physics_file": str(hidden_file)},
-        "ik_node": ik, "fk_node": {"model_file": str(nominal_file)},
-        "driver_node": {"link_timeout": demo.mock_link_timeout}})
+        "mock_hardware_node": mock, "ik_node": ik,
+        "fk_node": {"model_file": str(nominal_file)}, "driver_node": driver})
     env = dict(os.environ if options.env is None else options.env)
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
