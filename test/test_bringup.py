@@ -85,7 +85,9 @@ def test_bringup_runs_the_stack_and_stops_every_process(ros, tmp_path, compose, 
     assert code == 0, text
     assert "shutting down" in text
     assert not [p for p in pids if _alive(p)], f"children still running: {pids}"
-    assert wait_for(lambda: not (NODES & graph()), timeout=20), graph()
+    # the processes are gone (checked above); a participant that did not say goodbye stays
+    # in the DDS graph until its lease expires (Fast DDS: 20 s), so allow more than that
+    assert wait_for(lambda: not (NODES & graph()), timeout=45), graph()
 
 
 def test_bringup_port_drives_an_existing_device_without_starting_a_mock(ros, tmp_path):

@@ -205,9 +205,16 @@ def test_unreachable_policy_drop_and_reject(ros):
     assert results[0].successful
     n = len(s["trajectory"])
     assert n == 1
+    from tendon_arm_interfaces.msg import PlanReport, PlanStatus
+
+    from tendon_arm_ros.nodes.messages import PLAN_STATUS_QOS
+
+    reports = Inbox(s["probe"], PlanReport, "plan_status", PLAN_STATUS_QOS)
     s["path_request"].publish(_path(line))
-    assert wait_for(lambda: any("path_request rejected" in log.msg and "unreachable" in log.msg
-                                for log in s["rosout"].messages), timeout=30)
+    # the refusal is reported on plan_status (transient local: not lost to discovery, as
+    # a /rosout line logged before /rosout matched was)
+    assert wait_for(lambda: any(r.status.code == PlanStatus.UNREACHABLE
+                                for r in reports.messages), timeout=30)
     assert len(s["trajectory"]) == n and s["ik"].last_plan is plan
 
 
