@@ -66,11 +66,11 @@ def test_bringup_runs_the_stack_and_stops_every_process(ros, tmp_path, compose, 
             # `tendon-arm watch` sees the live tip pose and its tracking error
             watch = subprocess.run(
                 [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
-                 "sys.exit(main())", "watch", "--count", "20", "--rate", "10", "--wait", "30"],
+                 "sys.exit(main())", "watch", "--count", "60", "--rate", "10", "--wait", "30"],
                 env=ros.env, capture_output=True, text=True, timeout=60)
             assert watch.returncode == 0, watch.stderr
             rows = [ln for ln in watch.stdout.splitlines() if ln.startswith("t=")]
-            assert len(rows) == 20 and all("tip [" in r for r in rows), rows
+            assert len(rows) == 60 and all("tip [" in r for r in rows), rows
             # once the mock's measured_tip has arrived, every row gives the tracking error
             assert re.search(r"measured \[.*\] m  error +\d+\.\d+ mm", rows[-1]), rows
     finally:

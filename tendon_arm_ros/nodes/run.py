@@ -34,6 +34,10 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
         try:
             node = make_node()
         except startup_errors as exc:
+            if not rclpy.ok():
+                # SIGINT/SIGTERM arrived while the node was being built: its handles fail
+                # on the shut-down context; that is a requested stop, not a startup error
+                return 0
             print(f"{name}: {exc}", file=sys.stderr)
             return startup_exit_code
         executor.add_node(node)
