@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
-from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
+from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError, check_keys
 
 MODES = ("tension", "displacement")
 _KEYS = {"mode", "series_stiffness", "pretension", "slack_smoothing"}
@@ -106,10 +106,7 @@ def parse_actuation(block: Mapping[str, Any] | None, n_sections: int,
     where = f"{source}: actuation"
     if not isinstance(block, Mapping):
         raise ArmParamsError(f"{where}: must be a mapping, got {block!r}")
-    unknown = sorted(set(block) - _KEYS)
-    if unknown:
-        raise ArmParamsError(f"{where}: unknown key {unknown[0]!r} "
-                             f"(allowed: {', '.join(sorted(_KEYS))})")
+    check_keys(block, _KEYS, where)
     mode = block.get("mode", "tension")
     if mode not in MODES:
         raise ArmParamsError(f"{where}.mode: must be one of {MODES}, got {mode!r}")

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import ArmParamsError
+from .params import ArmParamsError, check_keys
 
 _KEYS = {"frame", "tip_marker_offset", "registration"}
 _REGISTRATION_KEYS = {"translation", "rotation"}
@@ -81,10 +81,7 @@ def parse_measurement(block: Mapping[str, Any] | None, source: str = "<measureme
     where = f"{source}: measurement"
     if not isinstance(block, Mapping):
         raise ArmParamsError(f"{where}: must be a mapping, got {block!r}")
-    unknown = sorted(set(block) - _KEYS)
-    if unknown:
-        raise ArmParamsError(f"{where}: unknown key {unknown[0]!r} "
-                             f"(allowed: {', '.join(sorted(_KEYS))})")
+    check_keys(block, _KEYS, where)
     offset = block.get("tip_marker_offset", 0.0)
     if isinstance(offset, str):  # PyYAML reads 8.0e-3 without a sign as a string
         try:
