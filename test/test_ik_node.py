@@ -159,7 +159,9 @@ def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
 
 
 @pytest.mark.slow
-def test_execute_plan_and_parameters_are_answered_while_a_long_plan_is_solved(ros):
+def test_execute_plan_and_parameters_are_answered_while_a_long_plan_is_solved(ros, monkeypatch):
+    import threading
+
     from rclpy.parameter_client import AsyncParameterClient
     from std_srvs.srv import Trigger
 
@@ -168,21 +170,38 @@ def test_execute_plan_and_parameters_are_answered_while_a_long_plan_is_solved(ro
     assert params.wait_for_services(timeout_sec=10)
     assert s["execute"].wait_for_service(timeout_sec=10)
     assert s["plan"].wait_for_service(timeout_sec=10)
-    # the helix lies outside the 300 N workspace: 150 hard waypoints, seconds of solving
-    _request(s, paper_helix(150))
+    # the helix's solve is held open until the test releases it, so that "while" does not
+    # depend on how fast the IK is on this machine; the solve itself is the real one
+    helix = paper_helix(150)
+    release = threading.Event()
+    path_planner = s["ik"]._planner.path_planner
+    real_plan = path_planner.plan
+
+    def held_plan(targets, **kwargs):
+        if np.shape(targets) == helix.shape and np.allclose(targets, helix):
+            assert release.wait(timeout=120), "the test never released the helix"
+        return real_plan(targets, **kwargs)
+
+    monkeypatch.setattr(path_planner, "plan", held_plan)
+    _request(s, helix)
     assert wait_for(lambda: s["ik"].plans_in_progress > 0, timeout=10)
     ex = s["execute"].call_async(Trigger.Request())
     got = params.get_parameters(["waypoints", "speed"])
     short = s["plan"].call_async(_plan_request(START, REACHABLE_GOAL))
-    assert wait_for(lambda: ex.done() and got.done() and short.done(), timeout=60)
-    # all three came back while the helix was still being solved (the short plan is done)
-    still_solving = s["ik"].plans_in_progress > 0 and not any(
-        "requested waypoints" in log.msg for log in s["rosout"].messages)
-    assert still_solving, "the helix finished before the other calls: nothing was shown"
-    assert ex.result().success is False and "no plan yet" in ex.result().message
-    assert [v.integer_value for v in got.result().values[:1]] == [150]
-    assert len(short.result().plan.poses) == 150
+    try:
+        assert wait_for(lambda: ex.done() and got.done() and short.done(), timeout=60)
+        # all three came back while the helix was still being solved
+        assert s["ik"].plans_in_progress == 1
+        assert not any("requested waypoints" in log.msg for log in s["rosout"].messages)
+        assert ex.result().success is False and "no plan yet" in ex.result().message
+        assert [v.integer_value for v in got.result().values[:1]] == [150]
+        assert len(short.result().plan.poses) == 150
+    finally:
+        release.set()
+    # and the helix, released, is planned and published after the short plan
     assert wait_for(lambda: len(s["trajectory"]) >= 2, timeout=120)
+    assert len(s["trajectory"].latest().points) == len(helix)
+    assert s["ik"].plans_in_progress == 0
 
 
 def test_unreachable_policy_drop_and_reject(ros):
