@@ -266,3 +266,51 @@ def test_device_survives_arbitrary_host_bytes(data: bytes) -> None:
     frame = mcu.tick(0.002, 1e-3)
     assert frame is None or p.FrameDecoder().feed(frame)
     assert np.all(np.abs(mcu.duty) <= 1.0)
+
+
+class _SlowProvider:
+    """The paper's model, 40 ms a solve (as the Cosserat rod), recording each solve."""
+
+    def __init__(self) -> None:
+        self._model = sim.ModelShapeProvider(ARM)
+        self.arm = ARM
+        self.solves: list[tuple[float, float, np.ndarray]] = []  # (start, end, tensions)
+
+    def solve(self, tensions):
+        start = time.time()
+        time.sleep(0.04)
+        shape = self._model.solve(tensions)
+        self.solves.append((start, time.time(), np.array(tensions)))
+        return shape
+
+    def reported_tensions(self, true_tensions):
+        return self._model.reported_tensions(true_tensions)
+
+
+def test_motion_capture_is_stamped_with_the_instant_its_shape_holds_for() -> None:
+    """The markers of a shape solved from the tensions sampled at t carry t, not the
+    later instant they are read (a solve, 40 ms here, and a publish period after t)."""
+    provider = _SlowProvider()
+    server = sim.PtyMcuServer(sim.SimulatedMcu(sim.TendonPlant(provider)), shape_rate=200.0)
+    server.start()
+    try:
+        stamp, seen_at = 0.0, 0.0
+        deadline = time.monotonic() + 5.0
+        while stamp == 0.0 and time.monotonic() < deadline:  # the first solve's markers
+            markers, tip, quat, stamp = server.motion_capture()
+            seen_at = time.time()
+            time.sleep(0.001)
+        assert stamp > 0.0, "no shape solved within 5 s"
+        assert markers.shape[1] == 3 and tip.shape == (3,) and quat.shape == (4,)
+        # the plant's construction solved the straight arm before the server started
+        start, end, _ = min((sv for sv in provider.solves if sv[0] >= stamp),
+                            key=lambda sv: sv[0])
+        # the stamp is when that shape's tensions were sampled: just before its solve
+        # started, a solve's time (40 ms) before the markers could be read
+        assert 0.0 <= start - stamp < 0.01
+        assert seen_at - stamp >= 0.04 and seen_at >= end
+        # at rest (no re-solve) the shape still holds for the tensions of now: stamps move on
+        first = server.motion_capture()[3]
+        assert wait_for(lambda: server.motion_capture()[3] > first + 0.05, 2.0)
+    finally:
+        server.stop()

@@ -69,10 +69,9 @@ class DemoOptions:
     # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0
     paper_helix: bool = True           # also plan (not execute) the paper's own helix
-    # The mock's motion capture: its tip is the last quasi-static shape solve, handed to
-    # the node and stamped when published; at the defaults (50 Hz shapes, 100 Hz
-    # samples) that is ~20 ms old on average, which at 0.15 m/s reads as 3 mm of lag
-    # that the arm does not have.  The demo samples the mock faster (Hz).
+    # The mock's motion capture: stamped with its acquisition time (the tensions its
+    # shape was solved for); sampled faster than the defaults (50 Hz shapes, 100 Hz
+    # samples) so that the waypoint-time comparison interpolates between close samples.
     mock_shape_rate: float = 200.0
     mock_marker_rate: float = 200.0
 

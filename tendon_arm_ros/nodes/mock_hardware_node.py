@@ -14,6 +14,7 @@ from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.time import Time
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -210,7 +211,11 @@ class MockHardwareNode(Node):
             self._publish_port_path()
             self.get_logger().info(f"replugged on {tel.port_path}")
         markers, tip, quat = tel.markers, tel.tip_position, tel.tip_quaternion
-        stamp = self.get_clock().now().to_msg()
+        # stamped with the acquisition time, as a motion-capture system stamps its frames:
+        # the instant whose tensions the shape was solved for, not when it is published
+        # (that is a shape solve and a publish period later: tens of ms of false lag)
+        stamp = (Time(nanoseconds=int(tel.shape_time * 1e9)).to_msg() if tel.shape_time > 0
+                 else self.get_clock().now().to_msg())
         arr = PoseArray()
         arr.header.frame_id, arr.header.stamp = FRAME_ID, stamp
         for m in markers:

@@ -69,16 +69,19 @@ class Telemetry:
     shape_converged: bool
     watchdog_trips: int = 0
     sample: int = 0            # device tick counter: simulated time in periods
+    # wall-clock time (s) the markers' shape holds for: the tensions it was solved from
+    # were sampled then (a quasi-static shape is that instant's); 0 before the first solve
+    shape_time: float = 0.0
 
 
 def _telemetry(server: PtyMcuServer, periods: np.ndarray) -> Telemetry:
     mcu = server.mcu
-    markers, tip, quat = mcu.measured_markers()
+    markers, tip, quat, shape_time = server.motion_capture()
     return Telemetry(server.port_path if server.plugged else "", server.plugs,
                      mcu.plant.tension.copy(), mcu.duty.copy(),
                      bool(mcu.enabled and not mcu.watchdog_tripped), mcu.watchdog_tripped,
                      markers, tip, quat, mcu.commands_applied, periods, server.tx_overflows,
-                     mcu.plant.shape.converged, mcu.watchdog_trips, mcu.sample)
+                     mcu.plant.shape.converged, mcu.watchdog_trips, mcu.sample, shape_time)
 
 
 def _device_process(config: MockConfig, conn) -> None:

@@ -47,7 +47,16 @@ class PtyMcuServer:
         self.tick_periods: list[float] = []
         self.tx_overflows = 0
         self.shape_solves = 0
+        #: wall-clock time (s) of the tensions the current shape is the equilibrium of:
+        #: the acquisition time of the motion capture that reads this shape
+        self.shape_time = 0.0
         self.plugs = 0
+
+    def motion_capture(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Noisy markers, tip position and quaternion of the current shape, and the
+        wall-clock time they hold for (:attr:`shape_time`), read together."""
+        with self._lock:
+            return (*self.mcu.measured_markers(), self.shape_time)
 
     # ------------------------------------------------------------------ port
     def plug(self) -> str:
@@ -159,14 +168,20 @@ class PtyMcuServer:
         solved_for = None
         while not self._stop.is_set():
             t0 = time.monotonic()
+            sampled_at = time.time()
             tensions = self.mcu.plant.tension.copy()
-            # re-solve only when the tensions moved (a resting arm costs nothing)
+            # re-solve only when the tensions moved (a resting arm costs nothing); a shape
+            # that is not re-solved is still the equilibrium of the tensions sampled now
             if solved_for is None or np.max(np.abs(tensions - solved_for)) > 0.02:
                 shape = self.mcu.plant.provider.solve(tensions)
                 with self._lock:
                     self.mcu.plant.set_shape(shape)
+                    self.shape_time = sampled_at
                 solved_for = tensions
                 self.shape_solves += 1
+            else:
+                with self._lock:
+                    self.shape_time = sampled_at
             elapsed = time.monotonic() - t0
             # at most half a core for a slow solver (Cosserat: ~40 ms a solve)
             self._stop.wait(max(period - elapsed, elapsed, 0.001))
