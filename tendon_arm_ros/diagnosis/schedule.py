@@ -37,7 +37,9 @@ class ScheduleError(ValueError):
 
 
 @dataclass(frozen=True)
-class Pose:
+class HeldPose:
+    """One pose of an identification schedule: nine tensions held for a while."""
+
     pose_id: int
     part: str
     label: str
@@ -61,14 +63,14 @@ class ScheduleOptions:
 
 @dataclass
 class Schedule:
-    poses: list[Pose]
+    poses: list[HeldPose]
     hold: float
     ramp: float
     cycles: int
     metadata: dict[str, str] = field(default_factory=dict)
 
     @property
-    def sequence(self) -> list[Pose]:
+    def sequence(self) -> list[HeldPose]:
         """Poses in the order visited (all cycles)."""
         return self.poses * self.cycles
 
@@ -165,12 +167,12 @@ def build_schedule(arm: ArmParams, options: ScheduleOptions | None = None) -> Sc
         raise ScheduleError(f"pretension {o.pretension} N must be within "
                             f"[tension_min {arm.limits.tension_min}, the smallest level)")
     base = np.full(arm.n_tendons, o.pretension)
-    poses: list[Pose] = []
+    poses: list[HeldPose] = []
 
     def add(part: str, label: str, t: np.ndarray) -> None:
         t = np.clip(_limit_through_tension(arm, t), arm.limits.tension_min,
                     arm.limits.tension_max)
-        poses.append(Pose(len(poses), part, label, t))
+        poses.append(HeldPose(len(poses), part, label, t))
 
     if "pretension" in o.parts:
         add("pretension", "all tendons at pretension", base.copy())
