@@ -89,6 +89,10 @@ PARAMETERS = table([
 ])
 
 
+#: a device loop period above this (s) is reported as a stall of the host
+DEVICE_STALL_S = 0.02
+
+
 class MockHardwareNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(MOCK_HARDWARE_NODE, **kwargs)
@@ -113,6 +117,7 @@ class MockHardwareNode(Node):
         self.create_timer(1.0 / self.get_parameter("marker_rate").value, self._publish_markers)
         self.create_service(Trigger, MOCK_CLEAR_FAULTS, self._on_clear_faults)
         self._port_path = self.device.port_path
+        self.create_timer(1.0, self._report_device_stalls)
 
     def _build_device(self) -> sim.McuProcess:
         g = lambda n: self.get_parameter(n).value  # noqa: E731
@@ -231,6 +236,18 @@ class MockHardwareNode(Node):
         o = tip_msg.pose.orientation
         o.x, o.y, o.z, o.w = (float(v) for v in quat)
         self._tip_pub.publish(tip_msg)
+
+    def _report_device_stalls(self) -> None:
+        """Say when the host did not run the simulated MCU's loop: a driver that then
+        reports a lost link ("no reply ... 0 bytes since") is right, the device was silent."""
+        periods = self.device.take_tick_periods()
+        stalls = periods[periods > DEVICE_STALL_S]
+        if stalls.size:
+            self.get_logger().warning(
+                f"the simulated device's {1e3 / self.get_parameter('state_rate').value:g} ms "
+                f"loop stalled {stalls.size} times in the last second (longest "
+                f"{stalls.max() * 1e3:.0f} ms): the host did not schedule it; its serial "
+                "stream paused meanwhile")
 
     def destroy_node(self) -> None:
         self.device.stop()

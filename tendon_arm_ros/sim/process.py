@@ -189,6 +189,11 @@ class McuProcess:
                 if len(self.tick_periods) > 60000:
                     del self.tick_periods[:30000]
 
+    def take_tick_periods(self) -> np.ndarray:
+        """The device loop's periods (s) reported since the last call, and forget them."""
+        periods, self.tick_periods = self.tick_periods, []
+        return np.asarray(periods, dtype=float)
+
     def _send(self, message) -> None:
         with self._send_lock:
             self._conn.send(message)
