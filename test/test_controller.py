@@ -335,3 +335,23 @@ def test_learned_load_following_stays_within_the_following_error() -> None:
     bound = cfg.max_following_error / cfg.metres_per_count / cfg.tension_max
     assert np.all(ctl.load_following <= bound * (1 + 1e-12))
     assert np.all(ctl.load_following >= 0.99 * bound)  # it did learn, up to the bound
+
+
+def test_feedforward_follows_the_first_ramp_after_enable_without_a_hold() -> None:
+    """The load following is learned while moving too: a ramp that starts right after
+    enable, from pretension (below the learning floor: nothing to learn there), is
+    followed in time in its second half; learned only while held, it trailed by
+    ``beta tau / C``, about 30 ms on the base tendons."""
+    start, end = 0.1, 1.6
+    low = np.full(9, 2.0)
+    high = np.array([120, 80, 60, 90, 40, 70, 30, 45, 25.0])
+
+    def plan(now: float) -> np.ndarray:
+        return low + np.clip((now - start) / (end - start), 0.0, 1.0) * (high - low)
+
+    def plan_rate(now: float) -> np.ndarray:
+        return (high - low) / (end - start) * (start <= now < end)
+
+    history, _ = _closed_loop(plan, seconds=end + 0.3, rate=plan_rate)
+    lag = _lag_s(history, plan, (0.5 * (start + end), end))
+    assert lag <= 0.01, f"the first ramp's tensions lag the plan by {lag} s"

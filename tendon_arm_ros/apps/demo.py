@@ -61,10 +61,9 @@ class DemoOptions:
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
     # The driver's link timeout against the mock (s; None = the driver's 50 ms default).
-    # At 50 ms the driver lost the link to the mock twice in the first 10 s of a run on
-    # this shared 2-core machine (load average 10-14): the simulated MCU's stream has
-    # gaps from the host's scheduler, not from a link.  The demo keeps 150 ms.
-    mock_link_timeout: float | None = 0.15
+    # The mock node logs every stall of its device loop (the host did not run it): on a
+    # machine loaded by other work a longer timeout can be set here (--link-timeout).
+    mock_link_timeout: float | None = None
     # The IK's cap (N; None = the arm file's 300 N), a margin below the driver's 300 N
     # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0
@@ -90,6 +89,7 @@ class JobResult:
     faults: list[str] = field(default_factory=list)  # faults the driver latched meanwhile
     lag_s: float = 0.0             # time shift that best aligns measured with planned
     lagged_rms_m: float = 0.0      # tracking RMS after that shift
+    tension_lag_s: float = 0.0     # the same for the measured tensions against the plan's
     path_deviation: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) m
     fk_track: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # fk_node tips
     fk_vs_measured_m: float = float("nan")  # RMS |fk_node tip - measured tip| while moving
@@ -362,6 +362,10 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
         else float("nan")
     lag, lagged = best_lag(t, p, start + times, planned)
+    # where a lag comes from: the tension loop (tensions late) or after it (shape, sensing)
+    tt, tensions = rec.measured_between(start, end + 0.2, source="tensions")
+    tension_lag = best_lag(tt, tensions, start + times, planned_tensions)[0] \
+        if len(tt) > 10 else float("nan")
     # the fk node's tip (FK of the driver's measured tensions) against the mock's motion
     # capture: how much of the error is tension tracking, how much model and sensing
     tf, pf = rec.measured_between(start, end + 0.2, source="fk_tips")
@@ -379,7 +383,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     return JobResult(name=name, targets=targets, planned=planned, times=times,
                      measured=measured, measured_track=p, reach_residual=reach,
                      final_error_m=final_error, link_losses=losses,
-                     faults=rec.faults[faults_before:], lag_s=lag,
+                     faults=rec.faults[faults_before:], lag_s=lag, tension_lag_s=tension_lag,
                      lagged_rms_m=lagged, path_deviation=deviation, fk_track=pf,
                      fk_vs_measured_m=fk_vs, peak_tension=peak, peak_joint=peak_joint,
                      tension_cap=_tension_cap(options))
@@ -521,7 +525,8 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
             f"  {job.name}: planned vs measured tip at the waypoint times: RMS "
             f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm",
             f"{pad}the measured tip lags the plan by {job.lag_s:.2f} s; without the lag: "
-            f"RMS {job.lagged_rms_m * 1e3:.2f} mm",
+            f"RMS {job.lagged_rms_m * 1e3:.2f} mm; the measured tensions lag it by "
+            f"{job.tension_lag_s:.2f} s",
             f"{pad}distance of the measured tip from the planned path: RMS "
             f"{job.path_rms_m * 1e3:.2f} mm, max {job.path_deviation.max() * 1e3:.2f} mm",
             f"{pad}settled at the last waypoint: {job.final_error_m * 1e3:.2f} mm; fk_node "

@@ -38,8 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "path exceeds this on a path, mm (default: the demo's criterion, "
                         "DemoOptions.max_path_rms_m)")
     p.add_argument("--link-timeout", type=float, default=None,
-                   help="the driver's link timeout against the mock in s (default: "
-                        "DemoOptions.mock_link_timeout, 150 ms; the driver's own is 50 ms)")
+                   help="the driver's link timeout against the mock in s (default: the "
+                        "driver's own, 50 ms; longer on a machine loaded by other work)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
     p.set_defaults(func=run_demo)

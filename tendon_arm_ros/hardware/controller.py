@@ -14,10 +14,16 @@ kept by force feedback):
 * feedforward: while a trajectory runs, the planned tension rate ``r = dt_plan/dt``
   (N/s) moves the reference by the take-up the plan itself needs, ``C r``, plus the
   growth of the inner loop's own following error: holding a tension ``t`` takes a duty
-  proportional to ``t``, so the PD loop stands ``beta t`` counts behind its reference
-  (``beta``, counts/N, is learned per channel while the tension is held steady).  The
-  feedback term then only corrects errors, and along a ramp the tension follows the plan
-  in time instead of ``tau`` behind it.
+  proportional to ``t``, so the PD loop stands ``beta t`` counts behind its reference.
+  ``beta`` (counts/N, a property of the motor: torque per duty against the PD gain) is
+  learned per channel by recursive least squares of the following error on the tension
+  and the encoder velocity, ``e = beta t + gamma v`` (``gamma``: viscous drag and the D
+  term), with exponential forgetting, from every unsaturated sample above a floor:
+  while moving as well as holding, so that the first ramp after enable already has it.
+  Unlearned, the feedback must supply ``beta r`` and the tension trails the plan by
+  ``beta tau / C`` (about 30 ms on the base tendons).  The feedback term then only
+  corrects errors, and along a ramp the tension follows the plan in time instead of
+  ``tau`` behind it.
 
 Setpoints are limited: ``t_ref`` is clipped to [tension_min, tension_max] (the minimum
 keeps tendons from going slack, the maximum is never commanded) and slews at most
@@ -97,17 +103,23 @@ class TensionController:
     _active: bool = field(init=False, default=False)
     #: counts of following error per newton held (a motor property: survives reset)
     load_following: np.ndarray = field(init=False)
+    #: counts of following error per count/s of motor speed (drag and the D term)
+    velocity_following: np.ndarray = field(init=False)
+    _moments: np.ndarray = field(init=False)  # (5, 9): <tt>, <tv>, <vv>, <te>, <ve>
 
-    # the following-error ratio is learned only where the tension is held within this of
-    # its setpoint and above this floor (N), with this time constant (s)
-    LEARN_SETTLED_N: ClassVar[float] = 0.5
+    # the following error is regressed on samples above this tension (N: a slack tendon
+    # carries no load), forgetting with this time constant (s); the ridge ((counts/s)^2)
+    # keeps gamma at 0 while the motor stands still, where only beta is seen
     LEARN_FLOOR_N: ClassVar[float] = 5.0
-    LEARN_TIME_CONSTANT_S: ClassVar[float] = 0.3
+    LEARN_TIME_CONSTANT_S: ClassVar[float] = 0.5
+    LEARN_VELOCITY_RIDGE: ClassVar[float] = 100.0
 
     def __post_init__(self) -> None:
         if self.compliance is None:
             self.compliance = np.eye(N_CHANNELS) * 1e-4
         self.load_following = np.zeros(N_CHANNELS)
+        self.velocity_following = np.zeros(N_CHANNELS)
+        self._moments = np.zeros((5, N_CHANNELS))
         self.reset()
 
     def reset(self) -> None:
@@ -172,17 +184,33 @@ class TensionController:
         self.x_ref = np.clip(self.x_ref, counts - max_err, counts + max_err)
         duty = cfg.kp * (self.x_ref - counts) - cfg.kd * self.velocity
         saturated = np.abs(duty) >= cfg.duty_limit
-        held = ((np.abs(self.t_ref - tension) < self.LEARN_SETTLED_N)
-                & (tension > self.LEARN_FLOOR_N) & (rate == 0) & (np.abs(gap) <= step_max)
-                & ~saturated)
-        if held.any():
-            ratio = (self.x_ref - counts) / np.maximum(tension, self.LEARN_FLOOR_N)
-            gain = min(dt / self.LEARN_TIME_CONSTANT_S, 1.0)
-            learned = self.load_following + gain * (ratio - self.load_following)
-            self.load_following = np.clip(np.where(held, learned, self.load_following), 0.0,
-                                          max_err / cfg.tension_max)
+        following = self.x_ref - counts
+        learn = (tension > self.LEARN_FLOOR_N) & ~saturated & \
+            (np.abs(following) < 0.99 * max_err)  # not held at the anti-windup clamp
+        if learn.any():
+            self._learn_following(learn, tension, following, dt, max_err)
         duty = np.clip(duty, -cfg.duty_limit, cfg.duty_limit)
         return ControlOutput(duty, self.t_ref.copy(), self.x_ref.copy(), saturated, over)
+
+    def _learn_following(self, learn: np.ndarray, tension: np.ndarray,
+                         following: np.ndarray, dt: float, max_err: np.ndarray) -> None:
+        """One recursive least-squares step of ``e = beta t + gamma v`` on the channels
+        in ``learn`` (exponentially weighted moments, solved in closed form per channel)."""
+        t, v, e = tension, self.velocity, following
+        w = min(dt / self.LEARN_TIME_CONSTANT_S, 1.0)
+        sample = np.stack([t * t, t * v, v * v, t * e, v * e])
+        self._moments = np.where(learn, self._moments + w * (sample - self._moments),
+                                 self._moments)
+        tt, tv, vv, te, ve = self._moments
+        vv = vv + self.LEARN_VELOCITY_RIDGE
+        det = tt * vv - tv * tv
+        ok = learn & (tt > self.LEARN_FLOOR_N ** 2) & (det > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            beta = (vv * te - tv * ve) / det
+            gamma = (tt * ve - tv * te) / det
+        self.load_following = np.where(
+            ok, np.clip(beta, 0.0, max_err / self.config.tension_max), self.load_following)
+        self.velocity_following = np.where(ok, gamma, self.velocity_following)
 
     def _feedforward_rate(self, tension_rate, tension_command, target, gap, step_max
                           ) -> np.ndarray:
