@@ -15,6 +15,7 @@ from tendon_arm_ros.diagnosis.prove import (
     generate,
     plan_trials,
     prove,
+    TrialResult,
     report_json,
 )
 from tendon_arm_ros.model.params import load_arm
@@ -87,8 +88,11 @@ def test_small_prover_run_with_joblib(capsys):
         r = by_truth[label]
         assert r.final_heldout_m < 0.5 * r.baseline_heldout_m
         assert r.recovered and sum(r.recovered.values()) >= len(r.recovered) - 1
+    assert math.isfinite(by_truth["stiffness"].noise_floor_m)
+    assert by_truth["stiffness"].excess_reduction >= 0.5
     text = report.text()
     assert "Confusion matrix" in text and "null false-positive rate: 0.0 %" in text
+    assert "the error above the noise floor reduced >= 50 % in 100.0 %" in text
     assert '"confusion"' in report_json(report)
 
 
@@ -107,3 +111,19 @@ def test_prover_on_a_local_dask_cluster():
 def test_dask_backend_needs_a_scheduler():
     with pytest.raises(ValueError, match="--scheduler"):
         prove(specs=_specs()[:1], backend="dask")
+
+
+def test_excess_reduction_is_measured_above_the_noise_floor():
+    """A near-floor effect modelled perfectly halves its excess, not its RMS."""
+    def result(before, after, floor):
+        return TrialResult(0, ["friction"], ["friction"], True, "physics",
+                           baseline_heldout_m=before, final_heldout_m=after,
+                           noise_floor_m=floor)
+
+    perfect = result(1.0e-3, 0.6e-3, 0.6e-3)
+    assert 1 - perfect.final_heldout_m / perfect.baseline_heldout_m == pytest.approx(0.4)
+    assert perfect.excess_reduction == pytest.approx(1.0)
+    half = result(math.sqrt(0.6e-3 ** 2 + 4 * 0.1e-6), math.sqrt(0.6e-3 ** 2 + 0.1e-6), 0.6e-3)
+    assert half.excess_reduction == pytest.approx(0.5)
+    assert math.isnan(result(0.5e-3, 0.5e-3, 0.6e-3).excess_reduction)  # within the floor
+    assert result(2e-3, 2e-3, math.nan).excess_reduction == pytest.approx(0.0)

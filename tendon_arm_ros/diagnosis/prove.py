@@ -386,6 +386,21 @@ class TrialResult:
     error: str = ""
     family: str = "single"
     status: str = ""
+    noise_floor_m: float = math.nan
+
+    @property
+    def excess_reduction(self) -> float:
+        """The share of the baseline's error above the noise floor that the final model
+        removed, ``1 - e_final / e_baseline`` with ``e = sqrt(rms^2 - floor^2)``: the
+        held-out RMS itself cannot fall below the floor, so an effect whose signature is
+        near it cannot halve the RMS however well it is modelled.  NaN when the baseline
+        is already within the floor."""
+        floor = self.noise_floor_m if math.isfinite(self.noise_floor_m) else 0.0
+        before = self.baseline_heldout_m ** 2 - floor ** 2
+        if not (math.isfinite(before) and before > 0 and math.isfinite(self.final_heldout_m)):
+            return math.nan
+        after = max(self.final_heldout_m ** 2 - floor ** 2, 0.0)
+        return 1.0 - math.sqrt(after / before)
 
     @property
     def truth_label(self) -> str:
@@ -437,7 +452,8 @@ def run_trial(spec: TrialSpec, nominal_path: str | None = None, source: str = "a
     return TrialResult(spec.index, truth.effects, verdict, correct, used, recovered,
                        d["baseline"]["heldout_rms_m"], d["final_model"]["heldout_rms_m"],
                        seconds, t_gen, d["warnings"], family=spec.family,
-                       status=d.get("status", ""))
+                       status=d.get("status", ""),
+                       noise_floor_m=float(d.get("noise_floor_m") or math.nan))
 
 
 def _inside(name: str, value: float, lo: float, hi: float) -> bool:
@@ -503,6 +519,7 @@ class ProofReport:
         trial_rec = [all(r.recovered.values()) for r in res if r.correct and r.recovered]
         reductions = [1 - r.final_heldout_m / r.baseline_heldout_m for r in present
                       if r.baseline_heldout_m > 0]
+        excess = [r.excess_reduction for r in present if math.isfinite(r.excess_reduction)]
         return {
             "trials": len(res), "seconds": self.seconds, "jobs": self.jobs,
             "backend": self.backend, "labels": labels,
@@ -518,6 +535,10 @@ class ProofReport:
             "heldout_reduction_median": float(np.median(reductions)) if reductions else None,
             "heldout_reduced_50pct_fraction": (float(np.mean(np.array(reductions) >= 0.5))
                                                if reductions else None),
+            # the same on the error above the noise floor (see TrialResult.excess_reduction)
+            "excess_reduced_50pct_fraction": (float(np.mean(np.array(excess) >= 0.5))
+                                              if excess else None),
+            "excess_within_noise_trials": len(present) - len(excess),
             "diagnosis_seconds_median": float(np.median([r.seconds for r in res])) if res else 0,
             "diagnosis_seconds_max": float(max((r.seconds for r in res), default=0.0)),
             "generation_seconds_median": float(np.median([r.generate_seconds for r in res]))
@@ -579,7 +600,9 @@ class ProofReport:
                 "trials with every parameter inside",
                 f"held-out RMS reduction when an effect is present: median "
                 f"{pct(s['heldout_reduction_median'])}; reduced >= 50 % in "
-                f"{pct(s['heldout_reduced_50pct_fraction'])} of those trials",
+                f"{pct(s['heldout_reduced_50pct_fraction'])} of those trials; the error above "
+                f"the noise floor reduced >= 50 % in {pct(s['excess_reduced_50pct_fraction'])} "
+                f"({s['excess_within_noise_trials']} trials within the floor already)",
                 f"diagnosis time per trial: median {s['diagnosis_seconds_median']:.1f} s, max "
                 f"{s['diagnosis_seconds_max']:.1f} s; generation median "
                 f"{s['generation_seconds_median']:.1f} s"]

@@ -38,6 +38,9 @@ from .params import ArmParams
 # own accuracy against an arm is millimetres, and the offset iteration gets here in 2-4
 # rounds (the nominal solver keeps its own, tighter tolerance).
 AUGMENTED_TOLERANCE = 2e-4
+# A bounded step that moves no tension by more than this (N) leaves a waypoint where it
+# is: at its closest reachable tip (far below the load cells' resolution)
+SETTLED_STEP_N = 1e-3
 
 
 @dataclass(frozen=True)
@@ -169,11 +172,16 @@ class ModelPlanner:
                                np.linalg.norm(tips - W, axis=1), statuses, 0, messages)
         rounds = 0
         predicted = np.full_like(W, np.nan)
+        # a waypoint whose bounded step no longer moves its tensions sits at its closest
+        # reachable tip (an unreachable target, or the bounds): it is left alone unless
+        # its miss changes (the friction direction of a neighbour flipped)
+        settled_miss = np.full(len(W), np.nan)
         for rounds in range(1, self.max_rounds + 1):
             safe = np.where(valid[:, None], t, self.solver.tension_min)
             predicted = self.predict(self.command_for(safe), initial_command)
             miss = np.linalg.norm(predicted - W, axis=1)
-            active = valid & (miss > self.tolerance)
+            settled = np.abs(miss - settled_miss) <= self.tolerance  # NaN: not settled
+            active = valid & (miss > self.tolerance) & ~settled
             if not np.any(active) or rounds == self.max_rounds:
                 break
             # a step that reverses a tendon's motion flips its friction direction and moves
@@ -182,7 +190,10 @@ class ModelPlanner:
             idx = np.where(active)[0]
             J = kin.jacobian(self.nominal, t[idx])  # (m, 3, 9), exact (complex step)
             for j, k in enumerate(idx):
-                t[k] = self._newton_step(t[k], J[j], W[k] - predicted[k])
+                step = self._newton_step(t[k], J[j], W[k] - predicted[k])
+                if np.max(np.abs(step - t[k])) <= SETTLED_STEP_N:
+                    settled_miss[k] = miss[k]
+                t[k] = step
         residual = np.where(valid, np.linalg.norm(predicted - W, axis=1), math.inf)
         for k in range(len(W)):
             if not valid[k]:
