@@ -11,11 +11,11 @@ import pytest
 from tendon_arm_ros.diagnosis.prove import (
     EFFECT_GROUPS,
     FAMILIES,
+    TrialResult,
     TrialSpec,
     generate,
     plan_trials,
     prove,
-    TrialResult,
     report_json,
 )
 from tendon_arm_ros.model.params import load_arm

@@ -68,11 +68,12 @@ class DemoOptions:
     # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0
     paper_helix: bool = True           # also plan (not execute) the paper's own helix
-    # The mock's motion capture: stamped with its acquisition time (the tensions its
-    # shape was solved for); sampled faster than the defaults (50 Hz shapes, 100 Hz
-    # samples) so that the waypoint-time comparison interpolates between close samples.
-    mock_shape_rate: float = 200.0
-    mock_marker_rate: float = 200.0
+    # The mock's motion capture at its defaults (50 Hz shapes, 100 Hz samples): stamped
+    # with its acquisition time, so the waypoint-time comparison interpolates between
+    # samples of known age.  Faster shapes (200 Hz, as before the stamps) cost the
+    # device process (SCHED_FIFO, as are the driver's threads) CPU it does not need.
+    mock_shape_rate: float = 50.0
+    mock_marker_rate: float = 100.0
 
 
 @dataclass
