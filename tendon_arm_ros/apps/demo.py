@@ -61,9 +61,11 @@ class DemoOptions:
     domain_id: int | None = None
     print_every: int = 1               # waypoint rows printed (every k-th)
     # The driver's link timeout against the mock (s; None = the driver's 50 ms default).
-    # The mock node logs every stall of its device loop (the host did not run it): on a
-    # machine loaded by other work a longer timeout can be set here (--link-timeout).
-    mock_link_timeout: float | None = None
+    # The simulated device is a Python process on the host, not a microcontroller: in 7
+    # of 10 demo runs here its 1 kHz loop stalled 22-74 ms at least once (the mock logs
+    # each stall), and twice that exceeded 50 ms and the driver rightly went safe.  The
+    # demo keeps 150 ms against the mock; the driver's default for an arm stays 50 ms.
+    mock_link_timeout: float | None = 0.15
     # The IK's cap (N; None = the arm file's 300 N), a margin below the driver's 300 N
     # limit and its 330 N abort limit, for the tension loop's transients.
     tension_max: float | None = 250.0

@@ -38,8 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "path exceeds this on a path, mm (default: the demo's criterion, "
                         "DemoOptions.max_path_rms_m)")
     p.add_argument("--link-timeout", type=float, default=None,
-                   help="the driver's link timeout against the mock in s (default: the "
-                        "driver's own, 50 ms; longer on a machine loaded by other work)")
+                   help="the driver's link timeout against the mock in s (default 0.15: "
+                        "the simulated device's loop stalls up to ~75 ms on a shared host; "
+                        "the driver's own default is 50 ms)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
     p.set_defaults(func=run_demo)
