@@ -12,11 +12,11 @@ import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-# planned vs measured at the waypoint times, --quick (0.25 m/s): the residual lag of
-# about 0.03 s reads as ~7.5 mm at that speed; measured 7.7 mm on the helix with the whole
-# suite running, so the quick run's claim is 10 mm (the full run's 3 mm target at
-# 0.15 m/s is not met yet: 4.4-4.6 mm measured; see README)
-QUICK_MAX_RMS_MM = 10.0
+# planned vs measured at the waypoint times, --quick (0.25 m/s): measured 1.1 mm (line)
+# and 2.2 mm (quarter helix) on a quiet machine, a residual lag of about 0.01 s; with the
+# whole suite sharing the two cores the driver misses ticks, so the claim is 5 mm (the
+# full run's criterion at 0.15 m/s is 3 mm)
+QUICK_MAX_RMS_MM = 5.0
 
 
 def _descendants_alive(pids: list[int]) -> list[int]:
