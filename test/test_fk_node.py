@@ -102,13 +102,17 @@ def test_tip_pose_path_and_markers_follow_the_model(ros):
                                expected.position[0], atol=1e-12)
     assert all(mk.header.frame_id == "tendon_arm_base" for mk in markers)
 
-    # tip_pose follows every input; backbone and markers at most visualization_rate (1 Hz)
-    tips_before, paths_before = len(inboxes["tip"]), len(inboxes["path"])
+    # tip_pose answers every input exactly once (counted by the inputs' stamps: copies of
+    # the first message may still be in flight); backbone and markers at most
+    # visualization_rate (1 Hz)
+    def answered(inbox) -> list[int]:
+        return [m.header.stamp.sec for m in inbox.messages if m.header.stamp.sec >= 2000]
+
     for k in range(10):
         pub.publish(_joint_state(TENSIONS, stamp=(2000 + k, 0)))
-        assert wait_for(lambda n=k: len(inboxes["tip"]) >= tips_before + n + 1, timeout=10)
-    assert len(inboxes["tip"]) - tips_before == 10
-    assert len(inboxes["path"]) - paths_before < 10
+        assert wait_for(lambda n=k: 2000 + n in answered(inboxes["tip"]), timeout=10)
+    assert sorted(answered(inboxes["tip"])) == list(range(2000, 2010))
+    assert len(answered(inboxes["path"])) < 10
 
 
 def test_malformed_joint_states_are_skipped_with_a_throttled_warning(ros):

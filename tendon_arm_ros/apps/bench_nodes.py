@@ -297,6 +297,7 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
     solver = IKSolver(load_arm())
     line = straight_line(start, goal, 150)
     direct = median_time(lambda: solver.solve_path(line), repeat=max(3, repeat // 2), warmup=1)
+    in_process = _plan_callback_time(req, repeat)
     service = float(np.median(samples))
     paper_s = 150 * 0.010  # "10s of milliseconds" per point, read at its lowest: 10 ms
     return [
@@ -306,7 +307,31 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
         BenchRow(SECTION, "plan service vs in-process solve_path", service * 1e3, "ms",
                  "IKSolver.solve_path (same line)", direct * 1e3, "",
                  "ratio < 1: the share of the service time that is the solve"),
+        BenchRow(SECTION, "plan service over DDS vs the same plan in process", service * 1e3,
+                 "ms", "the ik node's plan callback, called directly", in_process * 1e3,
+                 "within 1.5x (ratio >= 0.67)",
+                 "in process: solve, time-parameterise, build and publish the messages"),
     ]
+
+
+def _plan_callback_time(request, repeat: int) -> float:
+    """Median seconds of the ik node's ``plan`` callback called in this process (its
+    own context and domain): the plan without DDS between client and node."""
+    import rclpy
+    from nav_msgs.srv import GetPlan
+    from rclpy.context import Context
+
+    from ..nodes.ik_node import IkNode
+
+    context = Context()
+    rclpy.init(context=context, domain_id=_bench_domain())
+    node = IkNode(context=context)
+    try:
+        return median_time(lambda: node._on_plan(request, GetPlan.Response()),
+                           repeat=repeat, warmup=2)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
