@@ -76,8 +76,31 @@ def test_a_new_trajectory_is_spliced_without_a_step() -> None:
 def test_start_resolution() -> None:
     assert resolve_start(None, 50.0, 5.0) == (50.0, "")
     assert resolve_start(53.0, 50.0, 5.0) == (53.0, "")
-    assert resolve_start(49.99, 50.0, 5.0) == (50.0, "")  # transport latency: silent
+    # transport latency: silent, and the stamp is kept (the points stay on schedule)
+    assert resolve_start(49.99, 50.0, 5.0) == (49.99, "")
+    assert resolve_start(49.91, 50.0, 5.0) == (49.91, "")
     start, warning = resolve_start(50.0 - 3600.0, 50.0, 5.0)
     assert start == 50.0 and "3600.0 s in the past: starting now" in warning
     with pytest.raises(TrajectoryError, match=r"3600.0 s ahead .*at most 5 s"):
         resolve_start(50.0 + 3600.0, 50.0, 5.0)
+
+
+def test_a_start_just_past_keeps_the_points_on_their_schedule() -> None:
+    """Delivered 8 ms after its stamp, a trajectory is sampled on the sender's clock, as
+    joint_trajectory_controller does: the points are due when they were planned, not
+    8 ms later (the demo's tip trailed its plan by that much)."""
+    times = np.array([1.0, 2.0, 3.0])
+    efforts = np.array([[10.0] * 9, [30.0] * 9, [20.0] * 9])
+    on_time = splice(times, efforts, start=100.0, now=100.0, current=CURRENT)
+    late = splice(times, efforts, start=100.0, now=100.008, current=on_time.sample(100.008)[0])
+    for t in (100.5, 101.0, 101.7, 102.5, 103.0, 104.0):
+        np.testing.assert_allclose(late.sample(t)[0], on_time.sample(t)[0], atol=1e-9)
+        np.testing.assert_allclose(late.sample(t)[1], on_time.sample(t)[1], atol=1e-6)
+    # points already due are skipped: the ramp goes to the first one still ahead
+    skipped = splice(times, efforts, start=100.0, now=101.5, current=CURRENT)
+    np.testing.assert_allclose(skipped.sample(101.5)[0], 4.0)
+    np.testing.assert_allclose(skipped.sample(102.0)[0], 30.0)
+    # all due: the last point is commanded from now (the slew limit paces the change)
+    done = splice(times, efforts, start=100.0, now=103.05, current=CURRENT)
+    np.testing.assert_allclose(done.sample(103.05)[0], 20.0)
+    np.testing.assert_allclose(done.sample(200.0)[0], 20.0)

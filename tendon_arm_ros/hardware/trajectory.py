@@ -3,8 +3,10 @@
 In tension space, on the node's clock (seconds; ``use_sim_time`` gives simulated time):
 
 * a trajectory starts at its start time ``start`` (the header stamp; an unset stamp is
-  "now"); a start in the past starts now, one more than ``max_start_delay`` ahead is
-  rejected (:func:`resolve_start`);
+  "now"); a start a little in the past (the message's transport, up to
+  :data:`LATE_START_WARNING`) is kept, so the points stay on the sender's schedule as
+  joint_trajectory_controller keeps them; one further in the past starts now, with a
+  warning; one more than ``max_start_delay`` ahead is rejected (:func:`resolve_start`);
 * it is *spliced* from the command in force when the control loop adopts it: the loop
   holds that command until ``start``, then interpolates linearly to ``points[0]`` over
   its ``time_from_start``, and on through the points;
@@ -34,9 +36,11 @@ def resolve_start(stamp: float | None, now: float, max_start_delay: float
                   ) -> tuple[float, str]:
     """The start time of a trajectory stamped ``stamp`` received at ``now`` (node clock).
 
-    Returns ``(start, warning)``: ``warning`` is '' unless the stamp was in the past by
-    more than :data:`LATE_START_WARNING` (it then starts now).  Raises TrajectoryError
-    for a start more than ``max_start_delay`` seconds ahead.
+    Returns ``(start, warning)``: a stamp in the past by at most
+    :data:`LATE_START_WARNING` is the start (the delivery took that long: the points keep
+    their times, as the sender planned them); further in the past it starts now, with
+    ``warning`` saying so.  Raises TrajectoryError for a start more than
+    ``max_start_delay`` seconds ahead.
     """
     if stamp is None:
         return now, ""
@@ -47,7 +51,7 @@ def resolve_start(stamp: float | None, now: float, max_start_delay: float
     if -ahead > LATE_START_WARNING:
         return now, (f"start stamp is {-ahead:.1f} s in the past: starting now from the "
                      "command in force (points[0] after its time_from_start)")
-    return max(stamp, now), ""
+    return stamp, ""
 
 
 @dataclass(frozen=True)
@@ -82,14 +86,21 @@ def splice(times: np.ndarray, efforts: np.ndarray, start: float, now: float,
            current: np.ndarray) -> Spliced:
     """Join the points (``times`` after ``start``, ``efforts`` (N, 9)) to the command
     ``current`` in force at ``now``: hold it until ``start``, then ramp to the points.
-    With no points the result holds ``current``."""
+    A ``start`` already past keeps the points on their absolute times: the ramp from
+    ``current`` goes to the first point still ahead (points already due are skipped; if
+    all are, the last is commanded from now).  With no points the result holds
+    ``current``."""
     current = np.asarray(current, dtype=float)
     knot_t = [now]
     knot_e = [current]
-    start = max(start, now)
     if start > now and len(times):
         knot_t.append(start)
         knot_e.append(current)
-    knot_t += [start + float(t) for t in times]
-    knot_e += list(np.asarray(efforts, dtype=float).reshape(len(times), current.size))
+    absolute = start + np.asarray(times, dtype=float)
+    points = np.asarray(efforts, dtype=float).reshape(len(times), current.size)
+    ahead = absolute >= now if start >= now else absolute > now
+    if len(times) and not ahead.any():
+        ahead[-1], absolute = True, np.full_like(absolute, now)
+    knot_t += [float(t) for t in absolute[ahead]]
+    knot_e += list(points[ahead])
     return Spliced(np.asarray(knot_t), np.vstack(knot_e))
