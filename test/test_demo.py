@@ -12,11 +12,11 @@ import pytest
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-# planned vs measured at the waypoint times, --quick (0.25 m/s): measured 1.1 mm (line)
-# and 2.2 mm (quarter helix) on a quiet machine, a residual lag of about 0.01 s; with the
-# whole suite sharing the two cores the driver misses ticks, so the claim is 5 mm (the
-# full run's criterion at 0.15 m/s is 3 mm)
-QUICK_MAX_RMS_MM = 5.0
+# planned vs measured at the waypoint times, --quick (0.25 m/s): measured 0.82 mm (line)
+# and 0.67 mm (quarter helix) on a quiet machine, no lag; the claim is the full run's own
+# criterion, 3 mm, which leaves the driver room for the ticks it misses while the whole
+# suite shares the two cores
+QUICK_MAX_RMS_MM = 3.0
 
 
 def _descendants_alive(pids: list[int]) -> list[int]:

@@ -11,7 +11,7 @@ from stack_helpers import Inbox, call
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 GOAL = (0.15, 0.10, -1.30)
-EXECUTE_RMS_M = 0.008  # planned vs measured tip at the waypoint times (docs/ros.md)
+EXECUTE_RMS_M = 0.003  # planned vs measured tip at the waypoint times (docs/ros.md)
 EXECUTE_SETTLED_M = 0.0006  # held at the goal after the motion (docs/ros.md)
 
 
@@ -70,9 +70,9 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
                        f"{tmp_path / 'logs'}")
         a = clean[0]
         # At the claims (docs/ros.md): the measured tip is on the plan at the waypoint
-        # times to <= 8 mm RMS (1.9 and 2.8 mm measured on a quiet machine with the
-        # planned tension rate fed forward, 7.7 mm during a full-suite run on the loaded
-        # one, where the driver's loop misses ticks), and holds the goal to <= 0.6 mm
+        # times to <= 3 mm RMS (0.77 mm measured on a quiet machine; before the driver kept
+        # the trajectory's start stamp and learned its load following while moving, 1.9-2.8
+        # mm quiet and 7.7 mm in a full-suite run), and holds the goal to <= 0.6 mm
         # (0.1-0.4 mm measured; the mock's capture adds 0.5 mm noise per sample).
         assert a["final"] <= EXECUTE_SETTLED_M
         assert a["rms"] <= EXECUTE_RMS_M
