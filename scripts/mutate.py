@@ -6,10 +6,11 @@
     .venv/bin/python scripts/mutate.py --list          # what would run
     .venv/bin/python scripts/mutate.py --only abort    # mutations whose name contains 'abort'
 
-Heavy (it runs test files once per mutant): start it under ``flock /work/heavy.lock``
-on a shared machine.  Each mutant runs in a temporary copy of the repository (its own
-``PYTHONPATH``, so the installed package is not what is tested), so ``--jobs`` mutants
-run side by side safely.  A mutant is *caught* when its tests fail, *survived* when they
+Heavy (it runs test files once per mutant): on a shared machine, start it where it does
+not compete with other heavy runs (e.g. under ``flock`` on a lock file of your choice).
+Each mutant runs in a temporary copy of the repository (its own ``PYTHONPATH``, so the
+installed package is not what is tested), so ``--jobs`` mutants run side by side
+safely.  A mutant is *caught* when its tests fail, *survived* when they
 pass, *stale* when its snippet is no longer in the source (the list needs updating: a
 stale row is reported as an error, never as caught).  Exit status 1 if any named
 mutation survived or is stale.
