@@ -322,7 +322,8 @@ def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
     assert rec.marker_names == ["m_1_50", "m_1_100", "m_2_50", "m_2_100", "m_3_50", "m_3_100"]
     assert np.all(np.isfinite(rec.markers))
     # The driver's measured tensions left the 2 N pretension (the schedule drove them) and
-    # the mock's markers moved with them.
-    assert rec.tensions.max() > 5 and rec.tensions.min() >= 0
+    # the mock's markers moved with them.  A slack tendon reads its load cell's noise
+    # (0.03 N) around zero, which the reader keeps as data: nothing far below zero.
+    assert rec.tensions.max() > 5 and rec.tensions.min() >= -0.5
     tip = rec.markers[:, -1]
     assert np.ptp(tip[:, :2], axis=0).max() > 2e-3
