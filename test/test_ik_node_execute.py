@@ -169,8 +169,11 @@ def test_execute_during_estop_is_refused_with_the_reason_and_never_runs(ros, tmp
         probe = ros.node("estop_probe", namespace="/tendon_arm")
         states = Inbox(probe, JointState, "tendon_states", m.STATE_QOS)
         measured = Inbox(probe, PoseStamped, "measured_tip", m.STATE_QOS)
-        assert wait_for(lambda: len(states) > 20 and ik._current_tensions is not None, 40), \
-            f"driver not streaming; logs in {tmp_path / 'logs'}"
+        # the mock's motion capture too: the check below reads it (a separate topic,
+        # discovered on its own)
+        assert wait_for(lambda: len(states) > 20 and len(measured) > 5
+                        and ik._current_tensions is not None, 40), \
+            f"driver or mock not streaming; logs in {tmp_path / 'logs'}"
         request = GetPlan.Request()
         request.goal.header.frame_id = m.FRAME_ID
         request.goal.pose = m.pose(np.array(GOAL))
