@@ -280,21 +280,17 @@ def test_not_a_bag(tmp_path):
         read_recording(tmp_path / "x.txt")
 
 
-def test_readings_a_little_below_zero_are_data_as_in_a_csv_and_counted(tmp_path):
-    """A load cell's bias reads a few newtons below zero on a slack tendon: kept as read
-    (as the CSV reader does, down to 20 N below zero); lower readings skip the state."""
+def test_slightly_negative_load_cell_readings_are_kept_as_zero_and_counted(tmp_path):
     msgs = [_stations(0, [[3, 1.0]])]
-    msgs += [_state(k * 10 * MS, [5.0] * 8 + [-3.0]) for k in range(5)]
-    msgs += [_state(50 * MS, [5.0] * 8 + [-30.0])]
+    msgs += [_state(k * 10 * MS, [5.0] * 8 + [-0.2]) for k in range(5)]
+    msgs += [_state(50 * MS, [5.0] * 8 + [-3.0])]
     msgs += [_markers(k * 10 * MS, [[0.0, 0.0, -1.4]]) for k in range(6)]
     _write_raw_bag(tmp_path / "neg", msgs)
     rec = read_bag(tmp_path / "neg")
-    assert rec.n_samples == 6 and np.all(rec.tensions[:, 8] == -3.0)
-    assert rec.skipped.counts["tendon_states with a tension below -20 N"] == 1
+    assert rec.n_samples == 6 and np.all(rec.tensions[:, 8] == 0.0)
+    assert rec.skipped.counts["tendon_states with a tension below -0.5 N"] == 1
     assert sum(rec.skipped.adjusted.values()) == 5
-    assert "kept as read" in rec.skipped.summary()
-    csv = read_recording(write_csv(rec, tmp_path / "neg.csv"))
-    np.testing.assert_array_equal(csv.tensions, rec.tensions)
+    assert "read as 0 N" in rec.skipped.summary()
 
 
 def test_settled_keeps_samples_after_each_segment_start():

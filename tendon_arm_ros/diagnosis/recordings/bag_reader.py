@@ -22,14 +22,7 @@ from .bag_schema import (
     parse_stations_json,
     typestore,
 )
-from .model import (
-    FRAME_ID,
-    JOINT_NAMES,
-    NEGATIVE_READING_LIMIT,
-    Recording,
-    RecordingError,
-    SkipReport,
-)
+from .model import FRAME_ID, JOINT_NAMES, Recording, RecordingError, SkipReport
 from .salvage import BagSource, salvage_mcap
 
 DEFAULT_MATCH_TOLERANCE = 0.05  # s; see docs/recordings.md, "Time matching"
@@ -78,7 +71,7 @@ def _open_bag(p: Path) -> BagSource:
 
 def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_TOLERANCE,
              marker_stations: np.ndarray | None = None, namespace: str = NAMESPACE,
-             negative_tolerance: float = NEGATIVE_READING_LIMIT) -> Recording:
+             negative_tolerance: float = 0.5) -> Recording:
     """Read a rosbag2 bag (MCAP or sqlite3 directory, or a bare ``.mcap``/``.db3`` file).
 
     Time matching (header stamps): every measurement message (``measured_markers``, or
@@ -86,10 +79,9 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
     ``tendon_states`` message nearest in stamp, if within ``tolerance`` seconds; the tip
     topic is paired the same way with each marker sample.  Marker stations come from the
     ``marker_stations`` topic, else the bag's custom metadata, else ``marker_stations``.
-    Measured tensions a little below zero (a load cell's bias or noise on a slack tendon,
-    down to ``-negative_tolerance`` N, 20 N as the CSV reader) are data, kept as read
-    (the doctor's ``load_cell_bias`` explains them); lower ones skip the state message.
-    Both are counted in the skip report.
+    Measured tensions slightly below zero (load-cell noise on a slack tendon, down to
+    ``-negative_tolerance`` N) are read as 0 N; lower ones skip the state message.  Both
+    are counted in the skip report.
     """
     p = Path(path)
     ns = namespace.rstrip("/")
@@ -272,7 +264,8 @@ def _joint_state_tensions(msg, skipped: SkipReport, where: str,
         skipped.add(f"tendon_states with a tension below -{negative_tolerance:g} N", where)
         return None
     if np.any(v < 0):
-        # a load cell's bias or noise around a slack tendon: data, counted
+        # Load-cell noise around a slack tendon: read as 0 N, and counted.
         skipped.adjusted[f"tendon_states with a reading in [-{negative_tolerance:g}, 0) N, "
-                         "kept as read (a load cell's bias)"] += 1
+                         "read as 0 N"] += 1
+        v = np.clip(v, 0.0, None)
     return v
