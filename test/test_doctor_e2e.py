@@ -106,8 +106,11 @@ def test_gravity_found_on_the_mock_and_the_fk_node_gets_better(ros, tmp_path):
     from tendon_arm_ros.model.base import model_from_params
 
     stations = settled.marker_stations
-    claimed = {"before": model_from_params(nominal).markers(settled.tensions[pick], stations),
-               "after": doc.predict(settled.tensions[pick], stations)}
+    # the tensions as the fk node reads them: a slack tendon's load-cell noise just below
+    # zero (kept as data by the bag reader) is a slack tendon, 0 N
+    felt = np.maximum(settled.tensions[pick], 0.0)
+    claimed = {"before": model_from_params(nominal).markers(felt, stations),
+               "after": doc.predict(felt, stations)}
     claim = {k: float(np.median(np.linalg.norm(v[:, tip_k] - measured, axis=1)))
              for k, v in claimed.items()}
     print(f"report: held-out RMS {d.baseline['heldout_rms_m'] * 1e3:.2f} -> "
