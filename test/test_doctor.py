@@ -245,3 +245,53 @@ def test_holds_of_a_real_driver_are_settled_although_its_tension_loop_creeps():
         if expect_holds:
             assert mask.sum() == 15 * (n - n // 2)
             assert not mask[segment == 0][: n // 2].any()
+
+
+def _noisy_friction_recording(mu: float, tension_noise: float, per_hold: int = 6,
+                              seed: int = 11):
+    """Friction behind load cells with noise: each hold streams ``per_hold`` samples whose
+    reported tensions wobble by ``tension_noise`` N while the arm holds still."""
+    from test_doctor_data import schedule_tensions
+
+    from tendon_arm_ros.diagnosis.recordings import Recording
+
+    t, seg = schedule_tensions()
+    t, seg = np.repeat(t[::2], per_hold, axis=0), np.repeat(seg[::2], per_hold)
+    rng = np.random.default_rng(seed)
+    # a real tendon sticks through a tension wobble (the mock's device: 0.05 N)
+    truth = AugmentedModel(nominal_arm(), {"friction": {"coefficient": mu, "dead_band": 0.05}})
+    markers = truth.markers(t, STATIONS) + rng.normal(0.0, 3e-4, (t.shape[0], 4, 3))
+    reported = t + rng.normal(0.0, tension_noise, t.shape)
+    return Recording(time=np.arange(t.shape[0]) * 0.05, tensions=reported,
+                     marker_stations=STATIONS, markers=markers, segment=seg,
+                     source="noisy_cells.csv")
+
+
+def test_tension_noise_is_estimated_from_second_differences():
+    from tendon_arm_ros.diagnosis.doctor import estimate_tension_noise
+
+    rec = _noisy_friction_recording(0.1, 0.05)
+    assert estimate_tension_noise(rec.tensions) == pytest.approx(0.05, rel=0.15)
+    exact = _noisy_friction_recording(0.1, 0.0)
+    assert estimate_tension_noise(exact.tensions) == 0.0
+
+
+def test_friction_behind_noisy_load_cells_needs_the_dead_band(monkeypatch):
+    """Every noisy sample of a hold would flip the friction direction and average the
+    effect out; the doctor's dead band (5 sigma of the cells' noise) keeps it."""
+    import tendon_arm_ros.diagnosis.doctor as doctor_module
+
+    rec = _noisy_friction_recording(0.1, 0.05)
+    doc = Doctor(["friction", "stiffness"], settle=False).fit(rec, nominal_arm())
+    assert doc.diagnosis_.verdict == "friction"
+    chosen = next(f for f in doc.diagnosis_.findings if f.accepted)
+    # within 5 %: the tension noise the model reads is an error in its inputs, which
+    # biases mu by a little more than its (noise-only) interval allows
+    assert chosen.parameters["coefficient"] == pytest.approx(0.1, rel=0.05)
+    band = doc.diagnosis_.final_model["effects"]["friction"]["dead_band"]
+    assert band == pytest.approx(5 * 0.05, rel=0.2)
+
+    monkeypatch.setattr(doctor_module, "FRICTION_DEAD_BAND_SIGMAS", 0.0)
+    blind = Doctor(["friction"], settle=False).fit(rec, nominal_arm())
+    fit = next(f for f in blind.diagnosis_.findings if f.effect == "friction")
+    assert fit.heldout_rms_m > 2 * chosen.heldout_rms_m

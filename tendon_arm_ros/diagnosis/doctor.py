@@ -154,6 +154,25 @@ def estimate_noise_floor(rec: Recording, tension_tolerance: float = 1e-6,
     return float(sigma * math.sqrt(3.0))
 
 
+#: a tension change of this many standard deviations of the load cells' noise reverses a
+#: tendon's friction direction; a smaller one is noise (at 5 sigma a hold of a thousand
+#: samples flips about once by chance, where no dead band flips it every other sample)
+FRICTION_DEAD_BAND_SIGMAS = 5.0
+
+
+def estimate_tension_noise(tensions: np.ndarray) -> float:
+    """Standard deviation (N) of the load cells' noise: the median over the channels of
+    a robust scale of each channel's second differences, ``T[k-1] - 2 T[k] + T[k+1]``
+    (variance ``6 sigma^2``; zero along a hold and along a linear ramp, so the median
+    ignores the corners between them).  0 for tensions that repeat exactly."""
+    t = np.asarray(tensions, dtype=float)
+    if t.ndim != 2 or t.shape[0] < 3:
+        return 0.0
+    d2 = t[2:] - 2.0 * t[1:-1] + t[:-2]
+    per_channel = 1.482602218505602 * np.median(np.abs(d2), axis=0) / math.sqrt(6.0)
+    return float(np.median(per_channel))
+
+
 # a schedule segment holds when its tensions drift by at most this fraction of the median
 # step between poses over its second half
 HOLD_DRIFT_FRACTION = 0.05
@@ -451,6 +470,9 @@ class Doctor:
             n = len(e.parameters(self.arm_))
             out[e.name] = e.to_block(self.arm_, x[k:k + n])
             k += n
+        if "friction" in out and self.friction_dead_band_ > 0:
+            # the direction is read from the recorded (noisy) tensions: noise is no reversal
+            out["friction"]["dead_band"] = self.friction_dead_band_
         return out
 
     # ------------------------------------------------------------------ fitting
@@ -706,6 +728,8 @@ class Doctor:
         self.recording_ = recording
         self.arm_ = arm
         self._warm = {}
+        self.friction_dead_band_ = FRICTION_DEAD_BAND_SIGMAS * estimate_tension_noise(
+            recording.model_inputs(arm)) if not arm.displacement_driven else 0.0
         parse_effects(arm.effects, arm.n_sections, arm.source)  # fail early on a bad block
         self.groups_ = recording.pose_groups()
         train, test = self._split(recording) if heldout is None else (~heldout, heldout)

@@ -77,6 +77,7 @@ class EffectValues:
     tip_moment: np.ndarray = None  # (3,) N m, base frame
     friction: float = 0.0
     friction_direction: str = "tension"  # 'tension' (rises = pulled in) or 'length'
+    friction_dead_band: float = 0.0  # N (or m with 'length'): a smaller change is no reversal
     helix_rate: np.ndarray = None  # (n,) rad/m
     torsional_stiffness: np.ndarray | None = None  # (n,) GJ N m^2; None -> EI / 1.3
     plane_offset: np.ndarray = None  # (n,) rad
@@ -149,7 +150,8 @@ def parse_effects(block: Mapping[str, Any], n_sections: int,
 _FIELD: dict[str, dict[str, str]] = {
     "gravity": {"vector": "gravity"},
     "tip_load": {"force": "tip_force", "moment": "tip_moment"},
-    "friction": {"coefficient": "friction", "direction": "friction_direction"},
+    "friction": {"coefficient": "friction", "direction": "friction_direction",
+                 "dead_band": "friction_dead_band"},
     "plane_offset": {"offset": "plane_offset"},
     "stiffness": {"scale": "stiffness_scale"},
     "routing_radius": {"scale": "radius_scale"},
@@ -360,7 +362,8 @@ class AugmentedModel:
             signal = -kin.tendon_lengths(arm, t, variant="consistent")  # shortening = rising
         else:
             signal = t
-        pull = h.pull if streaming and h.pull is not None else PullDirection()
+        pull = h.pull if streaming and h.pull is not None else \
+            PullDirection(self.values.friction_dead_band)
         sigma = pull.update(signal)
         if streaming:
             h.pull = pull

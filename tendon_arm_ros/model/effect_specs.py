@@ -137,8 +137,9 @@ def _friction(get, body, n, where):
     if direction not in FRICTION_DIRECTIONS:
         raise ArmParamsError(f"{where}.direction: must be 'tension' or 'length', "
                              f"got {direction!r}")
+    dead_band = float(get("dead_band", np.zeros(1), nonnegative=True)[0])
     return {"coefficient": float(get("coefficient", None, nonnegative=True)[0]),
-            "direction": direction}
+            "direction": direction, "dead_band": dead_band}
 
 
 def _torsion(get, body, n, where):
@@ -181,7 +182,10 @@ SPECS: dict[str, EffectSpec] = {s.name: s for s in (
     EffectSpec("friction", (
         Key("coefficient", 1, "1", "capstan coefficient mu between tendons and spacers"),
         Key("direction", 1, "-", "'tension': a tendon whose tension rises is pulled in; "
-                                 "'length': whose path shortens")),
+                                 "'length': whose path shortens"),
+        Key("dead_band", 1, "N or m", "a change of the direction signal up to this keeps "
+                                      "the direction (the tendon sticks; above the load "
+                                      "cells' noise); default 0")),
         _friction, summary="capstan friction, direction from the history"),
     EffectSpec("torsion", (
         Key("helix_rate", "n", "rad/m", "tendon pattern wound as a helix, right-handed"),

@@ -14,6 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+#: a change this small is arithmetic rounding, not a reversal (a pose computed twice may
+#: differ by 1e-14 N), whatever the dead band
+ROUNDING_BAND = 1e-9
+
 
 class PullDirection:
     """The pull direction of each tendon along a history fed in pieces (streaming).
@@ -26,6 +30,7 @@ class PullDirection:
         if not dead_band >= 0.0:
             raise ValueError(f"dead_band must be >= 0, got {dead_band!r}")
         self.dead_band = float(dead_band)
+        self._band = max(self.dead_band, ROUNDING_BAND)
         self.direction: np.ndarray | None = None  # +1 / -1 per tendon
         self.reference: np.ndarray | None = None  # the signal when it was last decided
 
@@ -38,7 +43,7 @@ class PullDirection:
                 self.reference, self.direction = row.copy(), np.ones_like(row)
             else:
                 change = row - self.reference
-                moved = np.abs(change) > self.dead_band
+                moved = np.abs(change) > self._band
                 self.direction = np.where(moved, np.sign(change), self.direction)
                 self.reference = np.where(moved, row, self.reference)
             out[k] = self.direction

@@ -98,6 +98,7 @@ class PhysicsParams:
     axial_scale: np.ndarray | None = None  # (n,) multiplies K
     backlash: np.ndarray | None = None  # (3n,) N, dead band on the felt tensions (sequences)
     friction: float = 0.0  # capstan coefficient mu
+    friction_dead_band: float = 0.0  # N: a smaller tension change keeps the direction
     load_cell_bias: np.ndarray | None = None  # (3n,) N
     load_cell_gain: np.ndarray | None = None  # (3n,)
     moment_law: str = "compressed"
@@ -249,6 +250,7 @@ class PhysicsParams:
                     f"{source}.friction.direction: the simulator reads each tendon's direction "
                     f"from its tension history ('tension'), got {fr['direction']!r}")
             kw["friction"] = fr["coefficient"]
+            kw["friction_dead_band"] = fr["dead_band"]
 
         for name, attr in (("load_cell_bias", "bias"), ("load_cell_gain", "gain")):
             lc_new = canonical(name)
@@ -320,6 +322,8 @@ class PhysicsParams:
             out["tip_load"] = {"force": _list(self.tip_force), "moment": _list(self.tip_moment)}
         if self.friction:
             out["friction"] = {"coefficient": float(self.friction)}
+            if self.friction_dead_band:
+                out["friction"]["dead_band"] = float(self.friction_dead_band)
         if self.torsion or self.torsional_stiffness is not None or self.helix_rate is not None:
             tor: dict[str, Any] = {}
             if self.helix_rate is not None:

@@ -22,13 +22,13 @@ from .params import PhysicsParams
 from .solver import Shape, solve, solve_many
 
 
-def friction_directions(tension_sequence: np.ndarray) -> np.ndarray:
+def friction_directions(tension_sequence: np.ndarray, dead_band: float = 0.0) -> np.ndarray:
     """+1 (pulled in) or -1 (paid out) per sample and tendon, (T, 9), by the rule of
-    :mod:`tendon_arm_ros.model.friction` (no dead band)."""
+    :mod:`tendon_arm_ros.model.friction` (a change up to ``dead_band`` N keeps it)."""
     t = np.asarray(tension_sequence, dtype=float)
     if t.ndim != 2:
         raise ValueError(f"tension_sequence must be (T, 9), got shape {t.shape}")
-    return pull_direction(t)
+    return pull_direction(t, dead_band)
 
 
 def felt_tensions(tension_sequence: np.ndarray, physics: PhysicsParams) -> np.ndarray:
@@ -48,7 +48,7 @@ def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
     t = felt_tensions(check_tensions(arm, tension_sequence).reshape(-1, arm.n_tendons), physics)
-    directions = friction_directions(t)
+    directions = friction_directions(t, physics.friction_dead_band)
     shapes: list[Shape] = []
     previous: Shape | None = None
     for k in range(t.shape[0]):
@@ -71,7 +71,7 @@ def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
     seqs = np.stack([felt_tensions(s, physics) for s in seqs])
-    directions = np.stack([friction_directions(s) for s in seqs])
+    directions = np.stack([friction_directions(s, physics.friction_dead_band) for s in seqs])
     out: list[list[Shape]] = [[] for _ in range(R)]
     previous: list[Shape | None] = [None] * R
     for k in range(T):

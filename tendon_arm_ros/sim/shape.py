@@ -85,7 +85,8 @@ class PhysicsShapeProvider(ModelShapeProvider):
     def __init__(self, arm: ArmParams, marker_stations: np.ndarray = DEFAULT_MARKER_STATIONS):
         super().__init__(arm, marker_stations)
         self._last: physics.Shape | None = None
-        self._pull = PullDirection(self.FRICTION_DEADBAND_N)
+        block = physics.PhysicsParams.from_arm(arm)
+        self._pull = PullDirection(block.friction_dead_band or self.FRICTION_DEADBAND_N)
 
     # a tension change below this keeps each tendon's friction direction (the plant's
     # tensions move by small amounts while holding; only a real reversal flips it)
