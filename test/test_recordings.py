@@ -324,3 +324,30 @@ def test_unclosed_bag_is_salvaged_up_to_the_last_flush(tmp_path):
     mcap.write_bytes(mcap.read_bytes()[:-7])  # and the last record cut off mid-way
     cut = read_bag(tmp_path / "killed")
     assert cut.n_samples >= 19 and any("cut off" in n for n in cut.skipped.notes)
+
+
+def test_concatenate_keeps_order_offsets_segments_and_checks_the_parts():
+    from tendon_arm_ros.diagnosis.recordings import concatenate, time_blocks
+
+    a = make_recording(T=20, seed=1)
+    b = make_recording(T=10, seed=2)
+    b.time = b.time + 10.0  # the second session starts after the first
+    both = concatenate([a, b], source="two sessions")
+    assert both.n_samples == 30 and both.source == "two sessions"
+    np.testing.assert_array_equal(both.tensions, np.vstack([a.tensions, b.tensions]))
+    # no pose group spans the two sessions
+    assert set(both.segment[:20]).isdisjoint(both.segment[20:])
+    assert both.segment[20:].tolist() == (b.segment - b.segment.min() + a.segment.max() + 1
+                                          ).tolist()
+    with pytest.raises(RecordingError, match=r"starts at .* before"):
+        concatenate([b, a])
+    moving = Recording(a.time, a.tensions, a.marker_stations, a.markers, source="path.csv")
+    with pytest.raises(RecordingError, match=r"path\.csv has no segment ids"):
+        concatenate([moving, b])
+    blocks = time_blocks(moving, 0.1)  # samples every 20 ms: five per block
+    assert blocks.segment.tolist() == (np.arange(20) // 5).tolist()
+    assert moving.segment is None  # the input is left alone
+    other = Recording(b.time, b.tensions, b.marker_stations[:4], b.markers[:, :4],
+                      segment=b.segment, source="fewer.csv")
+    with pytest.raises(RecordingError, match=r"fewer\.csv has marker stations"):
+        concatenate([a, other])

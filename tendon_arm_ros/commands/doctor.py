@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--selection", choices=("conditional", "shortlist"), default="conditional",
                    help="forward selection conditional on the current model with a second look "
                         "(default), or the older shortlist ranked against the baseline")
+    d.add_argument("--no-settle", action="store_true",
+                   help="fit every sample (default: only the settled second half of each "
+                        "schedule segment, when the recording holds its poses)")
     d.add_argument("--quiet", action="store_true", help="no progress on stderr")
     d.set_defaults(func=run_diagnose)
 
@@ -69,6 +72,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
         candidates = [e.strip() for e in args.effects.split(",") if e.strip()]
     doc = Doctor(candidates, noise_floor_m=args.noise_floor, max_effects=args.max_effects,
                  seed=args.seed, loss=args.loss, selection=args.selection,
+                 settle=not args.no_settle,
                  progress=_progress(args.quiet or args.json)).fit(rec, arm)
     if args.export:
         doc.export(args.export)

@@ -63,7 +63,9 @@ from .model import (
     Recording,
     RecordingError,
     SkipReport,
+    concatenate,
     station_percent,
+    time_blocks,
 )
 
 __all__ = [
@@ -92,12 +94,14 @@ __all__ = [
     "Recording",
     "RecordingError",
     "SkipReport",
+    "concatenate",
     "parse_stations_json",
     "read_bag",
     "read_csv",
     "read_recording",
     "station_percent",
     "stations_json",
+    "time_blocks",
     "typestore",
     "write_bag",
     "write_csv",

@@ -4,7 +4,7 @@ what a reader skipped (:class:`SkipReport`).  Formats are in the sibling modules
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -193,3 +193,66 @@ class Recording:
     def visible(self) -> np.ndarray:
         """(T, K) True where the marker was seen (all three coordinates finite)."""
         return np.all(np.isfinite(self.markers), axis=2)
+
+
+def concatenate(recordings: Sequence[Recording], source: str = "<concatenated>") -> Recording:
+    """One recording of several sessions of the same arm, in the order given (their times
+    must increase across them: the sessions of one run, one after the other).
+
+    Every part must have the same marker stations and ``segment`` ids; each part's ids are
+    offset past the previous parts', so no pose group spans two sessions.  Friction and
+    backlash read the history across the joins as one session (the arm was not reset in
+    between)."""
+    parts = list(recordings)
+    if not parts:
+        raise RecordingError(f"{source}: nothing to concatenate")
+    first = parts[0]
+    offset = 0
+    segments = []
+    for k, rec in enumerate(parts):
+        if not np.array_equal(rec.marker_stations, first.marker_stations):
+            raise RecordingError(f"{source}: {rec.source} has marker stations "
+                                 f"{rec.marker_names}, {first.source} has {first.marker_names}")
+        if rec.segment is None:
+            raise RecordingError(f"{source}: {rec.source} has no segment ids (give it pose "
+                                 "groups first, e.g. blocks of time)")
+        if (rec.displacements is None) != (first.displacements is None):
+            raise RecordingError(f"{source}: {rec.source} and {first.source} differ in "
+                                 "having displacements")
+        if k and rec.n_samples and parts[k - 1].n_samples and \
+                rec.time[0] <= parts[k - 1].time[-1]:
+            raise RecordingError(f"{source}: {rec.source} starts at {rec.time[0]:.3f} s, "
+                                 f"before {parts[k - 1].source} ends "
+                                 f"({parts[k - 1].time[-1]:.3f} s)")
+        ids = rec.segment - (rec.segment.min() if rec.n_samples else 0) + offset
+        segments.append(ids)
+        offset = int(ids.max()) + 1 if rec.n_samples else offset
+    skipped = SkipReport()
+    for rec in parts:
+        for reason, n in rec.skipped.counts.items():
+            skipped.add(f"{rec.source}: {reason}", rec.skipped.examples.get(reason, ""), n)
+        for reason, n in rec.skipped.adjusted.items():
+            skipped.adjusted[f"{rec.source}: {reason}"] += n
+        skipped.notes.extend(f"{rec.source}: {note}" for note in rec.skipped.notes)
+    return Recording(
+        time=np.concatenate([r.time for r in parts]),
+        tensions=np.concatenate([r.tensions for r in parts]),
+        marker_stations=first.marker_stations.copy(),
+        markers=np.concatenate([r.markers for r in parts]),
+        metadata={**first.metadata, "concatenated": ", ".join(r.source for r in parts)},
+        source=source, segment=np.concatenate(segments), skipped=skipped,
+        displacements=None if first.displacements is None else
+        np.concatenate([r.displacements for r in parts]))
+
+
+def time_blocks(rec: Recording, seconds: float) -> Recording:
+    """``rec`` with a segment id per ``seconds`` of time (pose groups for a recording
+    without holds: neighbouring samples are correlated, so they are held out together)."""
+    if not seconds > 0:
+        raise ValueError(f"seconds must be > 0, got {seconds!r}")
+    t0 = rec.time[0] if rec.n_samples else 0.0
+    out = rec.select(np.arange(rec.n_samples))
+    # a stamp on a block boundary belongs to the block it starts (epoch stamps in float
+    # seconds carry ~1e-7 s of rounding)
+    out.segment = np.floor((rec.time - t0) / seconds + 1e-5).astype(int)
+    return out
