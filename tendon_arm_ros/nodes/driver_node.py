@@ -46,6 +46,7 @@ from ..interfaces import (
 from ..model import kinematics as kin
 from ..model.params import ArmParamsError, load_arm
 from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
+from .offload import PeriodicThread
 from .parameters import NodeParameter, declare, table, values
 from .run import run_node
 
@@ -188,7 +189,7 @@ class DriverNode(LifecycleNode):
         if "diagnostics_rate" in changes:
             self._diag_timer.timer_period_ns = int(1e9 / changes["diagnostics_rate"])
         if "state_publish_rate" in changes and self._state_timer is not None:
-            self._state_timer.timer_period_ns = int(1e9 / changes["state_publish_rate"])
+            self._state_timer.period_s = 1.0 / changes["state_publish_rate"]
         if self.core is None:
             return
         config = self.core.config  # read by the control thread on every use
@@ -271,9 +272,11 @@ class DriverNode(LifecycleNode):
             f"connected to {self._param('port')}: firmware "
             f"{'.'.join(map(str, info.firmware_version))}, {info.channels} channels, "
             f"{info.state_rate_hz} Hz state stream, watchdog {info.watchdog_ms} ms")
-        self._state_timer = self.create_timer(1.0 / self._param("state_publish_rate"),
-                                              self._publish_state,
-                                              callback_group=self._timer_cb)
+        # a plain thread, not an executor timer: see nodes/offload.py
+        self._state_timer = PeriodicThread(
+            1.0 / self._param("state_publish_rate"), self._publish_state,
+            name="tendon_states", on_error=lambda exc: self.get_logger().error(
+                f"publishing tendon_states failed: {exc}", throttle_duration_sec=5.0))
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -293,7 +296,7 @@ class DriverNode(LifecycleNode):
 
     def _teardown(self) -> None:
         if self._state_timer is not None:
-            self.destroy_timer(self._state_timer)
+            self._state_timer.stop()
             self._state_timer = None
         if self.core is not None:
             self.core.stop()

@@ -41,7 +41,6 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from nav_msgs.srv import GetPlan
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.action import ActionClient
 from rclpy.action.client import ClientGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
@@ -76,6 +75,8 @@ from tendon_arm_ros.model.timing import time_parameterise
 from tendon_arm_ros.model.trajectory import straight_line
 
 from . import messages as m
+from .action_client import SafeActionClient
+from .offload import SideSubscription
 from .parameters import NodeParameter, declare, table
 from .parameters import values as parameter_values
 from .run import run_node
@@ -248,8 +249,9 @@ class IkNode(Node):
                                                      m.PLAN_QOS)
         self._path_pub = self.create_publisher(Path, PLANNED_PATH, m.PLAN_QOS)
         # the driver's action: its answer says whether it runs the plan, and why not
-        self._follow = ActionClient(self, FollowTensionTrajectory, FOLLOW_TENSION_TRAJECTORY,
-                                    callback_group=ReentrantCallbackGroup())
+        self._follow = SafeActionClient(self, FollowTensionTrajectory,
+                                        FOLLOW_TENSION_TRAJECTORY,
+                                        callback_group=ReentrantCallbackGroup())
         self._executed_pub = self.create_publisher(JointTrajectory, EXECUTED_TRAJECTORY,
                                                    m.PLAN_QOS)
         self.execution: ClientGoalHandle | None = None  # the last goal the driver accepted
@@ -259,8 +261,9 @@ class IkNode(Node):
         self.create_subscription(Path, PATH_REQUEST, self._on_path_request, m.COMMAND_QOS,
                                  callback_group=solving)
         self.create_service(Trigger, EXECUTE, self._on_execute, callback_group=io)
-        self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
-                                 m.STATE_QOS, callback_group=io)
+        # the driver's 200 Hz stream, off this node's multi-threaded executor (offload.py)
+        self._states = SideSubscription(self, "tendon_states", JointState, TENDON_STATES,
+                                        self._on_tendon_states, m.STATE_QOS)
         s = self._planner.solver
         self.get_logger().info(
             f"ik_node ready: tensions [{s.tension_min:g}, {s.tension_max:g}] N, arc lengths >= "
@@ -533,6 +536,10 @@ class IkNode(Node):
     def last_plan(self) -> Plan | None:
         with self._lock:
             return self._last_plan
+
+    def destroy_node(self) -> None:
+        self._states.destroy()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
