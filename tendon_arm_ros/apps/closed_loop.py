@@ -6,13 +6,15 @@ The demonstration a lab shows a visitor (``tendon-arm loop``):
    10 degrees with the backbone's self-weight, plus capstan friction at the spacers);
    the ik and fk nodes know only the nominal arm file;
 2. the paper's line and the reachable helix are planned with the nominal model and
-   executed through the real driver;
+   executed through the real driver, recorded as they run (``tendon-arm record
+   --record-only``);
 3. the same session then runs the doctor's identification schedule through the driver
    (``tendon-arm record``: tendon steps, a plane sweep and combined poses, each held),
-   and the mismatch doctor diagnoses that bag against the nominal arm file and exports
-   the augmented model.  (The path runs themselves are not what the doctor reads: at
-   0.15 m/s the mock's motion capture trails the driver's tensions by 0.1-0.25 s, so
-   even the true physics misses moving samples by ~2 cm; a lab identifies on holds.)
+   and the mismatch doctor diagnoses the two recordings together against the nominal
+   arm file and exports the augmented model.  Both are needed: the holds pin the
+   static loads down, and the path runs are where the tendons load and unload at high
+   tension along the bends, the hysteresis that friction leaves (at the holds of a short
+   schedule friction moves the markers by less than the noise);
 4. the ik and fk nodes are switched to the exported model (a parameter set, as an
    operator would do) and the same paths are executed again.
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -72,7 +75,13 @@ class LoopOptions:
     hidden: dict | None = None            # the mock's physics: block
     effects: list[str] | None = None      # the doctor's candidates (None: its library)
     max_effects: int = 3
+    # every sample the doctor reads is settled or smoothly moving (the ramps are left
+    # out), so plain least squares: a robust loss would discount exactly the path samples
+    # around the reversals where friction shows
+    loss: str = "linear"
     max_samples: int = 1200               # the doctor reads at most this many samples
+    path_rate_hz: float = 10.0            # path-run samples per second the doctor reads
+    path_block_s: float = 1.0             # path runs are held out in blocks this long
     hold_s: float = 1.5                   # identification schedule: hold per pose
     ramp_s: float = 0.4
     combined_poses: int = 4
@@ -162,6 +171,39 @@ def _identification_session(bag: Path, nominal_file: Path, options: LoopOptions,
         raise DemoError(f"the identification session failed (exit {proc.returncode}): {tail}")
 
 
+def _start_path_recording(bag: Path, options: LoopOptions, env: dict, log_path: Path,
+                          timeout_s: float = 40.0) -> subprocess.Popen:
+    """``tendon-arm record --record-only``: records whatever drives the arm (the ik
+    node's executions) until it is interrupted; returns once it records."""
+    cmd = [sys.executable, "-c",
+           "import sys; from tendon_arm_ros.cli import main; sys.exit(main())",
+           "record", "--out", str(bag), "--record-only", "--namespace", options.namespace,
+           "--timeout", "40"]
+    fh = log_path.open("w")
+    proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + timeout_s
+    while "recording without driving" not in log_path.read_text():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            _stop_recording(proc)
+            raise DemoError(f"the path recording did not start: "
+                            f"{log_path.read_text()[-1500:]}")
+        time.sleep(0.1)
+    return proc
+
+
+def _stop_recording(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Ctrl-C, as a user ends ``record --record-only``: the bag is closed on the way out."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    if proc.returncode not in (0, 130):
+        raise DemoError(f"the path recording ended with exit {proc.returncode}")
+
+
 def _set_parameters(rec: _Recorder, node: str, values: dict, timeout: float = 20.0) -> None:
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
@@ -176,24 +218,45 @@ def _set_parameters(rec: _Recorder, node: str, values: dict, timeout: float = 20
             raise DemoError(f"{node} refused {name}: {result.reason}")
 
 
-def _diagnose(bag: Path, nominal_file: Path, options: LoopOptions, work: Path, env: dict,
+def session_recording(paths_bag: Path, identification_bag: Path, options: LoopOptions):
+    """What the doctor reads: the path runs (``path_rate_hz`` samples a second, held out
+    in ``path_block_s`` blocks) and then the settled second half of every identification
+    pose, at most ``max_samples`` in all, as one recording in time order."""
+    from tendon_arm_ros.diagnosis.doctor import settled_samples
+    from tendon_arm_ros.diagnosis.recordings import concatenate, read_recording, time_blocks
+
+    paths = read_recording(paths_bag)
+    holds = read_recording(identification_bag)
+    settled = settled_samples(holds)
+    if settled is not None:
+        holds = holds.select(settled)
+    dt = float(np.median(np.diff(paths.time))) if paths.n_samples > 1 else 1.0
+    paths = paths.select(np.arange(0, paths.n_samples,
+                                   max(1, round(1.0 / (options.path_rate_hz * dt)))))
+    budget = max(1, options.max_samples - paths.n_samples)
+    holds = holds.select(np.arange(0, holds.n_samples,
+                                   max(1, int(np.ceil(holds.n_samples / budget)))))
+    session = concatenate([time_blocks(paths, options.path_block_s), holds],
+                          source="loop session (path runs + identification holds)")
+    session.metadata["path_samples"] = str(paths.n_samples)
+    return session
+
+
+def _diagnose(recording, nominal_file: Path, options: LoopOptions, work: Path, env: dict,
               log) -> tuple[dict, Path]:
     """``tendon-arm diagnose`` on the session, as a user runs it, in a process of its own
     at a lower priority (the driver keeps its link while the doctor computes)."""
-    from tendon_arm_ros.diagnosis.recordings import read_recording, write_csv
+    from tendon_arm_ros.diagnosis.recordings import write_csv
 
-    recording = read_recording(bag)
-    step = max(1, int(np.ceil(recording.n_samples / options.max_samples)))
-    if step > 1:  # the session streams at the driver's rate; every step-th sample suffices
-        recording = recording.select(np.arange(0, recording.n_samples, step))
-    session = write_csv(recording, work / "identification_session.csv")
-    log(f"doctor: {recording.n_samples} samples (every {step}), {recording.n_markers} markers")
+    session = write_csv(recording, work / "loop_session.csv")
+    log(f"doctor: {recording.n_samples} samples ({recording.metadata.get('path_samples')} "
+        f"from the path runs), {recording.n_markers} markers")
     exported = work / "fitted_arm.yaml"
     cmd = ["nice", "-n", "10", sys.executable, "-c",
            "import sys; from tendon_arm_ros.cli import main; sys.exit(main())",
            "diagnose", str(session), "--arm", str(nominal_file), "--json", "--quiet",
-           "--loss", "soft_l1", "--max-effects", str(options.max_effects),
-           "--export", str(exported)]
+           "--loss", options.loss, "--max-effects", str(options.max_effects),
+           "--no-settle", "--export", str(exported)]
     if options.effects:
         cmd += ["--effects", ",".join(options.effects)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
@@ -244,10 +307,12 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
     stack = Stack(config, env=env, log_dir=options.log_dir)
     rec = None
     bag = work / "identification_bag"
-    if bag.exists():
-        import shutil
+    paths_bag = work / "path_runs_bag"
+    for old in (bag, paths_bag):
+        if old.exists():
+            import shutil
 
-        shutil.rmtree(bag)
+            shutil.rmtree(old)
     seconds: dict[str, float] = {}
     t0 = time.monotonic()
     try:
@@ -257,14 +322,19 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
         _wait(lambda: rec.states > 5 and rec.count(rec.measured) > 5
               and rec.execute.service_is_ready() and rec.link_losses is not None,
               options.startup_timeout_s, "the stack", stack)
-        before = _run_phase(rec, stack, "nominal model", jobs, demo, log)
+        recorder = _start_path_recording(paths_bag, options, env, work / "record_paths.log")
+        try:
+            before = _run_phase(rec, stack, "nominal model", jobs, demo, log)
+        finally:
+            _stop_recording(recorder)
         seconds["run (nominal)"] = time.monotonic() - t0
         t1 = time.monotonic()
         log("identification session: the excitation schedule through the driver, recorded")
         _identification_session(bag, nominal_file, options, env, work / "record.log")
         seconds["record"] = time.monotonic() - t1
         t1 = time.monotonic()
-        diagnosis, exported = _diagnose(bag, nominal_file, options, work, env, log)
+        session = session_recording(paths_bag, bag, options)
+        diagnosis, exported = _diagnose(session, nominal_file, options, work, env, log)
         seconds["diagnose"] = time.monotonic() - t1
         log(f"doctor: {diagnosis.get('statement', '')}")
         t2 = time.monotonic()
