@@ -351,3 +351,26 @@ def test_concatenate_keeps_order_offsets_segments_and_checks_the_parts():
                       segment=b.segment, source="fewer.csv")
     with pytest.raises(RecordingError, match=r"fewer\.csv has marker stations"):
         concatenate([a, other])
+
+
+def test_a_closed_bag_whose_index_fails_is_read_by_scanning(tmp_path, monkeypatch):
+    """rosbags refuses a chunk its index points into wrongly ("Truncated record"); every
+    complete record is still in the file, so the reader scans it and says so."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+
+    rec = make_recording(T=30)
+    write_bag(rec, tmp_path / "closed", "mcap")
+    original = Reader.messages
+
+    def broken(self, *args, **kwargs):
+        for k, item in enumerate(original(self, *args, **kwargs)):
+            if k == 7:
+                raise ReaderError("Truncated record at offset 79601: expected 442 bytes, got 0.")
+            yield item
+
+    monkeypatch.setattr(Reader, "messages", broken)
+    back = read_bag(tmp_path / "closed")
+    np.testing.assert_array_equal(back.tensions, rec.tensions)
+    np.testing.assert_array_equal(back.markers, rec.markers)
+    assert any("index does not match" in n and "salvaged" in n for n in back.skipped.notes)

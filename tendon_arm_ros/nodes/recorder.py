@@ -238,13 +238,18 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
     node = None
     interrupted = False
     previous_term = signal.getsignal(signal.SIGTERM)
+    previous_int = signal.getsignal(signal.SIGINT)
+    stop = threading.Event()
 
-    def on_term(signum, frame):  # SIGTERM ends the session like Ctrl-C does
-        raise KeyboardInterrupt
+    def on_signal(signum, frame):
+        # Ctrl-C and SIGTERM end the session between two callbacks: an exception raised
+        # inside a callback could cut a record of the bag in half (a corrupt chunk)
+        stop.set()
 
-    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     # rclpy's own SIGINT handler would shut the context down before we command the
-    # pretension and close the bag; Python's KeyboardInterrupt lets us do both.
+    # pretension and close the bag; the flag above lets us do both.
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     executor = SingleThreadedExecutor()
     try:
@@ -273,6 +278,8 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
         log = node.get_logger()
         deadline = time.monotonic() + state_timeout
         while not node.first_state.is_set():
+            if stop.is_set():
+                raise KeyboardInterrupt  # here, between callbacks
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no {absolute(TENDON_STATES, namespace)} within "
                                    f"{state_timeout} s: is the driver running (or use "
@@ -294,11 +301,12 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
                      + (f"for {duration} s" if duration else "until Ctrl-C"))
         node.start()
         last_report = time.monotonic()
-        while not node.done:
+        while not node.done and not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
             if time.monotonic() - last_report > 10.0:
                 last_report = time.monotonic()
                 log.info(f"{time.monotonic() - node.started_at:.0f} s, {dict(bag.counts)}")
+        interrupted = stop.is_set()
     except KeyboardInterrupt:
         interrupted = True
     except ExternalShutdownException:
@@ -325,7 +333,7 @@ def record_session(out: Path, schedule: Schedule, *, namespace: str = NAMESPACE,
             if bag is not None and not any(bag.counts.values()) and sys.exc_info()[0]:
                 shutil.rmtree(out, ignore_errors=True)  # failed before recording anything
         finally:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGINT, previous_int)
             signal.signal(signal.SIGTERM, previous_term)
     counts = dict(bag.counts) if bag is not None else {}
     print(f"{'interrupted; ' if interrupted else ''}wrote {out}: "

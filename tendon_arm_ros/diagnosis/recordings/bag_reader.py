@@ -57,16 +57,28 @@ def _open_bag(p: Path) -> BagSource:
             return salvage_mcap(mcap[0], f"{exc}")
         raise RecordingError(f"{p}: not a readable rosbag2 bag: {exc}") from None
     custom = getattr(getattr(reader.storage, "metadata", None), "custom", None) or {}
+    mcap = sorted(p.glob("*.mcap")) if p.is_dir() else [p] if p.suffix == ".mcap" else []
 
     def messages(topics: set[str]) -> Iterator[tuple[str, str, int, bytes]]:
         conns = [c for c in reader.connections if c.topic in topics]
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            yield conn.topic, conn.msgtype, int(log_ns), raw
+        try:
+            found = [(c.topic, c.msgtype, int(log_ns), raw)
+                     for c, log_ns, raw in reader.messages(connections=conns)]
+        except ReaderError as exc:
+            # a closed bag whose index does not match its chunks (a write cut short):
+            # every complete record is still in the file, in order
+            if len(mcap) != 1:
+                raise RecordingError(f"{p}: unreadable message data: {exc}") from None
+            salvaged = salvage_mcap(mcap[0], f"its index does not match its data: {exc}")
+            source.salvage_note = salvaged.salvage_note
+            found = sorted(salvaged.messages(topics), key=lambda m: m[2])
+        yield from found
 
-    return BagSource(topics={c.topic: c.msgtype for c in reader.connections},
-                      metadata={str(k): str(v) for k, v in custom.items()},
-                      message_count=reader.message_count, messages=messages,
-                      close=reader.close)
+    source = BagSource(topics={c.topic: c.msgtype for c in reader.connections},
+                       metadata={str(k): str(v) for k, v in custom.items()},
+                       message_count=reader.message_count, messages=messages,
+                       close=reader.close)
+    return source
 
 
 def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_TOLERANCE,
@@ -102,8 +114,6 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
     source = _open_bag(p)
     try:
         metadata = dict(source.metadata)
-        if source.salvage_note:
-            skipped.notes.append(source.salvage_note)
         if source.message_count == 0:
             raise RecordingError(f"{p}: empty bag (no messages)")
         wanted = {topic_states: MSG_JOINT_STATE, topic_markers: MSG_POSE_ARRAY,
@@ -150,6 +160,8 @@ def read_bag(path: str | os.PathLike[str], *, tolerance: float = DEFAULT_MATCH_T
             else:
                 q = msg.pose.position
                 tip_msgs.append((t, np.array([q.x, q.y, q.z])))
+        if source.salvage_note:  # set on opening, or while reading a broken index
+            skipped.notes.append(source.salvage_note)
     finally:
         source.close()
     # Marker stations.
