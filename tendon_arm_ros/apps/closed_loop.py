@@ -71,6 +71,7 @@ class LoopOptions:
     points: int = 60
     speed: float = 0.15
     helix: bool = True
+    paths: tuple[str, ...] | None = None  # ("line", "helix") by default (``helix``)
     arm: ArmParams | None = None          # nominal arm (default: Table I, consistent rule)
     hidden: dict | None = None            # the mock's physics: block
     effects: list[str] | None = None      # the doctor's candidates (None: its library)
@@ -84,6 +85,8 @@ class LoopOptions:
     path_block_s: float = 1.0             # path runs are held out in blocks this long
     hold_s: float = 1.5                   # identification schedule: hold per pose
     ramp_s: float = 0.4
+    steps: int = 1                        # load steps per tendon
+    sweep_angles: int = 3                 # bending planes per section
     combined_poses: int = 4
     work_dir: Path = Path("out/loop")
     output: Path = Path("out/loop.png")
@@ -140,6 +143,14 @@ class LoopResult:
         return out
 
 
+def quick_options(**overrides) -> LoopOptions:
+    """The loop at small scale (the test's): the reachable helix only (every bending plane,
+    each tendon loaded and unloaded: what separates the weight, the tilt and friction) at
+    30 waypoints, and the full run's identification schedule (shorter holds let the arm's
+    settling into the noise-floor estimate)."""
+    return LoopOptions(**{"points": 30, "paths": ("helix",), **overrides})
+
+
 def _write_files(options: LoopOptions, work: Path) -> tuple[ArmParams, Path, Path]:
     nominal = options.arm or load_arm().with_variant("consistent")
     nominal_file = work / "nominal_arm.yaml"
@@ -160,7 +171,8 @@ def _identification_session(bag: Path, nominal_file: Path, options: LoopOptions,
            "import sys; from tendon_arm_ros.cli import main; sys.exit(main())",
            "record", "--out", str(bag), "--arm", str(nominal_file),
            "--namespace", options.namespace, "--hold", f"{options.hold_s:g}",
-           "--ramp", f"{options.ramp_s:g}", "--steps", "1", "--sweep-angles", "3",
+           "--ramp", f"{options.ramp_s:g}", "--steps", str(options.steps),
+           "--sweep-angles", str(options.sweep_angles),
            "--combined", str(options.combined_poses), "--cycles", "1", "--rate", "40",
            "--timeout", "40"]
     with log_path.open("w") as fh:
@@ -289,7 +301,7 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
                        speed=options.speed, helix=options.helix,
                        tension_max=options.tension_max, settle_s=options.settle_s,
                        log_dir=options.log_dir)
-    jobs = _jobs(demo)
+    jobs = _jobs(demo, options.paths)
     ik = {"speed": options.speed, "unreachable_policy": "clip", "arm_file": str(nominal_file),
           "tension_max": float(options.tension_max)}
     # the mock and driver exactly as the demo runs them (its motion-capture rate, link
@@ -359,11 +371,11 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
     return result
 
 
-def _jobs(options: DemoOptions) -> list[tuple[str, np.ndarray]]:
-    jobs = [("line", paper_line(options.points))]
-    if options.helix:
-        jobs.append(("helix", reachable_helix(options.points)))
-    return jobs
+def _jobs(options: DemoOptions, paths: tuple[str, ...] | None = None
+          ) -> list[tuple[str, np.ndarray]]:
+    paths = paths or (("line", "helix") if options.helix else ("line",))
+    make = {"line": paper_line, "helix": reachable_helix}
+    return [(name, make[name](options.points)) for name in paths]
 
 
 def _claimed(diagnosis: dict) -> dict:
@@ -380,6 +392,10 @@ def summary_lines(result: LoopResult) -> list[str]:
                      f"   ({scored} of {total} waypoints reached by both plans)")
     verdict = result.verdict if isinstance(result.verdict, str) else \
         " + ".join(map(str, result.verdict or []))
+    base, final = result.claimed_rms_m.get("baseline"), result.claimed_rms_m.get("final")
+    if base and final:
+        lines += ["", f"the doctor's claim (its held-out samples): {base * 1e3:.2f} mm -> "
+                      f"{final * 1e3:.2f} mm RMS ({100 * (1 - final / base):.0f} % lower)"]
     lines += ["", f"doctor's verdict: {verdict}", f"  {result.statement}",
               f"exported model: {result.exported}",
               "time: " + ", ".join(f"{k} {v:.0f} s" for k, v in result.seconds.items())]

@@ -13,7 +13,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "loop", help="close the loop on the mock: run the line and the reachable helix with "
                      "the nominal model, diagnose the recording, run again with the doctor's "
                      "model, and compare")
-    p.add_argument("--points", type=int, default=60, help="waypoints per path (%(default)s)")
+    p.add_argument("--points", type=int, default=None,
+                   help="waypoints per path (60; 30 with --quick)")
+    p.add_argument("--quick", action="store_true",
+                   help="small scale: the reachable helix only, 30 waypoints (about three "
+                        "minutes)")
     p.add_argument("--speed", type=float, default=0.15, help="tip speed in m/s (%(default)s)")
     p.add_argument("--no-helix", action="store_true", help="the line only")
     p.add_argument("--tilt", type=float, default=10.0,
@@ -45,6 +49,7 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from tendon_arm_ros.apps.closed_loop import (
         LoopOptions,
+        quick_options,
         run_closed_loop,
         summary_lines,
         tilted_weight_and_friction,
@@ -53,7 +58,8 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from . import CommandLineError as CommandError
 
-    if args.points < 2 or not args.speed > 0:
+    points = args.points if args.points is not None else (30 if args.quick else 60)
+    if points < 2 or not args.speed > 0:
         raise CommandError("--points must be >= 2 and --speed > 0")
     hidden = tilted_weight_and_friction(args.tilt, args.friction)
     if args.hidden is not None:
@@ -65,11 +71,14 @@ def run_loop(args: argparse.Namespace) -> int:
             raise CommandError(f"--hidden {args.hidden}: needs a physics: mapping")
         hidden = data["physics"]
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
-    options = LoopOptions(namespace=args.namespace, points=args.points, speed=args.speed,
-                          helix=not args.no_helix, hidden=hidden, effects=effects,
-                          work_dir=args.work_dir, output=args.output,
-                          tension_max=args.tension_max, domain_id=args.domain_id,
-                          log_dir=args.log_dir)
+    common = dict(namespace=args.namespace, points=points, speed=args.speed, hidden=hidden,
+                  effects=effects, work_dir=args.work_dir, output=args.output,
+                  tension_max=args.tension_max, domain_id=args.domain_id,
+                  log_dir=args.log_dir)
+    if args.quick:
+        options = quick_options(**common)
+    else:
+        options = LoopOptions(helix=not args.no_helix, **common)
     try:
         result = run_closed_loop(options)
     except DemoError as exc:

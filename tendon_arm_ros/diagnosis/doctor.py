@@ -70,6 +70,11 @@ LOAD_EFFECTS = ("gravity", "tip_load")
 SELECTIONS = ("conditional", "shortlist")
 BEAM_REACH = 1.25  # first picks within this factor of the best held-out RMS are followed
 STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
+#: the worst share of the held-out pose groups, pooled: a model whose error there is above
+#: ``concentrated_factor`` times the noise floor still leaves something to explain, even
+#: when the whole held-out RMS is near the floor (a mismatch confined to part of a
+#: recording, e.g. the moving samples between its holds, is not hidden by the rest)
+WORST_GROUP_SHARE = 0.25
 
 
 class DiagnosisError(ValueError):
@@ -96,6 +101,7 @@ class Finding:
     rows: np.ndarray = field(default=None, repr=False)
     history: bool = False
     corr: np.ndarray = field(default=None, repr=False)  # parameter correlation (plain)
+    worst_groups_rms_m: float = math.nan  # held-out RMS of the worst WORST_GROUP_SHARE
 
     @property
     def names(self) -> list[str]:
@@ -384,7 +390,7 @@ class Doctor:
                  loss: str = "linear",
                  second_candidates: int = 3, progress: Callable[[str], None] | None = None,
                  selection: str = "conditional", beam_width: int = 3,
-                 explain_factor: float = 1.5) -> None:
+                 explain_factor: float = 1.5, concentrated_factor: float = 2.0) -> None:
         names = list(EFFECT_NAMES if candidates is None else candidates)
         for n in names:
             effect(n)
@@ -414,6 +420,7 @@ class Doctor:
         self.selection = selection  # 'shortlist': the selection before issue 11 (baseline)
         self.beam_width = beam_width
         self.explain_factor = explain_factor
+        self.concentrated_factor = concentrated_factor
 
     # ------------------------------------------------------------------ helpers
     def _say(self, msg: str) -> None:
@@ -866,7 +873,8 @@ class Doctor:
         for start in beam:
             current, seen = start, {frozenset(start.names)}
             while (len(current.names) < self.max_effects
-                   and current.heldout_rms_m > self.extra_noise_factor * floor):
+                   and (current.heldout_rms_m > self.extra_noise_factor * floor
+                        or self._worst_groups_rms(current) > self.concentrated_factor * floor)):
                 nxt = self._forward_step(current, combos)
                 if nxt is None:
                     break
@@ -885,6 +893,31 @@ class Doctor:
         close = [f for f in finals if f.heldout_rms_m <= (1.0 + 0.5 * self.min_gain) * best]
         chosen = min(close, key=lambda f: (len(f.names), f.delta_ic))
         return chosen, combos
+
+    def _worst_groups_rms(self, f: Finding | None) -> float:
+        """Pooled held-out RMS of the worst ``WORST_GROUP_SHARE`` of the held-out pose
+        groups under ``f``'s model (None: the arm file's)."""
+        if f is not None and math.isfinite(f.worst_groups_rms_m):
+            return f.worst_groups_rms_m
+        rows = self.test_rows_
+        block, history = ({}, False) if f is None else (f.block, f.history)
+        r = self._predict_rows(block, rows, history) - self.recording_.markers[rows]
+        seen = np.all(np.isfinite(r), axis=2)
+        e2 = np.where(seen, np.sum(np.where(np.isfinite(r), r, 0.0) ** 2, axis=2), 0.0).sum(1)
+        n = seen.sum(axis=1)
+        groups = self.groups_[rows]
+        ids = np.unique(groups)
+        sse = np.array([e2[groups == g].sum() for g in ids])
+        cnt = np.array([n[groups == g].sum() for g in ids])
+        ok = cnt > 0
+        if not ok.any():
+            return math.nan
+        order = np.argsort(-(sse[ok] / cnt[ok]))
+        k = max(1, math.ceil(WORST_GROUP_SHARE * order.size))
+        worst = float(np.sqrt(sse[ok][order[:k]].sum() / cnt[ok][order[:k]].sum()))
+        if f is not None:
+            f.worst_groups_rms_m = worst
+        return worst
 
     def _passes_if_plausible(self, f: Finding) -> bool:
         """True when ``f`` fails the baseline's tests only by an implausible value."""
@@ -1098,7 +1131,8 @@ class Doctor:
         self.chosen_ = chosen
         self.final_effects_ = final_effects
         remaining = None
-        if final_held > self.explain_factor * floor:
+        worst = self._worst_groups_rms(chosen)
+        if final_held > self.explain_factor * floor or worst > self.concentrated_factor * floor:
             status = "partly_explained" if chosen is not None else "not_explained"
             remaining = self._remaining(chosen, final_held)
         else:
@@ -1122,8 +1156,10 @@ class Doctor:
             pred = self._predict_rows(chosen.block, np.arange(rec.n_samples), chosen.history)
             loc = locate(rec, self.arm_, pred, floor)
         excess = math.sqrt(max(final_held ** 2 - floor ** 2, 0.0))
+        worst = self._worst_groups_rms(chosen)
         return {"heldout_rms_m": final_held, "excess_over_noise_m": excess,
-                "noise_factor": final_held / floor, "location": loc,
+                "noise_factor": final_held / floor, "worst_groups_rms_m": worst,
+                "worst_groups_share": WORST_GROUP_SHARE, "location": loc,
                 "record": record_advice(loc, rec)}
 
     def _statement(self, chosen: Finding | None, base_held: float, floor: float,
@@ -1133,7 +1169,9 @@ class Doctor:
         if remaining is not None:
             where = " ".join(remaining["location"]["sentences"][:2])
             left = (f" Not fully explained: {remaining['excess_over_noise_m'] * 1e3:.2f} mm above "
-                    f"the noise floor remain ({remaining['noise_factor']:.1f}x the floor). "
+                    f"the noise floor remain ({remaining['noise_factor']:.1f}x the floor; "
+                    f"{remaining['worst_groups_rms_m'] * 1e3:.2f} mm on the worst "
+                    f"{100 * remaining['worst_groups_share']:.0f} % of the held-out poses). "
                     f"What is left: {where} To expose it, record {remaining['record']}.")
         if chosen is None:
             return (f"{loc_words} Verdict: none. No candidate effect clears every test "
