@@ -206,7 +206,8 @@ class AugmentedModel:
     """
 
     def __init__(self, arm: ArmParams, effects: Mapping[str, Any] | None = None,
-                 warm_start: dict | None = None) -> None:
+                 warm_start: dict | None = None,
+                 load_tolerance: float = LOAD_TOLERANCE) -> None:
         """``warm_start``: a dict the model reads and updates with its last fixed point
         (loads, friction), so that fitting, which evaluates nearby parameters over and
         over, converges in a few iterations; results agree to ``LOAD_TOLERANCE``."""
@@ -216,6 +217,9 @@ class AugmentedModel:
         self._history = _History()
         self._streaming = False
         self._warm = warm_start
+        # m: the fixed point stops once no station moves by more (a planner that needs
+        # 0.2 mm may stop at 0.1 um instead of the default 1e-10 m)
+        self.load_tolerance = float(load_tolerance)
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray) -> np.ndarray:
@@ -492,7 +496,7 @@ class AugmentedModel:
             if iterations == 1:
                 break
             # the fixed point converges geometrically; stop once it no longer moves
-            if previous is not None and np.max(np.abs(pos - previous)) < LOAD_TOLERANCE:
+            if previous is not None and np.max(np.abs(pos - previous)) < self.load_tolerance:
                 break
             previous = pos
             if v.loads:

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kinematics as kin
+from .augmented import AugmentedModel
 from .ik import CONVERGED, INVALID_INPUT, UNREACHABLE, IKSolver
 from .params import ArmParams
 
@@ -81,6 +82,11 @@ def nominal_arm(model) -> ArmParams:
     return arm.replace(effects={}) if getattr(arm, "effects", None) else arm
 
 
+#: m, where the planner's model stops its load/friction fixed point (2000x below the
+#: 0.2 mm the planner needs)
+PLANNING_LOAD_TOLERANCE = 1e-7
+
+
 class ModelPlanner:
     """Bounded path IK on any arm model (the nominal one or the doctor's augmented one).
 
@@ -95,6 +101,14 @@ class ModelPlanner:
                  solver_tolerance: float | None = None, **solver_options) -> None:
         self.model = model
         self.augmented = bool(getattr(model.arm, "effects", None))
+        # the rounds evaluate the whole path at tensions that change little from round to
+        # round: the planner's copy of the model starts its load/friction fixed point
+        # from the last one and stops at PLANNING_LOAD_TOLERANCE, far below the planning
+        # tolerance (the residuals it reports are this model's own)
+        self._predictor = model
+        if isinstance(model, AugmentedModel) and getattr(model, "_warm", None) is None:
+            self._predictor = AugmentedModel(model.arm, warm_start={},
+                                             load_tolerance=PLANNING_LOAD_TOLERANCE)
         lim = model.arm.limits
         cmd_min = float(lim.tension_min if tension_min is None else tension_min)
         cmd_max = float(lim.tension_max if tension_max is None else tension_max)
@@ -132,10 +146,10 @@ class ModelPlanner:
         c = np.atleast_2d(np.asarray(commanded, dtype=float))
         if initial is not None:
             c = np.vstack([np.asarray(initial, dtype=float).reshape(1, -1), c])
-        reset = getattr(self.model, "reset_history", None)
+        reset = getattr(self._predictor, "reset_history", None)
         if callable(reset):
             reset()
-        tips = np.asarray(self.model.tip_pose(c).position).reshape(-1, 3)
+        tips = np.asarray(self._predictor.tip_pose(c).position).reshape(-1, 3)
         return tips[1:] if initial is not None else tips
 
     def _newton_step(self, t: np.ndarray, J: np.ndarray, error: np.ndarray) -> np.ndarray:
