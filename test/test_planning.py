@@ -10,7 +10,7 @@ from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.base import ConstantCurvatureModel
 from tendon_arm_ros.model.ik import CONVERGED, INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.params import load_arm
-from tendon_arm_ros.model.planning import ModelPlanner
+from tendon_arm_ros.model.planning import PLANNING_LOAD_TOLERANCE, ModelPlanner
 from tendon_arm_ros.model.trajectory import paper_line
 
 CAP = 250.0
@@ -66,8 +66,9 @@ def test_gravity_and_friction_are_compensated_along_the_path(arm, line):
     # checked by an independent evaluation of the augmented model, not the planner's
     tips = _independent_tips(arm, effects, plan.commanded)
     miss = np.linalg.norm(tips - line, axis=1)
-    assert np.all(miss[converged] <= 2e-4 + 1e-9)
-    np.testing.assert_allclose(miss, plan.residuals_m, atol=1e-9)
+    assert np.all(miss[converged] <= 2e-4 + PLANNING_LOAD_TOLERANCE)
+    # the planner's copy of the model stops its fixed point at PLANNING_LOAD_TOLERANCE
+    np.testing.assert_allclose(miss, plan.residuals_m, atol=PLANNING_LOAD_TOLERANCE)
     # the nominal plan on the same arm misses by centimetres: the effect is real
     nominal = ModelPlanner(ConstantCurvatureModel(arm), tension_max=CAP).plan(line)
     nominal_miss = np.linalg.norm(_independent_tips(arm, effects, nominal.commanded) - line,
@@ -91,7 +92,7 @@ def test_friction_direction_follows_the_planned_history(arm, line):
         tips = _independent_tips(arm, effects, plan.commanded)
         ok = np.array([s == CONVERGED for s in plan.statuses])
         assert ok.mean() >= 0.9
-        assert np.max(np.linalg.norm(tips - targets, axis=1)[ok]) <= 2e-4 + 1e-9
+        assert np.max(np.linalg.norm(tips - targets, axis=1)[ok]) <= 2e-4 + PLANNING_LOAD_TOLERANCE
 
 
 def test_load_cell_model_is_inverted(arm, line):
