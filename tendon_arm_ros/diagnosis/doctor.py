@@ -75,6 +75,11 @@ STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
 #: when the whole held-out RMS is near the floor (a mismatch confined to part of a
 #: recording, e.g. the moving samples between its holds, is not hidden by the rest)
 WORST_GROUP_SHARE = 0.25
+#: effects that rescale what the arm file states within its tolerance (``arm_tolerance``:
+#: B and the tendon radii; a load cell's gain trades against its tendon's radius): one
+#: whose every fitted scale is within that tolerance of 1 explains the file's own
+#: uncertainty, not missing physics
+TOLERANCE_EFFECTS = ("stiffness", "routing_radius", "load_cell_gain")
 
 
 class DiagnosisError(ValueError):
@@ -102,6 +107,7 @@ class Finding:
     history: bool = False
     corr: np.ndarray = field(default=None, repr=False)  # parameter correlation (plain)
     worst_groups_rms_m: float = math.nan  # held-out RMS of the worst WORST_GROUP_SHARE
+    within_tolerance: bool = False  # every scale within the arm file's tolerance
 
     @property
     def names(self) -> list[str]:
@@ -554,6 +560,14 @@ class Doctor:
                     history=history, corr=self._last_corr)
         if implausible:
             f.reason = f"implausible fitted value(s): {', '.join(implausible)}"
+        within = [n for n in names if n in TOLERANCE_EFFECTS and self.arm_tolerance > 0
+                  and np.all(np.abs(x[self._slice(names, n)] - 1.0) <= self.arm_tolerance)]
+        if within:
+            f.plausible = False
+            f.within_tolerance = len(within) == len(names)
+            f.reason = "; ".join([f.reason] if f.reason else []) + (
+                f"every fitted scale of {', '.join(within)} is within the arm file's "
+                f"tolerance (1 +- {self.arm_tolerance:g}): the file's own uncertainty")
         return f
 
     def _baseline_ic(self, rows: np.ndarray) -> float:
@@ -819,7 +833,29 @@ class Doctor:
             self._say(f"  {name:22s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  dIC "
                       f"{f.delta_ic:+10.1f}  {'ACCEPT' if f.accepted else 'reject'}  "
                       f"({time.perf_counter() - t0:.1f} s)")
+        self._against_tolerance(findings)
         return findings
+
+    def _against_tolerance(self, findings: list[Finding]) -> None:
+        """What the arm file's own tolerance explains is no finding: when a scale kept
+        within it (B, a radius, a gain) fits the held-out poses better than the arm file,
+        every other candidate is judged against that fit instead of the arm file."""
+        tol = [f for f in findings if f.within_tolerance and math.isfinite(f.heldout_rms_m)]
+        if not tol:
+            return
+        best = min(tol, key=lambda f: f.heldout_rms_m)
+        if best.heldout_rms_m >= self.base_held_:
+            return
+        self._say(f"  the arm file's tolerance ({best.effect} within 1 +- "
+                  f"{self.arm_tolerance:g}) reaches {best.heldout_rms_m * 1e3:.3f} mm: the "
+                  "reference for every candidate")
+        for f in findings:
+            if f.within_tolerance or not f.accepted:
+                continue
+            self._judge(f, best.heldout_rms_m, None, self.noise_floor_)
+            if not f.accepted:
+                f.reason += (f" (against {best.effect} within the arm file's tolerance, "
+                             f"{best.heldout_rms_m * 1e3:.2f} mm)")
 
     # step 3a: the selection before issue 11 (kept as the benchmark's baseline)
     def _select_shortlist(self, findings: list[Finding]
@@ -857,7 +893,7 @@ class Doctor:
         # second effect (a radius scale of 2 standing in for the coupling rule): it may
         # start a path, but the model a path ends in must be plausible
         provisional = [f for f in findings if not f.accepted and not f.plausible
-                       and self._passes_if_plausible(f)]
+                       and not f.within_tolerance and self._passes_if_plausible(f)]
         starts = sorted(accepted + provisional, key=lambda f: f.heldout_rms_m)
         if not starts:
             return None, []
