@@ -7,6 +7,10 @@
 * plan latency: the ``plan`` service for a 150-point line (ik node in its own
   process), against the in-process ``solve_path`` of the same line and the paper's
   "10s of milliseconds" per point.
+* idle CPU: each node's CPU with the stack up and at rest (the driver streaming its
+  200 Hz states), against two bare subscribers of the same stream in the same run, one
+  on a SingleThreadedExecutor and one on rclpy's MultiThreadedExecutor (what the ik
+  node's own subscription cost before nodes/offload.py).
 * loop jitter: the driver's control-loop period jitter (its /diagnostics) with the
   stack as separate processes and composed in one process, while the ik node solves.
 """
@@ -19,6 +23,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -255,6 +260,91 @@ def echo_main() -> int:
     return 0
 
 
+def subscriber_main(executor: str) -> int:
+    """A bare subscriber of ``tendon_states`` spun by a ``single`` or ``multi`` (4 threads)
+    executor: the idle-CPU benchmark's baselines."""
+    import rclpy
+    from rclpy.executors import (
+        ExternalShutdownException,
+        MultiThreadedExecutor,
+        SingleThreadedExecutor,
+    )
+    from sensor_msgs.msg import JointState
+
+    from ..nodes import messages as m
+
+    rclpy.init()
+    node = rclpy.create_node(f"bare_subscriber_{executor}", namespace=api.NAMESPACE)
+    node.create_subscription(JointState, api.TENDON_STATES, lambda _msg: None, m.STATE_QOS)
+    spinner = MultiThreadedExecutor(num_threads=4) if executor == "multi" \
+        else SingleThreadedExecutor()
+    spinner.add_node(node)
+    try:
+        spinner.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        spinner.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process and its threads (Linux /proc)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def idle_cpu(duration: float = 10.0) -> list[BenchRow]:
+    """The stack at rest (mock, driver, fk, ik) and the two bare subscribers: % of a core
+    each, over ``duration`` s after they have all started."""
+    import subprocess
+
+    domain = _bench_domain()
+    env = _child_env(domain)
+    code = ("import sys; from tendon_arm_ros.apps.bench_nodes import subscriber_main; "
+            "sys.exit(subscriber_main(sys.argv[1]))")
+    stack = Stack(StackConfig(overrides={"mock_hardware_node": {"shape_rate": 50.0,
+                                                                "marker_rate": 100.0},
+                                         "driver_node": {"link_timeout": 0.15}}), env=env)
+    bare = {}
+    try:
+        stack.start()
+        for kind in ("single", "multi"):
+            bare[kind] = subprocess.Popen([sys.executable, "-c", code, kind], env=env)
+        time.sleep(6.0)  # every node up, discovered, streaming
+        pids = {name: proc.pid for name, proc in stack.children.items()}
+        mock = pids.get("mock_hardware_node")
+        if mock is not None:  # its simulated device runs in a process of its own
+            with contextlib.suppress(OSError, ValueError):
+                kids = Path(f"/proc/{mock}/task/{mock}/children").read_text().split()
+                if kids:
+                    pids["simulated device"] = int(kids[0])
+        pids.update({f"bare {k}": proc.pid for k, proc in bare.items()})
+        start = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+        t0 = time.monotonic()
+        time.sleep(duration)
+        elapsed = time.monotonic() - t0
+        pct = {name: 100.0 * (_cpu_seconds(pid) - start[name]) / elapsed
+               for name, pid in pids.items()}
+    finally:
+        for proc in bare.values():
+            stop_process(proc)
+        stack.stop()
+    note = "stack at rest, tendon_states at 200 Hz; % of one core"
+    rows = [BenchRow(SECTION, f"idle CPU, {name}", pct[name], "% core",
+                     "bare subscriber, SingleThreadedExecutor", pct["bare single"], "", note)
+            for name in ("ik_node", "fk_node", "driver_node", "mock_hardware_node",
+                         "simulated device")
+            if name in pct]
+    rows.append(BenchRow(SECTION, "idle CPU, bare subscriber on MultiThreadedExecutor",
+                         pct["bare multi"], "% core", "bare subscriber, SingleThreadedExecutor",
+                         pct["bare single"], "", "the same subscription, rclpy's executors"))
+    return rows
+
+
 def plan_latency(repeat: int = 10) -> list[BenchRow]:
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.srv import GetPlan
@@ -420,6 +510,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     """Every row of the section, each with a same-run baseline."""
     rows = fk_latency(duration=2.0 if quick else 10.0, rate=200.0)
     rows += plan_latency(repeat=3 if quick else 10)
+    rows += idle_cpu(duration=3.0 if quick else 10.0)
     if not quick:  # two stacks of four processes, ~40 s
         rows += loop_jitter_rows()
     return rows

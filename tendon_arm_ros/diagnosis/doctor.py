@@ -450,6 +450,8 @@ class Doctor:
         arm = self.arm_ if arm is None else arm
         model = AugmentedModel(arm, {**dict(arm.effects), **block}, self._warm) \
             if block or arm.effects else model_from_params(arm)
+        if self._unclipped and isinstance(model, AugmentedModel):
+            model.clip_slack = False
         rec = self.recording_
         inputs = rec.model_inputs(arm)  # displacements for a displacement-driven arm
         if inputs is rec.tensions and not isinstance(model, AugmentedModel):
@@ -549,6 +551,9 @@ class Doctor:
         base_ic = self._baseline_ic(rows)
         self._last_corr = np.eye(len(params))
         intervals = self._intervals(best, rows, len(params))
+        if "load_cell_bias" in names:
+            intervals = np.maximum(intervals, self._slack_free_intervals(
+                effects, best, rows, history, scale))
         par = {p.name: float(v) for p, v in zip(params, x, strict=True)}
         ints = {p.name: [float(v - h), float(v + h)]
                 for p, v, h in zip(params, x, intervals, strict=True)}
@@ -623,6 +628,33 @@ class Doctor:
             v = f.parameters[name]
             lo, hi = f.intervals[name]
             f.intervals[name] = [float(min(lo, v - half[k])), float(max(hi, v + half[k]))]
+
+    def _slack_free_intervals(self, effects: list[Effect], sol: Any, rows: np.ndarray,
+                              history: bool, scale: np.ndarray) -> np.ndarray:
+        """Half-widths from the Jacobian of the smooth model (a corrected reading below
+        zero pulls negatively instead of going slack).  A fit of load-cell biases can
+        settle where a tendon's corrected tension is exactly zero: there the slack clip
+        is a kink whose one-sided slope pins a direction the bending cannot see (equal
+        biases on a section's three tendons), and the Wald interval comes out far too
+        narrow.  The smooth model's slope is the one of the side the data do not pin."""
+        x = sol.x
+        self._unclipped = True
+        try:
+            r0 = self._residuals(self._blocks(effects, x), rows, history)
+            cols = []
+            for k in range(x.size):
+                h = 1e-4 * scale[k]
+                z = x.copy()
+                z[k] += h
+                cols.append((self._residuals(self._blocks(effects, z), rows, history) - r0) / h)
+        finally:
+            self._unclipped = False
+        J = np.stack(cols, axis=1)
+        n_prior = sol.fun.size - r0.size
+        if n_prior:
+            J = np.vstack([J, sol.jac[r0.size:]])
+        smooth = type(sol)(x=x, fun=np.concatenate([r0, sol.fun[r0.size:]]), jac=J)
+        return self._intervals(smooth, rows, x.size)
 
     def _intervals(self, sol: Any, rows: np.ndarray, p: int) -> np.ndarray:
         """95 % half-widths, cluster-robust over pose groups."""
@@ -749,6 +781,7 @@ class Doctor:
         self.recording_ = recording
         self.arm_ = arm
         self._warm = {}
+        self._unclipped = False
         self.friction_dead_band_ = FRICTION_DEAD_BAND_SIGMAS * estimate_tension_noise(
             recording.model_inputs(arm)) if not arm.displacement_driven else 0.0
         parse_effects(arm.effects, arm.n_sections, arm.source)  # fail early on a bad block

@@ -220,6 +220,9 @@ class AugmentedModel:
         # m: the fixed point stops once no station moves by more (a planner that needs
         # 0.2 mm may stop at 0.1 um instead of the default 1e-10 m)
         self.load_tolerance = float(load_tolerance)
+        # a tendon whose corrected reading is below zero is slack (False: the smooth,
+        # unclipped model, for the doctor's interval of a load-cell bias, see there)
+        self.clip_slack = True
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray) -> np.ndarray:
@@ -284,7 +287,7 @@ class AugmentedModel:
                 t = play_operator(t, v.backlash)
             if streaming:
                 self._history.backlash_state = t[-1].copy()
-        return np.maximum(t, 0.0)
+        return np.maximum(t, 0.0) if self.clip_slack else t
 
     def _displacement_tensions(self, displacements: np.ndarray) -> np.ndarray:
         """Tensions for a displacement-driven arm (``model/displacement.py``, (D1)),
