@@ -295,3 +295,21 @@ def test_friction_behind_noisy_load_cells_needs_the_dead_band(monkeypatch):
     blind = Doctor(["friction"], settle=False).fit(rec, nominal_arm())
     fit = next(f for f in blind.diagnosis_.findings if f.effect == "friction")
     assert fit.heldout_rms_m > 2 * chosen.heldout_rms_m
+
+
+def test_equal_biases_on_the_stiff_base_section_get_a_wide_honest_interval():
+    """Equal load-cell biases on the base section's three tendons bend nothing (its
+    axial stiffness hides them): the fit cannot place them, and their intervals must
+    say so rather than pin them (the slack clip's kink used to)."""
+    bias = [-2.5, -2.0, -2.2, 1.5, -1.0, 0.8, 0.0, 0.6, -0.4]
+    rec = recording_with({"load_cell_bias": {"bias": bias}}, seed=21)
+    doc = Doctor(["load_cell_bias", "load_cell_gain", "stiffness"]).fit(rec, nominal_arm())
+    assert doc.diagnosis_.verdict == "load_cell_bias"
+    chosen = next(f for f in doc.diagnosis_.findings if f.accepted)
+    names = [f"bias_{s}_{k}" for s in (1, 2, 3) for k in (1, 2, 3)]
+    inside = [chosen.intervals[n][0] <= b <= chosen.intervals[n][1]
+              for n, b in zip(names, bias, strict=True)]
+    assert all(inside[:3]), {n: chosen.intervals[n] for n in names[:3]}
+    half = [(chosen.intervals[n][1] - chosen.intervals[n][0]) / 2 for n in names[:3]]
+    assert min(half) > 2.0, half  # the weak prior's width: the data cannot see it
+    assert sum(inside) >= 8
