@@ -256,7 +256,10 @@ class MockHardwareNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     sys.setswitchinterval(0.0005)  # the 1 kHz device thread must not wait 5 ms for the GIL
-    return run_node(MockHardwareNode, args, name="mock_hardware_node", threads=2,
+    # one thread: every callback is in the node's default (mutually exclusive) group, so a
+    # second one only added rclpy's multi-threaded overhead (nodes/offload.py) and a
+    # worker that can still be inside a timer callback when the context shuts down
+    return run_node(MockHardwareNode, args, name="mock_hardware_node",
                     startup_errors=(ValueError, RuntimeError, OSError), startup_exit_code=2)
 
 
