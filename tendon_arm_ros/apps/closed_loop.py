@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -40,6 +39,7 @@ from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.model.params import ArmParams, load_arm
 from tendon_arm_ros.model.trajectory import paper_line, reachable_helix
 
+from .bench_nodes import stop_process
 from .demo import (
     DemoError,
     DemoOptions,
@@ -70,8 +70,7 @@ class LoopOptions:
     namespace: str = api.NAMESPACE
     points: int = 60
     speed: float = 0.15
-    helix: bool = True
-    paths: tuple[str, ...] | None = None  # ("line", "helix") by default (``helix``)
+    paths: tuple[str, ...] = ("line", "helix")  # PATHS keys, run in this order
     arm: ArmParams | None = None          # nominal arm (default: Table I, consistent rule)
     hidden: dict | None = None            # the mock's physics: block
     effects: list[str] | None = None      # the doctor's candidates (None: its library)
@@ -205,13 +204,7 @@ def _start_path_recording(bag: Path, options: LoopOptions, env: dict, log_path: 
 
 def _stop_recording(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
     """Ctrl-C, as a user ends ``record --record-only``: the bag is closed on the way out."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    stop_process(proc, timeout_s)
     if proc.returncode not in (0, 130):
         raise DemoError(f"the path recording ended with exit {proc.returncode}")
 
@@ -298,7 +291,7 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
     work.mkdir(parents=True, exist_ok=True)
     _nominal, nominal_file, hidden_file = _write_files(options, work)
     demo = DemoOptions(namespace=options.namespace, points=options.points,
-                       speed=options.speed, helix=options.helix,
+                       speed=options.speed,
                        tension_max=options.tension_max, settle_s=options.settle_s,
                        log_dir=options.log_dir)
     jobs = _jobs(demo, options.paths)
@@ -371,11 +364,12 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
     return result
 
 
-def _jobs(options: DemoOptions, paths: tuple[str, ...] | None = None
-          ) -> list[tuple[str, np.ndarray]]:
-    paths = paths or (("line", "helix") if options.helix else ("line",))
-    make = {"line": paper_line, "helix": reachable_helix}
-    return [(name, make[name](options.points)) for name in paths]
+#: the paths the loop can run: name -> waypoints for a number of points
+PATHS = {"line": paper_line, "helix": reachable_helix}
+
+
+def _jobs(options: DemoOptions, paths: tuple[str, ...]) -> list[tuple[str, np.ndarray]]:
+    return [(name, PATHS[name](options.points)) for name in paths]
 
 
 def _claimed(diagnosis: dict) -> dict:

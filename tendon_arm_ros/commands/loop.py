@@ -78,7 +78,8 @@ def run_loop(args: argparse.Namespace) -> int:
     if args.quick:
         options = quick_options(**common)
     else:
-        options = LoopOptions(helix=not args.no_helix, **common)
+        options = LoopOptions(paths=("line",) if args.no_helix else ("line", "helix"),
+                              **common)
     try:
         result = run_closed_loop(options)
     except DemoError as exc:

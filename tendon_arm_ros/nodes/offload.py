@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from collections.abc import Callable
 
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -39,8 +40,6 @@ class PeriodicThread:
         self._thread.start()
 
     def _run(self) -> None:
-        import time
-
         next_at = time.monotonic()
         while not self._stop.is_set():
             try:
