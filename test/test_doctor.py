@@ -313,3 +313,19 @@ def test_equal_biases_on_the_stiff_base_section_get_a_wide_honest_interval():
     half = [(chosen.intervals[n][1] - chosen.intervals[n][0]) / 2 for n in names[:3]]
     assert min(half) > 2.0, half  # the weak prior's width: the data cannot see it
     assert sum(inside) >= 8
+
+
+def test_a_rescaling_within_the_arm_files_tolerance_is_no_finding():
+    """Load-cell gains off by at most 0.4 % (inside the arm file's 0.5 % tolerance, which
+    a radius error of that size also is): the verdict is none; with no tolerance
+    (``arm_tolerance=0``) the same recording is called a gain error.  Gains 2-3 % off
+    are still found."""
+    candidates = ["stiffness", "load_cell_gain", "tip_load", "gravity"]
+    small = [1.003, 0.997, 1.0, 0.998, 1.004, 1.0, 0.997, 1.003, 1.0]
+    rec = recording_with({"load_cell_gain": {"gain": small}}, noise=2e-4, seed=5)
+    assert Doctor(candidates).fit(rec, nominal_arm()).diagnosis_.verdict == "none"
+    blind = Doctor(candidates, arm_tolerance=0.0).fit(rec, nominal_arm())
+    assert blind.diagnosis_.verdict == "load_cell_gain"
+    large = [1.03, 0.98, 1.0, 0.98, 1.02, 1.0, 0.97, 1.03, 1.0]
+    rec = recording_with({"load_cell_gain": {"gain": large}}, noise=2e-4, seed=5)
+    assert Doctor(candidates).fit(rec, nominal_arm()).diagnosis_.verdict == "load_cell_gain"
