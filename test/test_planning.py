@@ -133,3 +133,50 @@ def test_a_load_cell_correction_that_leaves_no_range_is_refused(arm):
     model = _augmented(arm, {"load_cell_bias": {"bias": [300.0] + [0.0] * 8}})
     with pytest.raises(ValueError, match="no tension range"):
         ModelPlanner(model, tension_max=CAP)
+
+
+def test_batched_newton_steps_solve_the_same_qp_as_the_active_set_method(arm, monkeypatch):
+    """The planner's batched step (model/planning.py) against the IK's general active-set
+    QP, on steps that push tendons through the floor, the cap and the arc-length limit."""
+    import tendon_arm_ros.model.ik as ik_module
+    from tendon_arm_ros.model.ik import solve_box_qp
+
+    fallbacks = []
+
+    def counted(*args, **kwargs):
+        fallbacks.append(1)
+        return solve_box_qp(*args, **kwargs)
+
+    monkeypatch.setattr(ik_module, "solve_box_qp", counted)
+
+    planner = ModelPlanner(_augmented(arm, TILTED_WEIGHT), tension_max=CAP)
+    solver = planner.solver
+    rng = np.random.default_rng(7)
+    m = 400
+    t = rng.uniform(0.0, 60.0, (m, 9))
+    t[rng.random((m, 9)) < 0.3] = 0.0  # on the floor
+    t[rng.random((m, 9)) < 0.05] = CAP  # on the cap
+    t[:40, 6:] = solver._through_max[2] / 3.0 - 1.0  # tip section near its arc limit
+    t[40:80, 0] = CAP - 5.0  # near the cap
+    t = np.clip(t, 0.0, CAP)
+    J = kin.jacobian(planner.nominal, t)
+    error = rng.normal(0.0, 0.02, (m, 3))  # 2 cm requests: many steps hit a bound
+    batched = planner._newton_steps(t, J, error)
+    assert len(fallbacks) < m // 10  # the batch itself solved nearly all of them
+    for k in range(m):
+        Jk = J[k]
+        H = Jk.T @ Jk + (1e-4 * np.max(np.sum(Jk * Jk, axis=0)) + 1e-18) * np.eye(9)
+        g = -Jk.T @ error[k]
+        h = np.maximum(solver._h(t[k]), 0.0)
+        d, _ = solve_box_qp(H, g, solver._G, h, list(np.flatnonzero(h <= 1e-9)))
+        step = batched[k] - t[k]
+        assert np.all(solver._G @ step <= h + 1e-9), f"step {k} leaves the constraints"
+        # H is ill-conditioned along tension directions the tip does not see: compare the
+        # objective and the tip motion, not the tensions (the batch may be the better one)
+        objective, reference = (0.5 * x @ H @ x + g @ x for x in (step, d))
+        assert objective <= reference + 1e-9 * abs(reference), f"step {k}"
+        assert np.linalg.norm(Jk @ (step - d)) <= 1e-6 * (1.0 + np.linalg.norm(Jk @ d))
+    # the batch really met bounds (the test is not only of free steps)
+    assert np.mean(np.any((batched <= 1e-12) & (t > 0), axis=1)) > 0.1
+    assert np.any((batched >= CAP - 1e-9) & (t < CAP))
+    assert np.any(np.isclose(batched[:40, 6:].sum(axis=1), solver._through_max[2]))

@@ -34,6 +34,22 @@ class BenchRow:
         return d
 
 
+def paired_median_times(baseline: Callable[[], object], candidate: Callable[[], object], *,
+                        repeat: int = 10, warmup: int = 1) -> tuple[float, float]:
+    """Median wall times (s) of two calls timed in alternation, so that a slow spell of
+    a noisy machine falls on both sides of the ratio."""
+    for _ in range(warmup):
+        baseline()
+        candidate()
+    a, b = [], []
+    for _ in range(repeat):
+        for fn, samples in ((baseline, a), (candidate, b)):
+            t0 = time.perf_counter()
+            fn()
+            samples.append(time.perf_counter() - t0)
+    return statistics.median(a), statistics.median(b)
+
+
 def median_time(fn: Callable[[], object], *, repeat: int = 200, warmup: int = 5) -> float:
     """Median wall time of one call, in seconds."""
     for _ in range(warmup):

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .common import BenchRow, median_time
+from .common import BenchRow, median_time, paired_median_times
 
 SECTION = "model"
 
@@ -169,10 +169,10 @@ def _augmented_planning_row(quick: bool) -> BenchRow:
     waypoints = reachable_helix(150)
     nominal = ModelPlanner(ConstantCurvatureModel(arm), tension_max=250.0)
     augmented = ModelPlanner(AugmentedModel(arm.replace(effects=effects)), tension_max=250.0)
-    repeat = 2 if quick else 5
-    t_nominal = median_time(lambda: nominal.plan(waypoints), repeat=repeat, warmup=1)
     plan = augmented.plan(waypoints)
-    t_augmented = median_time(lambda: augmented.plan(waypoints), repeat=repeat, warmup=0)
+    t_nominal, t_augmented = paired_median_times(
+        lambda: nominal.plan(waypoints), lambda: augmented.plan(waypoints),
+        repeat=3 if quick else 10)
     return BenchRow(SECTION, "plan on the augmented model (gravity + friction), 150-point "
                     "reachable helix", t_augmented * 1e3, "ms", "nominal model, same path",
                     t_nominal * 1e3, "within 2x of nominal",

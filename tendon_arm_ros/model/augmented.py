@@ -170,6 +170,13 @@ def _helix_phase(turn: np.ndarray, sec_of: np.ndarray, u: np.ndarray) -> np.ndar
     return -(before[sec_of] + turn[sec_of] * u)
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis (broadcast), without np.cross's axis handling."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
+
+
 def _rz(angle: np.ndarray) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     out = np.zeros((*np.shape(angle), 3, 3))
@@ -472,6 +479,7 @@ class AugmentedModel:
             base_angle[k] = own_angle - between - v.plane_offset[owner]
         ang = base_angle[sec_of] + _helix_phase(helix_turn, sec_of, u_mid)[:, None]
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (J, 9, 2)
+        lever = dirs * radii[None, :, None]  # (J, 9, 2): moment arm of each tendon
         tj = tk[:, sec_of, :]  # (T, J, 9)
         weight = (s[:, owner][:, None, :] / s[:, sec_of][:, :, None]) ** (1.0 - c)  # (T, J, 9)
         friction = sigma is not None and v.friction > 0
@@ -490,7 +498,8 @@ class AugmentedModel:
             # eq. (6) per sub-arc: compressed by the tendons crossing it, pulled by the loads
             seg_len = du[None, :] * (L[sec_of][None, :] + (axial - t_here.sum(axis=2))
                                      * compliance[None, :])
-            m_tendon = np.einsum("tjq,q,jqc->tjc", t_here * weight, radii, dirs)
+            # sum over tendons of r t d, as one batched product per sub-arc
+            m_tendon = np.swapaxes(np.swapaxes(t_here * weight, 0, 1) @ lever, 0, 1)
             bend = m_tendon + np.stack([-ext[..., 1], ext[..., 0]], axis=-1)
             w = seg_len[..., None] * bend / ei[None, :, None]
             twist = (seg_len * ext[..., 2] / gj[None, :] if "torsion" in v.active
@@ -528,17 +537,20 @@ class AugmentedModel:
         asked, at every sub-arc midpoint (where the load moments are evaluated)."""
         T, J = seg_len.shape
         # sub-arc-major layout: contiguous (T, ...) blocks per sub-arc
-        dp, dR = kin.arc_transform(seg_len.T, np.swapaxes(w, 0, 1))  # (J, T, 3), (J, T, 3, 3)
-        if midpoints:
-            hp, hR = kin.arc_transform(0.5 * seg_len.T, 0.5 * np.swapaxes(w, 0, 1))
+        if midpoints:  # whole and half sub-arcs in one call
+            both_p, both_R = kin.arc_transform(
+                np.concatenate([seg_len.T, 0.5 * seg_len.T]),
+                np.concatenate([np.swapaxes(w, 0, 1), 0.5 * np.swapaxes(w, 0, 1)]))
+            dp, hp, dR, hR = both_p[:J], both_p[J:], both_R[:J], both_R[J:]
+        else:
+            dp, dR = kin.arc_transform(seg_len.T, np.swapaxes(w, 0, 1))  # (J, T, 3), (J, T, 3, 3)
         if np.any(twist != 0):
             dR = dR @ _rz(twist.T)
             if midpoints:
                 hR = hR @ _rz(0.5 * twist.T)
         pos = np.zeros((J + 1, T, 3))
         rot = np.empty((J + 1, T, 3, 3))
-        mid_pos = np.empty((J, T, 3)) if midpoints else None
-        mid_rot = np.empty((J, T, 3, 3)) if midpoints else None
+        start_rot = np.empty((J, T, 3, 3))  # frame at each sub-arc's start (after joints)
         R = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
         rot[0] = R
         p = np.zeros((T, 3))
@@ -548,16 +560,15 @@ class AugmentedModel:
                 current = sec_of[j]
                 if arm.joint_offsets[current] != 0.0:
                     R = R @ _rz(-arm.joint_offsets[current])
-            if midpoints:
-                mid_pos[j] = p + (R @ hp[j, :, :, None])[..., 0]
-                mid_rot[j] = R @ hR[j]
+            start_rot[j] = R
             p = p + (R @ dp[j, :, :, None])[..., 0]
             R = R @ dR[j]
             pos[j + 1], rot[j + 1] = p, R
-        pos, rot = np.swapaxes(pos, 0, 1), np.swapaxes(rot, 0, 1)
-        if midpoints:
-            mid_pos, mid_rot = np.swapaxes(mid_pos, 0, 1), np.swapaxes(mid_rot, 0, 1)
-        return pos, rot, mid_pos, mid_rot
+        mid_pos = mid_rot = None
+        if midpoints:  # the half arcs hang off the starts: one batched product
+            mid_pos = np.swapaxes(pos[:-1] + (start_rot @ hp[..., None])[..., 0], 0, 1)
+            mid_rot = np.swapaxes(start_rot @ hR, 0, 1)
+        return np.swapaxes(pos, 0, 1), np.swapaxes(rot, 0, 1), mid_pos, mid_rot
 
     def _external_moments(self, arm, sec_of, du, grid, pos, mid_pos, mid_rot):
         """Body-frame moment (T, J, 3) at every sub-arc midpoint from the distal loads."""
@@ -573,12 +584,13 @@ class AugmentedModel:
         # loads beyond sub-arc j: full masses of sub-arcs > j, half of j, spacers, tip
         F_half = 0.5 * forces_full
         # sum over distal sub-arcs of F and p x F via reverse cumulative sums
-        pF = np.cross(proximal_quarter, F_half[None]) + np.cross(quarter, F_half[None])
-        F_all = np.broadcast_to(forces_full[None], (T, J, 3))
-        cumF = np.flip(np.cumsum(np.flip(F_all, 1), 1), 1)
+        distal_pF = _cross(quarter, F_half[None])
+        pF = _cross(proximal_quarter, F_half[None]) + distal_pF
+        # the weights do not depend on the shape: their distal sums are the same per row
+        sumF = np.flip(np.cumsum(np.flip(forces_full, 0), 0), 0) - F_half
+        sumF = np.repeat(sumF[None], T, axis=0)
         cumpF = np.flip(np.cumsum(np.flip(pF, 1), 1), 1)
-        sumF = cumF - F_all + F_half[None]
-        sumpF = cumpF - pF + np.cross(quarter, F_half[None])
+        sumpF = cumpF - pF + distal_pF
         # spacer masses sit at grid points k/n_sp of each section
         if np.any(v.spacer_mass > 0):
             offsets = np.concatenate([[0], np.cumsum([b.size - 1 for b in grid])])
@@ -592,10 +604,10 @@ class AugmentedModel:
                     ps = pos[:, idx]
                     distal = np.arange(J) < idx  # sub-arcs whose midpoint is proximal
                     sumF[:, distal] += Fs
-                    sumpF[:, distal] += np.cross(ps, Fs)[:, None, :]
+                    sumpF[:, distal] += _cross(ps, Fs)[:, None, :]
         tip = pos[:, -1]
         sumF = sumF + v.tip_force
-        sumpF = sumpF + np.cross(tip, v.tip_force)[:, None, :] + v.tip_moment
-        m_world = sumpF - np.cross(mid_pos, sumF)
-        axial = -np.einsum("tja,tja->tj", sumF, mid_rot[..., :, 2])  # pull along -z_body
-        return np.einsum("tjba,tjb->tja", mid_rot, m_world), axial  # R^T m
+        sumpF = sumpF + _cross(tip, v.tip_force)[:, None, :] + v.tip_moment
+        m_world = sumpF - _cross(mid_pos, sumF)
+        axial = -np.sum(sumF * mid_rot[..., :, 2], axis=-1)  # pull along -z_body
+        return (m_world[..., None, :] @ mid_rot)[..., 0, :], axial  # R^T m

@@ -255,6 +255,11 @@ class IKSolver:
         return np.concatenate([self.tension_max - t, t - self.tension_min,
                                self._through_max - self._A @ t])
 
+    def _h_rows(self, t: np.ndarray) -> np.ndarray:
+        """``_h`` of every row of ``t`` (m, 9): (m, constraints)."""
+        return np.hstack([self.tension_max - t, t - self.tension_min,
+                          self._through_max - t @ self._A.T])
+
     def feasible(self, t: np.ndarray, slack: float = 1e-9) -> bool:
         return bool(np.all(self._h(t) >= -slack))
 

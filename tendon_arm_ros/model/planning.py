@@ -42,6 +42,9 @@ AUGMENTED_TOLERANCE = 2e-4
 # A bounded step that moves no tension by more than this (N) leaves a waypoint where it
 # is: at its closest reachable tip (far below the load cells' resolution)
 SETTLED_STEP_N = 1e-3
+# passes of the batched active set on the tension bounds (a Newton step of the arm's
+# 9-tendon QP settles in 2-4; a waypoint that needs more goes to the general method)
+BATCH_ACTIVE_SET_PASSES = 8
 
 
 @dataclass(frozen=True)
@@ -82,9 +85,10 @@ def nominal_arm(model) -> ArmParams:
     return arm.replace(effects={}) if getattr(arm, "effects", None) else arm
 
 
-#: m, where the planner's model stops its load/friction fixed point (2000x below the
-#: 0.2 mm the planner needs)
-PLANNING_LOAD_TOLERANCE = 1e-7
+#: m, where the planner's model stops its load/friction fixed point: 200x below the
+#: 0.2 mm the planner needs (the fixed point contracts fast, so the tips it reports are
+#: within about 0.01 um of a fully converged evaluation on the benchmark helix)
+PLANNING_LOAD_TOLERANCE = 1e-6
 
 
 class ModelPlanner:
@@ -152,18 +156,70 @@ class ModelPlanner:
         tips = np.asarray(self._predictor.tip_pose(c).position).reshape(-1, 3)
         return tips[1:] if initial is not None else tips
 
-    def _newton_step(self, t: np.ndarray, J: np.ndarray, error: np.ndarray) -> np.ndarray:
-        """One bounded Levenberg-Marquardt step ``min |J d - error|^2 + mu |d|^2`` over the
-        solver's tension and arc-length constraints (the same QP as the IK's)."""
+    def _newton_steps(self, t: np.ndarray, J: np.ndarray, error: np.ndarray) -> np.ndarray:
+        """One bounded Levenberg-Marquardt step ``min |J d - error|^2 + mu |d|^2`` per
+        waypoint over the solver's tension and arc-length constraints (the IK's QP).
+
+        ``t`` (m, 9), ``J`` (m, 3, 9), ``error`` (m, 3).  The steps are solved in one
+        batch by a primal-dual active set on the tension bounds: a tendon the step takes
+        past a bound is put on it, one whose bound pulls instead of pushes is let go, for
+        a few passes.  A result is kept where it satisfies the QP's optimality conditions
+        (feasible, every bound that holds a tendon pushes), which makes it *the* solution
+        of that strictly convex QP; the rest go to the general active-set method."""
         from .ik import solve_box_qp
 
-        mu = 1e-4 * float(np.max(np.sum(J * J, axis=0))) + 1e-18
-        H = J.T @ J + mu * np.eye(t.size)
-        g = -J.T @ error
-        h = np.maximum(self.solver._h(t), 0.0)
-        # start from the constraints active at t (most tendons sit on a bound)
-        d, _ = solve_box_qp(H, g, self.solver._G, h, list(np.flatnonzero(h <= 1e-9)))
-        return np.clip(t + d, self.solver.tension_min, self.solver.tension_max)
+        solver = self.solver
+        m, nt = t.shape
+        Jt = np.swapaxes(J, 1, 2)
+        JtJ = Jt @ J
+        mu = 1e-4 * np.max(np.diagonal(JtJ, axis1=1, axis2=2), axis=1) + 1e-18
+        H = JtJ + mu[:, None, None] * np.eye(nt)
+        g = -(Jt @ error[..., None])[..., 0]
+        h = np.maximum(solver._h_rows(t), 0.0)  # (m, rows): slack of G t <= h
+        low, high = solver.tension_min - t, solver.tension_max - t  # steps onto the bounds
+        at_low = np.zeros((m, nt), dtype=bool)
+        at_high = np.zeros((m, nt), dtype=bool)
+        eye = np.eye(nt, dtype=bool)
+
+        def solve_held() -> tuple[np.ndarray, np.ndarray]:
+            """The step with the held tendons on their bounds, and the bounds' reactions
+            ``H d + g`` (zero on the free tendons)."""
+            held = at_low | at_high
+            d_held = np.where(at_low, low, np.where(at_high, high, 0.0))
+            rhs = np.where(held, d_held, -g - (H @ d_held[..., None])[..., 0])
+            Hr = np.where(held[:, :, None] | held[:, None, :], 0.0, H)
+            Hr = np.where(held[:, :, None] & eye, 1.0, Hr)
+            d = np.linalg.solve(Hr, rhs[..., None])[..., 0]
+            return d, (H @ d[..., None])[..., 0] + g
+
+        for _ in range(BATCH_ACTIVE_SET_PASSES):
+            d, force = solve_held()
+            held = at_low | at_high
+            past_low = ~held & (d < low - 1e-12)
+            past_high = ~held & (d > high + 1e-12)
+            if past_low.any() or past_high.any():
+                at_low |= past_low
+                at_high |= past_high
+                continue
+            pulls = (at_low & (force < 0.0)) | (at_high & (force > 0.0))
+            if not pulls.any():
+                break
+            at_low &= ~pulls
+            at_high &= ~pulls
+        d, force = solve_held()
+        # optimality, relative to the size of the row's gradient terms
+        scale = 1e-9 * np.maximum(np.max(np.abs(g), axis=1),
+                                  np.max(np.abs((H @ d[..., None])[..., 0]), axis=1))[:, None]
+        held = at_low | at_high
+        optimal = (np.all(d @ solver._G.T <= h + 1e-9, axis=1)
+                   & ~np.any(at_low & (force < -scale), axis=1)
+                   & ~np.any(at_high & (force > scale), axis=1)
+                   & ~np.any(~held & (np.abs(force) > scale), axis=1))
+        for k in np.flatnonzero(~optimal):
+            # start from the constraints active at t (most tendons sit on a bound)
+            d[k], _ = solve_box_qp(H[k], g[k], solver._G, h[k],
+                                   list(np.flatnonzero(h[k] <= 1e-9)))
+        return np.clip(t + d, solver.tension_min, solver.tension_max)
 
     # ------------------------------------------------------------------ planning
     def plan(self, waypoints, warm_start=None, initial_command=None) -> PlannedPath:
@@ -203,11 +259,10 @@ class ModelPlanner:
             # friction takes a few more rounds than one with loads alone
             idx = np.where(active)[0]
             J = kin.jacobian(self.nominal, t[idx])  # (m, 3, 9), exact (complex step)
-            for j, k in enumerate(idx):
-                step = self._newton_step(t[k], J[j], W[k] - predicted[k])
-                if np.max(np.abs(step - t[k])) <= SETTLED_STEP_N:
-                    settled_miss[k] = miss[k]
-                t[k] = step
+            step = self._newton_steps(t[idx], J, W[idx] - predicted[idx])
+            still = np.max(np.abs(step - t[idx]), axis=1) <= SETTLED_STEP_N
+            settled_miss[idx[still]] = miss[idx[still]]
+            t[idx] = step
         residual = np.where(valid, np.linalg.norm(predicted - W, axis=1), math.inf)
         for k in range(len(W)):
             if not valid[k]:
