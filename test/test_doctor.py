@@ -329,3 +329,22 @@ def test_a_rescaling_within_the_arm_files_tolerance_is_no_finding():
     large = [1.03, 0.98, 1.0, 0.98, 1.02, 1.0, 0.97, 1.03, 1.0]
     rec = recording_with({"load_cell_gain": {"gain": large}}, noise=2e-4, seed=5)
     assert Doctor(candidates).fit(rec, nominal_arm()).diagnosis_.verdict == "load_cell_gain"
+
+
+def test_a_large_negative_bias_is_reached_through_the_smooth_problem():
+    """A -4.5 N bias on a tendon that is often slack: from the zero start, the clipped
+    model's kinks (a tendon turning slack or taut as its bias moves) held the fit at a
+    local minimum half-way (the prover's trial 4: -2.2 N, outside its interval).  The
+    smooth model's solution, as one more start, reaches the global one."""
+    bias = [0.0, 0.0, 0.0, 0.33, 0.0, -4.506, 0.0, -0.81, -1.163]
+    rec = recording_with({"load_cell_bias": {"bias": bias}}, seed=4)
+    doc = Doctor(["load_cell_bias"]).fit(rec, nominal_arm())
+    chosen = doc.chosen_
+    assert chosen is not None and chosen.names == ["load_cell_bias"]
+    names = [f"bias_{s}_{k}" for s in (1, 2, 3) for k in (1, 2, 3)]
+    # no better minimum: a fit started at the truth ends no lower
+    from_truth = doc._fit_effects(["load_cell_bias"], [np.array(bias)])
+    assert chosen.sol.cost <= from_truth.sol.cost * (1 + 1e-6)
+    for n, b in zip(names[3:], bias[3:], strict=True):  # sections 2 and 3: seen
+        lo, hi = chosen.intervals[n]
+        assert lo <= b <= hi, (n, b, chosen.intervals[n])

@@ -361,7 +361,27 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
                         claimed_rms_m=_claimed(diagnosis), exported=exported, bag=bag,
                         seconds=seconds)
     result.figure = plot(result, options.output)
+    write_result(result, work / "loop_result.json")
     return result
+
+
+def write_result(result: LoopResult, path: Path) -> Path:
+    """Every waypoint of both phases (requested, planned, measured tips in metres, times
+    in seconds) with the summary rows, for a reader who wants more than the table."""
+    def job(j: JobResult) -> dict:
+        return {"name": j.name, "times_s": j.times.tolist(), "targets_m": j.targets.tolist(),
+                "planned_m": j.planned.tolist(), "measured_m": j.measured.tolist(),
+                "reach_residual_m": j.reach_residual.tolist(), "lag_s": j.lag_s,
+                "lagged_rms_m": j.lagged_rms_m}
+
+    data = {"rows": [dict(zip(("path", "before_mm", "after_mm", "reduction_pct", "scored",
+                               "waypoints"), r, strict=True)) for r in result.rows()],
+            "verdict": result.verdict, "statement": result.statement,
+            "claimed_rms_m": result.claimed_rms_m, "seconds": result.seconds,
+            "before": [job(j) for j in result.before.jobs],
+            "after": [job(j) for j in result.after.jobs]}
+    path.write_text(json.dumps(data, indent=1))
+    return path
 
 
 #: the paths the loop can run: name -> waypoints for a number of points

@@ -513,28 +513,43 @@ class Doctor:
         prior_sd = np.array([p.prior_sd or 0.0 for p in params])
         prior = np.flatnonzero(prior_sd > 0)
         sigma = self.noise_floor_ / math.sqrt(3.0)
-        best = None
-        for x0 in starts:
+
+        def fun(z: np.ndarray) -> np.ndarray:
+            r = self._residuals(self._blocks(effects, z), rows, history)
+            if prior.size:  # priors in units of the per-coordinate noise
+                r = np.concatenate([r, sigma * (z[prior] - x0_default[prior])
+                                    / prior_sd[prior]])
+            return r
+
+        def solve(x0: np.ndarray) -> Any:
             self._warm: dict = {}
             # off a bound: trf's bound scaling stalls a start sitting on one
             x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
-
-            def fun(z: np.ndarray) -> np.ndarray:
-                r = self._residuals(self._blocks(effects, z), rows, history)
-                if prior.size:  # priors in units of the per-coordinate noise
-                    r = np.concatenate([r, sigma * (z[prior] - x0_default[prior])
-                                        / prior_sd[prior]])
-                return r
-
             try:
-                sol = least_squares(fun, x0, bounds=(lo, hi), x_scale=scale, method="trf",
-                                    loss=self.loss, f_scale=3.0 * sigma,
-                                    diff_step=1e-6, max_nfev=60 * (len(params) + 1),
-                                    xtol=1e-10, ftol=1e-10)
+                return least_squares(fun, x0, bounds=(lo, hi), x_scale=scale, method="trf",
+                                     loss=self.loss, f_scale=3.0 * sigma,
+                                     diff_step=1e-6, max_nfev=60 * (len(params) + 1),
+                                     xtol=1e-10, ftol=1e-10)
             except (ArmParamsError, ValueError, FloatingPointError) as exc:
                 self._say(f"  fit of {'+'.join(names)} failed from {x0}: {exc}")
-                continue
-            if best is None or sol.cost < best.cost:
+                return None
+
+        starts = list(starts)
+        if "load_cell_bias" in names and not self._unclipped:
+            # the slack clip kinks the bias landscape (a tendon turns slack or taut as its
+            # bias moves) into local minima; the smooth model (a corrected reading below
+            # zero pulls) agrees with it at the truth and has no kinks: its solution is
+            # one more start (a continuation from the smooth problem to the clipped one)
+            self._unclipped = True
+            try:
+                smooth = [solve(x0) for x0 in starts]
+            finally:
+                self._unclipped = False
+            starts += [s.x for s in smooth if s is not None]
+        best = None
+        for x0 in starts:
+            sol = solve(x0)
+            if sol is not None and (best is None or sol.cost < best.cost):
                 best = sol
         if best is None:
             return Finding(names[0] if len(names) == 1 else names, {}, {}, math.nan, math.nan,

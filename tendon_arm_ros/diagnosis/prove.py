@@ -387,6 +387,9 @@ class TrialResult:
     family: str = "single"
     status: str = ""
     noise_floor_m: float = math.nan
+    #: per recovered parameter: [truth, estimate, interval low, interval high]
+    checks: dict[str, list[float]] = field(default_factory=dict)
+    pose_groups: int = 0
 
     @property
     def excess_reduction(self) -> float:
@@ -444,16 +447,20 @@ def run_trial(spec: TrialSpec, nominal_path: str | None = None, source: str = "a
     verdict = _as_list(d["verdict"])
     correct = sorted(verdict) == sorted(truth.effects)
     recovered: dict[str, bool] = {}
+    checks: dict[str, list[float]] = {}
     if correct and verdict:
         chosen = next(f for f in d["findings"] if f["accepted"])
         for name, value in truth.recover.items():
             lo, hi = chosen["intervals"].get(name, [math.nan, math.nan])
             recovered[name] = _inside(name, value, lo, hi)
+            checks[name] = [float(value), float(chosen["parameters"].get(name, math.nan)),
+                            float(lo), float(hi)]
     return TrialResult(spec.index, truth.effects, verdict, correct, used, recovered,
                        d["baseline"]["heldout_rms_m"], d["final_model"]["heldout_rms_m"],
                        seconds, t_gen, d["warnings"], family=spec.family,
                        status=d.get("status", ""),
-                       noise_floor_m=float(d.get("noise_floor_m") or math.nan))
+                       noise_floor_m=float(d.get("noise_floor_m") or math.nan),
+                       checks=checks, pose_groups=int(np.unique(doc.groups_).size))
 
 
 def _inside(name: str, value: float, lo: float, hi: float) -> bool:
