@@ -14,9 +14,11 @@ The demonstration a lab shows a visitor (``tendon-arm loop``):
    arm file and exports the augmented model.  Both are needed: the holds pin the
    static loads down, and the path runs are where the tendons load and unload at high
    tension along the bends, the hysteresis that friction leaves (at the holds of a short
-   schedule friction moves the markers by less than the noise);
+   schedule friction moves the markers by less than the noise).  The motors are off
+   while the doctor computes;
 4. the ik and fk nodes are switched to the exported model (a parameter set, as an
-   operator would do) and the same paths are executed again.
+   operator would do), the driver is reset and enabled, and the same paths are
+   executed again.
 
 Printed and plotted: the tip error at the waypoint times (measured tip against the
 requested waypoint) before and after, per path, with the doctor's verdict between.
@@ -209,6 +211,19 @@ def _stop_recording(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
         raise DemoError(f"the path recording ended with exit {proc.returncode}")
 
 
+def _set_motors(rec: _Recorder, stack, on: bool, log) -> None:
+    """The driver's ``enable`` service (SetBool), as an operator calls it."""
+    from std_srvs.srv import SetBool
+
+    _wait(rec.enable.service_is_ready, 10.0, f"the driver's {rec.enable.srv_name}", stack)
+    future = rec.enable.call_async(SetBool.Request(data=on))
+    _wait(future.done, 10.0, f"the driver's {rec.enable.srv_name}", stack)
+    result = future.result()
+    if not result.success:
+        raise DemoError(f"{rec.enable.srv_name} ({on}) refused: {result.message}")
+    log(f"{rec.enable.srv_name} ({on}): {result.message}")
+
+
 def _set_parameters(rec: _Recorder, node: str, values: dict, timeout: float = 20.0) -> None:
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
@@ -338,6 +353,10 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
         _identification_session(bag, nominal_file, options, env, work / "record.log")
         seconds["record"] = time.monotonic() - t1
         t1 = time.monotonic()
+        # the motors off while the doctor computes, as an operator leaves an arm that
+        # waits for minutes: a holding arm keeps the whole stack busy (the simulated rod
+        # re-solved for every tension wobble), and the doctor shares the machine with it
+        _set_motors(rec, stack, False, log)
         session = session_recording(paths_bag, bag, options)
         diagnosis, exported = _diagnose(session, nominal_file, options, work, env, log)
         seconds["diagnose"] = time.monotonic() - t1

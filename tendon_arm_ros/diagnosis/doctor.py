@@ -491,8 +491,8 @@ class Doctor:
         return out
 
     # ------------------------------------------------------------------ fitting
-    def _fit_effects(self, names: list[str], starts: list[np.ndarray] | None = None
-                     ) -> Finding:
+    def _fit_effects(self, names: list[str], starts: list[np.ndarray] | None = None,
+                     continuation: bool = False) -> Finding:
         from scipy.optimize import least_squares
 
         effects = [EFFECTS[n] for n in names]
@@ -534,22 +534,25 @@ class Doctor:
                 self._say(f"  fit of {'+'.join(names)} failed from {x0}: {exc}")
                 return None
 
-        starts = list(starts)
-        if "load_cell_bias" in names and not self._unclipped:
-            # the slack clip kinks the bias landscape (a tendon turns slack or taut as its
-            # bias moves) into local minima; the smooth model (a corrected reading below
-            # zero pulls) agrees with it at the truth and has no kinks: its solution is
-            # one more start (a continuation from the smooth problem to the clipped one)
-            self._unclipped = True
-            try:
-                smooth = [solve(x0) for x0 in starts]
-            finally:
-                self._unclipped = False
-            starts += [s.x for s in smooth if s is not None]
         best = None
         for x0 in starts:
             sol = solve(x0)
             if sol is not None and (best is None or sol.cost < best.cost):
+                best = sol
+        if continuation and best is not None and "load_cell_bias" in names \
+                and not self._unclipped \
+                and self._slack_corrected(self._blocks(effects, best.x), rows):
+            # the slack clip kinks the bias landscape (a tendon turns slack or taut as its
+            # bias moves) into local minima; the smooth model (a corrected reading below
+            # zero pulls) agrees with it at the truth and has no kinks: its minimum is one
+            # more start (a continuation from the smooth problem to the clipped one)
+            self._unclipped = True
+            try:
+                smooth = solve(best.x)
+            finally:
+                self._unclipped = False
+            sol = solve(smooth.x) if smooth is not None else None
+            if sol is not None and sol.cost < best.cost:
                 best = sol
         if best is None:
             return Finding(names[0] if len(names) == 1 else names, {}, {}, math.nan, math.nan,
@@ -589,6 +592,13 @@ class Doctor:
                 f"every fitted scale of {', '.join(within)} is within the arm file's "
                 f"tolerance (1 +- {self.arm_tolerance:g}): the file's own uncertainty")
         return f
+
+    def _slack_corrected(self, block: dict[str, Any], rows: np.ndarray) -> bool:
+        """True when a load-cell correction makes some reading of ``rows`` a tension
+        below zero (which the model clips: a slack tendon)."""
+        bias = np.asarray(block.get("load_cell_bias", {}).get("bias", 0.0), dtype=float)
+        gain = np.asarray(block.get("load_cell_gain", {}).get("gain", 1.0), dtype=float)
+        return bool(np.any((self.recording_.tensions[rows] - bias) / gain < 0.0))
 
     def _baseline_ic(self, rows: np.ndarray) -> float:
         key = (rows.size, int(rows.sum()))
@@ -1193,6 +1203,7 @@ class Doctor:
                 f.accepted = False
         if chosen is not None:
             chosen.accepted = True
+            self._refit_past_the_slack_clip(chosen)
             self._nuisance_intervals(chosen)
             if chosen not in findings:
                 findings.append(chosen)
@@ -1200,6 +1211,23 @@ class Doctor:
             if "gravity" in f.names and f.parameters:
                 readable_gravity(f)
         self.findings_ = findings
+
+    def _refit_past_the_slack_clip(self, chosen: Finding) -> None:
+        """A chosen model with load-cell biases is refitted through the smooth problem
+        (``_fit_effects(continuation=True)``) when its fit leaves some tendon slack, and
+        takes that fit's values when it is the better minimum.  Only the chosen model:
+        the selection's many bias fits would cost it several times over, and a local
+        minimum there moves the values, not the verdict."""
+        if "load_cell_bias" not in chosen.names or chosen.x is None or chosen.sol is None:
+            return
+        refit = self._fit_effects(chosen.names, [chosen.x], continuation=True)
+        if refit.sol is None or not refit.sol.cost < chosen.sol.cost * (1.0 - 1e-9):
+            return
+        self._say(f"  {'+'.join(chosen.names)}: a lower minimum past the slack clip "
+                  f"(cost {chosen.sol.cost:.4g} -> {refit.sol.cost:.4g})")
+        for name in ("parameters", "intervals", "train_rms_m", "heldout_rms_m", "x",
+                     "block", "sol", "corr"):
+            setattr(chosen, name, getattr(refit, name))
 
     # step 6: verdict, status, what is left, statement
     def _conclude(self, chosen: Finding | None, seconds: float) -> None:
