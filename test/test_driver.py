@@ -259,7 +259,9 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
     host stalled for longer than the link timeout or the device watchdog (a link loss or
     a watchdog trip: what a loaded machine does, not the control law) measures the safety
     reaction, so that step is repeated, up to ``attempts`` times per command, and every
-    command must settle within 1 s on an attempt without one."""
+    command must settle within 1 s on an attempt without one.  The same holds for a
+    step that took longer than 1 s while the driver's host stalled (its loop unscheduled
+    for more than 10 ms); a slow step without a stall is not repeated."""
     rig = rig_factory(driver_params={"link_timeout": 0.05})  # a stall is a link loss: repeated
     steps = [np.array([40, 10, 25, 15, 30, 5, 8, 12, 20.0]),
              np.array([12, 30, 6, 25, 8, 18, 15, 5, 10.0]),
@@ -272,6 +274,9 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
         for k, command in enumerate(steps):
             if k in settled_clean:
                 continue
+            if not rig.device_motors_on():
+                # a link loss or watchdog trip keeps the motors off until enable: as a user
+                assert rig.call("enable").success, rig.why()
             if attempt > 0:  # a repeated step starts where it started the first time
                 assert rig.hold(steps[k - 1], 20.0), rig.why()
             before = rig.disturbances()
@@ -279,11 +284,18 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
             t0_wall = time.monotonic()
             t0_dev = rig.mock.device.latest.sample * 1e-3
 
+            def went_safe(b=before) -> bool:
+                a = rig.disturbances()
+                return a[0] != b[0] or a[2] != b[2]  # link losses, watchdog trips
+
             def settled(c=command, t=t0_dev) -> bool:
                 rig.command(c)
                 hist = [(s * 1e-3, e) for s, e in list(rig.mock.device.history)]
-                return settle_time(hist, c, t) is not None
+                return settle_time(hist, c, t) is not None or went_safe()
             assert wait_for(settled, 20.0, period=0.1), f"not settled on {command}: {rig.why()}"
+            if went_safe():  # the motors went off before the step settled: repeated
+                log.append((k, attempt, float("nan"), float("nan"), ["went safe"]))
+                continue
             hist = [(s * 1e-3, e) for s, e in list(rig.mock.device.history)]
             device = settle_time(hist, command, t0_dev)
             assert wait_for(lambda c=command, t=t0_wall: settle_time(
@@ -294,8 +306,12 @@ def test_all_nine_tensions_reached_and_settled(rig_factory) -> None:
                                                    "watchdog trips"), before, after,
                                                   strict=True) if b != a]
             log.append((k, attempt, device, published, changed))
-            # host stalls (> 10 ms without the loop) are reported; they cost it little
-            if not {"link losses", "watchdog trips"} & set(changed):
+            # host stalls (> 10 ms without the loop) are reported and usually cost little;
+            # a step that missed the second while the host stalled the driver is repeated
+            # (on a loaded VM a stall of tens of ms mid-step costs hundreds); one that
+            # missed it without a stall is the control law's and fails below
+            slowed = "host stalls" in changed and device > 1.0
+            if not ({"link losses", "watchdog trips"} & set(changed) or slowed):
                 settled_clean[k] = device
         if len(settled_clean) == len(steps):
             break

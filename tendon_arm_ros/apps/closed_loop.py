@@ -145,11 +145,12 @@ class LoopResult:
 
 
 def quick_options(**overrides) -> LoopOptions:
-    """The loop at small scale (the test's): the reachable helix only (every bending plane,
-    each tendon loaded and unloaded: what separates the weight, the tilt and friction) at
-    30 waypoints, and the full run's identification schedule (shorter holds let the arm's
-    settling into the noise-floor estimate)."""
-    return LoopOptions(**{"points": 30, "paths": ("helix",), **overrides})
+    """The test's loop: since this stop the full run (both paths at 60 waypoints).  The
+    smaller variants did not hold the diagnosis' claim: the helix alone at 30 waypoints
+    twice found the weight and not the friction (claimed 1.3 mm, tracked 3.1-3.8 mm),
+    and both paths at 30 waypoints faulted the driver (a tension above the abort limit
+    on the way from the line's end to the helix's start)."""
+    return LoopOptions(**overrides)
 
 
 def _write_files(options: LoopOptions, work: Path) -> tuple[ArmParams, Path, Path]:

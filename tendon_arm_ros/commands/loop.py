@@ -14,10 +14,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "the nominal model, diagnose the recording, run again with the doctor's "
                      "model, and compare")
     p.add_argument("--points", type=int, default=None,
-                   help="waypoints per path (60; 30 with --quick)")
+                   help="waypoints per path (60)")
     p.add_argument("--quick", action="store_true",
-                   help="small scale: the reachable helix only, 30 waypoints (about three "
-                        "minutes)")
+                   help="the test's run: since the smaller variants did not hold the "
+                        "diagnosis' claim, the same as the full run (docs/closed_loop.md)")
     p.add_argument("--speed", type=float, default=0.15, help="tip speed in m/s (%(default)s)")
     p.add_argument("--no-helix", action="store_true", help="the line only")
     p.add_argument("--tilt", type=float, default=10.0,
@@ -58,7 +58,7 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from . import CommandLineError as CommandError
 
-    points = args.points if args.points is not None else (30 if args.quick else 60)
+    points = args.points if args.points is not None else 60
     if points < 2 or not args.speed > 0:
         raise CommandError("--points must be >= 2 and --speed > 0")
     hidden = tilted_weight_and_friction(args.tilt, args.friction)
@@ -76,7 +76,7 @@ def run_loop(args: argparse.Namespace) -> int:
                   tension_max=args.tension_max, domain_id=args.domain_id,
                   log_dir=args.log_dir)
     if args.quick:
-        options = quick_options(**common)
+        options = quick_options(**common, **({"paths": ("line",)} if args.no_helix else {}))
     else:
         options = LoopOptions(paths=("line",) if args.no_helix else ("line", "helix"),
                               **common)
