@@ -42,7 +42,7 @@ def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(ros, tmp_path)
     claimed_before, claimed_after = float(claim.group(1)), float(claim.group(2))
     claimed_pct = 100.0 * (1.0 - claimed_after / claimed_before)
     assert "doctor's verdict: none" not in out, "the doctor found nothing on hidden physics"
-    for path, (before, after) in rows.items():
+    for path, (_before, after) in rows.items():
         assert after <= claimed_after + AFTER_ALLOWANCE_MM, (path, after, claimed_after)
     # the share, on the helix: the line's execution error on the mock (about 1.5 mm over
     # the 0.8-0.9 mm its fitted model misses it by quasi-statically) is about 17 points
