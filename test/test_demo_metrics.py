@@ -101,3 +101,18 @@ def test_nodes_and_benchmarks_do_not_import_the_applications():
         upward = {(f, pkg) for f, pkg in _imports_of(folder) if pkg in ("apps", "commands")
                   or (folder == "nodes" and pkg == "bench")}
         assert not upward, f"{folder}/ imports upward: {sorted(upward)}"
+
+
+def test_robust_resample_ignores_one_wild_sample_and_follows_a_smooth_track():
+    t = np.arange(0.0, 2.0, 0.02)  # 50 Hz motion capture
+    track = np.stack([0.15 * t, np.zeros_like(t), -1.0 + 0.0 * t], axis=1)  # 0.15 m/s
+    wild = track.copy()
+    wild[50] += [0.124, 0.0, 0.0]  # one 124 mm sample
+    at = np.array([0.5, 1.0, 1.5])
+    plain = metrics.resample(t, wild, at)
+    robust = metrics.robust_resample(t, wild, at)
+    assert np.linalg.norm(plain[1] - track[50]) > 0.1  # the plain one takes the glitch
+    np.testing.assert_allclose(robust, metrics.resample(t, track, at), atol=1e-12)
+    # on good data nothing changes
+    np.testing.assert_array_equal(metrics.robust_resample(t, track, at),
+                                  metrics.resample(t, track, at))

@@ -32,6 +32,7 @@ from .metrics import (
     resample,
     rms,
     rms_distance,
+    robust_resample,
 )
 
 
@@ -360,7 +361,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
     if len(t) < 10:
         raise DemoError(f"{name}: only {len(t)} measured_tip samples during the motion")
     at = start + times
-    measured = resample(t, p, at)
+    measured = robust_resample(t, p, at)
     final = p[t >= end - 0.3]
     final_error = float(np.linalg.norm(final.mean(axis=0) - planned[-1])) if len(final) \
         else float("nan")

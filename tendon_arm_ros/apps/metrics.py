@@ -17,6 +17,27 @@ def resample(t: np.ndarray, positions: np.ndarray, at: np.ndarray) -> np.ndarray
                     axis=1)
 
 
+def robust_resample(t: np.ndarray, positions: np.ndarray, at: np.ndarray,
+                    jump: float = 0.02, neighbours: int = 2) -> np.ndarray:
+    """:func:`resample` after dropping the samples farther than ``jump`` (m) from the
+    median of themselves and their ``neighbours`` on each side.  One wild motion-capture
+    sample (a 124 mm jump that is gone at the next sample has been seen on the mock)
+    would otherwise be the measurement of the waypoint it falls on; the tip cannot move
+    2 cm between neighbouring samples and back, and on good data nothing is dropped."""
+    t = np.asarray(t, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    n = len(t)
+    if n < 2 * neighbours + 1:
+        return resample(t, positions, at)
+    idx = np.clip(np.arange(n)[:, None] + np.arange(-neighbours, neighbours + 1)[None, :],
+                  0, n - 1)
+    local = np.median(positions[idx], axis=1)  # (n, 3) running median
+    keep = np.linalg.norm(positions - local, axis=1) <= jump
+    if keep.sum() < 2:
+        return resample(t, positions, at)
+    return resample(t[keep], positions[keep], at)
+
+
 def rms(distances: np.ndarray) -> float:
     """Root mean square of distances (m)."""
     return float(np.sqrt(np.mean(np.square(distances))))
