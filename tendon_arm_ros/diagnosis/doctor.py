@@ -1218,8 +1218,9 @@ class Doctor:
         takes that fit's values when it is the better minimum.  Only the chosen model:
         the selection's many bias fits would cost it several times over, and a local
         minimum there moves the values, not the verdict."""
-        if "load_cell_bias" not in chosen.names or chosen.x is None or chosen.sol is None:
-            return
+        if "load_cell_bias" not in chosen.names or chosen.x is None or chosen.sol is None \
+                or not self._slack_corrected(chosen.block, chosen.rows):
+            return  # no tendon slack: no kink, and the fit it would repeat is this one
         refit = self._fit_effects(chosen.names, [chosen.x], continuation=True)
         if refit.sol is None or not refit.sol.cost < chosen.sol.cost * (1.0 - 1e-9):
             return
