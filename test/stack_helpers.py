@@ -10,6 +10,16 @@ from typing import Any
 from conftest import wait_for
 
 
+def rosout_qos():
+    """The QoS of a node's /rosout publisher (rcl's rosout default: reliable, transient
+    local, depth 1000): a probe that subscribes just before the line is logged still gets
+    it once discovery matches, instead of racing it."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 class Inbox:
     """Collects every message of one subscription (thread-safe)."""
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 from conftest import wait_for
-from stack_helpers import Inbox, publish_until, set_parameters
+from stack_helpers import Inbox, publish_until, rosout_qos, set_parameters
 
 from tendon_arm_ros.model.base import load_model
 from tendon_arm_ros.model.params import default_arm_path
@@ -119,7 +119,7 @@ def test_malformed_joint_states_are_skipped_with_a_throttled_warning(ros):
     from rcl_interfaces.msg import Log
 
     fk, probe, pub, inboxes = _start(ros)
-    rosout = Inbox(probe, Log, "/rosout", qos=100)
+    rosout = Inbox(probe, Log, "/rosout", rosout_qos())
     names = list(load_model().arm.joint_names)
     bad = [
         _joint_state(TENSIONS, names=[*names[:8], "elbow"]),          # unknown name
@@ -146,7 +146,7 @@ def test_malformed_joint_states_are_skipped_with_a_throttled_warning(ros):
                             timeout=10)
     assert len(inboxes["tip"]) == 0
     assert wait_for(lambda: any("skipping tendon_states" in log.msg for log in rosout.messages),
-                    timeout=5)
+                    timeout=15)
     warnings = [log for log in rosout.messages if "skipping tendon_states" in log.msg]
     assert warnings[0].level == Log.WARN
     assert len(warnings) < 5 * len(bad)  # throttled, not one per message

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import wait_for
-from stack_helpers import Inbox, call
+from stack_helpers import Inbox, call, rosout_qos
 
 from tendon_arm_ros.model.trajectory import paper_helix, paper_line
 
@@ -62,7 +62,7 @@ def _start(ros, **overrides):
         "path_request": probe.create_publisher(Path, "path_request", 1),
         "trajectory": Inbox(probe, JointTrajectory, "planned_trajectory", PLAN_QOS),
         "planned_path": Inbox(probe, Path, "planned_path", PLAN_QOS),
-        "rosout": Inbox(probe, Log, "/rosout", 200),
+        "rosout": Inbox(probe, Log, "/rosout", rosout_qos()),
     }
 
 
@@ -115,11 +115,11 @@ def test_unreachable_or_invalid_requests_give_an_empty_path_and_a_logged_reason(
     response = call(s["plan"], _plan_request(START, UNREACHABLE_GOAL))
     assert len(response.plan.poses) == 0
     assert wait_for(lambda: any("plan rejected" in log.msg and "unreachable" in log.msg
-                                for log in s["rosout"].messages), timeout=5)
+                                for log in s["rosout"].messages), timeout=15)
     bad_frame = _plan_request(START, REACHABLE_GOAL)
     bad_frame.goal.header.frame_id = "world"
     assert len(call(s["plan"], bad_frame).plan.poses) == 0
-    assert wait_for(lambda: any("'world'" in log.msg for log in s["rosout"].messages), timeout=5)
+    assert wait_for(lambda: any("'world'" in log.msg for log in s["rosout"].messages), timeout=15)
     nan_goal = _plan_request(START, (np.nan, 0.0, -1.0))
     assert len(call(s["plan"], nan_goal).plan.poses) == 0
     assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL, tolerance=-1.0)).plan.poses
@@ -230,8 +230,8 @@ def test_unreachable_policy_drop_and_reject(ros):
 
     reports = Inbox(s["probe"], PlanReport, "plan_status", PLAN_STATUS_QOS)
     s["path_request"].publish(_path(line))
-    # the refusal is reported on plan_status (transient local: not lost to discovery, as
-    # a /rosout line logged before /rosout matched was)
+    # the refusal is reported on plan_status, which a client reads (transient local: a
+    # subscriber that joins late still gets the last report)
     assert wait_for(lambda: any(r.status.code == PlanStatus.UNREACHABLE
                                 for r in reports.messages), timeout=30)
     assert len(s["trajectory"]) == n and s["ik"].last_plan is plan

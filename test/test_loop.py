@@ -23,13 +23,16 @@ AFTER_ALLOWANCE_MM = 2.5
 REDUCTION_ALLOWANCE_PCT = 15.0
 
 
+# the loop takes 250-310 s on a quiet 2-core machine and more beside the suite's other
+# processes; the default 300 s per test is for tests that do one thing
+@pytest.mark.timeout(900)
 def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(ros, tmp_path):
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
            "sys.exit(main())", "loop", "--quick", "--work-dir", str(tmp_path / "loop"),
            "--output", str(tmp_path / "loop.png"), "--log-dir", str(tmp_path / "logs"),
            # the test's claim is against the diagnosis, not the full run's fixed targets
            "--min-reduction", "0", "--max-after-mm", "1000"]
-    result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=600,
+    result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=840,
                             cwd=tmp_path)
     out = result.stdout
     print(out)
