@@ -49,3 +49,65 @@ def test_a_negative_dead_band_is_refused():
         PullDirection(-0.1)
     with pytest.raises(ValueError, match="dead_band"):
         PullDirection(float("nan"))
+
+
+def test_the_stick_state_holds_through_a_wobble_and_slides_after_the_band():
+    from tendon_arm_ros.model.friction import StickSlipState
+
+    mu, wrap, hold = 0.03, 1.0, 100.0
+    state = StickSlipState(mu)
+    ramp = np.linspace(10.0, hold, 20)
+    for t in ramp:  # pulled in: +1 along a rising history, as PullDirection has it
+        assert state.update(np.full(9, t), np.full(9, wrap))[0] == 1.0
+    rng = np.random.default_rng(3)
+    for _ in range(200):  # the tension loop's wobble while holding: a few 0.01 N
+        s = state.update(np.full(9, hold) + rng.normal(0.0, 0.03, 9), np.full(9, wrap))
+    assert np.all(s > 0.9)  # sticks near +1: never flipped to -1
+    # while it sticks, the distal tension T exp(-s mu wrap) holds within the wobble
+    distal = hold * np.exp(-s * mu * wrap)
+    assert np.all(np.abs(distal - hold * np.exp(-mu * wrap)) < 0.3)
+    # paying out: it slides out once the tension has fallen through the band's width,
+    # 2 mu wrap T (6 N here), not before
+    down = hold - np.array([1.0, 3.0, 5.0, 6.5, 10.0])
+    states = [state.update(np.full(9, t), np.full(9, wrap))[0] for t in down]
+    assert 1.0 > states[0] > states[1] > states[2] > -1.0
+    assert states[-1] == -1.0
+    with pytest.raises(ValueError):
+        StickSlipState(-0.1)
+
+
+def test_the_simulated_arm_does_not_jump_when_its_tension_loop_wobbles(tmp_path):
+    """The mock's Cosserat arm with friction: a hold with a 0.05 N wobble moves the tip
+    about as much as the same wobble moves a frictionless arm (the tendons stick; a +-1
+    direction flipped the whole capstan band, millimetres), and a real reversal slides."""
+    import yaml
+
+    from tendon_arm_ros import sim
+    from tendon_arm_ros.model.params import load_arm
+
+    data = load_arm().to_dict()
+    data["physics"] = {"friction": {"coefficient": 0.05}}
+    path = tmp_path / "friction_arm.yaml"
+    path.write_text(yaml.safe_dump(data))
+    provider = sim.shape_provider(load_arm(path), physics=True)
+    hold = np.array([80.0, 5.0, 5.0, 5.0, 40.0, 5.0, 30.0, 5.0, 5.0])
+    for f in np.linspace(0.2, 1.0, 5):
+        loaded = provider.solve(hold * f).tip_position
+    frictionless = sim.shape_provider(load_arm(), physics=True)
+    still = frictionless.solve(hold).tip_position
+    noise = np.random.default_rng(1).normal(0.0, 0.05, (10, 9))
+    wobble = np.array([provider.solve(hold + n).tip_position for n in noise]) - loaded
+    elastic = np.array([frictionless.solve(hold + n).tip_position for n in noise]) - still
+    moved = np.linalg.norm(wobble, axis=1)
+    assert np.max(moved) < 1.5 * np.max(np.linalg.norm(elastic, axis=1)) + 2e-5, moved
+    for f in np.linspace(1.0, 0.8, 5):
+        provider.solve(hold * f)
+    for f in np.linspace(0.8, 1.0, 5):
+        unloaded = provider.solve(hold * f).tip_position  # back up to the hold from above
+    assert np.all(provider.friction_direction[[0, 4, 6]] == 1.0)
+    down = [provider.solve(hold * f) for f in np.linspace(1.0, 0.7, 7)]
+    assert np.all(provider.friction_direction[[0, 4, 6]] == -1.0)  # slid out
+    for f in np.linspace(0.7, 1.0, 7)[1:]:
+        back = provider.solve(hold * f).tip_position
+    assert np.linalg.norm(back - loaded) < 1e-4  # the loaded branch again
+    assert len(down) == 7 and np.linalg.norm(unloaded - loaded) < 1e-4

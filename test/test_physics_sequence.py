@@ -111,8 +111,9 @@ def test_bad_sequences_are_rejected(arm):
         simulate_sequence(arm, -np.ones((2, 9)))
     with pytest.raises(ValueError, match="expected 9"):
         simulate_sequence(arm, np.ones((2, 8)))
-    with pytest.raises(ValueError, match=r"\+1 \(pulled in\) or -1"):
-        solve(arm, np.ones(9), friction_direction=np.zeros(9))
+    for bad in (np.full(9, 1.5), np.full(9, np.nan)):
+        with pytest.raises(ValueError, match=r"in \[-1, 1\]: \+1 pulled in, -1 paid out"):
+            solve(arm, np.ones(9), friction_direction=bad)
     crushing = np.zeros(9)
     crushing[6:] = [300.0, 200.0, 150.0]  # 650 N through the tip section, EA = 612 N
     with pytest.raises(CollapseError, match=r"650 N pass through section 3 \(tip\).*"

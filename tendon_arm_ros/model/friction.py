@@ -54,3 +54,47 @@ def pull_direction(signal: np.ndarray, dead_band: float = 0.0) -> np.ndarray:
     """+1 (pulled in) / -1 (paid out) for every sample of a whole history ``signal``
     (T, n), by the rule of this module."""
     return PullDirection(dead_band).update(signal)
+
+
+#: the smallest tension (N) whose logarithm the stick state reads: a slack tendon carries
+#: no friction, and its state must not swing on the logarithm of a rounding-level tension
+STICK_TENSION_FLOOR_N = 0.1
+#: the smallest wrap (rad) the stick band is computed for: a straight tendon slides at once
+STICK_WRAP_FLOOR_RAD = 1e-3
+
+
+class StickSlipState:
+    """The friction state of each tendon along a live tension stream: a capstan that
+    sticks before it slides (the simulated device's plant).
+
+    The tension a tendon passes to its distal sections is ``T exp(-s mu Theta)`` with
+    ``s`` in [-1, 1]: ``s = +1`` while it slides toward its motor (pulled in), ``-1``
+    while it slides out, and in between it sticks in its spacers.  While it sticks the
+    distal tension holds, so ``s`` moves by ``d ln T / (mu Theta)`` as the motor-side
+    tension ``T`` changes; it slides again once ``T`` has moved through the band's width,
+    ``2 mu Theta T``.  A wobble of the motor's tension loop (a few 0.01 N) therefore
+    moves the distal tension by the same few 0.01 N, never by the whole band, whereas a
+    +-1 direction with a dead band flips the whole band on any wobble above it.  Along
+    a monotone history ``s`` is +-1, the rule of :class:`PullDirection`.
+
+    ``update(tensions, wrap)`` takes one sample (n,) and each tendon's wrap ``Theta``
+    (rad) in the current shape; the first sample counts as pulled in.
+    """
+
+    def __init__(self, coefficient: float) -> None:
+        if not coefficient >= 0.0:
+            raise ValueError(f"coefficient must be >= 0, got {coefficient!r}")
+        self.coefficient = float(coefficient)
+        self.state: np.ndarray | None = None  # s per tendon, in [-1, 1]
+        self._log_tension: np.ndarray | None = None
+
+    def update(self, tensions: np.ndarray, wrap: np.ndarray) -> np.ndarray:
+        log_t = np.log(np.maximum(np.asarray(tensions, dtype=float), STICK_TENSION_FLOOR_N))
+        if self.state is None or self._log_tension is None or self.coefficient == 0.0:
+            self.state = np.ones_like(log_t)  # without friction there is nothing to stick
+        else:
+            band = self.coefficient * np.maximum(np.asarray(wrap, dtype=float),
+                                                 STICK_WRAP_FLOOR_RAD)
+            self.state = np.clip(self.state + (log_t - self._log_tension) / band, -1.0, 1.0)
+        self._log_tension = log_t
+        return self.state.copy()

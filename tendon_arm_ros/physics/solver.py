@@ -278,15 +278,17 @@ def solve_many(arm: ArmParams, tensions: np.ndarray, initial: list[Shape | None]
                physics: PhysicsParams | None = None,
                friction_direction: np.ndarray | None = None) -> list[Shape]:
     """Solve a batch of tension sets (M, 9) together (one vectorised shot per Newton
-    iteration for all of them).  ``friction_direction`` (M, 9): +1 pulled in, -1 paid out."""
+    iteration for all of them).  ``friction_direction`` (M, 9): +1 pulled in, -1 paid out
+    (in between: sticking, the capstan partly reversed)."""
     t = check_tensions(arm, tensions).reshape(-1, arm.n_tendons)
     P = t.shape[0]
     fd = None
     if friction_direction is not None:
         fd = np.broadcast_to(np.asarray(friction_direction, dtype=float),
                              (P, arm.n_tendons)).copy()
-        if np.any(np.abs(fd) != 1.0):
-            raise ValueError("friction_direction entries must be +1 (pulled in) or -1 (paid out)")
+        if not np.all(np.abs(fd) <= 1.0):
+            raise ValueError("friction_direction entries must be in [-1, 1]: +1 pulled in, "
+                             "-1 paid out, in between sticking (a partly reversed capstan)")
     setup, physics = _setup_for(arm, physics)
     _check_collapse(setup, t, arm)
     tol = physics.solver.tolerance
@@ -400,7 +402,8 @@ def solve(arm: ArmParams, tensions: np.ndarray, initial: Shape | None = None,
 
     ``physics`` None -> parsed from ``arm.physics`` (every effect off when the arm
     has no ``physics:`` block).  ``initial`` warm-starts from a previous shape.
-    ``friction_direction`` (9,) +1 for a tendon being pulled in (default), -1 paid out.
+    ``friction_direction`` (9,) +1 for a tendon being pulled in (default), -1 paid out,
+    in between sticking (a partly reversed capstan).
     """
     t = np.asarray(tensions)
     if t.ndim != 1:

@@ -13,8 +13,9 @@ import numpy as np
 from .. import physics
 from ..hardware import protocol as p
 from ..hardware.controller import take_up_compliance
+from ..interfaces import TENDONS_PER_SECTION
 from ..model import kinematics as kin
-from ..model.friction import PullDirection
+from ..model.friction import StickSlipState
 from ..model.params import ArmParams
 
 DEFAULT_MARKER_STATIONS = np.array([[s, f] for s in (1, 2, 3) for f in (0.5, 1.0)])
@@ -85,30 +86,47 @@ class PhysicsShapeProvider(ModelShapeProvider):
     def __init__(self, arm: ArmParams, marker_stations: np.ndarray = DEFAULT_MARKER_STATIONS):
         super().__init__(arm, marker_stations)
         self._last: physics.Shape | None = None
+        self._last_sample: ShapeSample | None = None
         block = physics.PhysicsParams.from_arm(arm)
-        self._pull = PullDirection(block.friction_dead_band or self.FRICTION_DEADBAND_N)
-
-    # a tension change below this keeps each tendon's friction direction (the plant's
-    # tensions move by small amounts while holding; only a real reversal flips it)
-    FRICTION_DEADBAND_N = 0.05
+        # the plant's tendons stick in their spacers before they slide (a live tension
+        # loop wobbles by a few 0.01 N while it holds; that must not flip the capstan)
+        self._friction = StickSlipState(block.friction)
+        self.unconverged_solves = 0
 
     @property
     def friction_direction(self) -> np.ndarray | None:
-        """Per tendon +1 (pulled in) / -1 (paid out) at the last solve; None before it."""
-        return self._pull.direction
+        """Per tendon the friction state at the last solve: +1 sliding in (pulled),
+        -1 sliding out (paid out), in between sticking; None before the first solve."""
+        return self._friction.state
+
+    def _tendon_wraps(self) -> np.ndarray:
+        """Each tendon's wrap (rad) at its termination in the last converged shape."""
+        if self._last is None:
+            return np.zeros(p.N_CHANNELS)
+        ends = [int(np.flatnonzero(self._last.section == i)[-1])
+                for i in range(self.arm.n_sections)]
+        return np.repeat(self._last.wrap_angle[ends], TENDONS_PER_SECTION)
 
     def solve(self, tensions: np.ndarray) -> ShapeSample:
         t = np.maximum(np.asarray(tensions, dtype=float), 0.0)
         shape = physics.solve(self.arm, t, initial=self._last,
-                              friction_direction=self._pull.update(t))
-        if shape.converged:
-            self._last = shape
+                              friction_direction=self._friction.update(t, self._tendon_wraps()))
+        if not shape.converged and self._last_sample is not None:
+            # a solve that failed is the simulator's failure, not the arm's motion: the
+            # plant keeps its last shape (linearised from there) and says so
+            self.unconverged_solves += 1
+            last = self._last_sample
+            return ShapeSample(last.tensions, last.tendon_lengths, last.length_gradient,
+                               last.markers, last.tip_position, last.tip_quaternion, False)
         quat = kin.rotation_to_quaternion(shape.tip_rotation)
-        return ShapeSample(t, np.asarray(shape.tendon_lengths, dtype=float),
-                           self.length_gradient(t),
-                           np.asarray(shape.markers(self.marker_stations)),
-                           np.asarray(shape.tip_position, dtype=float), quat,
-                           bool(shape.converged))
+        sample = ShapeSample(t, np.asarray(shape.tendon_lengths, dtype=float),
+                             self.length_gradient(t),
+                             np.asarray(shape.markers(self.marker_stations)),
+                             np.asarray(shape.tip_position, dtype=float), quat,
+                             bool(shape.converged))
+        if shape.converged:
+            self._last, self._last_sample = shape, sample
+        return sample
 
     def reported_tensions(self, true_tensions: np.ndarray) -> np.ndarray:
         return np.asarray(physics.reported_tensions(self.arm, true_tensions), dtype=float)
