@@ -1,8 +1,9 @@
-"""``tendon-arm loop --quick``: the whole loop at small scale on the mock (hidden gravity
-and friction): the line and the helix (30 waypoints each) with the nominal model,
-recorded; the doctor on that recording and an identification session; both paths again
-with the doctor's model.  The measured improvement on each path is held against the one
-the diagnosis claimed on its own held-out samples."""
+"""``tendon-arm loop --quick``: the whole loop on the mock (hidden gravity and
+friction): the line and the helix (60 waypoints each; the smaller runs did not hold the
+claim, see ``quick_options``) with the nominal model, recorded; the doctor on that
+recording and an identification session; both paths again with the doctor's model.
+The measured improvement on each path is held against the one the diagnosis claimed on
+its own held-out samples."""
 
 from __future__ import annotations
 
@@ -15,10 +16,10 @@ import pytest
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 # The claim is the doctor's held-out RMS on the samples it read; the tracking adds what
-# the driver misses at the waypoint times on the mock (0.7-0.8 mm on a quiet machine,
-# more while the suite shares the two cores) and what the fitted model misses between
-# the samples it was fitted on and the paths it plans (measured on the full runs:
-# 1.00-1.10 mm claimed, 1.97-2.08 mm tracked on the line, 1.27-1.36 mm on the helix).
+# the driver misses at the waypoint times on the mock and what the fitted model misses
+# between the samples it was fitted on and the paths it plans (full runs on a quiet
+# machine: 0.93-0.97 mm claimed, 1.48-1.63 mm tracked on the line, 1.24-1.26 mm on the
+# helix; the suite's other processes share the two cores and add to it).
 AFTER_ALLOWANCE_MM = 2.5
 REDUCTION_ALLOWANCE_PCT = 15.0
 
@@ -47,13 +48,14 @@ def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(ros, tmp_path)
     assert "doctor's verdict: none" not in out, "the doctor found nothing on hidden physics"
     for path, (_before, after) in rows.items():
         assert after <= claimed_after + AFTER_ALLOWANCE_MM, (path, after, claimed_after)
-    # the share, on the helix: the line's execution error on the mock (about 1.5 mm over
-    # the 0.8-0.9 mm its fitted model misses it by quasi-statically) is about 17 points
-    # of its 9 mm, so its share sits 9-15 points under the claim (74-80 % against 88-90 %
-    # over this stop's runs); its millimetres are held above
-    before, after = rows["helix"]
-    measured_pct = 100.0 * (1.0 - after / before)
-    assert measured_pct >= claimed_pct - REDUCTION_ALLOWANCE_PCT, (measured_pct, claimed_pct)
+    # the share, on both paths: the claim is the doctor's own held-out reduction (88-90 %
+    # over the runs); the tracking sat 4-7 points under it on the line and 2-4 on the
+    # helix once the mock's tendons stuck before sliding (before that, the line's tip
+    # jumped whenever its tension loop wobbled and its share sat 9-15 points under)
+    for path, (before, after) in rows.items():
+        measured_pct = 100.0 * (1.0 - after / before)
+        assert measured_pct >= claimed_pct - REDUCTION_ALLOWANCE_PCT, (path, measured_pct,
+                                                                       claimed_pct)
     assert (tmp_path / "loop.png").stat().st_size > 10_000
     fitted = (tmp_path / "loop" / "fitted_arm.yaml").read_text()
     assert "gravity:" in fitted  # the hidden tilt and weight, named and exported
