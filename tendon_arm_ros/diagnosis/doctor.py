@@ -68,6 +68,10 @@ from .uncertainty import Z95, covariance_from_information
 DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
 LOAD_EFFECTS = ("gravity", "tip_load")
 SELECTIONS = ("conditional", "shortlist")
+#: forward-difference step of the fits' Jacobian, as a fraction of each parameter's scale
+#: (or of its value, when larger): large against the load fixed point's 1e-10 m stop,
+#: small against the curvature of the fit over one scale
+FD_STEP = 1e-4
 BEAM_REACH = 1.25  # first picks within this factor of the best held-out RMS are followed
 STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
 #: the worst share of the held-out pose groups, pooled: a model whose error there is above
@@ -521,14 +525,37 @@ class Doctor:
                                     / prior_sd[prior]])
             return r
 
+        last: dict[str, np.ndarray] = {}
+
+        def fun_kept(z: np.ndarray) -> np.ndarray:
+            last["z"], last["r"] = z.copy(), fun(z)
+            return last["r"]
+
+        def jac(z: np.ndarray) -> np.ndarray:
+            # forward differences with a step set by each parameter's scale: scipy's
+            # diff_step is relative to |x|, so a parameter at or near zero (a density on
+            # its bound, a small bias or load) got a step of 1e-15 and a column of
+            # rounding noise (a norm of 1160 where the derivative is 0.29): a collapsed
+            # interval, a misleading score and a stalled fit
+            r0 = last["r"] if "z" in last and np.array_equal(last["z"], z) else fun(z)
+            h = FD_STEP * np.maximum(scale, np.abs(z))
+            h = np.where(z + h <= hi, h, -h)  # inside the bounds
+            J = np.empty((r0.size, z.size))
+            for j in range(z.size):
+                zj = z.copy()
+                zj[j] += h[j]
+                J[:, j] = (fun(zj) - r0) / h[j]
+            return J
+
         def solve(x0: np.ndarray) -> Any:
             self._warm: dict = {}
+            last.clear()
             # off a bound: trf's bound scaling stalls a start sitting on one
             x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
             try:
-                return least_squares(fun, x0, bounds=(lo, hi), x_scale=scale, method="trf",
-                                     loss=self.loss, f_scale=3.0 * sigma,
-                                     diff_step=1e-6, max_nfev=60 * (len(params) + 1),
+                return least_squares(fun_kept, x0, jac=jac, bounds=(lo, hi), x_scale=scale,
+                                     method="trf", loss=self.loss, f_scale=3.0 * sigma,
+                                     max_nfev=60 * (len(params) + 1),
                                      xtol=1e-10, ftol=1e-10)
             except (ArmParamsError, ValueError, FloatingPointError) as exc:
                 self._say(f"  fit of {'+'.join(names)} failed from {x0}: {exc}")
