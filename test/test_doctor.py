@@ -276,9 +276,13 @@ def test_tension_noise_is_estimated_from_second_differences():
     assert estimate_tension_noise(exact.tensions) == 0.0
 
 
-def test_friction_behind_noisy_load_cells_needs_the_dead_band(monkeypatch):
-    """Every noisy sample of a hold would flip the friction direction and average the
-    effect out; the doctor's dead band (5 sigma of the cells' noise) keeps it."""
+def test_friction_behind_noisy_load_cells_is_found_with_or_without_the_dead_band(
+        monkeypatch):
+    """Noisy cells: under the +-1 friction direction every noisy sample of a hold
+    flipped it and averaged the effect out, which the doctor's dead band (5 sigma of the
+    cells' noise) prevented.  Under the stick law a noisy sample moves a tendon's state
+    by its own share of the stick band only, so the fit needs no dead band; the doctor
+    still filters the noise below it, and both fits find mu."""
     import tendon_arm_ros.diagnosis.doctor as doctor_module
 
     rec = _noisy_friction_recording(0.1, 0.05)
@@ -292,9 +296,11 @@ def test_friction_behind_noisy_load_cells_needs_the_dead_band(monkeypatch):
     assert band == pytest.approx(5 * 0.05, rel=0.2)
 
     monkeypatch.setattr(doctor_module, "FRICTION_DEAD_BAND_SIGMAS", 0.0)
-    blind = Doctor(["friction"], settle=False).fit(rec, nominal_arm())
-    fit = next(f for f in blind.diagnosis_.findings if f.effect == "friction")
-    assert fit.heldout_rms_m > 2 * chosen.heldout_rms_m
+    unfiltered = Doctor(["friction"], settle=False).fit(rec, nominal_arm())
+    fit = next(f for f in unfiltered.diagnosis_.findings if f.effect == "friction")
+    assert "dead_band" not in unfiltered.diagnosis_.final_model["effects"]["friction"]
+    assert fit.parameters["coefficient"] == pytest.approx(0.1, rel=0.05)
+    assert fit.heldout_rms_m < 1.1 * chosen.heldout_rms_m
 
 
 def test_equal_biases_on_the_stiff_base_section_get_a_wide_honest_interval():

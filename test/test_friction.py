@@ -58,16 +58,18 @@ def _rod(arm, tensions, mu, direction, moment_law="compressed"):
 
 def _augmented_section_ends(arm, tensions, mu, direction, sub_arcs=None):
     """Section end positions (n, 3) and rotations (n, 3, 3) of the augmented model with
-    each tendon's pull direction set by its history: the sample before moves every
-    tension against ``direction`` (10 %), so the case's sample rises where d = +1."""
+    each tendon's pull direction set by its history: the samples before move every
+    tension against ``direction`` by a factor of 3 (more than the stick band's
+    exp(2 mu Theta), so the tendon slides), so the case's sample rises where d = +1."""
     effects = {"friction": {"coefficient": mu}}
     if sub_arcs is not None:
         effects["numerics"] = {"sub_arcs": sub_arcs}
     model = AugmentedModel(arm.with_variant("consistent"), effects)
     t = np.ravel(tensions)
-    before = t * (1.0 - 0.1 * np.ravel(direction))
-    bb = model.backbone(np.stack([before, t]), stations=[1.0])
-    return bb.position[1, 1:], bb.rotation[1, 1:]
+    d = np.ravel(direction)
+    far = np.where(d > 0, t / 3.0, 3.0 * t)
+    bb = model.backbone(np.stack([t, far, t]), stations=[1.0])
+    return bb.position[-1, 1:], bb.rotation[-1, 1:]
 
 
 def test_rod_friction_matches_the_golden_cases(arm, cases):

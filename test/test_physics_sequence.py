@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tendon_arm_ros.model.friction import StickSlipState
 from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import (
     CollapseError,
@@ -16,6 +17,7 @@ from tendon_arm_ros.physics import (
     simulate_sequence,
     simulate_sequences,
     solve,
+    tendon_wraps,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,9 +82,12 @@ def test_friction_with_gravity_sequence_is_warm_started(arm):
     shapes = simulate_sequence(arm, seq, physics=physics)
     assert all(s.converged for s in shapes)
     assert all("warm" in s.message for s in shapes[1:])
-    # each shape is the solve of its own sample with its own friction direction
-    d = friction_directions(seq)
+    # each shape is the solve of its own sample with its own friction state (the stick
+    # state of its tension history, with each tendon's wrap in the shape before)
+    stick = StickSlipState(0.1)
     k = 5
+    d = [stick.update(seq[j], tendon_wraps(shapes[j - 1] if j else None, arm.n_sections))
+         for j in range(k + 1)]
     direct = solve(arm, seq[k], physics=physics, friction_direction=d[k])
     assert np.abs(direct.positions - shapes[k].positions).max() <= 2e-6
     # the capstan loss is visible in the wrap angle
@@ -136,3 +141,30 @@ def test_batched_sequences_match_one_by_one(arm):
             assert np.abs(s1.positions - s2.positions).max() <= 2e-6
     with pytest.raises(ValueError, match=r"sequences must be \(R, T, 9\)"):
         simulate_sequences(arm, a)
+
+
+def test_a_reversal_smaller_than_the_stick_band_leaves_the_tendon_sticking(arm):
+    """Up to a hold, then back by 1-2 % (less than 2 mu Theta T): the simulator's tendons stick
+    (its state between -1 and +1, the tip between the loading and unloading branches);
+    the augmented model, by the same rule, agrees with it along the way."""
+    from tendon_arm_ros.model.augmented import AugmentedModel
+
+    mu = 0.2
+    hold = np.full(9, 2.0)
+    hold[[0, 3, 6]] = [80.0, 50.0, 30.0]  # one bending plane, wraps 0.14-0.35 rad
+    seq = np.vstack([hold * f for f in (0.25, 0.5, 0.75, 1.0, 0.99, 0.98, 0.5, 0.25)])
+    physics = PhysicsParams.from_dict({"friction": {"coefficient": mu}})
+    shapes = simulate_sequence(arm, seq, physics=physics)
+    stick = StickSlipState(mu)
+    states = np.array([stick.update(seq[j], tendon_wraps(shapes[j - 1] if j else None,
+                                                         arm.n_sections))[[0, 3, 6]]
+                       for j in range(len(seq))])
+    assert np.all(states[:4] == 1.0)
+    assert np.all((states[4] < 1.0) & (states[4] > states[5]) & (states[5] > -1.0))
+    assert np.all(states[-2:] == -1.0)  # halved: slid out
+    model = AugmentedModel(arm.with_variant("consistent"), {"friction": {"coefficient": mu}})
+    tips = model.tip_pose(seq).position
+    rod = np.array([s.tip_position for s in shapes])
+    # 0.2-14 um here (the model's wrap is its constant-curvature shape's, the rod's its
+    # own); a +-1 direction would miss the sticking samples by the hysteresis
+    assert np.abs(tips - rod).max() < 5e-5, np.abs(tips - rod).max(axis=1)

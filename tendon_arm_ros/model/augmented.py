@@ -47,7 +47,7 @@ from .effect_specs import (
     Key,
     as_vector,
 )
-from .friction import PullDirection, pull_direction
+from .friction import PullDirection, StickSlipState, pull_direction
 from .measurement import measured_markers, parse_measurement
 from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
 
@@ -203,6 +203,7 @@ class _History:
 
     backlash_state: np.ndarray | None = None
     pull: PullDirection | None = None
+    stick: StickSlipState | None = None
 
 
 class AugmentedModel:
@@ -368,19 +369,34 @@ class AugmentedModel:
         )
 
     def _pull_directions(self, arm: ArmParams, t: np.ndarray, streaming: bool) -> np.ndarray:
-        """(T, 9) +1 pulled in / -1 paid out, from the tension history (``direction:
-        tension``: a tendon whose tension rises is being pulled in) or from its path
-        length (``direction: length``)."""
+        """(T, 9) friction states from the history.  ``direction: tension``: a tendon
+        sticks before it slides (:class:`StickSlipState`; +1 sliding in while its tension
+        rises, -1 out while it falls, in between for the first ``2 mu Theta T`` after a
+        reversal), ``Theta`` its wrap in the constant-curvature shape of ``t``;
+        ``direction: length``: +1 / -1 as its path shortens / lengthens (a
+        displacement-driven arm's tension is not known)."""
         h = self._history
-        if self.values.friction_direction == "length":
+        v = self.values
+        if v.friction_direction == "length":
             signal = -kin.tendon_lengths(arm, t, variant="consistent")  # shortening = rising
-        else:
-            signal = t
-        pull = h.pull if streaming and h.pull is not None else \
-            PullDirection(self.values.friction_dead_band)
-        sigma = pull.update(signal)
+            pull = h.pull if streaming and h.pull is not None else \
+                PullDirection(v.friction_dead_band)
+            sigma = pull.update(signal)
+            if streaming:
+                h.pull = pull
+            return sigma
+        owner = np.repeat(np.arange(arm.n_sections), TENDONS_PER_SECTION)
+        # the bending angle per section (eqs. (5)-(15)); unchecked: the doctor's smooth
+        # problem passes corrected readings below zero
+        t3 = t.reshape(t.shape[0], arm.n_sections, TENDONS_PER_SECTION)
+        b = kin.bending_vectors(arm, t3, kin.arc_lengths(arm, t3))
+        bend = np.hypot(b[..., 0], b[..., 1]) / arm.effective_bending_stiffness  # (T, n)
+        wraps = np.cumsum(bend, axis=1)[:, owner]
+        stick = h.stick if streaming and h.stick is not None else \
+            StickSlipState(v.friction, v.friction_dead_band)
+        sigma = stick.update(t, wraps)
         if streaming:
-            h.pull = pull
+            h.stick = stick
         return sigma
 
     def _shape(self, t: np.ndarray, fractions: list[np.ndarray]):

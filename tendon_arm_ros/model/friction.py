@@ -64,8 +64,9 @@ STICK_WRAP_FLOOR_RAD = 1e-3
 
 
 class StickSlipState:
-    """The friction state of each tendon along a live tension stream: a capstan that
-    sticks before it slides (the simulated device's plant).
+    """The friction state of each tendon along a tension history: a capstan that sticks
+    before it slides.  One rule for every model with tension-driven friction (the
+    Cosserat simulator's sequences, the simulated device's plant, the augmented model).
 
     The tension a tendon passes to its distal sections is ``T exp(-s mu Theta)`` with
     ``s`` in [-1, 1]: ``s = +1`` while it slides toward its motor (pulled in), ``-1``
@@ -74,27 +75,50 @@ class StickSlipState:
     tension ``T`` changes; it slides again once ``T`` has moved through the band's width,
     ``2 mu Theta T``.  A wobble of the motor's tension loop (a few 0.01 N) therefore
     moves the distal tension by the same few 0.01 N, never by the whole band, whereas a
-    +-1 direction with a dead band flips the whole band on any wobble above it.  Along
-    a monotone history ``s`` is +-1, the rule of :class:`PullDirection`.
+    +-1 direction (:class:`PullDirection`) flips the whole band on any change above its
+    dead band.  Along a monotone history ``s`` is +-1, the rule of
+    :class:`PullDirection`.
 
-    ``update(tensions, wrap)`` takes one sample (n,) and each tendon's wrap ``Theta``
-    (rad) in the current shape; the first sample counts as pulled in.
+    ``dead_band`` (N) filters a *measured* tension first (a play of that half-width:
+    load-cell noise below it moves nothing), for models that read recorded tensions.
+    ``update(tensions, wrap)`` takes the next samples (T, n) or one sample (n,) and each
+    tendon's wrap ``Theta`` (rad) at them, in the same shape; the state carries over
+    between calls.  The first sample counts as pulled in (tensioned from slack).
     """
 
-    def __init__(self, coefficient: float) -> None:
+    def __init__(self, coefficient: float, dead_band: float = 0.0) -> None:
         if not coefficient >= 0.0:
             raise ValueError(f"coefficient must be >= 0, got {coefficient!r}")
+        if not dead_band >= 0.0:
+            raise ValueError(f"dead_band must be >= 0, got {dead_band!r}")
         self.coefficient = float(coefficient)
+        self.dead_band = float(dead_band)
         self.state: np.ndarray | None = None  # s per tendon, in [-1, 1]
+        self._reference: np.ndarray | None = None  # the tension after the noise play
         self._log_tension: np.ndarray | None = None
 
     def update(self, tensions: np.ndarray, wrap: np.ndarray) -> np.ndarray:
-        log_t = np.log(np.maximum(np.asarray(tensions, dtype=float), STICK_TENSION_FLOOR_N))
-        if self.state is None or self._log_tension is None or self.coefficient == 0.0:
-            self.state = np.ones_like(log_t)  # without friction there is nothing to stick
-        else:
-            band = self.coefficient * np.maximum(np.asarray(wrap, dtype=float),
-                                                 STICK_WRAP_FLOOR_RAD)
-            self.state = np.clip(self.state + (log_t - self._log_tension) / band, -1.0, 1.0)
-        self._log_tension = log_t
-        return self.state.copy()
+        t = np.asarray(tensions, dtype=float)
+        rows = np.atleast_2d(t)
+        wraps = np.broadcast_to(np.atleast_2d(np.asarray(wrap, dtype=float)), rows.shape)
+        out = np.empty_like(rows)
+        db = self.dead_band
+        for k in range(rows.shape[0]):
+            x = rows[k]
+            if self.state is None or self._reference is None or self._log_tension is None:
+                self._reference = x.copy()
+                self._log_tension = np.log(np.maximum(x, STICK_TENSION_FLOOR_N))
+                self.state = np.ones_like(x)
+            else:
+                if db > 0.0:
+                    self._reference = np.clip(self._reference, x - db, x + db)
+                else:
+                    self._reference = x
+                log_t = np.log(np.maximum(self._reference, STICK_TENSION_FLOOR_N))
+                if self.coefficient > 0.0:
+                    band = self.coefficient * np.maximum(wraps[k], STICK_WRAP_FLOOR_RAD)
+                    self.state = np.clip(self.state + (log_t - self._log_tension) / band,
+                                         -1.0, 1.0)
+                self._log_tension = log_t
+            out[k] = self.state
+        return out.reshape(t.shape)

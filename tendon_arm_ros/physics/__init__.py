@@ -7,6 +7,7 @@ from .sequence import (
     reported_tensions,
     simulate_sequence,
     simulate_sequences,
+    tendon_wraps,
 )
 from .solver import CollapseError, Shape, SolverState, solve, solve_many
 
@@ -23,4 +24,5 @@ __all__ = [
     "simulate_sequences",
     "solve",
     "solve_many",
+    "tendon_wraps",
 ]

@@ -3,19 +3,20 @@
 Friction makes history matter.  Each tendon loses (or gains) tension along its
 path like a rope on a capstan, ``tau(s) = tau_base exp(-d mu wrap(s))``, where
 ``wrap(s)`` is the bending angle accumulated from the base and ``d = +1`` while
-the tendon is being pulled in (friction opposes the motion toward the motor:
-less tension reaches the distal sections), ``d = -1`` while it is paid out.
-The direction of each tendon is read from its commanded tension: increased
-since the previous sample -> pulled in, decreased -> paid out, unchanged ->
-the previous direction.  The first sample counts as pulled in (the tendons
-were tensioned from slack).
+the tendon slides in (friction opposes the motion toward the motor: less tension
+reaches the distal sections), ``d = -1`` while it slides out, and in between while it
+sticks: the state of :class:`tendon_arm_ros.model.friction.StickSlipState`, read from
+the commanded tension and the tendon's wrap in the previous shape (a reversal takes
+``2 mu wrap T`` of tension change to slide the other way).  The first sample counts as
+pulled in (the tendons were tensioned from slack).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..model.friction import pull_direction
+from ..interfaces import TENDONS_PER_SECTION
+from ..model.friction import StickSlipState, pull_direction
 from ..model.kinematics import check_tensions
 from ..model.params import ArmParams
 from .params import PhysicsParams
@@ -29,6 +30,15 @@ def friction_directions(tension_sequence: np.ndarray, dead_band: float = 0.0) ->
     if t.ndim != 2:
         raise ValueError(f"tension_sequence must be (T, 9), got shape {t.shape}")
     return pull_direction(t, dead_band)
+
+
+def tendon_wraps(shape: Shape | None, n_sections: int) -> np.ndarray:
+    """Each tendon's wrap (rad): the bending angle accumulated from the base to its
+    termination in ``shape`` (zeros without one)."""
+    if shape is None:
+        return np.zeros(TENDONS_PER_SECTION * n_sections)
+    ends = [int(np.flatnonzero(shape.section == i)[-1]) for i in range(n_sections)]
+    return np.repeat(shape.wrap_angle[ends], TENDONS_PER_SECTION)
 
 
 def felt_tensions(tension_sequence: np.ndarray, physics: PhysicsParams) -> np.ndarray:
@@ -48,12 +58,13 @@ def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
     t = felt_tensions(check_tensions(arm, tension_sequence).reshape(-1, arm.n_tendons), physics)
-    directions = friction_directions(t, physics.friction_dead_band)
+    friction = StickSlipState(physics.friction, physics.friction_dead_band)
     shapes: list[Shape] = []
     previous: Shape | None = None
     for k in range(t.shape[0]):
+        direction = friction.update(t[k], tendon_wraps(previous, arm.n_sections))
         previous = solve(arm, t[k], initial=previous, physics=physics,
-                         friction_direction=directions[k])
+                         friction_direction=direction)
         shapes.append(previous)
     return shapes
 
@@ -71,12 +82,15 @@ def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
     seqs = np.stack([felt_tensions(s, physics) for s in seqs])
-    directions = np.stack([friction_directions(s, physics.friction_dead_band) for s in seqs])
+    friction = [StickSlipState(physics.friction, physics.friction_dead_band) for _ in range(R)]
     out: list[list[Shape]] = [[] for _ in range(R)]
     previous: list[Shape | None] = [None] * R
     for k in range(T):
+        directions = np.stack([friction[r].update(seqs[r, k],
+                                                  tendon_wraps(previous[r], arm.n_sections))
+                               for r in range(R)])
         previous = solve_many(arm, seqs[:, k], initial=previous, physics=physics,
-                              friction_direction=directions[:, k])
+                              friction_direction=directions)
         for r in range(R):
             out[r].append(previous[r])
     return out

@@ -13,7 +13,6 @@ import numpy as np
 from .. import physics
 from ..hardware import protocol as p
 from ..hardware.controller import take_up_compliance
-from ..interfaces import TENDONS_PER_SECTION
 from ..model import kinematics as kin
 from ..model.friction import StickSlipState
 from ..model.params import ArmParams
@@ -99,18 +98,11 @@ class PhysicsShapeProvider(ModelShapeProvider):
         -1 sliding out (paid out), in between sticking; None before the first solve."""
         return self._friction.state
 
-    def _tendon_wraps(self) -> np.ndarray:
-        """Each tendon's wrap (rad) at its termination in the last converged shape."""
-        if self._last is None:
-            return np.zeros(p.N_CHANNELS)
-        ends = [int(np.flatnonzero(self._last.section == i)[-1])
-                for i in range(self.arm.n_sections)]
-        return np.repeat(self._last.wrap_angle[ends], TENDONS_PER_SECTION)
-
     def solve(self, tensions: np.ndarray) -> ShapeSample:
         t = np.maximum(np.asarray(tensions, dtype=float), 0.0)
         shape = physics.solve(self.arm, t, initial=self._last,
-                              friction_direction=self._friction.update(t, self._tendon_wraps()))
+                              friction_direction=self._friction.update(
+                                  t, physics.tendon_wraps(self._last, self.arm.n_sections)))
         if not shape.converged and self._last_sample is not None:
             # a solve that failed is the simulator's failure, not the arm's motion: the
             # plant keeps its last shape (linearised from there) and says so
