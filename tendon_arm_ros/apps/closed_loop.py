@@ -46,6 +46,7 @@ from .demo import (
     DemoError,
     DemoOptions,
     JobResult,
+    _call_driver,
     _Recorder,
     _recover_driver,
     _run_job,
@@ -216,10 +217,7 @@ def _set_motors(rec: _Recorder, stack, on: bool, log) -> None:
     """The driver's ``enable`` service (SetBool), as an operator calls it."""
     from std_srvs.srv import SetBool
 
-    _wait(rec.enable.service_is_ready, 10.0, f"the driver's {rec.enable.srv_name}", stack)
-    future = rec.enable.call_async(SetBool.Request(data=on))
-    _wait(future.done, 10.0, f"the driver's {rec.enable.srv_name}", stack)
-    result = future.result()
+    result = _call_driver(rec.enable, SetBool.Request(data=on), stack)
     if not result.success:
         raise DemoError(f"{rec.enable.srv_name} ({on}) refused: {result.message}")
     log(f"{rec.enable.srv_name} ({on}): {result.message}")
@@ -447,14 +445,21 @@ def plot(result: LoopResult, output: Path) -> Path:
     output.parent.mkdir(parents=True, exist_ok=True)
     n = len(result.before.jobs)
     fig, axes = plt.subplots(n, 3, figsize=(15, 4.8 * n), squeeze=False)
-    for row, b, a in zip(axes, result.before.jobs, result.after.jobs, strict=True):
+    for k, (row, b, a) in enumerate(zip(axes, result.before.jobs, result.after.jobs,
+                                        strict=True)):
+        keep = result.scored(k)  # the printed table's waypoints, so the numbers agree
         for ax, (i, j, view) in zip(row[:2], [(0, 1, "top (x-y)"), (0, 2, "side (x-z)")],
                                     strict=True):
             ax.plot(b.targets[:, i], b.targets[:, j], "k--", lw=1, label="requested")
             ax.plot(b.measured[:, i], b.measured[:, j], "C3.-", ms=3, lw=0.8,
-                    label=f"measured, nominal model ({result.before.rms_m(b) * 1e3:.1f} mm)")
+                    label="measured, nominal model "
+                          f"({result.before.rms_m(b, keep) * 1e3:.1f} mm)")
             ax.plot(a.measured[:, i], a.measured[:, j], "C2.-", ms=3, lw=0.8,
-                    label=f"measured, doctor's model ({result.after.rms_m(a) * 1e3:.1f} mm)")
+                    label="measured, doctor's model "
+                          f"({result.after.rms_m(a, keep) * 1e3:.1f} mm)")
+            if not keep.all():
+                ax.plot(b.targets[~keep, i], b.targets[~keep, j], "kx", ms=5,
+                        label=f"outside the workspace, not scored ({int((~keep).sum())})")
             ax.set_xlabel("xyz"[i] + " (m)")
             ax.set_ylabel("xyz"[j] + " (m)")
             ax.set_aspect("equal", adjustable="datalim")
@@ -464,6 +469,9 @@ def plot(result: LoopResult, output: Path) -> Path:
         ax = row[2]
         ax.plot(b.times, result.before.errors(b) * 1e3, "C3-", label="nominal model")
         ax.plot(a.times, result.after.errors(a) * 1e3, "C2-", label="doctor's model")
+        if not keep.all():
+            ax.plot(a.times[~keep], result.after.errors(a)[~keep] * 1e3, "kx", ms=5,
+                    label="outside the workspace, not scored")
         ax.set_xlabel("time from the trajectory start (s)")
         ax.set_ylabel("tip error at the waypoint (mm)")
         ax.grid(True, alpha=0.3)

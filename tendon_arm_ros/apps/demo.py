@@ -417,16 +417,21 @@ def _plan_only(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray, log
     return ReachReport(name, targets, np.linalg.norm(planned - targets, axis=1))
 
 
+def _call_driver(client, request, stack: Stack | None, timeout_s: float = 10.0):
+    """One call of a driver service, waiting for it as an operator's client does."""
+    _wait(client.service_is_ready, timeout_s, f"the driver's {client.srv_name}", stack)
+    future = client.call_async(request)
+    _wait(future.done, timeout_s, f"the driver's {client.srv_name}", stack)
+    return future.result()
+
+
 def _recover_driver(rec: _Recorder, stack: Stack, log) -> None:
     """reset_fault (a latched fault turns the motors off) and enable the motors again."""
     from std_srvs.srv import SetBool, Trigger
 
     for client, request in ((rec.reset_fault, Trigger.Request()),
                             (rec.enable, SetBool.Request(data=True))):
-        _wait(client.service_is_ready, 10.0, f"the driver's {client.srv_name}", stack)
-        future = client.call_async(request)
-        _wait(future.done, 10.0, f"the driver's {client.srv_name}", stack)
-        log(f"{client.srv_name}: {future.result().message}")
+        log(f"{client.srv_name}: {_call_driver(client, request, stack).message}")
 
 
 def plot(result: DemoResult, output: Path) -> Path:
