@@ -204,3 +204,24 @@ def test_effect_names_are_the_issue_names():
                             "nonconstant_curvature", "stiffness", "load_cell_bias",
                             "load_cell_gain", "routing_radius", "coupling", "axial_compliance",
                             "backlash")
+
+
+def test_helical_tendons_twist_the_arm_as_the_rod_does(arm):
+    """Helically routed tendons pull along their helix: the torque r^2 h t of each one
+    twists the sections (the rod's p x t term).  Against the Cosserat simulator the
+    augmented model converges with its sub-arcs; without that torque it stalls at
+    3.4e-5 m on these poses (0.9 mm at worst on the prover's schedule)."""
+    physics = pytest.importorskip("tendon_arm_ros.physics")
+    a = arm.with_variant("consistent")
+    rng = np.random.default_rng(3)
+    t = np.zeros((6, 9))
+    for i in range(6):
+        t[i, rng.choice(9, 3, replace=False)] = rng.uniform(5.0, 40.0, 3)
+    block = {"torsion": {"helix_rate": [-1.3, 0.2, -0.5]}}
+    shapes = physics.simulate_sequence(
+        a, t, physics=physics.PhysicsParams.from_dict(block, n_sections=3))
+    rod = np.stack([s.markers(STATIONS) for s in shapes])
+    err = {sub: float(np.abs(AugmentedModel(a, {**block, "numerics": {"sub_arcs": sub}})
+                             .markers(t, STATIONS) - rod).max()) for sub in (16, 64)}
+    assert err[64] < 5e-6, err  # measured 1.4e-6 m
+    assert err[64] < 0.3 * err[16], err  # converging, not stalled at a modelling gap
