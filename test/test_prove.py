@@ -17,6 +17,7 @@ from tendon_arm_ros.diagnosis.prove import (
     plan_trials,
     prove,
     report_json,
+    run_trial,
 )
 from tendon_arm_ros.model.params import load_arm
 
@@ -127,3 +128,16 @@ def test_excess_reduction_is_measured_above_the_noise_floor():
     assert half.excess_reduction == pytest.approx(0.5)
     assert math.isnan(result(0.5e-3, 0.5e-3, 0.6e-3).excess_reduction)  # within the floor
     assert result(2e-3, 2e-3, math.nan).excess_reduction == pytest.approx(0.0)
+
+
+def test_an_estimate_moved_by_the_arm_files_errors_stays_inside_its_interval():
+    """The doctor holds B and the tendon radii at the arm file's values; the prover's
+    truth has them off by 0.1 % (the file's tolerance is 0.5 %).  Here (trial 59 of the
+    default run: an EI taper of 0.23 on section 1) that moves the estimate by 5.7 of its
+    statistical standard errors, over any noise draw: the interval must carry what the
+    tolerance allows, and still tell the taper from none."""
+    r = run_trial(TrialSpec(59, 38421533, ("nonconstant_curvature",), 2.573e-4))
+    assert r.correct, r.verdict
+    assert all(r.recovered.values()), r.checks
+    lo = r.checks["ei_gradient_1"][2]  # [truth, estimate, low, high]
+    assert lo > 0.0, r.checks  # still a taper, not "anything"

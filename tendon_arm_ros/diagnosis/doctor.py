@@ -637,9 +637,18 @@ class Doctor:
 
     def _nuisance_intervals(self, f: Finding) -> None:
         """Widen ``f``'s intervals by what the arm file's own tolerance allows: B and the
-        tendon radii of every section are uncertain by ``arm_tolerance`` (relative), and
-        whatever of the fitted effect trades off against them is uncertain too
-        (linearised marginal covariance with a Gaussian prior on the nuisances)."""
+        tendon radii of every section are uncertain by ``arm_tolerance`` (relative, one
+        standard deviation), and whatever of the fitted effect trades off against them
+        is uncertain too.
+
+        The fit holds B and the radii at the arm file's values, so a nuisance error
+        ``dc`` moves its estimate by ``-(Je^T Je)^-1 Je^T Jc dc``: that spread, added in
+        quadrature to the statistical half-width, is the interval of the estimate the
+        doctor reports.  (The linearised marginal of a joint fit, which lets the data
+        learn the nuisances, is kept as a floor: it described a fit the doctor does not
+        make, and came out up to 20 times narrower: prove trial 59, a non-constant
+        curvature 5.7 standard errors off over 8 noise draws, its cause the prover's
+        0.1 % errors in B and the radii.)"""
         if f.sol is None or self.arm_tolerance <= 0:
             return
         arm, n = self.arm_, self.arm_.n_sections
@@ -675,11 +684,20 @@ class Doctor:
         A = J.T @ J / sigma2
         A[p:, p:] += np.eye(Jc.shape[1]) / self.arm_tolerance ** 2
         cov = covariance_from_information(A)[:p, :p]
-        half = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        half_joint = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        sensitivity = covariance_from_information(Je.T @ Je) @ (Je.T @ Jc)  # (p, m)
+        half_fixed = Z95 * self.arm_tolerance * np.sqrt(np.sum(sensitivity ** 2, axis=1))
+        bounds = {q.name: q.bounds for n in f.names for q in EFFECTS[n].parameters(arm)}
         for k, name in enumerate(f.parameters):
             v = f.parameters[name]
             lo, hi = f.intervals[name]
-            f.intervals[name] = [float(min(lo, v - half[k])), float(max(hi, v + half[k]))]
+            half = max(half_joint[k], math.hypot(max(v - lo, hi - v), half_fixed[k]))
+            if not math.isfinite(half):
+                continue
+            b_lo, b_hi = bounds.get(name, (-math.inf, math.inf))
+            # an interval does not reach past what the parameter can be (a density < 0)
+            f.intervals[name] = [float(max(min(lo, v - half), min(b_lo, lo))),
+                                 float(min(max(hi, v + half), max(b_hi, hi)))]
 
     def _slack_free_intervals(self, effects: list[Effect], sol: Any, rows: np.ndarray,
                               history: bool, scale: np.ndarray) -> np.ndarray:
