@@ -135,6 +135,8 @@ def test_bad_inputs_give_clear_errors(tmp_path, capsys):
     assert "missing.csv" in capsys.readouterr().err
     assert main(["diagnose", str(good), "--arm", str(arm_path), "--effects", "wind"]) == 2
     assert "unknown effect 'wind'" in capsys.readouterr().err
+    assert main(["diagnose", str(good), "--arm", str(arm_path), "--arm-tolerance", "-0.1"]) == 2
+    assert "arm_tolerance must be a relative uncertainty" in capsys.readouterr().err
     with pytest.raises(DiagnosisError, match="pose groups"):
         Doctor(FAST).fit(rec.select(rec.pose_groups() < 2), nominal_arm())
     with pytest.raises(DiagnosisError, match="ArmParams"):
@@ -354,3 +356,17 @@ def test_a_large_negative_bias_is_reached_through_the_smooth_problem():
     for n, b in zip(names[3:], bias[3:], strict=True):  # sections 2 and 3: seen
         lo, hi = chosen.intervals[n]
         assert lo <= b <= hi, (n, b, chosen.intervals[n])
+
+
+def test_the_arm_files_tolerance_widens_the_intervals():
+    """The fit holds B and the tendon radii at the arm file's values; what their
+    tolerance allows moves the estimate, and the intervals carry it."""
+    rec = recording_with({"plane_offset": {"offset": [0.0, 0.1, 0.0]}}, seed=4)
+    widths = {}
+    for tol in (0.0, 0.005, 0.02):
+        d = Doctor(["plane_offset"], arm_tolerance=tol).fit(rec, nominal_arm()).diagnosis_
+        f = next(f for f in d.to_dict()["findings"] if f["accepted"])
+        widths[tol] = np.array([hi - lo for lo, hi in f["intervals"].values()])
+    assert np.all(widths[0.0] <= widths[0.005] * (1 + 1e-9)), widths
+    assert np.all(widths[0.005] <= widths[0.02] * (1 + 1e-9)), widths
+    assert np.any(widths[0.02] > 1.5 * widths[0.0]), widths

@@ -418,6 +418,10 @@ class Doctor:
         self.max_fit_samples = max_fit_samples if max_fit_samples is not None else \
             (400 if selection == "shortlist" else 200)
         self.max_load_fit_samples = max_load_fit_samples
+        if not (math.isfinite(arm_tolerance) and 0.0 <= arm_tolerance < 1.0):
+            raise ValueError("arm_tolerance must be a relative uncertainty in [0, 1) "
+                             f"(0.005: B and the tendon radii known to 0.5 %), got "
+                             f"{arm_tolerance!r}")
         self.arm_tolerance = arm_tolerance
         self.extra_noise_factor = extra_noise_factor
         self.settle = settle
