@@ -692,8 +692,9 @@ def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
 # ---------------------------------------------------------------------- the action
 def _send_goal(rig: Rig, traj: JointTrajectory, feedback: list | None = None, **goal_fields):
     """Send a FollowTensionTrajectory goal; (goal handle, result future)."""
-    from rclpy.action import ActionClient
     from tendon_arm_interfaces.action import FollowTensionTrajectory
+
+    from tendon_arm_ros.nodes.action_client import SafeActionClient as ActionClient
 
     client = getattr(rig, "_follow", None) or ActionClient(
         rig.node, FollowTensionTrajectory, "follow_tension_trajectory")

@@ -154,8 +154,11 @@ def _goal(points: list[list[float]], path_tolerance: float = 0.0, names=JOINTS):
 
 @pytest.fixture
 def follower(ros):
-    from rclpy.action import ActionClient
+    # rclpy (Jazzy) can drop a fast answer sent before its request is registered
+    # (nodes/action_client.py); the package's client closes that race
     from tendon_arm_interfaces.action import FollowTensionTrajectory
+
+    from tendon_arm_ros.nodes.action_client import SafeActionClient as ActionClient
 
     server_node = ros.node("follower", namespace="/tendon_arm")
     server = LaggingFollower(server_node)
