@@ -32,10 +32,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--no-settle", action="store_true",
                    help="fit every sample (default: only the settled second half of each "
                         "schedule segment, when the recording holds its poses)")
-    d.add_argument("--arm-tolerance", type=float, default=0.005, metavar="REL",
-                   help="relative uncertainty of the arm file's B and tendon radii (default "
-                        "0.005): a rescaling within it is no finding, and the parameter "
-                        "intervals carry what it allows; lower it for a calibrated arm")
+    d.add_argument("--arm-tolerance", type=float, default=None, metavar="REL",
+                   help="relative uncertainty of the arm file's B and tendon radii (default: "
+                        "the doctor's, 0.005): a rescaling within it is no finding, and the "
+                        "parameter intervals carry what it allows; lower it for a calibrated "
+                        "arm")
     d.add_argument("--quiet", action="store_true", help="no progress on stderr")
     d.set_defaults(func=run_diagnose)
 
@@ -76,7 +77,8 @@ def run_diagnose(args: argparse.Namespace) -> int:
         candidates = [e.strip() for e in args.effects.split(",") if e.strip()]
     doc = Doctor(candidates, noise_floor_m=args.noise_floor, max_effects=args.max_effects,
                  seed=args.seed, loss=args.loss, selection=args.selection,
-                 settle=not args.no_settle, arm_tolerance=args.arm_tolerance,
+                 settle=not args.no_settle,
+                 **({} if args.arm_tolerance is None else {"arm_tolerance": args.arm_tolerance}),
                  progress=_progress(args.quiet or args.json)).fit(rec, arm)
     if args.export:
         doc.export(args.export)

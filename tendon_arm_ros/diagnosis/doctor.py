@@ -72,6 +72,8 @@ SELECTIONS = ("conditional", "shortlist")
 #: (or of its value, when larger): large against the load fixed point's 1e-10 m stop,
 #: small against the curvature of the fit over one scale
 FD_STEP = 1e-4
+#: the default relative uncertainty of the arm file's B and tendon radii
+ARM_TOLERANCE = 0.005
 BEAM_REACH = 1.25  # first picks within this factor of the best held-out RMS are followed
 STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
 #: the worst share of the held-out pose groups, pooled: a model whose error there is above
@@ -395,7 +397,7 @@ class Doctor:
                  min_gain: float = 0.1, min_explained: float = 0.3,
                  ic_threshold: float = 10.0, noise_factor: float = 1.25,
                  noise_floor_m: float | None = None, max_fit_samples: int | None = None,
-                 max_load_fit_samples: int = 100, arm_tolerance: float = 0.005,
+                 max_load_fit_samples: int = 100, arm_tolerance: float = ARM_TOLERANCE,
                  extra_noise_factor: float = 1.5, settle: bool = True,
                  loss: str = "linear",
                  second_candidates: int = 3, progress: Callable[[str], None] | None = None,
