@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_doctor_data import STATIONS, nominal_arm, recording_with
+from test_doctor_data import STATIONS, nominal_arm, recording_with, schedule_tensions
 
 from tendon_arm_ros.cli import main
 from tendon_arm_ros.diagnosis.doctor import (
@@ -20,9 +20,10 @@ from tendon_arm_ros.diagnosis.doctor import (
     estimate_noise_floor,
     gravity_angles,
 )
-from tendon_arm_ros.diagnosis.recordings import write_csv
+from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.base import load_model
+from tendon_arm_ros.model.params import load_arm
 
 FAST = ["gravity", "tip_load", "stiffness", "load_cell_bias", "friction"]
 GRAVITY = {"gravity": {"vector": [3.0, -1.0, -9.2], "linear_density": [0.03, 0.02, 0.012]}}
@@ -59,7 +60,7 @@ def test_json_schema(gravity_doctor, tmp_path):
         assert isinstance(f["accepted"], bool) and f["reason"]
     assert set(d["baseline"]) == {"train_rms_m", "heldout_rms_m", "per_section_rms_m"}
     assert set(d["baseline"]["per_section_rms_m"]) == {"1", "2", "3"}
-    assert set(d["final_model"]) == {"effects", "heldout_rms_m", "file"}
+    assert set(d["final_model"]) == {"effects", "heldout_rms_m", "file", "calibration"}
     assert sum(f["accepted"] for f in d["findings"]) == 1
     assert d["final_model"]["effects"].keys() == {"gravity"}
 
@@ -72,6 +73,41 @@ def test_export_is_a_model_file_the_fk_node_loads(gravity_doctor, tmp_path):
     rec = gravity_doctor.recording_
     np.testing.assert_allclose(model.markers(rec.tensions, STATIONS),
                                gravity_doctor.predict(rec.tensions, STATIONS), atol=1e-9)
+
+
+def test_the_final_fit_calibrates_the_arm_files_stiffness_within_its_tolerance(tmp_path):
+    """The arm that recorded has B 0.4 % off the file's (inside the 0.5 % tolerance): the
+    final fit moves B toward the truth, the densities stay inside their intervals, and the
+    exported file carries the calibrated B."""
+    scale = np.array([1.004, 0.996, 1.003])
+    nominal = nominal_arm()
+    true_arm = nominal.replace(
+        bending_stiffness=nominal.bending_stiffness * scale,
+        segment_stiffness=tuple(b * k for b, k in zip(nominal.segment_stiffness, scale,
+                                                      strict=True)))
+    t, seg = schedule_tensions()
+    rng = np.random.default_rng(11)
+    markers = AugmentedModel(true_arm, GRAVITY).markers(t, STATIONS) \
+        + rng.normal(0.0, 3e-4, (t.shape[0], 4, 3))
+    rec = Recording(time=np.arange(t.shape[0]) * 0.25, tensions=t, marker_stations=STATIONS,
+                    markers=markers, segment=seg, source="synthetic.csv")
+    doc = Doctor(FAST).fit(rec, nominal)
+    d = doc.diagnosis_
+    assert d.verdict == "gravity"
+    calibration = d.final_model["calibration"]
+    assert calibration is not None, d.statement
+    fitted = np.asarray(calibration["bending_stiffness_scale"])
+    assert np.all(np.sign(fitted - 1.0) == np.sign(scale - 1.0)), fitted  # toward the truth
+    assert np.sqrt(np.mean((fitted - scale) ** 2)) < 0.6 * np.sqrt(np.mean((1.0 - scale) ** 2)), \
+        fitted
+    assert "inside its 0.5 % tolerance" in d.statement
+    chosen = next(f for f in d.findings if f.accepted)
+    for k, value in enumerate(GRAVITY["gravity"]["linear_density"], start=1):
+        lo, hi = chosen.intervals[f"linear_density_{k}"]
+        assert lo <= value <= hi, (k, value, lo, hi)
+    exported = load_arm(doc.export(tmp_path / "fitted.yaml"))
+    np.testing.assert_allclose(exported.bending_stiffness / nominal.bending_stiffness, fitted,
+                               rtol=1e-9)
 
 
 def test_null_recording_gives_none():

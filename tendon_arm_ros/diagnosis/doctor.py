@@ -114,6 +114,8 @@ class Finding:
     corr: np.ndarray = field(default=None, repr=False)  # parameter correlation (plain)
     worst_groups_rms_m: float = math.nan  # held-out RMS of the worst WORST_GROUP_SHARE
     within_tolerance: bool = False  # every scale within the arm file's tolerance
+    arm: ArmParams | None = field(default=None, repr=False)  # calibrated (None: the file's)
+    calibration: dict[str, list[float]] | None = None  # the nuisances' scales, if calibrated
 
     @property
     def names(self) -> list[str]:
@@ -478,8 +480,9 @@ class Doctor:
         r = pred - self.recording_.markers[rows]
         return np.where(np.isfinite(r), r, 0.0).reshape(-1)
 
-    def _rms(self, block: dict[str, Any], rows: np.ndarray, history: bool) -> float:
-        pred = self._predict_rows(block, rows, history)
+    def _rms(self, block: dict[str, Any], rows: np.ndarray, history: bool,
+             arm: ArmParams | None = None) -> float:
+        pred = self._predict_rows(block, rows, history, arm)
         r = pred - self.recording_.markers[rows]
         seen = np.all(np.isfinite(r), axis=2)
         if not seen.any():
@@ -641,20 +644,41 @@ class Doctor:
             self._baseline_ic_cache[key] = n * math.log(max(float(r @ r), 1e-300) / n)
         return self._baseline_ic_cache[key]
 
-    def _nuisance_intervals(self, f: Finding) -> None:
-        """Widen ``f``'s intervals by what the arm file's own tolerance allows: B and the
-        tendon radii of every section are uncertain by ``arm_tolerance`` (relative, one
-        standard deviation), and whatever of the fitted effect trades off against them
-        is uncertain too.
+    def _nuisance_arm(self, kinds: list[str], c: np.ndarray) -> ArmParams:
+        """The arm file with B (one relative change per section) and the tendon radii
+        (one per tendon) scaled by ``1 + c``, in the order of ``kinds``."""
+        arm, n, k = self.arm_, self.arm_.n_sections, 0
+        for kind in kinds:
+            if kind == "B":
+                scale = 1.0 + c[k:k + n]
+                arm = arm.replace(
+                    bending_stiffness=arm.bending_stiffness * scale,
+                    segment_stiffness=tuple(sb * sc for sb, sc in zip(
+                        arm.segment_stiffness, scale, strict=True)))
+                k += n
+            else:
+                m = arm.n_tendons
+                arm = arm.replace(tendon_radii=arm.tendon_radii
+                                  * (1.0 + c[k:k + m]).reshape(n, -1))
+                k += m
+        return arm
 
-        The fit holds B and the radii at the arm file's values, so a nuisance error
-        ``dc`` moves its estimate by ``-(Je^T Je)^-1 Je^T Jc dc``: that spread, added in
-        quadrature to the statistical half-width, is the interval of the estimate the
-        doctor reports.  (The linearised marginal of a joint fit, which lets the data
-        learn the nuisances, is kept as a floor: it described a fit the doctor does not
-        make, and came out up to 20 times narrower: prove trial 59, a non-constant
-        curvature 5.7 standard errors off over 8 noise draws, its cause the prover's
-        0.1 % errors in B and the radii.)"""
+    def _calibrate_nuisances(self, f: Finding) -> None:
+        """Let the data correct the arm file within its tolerance, and give ``f``'s
+        intervals the uncertainty that leaves.
+
+        B and the tendon radii of every section are known to ``arm_tolerance`` (relative,
+        one standard deviation): a Gaussian prior.  The selection holds them at the
+        file's values; a nuisance error ``dc`` then moves the estimate by
+        ``-(Je^T Je)^-1 Je^T Jc dc`` (prove trial 59: a non-constant curvature 5.7
+        standard errors off over 8 noise draws, its cause the prover's 0.1 % errors in
+        B and the radii).  So the chosen model is refitted jointly with them: one
+        Gauss-Newton step of the prior-weighted joint problem from the selection's fit,
+        halved until it lowers the joint cost, kept when the held-out poses do not get
+        worse.  The intervals are the joint marginal (the statistical half-width plus
+        what the nuisances add).  When the step is refused (or the fit is robust) the
+        estimate stays and its interval carries the whole spread the tolerance causes
+        in it, the conservative reading."""
         if f.sol is None or self.arm_tolerance <= 0:
             return
         arm, n = self.arm_, self.arm_.n_sections
@@ -663,47 +687,106 @@ class Doctor:
         if not kinds:
             return
         n_data = f.rows.size * self.recording_.n_markers * 3
-        r0 = f.sol.fun[:n_data]
+        r_data = f.sol.fun[:n_data]
         step = 1e-4
+        m = sum(n if kind == "B" else arm.n_tendons for kind in kinds)
         cols = []
-        for kind in kinds:
-            for i in range(n if kind == "B" else arm.n_tendons):
-                if kind == "B":
-                    scale = np.ones(n)
-                    scale[i] += step
-                    a2 = arm.replace(
-                        bending_stiffness=arm.bending_stiffness * scale,
-                        segment_stiffness=tuple(sb * sc for sb, sc in zip(
-                            arm.segment_stiffness, scale, strict=True)))
-                else:  # every tendon's radius on its own (per-channel routing tolerance)
-                    scale = np.ones(arm.n_tendons)
-                    scale[i] += step
-                    a2 = arm.replace(tendon_radii=arm.tendon_radii * scale.reshape(n, -1))
-                cols.append((self._residuals(f.block, f.rows, f.history, a2) - r0) / step)
-        Jc = np.stack(cols, axis=1)
-        Jc = np.vstack([Jc, np.zeros((f.sol.fun.size - n_data, Jc.shape[1]))])  # prior rows
-        Je = f.sol.jac
-        r0 = f.sol.fun
+        for j in range(m):
+            c = np.zeros(m)
+            c[j] = step
+            cols.append((self._residuals(f.block, f.rows, f.history,
+                                         self._nuisance_arm(kinds, c)) - r_data) / step)
+        Jc = np.vstack([np.stack(cols, axis=1),
+                        np.zeros((f.sol.fun.size - n_data, m))])  # the effects' prior rows
+        Je, r0 = f.sol.jac, f.sol.fun
         p = Je.shape[1]
         sigma2 = max(float(r0 @ r0) / max(r0.size - p, 1), (self.noise_floor_ ** 2) / 3.0)
+        tol = self.arm_tolerance
         J = np.concatenate([Je, Jc], axis=1)
         A = J.T @ J / sigma2
-        A[p:, p:] += np.eye(Jc.shape[1]) / self.arm_tolerance ** 2
-        cov = covariance_from_information(A)[:p, :p]
-        half_joint = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
-        sensitivity = covariance_from_information(Je.T @ Je) @ (Je.T @ Jc)  # (p, m)
-        half_fixed = Z95 * self.arm_tolerance * np.sqrt(np.sum(sensitivity ** 2, axis=1))
-        bounds = {q.name: q.bounds for n in f.names for q in EFFECTS[n].parameters(arm)}
-        for k, name in enumerate(f.parameters):
+        A[p:, p:] += np.eye(m) / tol ** 2
+        cov_joint = covariance_from_information(A)[:p, :p]
+        cov_fixed = covariance_from_information(Je.T @ Je / sigma2)
+        # what the nuisances add to the variance of the jointly fitted estimate
+        extra_joint = np.maximum(np.diag(cov_joint) - np.diag(cov_fixed), 0.0)
+        bounds = {q.name: q.bounds for n_ in f.names for q in EFFECTS[n_].parameters(arm)}
+        names = list(f.parameters)
+        lo = np.array([bounds.get(k, (-math.inf, math.inf))[0] for k in names])
+        hi = np.array([bounds.get(k, (-math.inf, math.inf))[1] for k in names])
+        # the statistical (cluster-robust) standard errors of the selection's fit
+        stat = np.array([max(f.parameters[k] - f.intervals[k][0],
+                             f.intervals[k][1] - f.parameters[k]) for k in names]) / Z95
+        calibrated = self.loss == "linear" and self._joint_step(f, kinds, Je, Jc, r0, n_data,
+                                                                sigma2, lo, hi)
+        if calibrated:  # calibrated, or already at the joint fit's minimum
+            extra = extra_joint
+        else:
+            sensitivity = covariance_from_information(Je.T @ Je) @ (Je.T @ Jc)  # (p, m)
+            extra = np.maximum((tol ** 2) * np.sum(sensitivity ** 2, axis=1), extra_joint)
+        for k, name in enumerate(names):
             v = f.parameters[name]
-            lo, hi = f.intervals[name]
-            half = max(half_joint[k], math.hypot(max(v - lo, hi - v), half_fixed[k]))
+            half = Z95 * math.sqrt(stat[k] ** 2 + extra[k])
             if not math.isfinite(half):
                 continue
-            b_lo, b_hi = bounds.get(name, (-math.inf, math.inf))
             # an interval does not reach past what the parameter can be (a density < 0)
-            f.intervals[name] = [float(max(min(lo, v - half), min(b_lo, lo))),
-                                 float(min(max(hi, v + half), max(b_hi, hi)))]
+            f.intervals[name] = [float(max(v - half, min(lo[k], v))),
+                                 float(min(v + half, max(hi[k], v)))]
+
+    def _joint_step(self, f: Finding, kinds: list[str], Je: np.ndarray, Jc: np.ndarray,
+                    r0: np.ndarray, n_data: int, sigma2: float, lo: np.ndarray,
+                    hi: np.ndarray) -> bool:
+        """One damped Gauss-Newton step of the joint fit (effects and nuisances, the
+        nuisances' prior in the same units as the data).  On success ``f`` takes the
+        step's values and the calibrated arm (``f.arm``).  True also when the step would
+        gain less than one unit of chi-square: the selection's fit is then the joint
+        fit's minimum already (the arm file is right within what the data tell)."""
+        p, m, tol = Je.shape[1], Jc.shape[1], self.arm_tolerance
+        sigma = math.sqrt(sigma2)
+        M = np.block([[Je, Jc], [np.zeros((m, p)), (sigma / tol) * np.eye(m)]])
+        b = -np.concatenate([r0, np.zeros(m)])
+        delta = np.linalg.lstsq(M, b, rcond=None)[0]
+        effects = [EFFECTS[n_] for n_ in f.names]
+        cost0 = float(r0 @ r0)
+        predicted = cost0 - float(np.sum((M @ delta - b) ** 2))
+        if predicted < sigma2:  # less than one unit of chi-square to gain: nothing to move
+            return True
+        for damping in (1.0, 0.5, 0.25):
+            x1 = np.clip(f.x + damping * delta[:p], lo, hi)
+            c1 = damping * delta[p:]
+            arm1 = self._nuisance_arm(kinds, c1)
+            block1 = self._blocks(effects, x1)
+            try:
+                r_data = self._residuals(block1, f.rows, f.history, arm1)
+            except (ArmParamsError, ValueError, FloatingPointError):
+                continue
+            r_prior = r0[n_data:] + Je[n_data:] @ (x1 - f.x)  # the priors are linear
+            cost1 = float(r_data @ r_data + r_prior @ r_prior) + sigma2 / tol ** 2 * float(c1 @ c1)
+            if not cost1 < cost0:
+                continue
+            held = self._rms(block1, self.test_rows_, f.history, arm1)
+            if not held <= f.heldout_rms_m * (1.0 + 1e-3):
+                self._say(f"  calibration of B and the radii refused: held-out "
+                          f"{f.heldout_rms_m * 1e3:.3f} -> {held * 1e3:.3f} mm")
+                return False
+            self._say(f"  B and the radii calibrated within the file's tolerance (RMS "
+                      f"change {100 * math.sqrt(float(np.mean(c1 ** 2))):.3f} %): held-out "
+                      f"{f.heldout_rms_m * 1e3:.3f} -> {held * 1e3:.3f} mm")
+            f.x, f.block, f.heldout_rms_m = x1, block1, held
+            f.train_rms_m = math.sqrt(float(r_data @ r_data) / max(r_data.size / 3, 1))
+            f.parameters = {k: float(v) for k, v in zip(f.parameters, x1, strict=True)}
+            f.arm, f.worst_groups_rms_m = arm1, math.nan
+            f.calibration = self._calibration_summary(kinds, c1)
+            return True
+        return False
+
+    def _calibration_summary(self, kinds: list[str], c: np.ndarray) -> dict[str, list[float]]:
+        n, k, out = self.arm_.n_sections, 0, {}
+        for kind in kinds:
+            size = n if kind == "B" else self.arm_.n_tendons
+            key = "bending_stiffness_scale" if kind == "B" else "tendon_radius_scale"
+            out[key] = [float(1.0 + v) for v in c[k:k + size]]
+            k += size
+        return out
 
     def _slack_free_intervals(self, effects: list[Effect], sol: Any, rows: np.ndarray,
                               history: bool, scale: np.ndarray) -> np.ndarray:
@@ -1045,8 +1128,8 @@ class Doctor:
         if f is not None and math.isfinite(f.worst_groups_rms_m):
             return f.worst_groups_rms_m
         rows = self.test_rows_
-        block, history = ({}, False) if f is None else (f.block, f.history)
-        r = self._predict_rows(block, rows, history) - self.recording_.markers[rows]
+        block, history, arm = ({}, False, None) if f is None else (f.block, f.history, f.arm)
+        r = self._predict_rows(block, rows, history, arm) - self.recording_.markers[rows]
         seen = np.all(np.isfinite(r), axis=2)
         e2 = np.where(seen, np.sum(np.where(np.isfinite(r), r, 0.0) ** 2, axis=2), 0.0).sum(1)
         n = seen.sum(axis=1)
@@ -1255,7 +1338,7 @@ class Doctor:
         if chosen is not None:
             chosen.accepted = True
             self._refit_past_the_slack_clip(chosen)
-            self._nuisance_intervals(chosen)
+            self._calibrate_nuisances(chosen)
             if chosen not in findings:
                 findings.append(chosen)
         for f in findings:
@@ -1294,6 +1377,8 @@ class Doctor:
             final_held = chosen.heldout_rms_m
         self.chosen_ = chosen
         self.final_effects_ = final_effects
+        self.final_arm_ = chosen.arm if chosen is not None and chosen.arm is not None \
+            else self.arm_
         remaining = None
         worst = self._worst_groups_rms(chosen)
         if final_held > self.explain_factor * floor or worst > self.concentrated_factor * floor:
@@ -1306,7 +1391,8 @@ class Doctor:
         statement = self._statement(chosen, base_held, floor, remaining)
         self.diagnosis_ = Diagnosis(
             verdict=verdict, findings=self.findings_, baseline=baseline,
-            final_model={"effects": final_effects, "heldout_rms_m": final_held, "file": None},
+            final_model={"effects": final_effects, "heldout_rms_m": final_held, "file": None,
+                         "calibration": None if chosen is None else chosen.calibration},
             location=self.location_, noise_floor_m=floor, warnings=self.warnings_,
             statement=statement, timing_s=seconds, status=status, remaining=remaining)
 
@@ -1317,8 +1403,9 @@ class Doctor:
         if chosen is None:
             loc = self.location_
         else:
-            pred = self._predict_rows(chosen.block, np.arange(rec.n_samples), chosen.history)
-            loc = locate(rec, self.arm_, pred, floor)
+            pred = self._predict_rows(chosen.block, np.arange(rec.n_samples), chosen.history,
+                                      chosen.arm)
+            loc = locate(rec, chosen.arm or self.arm_, pred, floor)
         excess = math.sqrt(max(final_held ** 2 - floor ** 2, 0.0))
         worst = self._worst_groups_rms(chosen)
         return {"heldout_rms_m": final_held, "excess_over_noise_m": excess,
@@ -1348,9 +1435,19 @@ class Doctor:
             parts.append(f"{name} ({e.summary}; expected signature: {e.signature}; the model "
                          f"leaves it out: {e.assumption}), modelled as "
                          f"{describe_parameters(self.arm_, name, chosen.x[sl])}")
+        calibrated = ""
+        if chosen.calibration:
+            words = []
+            for key, what in (("bending_stiffness_scale", "B"),
+                              ("tendon_radius_scale", "tendon radii")):
+                if key in chosen.calibration:
+                    dev = 100 * (np.asarray(chosen.calibration[key]) - 1.0)
+                    words.append(f"{what} by {np.min(dev):+.2f} to {np.max(dev):+.2f} %")
+            calibrated = (f" With it, the arm file's {' and '.join(words)} (inside its "
+                          f"{100 * self.arm_tolerance:g} % tolerance).")
         return (f"{loc_words} Verdict: {' + '.join(parts)}; held-out RMS "
                 f"{base_held * 1e3:.2f} mm -> {chosen.heldout_rms_m * 1e3:.2f} mm "
-                f"(noise floor {floor * 1e3:.2f} mm).{left}")
+                f"(noise floor {floor * 1e3:.2f} mm).{calibrated}{left}")
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "diagnosis_"):
@@ -1359,17 +1456,19 @@ class Doctor:
     @property
     def model_(self) -> ArmModel:
         self._check_fitted()
-        effects = {**dict(self.arm_.effects), **self.final_effects_}
-        return AugmentedModel(self.arm_, effects) if effects else model_from_params(self.arm_)
+        arm = self.final_arm_
+        effects = {**dict(arm.effects), **self.final_effects_}
+        return AugmentedModel(arm, effects) if effects else model_from_params(arm)
 
     def predict(self, tensions: np.ndarray, marker_stations: np.ndarray) -> np.ndarray:
         return self.model_.markers(tensions, marker_stations)
 
     def export(self, path: str | os.PathLike[str]) -> Path:
-        """Write the arm file with the accepted effects (``effects:`` block)."""
+        """Write the arm file with the accepted effects (``effects:`` block), and B and
+        the tendon radii as the final fit calibrated them (within the file's tolerance)."""
         self._check_fitted()
         effects = {**dict(self.arm_.effects), **self.final_effects_}
-        out = self.arm_.replace(effects=effects)
+        out = self.final_arm_.replace(effects=effects)
         p = Path(path)
         out.save(p)
         self.diagnosis_.final_model["file"] = str(p)
