@@ -100,7 +100,7 @@ def test_the_final_fit_calibrates_the_arm_files_stiffness_within_its_tolerance(t
     assert np.all(np.sign(fitted - 1.0) == np.sign(scale - 1.0)), fitted  # toward the truth
     assert np.sqrt(np.mean((fitted - scale) ** 2)) < 0.6 * np.sqrt(np.mean((1.0 - scale) ** 2)), \
         fitted
-    assert "inside its 0.5 % tolerance" in d.statement
+    assert "calibrated the arm file's B" in d.statement
     chosen = next(f for f in d.findings if f.accepted)
     for k, value in enumerate(GRAVITY["gravity"]["linear_density"], start=1):
         lo, hi = chosen.intervals[f"linear_density_{k}"]

@@ -131,13 +131,26 @@ def test_excess_reduction_is_measured_above_the_noise_floor():
 
 
 def test_an_estimate_moved_by_the_arm_files_errors_stays_inside_its_interval():
-    """The doctor holds B and the tendon radii at the arm file's values; the prover's
+    """The selection holds B and the tendon radii at the arm file's values; the prover's
     truth has them off by 0.1 % (the file's tolerance is 0.5 %).  Here (trial 59 of the
-    default run: an EI taper of 0.23 on section 1) that moves the estimate by 5.7 of its
-    statistical standard errors, over any noise draw: the interval must carry what the
-    tolerance allows, and still tell the taper from none."""
+    default run: an EI taper of 0.23 on section 1) that moved the estimate by 5.7 of its
+    statistical standard errors, over any noise draw.  The final fit calibrates B and the
+    radii within the tolerance: the truth is inside an interval that is still narrow (the
+    uncalibrated estimate needed a half-width of 0.17 to reach it)."""
     r = run_trial(TrialSpec(59, 38421533, ("nonconstant_curvature",), 2.573e-4))
     assert r.correct, r.verdict
     assert all(r.recovered.values()), r.checks
-    lo = r.checks["ei_gradient_1"][2]  # [truth, estimate, low, high]
+    lo, hi = r.checks["ei_gradient_1"][2:]  # [truth, estimate, low, high]
     assert lo > 0.0, r.checks  # still a taper, not "anything"
+    assert hi - lo < 0.1, r.checks
+
+
+def test_a_stand_in_that_collapses_hands_the_fit_to_the_effect_beside_it():
+    """Prove trial 144: an EI taper of 0.9 / -0.12 / 1.15 fitted alone from no taper
+    stalls at 3.3 mm (a local minimum); a routing-radius scale imitates part of it and is
+    picked first.  With the taper beside it the radius scale falls back to 0.999: the
+    second look refits the taper alone from there and finds it at the noise floor."""
+    r = run_trial(TrialSpec(144, 1325045125, ("nonconstant_curvature",), 3.148514026693565e-4))
+    assert r.verdict == ["nonconstant_curvature"], r.verdict
+    assert r.final_heldout_m < 1.5 * r.noise_floor_m, (r.final_heldout_m, r.noise_floor_m)
+    assert all(r.recovered.values()), r.checks

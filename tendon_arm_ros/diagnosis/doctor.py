@@ -74,6 +74,8 @@ SELECTIONS = ("conditional", "shortlist")
 FD_STEP = 1e-4
 #: the default relative uncertainty of the arm file's B and tendon radii
 ARM_TOLERANCE = 0.005
+#: a calibration that moves B or a radius by more than this many tolerances is refused
+CALIBRATION_LIMIT = 3.0
 BEAM_REACH = 1.25  # first picks within this factor of the best held-out RMS are followed
 STATUSES = ("explained", "partly_explained", "not_explained", "within_noise")
 #: the worst share of the held-out pose groups, pooled: a model whose error there is above
@@ -750,6 +752,13 @@ class Doctor:
         predicted = cost0 - float(np.sum((M @ delta - b) ** 2))
         if predicted < sigma2:  # less than one unit of chi-square to gain: nothing to move
             return True
+        worst = float(np.max(np.abs(delta[p:])))
+        if worst > CALIBRATION_LIMIT * tol:
+            # the prior says 3 standard deviations are all but impossible: what pulls
+            # B or a radius that far is physics the chosen model leaves out, not the file
+            self._say(f"  calibration of B and the radii refused: the data pull them up to "
+                      f"{100 * worst:.2f} % off the file ({worst / tol:.1f}x its tolerance)")
+            return False
         for damping in (1.0, 0.5, 0.25):
             x1 = np.clip(f.x + damping * delta[:p], lo, hi)
             c1 = damping * delta[p:]
@@ -768,7 +777,7 @@ class Doctor:
                 self._say(f"  calibration of B and the radii refused: held-out "
                           f"{f.heldout_rms_m * 1e3:.3f} -> {held * 1e3:.3f} mm")
                 return False
-            self._say(f"  B and the radii calibrated within the file's tolerance (RMS "
+            self._say(f"  B and the radii calibrated (RMS "
                       f"change {100 * math.sqrt(float(np.mean(c1 ** 2))):.3f} %): held-out "
                       f"{f.heldout_rms_m * 1e3:.3f} -> {held * 1e3:.3f} mm")
             f.x, f.block, f.heldout_rms_m = x1, block1, held
@@ -1179,9 +1188,57 @@ class Doctor:
             self._judge(f, current.heldout_rms_m, current, floor, self.extra_noise_factor)
             self._say(f"  {'+'.join(names):30s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  "
                       f"{'ACCEPT' if f.accepted else 'reject'}")
+            if not f.accepted:
+                f = self._without_stand_ins(f, combos)
+                if f is None or f.heldout_rms_m >= current.heldout_rms_m:
+                    continue
             if f.accepted and (best is None or f.heldout_rms_m < best.heldout_rms_m):
                 best = f
         return best
+
+    def _stand_ins(self, f: Finding) -> list[str]:
+        """The effects of ``f`` whose every fitted scale fell back inside the arm file's
+        tolerance: with the rest of ``f`` in the model they are not needed."""
+        if f.x is None or self.arm_tolerance <= 0 or len(f.names) < 2:
+            return []
+        return [n for n in f.names if n in TOLERANCE_EFFECTS
+                and np.all(np.abs(f.x[self._slice(f.names, n)] - 1.0) <= self.arm_tolerance)]
+
+    def _without_stand_ins(self, f: Finding, combos: list[Finding]) -> Finding | None:
+        """A second look at a combination whose stand-in collapsed (a radius scale that
+        imitated part of an EI taper goes back to 1 once the taper is in the model): the
+        rest is refitted alone from the combination's values.  Its own fit from the null
+        values can end in another minimum (prove trial 144: a taper of 0.9 / -0.12 / 1.15
+        fitted alone stalled at 3.3 mm, beside 0.55 mm with a radius scale of 0.999), so
+        the better of the two fits is kept, judged against the arm file's model."""
+        stand_ins = self._stand_ins(f)
+        rest = [n for n in f.names if n not in stand_ins]
+        if not stand_ins or not rest:
+            return None
+        start = np.concatenate([f.x[self._slice(f.names, n)] for n in rest])
+        refit = self._fit_effects(rest, [start])
+        if not math.isfinite(refit.heldout_rms_m):
+            return None
+        key = frozenset(rest)
+        old = self._fitted.get(key)
+        if old is not None and old.sol is not None and refit.sol is not None \
+                and not refit.sol.cost < old.sol.cost:
+            return None  # the fit it has is as good: nothing new to look at
+        if old is None:
+            self._fitted[key] = refit
+            combos.append(refit)
+            old = refit
+        else:  # one finding per set of effects: the better fit replaces the first
+            for name in ("parameters", "intervals", "train_rms_m", "heldout_rms_m",
+                         "delta_ic", "reason", "x", "block", "plausible", "n_scalar", "sol",
+                         "rows", "history", "corr", "within_tolerance"):
+                setattr(old, name, getattr(refit, name))
+            old.worst_groups_rms_m = math.nan
+        self._judge(old, self.base_held_, None, self.noise_floor_)
+        self._say(f"  second look: {'+'.join(stand_ins)} back inside the file's tolerance; "
+                  f"{'+'.join(rest)} refitted from there: held-out "
+                  f"{old.heldout_rms_m * 1e3:.3f} mm  {'ACCEPT' if old.accepted else 'reject'}")
+        return old
 
     def _backward_step(self, f: Finding, combos: list[Finding]) -> Finding:
         """After an addition, drop every earlier effect the model no longer needs: an
@@ -1443,8 +1500,8 @@ class Doctor:
                 if key in chosen.calibration:
                     dev = 100 * (np.asarray(chosen.calibration[key]) - 1.0)
                     words.append(f"{what} by {np.min(dev):+.2f} to {np.max(dev):+.2f} %")
-            calibrated = (f" With it, the arm file's {' and '.join(words)} (inside its "
-                          f"{100 * self.arm_tolerance:g} % tolerance).")
+            calibrated = (f" With it, the fit calibrated the arm file's {' and '.join(words)} "
+                          f"(its tolerance: {100 * self.arm_tolerance:g} %).")
         return (f"{loc_words} Verdict: {' + '.join(parts)}; held-out RMS "
                 f"{base_held * 1e3:.2f} mm -> {chosen.heldout_rms_m * 1e3:.2f} mm "
                 f"(noise floor {floor * 1e3:.2f} mm).{calibrated}{left}")
