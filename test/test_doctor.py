@@ -406,3 +406,26 @@ def test_the_arm_files_tolerance_widens_the_intervals():
     assert np.all(widths[0.0] <= widths[0.005] * (1 + 1e-9)), widths
     assert np.all(widths[0.005] <= widths[0.02] * (1 + 1e-9)), widths
     assert np.any(widths[0.02] > 1.5 * widths[0.0]), widths
+
+
+def test_a_mismatch_left_on_the_worst_poses_is_looked_for_and_found(tmp_path):
+    """A closed-loop session on the mock (`tendon-arm loop`; hidden: gravity 10 deg from
+    -z, 0.06 / 0.04 / 0.02 kg/m, friction 0.03).  Gravity alone misses the held-out poses
+    by 1.30 mm against a 0.88 mm floor, within 1.5x, but by 1.99 mm on its worst quarter
+    of held-out groups: the search goes on, and the addition must not then be refused as
+    "already within the noise" (gravity + friction: 0.88 mm)."""
+    import gzip
+
+    from tendon_arm_ros.diagnosis.recordings import read_recording
+
+    data = Path(__file__).parent / "data"
+    csv = tmp_path / "loop_session.csv"
+    csv.write_bytes(gzip.decompress((data / "loop_session_gravity_friction.csv.gz").read_bytes()))
+    doc = Doctor(["gravity", "tip_load", "friction", "backlash", "plane_offset"],
+                 settle=False).fit(read_recording(csv), load_arm(data / "loop_nominal_arm.yaml"))
+    d = doc.diagnosis_
+    assert sorted(d.verdict) == ["friction", "gravity"], d.statement
+    assert d.status == "explained", d.statement
+    chosen = next(f for f in d.findings if f.accepted)
+    lo, hi = chosen.intervals["coefficient"]
+    assert lo <= 0.03 <= hi, (lo, hi)

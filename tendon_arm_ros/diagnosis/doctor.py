@@ -1175,6 +1175,13 @@ class Doctor:
         self._say("  score test vs " + "+".join(current.names) + ": " + ", ".join(
             f"{n} {v:+.0f}" for n, v in ranked[:6]))
         best: Finding | None = None
+        # the search goes on past a model within 1.5x the floor when its worst held-out
+        # groups are not (a mismatch confined to part of the recording); the addition's
+        # noise gate says the same, or the search would look and refuse every find (a
+        # loop recording: gravity at 1.30 mm, 1.99 mm on its worst quarter, against a
+        # 0.88 mm floor; gravity + friction 0.88 mm refused as "already within noise")
+        concentrated = self._worst_groups_rms(current) > self.concentrated_factor * floor
+        gate = 0.0 if concentrated else self.extra_noise_factor
         for name, _score in ranked[:self.second_candidates]:
             names = [*current.names, name]
             key = frozenset(names)
@@ -1185,7 +1192,7 @@ class Doctor:
                     name, current)])])
                 self._fitted[key] = f
                 combos.append(f)
-            self._judge(f, current.heldout_rms_m, current, floor, self.extra_noise_factor)
+            self._judge(f, current.heldout_rms_m, current, floor, gate)
             self._say(f"  {'+'.join(names):30s} held-out {f.heldout_rms_m * 1e3:8.3f} mm  "
                       f"{'ACCEPT' if f.accepted else 'reject'}")
             if not f.accepted:
