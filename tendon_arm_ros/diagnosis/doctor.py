@@ -621,8 +621,7 @@ class Doctor:
                     history=history, corr=self._last_corr)
         if implausible:
             f.reason = f"implausible fitted value(s): {', '.join(implausible)}"
-        within = [n for n in names if n in TOLERANCE_EFFECTS and self.arm_tolerance > 0
-                  and np.all(np.abs(x[self._slice(names, n)] - 1.0) <= self.arm_tolerance)]
+        within = self._within_tolerance(names, x)
         if within:
             f.plausible = False
             f.within_tolerance = len(within) == len(names)
@@ -1203,13 +1202,20 @@ class Doctor:
                 best = f
         return best
 
-    def _stand_ins(self, f: Finding) -> list[str]:
-        """The effects of ``f`` whose every fitted scale fell back inside the arm file's
-        tolerance: with the rest of ``f`` in the model they are not needed."""
-        if f.x is None or self.arm_tolerance <= 0 or len(f.names) < 2:
+    def _within_tolerance(self, names: list[str], x: np.ndarray) -> list[str]:
+        """The rescaling effects of ``names`` whose every fitted scale in ``x`` is within
+        the arm file's tolerance of 1 (``TOLERANCE_EFFECTS``)."""
+        if self.arm_tolerance <= 0:
             return []
-        return [n for n in f.names if n in TOLERANCE_EFFECTS
-                and np.all(np.abs(f.x[self._slice(f.names, n)] - 1.0) <= self.arm_tolerance)]
+        return [n for n in names if n in TOLERANCE_EFFECTS
+                and np.all(np.abs(x[self._slice(names, n)] - 1.0) <= self.arm_tolerance)]
+
+    def _stand_ins(self, f: Finding) -> list[str]:
+        """The effects of a combination ``f`` whose every fitted scale fell back inside
+        the arm file's tolerance: with the rest of ``f`` in the model they are not needed."""
+        if f.x is None or len(f.names) < 2:
+            return []
+        return self._within_tolerance(f.names, f.x)
 
     def _without_stand_ins(self, f: Finding, combos: list[Finding]) -> Finding | None:
         """A second look at a combination whose stand-in collapsed (a radius scale that
