@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tendon_arm_ros.model.augmented import AugmentedModel, parse_effects
-from tendon_arm_ros.model.effect_specs import EFFECT_NAMES, SPECS, TORSION_RATIO
+from tendon_arm_ros.model.effects import EFFECT_NAMES, TORSION_RATIO, effect, effect_names
 from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import PhysicsParams, PhysicsParamsError, solve_many
 from tendon_arm_ros.physics.params import DEFAULT_TORSION_RATIO, SIMULATED_EFFECTS
@@ -29,8 +29,9 @@ BLOCK = {
 }
 
 
-def test_every_effect_has_one_specification_and_the_simulator_has_all_but_coupling():
-    assert tuple(SPECS) == EFFECT_NAMES
+def test_every_effect_has_one_definition_and_the_simulator_has_all_but_coupling():
+    assert effect_names()[:len(EFFECT_NAMES)] == EFFECT_NAMES
+    assert all(effect(n).name == n for n in EFFECT_NAMES)
     assert set(SIMULATED_EFFECTS) == set(EFFECT_NAMES) - {"coupling"} == set(BLOCK)
     assert DEFAULT_TORSION_RATIO == TORSION_RATIO == 1.3  # GJ = EI / 1.3 in both
 
@@ -47,11 +48,13 @@ def test_the_same_block_means_the_same_numbers_in_both_evaluators():
     np.testing.assert_array_equal(rod.plane_offset, model.plane_offset)
     np.testing.assert_array_equal(rod.ei_gradient, model.ei_gradient)
     np.testing.assert_array_equal(rod.stiffness_scale, model.stiffness_scale)
-    np.testing.assert_array_equal(rod.load_cell_bias, model.bias)
-    np.testing.assert_array_equal(rod.load_cell_gain, model.gain)
+    reported = np.random.default_rng(0).uniform(0.0, 20.0, (4, 9))
+    np.testing.assert_array_equal(rod.terms.read(reported), model.read(reported))
+    np.testing.assert_array_equal(rod.terms.report(reported), model.report(reported))
+    np.testing.assert_allclose(model.read(model.report(reported)), reported, rtol=1e-14)
     np.testing.assert_array_equal(rod.radius_scale, model.radius_scale)
     np.testing.assert_array_equal(rod.axial_scale, model.axial_scale)
-    np.testing.assert_array_equal(rod.backlash, model.backlash)
+    np.testing.assert_array_equal(rod.terms.transmit(reported), model.transmit(reported))
     # the EI taper: multipliers 1 +- g/2 at the section ends, times the stiffness scale
     np.testing.assert_allclose(rod.ei_multipliers(), np.array(
         [[1.0, 1.0], [1.1 * 1.2, 1.1 * 0.8], [0.9 * 0.7, 0.9 * 1.3]]), atol=1e-15)

@@ -8,14 +8,14 @@ import pytest
 from test_doctor_data import nominal_arm, recording_with
 
 from tendon_arm_ros.diagnosis.doctor import Doctor
-from tendon_arm_ros.diagnosis.effects import EFFECTS, LIBRARY, describe_parameters, effect
+from tendon_arm_ros.diagnosis.effects import EFFECTS, describe_parameters, effect, library
 from tendon_arm_ros.model.augmented import EFFECT_NAMES, AugmentedModel, parse_effects
 
 
 def test_library_lists_every_effect_with_its_signature():
-    assert tuple(e.name for e in LIBRARY) == EFFECT_NAMES
+    assert tuple(e.name for e in library()) == EFFECT_NAMES
     arm = nominal_arm()
-    for e in LIBRARY:
+    for e in library():
         assert e.summary and e.signature and e.assumption
         params = e.parameters(arm)
         assert params, e.name
@@ -35,7 +35,7 @@ def test_initial_values_are_the_baseline():
     t = np.random.default_rng(1).uniform(1, 30, (10, 9))
     st = np.array([[1, 1.0], [3, 1.0]])
     base = AugmentedModel(arm, {}).markers(t, st)
-    for e in LIBRARY:
+    for e in library():
         x = np.array([p.initial for p in e.parameters(arm)])
         got = AugmentedModel(arm, {e.name: e.to_block(arm, x)}).markers(t, st)
         np.testing.assert_allclose(got, base, atol=1e-11, err_msg=e.name)

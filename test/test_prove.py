@@ -9,15 +9,16 @@ import numpy as np
 import pytest
 
 from tendon_arm_ros.diagnosis.prove import (
-    EFFECT_GROUPS,
     FAMILIES,
     TrialResult,
     TrialSpec,
+    effect_groups,
     generate,
     plan_trials,
     prove,
     report_json,
     run_trial,
+    simulated_block,
 )
 from tendon_arm_ros.model.params import load_arm
 
@@ -41,7 +42,7 @@ def test_plan_covers_every_effect_family_and_null():
         if s.family == "paper":  # the paper nominal with an effect on top
             assert s.effects[0] == "coupling" and len(s.effects) == 2
         if s.family == "pair":  # two effects from two different groups
-            groups = [g for e in s.effects for g, members in EFFECT_GROUPS.items()
+            groups = [g for e in s.effects for g, members in effect_groups().items()
                       if e in members]
             assert len(s.effects) == 2 and len(set(groups)) == 2
     assert {s.markers for s in specs if s.family == "tip_only"} == {"tip"}
@@ -62,7 +63,7 @@ def test_paper_nominal_with_an_effect_on_top():
     spec = TrialSpec(8, 24, ("coupling", "gravity"), 3e-4, quick=True, family="paper")
     _rec, arm, truth, source = generate(spec, load_arm(), source="physics")
     assert arm.variant == "paper" and truth.effects == ["coupling", "gravity"]
-    assert set(truth.physics) == {"gravity"} and source == "physics+paper nominal"
+    assert set(simulated_block(truth)) == {"gravity"} and source == "physics+paper nominal"
 
 
 def test_generated_recording_hides_the_truth():

@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from ..model.augmented import EFFECT_NAMES, STANDARD_GRAVITY, AugmentedModel
-from ..model.effect_specs import SPECS
+from ..model.augmented import AugmentedModel
+from ..model.effects import Truth, effect, effect_names, effects, terms_of
 from ..model.params import ArmParams, load_arm
 from .recordings import Recording, write_csv
 from .schedule import ScheduleOptions, build_schedule
@@ -51,7 +51,6 @@ NULL = "none"
 MARKER_STATIONS = np.array([[1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])
 NUISANCE = 0.001  # relative RMS error of B and r in the truth vs the nominal arm file
 SAMPLES_PER_HOLD = 2  # repeated samples at a hold give the doctor its noise floor
-PRIMARY_EFFECTS = EFFECT_NAMES  # all thirteen are drawn
 
 
 def prover_schedule(arm: ArmParams, seed: int, quick: bool = False) -> ScheduleOptions:
@@ -62,131 +61,20 @@ def prover_schedule(arm: ArmParams, seed: int, quick: bool = False) -> ScheduleO
     return ScheduleOptions(steps=3, sweep_angles=8, combined=8, cycles=2, seed=seed)
 
 
-@dataclass
-class Truth:
-    """The sealed answer of one trial."""
-
-    effects: list[str]
-    block: dict[str, Any]  # one effects block: the simulator's physics: block and the
-    #                        doctor's effects: block speak the same vocabulary
-    arm_changes: dict[str, Any]  # the nominal variant (coupling trials)
-    recover: dict[str, float]  # doctor parameter name -> true value (checked in intervals)
-
-    @property
-    def physics(self) -> dict[str, Any]:
-        """What the simulator gets: every effect of the block it implements."""
-        return {k: v for k, v in self.block.items() if SPECS[k].simulated}
-
-
-def _loguniform(rng: np.random.Generator, lo: float, hi: float) -> float:
-    return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
-
-
-def _signs(rng: np.random.Generator, n: int) -> np.ndarray:
-    return rng.choice([-1.0, 1.0], size=n)
-
-
-def _some_sections(rng: np.random.Generator, n: int) -> np.ndarray:
-    mask = np.zeros(n, dtype=bool)
-    mask[rng.choice(n, size=rng.integers(1, n + 1), replace=False)] = True
-    return mask
+def simulated_block(truth: Truth) -> dict[str, Any]:
+    """What the simulator gets: every effect of the block it implements."""
+    return {k: v for k, v in truth.block.items() if effect(k).simulated}
 
 
 def draw_effect(name: str, arm: ArmParams, rng: np.random.Generator, truth: Truth) -> None:
     """Add one hidden effect at a random magnitude to ``truth`` (its block entry, in the
-    one vocabulary both the simulator and the doctor read)."""
-    n = arm.n_sections
-    block = truth.block
-    if name == "gravity":
-        if rng.random() < 0.5:
-            tilt = 0.0
-            az = 0.0
-        else:
-            tilt = rng.uniform(10.0, 80.0)
-            az = rng.uniform(-180.0, 180.0)
-        t, a = np.radians(tilt), np.radians(az)
-        g = STANDARD_GRAVITY * np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a),
-                                         -np.cos(t)])
-        rho = _loguniform(rng, 0.004, 0.08) * np.array([1.0, 0.7, 0.4])[:n] \
-            * rng.uniform(0.8, 1.2, n)
-        block["gravity"] = {"vector": g.tolist(), "linear_density": rho.tolist()}
-        truth.recover.update({f"linear_density_{i + 1}": float(rho[i]) for i in range(n)})
-        truth.recover["tilt_deg"] = float(tilt)
-        if tilt > 0:
-            truth.recover["azimuth_deg"] = float(az)
-    elif name == "tip_load":
-        d = rng.normal(size=3)
-        f = _loguniform(rng, 0.004, 0.1) * d / np.linalg.norm(d)
-        block["tip_load"] = {"force": f.tolist()}
-        truth.recover.update({f"force_{a}": float(v) for a, v in zip("xyz", f, strict=True)})
-    elif name == "friction":
-        mu = _loguniform(rng, 0.02, 0.3)
-        block["friction"] = {"coefficient": mu}
-        truth.recover["coefficient"] = mu
-    elif name == "torsion":
-        rate = np.where(_some_sections(rng, n), _signs(rng, n) * np.array(
-            [_loguniform(rng, 0.1, 1.5) for _ in range(n)]), 0.0)
-        block["torsion"] = {"helix_rate": rate.tolist()}
-        truth.recover.update({f"helix_rate_{i + 1}": float(rate[i]) for i in range(n)})
-    elif name == "plane_offset":
-        off = np.where(_some_sections(rng, n), _signs(rng, n) * np.array(
-            [_loguniform(rng, 0.01, 0.25) for _ in range(n)]), 0.0)
-        block["plane_offset"] = {"offset": off.tolist()}
-        truth.recover.update({f"offset_{i + 1}": float(off[i]) for i in range(n)})
-    elif name == "nonconstant_curvature":
-        g = np.where(_some_sections(rng, n), _signs(rng, n) * np.array(
-            [_loguniform(rng, 0.1, 1.2) for _ in range(n)]), 0.0)
-        block["nonconstant_curvature"] = {"ei_gradient": g.tolist()}
-        truth.recover.update({f"ei_gradient_{i + 1}": float(g[i]) for i in range(n)})
-    elif name == "routing_radius":
-        scale = np.where(_some_sections(rng, n), 1.0 + _signs(rng, n) * np.array(
-            [_loguniform(rng, 0.02, 0.3) for _ in range(n)]), 1.0)
-        block["routing_radius"] = {"scale": scale.tolist()}
-        truth.recover.update({f"scale_{i + 1}": float(scale[i]) for i in range(n)})
-    elif name in ("load_cell_bias", "load_cell_gain"):
-        nt = arm.n_tendons
-        chosen = np.zeros(nt, dtype=bool)
-        chosen[rng.choice(nt, size=rng.integers(2, nt + 1), replace=False)] = True
-        names = [j[len("tendon_"):] for j in arm.joint_names]
-        if name == "load_cell_bias":
-            # a negative bias below the pretension reads below zero when the tendon is at
-            # its pretension: the doctor must take such readings as data
-            bias = np.where(chosen, _signs(rng, nt) * np.array(
-                [_loguniform(rng, 0.3, 6.0) for _ in range(nt)]), 0.0)
-            block["load_cell_bias"] = {"bias": bias.tolist()}
-            truth.recover.update({f"bias_{k}": float(b) for k, b in zip(names, bias,
-                                                                          strict=True)})
-        else:
-            gain = np.where(chosen, 1.0 + _signs(rng, nt) * np.array(
-                [_loguniform(rng, 0.01, 0.15) for _ in range(nt)]), 1.0)
-            block["load_cell_gain"] = {"gain": gain.tolist()}
-            truth.recover.update({f"gain_{k}": float(v) for k, v in zip(names, gain,
-                                                                          strict=True)})
-    elif name == "stiffness":
-        scale = np.where(_some_sections(rng, n), np.exp(_signs(rng, n) * np.array(
-            [_loguniform(rng, 0.02, 0.3) for _ in range(n)])), 1.0)
-        block["stiffness"] = {"scale": scale.tolist()}
-        truth.recover.update({f"scale_{i + 1}": float(scale[i]) for i in range(n)})
-    elif name == "axial_compliance":
-        from .effects import _axial_sections
-
-        secs = _axial_sections(arm)
-        scale = np.ones(n)
-        for i in secs:
-            scale[i] = float(np.exp(rng.choice([-1, 1]) * rng.uniform(0.1, 0.7)))
-        block["axial_compliance"] = {"scale": scale.tolist()}
-        truth.recover.update({f"scale_{i + 1}": float(scale[i]) for i in secs})
-    elif name == "backlash":
-        width = _loguniform(rng, 0.5, 10.0)
-        block["backlash"] = {"width": width}
-        truth.recover["width"] = width
-    elif name == "coupling":
-        # the rod is the consistent rule; the nominal file the doctor gets says paper
-        truth.arm_changes["nominal_variant"] = "paper"
-        block["coupling"] = {"exponent": 1.0}
-        truth.recover["exponent"] = 1.0
-    else:
-        raise ValueError(f"unknown effect {name!r}")
+    one vocabulary both the simulator and the doctor read): the effect's own
+    :meth:`~tendon_arm_ros.model.effects.Effect.conceal`."""
+    try:
+        e = effect(name)
+    except ValueError:
+        raise ValueError(f"unknown effect {name!r}") from None
+    e.conceal(arm, rng, truth)
 
 
 MARKER_LAYOUTS = {
@@ -194,15 +82,23 @@ MARKER_LAYOUTS = {
     "two": np.array([[2, 1.0], [3, 1.0]]),
     "tip": np.array([[3, 1.0]]),
 }
-# effects grouped by where they come from: two-effect draws take one from each of two
-# groups, as a real arm combines (a load with a sensor error, friction with gravity ...)
-EFFECT_GROUPS = {
-    "loads": ("gravity", "tip_load"),
-    "sensors": ("load_cell_bias", "load_cell_gain", "backlash"),
-    "routing": ("plane_offset", "torsion", "routing_radius"),
-    "material": ("stiffness", "nonconstant_curvature", "axial_compliance"),
-    "transmission": ("friction",),
-}
+# effects grouped by where they come from (each effect's ``prover_group``): two-effect
+# draws take one from each of two groups, as a real arm combines (a load with a sensor
+# error, friction with gravity ...)
+PAIR_GROUPS = ("loads", "sensors", "routing", "material", "transmission")
+
+
+def effect_groups() -> dict[str, tuple[str, ...]]:
+    """Group -> its effects, by ``prover_rank`` (the order the draws depend on)."""
+    out = {}
+    for group in PAIR_GROUPS:
+        members = sorted((e for e in effects() if e.prover_group == group),
+                         key=lambda e: e.prover_rank)
+        if members:
+            out[group] = tuple(e.name for e in members)
+    return out
+
+
 FAMILIES = ("single", "paper", "pair", "two_markers", "tip_only", "no_holds", "null")
 
 
@@ -233,8 +129,8 @@ def plan_trials(n_trials: int, seed: int, selection: str = "conditional") -> lis
               "tip_only": 0.06, "no_holds": 0.08}
     counts = {f: max(1, round(v * n_trials)) for f, v in shares.items()}
     counts["single"] = max(0, n_trials - sum(counts.values()))
-    effects = list(PRIMARY_EFFECTS)
-    on_top = [e for e in effects if e != "coupling"]
+    names = list(effect_names())  # every registered effect is drawn
+    on_top = [e for e in names if effect(e).prover_group is not None]  # over the paper nominal
 
     def cycle(pool: list[str], k: int) -> list[str]:
         out: list[str] = []
@@ -243,14 +139,15 @@ def plan_trials(n_trials: int, seed: int, selection: str = "conditional") -> lis
         return out[:k]
 
     kinds: list[tuple[str, tuple[str, ...], str, str]] = []  # family, effects, markers, sched
-    kinds += [("single", (e,), "four", "holds") for e in cycle(effects, counts["single"])]
+    kinds += [("single", (e,), "four", "holds") for e in cycle(names, counts["single"])]
     kinds += [("paper", ("coupling", e), "four", "holds")
               for e in cycle(on_top, counts["paper"])]
-    groups = list(EFFECT_GROUPS)
+    by_group = effect_groups()
+    groups = list(by_group)
     for _ in range(counts["pair"]):
         ga, gb = rng.choice(groups, size=2, replace=False)
-        kinds.append(("pair", (str(rng.choice(EFFECT_GROUPS[ga])),
-                               str(rng.choice(EFFECT_GROUPS[gb]))), "four", "holds"))
+        kinds.append(("pair", (str(rng.choice(by_group[ga])),
+                               str(rng.choice(by_group[gb]))), "four", "holds"))
     kinds += [("two_markers", (e,), "two", "holds") for e in cycle(on_top, counts["two_markers"])]
     kinds += [("tip_only", (e,), "tip", "holds") for e in cycle(on_top, counts["tip_only"])]
     kinds += [("no_holds", (e,), "four", "random") for e in cycle(on_top, counts["no_holds"])]
@@ -305,7 +202,7 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
              ) -> tuple[Recording, ArmParams, Truth, str]:
     """The recording of one trial, the nominal arm the doctor gets, and the truth."""
     rng = np.random.default_rng(spec.seed)
-    truth = Truth(list(spec.effects), {}, {}, {})
+    truth = Truth(list(spec.effects))
     for name in spec.effects:
         draw_effect(name, nominal, rng, truth)
     true_arm = _nuisance(nominal.with_variant("consistent"), rng)
@@ -338,17 +235,16 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
     if use_physics:
         from ..physics import PhysicsParams, reported_tensions, simulate_sequence
 
-        physics = PhysicsParams.from_dict(truth.physics, n_sections=nominal.n_sections)
+        physics = PhysicsParams.from_dict(simulated_block(truth), n_sections=nominal.n_sections)
         shapes = simulate_sequence(true_arm, commanded, physics=physics)
         markers = np.stack([s.markers(stations) for s in shapes])
         reported = reported_tensions(true_arm, commanded, physics)
         used = "physics"
     else:  # the doctor's own model as the generator (it reads the same block)
-        model = AugmentedModel(true_arm, {k: v for k, v in truth.block.items() if k not in
-                                          ("coupling", "load_cell_bias", "load_cell_gain")})
-        lc_bias = truth.block.get("load_cell_bias", {}).get("bias", 0.0)
-        lc_gain = truth.block.get("load_cell_gain", {}).get("gain", 1.0)
-        reported = np.asarray(lc_gain) * commanded + np.asarray(lc_bias)
+        model = AugmentedModel(true_arm, {k: v for k, v in truth.block.items()
+                                          if effect(k).simulated and not effect(k).reading})
+        sensors = {k: v for k, v in truth.block.items() if effect(k).reading}
+        reported = terms_of(sensors, nominal.n_sections).report(commanded)
         markers = model.markers(commanded, stations)
         used = "augmented"
     if "coupling" in spec.effects:

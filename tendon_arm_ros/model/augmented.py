@@ -1,8 +1,9 @@
 """The paper's model plus the physics it leaves out: the ``effects:`` block.
 
-:class:`AugmentedModel` evaluates the force-based model of eqs. (5)-(16) with
-any of the mismatch doctor's effects switched on (see ``docs/doctor.md``).  It
-keeps the model's structure, so it stays fast enough to be fitted:
+:class:`AugmentedModel` evaluates the force-based model of eqs. (5)-(16) with the
+physical quantities the block's effects set (:class:`~.effects.Terms`; each effect is
+defined once in :mod:`.effects`, and this module never asks which one set a quantity).
+It keeps the model's structure, so it stays fast enough to be fitted:
 
 * each section is cut into short constant-curvature sub-arcs; a sub-arc's
   curvature is ``m / EI`` with ``m`` the bending moment at its midpoint (the
@@ -11,22 +12,21 @@ keeps the model's structure, so it stays fast enough to be fitted:
   ``beta``) plus the moment of every distal external load (self-weight, spacer
   masses, a tip wrench).  Loads depend on the shape, so the shape is iterated
   to a fixed point (a contraction for loads below buckling);
-* ``stiffness``/``nonconstant_curvature`` change ``EI`` (scale, linear taper);
-  ``routing_radius`` scales ``r``; ``axial_compliance`` scales ``K`` in eq. (6);
-  ``plane_offset`` rotates a section's whole tendon pattern; ``torsion`` winds
-  the pattern as a helix and twists the frames by ``m_z / GJ``; ``coupling``
-  blends the ``paper`` and ``consistent`` distal terms continuously;
-* sensor and history effects act on the tensions before the mechanics:
-  ``load_cell_bias``/``load_cell_gain`` invert ``reported = gain * true + bias``,
-  ``backlash`` is a play operator (dead band) on each tension, ``friction`` a
-  capstan factor ``exp(-sigma mu Theta)`` per tendon and section with ``Theta``
-  the wrap angle from the base and ``sigma = +1`` while the tendon is being
-  pulled in, ``-1`` while it is paid out (held through pauses).
+* ``EI`` may be scaled per section and taper linearly along it, ``r`` and ``K``
+  (eq. (6)) scaled per section; a section's tendon pattern may be turned by an
+  offset or wound as a helix, which with a finite ``GJ`` twists the frames by
+  ``m_z / GJ``; the coupling exponent blends the ``paper`` and ``consistent``
+  distal terms continuously;
+* the inputs pass the sensors and the transmission first (:class:`~.effects.Terms`'
+  readings, e.g. ``reported = gain * true + bias`` inverted, and transmissions, e.g.
+  a play operator); friction is a capstan factor ``exp(-sigma mu Theta)`` per tendon
+  and sub-arc with ``Theta`` the wrap angle from the base and ``sigma`` the tendon's
+  stick-slip state (:mod:`.friction`).
 
-With every effect off the result equals the constant-curvature model
+With nothing set the result equals the constant-curvature model
 (``kinematics.backbone``) to rounding.  Batches are read as one time-ordered
-sequence (history effects need the order); single tension sets, as the fk
-node sends them, continue the history kept in the object.
+sequence (history terms need the order); single tension sets, as the fk node sends
+them, continue the history kept in the object.
 """
 
 from __future__ import annotations
@@ -38,128 +38,27 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
-from .effect_specs import (
-    EFFECT_NAMES,
-    SPECS,
-    STANDARD_GRAVITY,
-    TORSION_RATIO,
-    EffectSpec,
-    Key,
-    as_vector,
-)
+from .effects import EFFECT_NAMES, STANDARD_GRAVITY, TORSION_RATIO, Terms, terms_of
+from .effects.backlash import play_operator
 from .friction import PullDirection, StickSlipState, pull_direction
 from .measurement import measured_markers, parse_measurement
-from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError
+from .params import TENDONS_PER_SECTION, ArmParams
 
 __all__ = ["DEFAULT_TORSION_RATIO", "EFFECT_NAMES", "STANDARD_GRAVITY", "AugmentedModel",
-           "EffectValues", "parse_effects", "play_operator", "pull_direction"]
+           "Terms", "parse_effects", "play_operator", "pull_direction"]
 
-NUMERICS_KEY = "numerics"
 # GJ = EI / TORSION_RATIO (nu = 0.3) when no torsional stiffness is given (the
 # convention of the reference Cosserat solutions and of the physics: block)
 DEFAULT_TORSION_RATIO = 1.0 / TORSION_RATIO  # multiplies EI
 LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stops
-_NUMERICS = EffectSpec("numerics", (Key("sub_arcs", 1, "1", "sub-arcs per section"),
-                                    Key("iterations", 1, "1", "fixed-point iterations")),
-                       lambda get, body, n, where: {}, simulated=False)
-
-
-@dataclass(frozen=True)
-class EffectValues:
-    """Numeric form of an ``effects:`` block; the defaults switch every effect off."""
-
-    n: int
-    gravity: np.ndarray = None  # (3,) m/s^2
-    linear_density: np.ndarray = None  # (n,) kg/m
-    spacer_mass: np.ndarray = None  # (n,) kg
-    spacers_per_section: np.ndarray = None  # (n,) int
-    tip_force: np.ndarray = None  # (3,) N, base frame
-    tip_moment: np.ndarray = None  # (3,) N m, base frame
-    friction: float = 0.0
-    friction_direction: str = "tension"  # 'tension' (rises = pulled in) or 'length'
-    friction_dead_band: float = 0.0  # N (or m with 'length'): a smaller change is no reversal
-    helix_rate: np.ndarray = None  # (n,) rad/m
-    torsional_stiffness: np.ndarray | None = None  # (n,) GJ N m^2; None -> EI / 1.3
-    plane_offset: np.ndarray = None  # (n,) rad
-    ei_gradient: np.ndarray = None  # (n,): EI(u) = B (1 + g (1/2 - u))
-    stiffness_scale: np.ndarray = None  # (n,)
-    bias: np.ndarray = None  # (3n,) N
-    gain: np.ndarray = None  # (3n,)
-    radius_scale: np.ndarray = None  # (n,)
-    coupling: float | None = None  # 0 paper, 1 consistent; None: the arm's variant
-    axial_scale: np.ndarray = None  # (n,) multiplies K
-    backlash: np.ndarray = None  # (3n,) N
-    sub_arcs: int | None = None  # None: 8 with loads or friction (iterated), else 16
-    iterations: int = 40
-    active: frozenset = field(default_factory=frozenset)
-
-    def __post_init__(self) -> None:
-        n, nt = self.n, TENDONS_PER_SECTION * self.n
-        defaults = {
-            "gravity": np.zeros(3), "linear_density": np.zeros(n), "spacer_mass": np.zeros(n),
-            "spacers_per_section": np.zeros(n, dtype=int), "tip_force": np.zeros(3),
-            "tip_moment": np.zeros(3), "helix_rate": np.zeros(n), "plane_offset": np.zeros(n),
-            "ei_gradient": np.zeros(n), "stiffness_scale": np.ones(n), "bias": np.zeros(nt),
-            "gain": np.ones(nt), "radius_scale": np.ones(n), "axial_scale": np.ones(n),
-            "backlash": np.zeros(nt),
-        }
-        for key, value in defaults.items():
-            if getattr(self, key) is None:
-                object.__setattr__(self, key, value)
-
-    @property
-    def loads(self) -> bool:
-        weight = bool(np.any(self.gravity != 0) and (np.any(self.linear_density > 0)
-                                                     or np.any(self.spacer_mass > 0)))
-        return weight or bool(np.any(self.tip_force != 0) or np.any(self.tip_moment != 0))
-
-    @property
-    def distributed(self) -> bool:
-        """True when curvature varies along a section (sub-arcs are needed)."""
-        return bool(self.loads or np.any(self.helix_rate != 0) or np.any(self.ei_gradient != 0)
-                    or self.friction > 0)
 
 
 def parse_effects(block: Mapping[str, Any], n_sections: int,
-                  source: str = "<effects>") -> EffectValues:
-    """Validate an ``effects:`` block and return its numbers.  Errors name the key.
-    Every effect is parsed by its one specification (:mod:`.effect_specs`), the same
-    parser the simulator's ``physics:`` block uses."""
-    if not isinstance(block, Mapping):
-        raise ArmParamsError(f"{source}: effects: must be a mapping, got {block!r}")
-    values: dict[str, Any] = {}
-    for name, body in block.items():
-        where = f"{source}: effects.{name}"
-        if name == NUMERICS_KEY:
-            _NUMERICS.parse(body, n_sections, where)
-            body = body or {}
-            values["sub_arcs"] = int(as_vector(body["sub_arcs"], 1, f"{where}.sub_arcs",
-                                               positive=True)[0]) if "sub_arcs" in body else None
-            values["iterations"] = int(as_vector(body.get("iterations", 40), 1,
-                                                 f"{where}.iterations", positive=True)[0])
-            continue
-        if name not in SPECS:
-            raise ArmParamsError(f"{where}: unknown effect (known: {', '.join(EFFECT_NAMES)})")
-        values.update({_FIELD[name].get(k, k): v
-                       for k, v in SPECS[name].parse(body, n_sections, where).items()})
-    active = frozenset(k for k in block if k != NUMERICS_KEY)
-    return EffectValues(n=n_sections, active=active, **values)
-
-
-# spec key -> EffectValues field, where the field name differs from the key
-_FIELD: dict[str, dict[str, str]] = {
-    "gravity": {"vector": "gravity"},
-    "tip_load": {"force": "tip_force", "moment": "tip_moment"},
-    "friction": {"coefficient": "friction", "direction": "friction_direction",
-                 "dead_band": "friction_dead_band"},
-    "plane_offset": {"offset": "plane_offset"},
-    "stiffness": {"scale": "stiffness_scale"},
-    "routing_radius": {"scale": "radius_scale"},
-    "coupling": {"exponent": "coupling"},
-    "axial_compliance": {"scale": "axial_scale"},
-    "backlash": {"width": "backlash"},
-    "torsion": {}, "nonconstant_curvature": {}, "load_cell_bias": {}, "load_cell_gain": {},
-}
+                  source: str = "<effects>") -> Terms:
+    """Validate an ``effects:`` block and return the physical quantities it sets.
+    Every effect is parsed by its one definition (:mod:`.effects`), the same parser
+    the simulator's ``physics:`` block uses."""
+    return terms_of(block, n_sections, f"{source}: effects")
 
 
 def _helix_phase(turn: np.ndarray, sec_of: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -185,23 +84,11 @@ def _rz(angle: np.ndarray) -> np.ndarray:
     return out
 
 
-def play_operator(x: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """Backlash: the output follows the input only once it leaves a dead band of
-    ``width`` centred on the output; it starts at the first input."""
-    half = 0.5 * np.asarray(width, dtype=float)
-    out = np.empty_like(x)
-    y = x[0].copy()
-    for k in range(x.shape[0]):
-        y = np.clip(y, x[k] - half, x[k] + half)
-        out[k] = y
-    return out
-
-
 @dataclass
 class _History:
-    """What history effects remember between streamed (single-sample) calls."""
+    """What history terms remember between streamed (single-sample) calls."""
 
-    backlash_state: np.ndarray | None = None
+    inputs: dict[int, Any] = field(default_factory=dict)  # by transmission index
     pull: PullDirection | None = None
     stick: StickSlipState | None = None
 
@@ -234,11 +121,8 @@ class AugmentedModel:
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray) -> np.ndarray:
-        """Load cells and backlash: what the arm feels, from what was reported (T, 9)."""
-        v = self.values
-        t = (reported - v.bias) / v.gain
-        if np.any(v.backlash > 0):
-            t = play_operator(t, v.backlash)
+        """Sensors and transmission: what the arm feels, from what was reported (T, 9)."""
+        t = self.values.transmit(self.values.read(reported))
         return np.maximum(t, 0.0)
 
     # ----------------------------------------------------------------- public API
@@ -287,14 +171,7 @@ class AugmentedModel:
         v = self.values
         streaming = np.ndim(tensions) == 1
         self._streaming = streaming
-        t = (t - v.bias) / v.gain
-        if np.any(v.backlash > 0):
-            if streaming and self._history.backlash_state is not None:
-                t = play_operator(np.vstack([self._history.backlash_state, t]), v.backlash)[1:]
-            else:
-                t = play_operator(t, v.backlash)
-            if streaming:
-                self._history.backlash_state = t[-1].copy()
+        t = v.transmit(v.read(t), self._history.inputs if streaming else None)
         return np.maximum(t, 0.0) if self.clip_slack else t
 
     def _displacement_tensions(self, displacements: np.ndarray) -> np.ndarray:
@@ -312,24 +189,16 @@ class AugmentedModel:
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
         v = self.values
-        if np.any(v.backlash > 0):
-            # the dead band in tension (N) is, behind a series spring k, a play of width
-            # band / k on the servo's displacement: the arm does not follow a reversal
-            # until the servo has moved the spring through the band
-            width = v.backlash / actuation_of(arm).series_stiffness
-            h = self._history
-            if self._streaming and h.backlash_state is not None:
-                q = play_operator(np.vstack([h.backlash_state, q]), width)[1:]
-            else:
-                q = play_operator(q, width)
-            if self._streaming:
-                h.backlash_state = q[-1].copy()
+        if v.transmissions:
+            q = v.transmit(q, self._history.inputs if self._streaming else None,
+                           displacement=True,
+                           series_stiffness=actuation_of(arm).series_stiffness)
         warm = self._warm
         start = None
         if warm is not None and warm.get("q") is not None and warm["q"].shape == q.shape \
                 and np.array_equal(warm["q"], q):
             start = warm["t"]
-        if not self.values.active - {"load_cell_bias", "load_cell_gain", "backlash"}:
+        if not v.mechanical:
             # no effect changes the mechanics (load-cell effects do not apply to servos)
             t = solve_tensions(arm, q, initial=start)
         else:
@@ -520,7 +389,7 @@ class AugmentedModel:
             m_tendon = np.swapaxes(np.swapaxes(t_here * weight, 0, 1) @ lever, 0, 1)
             bend = m_tendon + np.stack([-ext[..., 1], ext[..., 0]], axis=-1)
             w = seg_len[..., None] * bend / ei[None, :, None]
-            if "torsion" in v.active:
+            if v.torsion:
                 # a helical tendon pulls along its helix, not along the backbone: its
                 # tension has a circumferential share r h / sqrt(1 + (r h)^2) at the
                 # radius r, a torque r^2 h t / sqrt(1 + (r h)^2) about the tangent on

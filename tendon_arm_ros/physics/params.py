@@ -1,14 +1,14 @@
 """The optional ``physics:`` block of an arm file: every effect the Cosserat
 simulator can add to the arm, each off by default.
 
-The block speaks the one effect vocabulary of :mod:`tendon_arm_ros.model.effect_specs`
-(the same names, keys, meanings and parser as the doctor's ``effects:`` block):
-``gravity``, ``tip_load``, ``friction``, ``torsion``, ``plane_offset``,
-``nonconstant_curvature``, ``stiffness``, ``load_cell_bias``, ``load_cell_gain``,
-``routing_radius``, ``axial_compliance``, ``backlash``; plus ``constitutive`` and
-``solver`` for the rod itself.  The older keys (``tip_wrench``, ``load_cell``,
-``ei_profile``, ``tendon_radius_error``, top-level ``helix_rate``, a list for
-``plane_offset``, ``torsion.enabled``) still load, with a DeprecationWarning.
+The block speaks the one effect vocabulary of :mod:`tendon_arm_ros.model.effects`
+(the same names, keys, meanings and parser as the doctor's ``effects:`` block): every
+effect whose definition says ``simulated``; plus ``constitutive`` and ``solver`` for
+the rod itself.  Each effect writes its numbers into the arm's physical quantities
+(:class:`~tendon_arm_ros.model.effects.Terms`), which the rod (:mod:`.rod`) reads.  The
+older keys (``tip_wrench``, ``load_cell``, ``ei_profile``, ``tendon_radius_error``,
+top-level ``helix_rate``, a list for ``plane_offset``, ``torsion.enabled``) still load,
+with a DeprecationWarning.
 
 Every error names the key and the offending value (and the file, when the block
 came from one).  ``PhysicsParams()`` is the plain rod: no gravity, no loads, no
@@ -25,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from ..model.effect_specs import SPECS, TORSION_RATIO
+from ..model.effects import TORSION_RATIO, Terms, effect, effect_names, terms_of
+from ..model.effects.load_cell_bias import Offset
+from ..model.effects.load_cell_gain import Gain
 from ..model.params import (
     TENDONS_PER_SECTION,
     ArmParams,
@@ -39,7 +41,13 @@ AXIAL_READINGS = ("3K", "K")
 DEFAULT_SHEAR_STIFFNESS = 1.0e6  # N, GA (cosserat_golden.json conventions)
 DEFAULT_TORSION_RATIO = TORSION_RATIO  # GJ = EI / 1.3 when torsion is on
 
-SIMULATED_EFFECTS = tuple(name for name, sp in SPECS.items() if sp.simulated)
+
+def simulated_effects() -> tuple[str, ...]:
+    """The registered effects the rod simulates."""
+    return tuple(n for n in effect_names() if effect(n).simulated)
+
+
+SIMULATED_EFFECTS = simulated_effects()  # the built-in ones
 # old key -> what to write instead (they still load, with a DeprecationWarning)
 LEGACY_KEYS = {
     "tip_wrench": "tip_load: {force, moment}",
@@ -48,9 +56,8 @@ LEGACY_KEYS = {
     "tendon_radius_error": "routing_radius: {scale}",
     "helix_rate": "torsion: {helix_rate}",
 }
-_TOP_KEYS = set(SIMULATED_EFFECTS) | set(LEGACY_KEYS) | {"constitutive", "solver"}
+_ROD_KEYS = {"constitutive", "solver"}
 _WRENCH_KEYS = {"force", "moment"}
-_TORSION_KEYS = {"enabled", "helix_rate", "torsional_stiffness"}
 _LOAD_CELL_KEYS = {"bias", "gain"}
 _CONSTITUTIVE_KEYS = {"moment_law", "axial_reading", "shear_stiffness"}
 _SOLVER_KEYS = {"steps_per_section", "tolerance", "max_iterations"}
@@ -75,66 +82,54 @@ class SolverOptions:
 
 @dataclass(frozen=True, eq=False)
 class PhysicsParams:
-    """Effects of the higher-fidelity simulator.  Arrays are per section (base
-    first) or per tendon (``tendon_1_1 … tendon_n_3`` order).  See docs/physics.md.
-    Compared by identity (it holds arrays); compare ``to_dict()`` for content."""
+    """Effects of the higher-fidelity simulator and the rod's own options.  ``terms``
+    holds the arm's physical quantities the effects set (docs/physics.md); the
+    attributes below read them.  Compared by identity (it holds arrays); compare
+    ``to_dict()`` for content."""
 
     n_sections: int = 3
-    gravity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s^2, base frame
-    linear_density: np.ndarray | None = None  # (n,) kg/m of undeformed length
-    spacer_mass: np.ndarray | None = None  # (n,) kg per spacer
-    spacers_per_section: np.ndarray | None = None  # (n,) spacers at fractions k/n, k = 1..n
-    tip_force: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N, base frame
-    tip_moment: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N m, base frame
-    plane_offset: np.ndarray | None = None  # (n,) rad, rotation of each section's tendons
-    tendon_radius_error: np.ndarray | None = None  # (n, 3) m, added to tendon_radii
-    helix_rate: np.ndarray | None = None  # (n,) rad/m of undeformed length
-    torsion: bool = False  # finite GJ (else torsion is rigid)
-    torsional_stiffness: np.ndarray | None = None  # (n,) N m^2; None -> EI / 1.3
-    ei_profile: np.ndarray | None = None  # (n, 2) EI multiplier at start / end (deprecated)
-    ei_gradient: np.ndarray | None = None  # (n,): EI(u) = B (1 + g (1/2 - u))
-    stiffness_scale: np.ndarray | None = None  # (n,) multiplies B
-    radius_scale: np.ndarray | None = None  # (n,) multiplies each section's tendon radius
-    axial_scale: np.ndarray | None = None  # (n,) multiplies K
-    backlash: np.ndarray | None = None  # (3n,) N, dead band on the felt tensions (sequences)
-    friction: float = 0.0  # capstan coefficient mu
-    friction_dead_band: float = 0.0  # N: a smaller tension change keeps the direction
-    load_cell_bias: np.ndarray | None = None  # (3n,) N
-    load_cell_gain: np.ndarray | None = None  # (3n,)
+    terms: Terms | None = None  # None: the plain rod
+    #: the block entries the terms came from (canonical keys), for ``to_dict``
+    entries: Mapping[str, Any] = field(default_factory=dict)
+    tendon_radius_error: np.ndarray | None = None  # (n, 3) m, added to tendon_radii (old key)
+    ei_profile: np.ndarray | None = None  # (n, 2) EI multiplier at start / end (old key)
     moment_law: str = "compressed"
     axial_reading: str = "3K"
     shear_stiffness: float = DEFAULT_SHEAR_STIFFNESS
     solver: SolverOptions = field(default_factory=SolverOptions)
 
-    # -- derived switches -------------------------------------------------------------
+    def __post_init__(self) -> None:
+        if self.terms is None:
+            object.__setattr__(self, "terms", Terms(n=self.n_sections))
+
+    # -- the quantities ---------------------------------------------------------------
+    def __getattr__(self, name: str) -> Any:
+        # gravity, linear_density, tip_force, friction, helix_rate, torsion, ...: the terms'
+        if name != "terms" and "terms" in self.__dict__ and hasattr(self.__dict__["terms"], name):
+            return getattr(self.__dict__["terms"], name)
+        raise AttributeError(name)
+
     @property
     def has_gravity(self) -> bool:
-        if not np.any(self.gravity):
-            return False
-        rho = self.linear_density
-        sm = self.spacer_mass
-        return bool((rho is not None and np.any(rho)) or (sm is not None and np.any(sm)))
+        return self.terms.weight
 
     @property
     def has_external_force(self) -> bool:
         """Distributed or point forces: the internal moment then depends on the shape."""
-        return self.has_gravity or bool(np.any(self.tip_force))
+        return self.has_gravity or bool(np.any(self.terms.tip_force))
 
     @property
     def has_helix(self) -> bool:
-        return self.helix_rate is not None and bool(np.any(self.helix_rate))
+        return bool(np.any(self.terms.helix_rate))
 
     def ei_multipliers(self) -> np.ndarray:
         """(n, 2) EI multiplier at the start and the end of every section: the taper
         ``1 +- g/2`` times the stiffness scale (or the deprecated ``ei_profile``)."""
         if self.ei_profile is not None:
             return self.ei_profile
-        n = self.n_sections
-        if self.ei_gradient is None and self.stiffness_scale is None:
-            return np.ones((n, 2))
-        g = self.ei_gradient if self.ei_gradient is not None else np.zeros(n)
+        g = self.terms.ei_gradient
         prof = np.stack([1.0 + g / 2, 1.0 - g / 2], axis=1)
-        return prof if self.stiffness_scale is None else prof * self.stiffness_scale[:, None]
+        return prof * self.terms.stiffness_scale[:, None]
 
     # -- construction -----------------------------------------------------------------
     @classmethod
@@ -151,119 +146,90 @@ class PhysicsParams:
             return cls(n_sections=n)
         if not isinstance(block, Mapping):
             raise PhysicsParamsError(f"{source}: must be a mapping, got {block!r}")
-        if "coupling" in block:
-            raise PhysicsParamsError(
-                f"{source}.coupling: the rod has no coupling rule to change (it is the "
-                "consistent rule); coupling is an effect of the constant-curvature model only")
-        _check_keys(block, _TOP_KEYS, source)
-        kw: dict[str, Any] = {"n_sections": n}
-
+        known = set(effect_names())
+        for name in block:
+            if name in known and not effect(name).simulated:
+                e = effect(name)
+                raise PhysicsParamsError(f"{source}.{name}: {e.not_simulated}; {name} is an "
+                                         "effect of the constant-curvature model only")
+        _check_keys(block, set(simulated_effects()) | set(LEGACY_KEYS) | _ROD_KEYS, source)
         for key, instead in LEGACY_KEYS.items():
             if key in block:
                 _deprecated(f"{source}.{key}", instead)
 
-        def canonical(name: str) -> dict[str, Any] | None:
-            if block.get(name) is None:
-                return None
-            try:
-                return SPECS[name].parse(block[name], n, f"{source}.{name}")
-            except PhysicsParamsError:
-                raise
-            except ArmParamsError as exc:
-                raise PhysicsParamsError(str(exc)) from None
+        canonical: dict[str, Any] = {}
+        legacy_torsion: bool | None = None
+        for name in simulated_effects():
+            body = block.get(name)
+            if body is None:
+                continue
+            if name == "plane_offset" and not isinstance(body, Mapping):
+                _deprecated(f"{source}.plane_offset (a list)", "plane_offset: {offset: [...]}")
+                body = {"offset": _vector(body, n, f"{source}.plane_offset").tolist()}
+            if name == "torsion" and isinstance(body, Mapping) and "enabled" in body:
+                _deprecated(f"{source}.torsion.enabled", "a torsion: block (present = on)")
+                legacy_torsion = body["enabled"]
+                if not isinstance(legacy_torsion, bool):
+                    raise PhysicsParamsError(f"{source}.torsion.enabled: expected true or "
+                                             f"false, got {legacy_torsion!r}")
+                body = {k: v for k, v in body.items() if k != "enabled"}
+            canonical[name] = body
+        try:
+            terms = terms_of(canonical, n, source)
+        except PhysicsParamsError:
+            raise
+        except ArmParamsError as exc:
+            raise PhysicsParamsError(str(exc)) from None
+        if terms.friction_direction != "tension":
+            raise PhysicsParamsError(
+                f"{source}.friction.direction: the simulator reads each tendon's direction "
+                f"from its tension history ('tension'), got {terms.friction_direction!r}")
+        kw: dict[str, Any] = {"n_sections": n}
+        entries = {name: _given(effect(name).body(effect(name).parse(body, n, f"{source}.{name}")),
+                                body) for name, body in canonical.items()}
 
-        g = canonical("gravity")
-        if g is not None:
-            kw["gravity"] = g["vector"]
-            if "linear_density" in block["gravity"]:
-                kw["linear_density"] = g["linear_density"]
-            if "spacer_mass" in block["gravity"]:
-                kw["spacer_mass"] = g["spacer_mass"]
-            if "spacers_per_section" in block["gravity"]:
-                kw["spacers_per_section"] = g["spacers_per_section"]
-
-        tl = canonical("tip_load")
-        if tl is not None:
-            kw["tip_force"], kw["tip_moment"] = tl["force"], tl["moment"]
         tw = _sub(block, "tip_wrench", _WRENCH_KEYS, source)
         if tw is not None:
             if "force" in tw:
-                kw["tip_force"] = _vector(tw["force"], 3, f"{source}.tip_wrench.force")
+                terms.tip_force = _vector(tw["force"], 3, f"{source}.tip_wrench.force")
             if "moment" in tw:
-                kw["tip_moment"] = _vector(tw["moment"], 3, f"{source}.tip_wrench.moment")
-
-        po = block.get("plane_offset")
-        if isinstance(po, Mapping):
-            kw["plane_offset"] = canonical("plane_offset")["offset"]
-        elif po is not None:
-            _deprecated(f"{source}.plane_offset (a list)", "plane_offset: {offset: [...]}")
-            kw["plane_offset"] = _vector(po, n, f"{source}.plane_offset")
+                terms.tip_moment = _vector(tw["moment"], 3, f"{source}.tip_wrench.moment")
+            entries["tip_load"] = {"force": _list(terms.tip_force),
+                                   "moment": _list(terms.tip_moment)}
         if block.get("tendon_radius_error") is not None:
             kw["tendon_radius_error"] = _matrix(block["tendon_radius_error"], n,
                                                 TENDONS_PER_SECTION,
                                                 f"{source}.tendon_radius_error")
-        rr = canonical("routing_radius")
-        if rr is not None:
-            kw["radius_scale"] = rr["scale"]
         if block.get("helix_rate") is not None:
-            kw["helix_rate"] = _vector(block["helix_rate"], n, f"{source}.helix_rate")
-
-        tor = _sub(block, "torsion", _TORSION_KEYS, source)
-        if tor is not None:
-            enabled = tor.get("enabled", True)
-            if "enabled" in tor:
-                _deprecated(f"{source}.torsion.enabled", "a torsion: block (present = on)")
-            if not isinstance(enabled, bool):
-                raise PhysicsParamsError(
-                    f"{source}.torsion.enabled: expected true or false, got {enabled!r}")
-            kw["torsion"] = enabled
-            if tor.get("torsional_stiffness") is not None:
-                kw["torsional_stiffness"] = _vector(tor["torsional_stiffness"], n,
-                                                    f"{source}.torsion.torsional_stiffness",
-                                                    positive=True)
-            if tor.get("helix_rate") is not None:
-                kw["helix_rate"] = _vector(tor["helix_rate"], n, f"{source}.torsion.helix_rate")
-
+            top = _vector(block["helix_rate"], n, f"{source}.helix_rate")
+            if "helix_rate" not in (canonical.get("torsion") or {}):
+                terms.helix_rate = top
+            entries["torsion"] = {**entries.get("torsion", {}),
+                                  "helix_rate": _list(terms.helix_rate)}
+        if legacy_torsion is not None:
+            terms.torsion = legacy_torsion
+        if "torsion" in entries and not terms.torsion:  # helical routing, rigid torsion
+            entries["torsion"] = {**entries["torsion"], "enabled": False}
         if block.get("ei_profile") is not None:
+            if "nonconstant_curvature" in canonical or "stiffness" in canonical:
+                raise PhysicsParamsError(
+                    f"{source}.ei_profile: give either ei_profile (deprecated) or "
+                    "nonconstant_curvature/stiffness, not both")
             kw["ei_profile"] = _matrix(block["ei_profile"], n, 2, f"{source}.ei_profile",
                                        positive=True)
-        nc = canonical("nonconstant_curvature")
-        if nc is not None:
-            kw["ei_gradient"] = nc["ei_gradient"]
-        st = canonical("stiffness")
-        if st is not None:
-            kw["stiffness_scale"] = st["scale"]
-        if kw.get("ei_profile") is not None and (nc is not None or st is not None):
-            raise PhysicsParamsError(f"{source}.ei_profile: give either ei_profile (deprecated) "
-                                     "or nonconstant_curvature/stiffness, not both")
-        ax = canonical("axial_compliance")
-        if ax is not None:
-            kw["axial_scale"] = ax["scale"]
-        bl = canonical("backlash")
-        if bl is not None:
-            kw["backlash"] = bl["width"]
-
-        fr = canonical("friction")
-        if fr is not None:
-            if fr["direction"] != "tension":
-                raise PhysicsParamsError(
-                    f"{source}.friction.direction: the simulator reads each tendon's direction "
-                    f"from its tension history ('tension'), got {fr['direction']!r}")
-            kw["friction"] = fr["coefficient"]
-            kw["friction_dead_band"] = fr["dead_band"]
-
-        for name, attr in (("load_cell_bias", "bias"), ("load_cell_gain", "gain")):
-            lc_new = canonical(name)
-            if lc_new is not None:
-                kw[name] = lc_new[attr]
         lc = _sub(block, "load_cell", _LOAD_CELL_KEYS, source)
         if lc is not None:
+            readings = list(terms.readings)
             if lc.get("bias") is not None:
-                kw["load_cell_bias"] = _vector(lc["bias"], TENDONS_PER_SECTION * n,
-                                               f"{source}.load_cell.bias")
+                bias = _vector(lc["bias"], TENDONS_PER_SECTION * n, f"{source}.load_cell.bias")
+                readings = [Offset(bias)] + [r for r in readings if not isinstance(r, Offset)]
+                entries["load_cell_bias"] = {"bias": _list(bias)}
             if lc.get("gain") is not None:
-                kw["load_cell_gain"] = _vector(lc["gain"], TENDONS_PER_SECTION * n,
-                                               f"{source}.load_cell.gain", positive=True)
+                gain = _vector(lc["gain"], TENDONS_PER_SECTION * n, f"{source}.load_cell.gain",
+                               positive=True)
+                readings = [r for r in readings if not isinstance(r, Gain)] + [Gain(gain)]
+                entries["load_cell_gain"] = {"gain": _list(gain)}
+            terms.readings = readings
 
         con = _sub(block, "constitutive", _CONSTITUTIVE_KEYS, source)
         if con is not None:
@@ -301,49 +267,14 @@ class PhysicsParams:
                                              f"number, got {so['max_iterations']!r}")
                 opts["max_iterations"] = int(it)
             kw["solver"] = SolverOptions(**opts)
-        return cls(**kw)
+        return cls(terms=terms, entries=entries, **kw)
 
     def replace(self, **changes: Any) -> PhysicsParams:
         return replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
         """The ``physics:`` block that parses back to this object (only what is set)."""
-        out: dict[str, Any] = {}
-        g: dict[str, Any] = {}
-        if np.any(self.gravity):
-            g["vector"] = _list(self.gravity)
-        for key in ("linear_density", "spacer_mass", "spacers_per_section"):
-            val = getattr(self, key)
-            if val is not None:
-                g[key] = _list(val)
-        if g:
-            out["gravity"] = g
-        if np.any(self.tip_force) or np.any(self.tip_moment):
-            out["tip_load"] = {"force": _list(self.tip_force), "moment": _list(self.tip_moment)}
-        if self.friction:
-            out["friction"] = {"coefficient": float(self.friction)}
-            if self.friction_dead_band:
-                out["friction"]["dead_band"] = float(self.friction_dead_band)
-        if self.torsion or self.torsional_stiffness is not None or self.helix_rate is not None:
-            tor: dict[str, Any] = {}
-            if self.helix_rate is not None:
-                tor["helix_rate"] = _list(self.helix_rate)
-            if self.torsional_stiffness is not None:
-                tor["torsional_stiffness"] = _list(self.torsional_stiffness)
-            if not self.torsion:  # helical routing with rigid torsion: the old switch
-                tor["enabled"] = False
-            out["torsion"] = tor
-        for key, name, attr in (("plane_offset", "plane_offset", "offset"),
-                                ("ei_gradient", "nonconstant_curvature", "ei_gradient"),
-                                ("stiffness_scale", "stiffness", "scale"),
-                                ("load_cell_bias", "load_cell_bias", "bias"),
-                                ("load_cell_gain", "load_cell_gain", "gain"),
-                                ("radius_scale", "routing_radius", "scale"),
-                                ("axial_scale", "axial_compliance", "scale"),
-                                ("backlash", "backlash", "width")):
-            val = getattr(self, key)
-            if val is not None:
-                out[name] = {attr: _list(val)}
+        out: dict[str, Any] = {k: dict(v) for k, v in self.entries.items()}
         for key in ("tendon_radius_error", "ei_profile"):  # deprecated forms, kept exact
             val = getattr(self, key)
             if val is not None:
@@ -358,6 +289,11 @@ class PhysicsParams:
                              "tolerance": self.solver.tolerance,
                              "max_iterations": self.solver.max_iterations}
         return out
+
+
+def _given(entry: dict[str, Any], body: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The canonical entry with only the keys the block gave (defaults stay implicit)."""
+    return {k: v for k, v in entry.items() if k in (body or {})}
 
 
 def _deprecated(where: str, instead: str) -> None:

@@ -42,13 +42,11 @@ def tendon_wraps(shape: Shape | None, n_sections: int) -> np.ndarray:
 
 
 def felt_tensions(tension_sequence: np.ndarray, physics: PhysicsParams) -> np.ndarray:
-    """The tensions the rod feels along a sequence: through the ``backlash`` dead band
-    when the block has one (a play operator per tendon), else as given."""
-    if physics.backlash is None or not np.any(physics.backlash > 0):
+    """The tensions the rod feels along a sequence: through the transmission's history
+    terms (a dead band) when the block has any, else as given."""
+    if not physics.terms.transmissions:
         return tension_sequence
-    from ..model.augmented import play_operator
-
-    return play_operator(np.asarray(tension_sequence, dtype=float), physics.backlash)
+    return physics.terms.transmit(np.asarray(tension_sequence, dtype=float))
 
 
 def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
@@ -98,12 +96,12 @@ def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
 
 def reported_tensions(arm: ArmParams, true_tensions: np.ndarray,
                       physics: PhysicsParams | None = None) -> np.ndarray:
-    """What the load cells report for the true tensions (..., 9): ``gain * t + bias``
-    per channel (the mechanics always use the true tensions)."""
+    """What the load cells report for the true tensions (..., 9): the block's readings
+    inverted, e.g. ``gain * t + bias`` per channel (the mechanics always use the true
+    tensions)."""
     physics = PhysicsParams.from_arm(arm) if physics is None else physics
     t = np.asarray(true_tensions, dtype=float)
     if t.shape[-1:] != (arm.n_tendons,):
         raise ValueError(f"true_tensions must end in {arm.n_tendons} channels, got {t.shape}")
-    gain = physics.load_cell_gain if physics.load_cell_gain is not None else 1.0
-    bias = physics.load_cell_bias if physics.load_cell_bias is not None else 0.0
-    return t * gain + bias
+    reported = physics.terms.report(t)
+    return reported.copy() if reported is t else reported
