@@ -149,38 +149,34 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
     n = arm.n_sections
     if physics.n_sections != n:
         raise ValueError(f"physics block is for {physics.n_sections} sections, the arm has {n}")
+    terms = physics.terms  # what the effects set (model/effects/terms.py)
     L = arm.lengths.astype(float)
     base_steps = physics.solver.steps_per_section
-    counts = (physics.spacers_per_section if physics.spacers_per_section is not None
-              else np.zeros(n, dtype=int))
-    spacer_mass = physics.spacer_mass if physics.spacer_mass is not None else np.zeros(n)
+    counts = terms.spacers_per_section
+    spacer_mass = terms.spacer_mass
     edges = tuple(np.concatenate([[0.0], np.cumsum(f)]) for f in arm.segment_fractions)
     steps = np.array([_aligned_steps(base_steps, int(counts[i]), edges[i]) for i in range(n)],
                      dtype=int)
     start = np.concatenate([[0.0], np.cumsum(L)[:-1]])
     prof = physics.ei_multipliers()
     ea_factor = 3.0 if physics.axial_reading == "3K" else 1.0
-    EA = ea_factor * arm.axial_stiffness * L
-    if physics.axial_scale is not None:
-        EA = EA * physics.axial_scale
-    radii = arm.tendon_radii if physics.radius_scale is None \
-        else arm.tendon_radii * physics.radius_scale[:, None]
+    EA = ea_factor * arm.axial_stiffness * L * terms.axial_scale
+    radii = arm.tendon_radii * terms.radius_scale[:, None]
     radius = (radii + (physics.tendon_radius_error
                        if physics.tendon_radius_error is not None else 0.0))
     if np.any(radius <= 0):
         raise ValueError("tendon_radius_error makes a tendon radius <= 0")
     # the arm block's plane_offset and the physics block's turn the pattern the same way
-    plane = PLANE_OFFSET_SIGN * (arm.plane_offsets + (physics.plane_offset if
-                                                      physics.plane_offset is not None else 0.0))
+    plane = PLANE_OFFSET_SIGN * (arm.plane_offsets + terms.plane_offset)
     frame_offset = np.cumsum(arm.joint_offsets)
     angle0 = (TENDON_ANGLES[None, :] + plane[:, None] - frame_offset[:, None]).reshape(-1)
     tendon_section = np.repeat(np.arange(n), TENDONS_PER_SECTION)
-    helix = physics.helix_rate if physics.helix_rate is not None else np.zeros(n)
+    helix = terms.helix_rate
     helix_offset = np.concatenate([[0.0], np.cumsum(helix * L)[:-1]])
 
     # the total force N(s) = tip force + gravity * (mass distal of s)
-    rho = physics.linear_density if physics.linear_density is not None else np.zeros(n)
-    g = physics.gravity if physics.has_gravity else np.zeros(3)
+    rho = terms.linear_density
+    g = terms.gravity if terms.weight else np.zeros(3)
     stage_s, stage_sec, distal_mass = [], [], []
     mass_after = np.concatenate([np.cumsum((rho * L + counts * spacer_mass)[::-1])[::-1][1:],
                                  [0.0]])
@@ -202,10 +198,10 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
             stage_s.append([start[i] + s0, start[i] + s0 + 0.5 * h, start[i] + s0 + h])
             stage_sec.append(i)
     distal_mass = np.array(distal_mass)  # (K, 3)
-    stage_force = physics.tip_force[None, None, :] + distal_mass[..., None] * g[None, None, :]
+    stage_force = terms.tip_force[None, None, :] + distal_mass[..., None] * g[None, None, :]
 
-    torsion = bool(physics.torsion)
-    gj_fixed = physics.torsional_stiffness if torsion else None
+    torsion = bool(terms.torsion)
+    gj_fixed = terms.torsional_stiffness if torsion else None
     gj_ratio = (np.full(n, DEFAULT_TORSION_RATIO) if torsion and gj_fixed is None else None)
     passes = 2 if (torsion or physics.has_helix) else 1
     return RodSetup(
@@ -218,8 +214,8 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
         tendon_radius=radius.reshape(-1), tendon_angle0=angle0, tendon_section=tendon_section,
         helix_rate=helix, helix_offset=helix_offset, frame_offset=frame_offset,
         stage_s=np.array(stage_s), stage_section=np.array(stage_sec), stage_force=stage_force,
-        tip_force=physics.tip_force.astype(float), tip_moment=physics.tip_moment.astype(float),
-        friction=float(physics.friction), torsion=torsion, passes=passes,
+        tip_force=terms.tip_force.astype(float), tip_moment=terms.tip_moment.astype(float),
+        friction=float(terms.friction), torsion=torsion, passes=passes,
         has_external_force=physics.has_external_force,
         has_helix_routing=physics.has_helix,
         model_arm=arm.with_variant("consistent"),

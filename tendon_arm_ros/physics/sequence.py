@@ -56,7 +56,7 @@ def simulate_sequence(arm: ArmParams, tension_sequence: np.ndarray,
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
     t = felt_tensions(check_tensions(arm, tension_sequence).reshape(-1, arm.n_tendons), physics)
-    friction = StickSlipState(physics.friction, physics.friction_dead_band)
+    friction = StickSlipState(physics.terms.friction, physics.terms.friction_dead_band)
     shapes: list[Shape] = []
     previous: Shape | None = None
     for k in range(t.shape[0]):
@@ -80,7 +80,8 @@ def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
     if physics is None:
         physics = PhysicsParams.from_arm(arm)
     seqs = np.stack([felt_tensions(s, physics) for s in seqs])
-    friction = [StickSlipState(physics.friction, physics.friction_dead_band) for _ in range(R)]
+    terms = physics.terms
+    friction = [StickSlipState(terms.friction, terms.friction_dead_band) for _ in range(R)]
     out: list[list[Shape]] = [[] for _ in range(R)]
     previous: list[Shape | None] = [None] * R
     for k in range(T):
