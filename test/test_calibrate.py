@@ -8,18 +8,18 @@ import json
 import numpy as np
 import pytest
 
-from tendon_arm_ros.cli import main as cli_main
-from tendon_arm_ros.diagnosis.calibrate import (
+from tendon_arm_ros.calibration.arm_fit import (
     CalibrationError,
     Calibrator,
     apply_values,
     parse_fit_spec,
     split_sections,
 )
-from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
-from tendon_arm_ros.diagnosis.schedule import ScheduleOptions, build_schedule
+from tendon_arm_ros.cli import main as cli_main
 from tendon_arm_ros.model.base import ConstantCurvatureModel, load_model
 from tendon_arm_ros.model.params import default_arm, load_arm
+from tendon_arm_ros.recordings import Recording, write_csv
+from tendon_arm_ros.recordings.excitation_schedule import ScheduleOptions, build_schedule
 
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 0.5], [2, 1.0], [3, 0.5], [3, 1.0]])
 ARM = load_arm()

@@ -235,7 +235,7 @@ def _displacement_session(arm, truth: dict, seed: int = 0, poses: int = 60,
     """A recording of a displacement-driven arm with one tip marker: poses of random
     section bends, each held for three samples, markers from ``truth`` plus noise;
     tensions solved by the nominal model (the robot has no load cells)."""
-    from tendon_arm_ros.diagnosis.recordings import Recording
+    from tendon_arm_ros.recordings import Recording
 
     rng = np.random.default_rng(seed)
     q = []

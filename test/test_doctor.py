@@ -20,10 +20,10 @@ from tendon_arm_ros.diagnosis.doctor import (
     estimate_noise_floor,
     gravity_angles,
 )
-from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.base import load_model
 from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.recordings import Recording, write_csv
 
 FAST = ["gravity", "tip_load", "stiffness", "load_cell_bias", "friction"]
 GRAVITY = {"gravity": {"vector": [3.0, -1.0, -9.2], "linear_density": [0.03, 0.02, 0.012]}}
@@ -179,14 +179,15 @@ def test_bad_inputs_give_clear_errors(tmp_path, capsys):
         Doctor(FAST).fit(rec, str(arm_path))
 
 
-DOCTOR_MODULES = ("doctor.py", "effects.py", "locate.py", "recordings", "report.py",
-                  "doctor_report.py", "calibrate.py")
+DOCTOR_MODULES = ("diagnosis/doctor.py", "diagnosis/effects.py", "diagnosis/locate.py",
+                  "recordings", "diagnosis/arm_report.py", "diagnosis/doctor_report.py",
+                  "calibration")
 
 
 def test_the_doctor_never_imports_the_prover():
     """Concealment: no module on the doctor's path mentions the prover, and
     diagnosing a file in a fresh interpreter never loads it."""
-    root = Path(__file__).resolve().parents[1] / "tendon_arm_ros" / "diagnosis"
+    root = Path(__file__).resolve().parents[1] / "tendon_arm_ros"
     files = [f for name in DOCTOR_MODULES  # a package name stands for all its modules
              for f in ([root / name] if name.endswith(".py")
                        else sorted((root / name).glob("*.py")))]
@@ -206,7 +207,7 @@ def test_the_doctor_never_imports_the_prover():
             "assert 'tendon_arm_ros.diagnosis.prove' not in sys.modules, 'prover loaded'\n"
             "print('clean')\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, cwd=str(root.parents[1]))
+                         timeout=60, cwd=str(root.parent))
     assert out.returncode == 0 and "clean" in out.stdout, out.stderr
 
 
@@ -215,7 +216,7 @@ def test_noise_floor_of_a_recording_without_holds():
     moving (nothing to settle into); the floor comes from second differences of the
     residual along straight stretches, even with a real effect in the residual."""
     from tendon_arm_ros.diagnosis.doctor import settled_samples
-    from tendon_arm_ros.diagnosis.recordings import Recording
+    from tendon_arm_ros.recordings import Recording
 
     arm = nominal_arm()
     rng = np.random.default_rng(8)
@@ -258,7 +259,7 @@ def test_holds_of_a_real_driver_are_settled_although_its_tension_loop_creeps():
     Those holds are poses (their second halves are used); the same segments moving
     from pose to pose all the way are not."""
     from tendon_arm_ros.diagnosis.doctor import settled_samples
-    from tendon_arm_ros.diagnosis.recordings import Recording
+    from tendon_arm_ros.recordings import Recording
 
     rng = np.random.default_rng(3)
     poses = 2.0 + rng.uniform(0.0, 200.0, (16, 9)) * (rng.random((16, 9)) < 0.4)
@@ -291,7 +292,7 @@ def _noisy_friction_recording(mu: float, tension_noise: float, per_hold: int = 6
     reported tensions wobble by ``tension_noise`` N while the arm holds still."""
     from test_doctor_data import schedule_tensions
 
-    from tendon_arm_ros.diagnosis.recordings import Recording
+    from tendon_arm_ros.recordings import Recording
 
     t, seg = schedule_tensions()
     t, seg = np.repeat(t[::2], per_hold, axis=0), np.repeat(seg[::2], per_hold)
@@ -416,7 +417,7 @@ def test_a_mismatch_left_on_the_worst_poses_is_looked_for_and_found(tmp_path):
     "already within the noise" (gravity + friction: 0.88 mm)."""
     import gzip
 
-    from tendon_arm_ros.diagnosis.recordings import read_recording
+    from tendon_arm_ros.recordings import read_recording
 
     data = Path(__file__).parent / "data"
     csv = tmp_path / "loop_session.csv"

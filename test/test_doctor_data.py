@@ -9,10 +9,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from tendon_arm_ros.diagnosis.recordings import Recording
-from tendon_arm_ros.diagnosis.schedule import ScheduleOptions, build_schedule
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.recordings import Recording
+from tendon_arm_ros.recordings.excitation_schedule import ScheduleOptions, build_schedule
 
 STATIONS = np.array([[1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])
 

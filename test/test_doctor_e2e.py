@@ -14,8 +14,8 @@ import yaml
 from stack_helpers import Inbox, publish_until, set_parameters
 
 from tendon_arm_ros.diagnosis.doctor import Doctor
-from tendon_arm_ros.diagnosis.recordings import read_bag
 from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.recordings import read_bag
 
 pytestmark = pytest.mark.ros
 

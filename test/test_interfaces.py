@@ -37,7 +37,7 @@ def test_absolute_names():
 
 
 def test_the_recordings_reader_reads_the_topics_the_recorder_writes():
-    from tendon_arm_ros.diagnosis import recordings as recs
+    from tendon_arm_ros import recordings as recs
 
     assert recs.FRAME_ID == api.FRAME_ID
     assert {recs.TOPIC_STATES, recs.TOPIC_MARKERS, recs.TOPIC_TIP, recs.TOPIC_STATIONS,

@@ -20,14 +20,21 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "tendon_arm_ros"
-CORE = ("model", "physics", "hardware", "sim", "diagnosis")
+CORE = ("model", "physics", "hardware", "sim", "recordings", "calibration", "diagnosis",
+        "real_robot")
 UPWARD = ("nodes", "commands", "bench", "apps")  # the ROS and application layers
 FORBIDDEN = {
-    "model": ("physics", "hardware", "sim", "diagnosis", *UPWARD),
+    "model": ("physics", "hardware", "sim", "recordings", "calibration", "diagnosis",
+              "real_robot", *UPWARD),
     "physics": UPWARD,
     "hardware": ("physics", "sim", *UPWARD),
     "sim": UPWARD,
-    "diagnosis": UPWARD,
+    # recordings < calibration < diagnosis < real_robot: data, then what fits it
+    "recordings": ("physics", "hardware", "sim", "calibration", "diagnosis", "real_robot",
+                   *UPWARD),
+    "calibration": ("physics", "hardware", "sim", "diagnosis", "real_robot", *UPWARD),
+    "diagnosis": ("real_robot", *UPWARD),
+    "real_robot": UPWARD,
 }
 
 

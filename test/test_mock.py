@@ -134,7 +134,7 @@ def test_marker_stations_are_latched_for_late_recorders(ros) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from tendon_arm_ros.diagnosis.recordings import parse_stations_json
+    from tendon_arm_ros.recordings import parse_stations_json
 
     _mock(ros, marker_stations=[1.0, 0.5, 3.0, 1.0])
     got: list[str] = []

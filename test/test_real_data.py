@@ -11,24 +11,24 @@ import numpy as np
 import pytest
 import yaml
 
+from tendon_arm_ros.calibration.arm_fit import Calibrator
 from tendon_arm_ros.cli import main as cli_main
-from tendon_arm_ros.diagnosis.calibrate import Calibrator
-from tendon_arm_ros.diagnosis.real_chain import (
+from tendon_arm_ros.model import load_arm
+from tendon_arm_ros.model.measurement import parse_measurement
+from tendon_arm_ros.real_robot.chain import (
     center_registration,
     concatenate,
     in_base_frame,
     offset_free_rmse,
     predict,
 )
-from tendon_arm_ros.diagnosis.recordings import Recording, RecordingError, read_csv, write_csv
-from tendon_arm_ros.diagnosis.third_party import (
+from tendon_arm_ros.recordings import Recording, RecordingError, read_csv, write_csv
+from tendon_arm_ros.recordings.third_party import (
     ColumnMapping,
     MappingError,
     load_mapping,
     read_third_party,
 )
-from tendon_arm_ros.model import load_arm
-from tendon_arm_ros.model.measurement import parse_measurement
 
 REPO = Path(__file__).resolve().parents[1]
 ARM = REPO / "config" / "robots" / "opencr_v4.yaml"
@@ -195,7 +195,7 @@ def test_the_whole_chain_on_a_slice(data_dir, tmp_path):
     """real-chain end to end on every 4th row of both files (a scratch copy, not
     committed): calibrated beats nominal on val, the doctor runs with one tip marker and
     val's poses held out, and every file of the report is written."""
-    from tendon_arm_ros.diagnosis.real_chain import run_chain
+    from tendon_arm_ros.real_robot.chain import run_chain
 
     train = _slice_csv(data_dir / f"{PREFIX}train.csv", tmp_path / "train.csv", 4)
     val = _slice_csv(data_dir / f"{PREFIX}val.csv", tmp_path / "val.csv", 4)

@@ -18,16 +18,16 @@ import numpy as np
 import pytest
 from conftest import wait_for
 
-from tendon_arm_ros.diagnosis.recordings import read_bag
-from tendon_arm_ros.diagnosis.schedule import (
+from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.kinematics import curve_parameters
+from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.recordings import read_bag
+from tendon_arm_ros.recordings.excitation_schedule import (
     ScheduleError,
     ScheduleOptions,
     build_schedule,
     default_levels,
 )
-from tendon_arm_ros.model.base import ConstantCurvatureModel
-from tendon_arm_ros.model.kinematics import curve_parameters
-from tendon_arm_ros.model.params import load_arm
 
 ARM = load_arm()
 STATIONS = [[1, 0.5], [2, 1.0], [3, 1.0]]
@@ -288,7 +288,7 @@ def _alive(pid: int) -> bool:
 def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
     """--start-mock: the real mock_hardware_node and driver_node as subprocesses; the bag has
     the driver's measured tensions and the mock's markers at its configured stations."""
-    from tendon_arm_ros.diagnosis.recordings import RecordingError
+    from tendon_arm_ros.recordings import RecordingError
 
     out = tmp_path / "e2e"
     log = tmp_path / "record.log"

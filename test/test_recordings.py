@@ -10,7 +10,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from tendon_arm_ros.cli import main as cli_main
-from tendon_arm_ros.diagnosis.recordings import (
+from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.recordings import (
     Recording,
     RecordingError,
     read_bag,
@@ -19,8 +21,6 @@ from tendon_arm_ros.diagnosis.recordings import (
     write_bag,
     write_csv,
 )
-from tendon_arm_ros.model.base import ConstantCurvatureModel
-from tendon_arm_ros.model.params import load_arm
 
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 1.0], [3, 0.25], [3, 1.0]])
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -303,7 +303,7 @@ def test_settled_keeps_samples_after_each_segment_start():
 def test_unclosed_bag_is_salvaged_up_to_the_last_flush(tmp_path):
     """A writer that never closes (its process was killed): no metadata.yaml, no MCAP
     summary.  read_bag scans the file, says so, and returns everything flushed."""
-    from tendon_arm_ros.diagnosis.recordings import BagWriter
+    from tendon_arm_ros.recordings import BagWriter
 
     rec = make_recording(T=30)
     bag = BagWriter(tmp_path / "killed", "mcap")
@@ -327,7 +327,7 @@ def test_unclosed_bag_is_salvaged_up_to_the_last_flush(tmp_path):
 
 
 def test_concatenate_keeps_order_offsets_segments_and_checks_the_parts():
-    from tendon_arm_ros.diagnosis.recordings import concatenate, time_blocks
+    from tendon_arm_ros.recordings import concatenate, time_blocks
 
     a = make_recording(T=20, seed=1)
     b = make_recording(T=10, seed=2)

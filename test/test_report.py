@@ -9,11 +9,11 @@ import re
 import numpy as np
 import pytest
 
-from tendon_arm_ros.diagnosis.calibrate import Calibrator
-from tendon_arm_ros.diagnosis.recordings import Recording
-from tendon_arm_ros.diagnosis.report import Table, calibration_report, mm, render_report
+from tendon_arm_ros.calibration.arm_fit import Calibrator
+from tendon_arm_ros.diagnosis.arm_report import Table, calibration_report, mm, render_report
 from tendon_arm_ros.model.base import ConstantCurvatureModel
 from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.recordings import Recording
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])
@@ -105,7 +105,7 @@ def test_render_report_is_reusable_with_any_models(tmp_path, fitted):
 
 def test_report_command_draws_arm_files(tmp_path, fitted, capsys):
     from tendon_arm_ros.cli import main as cli_main
-    from tendon_arm_ros.diagnosis.recordings import write_csv
+    from tendon_arm_ros.recordings import write_csv
 
     rec, res = fitted
     write_csv(rec, tmp_path / "rec.csv")

@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from tendon_arm_ros.diagnosis import calibrate, doctor
-from tendon_arm_ros.diagnosis.uncertainty import (
+from tendon_arm_ros.calibration import arm_fit as calibrate
+from tendon_arm_ros.calibration.uncertainty import (
     PERCENTILES95,
     Z95,
     covariance_from_information,
     parameter_covariance,
 )
+from tendon_arm_ros.diagnosis import doctor
 
 
 def test_z95_is_the_two_sided_95_percent_normal_quantile():

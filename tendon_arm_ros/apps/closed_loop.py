@@ -242,7 +242,7 @@ def session_recording(paths_bag: Path, identification_bag: Path, options: LoopOp
     in ``path_block_s`` blocks) and then the settled second half of every identification
     pose, at most ``max_samples`` in all, as one recording in time order."""
     from tendon_arm_ros.diagnosis.doctor import settled_samples
-    from tendon_arm_ros.diagnosis.recordings import concatenate, read_recording, time_blocks
+    from tendon_arm_ros.recordings import concatenate, read_recording, time_blocks
 
     paths = read_recording(paths_bag)
     holds = read_recording(identification_bag)
@@ -265,7 +265,7 @@ def _diagnose(recording, nominal_file: Path, options: LoopOptions, work: Path, e
               log) -> tuple[dict, Path]:
     """``tendon-arm diagnose`` on the session, as a user runs it, in a process of its own
     at a lower priority (the driver keeps its link while the doctor computes)."""
-    from tendon_arm_ros.diagnosis.recordings import write_csv
+    from tendon_arm_ros.recordings import write_csv
 
     session = write_csv(recording, work / "loop_session.csv")
     log(f"doctor: {recording.n_samples} samples ({recording.metadata.get('path_samples')} "

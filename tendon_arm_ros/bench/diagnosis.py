@@ -33,7 +33,7 @@ def _recording(n_samples: int, effects: tuple[str, ...] = ("gravity",)):
 
 
 def run(quick: bool = False) -> list[BenchRow]:
-    from ..diagnosis.calibrate import Calibrator
+    from ..calibration.arm_fit import Calibrator
     from ..diagnosis.doctor import Doctor
     from ..model.augmented import AugmentedModel
     from ..model.params import load_arm

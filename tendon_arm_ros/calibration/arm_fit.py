@@ -2,7 +2,7 @@
 
 :class:`Calibrator` is an estimator in the scikit-learn style: configure it with
 the initial arm and the parameters to fit, call :meth:`Calibrator.fit` with a
-:class:`~tendon_arm_ros.diagnosis.recordings.Recording`, then read
+:class:`~tendon_arm_ros.recordings.Recording`, then read
 ``result_`` (a :class:`CalibrationResult`) or call :meth:`Calibrator.predict`.
 
 Fittable parameters, per section (``B``/``K``/``plane_offset``/``radius``, or
@@ -48,7 +48,7 @@ from ..model.base import ArmModel, model_from_params
 from ..model.displacement import actuation_of
 from ..model.measurement import Measurement, measurement_block, parse_measurement
 from ..model.params import ArmParams
-from .recordings import Recording
+from ..recordings import Recording
 from .uncertainty import PERCENTILES95, Z95, parameter_covariance
 
 KINDS = ("B", "K", "plane_offset", "radius", "stiffness", "pretension", "registration",

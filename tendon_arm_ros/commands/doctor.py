@@ -67,8 +67,8 @@ def _progress(quiet: bool):
 
 def run_diagnose(args: argparse.Namespace) -> int:
     from ..diagnosis.doctor import Doctor
-    from ..diagnosis.recordings import read_recording
     from ..model.params import load_arm
+    from ..recordings import read_recording
 
     rec = read_recording(args.recording)
     arm = load_arm(args.arm)

@@ -33,7 +33,7 @@ def run_real_chain(args: argparse.Namespace) -> int:
     # threads, 47 s with one).  Set before numpy loads; a user's own setting wins.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    from ..diagnosis.real_chain import DEFAULT_FIT, run_chain
+    from ..real_robot.chain import DEFAULT_FIT, run_chain
 
     def say(msg: str) -> None:
         print(msg, file=sys.stderr)

@@ -104,7 +104,7 @@ def _bag_read_args(p: argparse.ArgumentParser) -> None:
 
 
 def _read(args: argparse.Namespace):
-    from ..diagnosis.recordings import read_recording
+    from ..recordings import read_recording
 
     opts = {} if args.tolerance is None else {"tolerance": args.tolerance}
     rec = read_recording(args.recording, **opts)
@@ -115,10 +115,10 @@ def _read(args: argparse.Namespace):
 
 
 def run_convert(args: argparse.Namespace) -> int:
-    from ..diagnosis.recordings import write_bag, write_csv
+    from ..recordings import write_bag, write_csv
 
     if args.mapping is not None:
-        from ..diagnosis.third_party import read_third_party
+        from ..recordings.third_party import read_third_party
 
         rec = read_third_party(args.recording, args.mapping)
         if rec.skipped:
@@ -135,7 +135,7 @@ def run_convert(args: argparse.Namespace) -> int:
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from ..diagnosis.calibrate import Calibrator
+    from ..calibration.arm_fit import Calibrator
     from ..model.params import load_arm
 
     rec = _read(args)
@@ -157,7 +157,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         res.arm.save(args.out_arm)
         summary["fitted_arm_file"] = str(args.out_arm)
     if args.report:
-        from ..diagnosis.report import calibration_report
+        from ..diagnosis.arm_report import calibration_report
 
         files = calibration_report(args.report, rec, res)
         summary["report"] = {"markdown": str(files.markdown), "html": str(files.html)}
@@ -192,7 +192,7 @@ def _print_summary(s: dict) -> None:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    from ..diagnosis.report import render_report
+    from ..diagnosis.arm_report import render_report
     from ..model.base import load_model
 
     rec = _read(args)
@@ -208,8 +208,8 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def run_record(args: argparse.Namespace) -> int:
-    from ..diagnosis.schedule import ScheduleOptions, build_schedule
     from ..model.params import load_arm
+    from ..recordings.excitation_schedule import ScheduleOptions, build_schedule
 
     if args.physics and not args.start_mock:
         raise CommandLineError("--physics applies only with --start-mock")

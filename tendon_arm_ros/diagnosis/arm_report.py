@@ -8,7 +8,7 @@ Two entry points:
   for chosen poses (like the paper's Figs. 9-11), the RMS error per marker and
   per section for every model, and the error over time.
 * :func:`calibration_report`: the same for a
-  :class:`~tendon_arm_ros.diagnosis.calibrate.CalibrationResult`, adding the
+  :class:`~tendon_arm_ros.calibration.arm_fit.CalibrationResult`, adding the
   fitted-parameter table (value, 95 % intervals) and the held-out RMS.  Every
   number it prints is taken from ``result.to_dict()`` (the JSON summary), so the
   report and the JSON cannot disagree.
@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from ..calibration.arm_fit import error_summary
 from ..model.base import ArmModel
-from .calibrate import error_summary
-from .recordings import Recording
+from ..recordings import Recording
 
 COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 

@@ -57,13 +57,13 @@ from typing import Any
 
 import numpy as np
 
+from ..calibration.uncertainty import Z95, covariance_from_information
 from ..model.augmented import EFFECT_NAMES, AugmentedModel, parse_effects
 from ..model.base import ArmModel, model_from_params
 from ..model.params import ArmParams, ArmParamsError
+from ..recordings import NEGATIVE_READING_LIMIT, Recording, RecordingError
 from .effects import EFFECTS, Effect, describe_parameters, effect
 from .locate import locate
-from .recordings import NEGATIVE_READING_LIMIT, Recording, RecordingError
-from .uncertainty import Z95, covariance_from_information
 
 DEFAULT_NOISE_FLOOR = 5e-4  # m (3-D), used only when the recording cannot tell
 LOAD_EFFECTS = ("gravity", "tip_load")
@@ -1549,7 +1549,7 @@ def diagnose_file(recording_path: str | os.PathLike[str], arm_path: str | os.Pat
                   **options: Any) -> Doctor:
     """Read a recording file and an arm file, and fit a :class:`Doctor` on them."""
     from ..model.params import load_arm
-    from .recordings import read_recording
+    from ..recordings import read_recording
 
     try:
         rec = read_recording(recording_path)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..model.base import model_from_params
-from .report import ReportFiles, Table, _figure, _save, mm, render_report
+from .arm_report import ReportFiles, Table, _figure, _save, mm, render_report
 
 
 def _fmt(v: Any) -> str:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..model import kinematics as kin
 from ..model.params import ArmParams
-from .recordings import Recording
+from ..recordings import Recording
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:

@@ -44,8 +44,8 @@ import numpy as np
 from ..model.augmented import EFFECT_NAMES, STANDARD_GRAVITY, AugmentedModel
 from ..model.effect_specs import SPECS
 from ..model.params import ArmParams, load_arm
-from .recordings import Recording, write_csv
-from .schedule import ScheduleOptions, build_schedule
+from ..recordings import Recording, write_csv
+from ..recordings.excitation_schedule import ScheduleOptions, build_schedule
 
 NULL = "none"
 MARKER_STATIONS = np.array([[1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])
@@ -268,7 +268,7 @@ def random_schedule(arm: ArmParams, rng: np.random.Generator, n_samples: int = 2
     loaded, up to the schedule's level) joined by straight lines, one sample per step, so
     no two samples share their tensions.  Returns the tensions and a segment id per
     sample (the path between two waypoints)."""
-    from .schedule import default_levels
+    from ..recordings.excitation_schedule import default_levels
 
     levels = np.repeat(default_levels(arm), 3)
     pts = [np.full(arm.n_tendons, 2.0)]

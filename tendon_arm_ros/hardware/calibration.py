@@ -12,7 +12,7 @@ from .protocol import N_CHANNELS
 
 class SensorCalibrationError(ValueError):
     """A sensor calibration table (counts <-> SI) that cannot be used (wrong length,
-    non-finite, zero gain).  Fitting a calibration fails with diagnosis/calibrate.py's
+    non-finite, zero gain).  Fitting a calibration fails with calibration/arm_fit.py's
     ``CalibrationError``."""
 
 

@@ -14,7 +14,7 @@ to what the system reports (``docs/real_data.md``)::
 
 Without a block the markers are the backbone points themselves in the base
 frame, as before.  Calibration fits the registration and the offset
-(``diagnosis/calibrate.py``, kinds ``registration`` and ``marker_offset``).
+(``calibration/arm_fit.py``, kinds ``registration`` and ``marker_offset``).
 """
 
 from __future__ import annotations

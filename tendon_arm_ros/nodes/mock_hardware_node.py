@@ -19,7 +19,6 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from .. import sim
-from ..diagnosis.recordings import stations_json
 from ..hardware.defaults import MOCK_DEFAULTS
 from ..interfaces import (
     FRAME_ID,
@@ -30,6 +29,7 @@ from ..interfaces import (
     MOCK_HARDWARE_NODE,
 )
 from ..model.params import load_arm
+from ..recordings import stations_json
 from .messages import LATCHED_QOS, STATE_QOS
 from .parameters import NodeParameter, declare, table
 from .run import run_node

@@ -37,8 +37,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from ..diagnosis import recordings as recs
-from ..diagnosis.schedule import Schedule
+from .. import recordings as recs
 from ..interfaces import (
     JOINT_NAMES,
     MARKER_STATIONS,
@@ -51,6 +50,7 @@ from ..interfaces import (
     TENSION_COMMAND,
     absolute,
 )
+from ..recordings.excitation_schedule import Schedule
 from . import messages as m
 from .parameters import NodeParameter, declare, table
 

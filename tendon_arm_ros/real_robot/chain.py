@@ -5,12 +5,12 @@ the pure function behind it::
 
     report = run_chain(train_csv, val_csv, mapping_yaml, arm_yaml, out_dir)
 
-1. both recordings are read through the mapping (:mod:`.third_party`);
+1. both recordings are read through the mapping (``recordings/third_party.py``);
 2. the nominal arm is scored on ``val``;
-3. :class:`~.calibrate.Calibrator` fits the arm (stiffnesses, offsets, the series
-   springs and the registration to the measuring frame) on ``train`` and is scored
-   on ``val``;
-4. the mismatch doctor (:class:`~.doctor.Doctor`, public API) looks for the physics
+3. the arm fit (``calibration/arm_fit.py``, :class:`Calibrator`) fits the arm
+   (stiffnesses, offsets, the series springs and the registration to the measuring
+   frame) on ``train`` and is scored on ``val``;
+4. the mismatch doctor (:class:`Doctor`, public API) looks for the physics
    the calibrated arm leaves out, fitting on ``train`` and judging every candidate on
    the poses of ``val`` (appended as held-out samples).  It works in the arm's base
    frame: the markers are mapped back through the fitted registration, and the
@@ -36,13 +36,13 @@ from typing import Any
 
 import numpy as np
 
+from ..calibration.arm_fit import Calibrator
+from ..diagnosis.doctor import Doctor
 from ..model.base import model_from_params
 from ..model.measurement import Measurement, measurement_block, parse_measurement, to_base_frame
 from ..model.params import ArmParams, load_arm
-from .calibrate import Calibrator
-from .doctor import Doctor
-from .recordings import Recording
-from .third_party import load_mapping, read_third_party
+from ..recordings import Recording
+from ..recordings.third_party import load_mapping, read_third_party
 
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")

@@ -20,10 +20,12 @@ of skipped samples per reason) to the recording it returns, and a broken file
 raises :class:`RecordingError`, whose message names the file, the row or
 message and the problem.
 
-The package, by job: :mod:`.model` (the :class:`Recording` and its validation),
+The package, by job: :mod:`.recording` (the :class:`Recording` and its validation),
 :mod:`.csv_io`, :mod:`.bag_schema` (topics, message types, the stations payload),
-:mod:`.bag_reader`, :mod:`.bag_writer` and :mod:`.salvage` (an MCAP file never closed).
-Every public name is importable from here.
+:mod:`.bag_reader`, :mod:`.bag_writer` and :mod:`.bag_salvage` (an MCAP file never
+closed); :mod:`.third_party` (another lab's CSV through a YAML mapping) and
+:mod:`.excitation_schedule` (the tension schedule a recording session plays).  Every
+public name of the formats is importable from here.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from .bag_schema import (
 )
 from .bag_writer import BagWriter, write_bag
 from .csv_io import read_csv, write_csv
-from .model import (
+from .recording import (
     DISPLACEMENT_COLUMNS,
     FRAME_ID,
     JOINT_NAMES,

@@ -1,6 +1,6 @@
 """Reading recordings from rosbag2 bags (MCAP or sqlite3) with ``rosbags``: time matching
 of the measurement topics to the tensions (``docs/recordings.md``, "Time matching"), and
-the salvage of a bag that was never closed (:mod:`.salvage`)."""
+the salvage of a bag that was never closed (:mod:`.bag_salvage`)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .bag_salvage import BagSource, salvage_mcap
 from .bag_schema import (
     MSG_INT32,
     MSG_JOINT_STATE,
@@ -22,8 +23,7 @@ from .bag_schema import (
     parse_stations_json,
     typestore,
 )
-from .model import FRAME_ID, JOINT_NAMES, Recording, RecordingError, SkipReport
-from .salvage import BagSource, salvage_mcap
+from .recording import FRAME_ID, JOINT_NAMES, Recording, RecordingError, SkipReport
 
 DEFAULT_MATCH_TOLERANCE = 0.05  # s; see docs/recordings.md, "Time matching"
 

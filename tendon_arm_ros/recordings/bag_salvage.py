@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from .model import RecordingError
+from .recording import RecordingError
 
 
 @dataclass

@@ -8,9 +8,9 @@ import json
 
 import numpy as np
 
-from ... import interfaces
-from ...interfaces import NAMESPACE as NAMESPACE  # re-exported for the readers
-from .model import FRAME_ID, RecordingError
+from .. import interfaces
+from ..interfaces import NAMESPACE as NAMESPACE  # re-exported for the readers
+from .recording import FRAME_ID, RecordingError
 
 # the topics as the nodes name them in the stack's namespace
 TOPIC_STATES = interfaces.absolute(interfaces.TENDON_STATES)

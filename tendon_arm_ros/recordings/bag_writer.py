@@ -26,7 +26,7 @@ from .bag_schema import (
     stations_json,
     typestore,
 )
-from .model import FRAME_ID, JOINT_NAMES, Recording, RecordingError
+from .recording import FRAME_ID, JOINT_NAMES, Recording, RecordingError
 
 
 def _ns(t: float) -> int:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import (
+from .recording import (
     DISPLACEMENT_COLUMNS,
     NEGATIVE_READING_LIMIT,
     TENSION_COLUMNS,

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...interfaces import FRAME_ID as FRAME_ID  # re-exported for the formats
-from ...interfaces import JOINT_NAMES
+from ..interfaces import FRAME_ID as FRAME_ID  # re-exported for the formats
+from ..interfaces import JOINT_NAMES
 
 N_TENSIONS = len(JOINT_NAMES)
 TENSION_COLUMNS = tuple(f"t_{name[len('tendon_'):]}" for name in JOINT_NAMES)

@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 
 from ..model.params import joint_names
-from .recordings import Recording, RecordingError, SkipReport
+from .recording import Recording, RecordingError, SkipReport
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6}
