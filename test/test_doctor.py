@@ -17,6 +17,8 @@ from tendon_arm_ros.cli import main
 from tendon_arm_ros.diagnosis.doctor import (
     DiagnosisError,
     Doctor,
+    EffectFitter,
+    FittingProblem,
     estimate_noise_floor,
     gravity_angles,
 )
@@ -105,6 +107,11 @@ def test_the_final_fit_calibrates_the_arm_files_stiffness_within_its_tolerance(t
     for k, value in enumerate(GRAVITY["gravity"]["linear_density"], start=1):
         lo, hi = chosen.intervals[f"linear_density_{k}"]
         assert lo <= value <= hi, (k, value, lo, hi)
+    # the calibrated fit is a new value: the search's fit of gravity is as it was
+    searched = doc.registry_.fit(doc.registry_.find(["gravity"]))
+    assert searched.calibration is None and searched.arm is None
+    assert not np.array_equal(searched.x, doc.chosen_fit_.x)
+    assert doc.chosen_fit_.arm is doc.final_arm_
     exported = load_arm(doc.export(tmp_path / "fitted.yaml"))
     np.testing.assert_allclose(exported.bending_stiffness / nominal.bending_stiffness, fitted,
                                rtol=1e-9)
@@ -179,7 +186,7 @@ def test_bad_inputs_give_clear_errors(tmp_path, capsys):
         Doctor(FAST).fit(rec, str(arm_path))
 
 
-DOCTOR_MODULES = ("diagnosis/doctor.py", "diagnosis/effects.py", "diagnosis/locate.py",
+DOCTOR_MODULES = ("diagnosis/doctor", "diagnosis/effects.py", "diagnosis/locate.py",
                   "recordings", "diagnosis/arm_report.py", "diagnosis/doctor_report.py",
                   "calibration")
 
@@ -216,6 +223,7 @@ def test_noise_floor_of_a_recording_without_holds():
     moving (nothing to settle into); the floor comes from second differences of the
     residual along straight stretches, even with a real effect in the residual."""
     from tendon_arm_ros.diagnosis.doctor import settled_samples
+    from tendon_arm_ros.diagnosis.doctor.noise import neighbour_noise_floor
     from tendon_arm_ros.recordings import Recording
 
     arm = nominal_arm()
@@ -229,9 +237,9 @@ def test_noise_floor_of_a_recording_without_holds():
     rec = Recording(time=np.arange(t.shape[0]) * 0.1, tensions=t, marker_stations=STATIONS,
                     markers=markers, segment=np.repeat(np.arange(20), 10), source="path.csv")
     assert estimate_noise_floor(rec) is None and settled_samples(rec) is None
-    doc = Doctor(["stiffness"])
-    doc._prepare(rec, arm)
-    assert doc.noise_floor_ == pytest.approx(noise * np.sqrt(3), rel=0.15)
+    assert neighbour_noise_floor(rec, arm) == pytest.approx(noise * np.sqrt(3), rel=0.15)
+    doc = Doctor(["stiffness"]).fit(rec, arm)
+    assert doc.noise_floor_ == neighbour_noise_floor(rec, arm)
     assert "second differences" in " ".join(doc.warnings_)
 
 
@@ -322,7 +330,7 @@ def test_friction_behind_noisy_load_cells_is_found_with_or_without_the_dead_band
     cells' noise) prevented.  Under the stick law a noisy sample moves a tendon's state
     by its own share of the stick band only, so the fit needs no dead band; the doctor
     still filters the noise below it, and both fits find mu."""
-    import tendon_arm_ros.diagnosis.doctor as doctor_module
+    from tendon_arm_ros.diagnosis.doctor import noise
 
     rec = _noisy_friction_recording(0.1, 0.05)
     doc = Doctor(["friction", "stiffness"], settle=False).fit(rec, nominal_arm())
@@ -334,7 +342,7 @@ def test_friction_behind_noisy_load_cells_is_found_with_or_without_the_dead_band
     band = doc.diagnosis_.final_model["effects"]["friction"]["dead_band"]
     assert band == pytest.approx(5 * 0.05, rel=0.2)
 
-    monkeypatch.setattr(doctor_module, "FRICTION_DEAD_BAND_SIGMAS", 0.0)
+    monkeypatch.setattr(noise, "REVERSAL_DEAD_BAND_SIGMAS", 0.0)
     unfiltered = Doctor(["friction"], settle=False).fit(rec, nominal_arm())
     fit = next(f for f in unfiltered.diagnosis_.findings if f.effect == "friction")
     assert "dead_band" not in unfiltered.diagnosis_.final_model["effects"]["friction"]
@@ -384,12 +392,15 @@ def test_a_large_negative_bias_is_reached_through_the_smooth_problem():
     bias = [0.0, 0.0, 0.0, 0.33, 0.0, -4.506, 0.0, -0.81, -1.163]
     rec = recording_with({"load_cell_bias": {"bias": bias}}, seed=4)
     doc = Doctor(["load_cell_bias"]).fit(rec, nominal_arm())
-    chosen = doc.chosen_
-    assert chosen is not None and chosen.names == ["load_cell_bias"]
+    chosen = doc.chosen_fit_
+    assert chosen is not None and chosen.names == ("load_cell_bias",)
     names = [f"bias_{s}_{k}" for s in (1, 2, 3) for k in (1, 2, 3)]
-    # no better minimum: a fit started at the truth ends no lower
-    from_truth = doc._fit_effects(["load_cell_bias"], [np.array(bias)])
-    assert chosen.sol.cost <= from_truth.sol.cost * (1 + 1e-6)
+    # no better minimum: a fit started at the truth, on the same rows, ends no lower
+    problem = FittingProblem(doc.recording_, doc.arm_, reversal_dead_band=doc.dead_band_)
+    fitter = EffectFitter(problem, doc.test_rows_, doc.groups_, doc.noise_floor_,
+                          doc.settings.arm_tolerance)
+    from_truth = fitter.fit(["load_cell_bias"], doc.fit_rows_, [np.array(bias)])
+    assert chosen.solution.cost <= from_truth.solution.cost * (1 + 1e-6)
     for n, b in zip(names[3:], bias[3:], strict=True):  # sections 2 and 3: seen
         lo, hi = chosen.intervals[n]
         assert lo <= b <= hi, (n, b, chosen.intervals[n])

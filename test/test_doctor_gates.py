@@ -12,8 +12,9 @@ from test_doctor_data import nominal_arm, recording_with
 
 from tendon_arm_ros.diagnosis.doctor import (
     Doctor,
-    Finding,
+    Fit,
     Rules,
+    decide,
     gravity_angles,
     judge,
     readable_gravity,
@@ -78,16 +79,18 @@ def test_a_combination_is_judged_by_its_criterion_against_the_model_before_it():
     """Against a reference model, the criterion is the change from the reference: a
     combination whose criterion is worse than its reference's is rejected even though
     both improved on the baseline."""
-    doc = Doctor(["gravity"])
-    ref = Finding("gravity", {}, {}, 1e-3, 4e-3, -1000.0, True, "", n_scalar=3000)
-    better = Finding(["gravity", "friction"], {}, {}, 1e-3, 1.2e-3, -1200.0, False, "",
-                     n_scalar=3000)
-    worse = Finding(["gravity", "friction"], {}, {}, 1e-3, 1.2e-3, -990.0, False, "",
-                    n_scalar=3000)
-    doc._judge(better, ref.heldout_rms_m, ref, FLOOR)
-    doc._judge(worse, ref.heldout_rms_m, ref, FLOOR)
-    assert better.accepted and "IC -200.0" in better.reason
-    assert not worse.accepted and "information criterion changes by +10.0" in worse.reason
+    ref = Fit(("gravity",), train_rms_m=1e-3, heldout_rms_m=4e-3, delta_ic=-1000.0,
+              plausible=True, n_scalar=3000)
+    better = Fit(("gravity", "friction"), train_rms_m=1e-3, heldout_rms_m=1.2e-3,
+                 delta_ic=-1200.0, plausible=True, n_scalar=3000)
+    worse = Fit(("gravity", "friction"), train_rms_m=1e-3, heldout_rms_m=1.2e-3,
+                delta_ic=-990.0, plausible=True, n_scalar=3000)
+    accepted = decide(better, ref, ref.heldout_rms_m, FLOOR, RULES, "")
+    rejected = decide(worse, ref, ref.heldout_rms_m, FLOOR, RULES, "")
+    assert accepted.accepted and "IC -200.0" in accepted.reason
+    assert not rejected.accepted and "information criterion changes by +10.0" in rejected.reason
+    # against the arm file (no reference model) the criterion is the fit's own
+    assert decide(worse, None, ref.heldout_rms_m, FLOOR, RULES, "").accepted
 
 
 def test_an_effect_below_the_noise_floor_gives_none():
@@ -118,36 +121,34 @@ def test_implausible_fitted_parameters_give_none():
 
 
 # ---------------------------------------------------------------- gravity as angles
-def _gravity_finding(tx, ty, half_x, half_y):
-    return Finding("gravity", {"linear_density_1": 0.03, "tilt_x": tx, "tilt_y": ty},
-                   {"linear_density_1": [0.02, 0.04], "tilt_x": [tx - half_x, tx + half_x],
-                    "tilt_y": [ty - half_y, ty + half_y]}, 0, 0, 0, True, "",
-                   corr=np.eye(3))
+def _readable_gravity(tx, ty, half_x, half_y):
+    """The report's reading of a gravity fit: (parameters, intervals)."""
+    return readable_gravity({"linear_density_1": 0.03, "tilt_x": tx, "tilt_y": ty},
+                            {"linear_density_1": [0.02, 0.04],
+                             "tilt_x": [tx - half_x, tx + half_x],
+                             "tilt_y": [ty - half_y, ty + half_y]}, np.eye(3))
 
 
 def test_gravity_direction_reads_as_tilt_and_azimuth_in_degrees():
     tilt, az = gravity_angles(math.tan(math.radians(30)), 0.0)
     assert (tilt, az) == pytest.approx((30.0, 0.0))
-    f = _gravity_finding(0.0, -math.tan(math.radians(45)), 0.01, 0.01)
-    readable_gravity(f)
-    assert list(f.parameters) == ["linear_density_1", "tilt_deg", "azimuth_deg"]
-    assert f.parameters["tilt_deg"] == pytest.approx(45.0)
-    assert f.parameters["azimuth_deg"] == pytest.approx(-90.0)
-    lo, hi = f.intervals["tilt_deg"]
+    parameters, intervals = _readable_gravity(0.0, -math.tan(math.radians(45)), 0.01, 0.01)
+    assert list(parameters) == ["linear_density_1", "tilt_deg", "azimuth_deg"]
+    assert parameters["tilt_deg"] == pytest.approx(45.0)
+    assert parameters["azimuth_deg"] == pytest.approx(-90.0)
+    lo, hi = intervals["tilt_deg"]
     assert 44.0 < lo < 45.0 < hi < 46.0
-    lo, hi = f.intervals["azimuth_deg"]
+    lo, hi = intervals["azimuth_deg"]
     assert -91.0 < lo < -90.0 < hi < -89.0
 
 
 def test_gravity_intervals_respect_their_range():
     # a nearly hanging arm with a wide interval: the tilt interval stops at 0 and the
     # azimuth is then undetermined; it never reads like tilt_x 30 [-346.2, 406.2]
-    f = _gravity_finding(0.05, 0.0, 0.5, 0.5)
-    readable_gravity(f)
-    assert f.intervals["tilt_deg"][0] == 0.0 and f.intervals["tilt_deg"][1] <= 180.0
-    assert f.intervals["azimuth_deg"] == [-180.0, 180.0]
+    _, intervals = _readable_gravity(0.05, 0.0, 0.5, 0.5)
+    assert intervals["tilt_deg"][0] == 0.0 and intervals["tilt_deg"][1] <= 180.0
+    assert intervals["azimuth_deg"] == [-180.0, 180.0]
     # an azimuth interval through +-180 is written with lo > hi
-    f = _gravity_finding(-1.0, 0.02, 0.05, 0.05)
-    readable_gravity(f)
-    lo, hi = f.intervals["azimuth_deg"]
+    _, intervals = _readable_gravity(-1.0, 0.02, 0.05, 0.05)
+    lo, hi = intervals["azimuth_deg"]
     assert -180.0 <= hi < 0.0 < lo <= 180.0

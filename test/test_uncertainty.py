@@ -13,13 +13,15 @@ from tendon_arm_ros.calibration.uncertainty import (
     covariance_from_information,
     parameter_covariance,
 )
-from tendon_arm_ros.diagnosis import doctor
+from tendon_arm_ros.diagnosis.doctor import effect_rules, intervals, nuisance
 
 
 def test_z95_is_the_two_sided_95_percent_normal_quantile():
     assert norm.cdf(Z95) - norm.cdf(-Z95) == pytest.approx(0.95, abs=1e-12)
     assert abs(Z95 - 1.959963984540054) < 1e-12
-    assert calibrate.Z95 is Z95 and doctor.Z95 is Z95  # one constant, not two copies
+    # one constant, not copies
+    assert calibrate.Z95 is Z95 and intervals.Z95 is Z95 and nuisance.Z95 is Z95 \
+        and effect_rules.Z95 is Z95
     np.testing.assert_allclose(PERCENTILES95, (2.5, 97.5), atol=1e-12, rtol=0)
 
 

@@ -38,6 +38,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     from ..model.augmented import AugmentedModel
     from ..model.params import load_arm
     from ..physics import PhysicsParams, solve_many
+    from .shortlist_search import ShortlistSearch
 
     rows: list[BenchRow] = []
     arm = load_arm().with_variant("consistent")
@@ -68,9 +69,9 @@ def run(quick: bool = False) -> list[BenchRow]:
                          target="<= 20 s", note=f"truth gravity, generator {source}"))
     rec, nominal, source = _recording(n, ("coupling", "gravity"))
     timings, verdicts = {}, {}
-    for selection in ("conditional", "shortlist"):
+    for selection, search in (("conditional", None), ("shortlist", ShortlistSearch())):
         t0 = time.perf_counter()
-        doc = Doctor(selection=selection).fit(rec, nominal)
+        doc = Doctor(search=search).fit(rec, nominal)
         timings[selection] = time.perf_counter() - t0
         v = doc.diagnosis_.verdict
         verdicts[selection] = v if isinstance(v, str) else "+".join(v)

@@ -9,12 +9,13 @@ from .common import BenchRow
 
 def run(quick: bool = False) -> list[BenchRow]:
     from ..diagnosis.prove import plan_trials, prove
+    from .shortlist_search import ShortlistSearch
 
     n = 20 if quick else 160
     rows: list[BenchRow] = []
     results = {}
-    for selection in ("conditional", "shortlist"):
-        report = prove(specs=plan_trials(n, 0, selection), jobs=2)
+    for selection, search in (("conditional", None), ("shortlist", ShortlistSearch())):
+        report = prove(specs=plan_trials(n, 0, search), jobs=2)
         results[selection] = (report.seconds, report.summary())
     (t_new, s_new), (t_old, s_old) = results["conditional"], results["shortlist"]
     rows.append(BenchRow("prove", f"default prove run, {n} trials, conditional selection",

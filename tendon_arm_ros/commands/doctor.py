@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+SELECTIONS = ("conditional", "shortlist")  # the doctor's search strategies by name
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("diagnose", help="locate a model/recording mismatch, name the missing "
@@ -26,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=int, default=0, help="seed of the held-out pose split")
     d.add_argument("--loss", default="linear", choices=("linear", "soft_l1", "huber", "cauchy"),
                    help="fit loss; soft_l1 for sessions with transients (scale 3 sigma)")
-    d.add_argument("--selection", choices=("conditional", "shortlist"), default="conditional",
+    d.add_argument("--selection", choices=SELECTIONS, default="conditional",
                    help="forward selection conditional on the current model with a second look "
                         "(default), or the older shortlist ranked against the baseline")
     d.add_argument("--no-settle", action="store_true",
@@ -43,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("prove", help="diagnose recordings with a concealed effect, blind, and "
                                      "score the doctor")
     p.add_argument("--trials", type=int, default=160, help="number of trials (default 160)")
-    p.add_argument("--selection", choices=("conditional", "shortlist"), default="conditional",
+    p.add_argument("--selection", choices=SELECTIONS, default="conditional",
                    help="the doctor's selection rule (shortlist: the older one, a baseline)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the full result as JSON")
@@ -57,6 +59,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="generator of the truth (auto: the physics simulator when installed)")
     p.add_argument("--quiet", action="store_true", help="no per-trial progress on stderr")
     p.set_defaults(func=run_prove)
+
+
+def _search(selection: str):
+    """The doctor's search strategy by its name on the command line (None: its default);
+    the shortlist is the benchmarks' baseline."""
+    if selection == "shortlist":
+        from ..bench.shortlist_search import ShortlistSearch
+
+        return ShortlistSearch()
+    return None
 
 
 def _progress(quiet: bool):
@@ -76,7 +88,7 @@ def run_diagnose(args: argparse.Namespace) -> int:
     if args.effects:
         candidates = [e.strip() for e in args.effects.split(",") if e.strip()]
     doc = Doctor(candidates, noise_floor_m=args.noise_floor, max_effects=args.max_effects,
-                 seed=args.seed, loss=args.loss, selection=args.selection,
+                 seed=args.seed, loss=args.loss, search=_search(args.selection),
                  settle=not args.no_settle,
                  **({} if args.arm_tolerance is None else {"arm_tolerance": args.arm_tolerance}),
                  progress=_progress(args.quiet or args.json)).fit(rec, arm)
@@ -118,6 +130,6 @@ def run_prove(args: argparse.Namespace) -> int:
         raise ValueError("--trials must be >= 1")
     report = prove(args.trials, args.seed, jobs=args.jobs, backend=args.backend,
                    scheduler=args.scheduler, nominal_path=args.arm, source=args.source,
-                   progress=_progress(args.quiet or args.json), selection=args.selection)
+                   progress=_progress(args.quiet or args.json), search=_search(args.selection))
     print(report_json(report) if args.json else report.text())
     return 0

@@ -218,10 +218,10 @@ class TrialSpec:
     family: str = "single"
     markers: str = "four"  # MARKER_LAYOUTS key
     schedule: str = "holds"  # 'holds' (the prover schedule) or 'random' (no holds)
-    selection: str = "conditional"  # the doctor's selection rule
+    search: Any = None  # the doctor's search strategy (None: its default, the conditional)
 
 
-def plan_trials(n_trials: int, seed: int, selection: str = "conditional") -> list[TrialSpec]:
+def plan_trials(n_trials: int, seed: int, search: Any = None) -> list[TrialSpec]:
     """Trials over the families: single effects (every effect in turn) on the
     ``consistent`` nominal; the ``paper`` nominal (config/arm.yaml) with an effect on
     top (right answer: coupling + the effect); two effects from two different groups;
@@ -258,7 +258,7 @@ def plan_trials(n_trials: int, seed: int, selection: str = "conditional") -> lis
     kinds += [("null", (), *layouts[i % len(layouts)]) for i in range(counts["null"])]
     kinds = [kinds[i] for i in rng.permutation(len(kinds))]
     return [TrialSpec(i, int(rng.integers(2**31)), k[1], float(rng.uniform(2e-4, 5e-4)),
-                      family=k[0], markers=k[2], schedule=k[3], selection=selection)
+                      family=k[0], markers=k[2], schedule=k[3], search=search)
             for i, k in enumerate(kinds)]
 
 
@@ -437,7 +437,7 @@ def run_trial(spec: TrialSpec, nominal_path: str | None = None, source: str = "a
         t1 = time.perf_counter()
         try:
             doc = diagnose_file(csv_path, arm_path, seed=spec.seed % 1000,
-                                candidates=spec.candidates, selection=spec.selection)
+                                candidates=spec.candidates, search=spec.search)
         except Exception as exc:  # a crash is a failed trial, reported, not a failed run
             return TrialResult(spec.index, truth.effects, [], False, used,
                                error=f"{type(exc).__name__}: {exc}",
@@ -621,12 +621,11 @@ class ProofReport:
 def prove(trials: int = 160, seed: int = 0, jobs: int | None = None, backend: str = "loky",
           scheduler: str | None = None, nominal_path: str | None = None, source: str = "auto",
           progress: Callable[[str], None] | None = None,
-          specs: Sequence[TrialSpec] | None = None, selection: str = "conditional"
-          ) -> ProofReport:
+          specs: Sequence[TrialSpec] | None = None, search: Any = None) -> ProofReport:
     """Run the trials in parallel (joblib; Dask with ``backend='dask'``)."""
     import joblib
 
-    specs = list(specs) if specs is not None else plan_trials(trials, seed, selection)
+    specs = list(specs) if specs is not None else plan_trials(trials, seed, search)
     n_jobs = -1 if jobs is None else int(jobs)
     t0 = time.perf_counter()
     tasks = (joblib.delayed(run_trial)(s, nominal_path, source) for s in specs)
