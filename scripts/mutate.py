@@ -59,7 +59,7 @@ class Mutation:
 M = "tendon_arm_ros/model/"
 H = "tendon_arm_ros/hardware/"
 KIN_TESTS = ("test/test_model_kinematics.py",)
-D = "tendon_arm_ros/diagnosis/doctor.py"
+D = "tendon_arm_ros/diagnosis/doctor/rules.py"
 DOCTOR_TESTS = ("test/test_doctor_gates.py",)
 
 # The issue 15 table first (re-checked on every run), then what the new tests pin down.
