@@ -24,7 +24,8 @@ What it does with a recording (time-ordered tensions and measured markers), and 
    parameter plausible, and the reference missing by more than ``noise_factor`` times
    the floor in the first place.  Forward selection conditional on the current model
    (``score_test``) adds effects, with a second look (a beam, a backward pass, the
-   refit of what a collapsed stand-in leaves); every fit and decision is kept in the
+   refit of what is left when a rescaling of the arm file falls back within its
+   tolerance); every fit and decision is kept in the
    ``registry``, one record per set of effects;
 4. ``nuisance``: the chosen model is refitted with B and the tendon radii within the
    arm file's tolerance, and its intervals carry what that tolerance allows;

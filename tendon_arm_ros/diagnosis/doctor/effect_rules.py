@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
 from ...calibration.uncertainty import Z95
 from ...model.params import ArmParams
-
-Block = dict[str, Any]
+from ..effects import Block
 
 
 def is_load(name: str) -> bool:

@@ -10,8 +10,7 @@ from typing import Any
 import numpy as np
 
 from ...model.params import ArmParams
-
-Block = dict[str, Any]
+from ..effects import Block
 
 
 @dataclass(frozen=True, eq=False)

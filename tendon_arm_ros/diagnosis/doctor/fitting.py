@@ -16,10 +16,11 @@ from typing import Any
 import numpy as np
 
 from ...model.params import ArmParamsError
+from ..effects import Block
 from .effect_rules import corrected_readings, kinks_at_slack
 from .fit_result import Fit
 from .intervals import cluster_robust_intervals, slack_free_intervals
-from .problem import Block, FittingProblem
+from .problem import FittingProblem
 from .rules import within_tolerance
 
 #: forward-difference step of the fits' Jacobian, as a fraction of each parameter's scale

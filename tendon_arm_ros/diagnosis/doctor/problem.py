@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
@@ -19,10 +18,8 @@ from ...model.augmented import AugmentedModel
 from ...model.base import model_from_params
 from ...model.params import ArmParams
 from ...recordings import Recording
-from ..effects import EFFECTS, Parameter
+from ..effects import EFFECTS, Block, Parameter
 from .effect_rules import with_reversal_dead_band
-
-Block = dict[str, Any]
 
 #: the worst share of the held-out pose groups, pooled: a model whose error there is above
 #: ``concentrated_factor`` times the noise floor still leaves something to explain, even

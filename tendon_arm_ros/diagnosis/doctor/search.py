@@ -6,8 +6,8 @@ time while the model still misses, each step scoring every remaining candidate a
 the *current* model (:mod:`.score_test`), refitting the best few jointly and judging the
 addition against the model before it, with a second look: a beam over near-tied first
 picks, a backward pass that drops an effect the addition made unneeded, and a refit of
-what remains when a stand-in (a rescaling of the arm file) falls back inside the file's
-tolerance.  Every fit goes into the diagnosis' :class:`~.registry.FitRegistry`, one
+what remains when a rescaling of the arm file in a combination falls back inside the
+file's tolerance.  Every fit goes into the diagnosis' :class:`~.registry.FitRegistry`, one
 record per set of effects, which the search reuses and the report reads.
 """
 
@@ -99,8 +99,8 @@ class SearchContext:
             return mean / np.linalg.norm(mean)
         return None
 
-    def starts(self, name: str, world_offset: np.ndarray | None = None
-               ) -> list[np.ndarray] | None:
+    def starts_alone(self, name: str, world_offset: np.ndarray | None = None
+                     ) -> list[np.ndarray] | None:
         """Starting values of ``name`` alone (None: its null values); a load starts
         along ``world_offset``, the arm file's residual's by default."""
         offset = self.baseline_offset if world_offset is None else world_offset
@@ -109,7 +109,7 @@ class SearchContext:
     def start_beside(self, name: str, current: Fit) -> np.ndarray:
         """Starting values of ``name`` added to ``current`` (a load along the current
         residual's world offset)."""
-        starts = self.starts(name, self.world_offset(current))
+        starts = self.starts_alone(name, self.world_offset(current))
         return starts[0] if starts else self.problem.null_values(name)
 
 
@@ -125,7 +125,7 @@ def fit_single_candidates(context: SearchContext,
             continue
         t0 = time.perf_counter()
         rows = context.fit_rows if rows_for is None else rows_for([name])
-        rid = context.registry.add(context.fitter.fit([name], rows, context.starts(name)))
+        rid = context.registry.add(context.fitter.fit([name], rows, context.starts_alone(name)))
         decision = context.judge_against_baseline(rid)
         singles.append(rid)
         f = context.fit_of(rid)
@@ -213,8 +213,8 @@ class _ConditionalRun:
         starts = sorted(accepted + provisional, key=self.heldout)
         if not starts:
             return None
-        # the beam: the first pick and every near-tie of it (a stand-in for a bigger
-        # effect can beat the true one on its own by a little)
+        # the beam: the first pick and every near-tie of it (an effect imitating a bigger
+        # one can beat the true one on its own by a little)
         lead = self.heldout(starts[0])
         beam = [rid for rid in starts[:s.beam_width] if self.heldout(rid) <= BEAM_REACH * lead]
         if accepted and accepted[0] not in beam:
@@ -269,24 +269,25 @@ class _ConditionalRun:
             context.say(f"  {'+'.join(names):30s} held-out {self.heldout(rid) * 1e3:8.3f} mm  "
                         f"{'ACCEPT' if decision.accepted else 'reject'}")
             if not decision.accepted:
-                rid = self.without_stand_ins(rid)
+                rid = self.second_look(rid)
                 if rid is None or self.heldout(rid) >= self.heldout(current):
                     continue
             if registry.accepted(rid) and (best is None or self.heldout(rid) < self.heldout(best)):
                 best = rid
         return best
 
-    def without_stand_ins(self, rid: RecordId) -> RecordId | None:
-        """A second look at a combination whose stand-in fell back inside the arm file's
-        tolerance (a radius scale that imitated part of an EI taper goes back to 1 once
-        the taper is in the model): the rest is refitted alone from the combination's
-        values, since its own fit from the null values can end in another minimum, and
-        the better of the two fits of the rest is kept, judged against the arm file."""
+    def second_look(self, rid: RecordId) -> RecordId | None:
+        """A second look at a refused combination one of whose rescalings of the arm
+        file fell back inside the file's tolerance (a radius scale that imitated part of
+        an EI taper goes back to 1 once the taper is in the model): the rest is refitted
+        alone from the combination's values, since its own fit from the null values can
+        end in another minimum; the better of the rest's two fits is kept, judged
+        against the arm file."""
         context, registry = self.context, self.registry
         combination = self.fit(rid)
-        stand_ins = self.stand_ins(combination)
-        rest = [n for n in combination.names if n not in stand_ins]
-        if not stand_ins or not rest:
+        collapsed = self.collapsed_rescalings(combination)
+        rest = [n for n in combination.names if n not in collapsed]
+        if not collapsed or not rest:
             return None
         start = np.concatenate([combination.x[context.problem.parameter_slice(
             combination.names, n)] for n in rest])
@@ -303,15 +304,15 @@ class _ConditionalRun:
         else:  # one record per set of effects: the better fit replaces the first
             registry.replace(old, refit)
         decision = context.judge_against_baseline(old)
-        context.say(f"  second look: {'+'.join(stand_ins)} back inside the file's tolerance; "
+        context.say(f"  second look: {'+'.join(collapsed)} back inside the file's tolerance; "
                     f"{'+'.join(rest)} refitted from there: held-out "
                     f"{self.heldout(old) * 1e3:.3f} mm  "
                     f"{'ACCEPT' if decision.accepted else 'reject'}")
         return old
 
-    def stand_ins(self, fit: Fit) -> list[str]:
-        """The effects of a combination whose every fitted scale fell back inside the
-        arm file's tolerance: with the rest of it in the model they are not needed."""
+    def collapsed_rescalings(self, fit: Fit) -> list[str]:
+        """The effects of a combination that rescale the arm file and whose every fitted
+        scale fell back inside its tolerance: with the rest in the model, not needed."""
         if fit.x is None or len(fit.names) < 2:
             return []
         return within_tolerance(fit.names, fit.x, self.settings.arm_tolerance,

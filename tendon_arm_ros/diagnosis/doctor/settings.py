@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -17,16 +17,18 @@ LOSSES = ("linear", "soft_l1", "huber", "cauchy", "arctan")
 
 
 class SearchStrategy(Protocol):
-    """How a diagnosis goes from the candidates fitted alone to the chosen model (the
-    conditional search, ``search.ConditionalSearch``, by default; the benchmarks keep the
-    older shortlist).  A strategy holds no state of a diagnosis: ``select`` gets it all
-    in ``context`` (a ``search.SearchContext``) and records every fit it makes there."""
+    """How a diagnosis goes from the candidates to the chosen model (the conditional
+    search, ``search.ConditionalSearch``, by default; the benchmarks keep the older
+    shortlist).  A strategy holds no state of a diagnosis: ``select`` gets it all in
+    ``context`` (a ``search.SearchContext``), records every fit and decision in its
+    registry and returns a ``search.SearchOutcome``."""
 
     #: training rows every candidate is fitted on, unless ``max_fit_samples`` says
     fit_samples: int
 
-    def select(self, context: Any, singles: Sequence[int]) -> int | None:
-        """The record of the chosen model (None: no model clears the tests)."""
+    def select(self, context: Any) -> Any:
+        """Fit the candidates alone, then search; the single candidates' records and
+        the chosen model's (None: no model clears the tests)."""
 
 
 @dataclass(frozen=True)
