@@ -27,6 +27,8 @@ from tendon_arm_ros.diagnosis.doctor import (
     cluster_robust_intervals,
 )
 from tendon_arm_ros.diagnosis.doctor import effect_rules as rules_of_effects
+from tendon_arm_ros.diagnosis.doctor.nuisance import NuisanceCalibration
+from tendon_arm_ros.diagnosis.doctor.samples import choose_samples
 from tendon_arm_ros.model.augmented import EFFECT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1] / "tendon_arm_ros"
@@ -56,6 +58,21 @@ def test_settings_are_checked_once_and_frozen():
             DoctorSettings(**bad)
     with pytest.raises(TypeError):
         Doctor(["gravity"], selection="shortlist")  # the search is a strategy object now
+
+
+# ---------------------------------------------------------------- samples
+def test_whole_pose_groups_are_held_out_and_the_training_rows_drawn_once():
+    rec = recording_with({}, seed=3)
+    kw = {"settle": True, "holdout_fraction": 0.3, "seed": 4, "max_fit_samples": 50}
+    a = choose_samples(rec, nominal_arm(), None, **kw)
+    b = choose_samples(rec, nominal_arm(), None, **kw)
+    np.testing.assert_array_equal(a.fit_rows, b.fit_rows)
+    assert a.fit_rows.size == 50 and np.all(np.diff(a.fit_rows) > 0)
+    assert not set(a.groups[a.fit_rows]) & set(a.groups[a.test_rows])
+    given = np.zeros(rec.n_samples, dtype=bool)
+    given[-40:] = True
+    c = choose_samples(rec, nominal_arm(), given, **kw)
+    np.testing.assert_array_equal(c.test_rows, np.flatnonzero(given))
 
 
 # ---------------------------------------------------------------- the fitting problem
@@ -98,6 +115,22 @@ def test_a_fit_is_a_value(bias_problem):
     with pytest.raises(dataclasses.FrozenInstanceError):
         fit.heldout_rms_m = 0.0
     assert fit.parameters["bias_1_3"] - fit.parameters["bias_1_1"] == pytest.approx(-3.0, abs=0.3)
+
+
+def test_the_nuisance_calibration_returns_a_new_fit(bias_problem):
+    """B and the radii known to 2 %: the chosen fit's intervals widen in a new value;
+    the fit it started from is as it was; with no tolerance nothing is calibrated."""
+    p = bias_problem
+    rows = np.arange(0, p.recording.n_samples, 2)
+    test = np.arange(1, p.recording.n_samples, 2)
+    floor = 3e-4 * math.sqrt(3)
+    fit = EffectFitter(p, test, p.recording.pose_groups(), floor, 0.02).fit(["stiffness"], rows)
+    before = {k: list(v) for k, v in fit.intervals.items()}
+    calibrated = NuisanceCalibration(p, test, floor, 0.02).calibrate(fit)
+    assert calibrated is not fit and fit.intervals == before
+    widths = [np.diff(calibrated.intervals[k])[0] - np.diff(before[k])[0] for k in before]
+    assert min(widths) >= -1e-12 and max(widths) > 0
+    assert NuisanceCalibration(p, test, floor, 0.0).calibrate(fit) is fit
 
 
 def test_cluster_robust_intervals_of_a_linear_fit():
