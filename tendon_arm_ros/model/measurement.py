@@ -19,12 +19,13 @@ frame, as before.  Calibration fits the registration and the offset
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from .effects.terms import MarkerTerm
 from .params import ArmParamsError, check_keys
 
 _KEYS = {"frame", "tip_marker_offset", "registration"}
@@ -118,18 +119,23 @@ def measurement_block(m: Measurement) -> dict[str, Any]:
 
 
 def measured_markers(m: Measurement, positions: np.ndarray, rotations: np.ndarray,
-                     marker_stations: np.ndarray, n_sections: int) -> np.ndarray:
+                     marker_stations: np.ndarray, n_sections: int,
+                     capture: Sequence[MarkerTerm] = ()) -> np.ndarray:
     """Model backbone points (M, K, 3) with their frames (M, K, 3, 3) at
     ``marker_stations`` -> what the measuring system reports (M, K, 3): the tip
-    station moved ``tip_marker_offset`` along the tangent (-z of the body frame),
-    then every point mapped into the measuring frame."""
-    if m.identity:
+    station moved ``tip_marker_offset`` along the tangent (-z of the body frame), the
+    capture system's terms applied in order (the effects' ``capture``: a marker off its
+    station, the capture frame turned, a scale error; in the base frame), then every
+    point mapped into the measuring frame."""
+    if m.identity and not capture:
         return positions
     out = np.array(positions, dtype=float, copy=True)
+    ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
     if m.tip_marker_offset != 0.0:
-        ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
         tip = (ms[:, 0] == n_sections) & (np.abs(ms[:, 1] - 1.0) < 1e-12)
         out[:, tip] -= m.tip_marker_offset * np.asarray(rotations)[:, tip][..., :, 2]
+    for term in capture:
+        out = term.apply(out, rotations if term.needs_frames else None, ms, n_sections)
     if np.any(m.rotation_vector) or np.any(m.translation):
         out = out @ m.rotation.T + m.translation
     return out

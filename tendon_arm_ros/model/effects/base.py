@@ -117,6 +117,13 @@ class Effect:
     prover_group: ClassVar[str | None] = None
     #: order within the group (the prover's draws are reproducible from a seed)
     prover_rank: ClassVar[int] = 0
+    #: the simulated prover's plan (``plan_trials``) draws it: False for effects of real
+    #: arms the tension-driven simulated trials cannot hold (a servo's zero) or the
+    #: doctor does not fit yet; ``conceal`` works either way (``prove --real``)
+    planned: ClassVar[bool] = True
+    #: its terms need the recording's time axis (a time shift): batches without
+    #: ``time`` are an error, single samples streamed live skip the term
+    needs_time: ClassVar[bool] = False
 
     # -------------------------------------------------------------------- the block
     def read(self, get: Getter, body: Mapping[str, Any], n: int, where: str) -> dict[str, Any]:
@@ -191,10 +198,19 @@ class Effect:
         """Extra fields for :attr:`headline` beyond the entry's keys."""
         return {}
 
+    def alternatives(self, arm: ArmParams) -> list[Block] | None:
+        """A discrete effect's alternatives (each a complete block entry, nothing to fit:
+        the doctor evaluates every one and keeps the best); None for an effect with
+        continuous parameters."""
+        return None
+
     def describe(self, arm: ArmParams, x: np.ndarray) -> str:
         """A short human summary of fitted parameters ``x`` (:attr:`headline` filled in),
         e.g. 'linear density [0.05, ...] kg/m'."""
-        entry = self.to_block(arm, np.asarray(x, dtype=float))
+        return self.describe_entry(arm, self.to_block(arm, np.asarray(x, dtype=float)))
+
+    def describe_entry(self, arm: ArmParams, entry: Block) -> str:
+        """:meth:`describe` for a block entry (a discrete effect's alternative)."""
         fields = {k: _short(v) for k, v in entry.items()}
         fields.update(self.describe_fields(arm, entry))
         try:
@@ -210,8 +226,10 @@ class Effect:
 
 
 def _short(v: Any) -> str:
-    if isinstance(v, list):
-        return "[" + ", ".join(f"{float(u):.3g}" for u in v) + "]"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_short(u) for u in v) + "]"
+    if isinstance(v, str):
+        return v
     return f"{float(v):.3g}"
 
 

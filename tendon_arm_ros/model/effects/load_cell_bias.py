@@ -30,10 +30,10 @@ class Offset(InputTerm):
     def __init__(self, bias: np.ndarray) -> None:
         self.bias = bias
 
-    def apply(self, x, previous=None, *, displacement=False, series_stiffness=None):
+    def apply(self, x, previous=None, *, displacement=False, series_stiffness=None, time=None):
         return x - self.bias, None
 
-    def report(self, true: np.ndarray) -> np.ndarray:
+    def report(self, true: np.ndarray, **_: Any) -> np.ndarray:
         return true + self.bias
 
 

@@ -31,10 +31,10 @@ class Gain(InputTerm):
     def __init__(self, gain: np.ndarray) -> None:
         self.gain = gain
 
-    def apply(self, x, previous=None, *, displacement=False, series_stiffness=None):
+    def apply(self, x, previous=None, *, displacement=False, series_stiffness=None, time=None):
         return x / self.gain, None
 
-    def report(self, true: np.ndarray) -> np.ndarray:
+    def report(self, true: np.ndarray, **_: Any) -> np.ndarray:
         return true * self.gain
 
 

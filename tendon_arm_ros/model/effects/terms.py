@@ -7,10 +7,14 @@ which effect set them.  With nothing contributed, the quantities are the paper's
 no loads, the arm file's stiffness and routing, rigid torsion, no friction, ideal
 sensors and transmission.
 
-What the sensors and the transmission do to the recorded inputs is a chain of
-:class:`InputTerm` objects: ``readings`` turn reported tensions into the tensions the
-arm feels (load cells), ``transmissions`` act on the inputs' history (a dead band), in
-the tension or the displacement domain.
+What the recording, the sensors and the transmission do to the recorded inputs is a
+chain of :class:`InputTerm` objects: ``recording`` undoes what the recording did to its
+columns and their times (two columns swapped, the actuation stream shifted against the
+capture), ``readings`` turn reported tensions into the tensions the arm feels (load
+cells), ``transmissions`` act between the recorded input and the arm (a dead band, a
+servo's gain and zero), in the tension or the displacement domain.  What the capture
+system does to the markers is a chain of :class:`MarkerTerm` objects (``capture``),
+applied to the model's marker points before the arm file's registration.
 """
 
 from __future__ import annotations
@@ -32,18 +36,40 @@ class InputTerm:
     this term left after the samples before the block (None at the start of a
     history), and ``apply`` returns the new state beside its output.  ``displacement``:
     the inputs are servo displacements behind series springs of ``series_stiffness``
-    (N/m per tendon) instead of tensions.  ``report`` is the inverse of a reading
-    (what a sensor reports for the true value), for the simulators.
+    (N/m per tendon) instead of tensions.  ``time`` (T,) s: the samples' recording
+    times (None: not known, e.g. single samples streamed live).  ``report`` is the
+    inverse of a stateless term (what is recorded for the true value), for the
+    simulators.
     """
 
     stateful = False
+    #: it reads the samples' times (a time shift): streamed single samples skip it
+    needs_time = False
 
     def apply(self, x: np.ndarray, previous: Any = None, *, displacement: bool = False,
-              series_stiffness: np.ndarray | None = None) -> tuple[np.ndarray, Any]:
+              series_stiffness: np.ndarray | None = None,
+              time: np.ndarray | None = None) -> tuple[np.ndarray, Any]:
         raise NotImplementedError
 
-    def report(self, true: np.ndarray) -> np.ndarray:
-        raise NotImplementedError(f"{type(self).__name__} is not a reading")
+    def report(self, true: np.ndarray, *, displacement: bool = False,
+               time: np.ndarray | None = None) -> np.ndarray:
+        raise NotImplementedError(f"{type(self).__name__} cannot be inverted")
+
+
+class MarkerTerm:
+    """One step from the model's marker points to what the capture system reports.
+
+    ``apply(positions (M, K, 3), frames (M, K, 3, 3) | None, stations (K, 2),
+    n_sections)`` returns the moved points (M, K, 3); ``positions`` are in
+    ``tendon_arm_base`` (the arm file's registration comes after every term), ``frames``
+    the backbone's section frames at the stations (columns: x, y and the tangent -z),
+    given when ``needs_frames``."""
+
+    needs_frames = False
+
+    def apply(self, positions: np.ndarray, frames: np.ndarray | None, stations: np.ndarray,
+              n_sections: int) -> np.ndarray:
+        raise NotImplementedError
 
 
 @dataclass
@@ -53,10 +79,17 @@ class Terms:
     n: int
     #: the effects that contributed (for reports and history; the models do not branch on it)
     active: frozenset[str] = frozenset()
+    #: what the recording did to its inputs, undone first in either domain (a column
+    #: swap, a time shift between the actuation and the capture)
+    recording: list[InputTerm] = field(default_factory=list)
     #: reported tensions -> what the arm feels, in order (load cells)
     readings: list[InputTerm] = field(default_factory=list)
-    #: history of the inputs (a dead band), after the readings
+    #: between the recorded input and the arm, after the readings: history (a dead band,
+    #: a servo's play) and a servo's transmission (gain, zero offset)
     transmissions: list[InputTerm] = field(default_factory=list)
+    #: what the capture system does to the model's marker points, in order, before the
+    #: arm file's registration (a marker off its station, the frame turned, a scale)
+    capture: list[MarkerTerm] = field(default_factory=list)
     #: some contribution changes the mechanics (not only the inputs)
     mechanical: bool = False
     # -- loads
@@ -78,6 +111,9 @@ class Terms:
     torsion: bool = False  # finite torsional stiffness (else rigid)
     torsional_stiffness: np.ndarray | None = None  # (n,) GJ N m^2; None -> EI / 1.3
     ei_gradient: np.ndarray | None = None  # (n,): EI(u) = B (1 + g (1/2 - u))
+    #: (n, 2) 1/m: the unloaded backbone's bending vector per undeformed length in each
+    #: section's frame (a section with [k, 0] bends toward its +x); constant along it
+    rest_curvature: np.ndarray | None = None
     stiffness_scale: np.ndarray | None = None  # (n,) multiplies B
     axial_scale: np.ndarray | None = None  # (n,) multiplies K (eq. (6))
     # -- the constant-curvature model's coupling rule: 0 paper, 1 consistent, None: the arm's
@@ -94,6 +130,7 @@ class Terms:
             "tip_moment": np.zeros(3), "helix_rate": np.zeros(n), "plane_offset": np.zeros(n),
             "ei_gradient": np.zeros(n), "stiffness_scale": np.ones(n),
             "radius_scale": np.ones(n), "axial_scale": np.ones(n),
+            "rest_curvature": np.zeros((n, 2)),
         }
         for key, value in defaults.items():
             if getattr(self, key) is None:
@@ -116,18 +153,51 @@ class Terms:
         return bool(self.loads or np.any(self.helix_rate != 0) or np.any(self.ei_gradient != 0)
                     or self.friction > 0)
 
-    def read(self, reported: np.ndarray) -> np.ndarray:
-        """The tensions the arm feels for reported ones (the readings, in order)."""
-        t = reported
+    @property
+    def bent(self) -> bool:
+        """The unloaded backbone is not straight."""
+        return bool(np.any(self.rest_curvature != 0))
+
+    def unrecord(self, x: np.ndarray, *, displacement: bool = False,
+                 time: np.ndarray | None = None, live: bool = False) -> np.ndarray:
+        """The inputs as they reached the arm, from the recorded ones (the recording's
+        terms, in order); ``time`` (T,) s the samples' recording times.  ``live``: single
+        samples streamed without times (the fk node), which skip the terms that need the
+        recording's time axis (a time offset between two recorded streams; live, the
+        inputs and the shape they make are the same instant)."""
+        for term in self.recording:
+            if live and time is None and term.needs_time:
+                continue
+            x, _ = term.apply(x, displacement=displacement, time=time)
+        return x
+
+    def read(self, reported: np.ndarray, time: np.ndarray | None = None, *,
+             live: bool = False) -> np.ndarray:
+        """The tensions the arm feels for recorded ones (the recording's terms, then the
+        readings, in order; ``live`` as in :meth:`unrecord`)."""
+        t = self.unrecord(reported, time=time, live=live) if self.recording else reported
         for term in self.readings:
             t, _ = term.apply(t)
         return t
 
-    def report(self, true: np.ndarray) -> np.ndarray:
-        """What the sensors report for the true tensions (the readings inverted)."""
+    def report(self, true: np.ndarray, time: np.ndarray | None = None, *,
+               displacement: bool = False) -> np.ndarray:
+        """What is recorded for the true inputs: in the tension domain the readings
+        inverted (what the sensors report), in the displacement domain the stateless
+        transmissions inverted (a servo's gain and zero; a play has no inverse), then the
+        recording's terms inverted (``time`` (T,) s: the recording's times)."""
         t = true
-        for term in reversed(self.readings):
-            t = term.report(t)
+        if displacement:
+            for term in reversed(self.transmissions):
+                if term.stateful:
+                    raise NotImplementedError(f"{type(term).__name__} keeps a history: "
+                                              "its input cannot be read off its output")
+                t = term.report(t, displacement=True)
+        else:
+            for term in reversed(self.readings):
+                t = term.report(t)
+        for term in reversed(self.recording):
+            t = term.report(t, displacement=displacement, time=time)
         return t
 
     def transmit(self, x: np.ndarray, states: dict[int, Any] | None = None, *,
