@@ -17,11 +17,16 @@ It keeps the model's structure, so it stays fast enough to be fitted:
   offset or wound as a helix, which with a finite ``GJ`` twists the frames by
   ``m_z / GJ``; the coupling exponent blends the ``paper`` and ``consistent``
   distal terms continuously;
-* the inputs pass the sensors and the transmission first (:class:`~.effects.Terms`'
-  readings, e.g. ``reported = gain * true + bias`` inverted, and transmissions, e.g.
-  a play operator); friction is a capstan factor ``exp(-sigma mu Theta)`` per tendon
-  and sub-arc with ``Theta`` the wrap angle from the base and ``sigma`` the tendon's
-  stick-slip state (:mod:`.friction`).
+* the inputs pass the recording, the sensors and the transmission first
+  (:class:`~.effects.Terms`' recording terms, e.g. two columns swapped or the stream
+  shifted in time, readings, e.g. ``reported = gain * true + bias`` inverted, and
+  transmissions, e.g. a play operator or a servo's gain and zero); friction is a
+  capstan factor ``exp(-sigma mu Theta)`` per tendon and sub-arc with ``Theta`` the wrap
+  angle from the base and ``sigma`` the tendon's stick-slip state (:mod:`.friction`);
+* a pre-bent backbone adds its rest bending vector per undeformed length to every
+  sub-arc's (``w = s_j m / EI + du_j L kappa_0``);
+* the marker points pass the capture system's terms (a marker off its station, the
+  capture frame turned, a scale error) before the arm file's registration.
 
 With nothing set the result equals the constant-curvature model
 (``kinematics.backbone``) to rounding.  Batches are read as one time-ordered
@@ -31,6 +36,7 @@ them, continue the history kept in the object.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,6 +57,11 @@ __all__ = ["DEFAULT_TORSION_RATIO", "EFFECT_NAMES", "STANDARD_GRAVITY", "Augment
 # convention of the reference Cosserat solutions and of the physics: block)
 DEFAULT_TORSION_RATIO = 1.0 / TORSION_RATIO  # multiplies EI
 LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stops
+# friction of a displacement-driven arm (``_solve_stick_slip``): the outer fixed point
+# stops once no stick-slip state changes by more (a change of 1e-9 moves a tendon's
+# distal tension by mu Theta t 1e-9, below 1e-10 N), or after this many solves
+STICK_STATE_TOLERANCE = 1e-9
+STICK_ITERATIONS = 50
 
 
 def parse_effects(block: Mapping[str, Any], n_sections: int,
@@ -118,63 +129,82 @@ class AugmentedModel:
         # a tendon whose corrected reading is below zero is slack (False: the smooth,
         # unclipped model, for the doctor's interval of a load-cell bias, see there)
         self.clip_slack = True
+        # friction of a displacement-driven arm: 'fixed_point' solves (D1) with the
+        # stick-slip states held and updates them along the sequence until they settle;
+        # 'joint' re-runs the states inside every quasi-Newton step (the slow original,
+        # kept to check the other against)
+        self.friction_solve = "fixed_point"
+        self._held_sigma: np.ndarray | None = None
+        self._want_lengths = False
 
     # ----------------------------------------------------------------- tensions
-    def true_tensions(self, reported: np.ndarray) -> np.ndarray:
-        """Sensors and transmission: what the arm feels, from what was reported (T, 9)."""
-        t = self.values.transmit(self.values.read(reported))
+    def true_tensions(self, reported: np.ndarray, time: np.ndarray | None = None
+                      ) -> np.ndarray:
+        """Recording, sensors and transmission: what the arm feels, from what was
+        reported (T, 9) at ``time`` (T,) s."""
+        t = self.values.transmit(self.values.read(reported, time))
         return np.maximum(t, 0.0)
 
     # ----------------------------------------------------------------- public API
-    def tip_pose(self, tensions: np.ndarray) -> kin.Pose:
-        bb = self.backbone(tensions, stations=[1.0])
+    # ``time`` (T,) s: the samples' recording times, for terms that need them (a time
+    # offset between the actuation and the capture); a batch without times is then an
+    # error, a single sample streamed live (the fk node) skips such a term
+    def tip_pose(self, tensions: np.ndarray, time: np.ndarray | None = None) -> kin.Pose:
+        bb = self.backbone(tensions, stations=[1.0], time=time)
         return kin.Pose(position=bb.position[:, -1], rotation=bb.rotation[:, -1])
 
     def backbone(self, tensions: np.ndarray, stations_per_section: int = 20,
-                 stations: np.ndarray | list[float] | None = None) -> kin.Backbone:
+                 stations: np.ndarray | list[float] | None = None,
+                 time: np.ndarray | None = None) -> kin.Backbone:
         fr = kin.station_fractions(stations_per_section, stations)
         n = self.arm.n_sections
-        t = self._prepare(tensions)
+        t = self._prepare(tensions, time)
         pos, rot, arc = self._shape(t, [fr] * n)
         section = np.concatenate([[-1], np.repeat(np.arange(n), fr.size)])
         fraction = np.concatenate([[0.0], np.tile(fr, n)])
         return kin.Backbone(position=pos, rotation=rot, section=section, fraction=fraction,
                             arc=arc)
 
-    def markers(self, tensions: np.ndarray, marker_stations: np.ndarray) -> np.ndarray:
+    def markers(self, tensions: np.ndarray, marker_stations: np.ndarray,
+                time: np.ndarray | None = None) -> np.ndarray:
         ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
         n = self.arm.n_sections
         per_section = [np.unique(ms[ms[:, 0] == k + 1, 1]) for k in range(n)]
         if np.any((ms[:, 0] < 1) | (ms[:, 0] > n)) or np.any((ms[:, 1] <= 0) | (ms[:, 1] > 1)):
             raise ValueError(f"marker stations must be (section 1..{n}, fraction in (0, 1])")
-        t = self._prepare(tensions)
+        t = self._prepare(tensions, time)
         pos, rot, _arc = self._shape(t, per_section)
         offsets = np.cumsum([1] + [len(p) for p in per_section])
         idx = [offsets[int(sec) - 1] + int(np.searchsorted(per_section[int(sec) - 1], f))
                for sec, f in ms]
-        if not self.arm.measurement:
+        capture = self.values.capture
+        if not self.arm.measurement and not capture:
             return pos[:, idx]
         return measured_markers(parse_measurement(self.arm.measurement, self.arm.source),
-                                pos[:, idx], rot[:, idx], ms, n)
+                                pos[:, idx], rot[:, idx], ms, n, capture)
 
     def reset_history(self) -> None:
         self._history = _History()
 
     # ----------------------------------------------------------------- internals
-    def _prepare(self, tensions: np.ndarray) -> np.ndarray:
+    def _prepare(self, tensions: np.ndarray, time: np.ndarray | None = None) -> np.ndarray:
+        if time is not None:
+            time = np.asarray(time, dtype=float).reshape(-1)
         if self.arm.displacement_driven:
             self._streaming = np.ndim(tensions) == 1
-            return self._displacement_tensions(tensions)
+            return self._displacement_tensions(tensions, time)
         # reported tensions: a biased load cell may read below zero
         t = kin.check_tensions(self.arm, tensions, allow_negative=True).reshape(
             -1, self.arm.n_tendons)
         v = self.values
         streaming = np.ndim(tensions) == 1
         self._streaming = streaming
-        t = v.transmit(v.read(t), self._history.inputs if streaming else None)
+        t = v.transmit(v.read(t, time, live=streaming),
+                       self._history.inputs if streaming else None)
         return np.maximum(t, 0.0) if self.clip_slack else t
 
-    def _displacement_tensions(self, displacements: np.ndarray) -> np.ndarray:
+    def _displacement_tensions(self, displacements: np.ndarray,
+                               time: np.ndarray | None = None) -> np.ndarray:
         """Tensions for a displacement-driven arm (``model/displacement.py``, (D1)),
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
@@ -189,6 +219,8 @@ class AugmentedModel:
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
         v = self.values
+        if v.recording:
+            q = v.unrecord(q, displacement=True, time=time, live=self._streaming)
         if v.transmissions:
             q = v.transmit(q, self._history.inputs if self._streaming else None,
                            displacement=True,
@@ -208,24 +240,77 @@ class AugmentedModel:
             t = solve_tensions(cc, q) if start is None else start
             paths = QuadraticPaths(cc)
             ends = [np.array([1.0])] * arm.n_sections
-            streaming = self._streaming
-
-            def lengths(tt: np.ndarray) -> np.ndarray:
-                # trial shapes must not advance the friction history of a stream
-                self._want_lengths, self._streaming = True, False
-                try:
-                    self._shape(tt, ends)
-                finally:
-                    self._want_lengths, self._streaming = False, streaming
-                return self._lengths_out
-
-            # tight: fits difference this model numerically, and a loose solve would
-            # turn their derivatives into noise
-            t = solve_tensions(arm, q, lengths=lengths, length_jacobian=paths.jacobian,
-                               initial=t, tolerance=1e-9, max_iterations=60, strict=False)
+            if v.friction > 0 and v.friction_direction == "tension" \
+                    and self.friction_solve == "fixed_point":
+                t = self._solve_stick_slip(arm, q, t, paths.jacobian, ends)
+            else:
+                t = self._solve_paths(arm, q, t, paths.jacobian, ends)
         if warm is not None:
             warm.update(q=q.copy(), t=t)
         return t
+
+    def _solve_paths(self, arm: ArmParams, q: np.ndarray, t: np.ndarray, jacobian,
+                     ends: list[np.ndarray]) -> np.ndarray:
+        """(D1) with the path lengths of this model's shape: Newton from ``t`` with the
+        constant-curvature Jacobian of the path lengths as the (quasi-Newton) matrix."""
+        from .displacement import solve_tensions
+
+        streaming = self._streaming
+
+        def lengths(tt: np.ndarray) -> np.ndarray:
+            # trial shapes must not advance the friction history of a stream
+            self._want_lengths, self._streaming = True, False
+            try:
+                self._shape(tt, ends)
+            finally:
+                self._want_lengths, self._streaming = False, streaming
+            return self._lengths_out
+
+        # tight: fits difference this model numerically, and a loose solve would
+        # turn their derivatives into noise
+        return solve_tensions(arm, q, lengths=lengths, length_jacobian=jacobian,
+                              initial=t, tolerance=1e-9, max_iterations=60, strict=False)
+
+    def _solve_stick_slip(self, arm: ArmParams, q: np.ndarray, t: np.ndarray, jacobian,
+                          ends: list[np.ndarray]) -> np.ndarray:
+        """(D1) of a displacement-driven arm with friction that sticks before it slides,
+        on the tensions the model solves for: an outer fixed point.  The stick-slip
+        states (:class:`StickSlipState`, the tension-driven arms' law) are held while
+        (D1) is solved for the whole batch, then updated along the sequence from the
+        solved tensions (a stream continues its own state, uncommitted), until they no
+        longer change by more than ``STICK_STATE_TOLERANCE``; then the tensions no longer
+        change either (the batch is one fixed point, as in the joint solve)."""
+        h = self._history
+        start = h.stick if self._streaming else None
+        sigma = self._stick_states(arm, t, start)
+        own_warm = self._warm is None
+        if own_warm:  # the capstan factors of one solve are a warm start for the next
+            self._warm = {}
+        try:
+            for _ in range(STICK_ITERATIONS):
+                self._held_sigma = sigma
+                try:
+                    t = self._solve_paths(arm, q, t, jacobian, ends)
+                finally:
+                    self._held_sigma = None
+                new = self._stick_states(arm, t, start)
+                change = float(np.max(np.abs(new - sigma), initial=0.0))
+                sigma = new
+                if change <= STICK_STATE_TOLERANCE:
+                    break
+        finally:
+            if own_warm:
+                self._warm = None
+        return t
+
+    def _stick_states(self, arm: ArmParams, t: np.ndarray,
+                      start: StickSlipState | None) -> np.ndarray:
+        """(T, 9) stick-slip states along the tensions ``t`` from ``start`` (a stream's
+        state, left as it is) or from the beginning of a history."""
+        v = self.values
+        stick = copy.deepcopy(start) if start is not None else \
+            StickSlipState(v.friction, v.friction_dead_band)
+        return stick.update(t, self._wraps(arm, t))
 
     def _effective_arm(self) -> ArmParams:
         v = self.values
@@ -254,19 +339,28 @@ class AugmentedModel:
             if streaming:
                 h.pull = pull
             return sigma
-        owner = np.repeat(np.arange(arm.n_sections), TENDONS_PER_SECTION)
-        # the bending angle per section (eqs. (5)-(15)); unchecked: the doctor's smooth
-        # problem passes corrected readings below zero
-        t3 = t.reshape(t.shape[0], arm.n_sections, TENDONS_PER_SECTION)
-        b = kin.bending_vectors(arm, t3, kin.arc_lengths(arm, t3))
-        bend = np.hypot(b[..., 0], b[..., 1]) / arm.effective_bending_stiffness  # (T, n)
-        wraps = np.cumsum(bend, axis=1)[:, owner]
         stick = h.stick if streaming and h.stick is not None else \
             StickSlipState(v.friction, v.friction_dead_band)
-        sigma = stick.update(t, wraps)
+        sigma = stick.update(t, self._wraps(arm, t))
         if streaming:
             h.stick = stick
         return sigma
+
+    def _wraps(self, arm: ArmParams, t: np.ndarray) -> np.ndarray:
+        """(T, 9) each tendon's wrap: the bending angles of the sections it crosses in the
+        constant-curvature shape of ``t`` (eqs. (5)-(15)), with the rest bend."""
+        owner = np.repeat(np.arange(arm.n_sections), TENDONS_PER_SECTION)
+        # unchecked: the doctor's smooth problem passes corrected readings below zero
+        t3 = t.reshape(t.shape[0], arm.n_sections, TENDONS_PER_SECTION)
+        b = kin.bending_vectors(arm, t3, kin.arc_lengths(arm, t3))
+        v = self.values
+        if v.bent:
+            w = b / arm.effective_bending_stiffness[None, :, None] \
+                + v.rest_curvature[None] * arm.lengths[None, :, None]
+            bend = np.hypot(w[..., 0], w[..., 1])
+        else:
+            bend = np.hypot(b[..., 0], b[..., 1]) / arm.effective_bending_stiffness  # (T, n)
+        return np.cumsum(bend, axis=1)[:, owner]
 
     def _shape(self, t: np.ndarray, fractions: list[np.ndarray]):
         """Positions, rotations (T, S, ...) and arc length at the requested stations."""
@@ -281,7 +375,11 @@ class AugmentedModel:
         crosses = (np.arange(n)[:, None] <= owner[None, :]).astype(float)
         tk = t[:, None, :] * crosses[None]
         grid = self._grid(arm, fractions)
-        sigma = self._pull_directions(arm, t, streaming) if v.friction > 0 else None
+        if v.friction > 0:
+            sigma = self._held_sigma if self._held_sigma is not None else \
+                self._pull_directions(arm, t, streaming)
+        else:
+            sigma = None
         pos, rot, _phi = self._integrate(arm, tk, s, grid, sigma)
         out_idx = [0]
         arc = [np.zeros(T)]
@@ -379,6 +477,8 @@ class AugmentedModel:
                 warm.get("key") == (v.loads, friction):
             ext, axial, factor = warm["ext"], warm["axial"], warm["factor"]
         iterations = v.iterations if (v.loads or friction) else 1
+        # a pre-bent backbone's rest bend per sub-arc, per undeformed length
+        rest = ((du * L[sec_of])[:, None] * v.rest_curvature[sec_of])[None] if v.bent else None
         previous = None
         for _ in range(iterations):
             t_here = tj * factor
@@ -389,6 +489,8 @@ class AugmentedModel:
             m_tendon = np.swapaxes(np.swapaxes(t_here * weight, 0, 1) @ lever, 0, 1)
             bend = m_tendon + np.stack([-ext[..., 1], ext[..., 0]], axis=-1)
             w = seg_len[..., None] * bend / ei[None, :, None]
+            if rest is not None:
+                w = w + rest
             if v.torsion:
                 # a helical tendon pulls along its helix, not along the backbone: its
                 # tension has a circumferential share r h / sqrt(1 + (r h)^2) at the
@@ -417,12 +519,17 @@ class AugmentedModel:
         if warm is not None and iterations > 1:
             warm.update(shape=(T, J), key=(v.loads, friction), ext=ext, axial=axial,
                         factor=factor)
-        if getattr(self, "_want_lengths", False):
+        if self._want_lengths:
             # path length of every tendon: s - w . d per sub-arc it crosses (the
             # constant-curvature formula of model/displacement.py, sub-arc by sub-arc)
             crossing = (sec_of[:, None] <= owner[None, :]).astype(float)  # (J, 9)
             along = np.einsum("tjc,jqc->tjq", w, dirs) * radii[None, None, :]
             self._lengths_out = seg_len @ crossing - np.einsum("tjq,jq->tq", along, crossing)
+            if rest is not None:
+                # (D1)'s l0 is the unloaded arm as built: the servos' zero and the
+                # pretension refer to the rest shape, so its path change is no stretch
+                rest_along = np.einsum("jc,jqc->jq", rest[0], dirs) * radii[None, :]
+                self._lengths_out = self._lengths_out + np.sum(rest_along * crossing, axis=0)
         phi = np.zeros((T, n))
         np.add.at(phi.T, sec_of, np.linalg.norm(w, axis=-1).T)
         return pos, rot, phi

@@ -23,9 +23,12 @@ minus what the tendons carry across the cut, tendon ``i`` pulling with
     t_i = q_i / |q_i|,          q_i = v + u x r_i + r_i'   (body),
 
 and the constitutive laws give the strains: ``v = v* + n_b / (GA, GA, EA)`` and
-``u = c (m_b / (EI, EI, GJ))`` with ``c = |v|`` for the ``compressed`` moment law
+``u = u* + c (m_b / (EI, EI, GJ))`` with ``c = |v|`` for the ``compressed`` moment law
 (moment proportional to the curvature per *deformed* length, which the paper's
-``consistent`` variant assumes) or ``c = 1`` for the textbook law.  That local
+``consistent`` variant assumes) or ``c = 1`` for the textbook law, and ``u*`` the
+precurvature of a pre-bent backbone per *undeformed* length (the rest bend: an axial
+squeeze leaves a pre-bent section's bending angle as it is, only moments change it;
+the augmented model adds the same ``du L kappa_0`` to every sub-arc).  That local
 system is solved by fixed-point passes (it is only weakly coupled, through the
 shear and the helix terms).  With straight routing and no external forces
 ``N = M = 0``: every section has constant strain, the tendon loads are pure
@@ -87,6 +90,8 @@ class RodSetup:
     has_external_force: bool
     has_helix_routing: bool
     model_arm: ArmParams  # the arm as the consistent constant-curvature model (first guesses)
+    rest_curvature: np.ndarray | None = None  # (n, 3) precurvature u* in the material frame
+    capture: tuple = ()  # the capture system's marker terms (Shape.markers applies them)
 
     @property
     def total_steps(self) -> int:
@@ -204,6 +209,15 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
     gj_fixed = terms.torsional_stiffness if torsion else None
     gj_ratio = (np.full(n, DEFAULT_TORSION_RATIO) if torsion and gj_fixed is None else None)
     passes = 2 if (torsion or physics.has_helix) else 1
+    rest = None
+    if terms.bent:
+        # the rest bending vector (kx, ky) of a section's frame is the body curvature
+        # (ky, -kx, 0) there (the model's arc: rotation vector (w_y, -w_x, 0)); the section
+        # frame is the material frame turned by Rz(-offset), so u* = Rz(-offset) (ky, -kx)
+        k = terms.rest_curvature
+        c, sn = np.cos(frame_offset), np.sin(frame_offset)
+        rest = np.stack([c * k[:, 1] - sn * k[:, 0], -sn * k[:, 1] - c * k[:, 0],
+                         np.zeros(n)], axis=1)
     return RodSetup(
         n=n, lengths=L, steps=steps, section_start=start,
         ei_start=prof[:, 0].astype(float), ei_end=prof[:, 1].astype(float),
@@ -219,6 +233,7 @@ def build_setup(arm: ArmParams, physics: PhysicsParams) -> RodSetup:
         has_external_force=physics.has_external_force,
         has_helix_routing=physics.has_helix,
         model_arm=arm.with_variant("consistent"),
+        rest_curvature=rest, capture=tuple(terms.capture),
     )
 
 
@@ -391,6 +406,7 @@ class _SectionContext:
     full_lengths: bool
     nt: int
     zero_column: np.ndarray
+    rest: np.ndarray | None = None  # (3,) precurvature of the section, material frame
 
 
 def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
@@ -411,6 +427,8 @@ def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
     u = (MB - Mt) * tb.inv_bt[kk, j]
     if c.compressed:
         u = u * np.sqrt((v * v) @ _ONES3)[:, None]
+    if c.rest is not None:
+        u = u + c.rest
     if c.two_pass or c.full_lengths:
         q = (v[:, None, :] + (u @ tb.u_to_q[kk, j]).reshape(-1, nt, 3)
              + tb.rp[kk, j])
@@ -423,6 +441,8 @@ def _derivative(c: _SectionContext, j: int, Rs: np.ndarray, ys_: np.ndarray,
             u = (MB - Mt) * tb.inv_bt[kk, j]
             if c.compressed:
                 u = u * np.sqrt(np.einsum("bi,bi->b", v, v))[:, None]
+            if c.rest is not None:
+                u = u + c.rest
             q = (v[:, None, :] + (u @ tb.u_to_q[kk, j]).reshape(-1, nt, 3)
                  + tb.rp[kk, j])
             qn = np.sqrt(np.einsum("bki,bki->bk", q, q))
@@ -485,7 +505,9 @@ def integrate(setup: RodSetup, tensions: np.ndarray, base_moment: np.ndarray,
                               mu_sign=mu_sign if use_friction else None,
                               compressed=compressed, two_pass=two_pass,
                               full_lengths=full_lengths, nt=nt,
-                              zero_column=np.zeros((B, 1)))
+                              zero_column=np.zeros((B, 1)),
+                              rest=None if setup.rest_curvature is None
+                              else setup.rest_curvature[i])
 
         def deriv(j: int, Rs: np.ndarray, ys_: np.ndarray, kk: int,
                   ctx: _SectionContext = ctx) -> tuple[np.ndarray, np.ndarray]:

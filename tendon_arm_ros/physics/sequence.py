@@ -96,13 +96,15 @@ def simulate_sequences(arm: ArmParams, sequences: np.ndarray,
 
 
 def reported_tensions(arm: ArmParams, true_tensions: np.ndarray,
-                      physics: PhysicsParams | None = None) -> np.ndarray:
-    """What the load cells report for the true tensions (..., 9): the block's readings
-    inverted, e.g. ``gain * t + bias`` per channel (the mechanics always use the true
-    tensions)."""
+                      physics: PhysicsParams | None = None,
+                      time: np.ndarray | None = None) -> np.ndarray:
+    """What is recorded for the true tensions (..., 9): the block's readings inverted,
+    e.g. ``gain * t + bias`` per channel, then what the recording does to its columns
+    (two swapped; a time offset shifts the stream along ``time`` (T,) s, which it then
+    needs).  The mechanics always use the true tensions."""
     physics = PhysicsParams.from_arm(arm) if physics is None else physics
     t = np.asarray(true_tensions, dtype=float)
     if t.shape[-1:] != (arm.n_tendons,):
         raise ValueError(f"true_tensions must end in {arm.n_tendons} channels, got {t.shape}")
-    reported = physics.terms.report(t)
+    reported = physics.terms.report(t, time)
     return reported.copy() if reported is t else reported

@@ -65,6 +65,9 @@ class Shape:
     state: SolverState
     message: str
     tensions: np.ndarray = field(default_factory=lambda: np.zeros(9))
+    #: what the capture system does to the markers (the physics block's capture terms:
+    #: a marker off its station, the capture frame turned, a scale); ``markers`` applies it
+    capture: tuple = ()
 
     @property
     def tip_position(self) -> np.ndarray:
@@ -75,8 +78,44 @@ class Shape:
         return self.rotations[-1]
 
     def markers(self, marker_stations: np.ndarray) -> np.ndarray:
-        """Positions (K, 3) at rows of (section 1-based, fraction in (0, 1]),
-        interpolated by a cubic spline through the section's stations."""
+        """What the capture system reports (K, 3) for markers at rows of (section
+        1-based, fraction in (0, 1]): the backbone's positions there, interpolated by a
+        cubic spline through the section's stations, then the physics block's capture
+        terms (none: the positions themselves)."""
+        out = self.backbone_points(marker_stations)
+        if not self.capture:
+            return out
+        ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+        n = self.section_end_positions.shape[0]
+        frames = self.frames(ms) if any(t.needs_frames for t in self.capture) else None
+        pts = out[None]
+        for term in self.capture:
+            pts = term.apply(pts, None if frames is None else frames[None], ms, n)
+        return pts[0]
+
+    def frames(self, marker_stations: np.ndarray) -> np.ndarray:
+        """Section frames (K, 3, 3) at rows of (section, fraction): between two stations
+        the rotation from one to the next taken by the fraction of the step (exact where
+        the strain is constant along the step)."""
+        from scipy.spatial.transform import Rotation
+
+        ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+        out = np.empty((ms.shape[0], 3, 3))
+        for k, (sec, fr) in enumerate(ms):
+            idx = np.flatnonzero(self.section == int(sec) - 1)
+            idx = np.concatenate([[idx[0] - 1], idx])
+            x = self.fraction[idx].copy()
+            x[0] = 0.0
+            j = int(np.clip(np.searchsorted(x, fr), 1, x.size - 1))
+            a, b = self.rotations[idx[j - 1]], self.rotations[idx[j]]
+            alpha = (fr - x[j - 1]) / (x[j] - x[j - 1])
+            turn = Rotation.from_matrix(a.T @ b).as_rotvec()
+            out[k] = a @ Rotation.from_rotvec(alpha * turn).as_matrix()
+        return out
+
+    def backbone_points(self, marker_stations: np.ndarray) -> np.ndarray:
+        """The backbone's positions (K, 3) at rows of (section, fraction), by a cubic
+        spline through the section's stations (no capture terms)."""
         from scipy.interpolate import CubicSpline
 
         ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
@@ -391,7 +430,7 @@ def _shape(setup: rod.RodSetup, sol: rod.RodSolution, k: int, tensions: np.ndarr
         wrap_angle=sol.wrap[k], twist=sol.twist[k], converged=bool(converged),
         iterations=int(iterations), residual=float(residual), position_error=float(err),
         state=state, message=message,
-        tensions=np.array(tensions, dtype=float),
+        tensions=np.array(tensions, dtype=float), capture=setup.capture,
     )
 
 

@@ -87,6 +87,13 @@ class PhysicsShapeProvider(ModelShapeProvider):
         self._last: physics.Shape | None = None
         self._last_sample: ShapeSample | None = None
         block = physics.PhysicsParams.from_arm(arm)
+        timed = [type(t).__name__ for t in block.terms.recording if t.needs_time]
+        if timed:
+            # a live device has no recording whose streams could be shifted: a time offset
+            # belongs to a recording (physics.reported_tensions(..., time=...))
+            raise ValueError(f"{arm.source}: physics: the simulated device streams live "
+                             f"samples, so it cannot shift them in time ({', '.join(timed)}); "
+                             "apply a time_offset to a recording instead")
         # the plant's tendons stick in their spacers before they slide (a live tension
         # loop wobbles by a few 0.01 N while it holds; that must not flip the capstan)
         self._friction = StickSlipState(block.friction)
