@@ -21,8 +21,10 @@ from tendon_arm_ros.diagnosis.doctor import (
     gravity_angles,
 )
 from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
+from tendon_arm_ros.diagnosis.uncertainty import Z95
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.base import load_model
+from tendon_arm_ros.model.effects import effect
 from tendon_arm_ros.model.params import load_arm
 
 FAST = ["gravity", "tip_load", "stiffness", "load_cell_bias", "friction"]
@@ -42,8 +44,12 @@ def test_gravity_is_found_with_its_parameters_inside_the_intervals(gravity_docto
     tilt, azimuth = gravity_angles(3.0 / 9.2, -1.0 / 9.2)
     truth = {"linear_density_1": 0.03, "linear_density_2": 0.02, "linear_density_3": 0.012,
              "tilt_deg": tilt, "azimuth_deg": azimuth}
+    # the direction as angles: the gravity effect's own reading of its fit (a no-op once
+    # the doctor has read it so)
+    _, intervals = effect("gravity").readable(chosen.parameters, chosen.intervals,
+                                              chosen.corr, Z95)
     for name, value in truth.items():
-        lo, hi = chosen.intervals[name]
+        lo, hi = intervals[name]
         assert lo <= value <= hi, (name, value, lo, hi)
     assert d.final_model["heldout_rms_m"] < 0.2 * d.baseline["heldout_rms_m"]
     assert "self-weight" in d.statement and "mm ->" in d.statement
