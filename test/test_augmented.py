@@ -200,10 +200,14 @@ def test_load_model_returns_the_augmented_model(tmp_path, arm, tensions):
 
 
 def test_effect_names_are_the_issue_names():
+    # the first thirteen in their fixed order (the prover's seeded plan draws in it), the
+    # effects of real arms (issue 22) appended after them
     assert EFFECT_NAMES == ("gravity", "tip_load", "friction", "torsion", "plane_offset",
                             "nonconstant_curvature", "stiffness", "load_cell_bias",
                             "load_cell_gain", "routing_radius", "coupling", "axial_compliance",
-                            "backlash")
+                            "backlash", "spool_gain", "zero_offset", "servo_play",
+                            "time_offset", "tendon_swap", "rest_curvature", "marker_offset",
+                            "capture_frame", "capture_scale")
 
 
 def test_helical_tendons_twist_the_arm_as_the_rod_does(arm):

@@ -26,13 +26,23 @@ BLOCK = {
     "routing_radius": {"scale": [1.0, 1.2, 0.9]},
     "axial_compliance": {"scale": [1.0, 1.5, 0.7]},
     "backlash": {"width": 2.0},
+    "rest_curvature": {"curvature": [[0.05, -0.02], [0.0, 0.1], [-0.2, 0.05]]},
+    "marker_offset": {"offset": [0.003, -0.002, -0.004]},
+    "capture_frame": {"rotation": [0.01, -0.02, 0.03], "translation": [0.001, 0.002, -0.003]},
+    "capture_scale": {"error": 0.01, "translation": [0.001, 0.0, -0.002]},
+    "tendon_swap": {"pair": ["tendon_1_1", "tendon_3_2"]},
 }
+# reads the recording's time axis (test_new_effects.py), so not in the block above
+TIMED = {"time_offset": {"delay": 0.3}}
+# act on a servo's displacement: the tension-driven rod has no servo
+SERVO = {"spool_gain", "zero_offset", "servo_play"}
 
 
 def test_every_effect_has_one_definition_and_the_simulator_has_all_but_coupling():
     assert effect_names()[:len(EFFECT_NAMES)] == EFFECT_NAMES
     assert all(effect(n).name == n for n in EFFECT_NAMES)
-    assert set(SIMULATED_EFFECTS) == set(EFFECT_NAMES) - {"coupling"} == set(BLOCK)
+    assert set(SIMULATED_EFFECTS) == set(EFFECT_NAMES) - {"coupling"} - SERVO \
+        == set(BLOCK) | set(TIMED)
     assert DEFAULT_TORSION_RATIO == TORSION_RATIO == 1.3  # GJ = EI / 1.3 in both
 
 

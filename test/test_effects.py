@@ -16,8 +16,19 @@ def test_library_lists_every_effect_with_its_signature():
     assert tuple(e.name for e in library()) == EFFECT_NAMES
     arm = nominal_arm()
     for e in library():
-        assert e.summary and e.signature and e.assumption
+        assert e.summary and e.signature and e.assumption and e.headline
+        for other, how in e.separates.items():
+            assert other in EFFECTS and how
         params = e.parameters(arm)
+        names = [p.name for p in params]
+        assert len(set(names)) == len(names), e.name
+        alternatives = e.alternatives(arm)
+        if alternatives is not None:  # discrete: nothing to fit, blocks to choose from
+            assert not params and alternatives, e.name
+            for entry in alternatives:
+                parse_effects({e.name: entry}, arm.n_sections)
+                assert e.describe_entry(arm, entry)
+            continue
         assert params, e.name
         for p in params:
             assert p.bounds[0] <= p.initial <= p.bounds[1], p
@@ -26,8 +37,6 @@ def test_library_lists_every_effect_with_its_signature():
         block = {e.name: e.to_block(arm, x)}
         parse_effects(block, arm.n_sections)
         assert describe_parameters(arm, e.name, x)
-        for other, how in e.separates.items():
-            assert other in EFFECTS and how
 
 
 def test_initial_values_are_the_baseline():
@@ -36,6 +45,8 @@ def test_initial_values_are_the_baseline():
     st = np.array([[1, 1.0], [3, 1.0]])
     base = AugmentedModel(arm, {}).markers(t, st)
     for e in library():
+        if e.alternatives(arm) is not None:
+            continue
         x = np.array([p.initial for p in e.parameters(arm)])
         got = AugmentedModel(arm, {e.name: e.to_block(arm, x)}).markers(t, st)
         np.testing.assert_allclose(got, base, atol=1e-11, err_msg=e.name)

@@ -89,10 +89,11 @@ PAIR_GROUPS = ("loads", "sensors", "routing", "material", "transmission")
 
 
 def effect_groups() -> dict[str, tuple[str, ...]]:
-    """Group -> its effects, by ``prover_rank`` (the order the draws depend on)."""
+    """Group -> its planned effects (``Effect.planned``), by ``prover_rank`` (the order the
+    draws depend on)."""
     out = {}
     for group in PAIR_GROUPS:
-        members = sorted((e for e in effects() if e.prover_group == group),
+        members = sorted((e for e in effects() if e.prover_group == group and e.planned),
                          key=lambda e: e.prover_rank)
         if members:
             out[group] = tuple(e.name for e in members)
@@ -129,7 +130,8 @@ def plan_trials(n_trials: int, seed: int, selection: str = "conditional") -> lis
               "tip_only": 0.06, "no_holds": 0.08}
     counts = {f: max(1, round(v * n_trials)) for f, v in shares.items()}
     counts["single"] = max(0, n_trials - sum(counts.values()))
-    names = list(effect_names())  # every registered effect is drawn
+    # every registered effect the plan holds (Effect.planned) is drawn
+    names = [e for e in effect_names() if effect(e).planned]
     on_top = [e for e in names if effect(e).prover_group is not None]  # over the paper nominal
 
     def cycle(pool: list[str], k: int) -> list[str]:
@@ -204,6 +206,9 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
     rng = np.random.default_rng(spec.seed)
     truth = Truth(list(spec.effects))
     for name in spec.effects:
+        if "tension" not in effect(name).drives:
+            raise ValueError(f"{name} acts on displacement-driven arms only; the simulated "
+                             "prover's arm is driven by tensions")
         draw_effect(name, nominal, rng, truth)
     true_arm = _nuisance(nominal.with_variant("consistent"), rng)
     # the nuisance is part of the truth where it is the same parameter as the effect
@@ -238,27 +243,34 @@ def generate(spec: TrialSpec, nominal: ArmParams, source: str = "auto"
         physics = PhysicsParams.from_dict(simulated_block(truth), n_sections=nominal.n_sections)
         shapes = simulate_sequence(true_arm, commanded, physics=physics)
         markers = np.stack([s.markers(stations) for s in shapes])
-        reported = reported_tensions(true_arm, commanded, physics)
+
+        def report(true: np.ndarray, time: np.ndarray) -> np.ndarray:
+            return reported_tensions(true_arm, true, physics, time)
         used = "physics"
     else:  # the doctor's own model as the generator (it reads the same block)
         model = AugmentedModel(true_arm, {k: v for k, v in truth.block.items()
                                           if effect(k).simulated and not effect(k).reading})
-        sensors = {k: v for k, v in truth.block.items() if effect(k).reading}
-        reported = terms_of(sensors, nominal.n_sections).report(commanded)
+        sensors = terms_of({k: v for k, v in truth.block.items() if effect(k).reading},
+                           nominal.n_sections)
+
+        def report(true: np.ndarray, time: np.ndarray) -> np.ndarray:
+            return sensors.report(true, time)
         markers = model.markers(commanded, stations)
         used = "augmented"
     if "coupling" in spec.effects:
         used += "+paper nominal"
-    # a load cell cannot report much below zero (a slack tendon reads its bias)
-    reported = np.maximum(reported, -5.0)
     markers = np.repeat(markers, repeats, axis=0)
     markers = markers + rng.normal(0.0, spec.noise_m, markers.shape)
-    reported = np.repeat(reported, repeats, axis=0)
+    commanded = np.repeat(commanded, repeats, axis=0)
     segment = np.repeat(pose_ids, repeats)
     if spec.n_samples is not None:
-        markers, reported, segment = (markers[:spec.n_samples], reported[:spec.n_samples],
-                                      segment[:spec.n_samples])
-    t = np.arange(reported.shape[0]) * step
+        markers, commanded, segment = (markers[:spec.n_samples], commanded[:spec.n_samples],
+                                       segment[:spec.n_samples])
+    t = np.arange(commanded.shape[0]) * step
+    # what the sensors and the recording make of the true tensions (a time offset shifts
+    # the recorded stream along t); a load cell cannot report much below zero (a slack
+    # tendon reads its bias)
+    reported = np.maximum(report(commanded, t), -5.0)
     rec = Recording(time=t, tensions=reported, marker_stations=stations,
                     markers=markers, segment=segment,
                     metadata={"generator": "tendon-arm prove", "trial": str(spec.index)},

@@ -29,29 +29,51 @@ from ..params import ArmParamsError
 from . import (
     axial_compliance,
     backlash,
+    capture_frame,
+    capture_scale,
     coupling,
     friction,
     gravity,
     load_cell_bias,
     load_cell_gain,
+    marker_offset,
     nonconstant_curvature,
     plane_offset,
+    rest_curvature,
     routing_radius,
+    servo_play,
+    spool_gain,
     stiffness,
+    tendon_swap,
+    time_offset,
     tip_load,
     torsion,
+    zero_offset,
 )
 from .base import Block, Effect, Key, Parameter, Truth, as_vector
-from .terms import FRICTION_DIRECTIONS, STANDARD_GRAVITY, TORSION_RATIO, InputTerm, Terms
+from .terms import (
+    FRICTION_DIRECTIONS,
+    STANDARD_GRAVITY,
+    TORSION_RATIO,
+    InputTerm,
+    MarkerTerm,
+    Terms,
+)
 
 __all__ = ["EFFECT_NAMES", "FRICTION_DIRECTIONS", "NUMERICS_KEY", "STANDARD_GRAVITY",
-           "TORSION_RATIO", "Block", "Effect", "InputTerm", "Key", "Parameter", "Terms",
-           "Truth", "as_vector", "effect", "effect_names", "effects", "register", "terms_of",
-           "unregister"]
+           "TORSION_RATIO", "Block", "Effect", "InputTerm", "Key", "MarkerTerm", "Parameter",
+           "Terms", "Truth", "as_vector", "effect", "effect_names", "effects", "register",
+           "terms_of", "unregister"]
 
+# the order of the first thirteen is fixed (the prover's seeded plan draws in it); later
+# effects are appended.  Input terms compose in this order (a spool gain before a zero
+# offset, q_arm = gain q + offset), as do the capture's (a marker's offset on the
+# backbone, then the capture frame, then its scale)
 _BUILT_IN = (gravity, tip_load, friction, torsion, plane_offset, nonconstant_curvature,
              stiffness, load_cell_bias, load_cell_gain, routing_radius, coupling,
-             axial_compliance, backlash)
+             axial_compliance, backlash,
+             spool_gain, zero_offset, servo_play, time_offset, tendon_swap, rest_curvature,
+             marker_offset, capture_frame, capture_scale)
 _REGISTRY: dict[str, Effect] = {m.EFFECT.name: m.EFFECT for m in _BUILT_IN}
 #: the built-in effects, in the registry's order
 EFFECT_NAMES = tuple(_REGISTRY)

@@ -36,7 +36,7 @@ class Play(InputTerm):
     def __init__(self, width: np.ndarray) -> None:
         self.width = width
 
-    def apply(self, x, previous=None, *, displacement=False, series_stiffness=None):
+    def apply(self, x, previous=None, *, displacement=False, series_stiffness=None, time=None):
         width = self.width / series_stiffness if displacement else self.width
         if previous is not None:
             out = play_operator(np.vstack([previous, x]), width)[1:]
@@ -60,6 +60,9 @@ class Backlash(Effect):
     headline = "dead band {width} N"
     history = True
     mechanical = False
+    # a displacement-driven arm's play is servo_play (m); this one still acts there, as a
+    # play of width / k on the servo displacement
+    drives = frozenset({"tension"})
     prover_group, prover_rank = "sensors", 2
 
     def read(self, get: Getter, body: Mapping[str, Any], n: int, where: str) -> dict[str, Any]:
