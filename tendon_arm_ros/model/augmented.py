@@ -62,6 +62,7 @@ LOAD_TOLERANCE = 1e-10  # m, fixed-point change at which the load iteration stop
 # distal tension by mu Theta t 1e-9, below 1e-10 N), or after this many solves
 STICK_STATE_TOLERANCE = 1e-9
 STICK_ITERATIONS = 50
+ANDERSON_MEMORY = 5
 
 
 def parse_effects(block: Mapping[str, Any], n_sections: int,
@@ -70,6 +71,18 @@ def parse_effects(block: Mapping[str, Any], n_sections: int,
     Every effect is parsed by its one definition (:mod:`.effects`), the same parser
     the simulator's ``physics:`` block uses."""
     return terms_of(block, n_sections, f"{source}: effects")
+
+
+def _anderson(xs: list[np.ndarray], gs: list[np.ndarray]) -> np.ndarray:
+    """Anderson mixing (type II) of a fixed point ``x = g(x)``: the combination of the
+    last images ``gs`` whose residuals ``g - x`` cancel best (least squares)."""
+    if len(xs) == 1:
+        return gs[-1]
+    f = np.stack([g - x for x, g in zip(xs, gs, strict=True)], axis=1)
+    df = np.diff(f, axis=1)
+    dg = np.diff(np.stack(gs, axis=1), axis=1)
+    gamma = np.linalg.lstsq(df, f[:, -1], rcond=None)[0]
+    return gs[-1] - dg @ gamma
 
 
 def _helix_phase(turn: np.ndarray, sec_of: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -135,7 +148,9 @@ class AugmentedModel:
         # kept to check the other against)
         self.friction_solve = "fixed_point"
         self._held_sigma: np.ndarray | None = None
+        self._held_factor: np.ndarray | None = None  # (T, J, 9) capstan factors
         self._want_lengths = False
+        self._wrap_out: np.ndarray | None = None  # (T, J) the last shape's wrap angles
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray, time: np.ndarray | None = None
@@ -274,34 +289,69 @@ class AugmentedModel:
     def _solve_stick_slip(self, arm: ArmParams, q: np.ndarray, t: np.ndarray, jacobian,
                           ends: list[np.ndarray]) -> np.ndarray:
         """(D1) of a displacement-driven arm with friction that sticks before it slides,
-        on the tensions the model solves for: an outer fixed point.  The stick-slip
-        states (:class:`StickSlipState`, the tension-driven arms' law) are held while
-        (D1) is solved for the whole batch, then updated along the sequence from the
-        solved tensions (a stream continues its own state, uncommitted), until they no
-        longer change by more than ``STICK_STATE_TOLERANCE``; then the tensions no longer
-        change either (the batch is one fixed point, as in the joint solve)."""
+        on the tensions the model solves for: an outer fixed point.  The capstan factors
+        ``exp(-sigma mu wrap)`` are held while (D1) is solved for the whole batch (its
+        path lengths are then one pass of the shape, exact, and the quasi-Newton solve
+        converges in a few steps), then the stick-slip states (:class:`StickSlipState`,
+        the tension-driven arms' law) are updated along the sequence from the solved
+        tensions (a stream continues its own state, uncommitted) and the wraps from the
+        solved shape; Anderson mixing of the last iterates (the states of sticking
+        tendons follow the tensions closely, a plain iteration contracts by ~0.85 per
+        solve on the v4 arm), until no state and no wrap changes by more than
+        ``STICK_STATE_TOLERANCE``.  The fixed point is the joint solve's."""
         h = self._history
         start = h.stick if self._streaming else None
+        mu = self.values.friction
+        t = np.array(t, dtype=float, copy=True)
         sigma = self._stick_states(arm, t, start)
-        own_warm = self._warm is None
-        if own_warm:  # the capstan factors of one solve are a warm start for the next
-            self._warm = {}
+        self._held_sigma = sigma
         try:
-            for _ in range(STICK_ITERATIONS):
-                self._held_sigma = sigma
-                try:
-                    t = self._solve_paths(arm, q, t, jacobian, ends)
-                finally:
-                    self._held_sigma = None
-                new = self._stick_states(arm, t, start)
-                change = float(np.max(np.abs(new - sigma), initial=0.0))
-                sigma = new
-                if change <= STICK_STATE_TOLERANCE:
-                    break
+            wrap = self._wrap_field(t, ends)
         finally:
-            if own_warm:
-                self._warm = None
+            self._held_sigma = None
+        size = sigma.size
+        rows = np.arange(t.shape[0])  # the samples whose factors changed: solved again
+        xs: list[np.ndarray] = []
+        gs: list[np.ndarray] = []
+        for _ in range(STICK_ITERATIONS):
+            new_wrap = wrap.copy()
+            if rows.size:
+                # given its capstan factors a sample's (D1) does not depend on the others
+                self._held_factor = np.exp(-mu * sigma[rows, None, :] * wrap[rows, :, None])
+                self._held_sigma = sigma[rows]
+                try:
+                    t[rows] = self._solve_paths(arm, q[rows], t[rows], jacobian, ends)
+                    new_wrap[rows] = self._wrap_field(t[rows], ends)
+                finally:
+                    self._held_factor = self._held_sigma = None
+            new_sigma = self._stick_states(arm, t, start)
+            x = np.concatenate([sigma.reshape(-1), wrap.reshape(-1)])
+            g = np.concatenate([new_sigma.reshape(-1), new_wrap.reshape(-1)])
+            if float(np.max(np.abs(g - x), initial=0.0)) <= STICK_STATE_TOLERANCE:
+                break
+            xs, gs = [*xs[-(ANDERSON_MEMORY - 1):], x], [*gs[-(ANDERSON_MEMORY - 1):], g]
+            nxt = _anderson(xs, gs)
+            new_sigma = np.clip(nxt[:size], -1.0, 1.0).reshape(sigma.shape)
+            new_wrap = np.maximum(nxt[size:], 0.0).reshape(wrap.shape)
+            # a sample whose factors moved by less than a tenth of the tolerance keeps
+            # its tensions (solving it again would only stir the solver's rounding)
+            small = 0.1 * STICK_STATE_TOLERANCE
+            rows = np.flatnonzero(np.any(np.abs(new_sigma - sigma) > small, axis=1)
+                                  | np.any(np.abs(new_wrap - wrap) > small, axis=1))
+            sigma, wrap = new_sigma, new_wrap
         return t
+
+    def _wrap_field(self, t: np.ndarray, ends: list[np.ndarray]) -> np.ndarray:
+        """(T, J) the wrap angle at every sub-arc's middle in the shape of ``t`` (the
+        held capstan factors, or the held states with the capstan iterated)."""
+        streaming = self._streaming
+        self._want_lengths, self._streaming = True, False
+        try:
+            self._shape(t, ends)
+        finally:
+            self._want_lengths, self._streaming = False, streaming
+        assert self._wrap_out is not None
+        return self._wrap_out
 
     def _stick_states(self, arm: ArmParams, t: np.ndarray,
                       start: StickSlipState | None) -> np.ndarray:
@@ -472,8 +522,11 @@ class AugmentedModel:
         ext = np.zeros((T, J, 3))  # body-frame external moment at sub-arc midpoints
         axial = np.zeros((T, J))  # pull of the distal loads along the tangent
         factor = np.ones_like(tj)  # capstan factor of each tendon at each sub-arc
+        held = self._held_factor if friction else None
+        if held is not None:  # the outer fixed point's factors (_solve_stick_slip)
+            factor, friction = held, False
         warm = self._warm
-        if warm is not None and warm.get("shape") == (T, J) and \
+        if held is None and warm is not None and warm.get("shape") == (T, J) and \
                 warm.get("key") == (v.loads, friction):
             ext, axial, factor = warm["ext"], warm["axial"], warm["factor"]
         iterations = v.iterations if (v.loads or friction) else 1
@@ -516,10 +569,12 @@ class AugmentedModel:
                 turn = np.linalg.norm(w, axis=-1)  # (T, J)
                 wrap = np.cumsum(turn, axis=1) - 0.5 * turn
                 factor = np.exp(-v.friction * sigma[:, None, :] * wrap[:, :, None])
-        if warm is not None and iterations > 1:
+        if held is None and warm is not None and iterations > 1:
             warm.update(shape=(T, J), key=(v.loads, friction), ext=ext, axial=axial,
                         factor=factor)
         if self._want_lengths:
+            turn = np.linalg.norm(w, axis=-1)  # (T, J)
+            self._wrap_out = np.cumsum(turn, axis=1) - 0.5 * turn
             # path length of every tendon: s - w . d per sub-arc it crosses (the
             # constant-curvature formula of model/displacement.py, sub-arc by sub-arc)
             crossing = (sec_of[:, None] <= owner[None, :]).astype(float)  # (J, 9)
