@@ -137,7 +137,7 @@ def terms_of(block: Mapping[str, Any], n_sections: int,
     for name, e in _REGISTRY.items():  # the registry's order: readings compose in it
         if name in parsed:
             e.contribute(parsed[name], terms)
-            terms.mechanical = terms.mechanical or e.mechanical
+            terms.mechanical = terms.mechanical or e.changes_mechanics(parsed[name])
     terms.active = frozenset(parsed)
     return terms
 

@@ -160,6 +160,12 @@ class Effect:
     def contribute(self, values: Mapping[str, Any], terms: Terms) -> None:
         """Write this effect's numbers into the arm's physical quantities."""
 
+    def changes_mechanics(self, values: Mapping[str, Any]) -> bool:
+        """Whether these values change the arm's mechanics (default :attr:`mechanical`;
+        an effect whose null values leave the mechanics alone says so, so that a
+        displacement-driven arm then solves (D1) exactly as without it)."""
+        return self.mechanical
+
     def body(self, values: Mapping[str, Any]) -> Block:
         """The block entry of parsed ``values`` (plain lists; parses back to them)."""
         return {k: _plain(v) for k, v in values.items()}

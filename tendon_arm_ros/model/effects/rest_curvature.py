@@ -67,6 +67,9 @@ class RestCurvature(Effect):
     def contribute(self, values: Mapping[str, Any], terms: Terms) -> None:
         terms.rest_curvature = np.array(values["curvature"], dtype=float)
 
+    def changes_mechanics(self, values: Mapping[str, Any]) -> bool:
+        return bool(np.any(np.asarray(values["curvature"]) != 0.0))
+
     def parameters(self, arm: ArmParams) -> list[Parameter]:
         out = []
         for i in range(arm.n_sections):
