@@ -259,8 +259,7 @@ def test_doctor_finds_gravity_on_a_displacement_driven_arm(arm):
     """The doctor through its public API on a displacement-driven arm with only a tip
     marker: hidden self-weight is found (over stiffness, which a hanging arm's weight
     mimics) and the accepted model predicts held-out poses near the noise.  The arm
-    hangs: the doctor's gravity direction (tilt_x, tilt_y, -1) cannot point at the base
-    (an upright arm), which the doctor lane has been told."""
+    hangs (test_new_effects.py fits upright and lying arms)."""
     from tendon_arm_ros.diagnosis.doctor import Doctor
 
     plain = arm.replace(measurement={"tip_marker_offset": 0.008})

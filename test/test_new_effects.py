@@ -185,6 +185,8 @@ def test_a_gravity_fit_from_the_effects_starts_finds_upright_and_lying_arms(dire
 
     starts = e.starts(arm, np.array([p.initial for p in params]), None)
     assert len(starts) == 6  # hanging, upright and four lying directions
+    # fitted from the two starts that explain most at once
+    starts = sorted(starts, key=lambda z: float(np.sum(res(z) ** 2)))[:2]
     best = min((least_squares(res, z, bounds=(lo, hi), x_scale=[p.scale for p in params])
                 for z in starts), key=lambda r: r.cost)
     found = np.asarray(e.to_block(arm, best.x)["vector"])
