@@ -40,7 +40,10 @@ class ServoOffset(InputTerm):
 
 
 def millimetres(values: Any) -> str:
-    return "[" + ", ".join(f"{1e3 * float(v):.3g}" for v in np.atleast_1d(values)) + "]"
+    """Metres as millimetres for a headline: one number, or a list of them."""
+    if np.ndim(values) == 0:
+        return f"{1e3 * float(values):.3g}"
+    return "[" + ", ".join(f"{1e3 * float(v):.3g}" for v in np.ravel(values)) + "]"
 
 
 class ZeroOffset(Effect):
