@@ -143,9 +143,10 @@ class AugmentedModel:
         # unclipped model, for the doctor's interval of a load-cell bias, see there)
         self.clip_slack = True
         # friction of a displacement-driven arm: 'fixed_point' solves (D1) with the
-        # stick-slip states held and updates them along the sequence until they settle;
-        # 'joint' re-runs the states inside every quasi-Newton step (the slow original,
-        # kept to check the other against)
+        # capstan factors held and updates the stick-slip states along the sequence until
+        # they settle (_solve_stick_slip); 'joint' re-runs the states inside every
+        # quasi-Newton step (the original, slow and beyond a few dozen samples short of
+        # converging; kept to check the other against)
         self.friction_solve = "fixed_point"
         self._held_sigma: np.ndarray | None = None
         self._held_factor: np.ndarray | None = None  # (T, J, 9) capstan factors
@@ -290,15 +291,16 @@ class AugmentedModel:
                           ends: list[np.ndarray]) -> np.ndarray:
         """(D1) of a displacement-driven arm with friction that sticks before it slides,
         on the tensions the model solves for: an outer fixed point.  The capstan factors
-        ``exp(-sigma mu wrap)`` are held while (D1) is solved for the whole batch (its
-        path lengths are then one pass of the shape, exact, and the quasi-Newton solve
-        converges in a few steps), then the stick-slip states (:class:`StickSlipState`,
-        the tension-driven arms' law) are updated along the sequence from the solved
-        tensions (a stream continues its own state, uncommitted) and the wraps from the
-        solved shape; Anderson mixing of the last iterates (the states of sticking
-        tendons follow the tensions closely, a plain iteration contracts by ~0.85 per
-        solve on the v4 arm), until no state and no wrap changes by more than
-        ``STICK_STATE_TOLERANCE``.  The fixed point is the joint solve's."""
+        ``exp(-sigma mu wrap)`` are held while (D1) is solved for the batch (its path
+        lengths are then one exact pass of the shape); then the stick-slip states
+        (:class:`StickSlipState`, the tension-driven arms' law) are updated along the
+        sequence from the solved tensions (a stream continues its own state,
+        uncommitted) and the wraps from the solved shape.  The iterates are mixed by
+        Anderson acceleration (a sticking tendon's state follows its tension closely:
+        the plain iteration contracts by only ~0.85 per solve on the v4 arm) until no
+        state and no wrap changes by more than ``STICK_STATE_TOLERANCE``; only the
+        samples whose factors moved are solved again.  The fixed point is the joint
+        solve's."""
         h = self._history
         start = h.stick if self._streaming else None
         mu = self.values.friction
