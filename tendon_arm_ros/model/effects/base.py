@@ -13,7 +13,11 @@ An :class:`Effect` holds everything about one effect in one place:
 * its **fit**: parameters with units, hard bounds, plausible ranges and typical sizes,
   their ``effects:`` block (:meth:`Effect.to_block`), starting values, and how the
   report reads them;
-* its **proof**: how the prover conceals it at a random size (:meth:`Effect.conceal`).
+* its **proof**: how the prover conceals it at a random size (:meth:`Effect.conceal`),
+  and whether the simulated prover's plan draws it (:attr:`Effect.planned`).
+
+A discrete effect (two tendons swapped) has no parameters: it lists its alternatives
+(:meth:`Effect.alternatives`), each a whole block entry the doctor evaluates.
 
 The registry (:mod:`tendon_arm_ros.model.effects`) lists the effects in a fixed order.
 """
@@ -37,7 +41,8 @@ Getter = Callable[..., np.ndarray]
 @dataclass(frozen=True)
 class Key:
     """One key of an effect's block: its length ('n' per section, 'nt' per tendon, or a
-    number), unit and meaning (docs and error messages)."""
+    number; another text, e.g. 'n x 2', only describes a key its effect reads itself),
+    unit and meaning (docs and error messages)."""
 
     name: str
     length: str | int
