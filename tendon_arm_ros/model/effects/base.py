@@ -13,7 +13,11 @@ An :class:`Effect` holds everything about one effect in one place:
 * its **fit**: parameters with units, hard bounds, plausible ranges and typical sizes,
   their ``effects:`` block (:meth:`Effect.to_block`), starting values, and how the
   report reads them;
-* its **proof**: how the prover conceals it at a random size (:meth:`Effect.conceal`).
+* its **proof**: how the prover conceals it at a random size (:meth:`Effect.conceal`),
+  and whether the simulated prover's plan draws it (:attr:`Effect.planned`).
+
+A discrete effect (two tendons swapped) has no parameters: it lists its alternatives
+(:meth:`Effect.alternatives`), each a whole block entry the doctor evaluates.
 
 The registry (:mod:`tendon_arm_ros.model.effects`) lists the effects in a fixed order.
 """
@@ -37,7 +41,8 @@ Getter = Callable[..., np.ndarray]
 @dataclass(frozen=True)
 class Key:
     """One key of an effect's block: its length ('n' per section, 'nt' per tendon, or a
-    number), unit and meaning (docs and error messages)."""
+    number; another text, e.g. 'n x 2', only describes a key its effect reads itself),
+    unit and meaning (docs and error messages)."""
 
     name: str
     length: str | int
@@ -117,6 +122,13 @@ class Effect:
     prover_group: ClassVar[str | None] = None
     #: order within the group (the prover's draws are reproducible from a seed)
     prover_rank: ClassVar[int] = 0
+    #: the simulated prover's plan (``plan_trials``) draws it: False for effects of real
+    #: arms the tension-driven simulated trials cannot hold (a servo's zero) or the
+    #: doctor does not fit yet; ``conceal`` works either way (``prove --real``)
+    planned: ClassVar[bool] = True
+    #: its terms need the recording's time axis (a time shift): batches without
+    #: ``time`` are an error, single samples streamed live skip the term
+    needs_time: ClassVar[bool] = False
 
     # -------------------------------------------------------------------- the block
     def read(self, get: Getter, body: Mapping[str, Any], n: int, where: str) -> dict[str, Any]:
@@ -152,6 +164,12 @@ class Effect:
 
     def contribute(self, values: Mapping[str, Any], terms: Terms) -> None:
         """Write this effect's numbers into the arm's physical quantities."""
+
+    def changes_mechanics(self, values: Mapping[str, Any]) -> bool:
+        """Whether these values change the arm's mechanics (default :attr:`mechanical`;
+        an effect whose null values leave the mechanics alone says so, so that a
+        displacement-driven arm then solves (D1) exactly as without it)."""
+        return self.mechanical
 
     def body(self, values: Mapping[str, Any]) -> Block:
         """The block entry of parsed ``values`` (plain lists; parses back to them)."""
@@ -191,10 +209,19 @@ class Effect:
         """Extra fields for :attr:`headline` beyond the entry's keys."""
         return {}
 
+    def alternatives(self, arm: ArmParams) -> list[Block] | None:
+        """A discrete effect's alternatives (each a complete block entry, nothing to fit:
+        the doctor evaluates every one and keeps the best); None for an effect with
+        continuous parameters."""
+        return None
+
     def describe(self, arm: ArmParams, x: np.ndarray) -> str:
         """A short human summary of fitted parameters ``x`` (:attr:`headline` filled in),
         e.g. 'linear density [0.05, ...] kg/m'."""
-        entry = self.to_block(arm, np.asarray(x, dtype=float))
+        return self.describe_entry(arm, self.to_block(arm, np.asarray(x, dtype=float)))
+
+    def describe_entry(self, arm: ArmParams, entry: Block) -> str:
+        """:meth:`describe` for a block entry (a discrete effect's alternative)."""
         fields = {k: _short(v) for k, v in entry.items()}
         fields.update(self.describe_fields(arm, entry))
         try:
@@ -210,8 +237,10 @@ class Effect:
 
 
 def _short(v: Any) -> str:
-    if isinstance(v, list):
-        return "[" + ", ".join(f"{float(u):.3g}" for u in v) + "]"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_short(u) for u in v) + "]"
+    if isinstance(v, str):
+        return v
     return f"{float(v):.3g}"
 
 
