@@ -9,15 +9,17 @@ import numpy as np
 import pytest
 
 from tendon_arm_ros.model import kinematics as kin
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import (
     EFFECT_NAMES,
     AugmentedModel,
     parse_effects,
     play_operator,
 )
-from tendon_arm_ros.model.base import ConstantCurvatureModel, load_model
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
+from tendon_arm_ros.model.factory import load_model
 from tendon_arm_ros.model.friction import pull_direction
-from tendon_arm_ros.model.params import ArmParamsError, load_arm
+from tendon_arm_ros.model.params import ArmParamsError
 
 STATIONS = np.array([[1, 1.0], [2, 0.5], [2, 1.0], [3, 0.5], [3, 1.0]])
 

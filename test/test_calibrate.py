@@ -18,8 +18,9 @@ from tendon_arm_ros.diagnosis.calibrate import (
 )
 from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
 from tendon_arm_ros.diagnosis.schedule import ScheduleOptions, build_schedule
-from tendon_arm_ros.model.base import ConstantCurvatureModel, load_model
-from tendon_arm_ros.model.params import default_arm, load_arm
+from tendon_arm_ros.model.arm_file import default_arm, load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
+from tendon_arm_ros.model.factory import load_model
 
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 0.5], [2, 1.0], [3, 0.5], [3, 1.0]])
 ARM = load_arm()
@@ -215,7 +216,7 @@ def test_two_segment_base_on_cosserat_shapes_with_an_ei_taper():
     """The same, with shapes from the physics simulator (a Cosserat rod whose base EI rises
     linearly from 0.5x to 2x along the section, no other effect) and the consistent variant,
     which is that rod's constant-EI limit: splitting the base generalises better."""
-    from tendon_arm_ros.model.params import params_from_dict
+    from tendon_arm_ros.model.arm_file import params_from_dict
     from tendon_arm_ros.physics.solver import solve_many
 
     arm = ARM.with_variant("consistent")

@@ -16,7 +16,7 @@ from tendon_arm_ros.hardware.controller import (
 )
 from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS, METRES_PER_COUNT
 from tendon_arm_ros.model import kinematics as kin
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
 
 ARM = load_arm()
 

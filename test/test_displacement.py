@@ -11,10 +11,11 @@ import pytest
 from tendon_arm_ros.model import displacement as disp
 from tendon_arm_ros.model import kinematics as kin
 from tendon_arm_ros.model import load_arm, model_from_params
+from tendon_arm_ros.model.arm_file import params_from_dict
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.ik import IKSolver
 from tendon_arm_ros.model.measurement import parse_measurement, to_base_frame
-from tendon_arm_ros.model.params import ArmParamsError, params_from_dict
+from tendon_arm_ros.model.params import ArmParamsError
 
 ROBOT = Path(__file__).resolve().parents[1] / "config" / "robots" / "opencr_v4.yaml"
 

@@ -21,9 +21,9 @@ from tendon_arm_ros.diagnosis.doctor import (
     gravity_angles,
 )
 from tendon_arm_ros.diagnosis.recordings import Recording, write_csv
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
-from tendon_arm_ros.model.base import load_model
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.factory import load_model
 
 FAST = ["gravity", "tip_load", "stiffness", "load_cell_bias", "friction"]
 GRAVITY = {"gravity": {"vector": [3.0, -1.0, -9.2], "linear_density": [0.03, 0.02, 0.012]}}

@@ -11,8 +11,8 @@ import numpy as np
 
 from tendon_arm_ros.diagnosis.recordings import Recording
 from tendon_arm_ros.diagnosis.schedule import ScheduleOptions, build_schedule
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
-from tendon_arm_ros.model.params import load_arm
 
 STATIONS = np.array([[1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])
 

@@ -15,7 +15,7 @@ from stack_helpers import Inbox, publish_until, set_parameters
 
 from tendon_arm_ros.diagnosis.doctor import Doctor
 from tendon_arm_ros.diagnosis.recordings import read_bag
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
 
 pytestmark = pytest.mark.ros
 
@@ -103,7 +103,7 @@ def test_gravity_found_on_the_mock_and_the_fk_node_gets_better(ros, tmp_path):
     # the drop the diagnosis claims for the tip marker on these very samples (its fitted
     # model and the nominal one), reproduced by the node within 20 %: the node runs the
     # exported file, so only a wrong export (or a wrong model in the node) moves it
-    from tendon_arm_ros.model.base import model_from_params
+    from tendon_arm_ros.model.factory import model_from_params
 
     stations = settled.marker_stations
     # the tensions as the fk node reads them: a slack tendon's load-cell noise just below

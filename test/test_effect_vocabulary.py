@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel, parse_effects
 from tendon_arm_ros.model.effect_specs import EFFECT_NAMES, SPECS, TORSION_RATIO
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import PhysicsParams, PhysicsParamsError, solve_many
 from tendon_arm_ros.physics.params import DEFAULT_TORSION_RATIO, SIMULATED_EFFECTS
 

@@ -11,8 +11,8 @@ import yaml
 from conftest import wait_for
 from stack_helpers import Inbox, publish_until, rosout_qos, set_parameters
 
-from tendon_arm_ros.model.base import load_model
-from tendon_arm_ros.model.params import default_arm_path
+from tendon_arm_ros.model.arm_file import default_arm_path
+from tendon_arm_ros.model.factory import load_model
 
 pytestmark = pytest.mark.ros
 

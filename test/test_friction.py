@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import PhysicsParams, solve
 
 REPO = Path(__file__).resolve().parents[1]

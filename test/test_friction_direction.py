@@ -83,7 +83,7 @@ def test_the_simulated_arm_does_not_jump_when_its_tension_loop_wobbles(tmp_path)
     import yaml
 
     from tendon_arm_ros import sim
-    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.model.arm_file import load_arm
 
     data = load_arm().to_dict()
     data["physics"] = {"friction": {"coefficient": 0.05}}

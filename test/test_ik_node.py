@@ -95,7 +95,7 @@ def test_plan_reaches_a_reachable_goal_and_publishes_a_timed_trajectory(ros):
     traj = s["trajectory"].latest()
     assert traj.joint_names == [f"tendon_{i}_{j}" for i in (1, 2, 3) for j in (1, 2, 3)]
     assert len(traj.points) == 150
-    from tendon_arm_ros.model.base import load_model
+    from tendon_arm_ros.model.factory import load_model
 
     tensions = np.array([p.effort for p in traj.points])
     np.testing.assert_allclose(load_model().tip_pose(tensions).position, achieved, atol=1e-12)
@@ -254,8 +254,8 @@ def test_an_augmented_arm_file_is_planned_on_the_augmented_model(ros, tmp_path):
     """The doctor's export (an effects: block) loaded by the ik node: the published
     trajectory is what the augmented model needs (it reaches the waypoints on that
     model, evaluated independently here); the nominal plan misses by centimetres."""
+    from tendon_arm_ros.model.arm_file import load_arm
     from tendon_arm_ros.model.augmented import AugmentedModel
-    from tendon_arm_ros.model.params import load_arm
     from tendon_arm_ros.nodes.messages import tensions_from_trajectory
 
     effects = {"gravity": {"vector": [1.7, 0.0, -9.66], "linear_density": [0.06, 0.04, 0.02]},

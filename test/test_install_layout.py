@@ -24,7 +24,7 @@ def test_config_found_after_a_pip_install(tmp_path):
     site = next(prefix.glob("lib/python*/site-packages"))
     env = {k: v for k, v in os.environ.items() if k not in ("AMENT_PREFIX_PATH", "PYTHONPATH")}
     env["PYTHONPATH"] = str(site)
-    code = ("import tendon_arm_ros; from tendon_arm_ros.model.params import default_arm, "
+    code = ("import tendon_arm_ros; from tendon_arm_ros.model.arm_file import default_arm, "
             "default_arm_path; a = default_arm(); print(tendon_arm_ros.__file__); "
             "print(default_arm_path()); print(a.n_sections)")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,

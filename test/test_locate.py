@@ -6,7 +6,7 @@ import numpy as np
 from test_doctor_data import nominal_arm, recording_with
 
 from tendon_arm_ros.diagnosis.locate import bending_frames, locate
-from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 
 
 def _locate(effects, **kw):

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from tendon_arm_ros import sim
 from tendon_arm_ros.hardware import protocol as p
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
 
 ARM = load_arm()
 

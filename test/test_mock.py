@@ -116,7 +116,7 @@ def test_physics_file_gives_the_mock_arm_gravity(ros, tmp_path) -> None:
     pytest.importorskip("tendon_arm_ros.physics")
     import yaml
 
-    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.model.arm_file import load_arm
 
     data = load_arm().to_dict()
     data["physics"] = {"gravity": {"vector": [0.0, 0.0, -9.81],

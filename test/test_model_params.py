@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from tendon_arm_ros.model import ArmParamsError, default_arm, load_arm
-from tendon_arm_ros.model.params import default_arm_path, joint_names, params_from_dict
+from tendon_arm_ros.model.arm_file import default_arm_path, params_from_dict
+from tendon_arm_ros.model.params import joint_names
 
 
 def test_default_arm_is_table_one(paper_reference):

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy.integrate import simpson
 
 from tendon_arm_ros.model import kinematics as kin
-from tendon_arm_ros.model.params import load_arm, params_from_dict
+from tendon_arm_ros.model.arm_file import load_arm, params_from_dict
 from tendon_arm_ros.physics import PhysicsParams, solve, solve_many
 from tendon_arm_ros.physics import solver as solver_module
 

@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from tendon_arm_ros.cli import main
-from tendon_arm_ros.model.params import ArmParamsError, load_arm
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.params import ArmParamsError
 from tendon_arm_ros.physics import PhysicsParams, PhysicsParamsError, solve
 
 REPO = Path(__file__).resolve().parents[1]

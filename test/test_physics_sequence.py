@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.friction import StickSlipState
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import (
     CollapseError,
     PhysicsParams,

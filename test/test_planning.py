@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from tendon_arm_ros.model import kinematics as kin
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
-from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 from tendon_arm_ros.model.ik import CONVERGED, INVALID_INPUT, IKSolver
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.model.planning import PLANNING_LOAD_TOLERANCE, ModelPlanner
 from tendon_arm_ros.model.trajectory import paper_line
 

@@ -19,7 +19,7 @@ from tendon_arm_ros.diagnosis.prove import (
     report_json,
     run_trial,
 )
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
 
 CANDIDATES = ("gravity", "tip_load", "stiffness", "plane_offset")
 

@@ -25,9 +25,9 @@ from tendon_arm_ros.diagnosis.schedule import (
     build_schedule,
     default_levels,
 )
-from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 from tendon_arm_ros.model.kinematics import curve_parameters
-from tendon_arm_ros.model.params import load_arm
 
 ARM = load_arm()
 STATIONS = [[1, 0.5], [2, 1.0], [3, 1.0]]

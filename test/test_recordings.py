@@ -19,8 +19,8 @@ from tendon_arm_ros.diagnosis.recordings import (
     write_bag,
     write_csv,
 )
-from tendon_arm_ros.model.base import ConstantCurvatureModel
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 1.0], [3, 0.25], [3, 1.0]])
 TS = get_typestore(Stores.ROS2_JAZZY)

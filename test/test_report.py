@@ -12,8 +12,8 @@ import pytest
 from tendon_arm_ros.diagnosis.calibrate import Calibrator
 from tendon_arm_ros.diagnosis.recordings import Recording
 from tendon_arm_ros.diagnosis.report import Table, calibration_report, mm, render_report
-from tendon_arm_ros.model.base import ConstantCurvatureModel
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 STATIONS = np.array([[1, 0.5], [1, 1.0], [2, 1.0], [3, 0.5], [3, 1.0]])

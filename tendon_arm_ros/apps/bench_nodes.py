@@ -170,7 +170,7 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
     from sensor_msgs.msg import JointState
     from visualization_msgs.msg import MarkerArray
 
-    from tendon_arm_ros.model.base import load_model
+    from tendon_arm_ros.model.factory import load_model
 
     domain = _bench_domain()
     stack = Stack(StackConfig(nodes=("fk_node",)), env=_child_env(domain))
@@ -349,8 +349,8 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.srv import GetPlan
 
+    from tendon_arm_ros.model.arm_file import load_arm
     from tendon_arm_ros.model.ik import IKSolver
-    from tendon_arm_ros.model.params import load_arm
     from tendon_arm_ros.model.trajectory import straight_line
 
     from ..nodes import messages as m

@@ -38,7 +38,8 @@ import numpy as np
 import yaml
 
 from tendon_arm_ros import interfaces as api
-from tendon_arm_ros.model.params import ArmParams, load_arm
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.params import ArmParams
 from tendon_arm_ros.model.trajectory import paper_line, reachable_helix
 
 from .bench_nodes import stop_process

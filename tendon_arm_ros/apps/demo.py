@@ -396,7 +396,7 @@ def _run_job(rec: _Recorder, stack: Stack, name: str, targets: np.ndarray,
 def _tension_cap(options: DemoOptions) -> float:
     if options.tension_max is not None:
         return float(options.tension_max)
-    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.model.arm_file import load_arm
 
     return float(load_arm().limits.tension_max)
 

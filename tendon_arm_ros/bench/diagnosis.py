@@ -25,7 +25,7 @@ from .common import BenchRow, median_time
 
 def _recording(n_samples: int, effects: tuple[str, ...] = ("gravity",)):
     from ..diagnosis.prove import TrialSpec, generate
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
 
     spec = TrialSpec(0, 7, effects, 3e-4, n_samples=n_samples)
     rec, arm, _truth, source = generate(spec, load_arm(), source="augmented")
@@ -35,8 +35,8 @@ def _recording(n_samples: int, effects: tuple[str, ...] = ("gravity",)):
 def run(quick: bool = False) -> list[BenchRow]:
     from ..diagnosis.calibrate import Calibrator
     from ..diagnosis.doctor import Doctor
+    from ..model.arm_file import load_arm
     from ..model.augmented import AugmentedModel
-    from ..model.params import load_arm
     from ..physics import PhysicsParams, solve_many
 
     rows: list[BenchRow] = []

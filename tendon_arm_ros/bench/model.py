@@ -157,9 +157,9 @@ def run(quick: bool = False) -> list[BenchRow]:
 def _augmented_planning_row(quick: bool) -> BenchRow:
     """Planning on the doctor's augmented model (model/planning.py) against the nominal
     model, the same 150-point reachable helix at the demo's 250 N cap."""
+    from tendon_arm_ros.model.arm_file import load_arm
     from tendon_arm_ros.model.augmented import AugmentedModel
-    from tendon_arm_ros.model.base import ConstantCurvatureModel
-    from tendon_arm_ros.model.params import load_arm
+    from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
     from tendon_arm_ros.model.planning import ModelPlanner
     from tendon_arm_ros.model.trajectory import reachable_helix
 

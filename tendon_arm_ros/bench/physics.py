@@ -85,7 +85,7 @@ class ScipyShooting:
 
 def run(quick: bool = False) -> list[BenchRow]:
     from ..model import kinematics as kin
-    from ..model.params import default_arm
+    from ..model.arm_file import default_arm
     from ..physics import (
         PhysicsParams,
         simulate_sequence,

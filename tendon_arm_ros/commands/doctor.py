@@ -68,7 +68,7 @@ def _progress(quiet: bool):
 def run_diagnose(args: argparse.Namespace) -> int:
     from ..diagnosis.doctor import Doctor
     from ..diagnosis.recordings import read_recording
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
 
     rec = read_recording(args.recording)
     arm = load_arm(args.arm)

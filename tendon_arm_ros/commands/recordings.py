@@ -136,7 +136,7 @@ def run_convert(args: argparse.Namespace) -> int:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     from ..diagnosis.calibrate import Calibrator
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
 
     rec = _read(args)
     if args.settle > 0:
@@ -193,7 +193,7 @@ def _print_summary(s: dict) -> None:
 
 def run_report(args: argparse.Namespace) -> int:
     from ..diagnosis.report import render_report
-    from ..model.base import load_model
+    from ..model.factory import load_model
 
     rec = _read(args)
     models = {}
@@ -209,7 +209,7 @@ def run_report(args: argparse.Namespace) -> int:
 
 def run_record(args: argparse.Namespace) -> int:
     from ..diagnosis.schedule import ScheduleOptions, build_schedule
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
 
     if args.physics and not args.start_mock:
         raise CommandLineError("--physics applies only with --start-mock")

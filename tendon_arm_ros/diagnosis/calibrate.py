@@ -44,10 +44,11 @@ from typing import Any
 
 import numpy as np
 
-from ..model.base import ArmModel, model_from_params
 from ..model.displacement import actuation_of
+from ..model.factory import model_from_params
 from ..model.measurement import Measurement, measurement_block, parse_measurement
 from ..model.params import ArmParams
+from ..model.protocol import ArmModel
 from .recordings import Recording
 from .uncertainty import PERCENTILES95, Z95, parameter_covariance
 

@@ -58,8 +58,9 @@ from typing import Any
 import numpy as np
 
 from ..model.augmented import EFFECT_NAMES, AugmentedModel, parse_effects
-from ..model.base import ArmModel, model_from_params
+from ..model.factory import model_from_params
 from ..model.params import ArmParams, ArmParamsError
+from ..model.protocol import ArmModel
 from .effects import EFFECTS, Effect, describe_parameters, effect
 from .locate import locate
 from .recordings import NEGATIVE_READING_LIMIT, Recording, RecordingError
@@ -1548,7 +1549,7 @@ class Doctor:
 def diagnose_file(recording_path: str | os.PathLike[str], arm_path: str | os.PathLike[str],
                   **options: Any) -> Doctor:
     """Read a recording file and an arm file, and fit a :class:`Doctor` on them."""
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
     from .recordings import read_recording
 
     try:

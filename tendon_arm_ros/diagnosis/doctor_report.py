@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model.base import model_from_params
+from ..model.factory import model_from_params
 from .report import ReportFiles, Table, _figure, _save, mm, render_report
 
 

@@ -41,9 +41,10 @@ from typing import Any
 
 import numpy as np
 
+from ..model.arm_file import load_arm
 from ..model.augmented import EFFECT_NAMES, STANDARD_GRAVITY, AugmentedModel
 from ..model.effect_specs import SPECS
-from ..model.params import ArmParams, load_arm
+from ..model.params import ArmParams
 from .recordings import Recording, write_csv
 from .schedule import ScheduleOptions, build_schedule
 

@@ -36,9 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from ..model.base import model_from_params
+from ..model.arm_file import load_arm
+from ..model.factory import model_from_params
 from ..model.measurement import Measurement, measurement_block, parse_measurement, to_base_frame
-from ..model.params import ArmParams, load_arm
+from ..model.params import ArmParams
 from .calibrate import Calibrator
 from .doctor import Doctor
 from .recordings import Recording

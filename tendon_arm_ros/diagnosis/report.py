@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..model.base import ArmModel
+from ..model.protocol import ArmModel
 from .calibrate import error_summary
 from .recordings import Recording
 
@@ -307,7 +307,7 @@ def calibration_report(out_dir: str | Path, recording: Recording, result, *,
                        poses: Sequence[int] | None = None,
                        title: str = "Calibration report") -> ReportFiles:
     """The report of a calibration: before/after models, parameter table, held-out RMS."""
-    from ..model.base import model_from_params
+    from ..model.factory import model_from_params
 
     summary = result.to_dict()
     models = {"initial": model_from_params(result.initial_arm),

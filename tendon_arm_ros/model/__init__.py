@@ -1,6 +1,8 @@
 """The paper's force-based mechanics model: pure numpy/scipy, no rclpy."""
 
-from .base import ArmModel, ConstantCurvatureModel, load_model, model_from_params
+from .arm_file import default_arm, load_arm
+from .constant_curvature import ConstantCurvatureModel
+from .factory import load_model, model_from_params
 from .kinematics import (
     Backbone,
     CurveParameters,
@@ -13,7 +15,8 @@ from .kinematics import (
     jacobian,
     section_end_frames,
 )
-from .params import ArmParams, ArmParamsError, Limits, default_arm, joint_names, load_arm
+from .params import ArmParams, ArmParamsError, Limits, joint_names
+from .protocol import ArmModel
 
 __all__ = [
     "ArmModel",

@@ -38,6 +38,12 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from .displacement import (
+    QuadraticPaths,
+    actuation_of,
+    check_displacements,
+    solve_tensions,
+)
 from .effect_specs import (
     EFFECT_NAMES,
     SPECS,
@@ -302,13 +308,6 @@ class AugmentedModel:
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
         Jacobian of the path lengths as the (quasi-Newton) matrix."""
-        from .displacement import (
-            QuadraticPaths,
-            actuation_of,
-            check_displacements,
-            solve_tensions,
-        )
-
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
         v = self.values

@@ -45,6 +45,8 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from .constant_curvature import ConstantCurvatureModel
+from .measurement import marker_positions_from_backbone
 from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError, check_keys
 
 MODES = ("tension", "displacement")
@@ -375,8 +377,6 @@ class DisplacementModel:
         """``warm_start``: a dict the model reads and updates with its last solution, so
         that fitting (the same displacements at nearby parameters, over and over)
         starts Newton next to the answer; results agree to ``NEWTON_TOLERANCE``."""
-        from .base import ConstantCurvatureModel
-
         if not arm.displacement_driven:
             raise DisplacementError(f"{arm.source}: DisplacementModel needs an actuation "
                                     "block with mode: displacement")
@@ -407,8 +407,6 @@ class DisplacementModel:
                             stations_per_section=stations_per_section, stations=stations)
 
     def markers(self, displacements: Any, marker_stations: np.ndarray) -> np.ndarray:
-        from .base import marker_positions_from_backbone
-
         t = self.tensions(displacements)
         return marker_positions_from_backbone(
             lambda tt, stations: kin.backbone(self._mechanics, tt, stations=stations), t,

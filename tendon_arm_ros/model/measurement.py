@@ -19,13 +19,13 @@ frame, as before.  Calibration fits the registration and the offset
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .params import ArmParamsError, check_keys
+from .params import ArmParams, ArmParamsError, check_keys
 
 _KEYS = {"frame", "tip_marker_offset", "registration"}
 _REGISTRATION_KEYS = {"translation", "rotation"}
@@ -133,6 +133,24 @@ def measured_markers(m: Measurement, positions: np.ndarray, rotations: np.ndarra
     if np.any(m.rotation_vector) or np.any(m.translation):
         out = out @ m.rotation.T + m.translation
     return out
+
+
+def marker_positions_from_backbone(bb_fn: Callable[..., Any], tensions: np.ndarray,
+                                   marker_stations: np.ndarray,
+                                   arm: ArmParams | None = None) -> np.ndarray:
+    """Positions (M, K, 3) of markers at ``(section, fraction)`` stations (section 1-based)
+    on the backbone ``bb_fn(tensions, stations=fractions)`` computes, as the arm file's
+    ``measurement:`` block says they are measured."""
+    ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
+    fractions = np.unique(ms[:, 1])
+    bb = bb_fn(tensions, stations=fractions)
+    n_frac = fractions.size
+    idx = [1 + (int(sec) - 1) * n_frac + int(np.searchsorted(fractions, fr))
+           for sec, fr in ms]
+    if arm is None or not arm.measurement:
+        return bb.position[:, idx]
+    return measured_markers(parse_measurement(arm.measurement, arm.source),
+                            bb.position[:, idx], bb.rotation[:, idx], ms, arm.n_sections)
 
 
 def to_base_frame(m: Measurement, measured: np.ndarray) -> np.ndarray:

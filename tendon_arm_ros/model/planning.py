@@ -32,7 +32,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .augmented import AugmentedModel
-from .ik import CONVERGED, INVALID_INPUT, UNREACHABLE, IKSolver
+from .ik import CONVERGED, INVALID_INPUT, UNREACHABLE, IKSolver, solve_box_qp
 from .params import ArmParams
 
 # Accept an augmented plan when the augmented model's tip is this close (m): the model's
@@ -166,8 +166,6 @@ class ModelPlanner:
         a few passes.  A result is kept where it satisfies the QP's optimality conditions
         (feasible, every bound that holds a tendon pushes), which makes it *the* solution
         of that strictly convex QP; the rest go to the general active-set method."""
-        from .ik import solve_box_qp
-
         solver = self.solver
         m, nt = t.shape
         Jt = np.swapaxes(J, 1, 2)

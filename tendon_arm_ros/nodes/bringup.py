@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tendon_arm_ros.interfaces import NAMESPACE
-from tendon_arm_ros.model.params import config_dir
+from tendon_arm_ros.model.arm_file import config_dir
 
 STOP_ORDER = ("ik_node", "fk_node", "driver_node", "mock_hardware_node")
 

@@ -44,7 +44,8 @@ from ..interfaces import (
     TENSION_TRAJECTORY,
 )
 from ..model import kinematics as kin
-from ..model.params import ArmParamsError, load_arm
+from ..model.arm_file import load_arm
+from ..model.params import ArmParamsError
 from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
 from .offload import PeriodicThread
 from .parameters import NodeParameter, declare, table, values

@@ -38,8 +38,9 @@ from tendon_arm_ros.interfaces import (
     TENDON_STATES,
     TIP_POSE,
 )
-from tendon_arm_ros.model.base import ArmModel, load_model
+from tendon_arm_ros.model.factory import load_model
 from tendon_arm_ros.model.params import VARIANTS
+from tendon_arm_ros.model.protocol import ArmModel
 
 from . import messages as m
 from .parameters import NodeParameter, declare, table

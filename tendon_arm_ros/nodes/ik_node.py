@@ -67,10 +67,12 @@ from tendon_arm_ros.interfaces import (
     TENDON_STATES,
 )
 from tendon_arm_ros.model import plan_request as pr
-from tendon_arm_ros.model.base import ArmModel, model_from_params
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.factory import model_from_params
 from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
-from tendon_arm_ros.model.params import VARIANTS, load_arm
+from tendon_arm_ros.model.params import VARIANTS
 from tendon_arm_ros.model.planning import AUGMENTED_TOLERANCE, ModelPlanner
+from tendon_arm_ros.model.protocol import ArmModel
 from tendon_arm_ros.model.timing import time_parameterise
 from tendon_arm_ros.model.trajectory import straight_line
 

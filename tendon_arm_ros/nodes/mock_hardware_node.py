@@ -29,7 +29,7 @@ from ..interfaces import (
     MOCK_CLEAR_FAULTS,
     MOCK_HARDWARE_NODE,
 )
-from ..model.params import load_arm
+from ..model.arm_file import load_arm
 from .messages import LATCHED_QOS, STATE_QOS
 from .parameters import NodeParameter, declare, table
 from .run import run_node

@@ -119,7 +119,7 @@ def validation_figure(arm: ArmParams, path: str | os.PathLike[str]) -> Path:
 if __name__ == "__main__":  # python -m tendon_arm_ros.physics.figures OUT.png [ARM.yaml]
     import sys
 
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
 
     if len(sys.argv) not in (2, 3):
         sys.exit("usage: python -m tendon_arm_ros.physics.figures OUT.png [ARM.yaml]")

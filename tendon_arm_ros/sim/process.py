@@ -39,7 +39,7 @@ class MockConfig:
 
 
 def build_server(config: MockConfig) -> PtyMcuServer:
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
 
     arm = load_arm(config.arm_file or None)
     provider = shape_provider(arm, config.physics, np.asarray(config.marker_stations))
