@@ -6,6 +6,10 @@ core package imports rclpy or the layers above it (nodes, commands, applications
 Checked twice: statically, every import statement of every module (also those inside
 functions, and module names given to ``importlib``), and by importing every module of a
 layer in a fresh interpreter and looking at what got loaded.
+
+No two modules of the package import each other, directly or round a loop: an import
+inside a function that closes a loop only hides it until the function runs, so those
+count too.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ import ast
 import re
 import subprocess
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 import pytest
@@ -31,18 +36,27 @@ FORBIDDEN = {
 }
 
 
-def _module_name(path: Path) -> str:
-    parts = path.relative_to(ROOT).with_suffix("").parts
+def _module_name(path: Path, root: Path = ROOT) -> str:
+    parts = path.relative_to(root).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports(path: Path, name: str | None = None) -> set[str]:
+def _imports(path: Path, name: str | None = None,
+             modules: Iterable[str] = ()) -> set[str]:
     """Absolute names of every module ``path`` (module ``name``) imports, relative
-    imports resolved."""
+    imports resolved.  ``from pkg import name`` gives ``pkg`` and ``pkg.name``, or only
+    ``pkg.name`` when that is one of ``modules`` (a submodule, not a name in ``pkg``)."""
+    modules = set(modules)
     name = name or _module_name(path)
+    top = re.escape(name.split(".")[0])
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    tree = ast.parse(path.read_text(), str(path))
+    # [python, "-m", "tendon_arm_ros.sim"] starts a process; it imports nothing here
+    child_process = {id(b) for node in ast.walk(tree) if isinstance(node, ast.List | ast.Tuple)
+                     for a, b in zip(node.elts, node.elts[1:], strict=False)
+                     if isinstance(a, ast.Constant) and a.value == "-m"}
+    for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -52,11 +66,13 @@ def _imports(path: Path, name: str | None = None) -> set[str]:
                 module = ".".join(base + ([node.module] if node.module else []))
             else:
                 module = node.module or ""
-            found.add(module)
             # "from .. import sim" imports the module tendon_arm_ros.sim
-            found.update(f"{module}.{a.name}" for a in node.names)
+            names = {f"{module}.{a.name}" for a in node.names}
+            found.update(names)
+            if not names <= modules:
+                found.add(module)
         elif isinstance(node, ast.Constant) and isinstance(node.value, str) \
-                and re.fullmatch(r"tendon_arm_ros(\.\w+)+", node.value):
+                and re.fullmatch(rf"{top}(\.\w+)+", node.value) and id(node) not in child_process:
             found.add(node.value)  # importlib.import_module("tendon_arm_ros.physics")
     return found
 
@@ -90,10 +106,12 @@ def test_the_static_check_sees_relative_and_lazy_imports(tmp_path):
                     "    from ..physics import solve\n"
                     "    from .. import sim\n"
                     "    import rclpy\n"
-                    "    importlib.import_module('tendon_arm_ros.diagnosis')\n")
+                    "    importlib.import_module('tendon_arm_ros.diagnosis')\n"
+                    "CHILD = [sys.executable, '-m', 'tendon_arm_ros.nodes.run']\n")
     names = _imports(fake, "tendon_arm_ros.hardware.fake")
     assert {"numpy", "tendon_arm_ros.hardware.protocol", "tendon_arm_ros.physics",
             "tendon_arm_ros.sim", "rclpy", "tendon_arm_ros.diagnosis"} <= names
+    assert "tendon_arm_ros.nodes.run" not in names  # started as a process, not imported
     assert _violations("hardware", names) == ["rclpy", "tendon_arm_ros.physics",
                                               "tendon_arm_ros.physics.solve",
                                               "tendon_arm_ros.sim"]
@@ -116,3 +134,112 @@ def test_importing_a_layer_loads_no_forbidden_layer_and_no_rclpy(layer):
                          timeout=120, cwd=str(ROOT))
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "", f"importing {layer}/ loaded: {out.stdout.strip()}"
+
+
+def _all_modules(root: Path = ROOT, package: str = "tendon_arm_ros") -> dict[str, Path]:
+    return {_module_name(p, root): p for p in sorted((root / package).rglob("*.py"))}
+
+
+def _module_graph(root: Path = ROOT, package: str = "tendon_arm_ros") -> dict[str, set[str]]:
+    """Module -> the modules of the package it imports, at the top or inside a function.
+
+    ``from pkg import name`` is an edge to ``pkg.name`` when that is a module and to
+    ``pkg`` otherwise; importing ``a.b.c`` from outside ``a.b`` also runs ``a.b``'s
+    ``__init__`` (and ``a``'s), so those are edges too.
+    """
+    modules = _all_modules(root, package)
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets: set[str] = set()
+        for imported in _imports(path, name, modules):
+            parts = imported.split(".")
+            for k in range(1, len(parts) + 1):
+                target = ".".join(parts[:k])
+                # a module inside a package has that package's __init__ running already
+                if target in modules and target != name and \
+                        (k == len(parts) or not name.startswith(target + ".")):
+                    targets.add(target)
+        graph[name] = targets
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]], within: Iterable[str] | None = None) -> list[list[str]]:
+    """The import loops of ``graph`` (its strongly connected components of more than one
+    module), restricted to the modules ``within`` when given."""
+    nodes = set(graph) if within is None else set(within)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan's algorithm
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ()) & nodes):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(nodes):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def _describe(graph: dict[str, set[str]], cycle: list[str]) -> str:
+    members = set(cycle)
+    return "; ".join(f"{m} imports {', '.join(sorted(graph[m] & members))}" for m in cycle)
+
+
+def test_no_import_cycle_anywhere_in_the_package():
+    graph = _module_graph()
+    cycles = _cycles(graph)
+    assert not cycles, "\n".join(_describe(graph, c) for c in cycles)
+
+
+@pytest.mark.parametrize("package", CORE)
+def test_no_import_cycle_inside_a_core_package(package):
+    graph = _module_graph()
+    members = [m for m in graph if m == f"tendon_arm_ros.{package}"
+               or m.startswith(f"tendon_arm_ros.{package}.")]
+    assert len(members) > 1
+    cycles = _cycles(graph, members)
+    assert not cycles, "\n".join(_describe(graph, c) for c in cycles)
+
+
+def test_the_cycle_check_sees_a_loop_closed_inside_a_function(tmp_path):
+    """The checker itself: a loop closed by an import inside a function is a cycle; a
+    package's ``__init__`` importing its modules, and those modules importing each other
+    by ``from . import x``, is not."""
+    pkg = tmp_path / "fakepkg"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("from .a import A\nfrom .factory import make\n")
+    (pkg / "sub" / "a.py").write_text("from . import b\nA = 1\n")
+    (pkg / "sub" / "b.py").write_text("import numpy\nB = 2\n")
+    (pkg / "sub" / "factory.py").write_text("from .a import A\nfrom .b import B\n"
+                                            "def make():\n    return A + B\n")
+    (pkg / "other.py").write_text("from .sub.b import B\n")
+    graph = _module_graph(tmp_path, "fakepkg")
+    assert graph["fakepkg.sub.a"] == {"fakepkg.sub.b"}
+    assert graph["fakepkg.other"] == {"fakepkg.sub", "fakepkg.sub.b"}  # runs sub/__init__
+    assert _cycles(graph) == []
+    (pkg / "sub" / "b.py").write_text("B = 2\ndef f():\n    from .factory import make\n"
+                                      "    return make()\n")
+    graph = _module_graph(tmp_path, "fakepkg")
+    assert _cycles(graph) == [["fakepkg.sub.a", "fakepkg.sub.b", "fakepkg.sub.factory"]]
+    assert _cycles(graph, ["fakepkg.sub.a", "fakepkg.sub.b"]) == []  # the loop needs factory
