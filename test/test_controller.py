@@ -282,8 +282,8 @@ def test_the_tip_follows_a_planned_line_in_time_with_feedforward() -> None:
     with feedforward the tip is where the plan says at the waypoint times (the residue is
     the 10 ms shape update of the simulated arm); feedback alone trails by ~0.1 s."""
     from tendon_arm_ros.model.ik import IKSolver
+    from tendon_arm_ros.model.task_paths import straight_line
     from tendon_arm_ros.model.timing import time_parameterise
-    from tendon_arm_ros.model.trajectory import straight_line
 
     W = straight_line((-0.05, 0.35, -1.25), (0.2, 0.0, -1.3), 40)
     path = IKSolver(ARM, tension_min=2.0, tension_max=250.0).solve_path(W)

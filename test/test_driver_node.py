@@ -8,9 +8,9 @@ from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 
 from tendon_arm_ros.hardware import driver as core
-from tendon_arm_ros.hardware.calibration import Calibration
 from tendon_arm_ros.hardware.controller import ControllerConfig
 from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS
+from tendon_arm_ros.hardware.sensor_calibration import Calibration
 from tendon_arm_ros.nodes.driver_node import DriverNode
 
 pytestmark = pytest.mark.ros

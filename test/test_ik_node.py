@@ -7,7 +7,7 @@ import pytest
 from conftest import wait_for
 from stack_helpers import Inbox, call, rosout_qos
 
-from tendon_arm_ros.model.trajectory import paper_helix, paper_line
+from tendon_arm_ros.model.task_paths import paper_helix, paper_line
 
 pytestmark = pytest.mark.ros
 

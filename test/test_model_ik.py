@@ -7,7 +7,7 @@ import pytest
 
 from tendon_arm_ros.model import curve_parameters, default_arm, forward_kinematics
 from tendon_arm_ros.model.ik import ConstantCurvatureKinematics, IKSolver, solve_box_qp
-from tendon_arm_ros.model.trajectory import (
+from tendon_arm_ros.model.task_paths import (
     paper_helix,
     paper_line,
     reachable_helix,

@@ -23,7 +23,7 @@ from tendon_arm_ros.model import (
 )
 from tendon_arm_ros.model import kinematics as kin
 from tendon_arm_ros.model.kinematics import tendon_lengths
-from tendon_arm_ros.model.trajectory import coupling_demonstration
+from tendon_arm_ros.model.task_paths import coupling_demonstration
 
 ARM = default_arm()
 VARIANTS = ("paper", "consistent")

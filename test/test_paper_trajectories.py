@@ -1,4 +1,4 @@
-"""The paper's Section IV trajectories and Jacobian (model/trajectory.py,
+"""The paper's Section IV trajectories and Jacobian (model/task_paths.py,
 model/kinematics.py) against ``paper_reference.yaml``."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import pytest
 
 from tendon_arm_ros.model import default_arm
 from tendon_arm_ros.model.kinematics import central_difference_jacobian, jacobian
-from tendon_arm_ros.model.trajectory import paper_helix, paper_line
+from tendon_arm_ros.model.task_paths import paper_helix, paper_line
 
 # "[0.7 cos(4 pi t), 0.7 sin(4 pi t), -1.2 + 0.4 t], t in [0, 1]"
 _NUMBER = r"(-?\d+(?:\.\d+)?)"

@@ -11,7 +11,7 @@ from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 from tendon_arm_ros.model.ik import CONVERGED, INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.planning import PLANNING_LOAD_TOLERANCE, ModelPlanner
-from tendon_arm_ros.model.trajectory import paper_line
+from tendon_arm_ros.model.task_paths import paper_line
 
 CAP = 250.0
 TILTED_WEIGHT = {"gravity": {"vector": [1.7, 0.0, -9.66],

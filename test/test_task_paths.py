@@ -7,7 +7,7 @@ import pytest
 
 from tendon_arm_ros.model import curve_parameters, default_arm
 from tendon_arm_ros.model.ik import IKSolver
-from tendon_arm_ros.model.trajectory import (
+from tendon_arm_ros.model.task_paths import (
     helix,
     paper_helix,
     reachable_helix,

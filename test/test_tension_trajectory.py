@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tendon_arm_ros.hardware.trajectory import (
+from tendon_arm_ros.hardware.tension_trajectory import (
     TrajectoryError,
     resolve_start,
     splice,

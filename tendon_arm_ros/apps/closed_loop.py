@@ -40,9 +40,9 @@ import yaml
 from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.params import ArmParams
-from tendon_arm_ros.model.trajectory import paper_line, reachable_helix
+from tendon_arm_ros.model.task_paths import paper_line, reachable_helix
 
-from .bench_nodes import stop_process
+from ..bench.ros.nodes import stop_process
 from .demo import (
     DemoError,
     DemoOptions,

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from tendon_arm_ros import interfaces as api
-from tendon_arm_ros.model.trajectory import paper_helix, paper_line, reachable_helix
+from tendon_arm_ros.model.task_paths import paper_helix, paper_line, reachable_helix
 
 from ..nodes.bringup import Stack, StackConfig
 from .metrics import (

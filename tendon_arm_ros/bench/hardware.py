@@ -1,5 +1,5 @@
 """Hardware benchmarks: the frame decoder, and the driver loop with the mock running
-(that half needs rclpy and lives in ``apps/bench_hardware.py``).
+(that half needs rclpy and lives in ``bench/ros/hardware.py``).
 
 * decoder throughput (frames/s) against a naive per-byte decoder (a byte-at-a-time
   state machine with pure-Python COBS and a bitwise CRC), on the same stream;
@@ -120,5 +120,5 @@ def decoder_rows(quick: bool) -> list[BenchRow]:
 
 
 def run(quick: bool = False) -> list[BenchRow]:
-    """The decoder rows; the driver loop rows (rclpy) are ``apps/bench_hardware.py``'s."""
+    """The decoder rows; the driver loop rows (rclpy) are ``bench/ros/hardware.py``'s."""
     return decoder_rows(quick)

@@ -74,7 +74,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     from ..model import default_arm, forward_kinematics, jacobian
     from ..model.ik import IKSolver
     from ..model.kinematics import central_difference_jacobian
-    from ..model.trajectory import paper_helix, paper_line, reachable_helix, straight_line
+    from ..model.task_paths import paper_helix, paper_line, reachable_helix, straight_line
 
     arm = default_arm()
     rng = np.random.default_rng(0)
@@ -161,7 +161,7 @@ def _augmented_planning_row(quick: bool) -> BenchRow:
     from tendon_arm_ros.model.augmented import AugmentedModel
     from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
     from tendon_arm_ros.model.planning import ModelPlanner
-    from tendon_arm_ros.model.trajectory import reachable_helix
+    from tendon_arm_ros.model.task_paths import reachable_helix
 
     arm = load_arm().with_variant("consistent")
     effects = {"gravity": {"vector": [1.7, 0.0, -9.66], "linear_density": [0.06, 0.04, 0.02]},

@@ -10,9 +10,9 @@ import sys
 # each section's modules, each with run(quick) -> rows; the ROS halves live in apps/
 SECTIONS = {
     "model": ("tendon_arm_ros.bench.model",),
-    "hardware": ("tendon_arm_ros.bench.hardware", "tendon_arm_ros.apps.bench_hardware"),
+    "hardware": ("tendon_arm_ros.bench.hardware", "tendon_arm_ros.bench.ros.hardware"),
     "physics": ("tendon_arm_ros.bench.physics",),
-    "nodes": ("tendon_arm_ros.apps.bench_nodes",),
+    "nodes": ("tendon_arm_ros.bench.ros.nodes",),
     "diagnosis": ("tendon_arm_ros.bench.diagnosis",),
     "prove": ("tendon_arm_ros.bench.prove",),
 }

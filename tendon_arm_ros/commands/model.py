@@ -175,7 +175,7 @@ def run_ik(args: argparse.Namespace) -> int:
 
 
 def run_track(args: argparse.Namespace) -> int:
-    from ..model.trajectory import paper_helix, paper_line, reachable_helix, track
+    from ..model.task_paths import paper_helix, paper_line, reachable_helix, track
 
     arm = _load(args)
     if args.points < 2:
@@ -242,7 +242,7 @@ def plot_tracking(result, path: Path, title: str = "") -> None:
 def run_coupling(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..model.trajectory import coupling_demonstration
+    from ..model.task_paths import coupling_demonstration
 
     arm = _load(args)
     if args.steps < 2 or not (math.isfinite(args.max_tension) and args.max_tension > 0):

@@ -39,8 +39,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from .calibration import channel_array
 from .protocol import N_CHANNELS
+from .sensor_calibration import channel_array
 
 
 @dataclass(frozen=True)

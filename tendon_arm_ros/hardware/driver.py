@@ -18,7 +18,7 @@ Safety, in the thread:
   nothing resumes by itself after a recovery;
 * a streamed ``tension_command`` older than ``command_timeout`` -> hold the safe
   pretension ``tension_min``; a trajectory holds its last point instead
-  (hardware/trajectory.py).
+  (hardware/tension_trajectory.py).
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ import serial
 
 from ..model.params import joint_names
 from . import protocol as p
-from .calibration import Calibration
 from .controller import ControllerConfig, TensionController
 from .realtime import make_thread_realtime
-from .trajectory import Spliced, TrajectoryError, resolve_start, splice
+from .sensor_calibration import Calibration
+from .tension_trajectory import Spliced, TrajectoryError, resolve_start, splice
 
 JOINT_NAMES: tuple[str, ...] = tuple(joint_names(3))
 _READ_TIMEOUT = 0.002  # s, the longest a read waits for the device
@@ -70,7 +70,7 @@ class Setpoint:
 
 @dataclass(frozen=True, eq=False)
 class TrajectoryCommand:
-    """An accepted ``tension_trajectory``: run by hardware/trajectory.py's semantics.
+    """An accepted ``tension_trajectory``: run by hardware/tension_trajectory.py's semantics.
 
     Compared by identity: the control loop splices each new object once.  No points
     means "hold the command in force" (a cancelled trajectory).

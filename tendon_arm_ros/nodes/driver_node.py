@@ -26,10 +26,10 @@ from tendon_arm_interfaces.action import FollowTensionTrajectory
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..hardware import driver as core
-from ..hardware.calibration import Calibration, SensorCalibrationError
 from ..hardware.controller import ControllerConfig, take_up_compliance
 from ..hardware.defaults import DRIVER_DEFAULTS
 from ..hardware.realtime import make_thread_realtime
+from ..hardware.sensor_calibration import Calibration, SensorCalibrationError
 from ..interfaces import (
     DIAGNOSTICS,
     DRIVER_NODE,

@@ -73,8 +73,8 @@ from tendon_arm_ros.model.ik import INVALID_INPUT, IKSolver
 from tendon_arm_ros.model.params import VARIANTS
 from tendon_arm_ros.model.planning import AUGMENTED_TOLERANCE, ModelPlanner
 from tendon_arm_ros.model.protocol import ArmModel
+from tendon_arm_ros.model.task_paths import straight_line
 from tendon_arm_ros.model.timing import time_parameterise
-from tendon_arm_ros.model.trajectory import straight_line
 
 from . import messages as m
 from .action_client import SafeActionClient

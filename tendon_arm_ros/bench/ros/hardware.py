@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import interfaces as api
-from ..bench.common import BenchRow
-from ..hardware.driver import JOINT_NAMES
-from ..hardware.realtime import make_thread_realtime
-from .bench_nodes import stop_process
+from ... import interfaces as api
+from ...hardware.driver import JOINT_NAMES
+from ...hardware.realtime import make_thread_realtime
+from ..common import BenchRow
+from .nodes import stop_process
 
 SECTION = "hardware"
 
@@ -48,10 +48,10 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
     from rclpy.executors import MultiThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from ..nodes import messages as msgs
+    from ...nodes import messages as msgs
 
     domain = 150 + os.getpid() % 80
-    root = str(Path(__file__).resolve().parents[2])  # this package, importable by the children
+    root = str(Path(__file__).resolve().parents[3])  # this package, importable by the children
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
     tmp = Path(tempfile.mkdtemp(prefix="tendon_arm_bench_"))

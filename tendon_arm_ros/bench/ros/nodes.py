@@ -30,7 +30,7 @@ import numpy as np
 from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.bench.common import BenchRow, median_time
 
-from ..nodes.bringup import Stack, StackConfig
+from ...nodes.bringup import Stack, StackConfig
 
 SECTION = "nodes"
 #: The echo process republishes tendon_states here (the bare-DDS baseline).
@@ -101,7 +101,7 @@ def _stamp_latency(session: _Session, out_type, out_topic: str, duration: float,
 
     from tendon_arm_ros.model.params import joint_names
 
-    from ..nodes import messages as m
+    from ...nodes import messages as m
 
     node = session.node
     lock = threading.Lock()
@@ -219,7 +219,7 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
 def _spawn_echo(domain: int):
     import subprocess
 
-    code = ("import sys; from tendon_arm_ros.apps.bench_nodes import echo_main; "
+    code = ("import sys; from tendon_arm_ros.bench.ros.nodes import echo_main; "
             "sys.exit(echo_main())")
     return subprocess.Popen([sys.executable, "-c", code], env=_child_env(domain))
 
@@ -244,7 +244,7 @@ def echo_main() -> int:
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
-    from ..nodes import messages as m
+    from ...nodes import messages as m
 
     rclpy.init()
     node = rclpy.create_node("echo", namespace=api.NAMESPACE)
@@ -271,7 +271,7 @@ def subscriber_main(executor: str) -> int:
     )
     from sensor_msgs.msg import JointState
 
-    from ..nodes import messages as m
+    from ...nodes import messages as m
 
     rclpy.init()
     node = rclpy.create_node(f"bare_subscriber_{executor}", namespace=api.NAMESPACE)
@@ -304,7 +304,7 @@ def idle_cpu(duration: float = 10.0) -> list[BenchRow]:
 
     domain = _bench_domain()
     env = _child_env(domain)
-    code = ("import sys; from tendon_arm_ros.apps.bench_nodes import subscriber_main; "
+    code = ("import sys; from tendon_arm_ros.bench.ros.nodes import subscriber_main; "
             "sys.exit(subscriber_main(sys.argv[1]))")
     stack = Stack(StackConfig(overrides={"mock_hardware_node": {"shape_rate": 50.0,
                                                                 "marker_rate": 100.0},
@@ -351,9 +351,9 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
 
     from tendon_arm_ros.model.arm_file import load_arm
     from tendon_arm_ros.model.ik import IKSolver
-    from tendon_arm_ros.model.trajectory import straight_line
+    from tendon_arm_ros.model.task_paths import straight_line
 
-    from ..nodes import messages as m
+    from ...nodes import messages as m
 
     start, goal = (-0.05, 0.4, -1.0), (0.1, 0.2, -1.05)
     domain = _bench_domain()
@@ -411,7 +411,7 @@ def _plan_callback_time(request, repeat: int) -> float:
     from nav_msgs.srv import GetPlan
     from rclpy.context import Context
 
-    from ..nodes.ik_node import IkNode
+    from ...nodes.ik_node import IkNode
 
     context = Context()
     rclpy.init(context=context, domain_id=_bench_domain())
@@ -435,9 +435,9 @@ def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path
 
-    from tendon_arm_ros.model.trajectory import paper_helix
+    from tendon_arm_ros.model.task_paths import paper_helix
 
-    from ..nodes import messages as m
+    from ...nodes import messages as m
 
     domain = _bench_domain()
     env = _child_env(domain)
