@@ -81,3 +81,5 @@ def test_demo_quick_plans_executes_measures_and_cleans_up(ros, tmp_path):
                      r".*?is [\d.]+ mm from the closest reachable tip", out)
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "stopped mock_hardware_node (0), driver_node (0), fk_node (0), ik_node (0)" in err
+    # the session's teardown leaves no callback behind (rclpy prints one it could not run)
+    assert "never retrieved" not in err and "Destroyable" not in err, err[-3000:]

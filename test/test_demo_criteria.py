@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tendon_arm_ros.apps.demo import DemoOptions, DemoResult, JobResult, ReachReport
+from tendon_arm_ros.apps.demo import DemoOptions, DemoResult
+from tendon_arm_ros.apps.path_jobs import JobResult, ReachReport
 
 
 def _job(name: str = "line", timed_mm: float = 1.0, path_mm: float = 1.0,

@@ -27,7 +27,7 @@ requested waypoint) before and after, per path, with the doctor's verdict betwee
 from __future__ import annotations
 
 import json
-import os
+import shutil
 import subprocess
 import sys
 import time
@@ -42,17 +42,15 @@ from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.params import ArmParams
 from tendon_arm_ros.model.task_paths import paper_line, reachable_helix
 
-from ..bench.ros.nodes import stop_process
-from .demo import (
-    DemoError,
-    DemoOptions,
-    JobResult,
-    _call_driver,
-    _Recorder,
-    _recover_driver,
-    _run_job,
-    _wait,
+from ..nodes.session import (
+    MockSettings,
+    SessionError,
+    StackMonitor,
+    StackSession,
+    mock_stack_config,
+    stop_process,
 )
+from .path_jobs import JobResult, execute_ready, run_job
 
 
 def tilted_weight_and_friction(tilt_deg: float = 10.0, friction: float = 0.03) -> dict:
@@ -99,6 +97,7 @@ class LoopOptions:
     domain_id: int | None = None
     startup_timeout_s: float = 60.0
     log_dir: Path | None = None
+    mock: MockSettings = field(default_factory=MockSettings)  # as the main job runs it
 
 
 @dataclass
@@ -184,7 +183,7 @@ def _identification_session(bag: Path, nominal_file: Path, options: LoopOptions,
                               timeout=600)
     if proc.returncode != 0:
         tail = log_path.read_text()[-1500:]
-        raise DemoError(f"the identification session failed (exit {proc.returncode}): {tail}")
+        raise SessionError(f"the identification session failed (exit {proc.returncode}): {tail}")
 
 
 def _start_path_recording(bag: Path, options: LoopOptions, env: dict, log_path: Path,
@@ -201,7 +200,7 @@ def _start_path_recording(bag: Path, options: LoopOptions, env: dict, log_path: 
     while "recording without driving" not in log_path.read_text():
         if proc.poll() is not None or time.monotonic() > deadline:
             _stop_recording(proc)
-            raise DemoError(f"the path recording did not start: "
+            raise SessionError(f"the path recording did not start: "
                             f"{log_path.read_text()[-1500:]}")
         time.sleep(0.1)
     return proc
@@ -211,31 +210,7 @@ def _stop_recording(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
     """Ctrl-C, as a user ends ``record --record-only``: the bag is closed on the way out."""
     stop_process(proc, timeout_s)
     if proc.returncode not in (0, 130):
-        raise DemoError(f"the path recording ended with exit {proc.returncode}")
-
-
-def _set_motors(rec: _Recorder, stack, on: bool, log) -> None:
-    """The driver's ``enable`` service (SetBool), as an operator calls it."""
-    from std_srvs.srv import SetBool
-
-    result = _call_driver(rec.enable, SetBool.Request(data=on), stack)
-    if not result.success:
-        raise DemoError(f"{rec.enable.srv_name} ({on}) refused: {result.message}")
-    log(f"{rec.enable.srv_name} ({on}): {result.message}")
-
-
-def _set_parameters(rec: _Recorder, node: str, values: dict, timeout: float = 20.0) -> None:
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-
-    client = AsyncParameterClient(rec.node, node)
-    if not client.wait_for_services(timeout_sec=timeout):
-        raise DemoError(f"the parameter services of {node} are not available")
-    future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
-    _wait(future.done, timeout, f"set_parameters on {node}")
-    for name, result in zip(values, future.result().results, strict=True):
-        if not result.successful:
-            raise DemoError(f"{node} refused {name}: {result.reason}")
+        raise SessionError(f"the path recording ended with exit {proc.returncode}")
 
 
 def session_recording(paths_bag: Path, identification_bag: Path, options: LoopOptions):
@@ -281,70 +256,54 @@ def _diagnose(recording, nominal_file: Path, options: LoopOptions, work: Path, e
         cmd += ["--effects", ",".join(options.effects)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     if proc.returncode != 0 or not exported.is_file():
-        raise DemoError(f"tendon-arm diagnose failed (exit {proc.returncode}): "
+        raise SessionError(f"tendon-arm diagnose failed (exit {proc.returncode}): "
                         f"{(proc.stderr or proc.stdout)[-1500:]}")
     (work / "diagnosis.json").write_text(proc.stdout)
     return json.loads(proc.stdout), exported
 
 
-def _run_phase(rec: _Recorder, stack, label: str, jobs, options: DemoOptions, log
-               ) -> PhaseResult:
+def _run_phase(session: StackSession, monitor: StackMonitor, label: str, jobs,
+               options: LoopOptions, log) -> PhaseResult:
     phase = PhaseResult(label)
     for name, targets in jobs:
-        job = _run_job(rec, stack, name, targets, options, log)
+        job = run_job(session, monitor, name, targets, settle_s=options.settle_s,
+                      tension_cap=options.tension_max, log=log)
         if job.link_losses or job.faults:
-            raise DemoError(f"{label}, {name}: the driver went safe during the motion "
-                            f"({job.link_losses} link losses, faults {job.faults})")
+            raise SessionError(f"{label}, {name}: the driver went safe during the motion "
+                               f"({job.link_losses} link losses, faults {job.faults})")
         phase.jobs.append(job)
     return phase
 
 
 def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
-    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
-
     work = options.work_dir
     work.mkdir(parents=True, exist_ok=True)
     _nominal, nominal_file, hidden_file = _write_files(options, work)
-    demo = DemoOptions(namespace=options.namespace, points=options.points,
-                       speed=options.speed,
-                       tension_max=options.tension_max, settle_s=options.settle_s,
-                       log_dir=options.log_dir)
-    jobs = _jobs(demo, options.paths)
-    ik = {"speed": options.speed, "unreachable_policy": "clip", "arm_file": str(nominal_file),
+    jobs = _jobs(options.points, options.paths)
+    ik = {"speed": options.speed, "unreachable_policy": "clip",
           "tension_max": float(options.tension_max)}
-    # the mock and driver exactly as the demo runs them (its motion-capture rate, link
-    # timeout), plus the hidden physics
-    mock = {"physics_file": str(hidden_file), "shape_rate": float(demo.mock_shape_rate),
-            "marker_rate": float(demo.mock_marker_rate)}
-    driver = {} if demo.mock_link_timeout is None else {"link_timeout": demo.mock_link_timeout}
-    config = StackConfig(namespace=options.namespace, arm_file=str(nominal_file), overrides={
-        "mock_hardware_node": mock, "ik_node": ik,
-        "fk_node": {"model_file": str(nominal_file)}, "driver_node": driver})
-    env = dict(os.environ if options.env is None else options.env)
-    if options.domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(options.domain_id)
-    domain = int(env["ROS_DOMAIN_ID"]) if env.get("ROS_DOMAIN_ID") else None
-    stack = Stack(config, env=env, log_dir=options.log_dir)
-    rec = None
+    config = mock_stack_config(options.namespace, arm_file=str(nominal_file),
+                               physics_file=str(hidden_file), mock=options.mock,
+                               overrides={"ik_node": ik})
+    session = StackSession(config, env=options.env, domain_id=options.domain_id,
+                           log_dir=options.log_dir, node_name="tendon_arm_loop")
+    env = session.env
     bag = work / "identification_bag"
     paths_bag = work / "path_runs_bag"
     for old in (bag, paths_bag):
         if old.exists():
-            import shutil
-
             shutil.rmtree(old)
     seconds: dict[str, float] = {}
     t0 = time.monotonic()
     try:
         log("starting the mock (hidden physics), driver, fk and ik (nominal arm file) ...")
-        stack.start()
-        rec = _Recorder(options.namespace, domain)
-        _wait(lambda: rec.states > 5 and rec.count(rec.measured) > 5
-              and rec.execute.service_is_ready() and rec.link_losses is not None,
-              options.startup_timeout_s, "the stack", stack)
+        session.start()
+        monitor = StackMonitor(session)
+        session.wait(lambda: monitor.stack_ready() and execute_ready(session),
+                     options.startup_timeout_s, "the stack")
         recorder = _start_path_recording(paths_bag, options, env, work / "record_paths.log")
         try:
-            before = _run_phase(rec, stack, "nominal model", jobs, demo, log)
+            before = _run_phase(session, monitor, "nominal model", jobs, options, log)
         finally:
             _stop_recording(recorder)
         seconds["run (nominal)"] = time.monotonic() - t0
@@ -356,23 +315,23 @@ def run_closed_loop(options: LoopOptions, log=print) -> LoopResult:
         # the motors off while the doctor computes, as an operator leaves an arm that
         # waits for minutes: a holding arm keeps the whole stack busy (the simulated rod
         # re-solved for every tension wobble), and the doctor shares the machine with it
-        _set_motors(rec, stack, False, log)
-        session = session_recording(paths_bag, bag, options)
-        diagnosis, exported = _diagnose(session, nominal_file, options, work, env, log)
+        log(f"{api.ENABLE} (False): {session.enable_motors(False)}")
+        recording = session_recording(paths_bag, bag, options)
+        diagnosis, exported = _diagnose(recording, nominal_file, options, work, env, log)
         seconds["diagnose"] = time.monotonic() - t1
         log(f"doctor: {diagnosis.get('statement', '')}")
         t2 = time.monotonic()
         # whatever happened to the driver meanwhile (a link loss turns the motors off and
         # keeps them off), the operator resets and enables it before the next run
-        _recover_driver(rec, stack, log)
-        _set_parameters(rec, f"{options.namespace}/{api.IK_NODE}", {"arm_file": str(exported)})
-        _set_parameters(rec, f"{options.namespace}/{api.FK_NODE}", {"model_file": str(exported)})
-        after = _run_phase(rec, stack, "doctor's model", jobs, demo, log)
+        session.recover_driver(log)
+        session.set_parameters(f"{options.namespace}/{api.IK_NODE}",
+                               {"arm_file": str(exported)})
+        session.set_parameters(f"{options.namespace}/{api.FK_NODE}",
+                               {"model_file": str(exported)})
+        after = _run_phase(session, monitor, "doctor's model", jobs, options, log)
         seconds["run (doctor's model)"] = time.monotonic() - t2
     finally:
-        if rec is not None:
-            rec.close()
-        codes = stack.stop()
+        codes = session.close()
         log("stopped " + ", ".join(f"{n} ({c})" for n, c in codes.items()))
     seconds["total"] = time.monotonic() - t0
     result = LoopResult(before=before, after=after, verdict=diagnosis.get("verdict"),
@@ -407,8 +366,8 @@ def write_result(result: LoopResult, path: Path) -> Path:
 PATHS = {"line": paper_line, "helix": reachable_helix}
 
 
-def _jobs(options: DemoOptions, paths: tuple[str, ...]) -> list[tuple[str, np.ndarray]]:
-    return [(name, PATHS[name](options.points)) for name in paths]
+def _jobs(points: int, paths: tuple[str, ...]) -> list[tuple[str, np.ndarray]]:
+    return [(name, PATHS[name](points)) for name in paths]
 
 
 def _claimed(diagnosis: dict) -> dict:

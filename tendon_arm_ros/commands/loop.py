@@ -54,7 +54,7 @@ def run_loop(args: argparse.Namespace) -> int:
         summary_lines,
         tilted_weight_and_friction,
     )
-    from tendon_arm_ros.apps.demo import DemoError
+    from tendon_arm_ros.nodes.session import SessionError
 
     from . import CommandLineError as CommandError
 
@@ -82,7 +82,7 @@ def run_loop(args: argparse.Namespace) -> int:
                               **common)
     try:
         result = run_closed_loop(options)
-    except DemoError as exc:
+    except SessionError as exc:
         raise CommandError(str(exc)) from exc
     for line in summary_lines(result):
         print(line)

@@ -58,7 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from tendon_arm_ros.apps.demo import DemoError, DemoOptions, run_demo, summary_lines
+    from tendon_arm_ros.apps.demo import DemoOptions, run_demo, summary_lines
+    from tendon_arm_ros.nodes.session import MockSettings, SessionError
 
     from . import CommandLineError
 
@@ -85,9 +86,8 @@ def run_demo(args: argparse.Namespace) -> int:
                                           if args.max_path_rms_mm is None
                                           else args.max_path_rms_mm * 1e-3),
                           domain_id=args.domain_id, tension_max=args.tension_max,
-                          mock_link_timeout=(DemoOptions.mock_link_timeout
-                                             if args.link_timeout is None
-                                             else args.link_timeout),
+                          mock=(MockSettings() if args.link_timeout is None
+                                else MockSettings(link_timeout=args.link_timeout)),
                           paper_helix=not args.no_helix)
 
     def log(text: str) -> None:
@@ -95,7 +95,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
     try:
         result = run_demo(options, log=log)
-    except DemoError as exc:
+    except SessionError as exc:
         raise CommandLineError(f"{exc} (node logs in {args.log_dir})") from exc
     every = args.every or (5 if args.quick else 1)
     for line in summary_lines(result, print_every=every):

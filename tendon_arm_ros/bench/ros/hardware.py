@@ -4,8 +4,6 @@ processes, measured (the decoder half is ``bench/hardware.py``)."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -16,8 +14,9 @@ import numpy as np
 from ... import interfaces as api
 from ...hardware.driver import JOINT_NAMES
 from ...hardware.realtime import make_thread_realtime
+from ...nodes.bringup import StackConfig
+from ...nodes.session import StackSession
 from ..common import BenchRow
-from .nodes import stop_process
 
 SECTION = "hardware"
 
@@ -42,52 +41,39 @@ def _jitter(periods: np.ndarray, nominal: float) -> tuple[float, float, float]:
 
 
 def loop_rows(duration: float = 8.0) -> list[BenchRow]:
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
     from sensor_msgs.msg import JointState
 
     from ...nodes import messages as msgs
 
     domain = 150 + os.getpid() % 80
-    root = str(Path(__file__).resolve().parents[3])  # this package, importable by the children
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
-    tmp = Path(tempfile.mkdtemp(prefix="tendon_arm_bench_"))
-    link = tmp / "tty"
-    procs = []
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    executor = MultiThreadedExecutor(num_threads=2, context=context)
-    try:
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "tendon_arm_ros.nodes.mock_hardware_node", "--ros-args",
-             "-r", f"__ns:={api.NAMESPACE}", "-p", f"port_link:={link}"], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        deadline = time.monotonic() + 60
-        while not link.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "tendon_arm_ros.nodes.driver_node", "--ros-args",
-             "-r", f"__ns:={api.NAMESPACE}", "-p", f"port:={link}", "-p", "autostart:=true",
-             "-p", "diagnostics_rate:=2.0"], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        node = rclpy.create_node("bench_hardware", namespace=api.NAMESPACE, context=context)
-        executor.add_node(node)
-        spin = threading.Thread(target=executor.spin, daemon=True)
-        spin.start()
+    config = StackConfig(nodes=("mock_hardware_node", "driver_node"),
+                         overrides={"driver_node": {"diagnostics_rate": 2.0}})
+    with tempfile.TemporaryDirectory(prefix="tendon_arm_bench_") as logs, \
+            StackSession(config, domain_id=domain, log_dir=Path(logs),
+                         node_name="bench_hardware") as session:
+        node = session.node
+        lock = threading.Lock()
         states: list[float] = []
         echo: list[float] = []
         control: dict[str, str] = {}
-        node.create_subscription(JointState, api.TENDON_STATES,
-                                 lambda m: states.append(time.monotonic()), msgs.STATE_QOS)
+
+        def on_state(_msg: JointState) -> None:
+            with lock:
+                states.append(time.monotonic())
 
         def on_diag(msg: DiagnosticArray) -> None:
             for s in msg.status:
                 if s.name.endswith("control"):
-                    control.clear()
-                    control.update({kv.key: kv.value for kv in s.values})
+                    with lock:
+                        control.clear()
+                        control.update({kv.key: kv.value for kv in s.values})
+
+        def motors_on() -> bool:
+            with lock:
+                return control.get("motors_on") == "True"
+
+        node.create_subscription(JointState, api.TENDON_STATES, on_state, msgs.STATE_QOS)
         node.create_subscription(DiagnosticArray, api.DIAGNOSTICS, on_diag, msgs.DIAGNOSTICS_QOS)
         qos = msgs.COMMAND_QOS
         # baseline for the latency: the same message, DDS only, into this process
@@ -96,18 +82,15 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
             lambda m: echo.append(time.time() - (m.header.stamp.sec
                                                  + m.header.stamp.nanosec * 1e-9)), qos)
         pub = node.create_publisher(JointState, api.TENSION_COMMAND, qos)
-        deadline = time.monotonic() + 60
-        while control.get("motors_on") != "True" and time.monotonic() < deadline:
-            time.sleep(0.05)
-        if control.get("motors_on") != "True":
-            raise RuntimeError("driver did not start (motors never on)")
+        session.wait(motors_on, 60.0, "the driver's motors on")
         stop = threading.Event()
         bare: list[float] = []
         baseline = threading.Thread(target=_bare_sleep_loop, args=(1000.0, stop, bare, 20),
                                     daemon=True)
         baseline.start()
         t_start = time.monotonic()
-        n_before = len(states)
+        with lock:
+            n_before = len(states)
         k = 0
         while time.monotonic() - t_start < duration:
             msg = JointState()
@@ -120,17 +103,13 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
             k += 1
             time.sleep(0.02)
         elapsed = time.monotonic() - t_start
-        state_rate = (len(states) - n_before) / elapsed
+        with lock:
+            state_rate = (len(states) - n_before) / elapsed
         stop.set()
         baseline.join(timeout=2)
         time.sleep(0.6)  # one more diagnostics message covering the run
-        c = dict(control)
-    finally:
-        for proc in reversed(procs):
-            stop_process(proc, timeout=10.0)
-        executor.shutdown(timeout_sec=2)
-        if context.ok():
-            context.shutdown()
+        with lock:
+            c = dict(control)
     b50, b99, bmax = _jitter(np.array(bare[100:]), 1e-3)
     bare_rate = 1.0 / float(np.mean(bare[100:]))
     echo_ms = float(np.median(echo) * 1e3) if echo else float("nan")

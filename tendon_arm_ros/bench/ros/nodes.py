@@ -31,6 +31,7 @@ from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.bench.common import BenchRow, median_time
 
 from ...nodes.bringup import Stack, StackConfig
+from ...nodes.session import StackSession, child_env, mock_stack_config, stop_process
 
 SECTION = "nodes"
 #: The echo process republishes tendon_states here (the bare-DDS baseline).
@@ -54,46 +55,7 @@ class LatencyStats:
         return self.received / self.duration_s
 
 
-class _Session:
-    """A context, a node and an executor thread in the benchmark's domain."""
-
-    def __init__(self, domain: int, namespace: str = api.NAMESPACE) -> None:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node("tendon_arm_bench", namespace=namespace,
-                                      context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        with contextlib.suppress(ExternalShutdownException):
-            self.executor.spin()
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.executor.shutdown(timeout_sec=5.0)
-        self._thread.join(timeout=5.0)
-        if self.context.ok():
-            self.context.shutdown()
-
-
-def _child_env(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return env
-
-
-def _stamp_latency(session: _Session, out_type, out_topic: str, duration: float,
+def _stamp_latency(session: StackSession, out_type, out_topic: str, duration: float,
                    rate: float, extra_subscriptions: tuple = ()) -> LatencyStats:
     """Publish stamped JointStates at ``rate``; time each reply carrying the same stamp."""
     from builtin_interfaces.msg import Time
@@ -173,20 +135,16 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
     from tendon_arm_ros.model.factory import load_model
 
     domain = _bench_domain()
-    stack = Stack(StackConfig(nodes=("fk_node",)), env=_child_env(domain))
     echo = _spawn_echo(domain)
-    session = None
     try:
-        stack.start()
-        session = _Session(domain)
-        echo_stats = _stamp_latency(session, JointState, ECHO_TOPIC, duration, rate)
-        fk_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate)
-        full_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate,
-                                    ((Path, api.BACKBONE), (MarkerArray, api.BACKBONE_MARKERS)))
+        with StackSession(StackConfig(nodes=("fk_node",)), domain_id=domain,
+                          node_name="tendon_arm_bench") as session:
+            echo_stats = _stamp_latency(session, JointState, ECHO_TOPIC, duration, rate)
+            fk_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate)
+            full_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate,
+                                        ((Path, api.BACKBONE),
+                                         (MarkerArray, api.BACKBONE_MARKERS)))
     finally:
-        if session is not None:
-            session.close()
-        stack.stop()
         stop_process(echo)
     model = load_model()
     t = np.linspace(0, 40, 9)
@@ -221,21 +179,7 @@ def _spawn_echo(domain: int):
 
     code = ("import sys; from tendon_arm_ros.bench.ros.nodes import echo_main; "
             "sys.exit(echo_main())")
-    return subprocess.Popen([sys.executable, "-c", code], env=_child_env(domain))
-
-
-def stop_process(proc, timeout: float = 5.0) -> None:
-    """SIGINT, then SIGKILL after ``timeout`` s: a benchmark's child never outlives it."""
-    import signal
-    import subprocess
-
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    return subprocess.Popen([sys.executable, "-c", code], env=child_env(domain))
 
 
 def echo_main() -> int:
@@ -303,12 +247,10 @@ def idle_cpu(duration: float = 10.0) -> list[BenchRow]:
     import subprocess
 
     domain = _bench_domain()
-    env = _child_env(domain)
+    env = child_env(domain)
     code = ("import sys; from tendon_arm_ros.bench.ros.nodes import subscriber_main; "
             "sys.exit(subscriber_main(sys.argv[1]))")
-    stack = Stack(StackConfig(overrides={"mock_hardware_node": {"shape_rate": 50.0,
-                                                                "marker_rate": 100.0},
-                                         "driver_node": {"link_timeout": 0.15}}), env=env)
+    stack = Stack(mock_stack_config(), env=env)  # at rest as the main job runs it
     bare = {}
     try:
         stack.start()
@@ -357,12 +299,9 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
 
     start, goal = (-0.05, 0.4, -1.0), (0.1, 0.2, -1.05)
     domain = _bench_domain()
-    stack = Stack(StackConfig(nodes=("ik_node",)), env=_child_env(domain))
-    session = None
     samples = []
-    try:
-        stack.start()
-        session = _Session(domain)
+    with StackSession(StackConfig(nodes=("ik_node",)), domain_id=domain,
+                      node_name="tendon_arm_bench") as session:
         client = session.node.create_client(GetPlan, api.PLAN)
         if not client.wait_for_service(timeout_sec=30):
             raise RuntimeError("the ik node's plan service did not appear within 30 s")
@@ -380,10 +319,6 @@ def plan_latency(repeat: int = 10) -> list[BenchRow]:
                 raise RuntimeError("the benchmark plan failed")
             if k:  # the first call warms up caches and the service connection
                 samples.append(dt)
-    finally:
-        if session is not None:
-            session.close()
-        stack.stop()
     solver = IKSolver(load_arm())
     line = straight_line(start, goal, 150)
     direct = median_time(lambda: solver.solve_path(line), repeat=max(3, repeat // 2), warmup=1)
@@ -440,54 +375,49 @@ def loop_jitter(compose: bool, duration: float = 10.0) -> dict[str, float]:
     from ...nodes import messages as m
 
     domain = _bench_domain()
-    env = _child_env(domain)
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.nodes.bringup import main; "
            "sys.exit(main())"] + (["--compose"] if compose else [])
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    session = None
+    proc = subprocess.Popen(cmd, env=child_env(domain), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
     lock = threading.Lock()
     latest: dict[str, float] = {}
     plans = []
-    try:
-        session = _Session(domain)
 
-        def on_diag(msg: DiagnosticArray) -> None:
-            for st in msg.status:
-                values = {kv.key: kv.value for kv in st.values}
-                if "jitter_p99_ms" in values:
-                    with lock:
-                        latest.clear()
-                        latest.update({k: float(v) for k, v in values.items()
-                                       if k.endswith(("_ms", "_hz"))})
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if "jitter_p99_ms" in values:
+                with lock:
+                    latest.clear()
+                    latest.update({k: float(v) for k, v in values.items()
+                                   if k.endswith(("_ms", "_hz"))})
 
-        session.node.create_subscription(DiagnosticArray, api.DIAGNOSTICS, on_diag,
-                                         m.DIAGNOSTICS_QOS)
-        session.node.create_subscription(Path, api.PLANNED_PATH, plans.append, m.PLAN_QOS)
-        pub = session.node.create_publisher(Path, api.PATH_REQUEST, m.COMMAND_QOS)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            with lock:
-                if latest.get("loop_rate_hz", 0) > 0:
-                    break
-            time.sleep(0.1)
-        else:
-            raise RuntimeError("no driver diagnostics within 60 s")
-        helix = m.path_from_positions(paper_helix(150), None,
-                                      session.node.get_clock().now().to_msg())
-        # keep the ik node busy for the whole window; the driver's stats cover the last
-        # 2000 periods (2 s at 1 kHz)
-        end = time.monotonic() + duration
-        while time.monotonic() < end:
-            n = len(plans)
-            pub.publish(helix)
-            while len(plans) == n and time.monotonic() < end + 30:
-                time.sleep(0.05)
+    def diagnosed() -> bool:
         with lock:
-            return dict(latest)
+            return latest.get("loop_rate_hz", 0) > 0
+
+    try:
+        # the stack is bringup's (one process per node, or composed); the session joins it
+        with StackSession(domain_id=domain, node_name="tendon_arm_bench") as session:
+            session.node.create_subscription(DiagnosticArray, api.DIAGNOSTICS, on_diag,
+                                             m.DIAGNOSTICS_QOS)
+            session.node.create_subscription(Path, api.PLANNED_PATH, plans.append,
+                                             m.PLAN_QOS)
+            pub = session.node.create_publisher(Path, api.PATH_REQUEST, m.COMMAND_QOS)
+            session.wait(diagnosed, 60.0, "the driver's diagnostics")
+            helix = m.path_from_positions(paper_helix(150), None,
+                                          session.node.get_clock().now().to_msg())
+            # keep the ik node busy for the whole window; the driver's stats cover the
+            # last 2000 periods (2 s at 1 kHz)
+            end = time.monotonic() + duration
+            while time.monotonic() < end:
+                n = len(plans)
+                pub.publish(helix)
+                while len(plans) == n and time.monotonic() < end + 30:
+                    time.sleep(0.05)
+            with lock:
+                return dict(latest)
     finally:
-        if session is not None:
-            session.close()
         stop_process(proc)
 
 
