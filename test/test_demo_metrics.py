@@ -1,18 +1,12 @@
-"""The main job's metrics (``apps/metrics.py``) on tracks with known answers, and the
-layout they live in: applications above nodes, no cycle back."""
+"""The main job's metrics (``apps/metrics.py``) on tracks with known answers."""
 
 from __future__ import annotations
-
-import ast
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tendon_arm_ros.apps import metrics
 from tendon_arm_ros.model import default_arm, forward_kinematics
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_resample_interpolates_each_axis_and_holds_the_ends():
@@ -77,30 +71,6 @@ def test_commanded_path_passes_through_the_waypoint_tips_with_fk_in_between():
     np.testing.assert_allclose(path[2], np.asarray(halfway).reshape(3), atol=1e-12)
     # the straight arm at zero tension, exactly (README, "Conventions")
     np.testing.assert_allclose(path[0], [0.0, 0.0, -1.40], atol=1e-12)
-
-
-def _imports_of(folder: str) -> set[tuple[str, str]]:
-    """(file, imported tendon_arm_ros subpackage) for every import under ``folder``."""
-    found = set()
-    for path in (REPO / "tendon_arm_ros" / folder).rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module:
-                module = node.module if node.level == 0 else "tendon_arm_ros." + (
-                    folder if node.level == 1 else "") + "." + node.module
-                parts = module.replace("..", ".").split(".")
-                if parts[0] == "tendon_arm_ros" and len(parts) > 1:
-                    found.add((path.name, parts[1]))
-            elif isinstance(node, ast.Constant) and isinstance(node.value, str) \
-                    and node.value.startswith("tendon_arm_ros."):
-                found.add((path.name, node.value.split(".")[1]))
-    return found
-
-
-def test_nodes_and_benchmarks_do_not_import_the_applications():
-    for folder in ("nodes", "bench"):
-        upward = {(f, pkg) for f, pkg in _imports_of(folder) if pkg in ("apps", "commands")
-                  or (folder == "nodes" and pkg == "bench")}
-        assert not upward, f"{folder}/ imports upward: {sorted(upward)}"
 
 
 def test_robust_resample_ignores_one_wild_sample_and_follows_a_smooth_track():

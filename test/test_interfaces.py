@@ -76,34 +76,23 @@ def test_no_node_or_application_spells_a_topic_or_service_name_itself():
     assert not literals, literals
 
 
-def _classes_and_imports():
+def _classes() -> dict[str, list[str]]:
     classes: dict[str, list[str]] = {}
-    imports: dict[str, set[str]] = {}
     for path in sorted((REPO / "tendon_arm_ros").rglob("*.py")):
         rel = str(path.relative_to(REPO))
         tree = ast.parse(path.read_text(), rel)
         for node in ast.walk(tree):
             if isinstance(node, ast.ClassDef):
                 classes.setdefault(node.name, []).append(rel)
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                imports.setdefault(rel, set()).add(("." * node.level) + node.module)
-    return classes, imports
+    return classes
 
 
 def test_no_two_errors_share_a_name():
     """One name, one meaning: an error caught by name is the one meant."""
-    classes, _ = _classes_and_imports()
+    classes = _classes()
     twice = {name: files for name, files in classes.items()
              if len(files) > 1 and name.endswith(("Error", "Exception"))}
     assert not twice, twice
-
-
-def test_the_subcommands_and_nodes_do_not_import_the_command_line():
-    """cli.py imports the subcommand modules; nothing below it imports cli.py back."""
-    _, imports = _classes_and_imports()
-    back = {f: sorted(m for m in mods if m in ("..cli", "tendon_arm_ros.cli", ".cli"))
-            for f, mods in imports.items() if f != "tendon_arm_ros/cli.py"}
-    assert not {f: m for f, m in back.items() if m}, back
 
 
 def test_citations_point_at_sections_of_the_projects_own_design_document():

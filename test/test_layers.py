@@ -2,10 +2,14 @@
 
 ``model/`` is the paper's mechanics and imports no other layer; ``hardware/`` is the host
 side of the serial link and imports nothing of the simulator (``physics/``, ``sim/``); no
-core package imports rclpy or the layers above it (nodes, commands, applications).
-Checked twice: statically, every import statement of every module (also those inside
-functions, and module names given to ``importlib``), and by importing every module of a
-layer in a fresh interpreter and looking at what got loaded.
+core package imports rclpy or the layers above it.  Above the core: ``nodes/`` imports no
+application, benchmark or command; ``apps/`` no benchmark or command; the pure
+benchmarks (``bench/`` outside ``bench/ros/``) no rclpy and no node; the benchmarks that
+run nodes (``bench/ros/``) no application or command; nothing imports ``cli.py``.  Only
+``nodes/``, ``apps/`` and ``bench/ros/`` import rclpy.  Checked twice: statically, every
+import statement of every module (also those inside functions, and module names given to
+``importlib``), and by importing every module of a layer in a fresh interpreter and
+looking at what got loaded.
 
 No two modules of the package import each other, directly or round a loop: an import
 inside a function that closes a loop only hides it until the function runs, so those
@@ -26,14 +30,24 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "tendon_arm_ros"
 CORE = ("model", "physics", "hardware", "sim", "diagnosis")
-UPWARD = ("nodes", "commands", "bench", "apps")  # the ROS and application layers
+UPWARD = ("nodes", "commands", "bench", "bench.ros", "apps", "cli")  # above the core
 FORBIDDEN = {
     "model": ("physics", "hardware", "sim", "diagnosis", *UPWARD),
     "physics": UPWARD,
     "hardware": ("physics", "sim", *UPWARD),
     "sim": UPWARD,
     "diagnosis": UPWARD,
+    "nodes": ("apps", "bench", "bench.ros", "commands", "cli"),
+    "apps": ("bench", "bench.ros", "commands", "cli"),
+    # the pure benchmarks; bench/suite.py runs the bench/ros modules by name
+    "bench": ("nodes", "apps", "commands", "cli"),
+    "bench.ros": ("apps", "commands", "cli"),
+    "commands": ("cli",),
 }
+ROS_LAYERS = ("nodes", "apps", "bench.ros")  # the only layers that import rclpy
+ROS_MODULES = ("rclpy", "rcl_", "std_msgs", "sensor_msgs", "geometry_msgs", "nav_msgs",
+               "trajectory_msgs", "diagnostic_msgs", "visualization_msgs", "std_srvs",
+               "builtin_interfaces", "tendon_arm_interfaces")
 
 
 def _module_name(path: Path, root: Path = ROOT) -> str:
@@ -78,22 +92,34 @@ def _imports(path: Path, name: str | None = None,
 
 
 def _layer(module: str) -> str | None:
+    """The layer of a module of the package: its subpackage (``bench.ros`` for the
+    benchmarks that run nodes), or the module itself (``cli``, ``interfaces``)."""
     parts = module.split(".")
-    return parts[1] if len(parts) > 1 and parts[0] == "tendon_arm_ros" else None
+    if len(parts) < 2 or parts[0] != "tendon_arm_ros":
+        return None
+    if parts[1] == "bench" and len(parts) > 2 and parts[2] == "ros":
+        return "bench.ros"
+    return parts[1]
 
 
 def _violations(layer: str, modules: set[str]) -> list[str]:
-    return [m for m in sorted(modules) if _layer(m) in FORBIDDEN[layer]
-            or m.split(".")[0] == "rclpy" or m.startswith(("rcl_", "std_msgs", "sensor_msgs"))]
+    ros = () if layer in ROS_LAYERS else ROS_MODULES
+    return [m for m in sorted(modules) if _layer(m) in FORBIDDEN.get(layer, ())
+            or m.split(".")[0] in ros or m.startswith(tuple(r for r in ros if r.endswith("_")))]
 
 
 def test_the_import_graph_goes_only_downwards():
     found = []
-    for layer in CORE:
-        for path in sorted((PACKAGE / layer).rglob("*.py")):
-            found += [f"{path.relative_to(ROOT)} imports {m}"
-                      for m in _violations(layer, _imports(path))]
+    for path in sorted(PACKAGE.rglob("*.py")):
+        layer = _layer(_module_name(path))
+        found += [f"{path.relative_to(ROOT)} imports {m}"
+                  for m in _violations(layer, _imports(path))]
     assert not found, "\n".join(found)
+
+
+def test_the_interface_names_import_nothing_of_the_package():
+    path = PACKAGE / "interfaces.py"
+    assert not {m for m in _imports(path) if _layer(m)}, "interfaces.py is the bottom"
 
 
 def test_the_static_check_sees_relative_and_lazy_imports(tmp_path):
@@ -117,12 +143,22 @@ def test_the_static_check_sees_relative_and_lazy_imports(tmp_path):
                                               "tendon_arm_ros.sim"]
     assert _violations("sim", names) == ["rclpy"]
     assert "tendon_arm_ros.diagnosis" in _violations("model", names)
+    upper = {"rclpy", "sensor_msgs.msg", "tendon_arm_ros.nodes.session",
+             "tendon_arm_ros.bench.ros.nodes", "tendon_arm_ros.apps.demo",
+             "tendon_arm_ros.cli"}
+    assert _layer("tendon_arm_ros.bench.ros.nodes") == "bench.ros"
+    assert _violations("bench", upper) == ["rclpy", "sensor_msgs.msg", "tendon_arm_ros.apps.demo",
+                                           "tendon_arm_ros.cli", "tendon_arm_ros.nodes.session"]
+    assert _violations("bench.ros", upper) == ["tendon_arm_ros.apps.demo", "tendon_arm_ros.cli"]
+    assert _violations("apps", upper) == ["tendon_arm_ros.bench.ros.nodes",
+                                          "tendon_arm_ros.cli"]
+    assert _violations("commands", upper) == ["rclpy", "sensor_msgs.msg", "tendon_arm_ros.cli"]
 
 
-@pytest.mark.parametrize("layer", CORE)
+@pytest.mark.parametrize("layer", (*CORE, "bench"))
 def test_importing_a_layer_loads_no_forbidden_layer_and_no_rclpy(layer):
     modules = sorted(_module_name(p) for p in (PACKAGE / layer).rglob("*.py")
-                     if p.name != "__main__.py")
+                     if p.name != "__main__.py" and _layer(_module_name(p)) == layer)
     forbidden = [f"tendon_arm_ros.{other}" for other in FORBIDDEN[layer]]
     code = ("import importlib, sys\n"
             f"for m in {modules!r}:\n"
