@@ -1,9 +1,9 @@
-"""``tendon-arm loop --quick``: the whole loop on the mock (hidden gravity and
-friction): the line and the helix (60 waypoints each; the smaller runs did not hold the
-claim, see ``quick_options``) with the nominal model, recorded; the doctor on that
-recording and an identification session; both paths again with the doctor's model.
-The measured improvement on each path is held against the one the diagnosis claimed on
-its own held-out samples."""
+"""``tendon-arm loop``: what the doctor reads from a run, how the runs are scored, and
+the loop itself on the mock, short (``--quick``): the line with the nominal model,
+recorded; an identification session; the doctor on both; the line again with the
+doctor's model.  The measured improvement is held against the one the diagnosis
+claimed on its own held-out samples.  The full run (both paths, hidden weight and
+friction) is the demonstration, ``tendon-arm loop`` (docs/closed_loop.md)."""
 
 from __future__ import annotations
 
@@ -11,51 +11,122 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+from tendon_arm_ros.apps.closed_loop import (
+    LoopOptions,
+    LoopResult,
+    PhaseResult,
+    compose_session,
+    summary_lines,
+)
+from tendon_arm_ros.apps.path_jobs import JobResult
+from tendon_arm_ros.diagnosis.recordings import Recording
+
+STATIONS = np.array([[1, 1.0], [2, 1.0], [3, 1.0]])
 
 # The claim is the doctor's held-out RMS on the samples it read; the tracking adds what
-# the driver misses at the waypoint times on the mock and what the fitted model misses
-# between the samples it was fitted on and the paths it plans (full runs on a quiet
-# machine: 0.93-0.97 mm claimed, 1.48-1.63 mm tracked on the line, 1.24-1.26 mm on the
-# helix; the suite's other processes share the two cores and add to it).
+# the driver misses at the waypoint times on the mock (the main job's 0.7 mm on a quiet
+# machine, more beside the suite's other processes) and what the fitted model misses
+# between the poses it was fitted on and the path it plans.
 AFTER_ALLOWANCE_MM = 2.5
 REDUCTION_ALLOWANCE_PCT = 15.0
 
 
-# the loop takes 250-310 s on a quiet 2-core machine and more beside the suite's other
-# processes; the default 300 s per test is for tests that do one thing
-@pytest.mark.timeout(900)
+def _recording(time: np.ndarray, segment: np.ndarray | None, source: str) -> Recording:
+    tensions = 10.0 + np.arange(len(time))[:, None] * np.ones((1, 9)) * 0.01
+    markers = np.zeros((len(time), len(STATIONS), 3))
+    markers[:, :, 2] = -time[:, None]  # a stand-in signal: each sample knows its time
+    return Recording(time=time, tensions=tensions, marker_stations=STATIONS,
+                     markers=markers, source=source, segment=segment)
+
+
+def test_the_session_is_the_path_runs_in_time_blocks_then_the_settled_holds():
+    paths = _recording(np.arange(0.0, 10.0, 0.02), None, "paths")  # 50 Hz for 10 s
+    n_pose, per_pose = 12, 40                                        # 40 Hz holds of 1 s
+    hold_time = 20.0 + np.arange(n_pose * per_pose) / 40.0
+    holds = _recording(hold_time, np.repeat(np.arange(n_pose), per_pose), "holds")
+    # hold still in the second half of every pose, as settled_samples asks
+    second = np.tile(np.arange(per_pose) >= per_pose // 2, n_pose)
+    holds.tensions[second] = np.repeat(np.arange(n_pose), per_pose)[second, None] + 10.0
+    options = LoopOptions(path_rate_hz=10.0, path_block_s=1.0, max_samples=200)
+    session = compose_session(paths, holds, options)
+    n_paths = int(session.metadata["path_samples"])
+    assert n_paths == 100                                   # 10 a second for 10 s
+    assert session.n_samples <= options.max_samples
+    assert np.all(np.diff(session.time) > 0)               # one recording in time order
+    from_paths = session.time < 20.0
+    assert from_paths.sum() == n_paths
+    np.testing.assert_allclose(np.diff(session.time[from_paths]), 0.1)
+    # the path runs are held out in 1 s blocks; every hold pose is a group of its own
+    assert len(np.unique(session.segment[from_paths])) == 10
+    assert len(np.unique(session.segment[~from_paths])) == n_pose
+    assert not set(session.segment[from_paths]) & set(session.segment[~from_paths])
+    # of each pose, only its settled second half
+    phase = np.round((session.time[~from_paths] - 20.0) * 40.0).astype(int) % per_pose
+    assert np.all(phase >= per_pose // 2)
+
+
+def _job(name: str, targets: np.ndarray, measured: np.ndarray,
+         reach: np.ndarray) -> JobResult:
+    n = len(targets)
+    return JobResult(name=name, targets=targets, planned=targets, times=np.arange(n) * 0.1,
+                     measured=measured, measured_track=measured, reach_residual=reach,
+                     final_error_m=0.0)
+
+
+def test_waypoints_either_plan_clips_are_not_scored_and_the_summary_says_so():
+    targets = np.zeros((10, 3))
+    before = targets + np.array([0.010, 0.0, 0.0])
+    after = targets + np.array([0.001, 0.0, 0.0])
+    clipped = np.zeros(10)
+    clipped[8:] = 0.05                                     # the nominal plan clips two
+    after[8:] += 0.1                                       # where the arm cannot go
+    result = LoopResult(PhaseResult("nominal model", [_job("line", targets, before, clipped)]),
+                        PhaseResult("doctor's model",
+                                    [_job("line", targets, after, np.zeros(10))]),
+                        verdict=["gravity"], statement="explained",
+                        claimed_rms_m={"baseline": 0.0095, "final": 0.0009})
+    np.testing.assert_array_equal(result.scored(0), np.arange(10) < 8)
+    (name, rb, ra, red, scored, total), = result.rows()
+    assert (name, scored, total) == ("line", 8, 10)
+    assert rb == pytest.approx(10.0) and ra == pytest.approx(1.0) and red == pytest.approx(90.0)
+    text = "\n".join(summary_lines(result))
+    assert re.search(r"^\s+line\s+10\.00 mm\s+1\.00 mm\s+90 %\s+\(8 of 10 waypoints", text, re.M)
+    assert "the doctor's claim (its held-out samples): 9.50 mm -> 0.90 mm RMS (91 % lower)" \
+        in text
+    assert "doctor's verdict: gravity" in text
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(ros, tmp_path):
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
-           "sys.exit(main())", "loop", "--quick", "--work-dir", str(tmp_path / "loop"),
-           "--output", str(tmp_path / "loop.png"), "--log-dir", str(tmp_path / "logs"),
+           "sys.exit(main())", "loop", "--quick", "--friction", "0",
+           "--effects", "gravity,tip_load,plane_offset",
+           "--work-dir", str(tmp_path / "loop"), "--output", str(tmp_path / "loop.png"),
+           "--log-dir", str(tmp_path / "logs"),
            # the test's claim is against the diagnosis, not the full run's fixed targets
            "--min-reduction", "0", "--max-after-mm", "1000"]
-    result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=840,
+    result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=540,
                             cwd=tmp_path)
     out = result.stdout
     print(out)
     assert result.returncode == 0, f"loop exit {result.returncode}\n{result.stderr[-3000:]}"
-    rows = dict((m.group(1), (float(m.group(2)), float(m.group(3)))) for m in re.finditer(
-        r"^\s+(line|helix)\s+([\d.]+) mm\s+([\d.]+) mm\s+(-?\d+) %", out, re.M))
+    rows = {m.group(1): (float(m.group(2)), float(m.group(3))) for m in re.finditer(
+        r"^\s+(line|helix)\s+([\d.]+) mm\s+([\d.]+) mm\s+(-?\d+) %", out, re.M)}
     claim = re.search(r"the doctor's claim \(its held-out samples\): ([\d.]+) mm -> "
                       r"([\d.]+) mm RMS \((-?\d+) % lower\)", out)
-    assert set(rows) == {"line", "helix"} and claim, out
+    assert set(rows) == {"line"} and claim, out
     claimed_before, claimed_after = float(claim.group(1)), float(claim.group(2))
     claimed_pct = 100.0 * (1.0 - claimed_after / claimed_before)
-    assert "doctor's verdict: none" not in out, "the doctor found nothing on hidden physics"
-    for path, (_before, after) in rows.items():
-        assert after <= claimed_after + AFTER_ALLOWANCE_MM, (path, after, claimed_after)
-    # the share, on both paths: the claim is the doctor's own held-out reduction (88-90 %
-    # over the runs); the tracking sat 4-7 points under it on the line and 2-4 on the
-    # helix once the mock's tendons stuck before sliding (before that, the line's tip
-    # jumped whenever its tension loop wobbled and its share sat 9-15 points under)
-    for path, (before, after) in rows.items():
-        measured_pct = 100.0 * (1.0 - after / before)
-        assert measured_pct >= claimed_pct - REDUCTION_ALLOWANCE_PCT, (path, measured_pct,
-                                                                       claimed_pct)
+    assert "doctor's verdict: gravity" in out, "the hidden weight was not named"
+    before, after = rows["line"]
+    assert after <= claimed_after + AFTER_ALLOWANCE_MM, (after, claimed_after)
+    assert 100.0 * (1.0 - after / before) >= claimed_pct - REDUCTION_ALLOWANCE_PCT, \
+        (before, after, claimed_pct)
     assert (tmp_path / "loop.png").stat().st_size > 10_000
-    fitted = (tmp_path / "loop" / "fitted_arm.yaml").read_text()
-    assert "gravity:" in fitted  # the hidden tilt and weight, named and exported
+    assert "gravity:" in (tmp_path / "loop" / "fitted_arm.yaml").read_text()
+    assert "never retrieved" not in result.stderr

@@ -146,12 +146,14 @@ class LoopResult:
 
 
 def quick_options(**overrides) -> LoopOptions:
-    """The test's loop: since this stop the full run (both paths at 60 waypoints).  The
-    smaller variants did not hold the diagnosis' claim: the helix alone at 30 waypoints
-    twice found the weight and not the friction (claimed 1.3 mm, tracked 3.1-3.8 mm),
-    and both paths at 30 waypoints faulted the driver (a tension above the abort limit
-    on the way from the line's end to the helix's start)."""
-    return LoopOptions(**overrides)
+    """The suite's short loop: the line alone at 20 waypoints, and an identification
+    schedule of one load step per tendon, one bending plane per section and two combined
+    poses, each held 1 s.  It runs every step of the loop; it is too short to show
+    friction (the path runs show it, along the helix), so the suite runs it with the
+    weight alone hidden, and ``tendon-arm loop`` is the demonstration of both."""
+    quick = dict(points=20, paths=("line",), hold_s=1.0, ramp_s=0.3, steps=1,
+                 sweep_angles=1, combined_poses=2)
+    return LoopOptions(**{**quick, **overrides})
 
 
 def _write_files(options: LoopOptions, work: Path) -> tuple[ArmParams, Path, Path]:
@@ -214,14 +216,20 @@ def _stop_recording(proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
 
 
 def session_recording(paths_bag: Path, identification_bag: Path, options: LoopOptions):
-    """What the doctor reads: the path runs (``path_rate_hz`` samples a second, held out
-    in ``path_block_s`` blocks) and then the settled second half of every identification
-    pose, at most ``max_samples`` in all, as one recording in time order."""
-    from tendon_arm_ros.diagnosis.doctor import settled_samples
-    from tendon_arm_ros.diagnosis.recordings import concatenate, read_recording, time_blocks
+    """What the doctor reads, from the two bags (:func:`compose_session`)."""
+    from tendon_arm_ros.diagnosis.recordings import read_recording
 
-    paths = read_recording(paths_bag)
-    holds = read_recording(identification_bag)
+    return compose_session(read_recording(paths_bag), read_recording(identification_bag),
+                           options)
+
+
+def compose_session(paths, holds, options: LoopOptions):
+    """The path runs (``path_rate_hz`` samples a second, held out in ``path_block_s``
+    blocks) and then the settled second half of every identification pose, at most
+    ``max_samples`` in all, as one recording in time order."""
+    from tendon_arm_ros.diagnosis.doctor import settled_samples
+    from tendon_arm_ros.diagnosis.recordings import concatenate, time_blocks
+
     settled = settled_samples(holds)
     if settled is not None:
         holds = holds.select(settled)

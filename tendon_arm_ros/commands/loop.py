@@ -14,10 +14,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "the nominal model, diagnose the recording, run again with the doctor's "
                      "model, and compare")
     p.add_argument("--points", type=int, default=None,
-                   help="waypoints per path (60)")
+                   help="waypoints per path (60; quick 20)")
     p.add_argument("--quick", action="store_true",
-                   help="the test's run: since the smaller variants did not hold the "
-                        "diagnosis' claim, the same as the full run (docs/closed_loop.md)")
+                   help="the suite's short run: the line alone at 20 waypoints and a short "
+                        "identification schedule (too short to show friction: run it with "
+                        "--friction 0; docs/closed_loop.md)")
     p.add_argument("--speed", type=float, default=0.15, help="tip speed in m/s (%(default)s)")
     p.add_argument("--no-helix", action="store_true", help="the line only")
     p.add_argument("--tilt", type=float, default=10.0,
@@ -58,7 +59,7 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from . import CommandLineError as CommandError
 
-    points = args.points if args.points is not None else 60
+    points = args.points if args.points is not None else (20 if args.quick else 60)
     if points < 2 or not args.speed > 0:
         raise CommandError("--points must be >= 2 and --speed > 0")
     hidden = tilted_weight_and_friction(args.tilt, args.friction)
