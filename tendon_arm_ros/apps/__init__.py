@@ -1,3 +1,3 @@
-"""Applications on top of the nodes: the main job (``tendon-arm demo``), ``tendon-arm
-watch`` and the benchmarks that run nodes over DDS.  They start and talk to the nodes;
-no node imports them."""
+"""Applications on a stack session (``nodes/session.py``): the main job (``tendon-arm
+demo``), the closed loop (``tendon-arm loop``), the path job both run, and ``tendon-arm
+watch``.  They start and talk to the nodes; no node and no benchmark imports them."""
