@@ -107,9 +107,10 @@ class RunInfo:
     sections: tuple[str, ...]
 
 
-def run_info(sections: Sequence[str], load_start: float, load_end: float,
-             root: Path | None = None) -> RunInfo:
-    return RunInfo(date=dt.date.today().isoformat(), commit=checkout_commit(root),
+def run_info(sections: Sequence[str], commit: str, load_start: float,
+             load_end: float) -> RunInfo:
+    """The run's record; ``commit`` (:func:`checkout_commit`) is taken when it starts."""
+    return RunInfo(date=dt.date.today().isoformat(), commit=commit,
                    machine=f"{os.cpu_count()} cores, {platform.system()} "
                            f"{platform.machine()}, Python {platform.python_version()}",
                    load=f"{load_start:.1f} -> {load_end:.1f}", sections=tuple(sections))

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         raise CommandLineError("--write-docs writes one full run: every section but "
                                f"{', '.join(sorted(OPT_IN))} (those may be added), "
                                "without --quick")
-    load_start = suite.load_average()
+    load_start, commit = suite.load_average(), suite.checkout_commit()
     rows = suite.run_sections(sections, quick=args.quick, log=suite.log_to_stderr)
     if args.json:
         print(json.dumps([r.to_dict() for r in rows], indent=2))
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         for line in suite.table_lines(rows):
             print(line)
     if args.write_docs is not None:
-        info = suite.run_info(sections, load_start, suite.load_average())
+        info = suite.run_info(sections, commit, load_start, suite.load_average())
         path = suite.write_docs(args.write_docs, rows, info)
         suite.log_to_stderr(f"wrote {path}")
     return 0
