@@ -19,6 +19,7 @@ from tendon_arm_ros.apps.closed_loop import (
     LoopResult,
     PhaseResult,
     compose_session,
+    quick_options,
     summary_lines,
 )
 from tendon_arm_ros.apps.path_jobs import JobResult
@@ -66,6 +67,18 @@ def test_the_session_is_the_path_runs_in_time_blocks_then_the_settled_holds():
     # of each pose, only its settled second half
     phase = np.round((session.time[~from_paths] - 20.0) * 40.0).astype(int) % per_pose
     assert np.all(phase >= per_pose // 2)
+
+
+@pytest.mark.parametrize("options", [LoopOptions(), quick_options()], ids=["full", "quick"])
+def test_the_identification_schedule_of_each_loop_is_one_record_runs(options):
+    from tendon_arm_ros.diagnosis.schedule import ScheduleOptions, build_schedule
+    from tendon_arm_ros.model.arm_file import load_arm
+
+    schedule = build_schedule(load_arm().with_variant("consistent"), ScheduleOptions(
+        hold=options.hold_s, ramp=options.ramp_s, steps=options.steps,
+        sweep_angles=options.sweep_angles, combined=options.combined_poses,
+        parts=options.parts, cycles=1))
+    assert {p.part for p in schedule.poses} == set(options.parts)
 
 
 def _job(name: str, targets: np.ndarray, measured: np.ndarray,

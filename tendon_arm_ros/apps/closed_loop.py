@@ -89,6 +89,7 @@ class LoopOptions:
     steps: int = 1                        # load steps per tendon
     sweep_angles: int = 3                 # bending planes per section
     combined_poses: int = 4
+    parts: tuple[str, ...] = ("pretension", "tendon_steps", "plane_sweep", "combined")
     work_dir: Path = Path("out/loop")
     output: Path = Path("out/loop.png")
     tension_max: float = 250.0
@@ -147,12 +148,12 @@ class LoopResult:
 
 def quick_options(**overrides) -> LoopOptions:
     """The suite's short loop: the line alone at 20 waypoints, and an identification
-    schedule of one load step per tendon, one bending plane per section and two combined
-    poses, each held 1 s.  It runs every step of the loop; it is too short to show
-    friction (the path runs show it, along the helix), so the suite runs it with the
-    weight alone hidden, and ``tendon-arm loop`` is the demonstration of both."""
-    quick = dict(points=20, paths=("line",), hold_s=1.0, ramp_s=0.3, steps=1,
-                 sweep_angles=1, combined_poses=2)
+    schedule of three bending planes per section and four combined poses, each held 1 s
+    (no tendon steps).  It runs every step of the loop; it is too short to show friction
+    (the path runs show it, along the helix), so the suite runs it with the weight alone
+    hidden, and ``tendon-arm loop`` is the demonstration of both."""
+    quick = dict(points=20, paths=("line",), hold_s=1.0, ramp_s=0.3, sweep_angles=3,
+                 combined_poses=4, parts=("pretension", "plane_sweep", "combined"))
     return LoopOptions(**{**quick, **overrides})
 
 
@@ -178,7 +179,8 @@ def _identification_session(bag: Path, nominal_file: Path, options: LoopOptions,
            "--namespace", options.namespace, "--hold", f"{options.hold_s:g}",
            "--ramp", f"{options.ramp_s:g}", "--steps", str(options.steps),
            "--sweep-angles", str(options.sweep_angles),
-           "--combined", str(options.combined_poses), "--cycles", "1", "--rate", "40",
+           "--combined", str(options.combined_poses), "--parts", ",".join(options.parts),
+           "--cycles", "1", "--rate", "40",
            "--timeout", "40"]
     with log_path.open("w") as fh:
         proc = subprocess.run(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT,
