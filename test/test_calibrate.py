@@ -16,8 +16,9 @@ from tendon_arm_ros.calibration.arm_fit import (
     split_sections,
 )
 from tendon_arm_ros.cli import main as cli_main
-from tendon_arm_ros.model.base import ConstantCurvatureModel, load_model
-from tendon_arm_ros.model.params import default_arm, load_arm
+from tendon_arm_ros.model.arm_file import default_arm, load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
+from tendon_arm_ros.model.factory import load_model
 from tendon_arm_ros.recordings import Recording, write_csv
 from tendon_arm_ros.recordings.excitation_schedule import ScheduleOptions, build_schedule
 
@@ -215,7 +216,7 @@ def test_two_segment_base_on_cosserat_shapes_with_an_ei_taper():
     """The same, with shapes from the physics simulator (a Cosserat rod whose base EI rises
     linearly from 0.5x to 2x along the section, no other effect) and the consistent variant,
     which is that rod's constant-EI limit: splitting the base generalises better."""
-    from tendon_arm_ros.model.params import params_from_dict
+    from tendon_arm_ros.model.arm_file import params_from_dict
     from tendon_arm_ros.physics.solver import solve_many
 
     arm = ARM.with_variant("consistent")

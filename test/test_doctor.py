@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from test_doctor_data import STATIONS, nominal_arm, recording_with, schedule_tensions
 
+from tendon_arm_ros.calibration.uncertainty import Z95
 from tendon_arm_ros.cli import main
 from tendon_arm_ros.diagnosis.doctor import (
     DiagnosisError,
@@ -22,11 +23,10 @@ from tendon_arm_ros.diagnosis.doctor import (
     estimate_noise_floor,
     gravity_angles,
 )
-from tendon_arm_ros.calibration.uncertainty import Z95
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
-from tendon_arm_ros.model.base import load_model
 from tendon_arm_ros.model.effects import effect
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.factory import load_model
 from tendon_arm_ros.recordings import Recording, write_csv
 
 FAST = ["gravity", "tip_load", "stiffness", "load_cell_bias", "friction"]

@@ -9,8 +9,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.recordings import Recording
 from tendon_arm_ros.recordings.excitation_schedule import ScheduleOptions, build_schedule
 

@@ -14,7 +14,6 @@ from test_doctor_data import STATIONS, nominal_arm, schedule_tensions
 
 from tendon_arm_ros.diagnosis.doctor import Doctor
 from tendon_arm_ros.diagnosis.prove import TrialSpec, effect_groups, prove
-from tendon_arm_ros.diagnosis.recordings import Recording
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.effects import (
     Effect,
@@ -28,6 +27,7 @@ from tendon_arm_ros.model.effects import (
 )
 from tendon_arm_ros.model.params import ArmParams, ArmParamsError
 from tendon_arm_ros.physics import PhysicsParams, solve_many
+from tendon_arm_ros.recordings import Recording
 
 
 class Modulus(Effect):

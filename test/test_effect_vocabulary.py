@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel, parse_effects
 from tendon_arm_ros.model.effects import EFFECT_NAMES, TORSION_RATIO, effect, effect_names
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.physics import PhysicsParams, PhysicsParamsError, solve_many
 from tendon_arm_ros.physics.params import DEFAULT_TORSION_RATIO, SIMULATED_EFFECTS
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from test_doctor_data import STATIONS, nominal_arm, recording_with, schedule_tensions
 
+from tendon_arm_ros.calibration.uncertainty import Z95
 from tendon_arm_ros.diagnosis.doctor import Doctor
-from tendon_arm_ros.diagnosis.recordings import Recording
-from tendon_arm_ros.diagnosis.uncertainty import Z95
+from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.effects import Truth, effect, terms_of
 from tendon_arm_ros.model.effects.gravity import (
@@ -23,8 +23,9 @@ from tendon_arm_ros.model.effects.gravity import (
     gravity_direction,
 )
 from tendon_arm_ros.model.effects.time_offset import TimeOffsetError, shift_in_time
-from tendon_arm_ros.model.params import ArmParamsError, load_arm
+from tendon_arm_ros.model.params import ArmParamsError
 from tendon_arm_ros.physics import PhysicsParams, PhysicsParamsError, reported_tensions, solve_many
+from tendon_arm_ros.recordings import Recording
 
 ROBOT = "config/robots/opencr_v4.yaml"
 NEW = ("spool_gain", "zero_offset", "servo_play", "time_offset", "tendon_swap",
@@ -58,7 +59,7 @@ def _servo_session(arm, truth: dict, poses: int = 40, seed: int = 0, noise: floa
     """A displacement-driven arm's recording: random section bends (so every tendon is
     pulled and released), each held for ``hold`` samples, markers at the ends of the
     sections from ``truth`` plus noise; tensions solved by the nominal model."""
-    from tendon_arm_ros.model.base import model_from_params
+    from tendon_arm_ros.model.factory import model_from_params
 
     rng = np.random.default_rng(seed)
     q = []

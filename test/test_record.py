@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from conftest import wait_for
 
-from tendon_arm_ros.model.base import ConstantCurvatureModel
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 from tendon_arm_ros.model.kinematics import curve_parameters
-from tendon_arm_ros.model.params import load_arm
 from tendon_arm_ros.recordings import read_bag
 from tendon_arm_ros.recordings.excitation_schedule import (
     ScheduleError,

@@ -10,8 +10,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from tendon_arm_ros.cli import main as cli_main
-from tendon_arm_ros.model.base import ConstantCurvatureModel
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 from tendon_arm_ros.recordings import (
     Recording,
     RecordingError,

@@ -11,8 +11,8 @@ import pytest
 
 from tendon_arm_ros.calibration.arm_fit import Calibrator
 from tendon_arm_ros.diagnosis.arm_report import Table, calibration_report, mm, render_report
-from tendon_arm_ros.model.base import ConstantCurvatureModel
-from tendon_arm_ros.model.params import load_arm
+from tendon_arm_ros.model.arm_file import load_arm
+from tendon_arm_ros.model.constant_curvature import ConstantCurvatureModel
 from tendon_arm_ros.recordings import Recording
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -79,7 +79,7 @@ def _progress(quiet: bool):
 
 def run_diagnose(args: argparse.Namespace) -> int:
     from ..diagnosis.doctor import Doctor
-    from ..model.params import load_arm
+    from ..model.arm_file import load_arm
     from ..recordings import read_recording
 
     rec = read_recording(args.recording)

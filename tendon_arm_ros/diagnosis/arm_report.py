@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..calibration.arm_fit import error_summary
-from ..model.base import ArmModel
+from ..model.protocol import ArmModel
 from ..recordings import Recording
 
 COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
@@ -206,7 +206,7 @@ def render_report(out_dir: str | Path, recording: Recording, models: Mapping[str
                   basename: str = "report") -> ReportFiles:
     """Write ``<basename>.md``, ``<basename>.html`` and PNG figures into ``out_dir``.
 
-    ``models`` maps a label to an :class:`~tendon_arm_ros.model.base.ArmModel`; each is
+    ``models`` maps a label to an :class:`~tendon_arm_ros.model.protocol.ArmModel`; each is
     drawn and its error per marker/section tabulated.  ``tables`` and ``findings``
     (Markdown-ish text: paragraphs, ``- `` lists, ``#`` headings) come first.
     """
@@ -307,7 +307,7 @@ def calibration_report(out_dir: str | Path, recording: Recording, result, *,
                        poses: Sequence[int] | None = None,
                        title: str = "Calibration report") -> ReportFiles:
     """The report of a calibration: before/after models, parameter table, held-out RMS."""
-    from ..model.base import model_from_params
+    from ..model.factory import model_from_params
 
     summary = result.to_dict()
     models = {"initial": model_from_params(result.initial_arm),

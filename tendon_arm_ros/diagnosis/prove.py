@@ -41,9 +41,10 @@ from typing import Any
 
 import numpy as np
 
+from ..model.arm_file import load_arm
 from ..model.augmented import AugmentedModel
 from ..model.effects import Truth, effect, effect_names, effects, terms_of
-from ..model.params import ArmParams, load_arm
+from ..model.params import ArmParams
 from ..recordings import Recording, write_csv
 from ..recordings.excitation_schedule import ScheduleOptions, build_schedule
 

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
+from .displacement import QuadraticPaths, actuation_of, check_displacements, solve_tensions
 from .effects import EFFECT_NAMES, STANDARD_GRAVITY, TORSION_RATIO, Terms, terms_of
 from .effects.backlash import play_operator
 from .friction import PullDirection, StickSlipState, pull_direction
@@ -120,7 +121,7 @@ class _History:
 class AugmentedModel:
     """The constant-curvature model with the arm file's ``effects:`` applied.
 
-    Same methods as :class:`tendon_arm_ros.model.base.ConstantCurvatureModel`
+    Same methods as :class:`tendon_arm_ros.model.constant_curvature.ConstantCurvatureModel`
     (``tip_pose``, ``backbone``, ``markers``), so the fk node can run it.
     """
 
@@ -225,13 +226,6 @@ class AugmentedModel:
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
         Jacobian of the path lengths as the (quasi-Newton) matrix."""
-        from .displacement import (
-            QuadraticPaths,
-            actuation_of,
-            check_displacements,
-            solve_tensions,
-        )
-
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
         v = self.values
@@ -269,8 +263,6 @@ class AugmentedModel:
                      ends: list[np.ndarray]) -> np.ndarray:
         """(D1) with the path lengths of this model's shape: Newton from ``t`` with the
         constant-curvature Jacobian of the path lengths as the (quasi-Newton) matrix."""
-        from .displacement import solve_tensions
-
         streaming = self._streaming
 
         def lengths(tt: np.ndarray) -> np.ndarray:

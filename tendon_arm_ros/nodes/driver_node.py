@@ -26,10 +26,10 @@ from tendon_arm_interfaces.action import FollowTensionTrajectory
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..hardware import driver as core
-from ..hardware.calibration import Calibration, SensorCalibrationError
 from ..hardware.controller import ControllerConfig, take_up_compliance
 from ..hardware.defaults import DRIVER_DEFAULTS
 from ..hardware.realtime import make_thread_realtime
+from ..hardware.sensor_calibration import Calibration, SensorCalibrationError
 from ..interfaces import (
     DIAGNOSTICS,
     DRIVER_NODE,
@@ -44,7 +44,8 @@ from ..interfaces import (
     TENSION_TRAJECTORY,
 )
 from ..model import kinematics as kin
-from ..model.params import ArmParamsError, load_arm
+from ..model.arm_file import load_arm
+from ..model.params import ArmParamsError
 from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
 from .offload import PeriodicThread
 from .parameters import NodeParameter, declare, table, values

@@ -38,9 +38,10 @@ import numpy as np
 
 from ..calibration.arm_fit import Calibrator
 from ..diagnosis.doctor import Doctor
-from ..model.base import model_from_params
+from ..model.arm_file import load_arm
+from ..model.factory import model_from_params
 from ..model.measurement import Measurement, measurement_block, parse_measurement, to_base_frame
-from ..model.params import ArmParams, load_arm
+from ..model.params import ArmParams
 from ..recordings import Recording
 from ..recordings.third_party import load_mapping, read_third_party
 

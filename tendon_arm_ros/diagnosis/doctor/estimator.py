@@ -11,9 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from ...model.arm_file import load_arm
 from ...model.augmented import AugmentedModel
-from ...model.base import ArmModel, model_from_params
-from ...model.params import ArmParams, load_arm
+from ...model.factory import model_from_params
+from ...model.params import ArmParams
+from ...model.protocol import ArmModel
 from ...recordings import Recording, read_recording
 from ..locate import locate
 from .fit_result import Fit

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ...model.base import model_from_params
+from ...model.factory import model_from_params
 from ...model.params import ArmParams
 from ...recordings import Recording
 

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ...model.augmented import AugmentedModel
-from ...model.base import model_from_params
+from ...model.factory import model_from_params
 from ...model.params import ArmParams
 from ...recordings import Recording
 from ..effects import EFFECTS, Block, Parameter
