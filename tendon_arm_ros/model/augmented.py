@@ -231,6 +231,7 @@ class AugmentedModel:
         # a tendon whose corrected reading is below zero is slack (False: the smooth,
         # unclipped model, for the doctor's interval of a load-cell bias, see there)
         self.clip_slack = True
+        self.unsolved_: list[tuple[int, str]] = []  # displacement samples (D1) left unsolved
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray) -> np.ndarray:
@@ -301,13 +302,19 @@ class AugmentedModel:
         """Tensions for a displacement-driven arm (``model/displacement.py``, (D1)),
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
-        Jacobian of the path lengths as the (quasi-Newton) matrix."""
+        Jacobian of the path lengths as the (quasi-Newton) matrix.  Never raises on a
+        sample (``solve_d1``): one it cannot solve keeps its best iterate and is listed
+        in ``unsolved_`` as (row, reason)."""
         from .displacement import (
             QuadraticPaths,
             actuation_of,
             check_displacements,
-            solve_tensions,
+            solve_d1,
         )
+
+        def solved(sol) -> np.ndarray:
+            self.unsolved_ = sol.failures()
+            return sol.tensions
 
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
@@ -331,12 +338,12 @@ class AugmentedModel:
             start = warm["t"]
         if not self.values.active - {"load_cell_bias", "load_cell_gain", "backlash"}:
             # no effect changes the mechanics (load-cell effects do not apply to servos)
-            t = solve_tensions(arm, q, initial=start)
+            t = solved(solve_d1(arm, q, initial=start))
         else:
             # the constant-curvature arm nearest to this model, for the Newton matrix
             cc = arm.replace(variant="consistent",
                              plane_offsets=arm.plane_offsets + self.values.plane_offset)
-            t = solve_tensions(cc, q) if start is None else start
+            t = solved(solve_d1(cc, q)) if start is None else start
             paths = QuadraticPaths(cc)
             ends = [np.array([1.0])] * arm.n_sections
             streaming = self._streaming
@@ -352,8 +359,8 @@ class AugmentedModel:
 
             # tight: fits difference this model numerically, and a loose solve would
             # turn their derivatives into noise
-            t = solve_tensions(arm, q, lengths=lengths, length_jacobian=paths.jacobian,
-                               initial=t, tolerance=1e-9, max_iterations=60, strict=False)
+            t = solved(solve_d1(arm, q, lengths=lengths, length_jacobian=paths.jacobian,
+                                initial=t, tolerance=1e-9, max_iterations=60))
         if warm is not None:
             warm.update(q=q.copy(), t=t)
         return t

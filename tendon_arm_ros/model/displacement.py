@@ -15,13 +15,28 @@ Through a constant-curvature section ``k`` of arc length ``s_k`` (eq. (6), so
 axial compression is included) and bending angle ``phi_k`` in the plane
 ``theta_k``, a tendon at radius ``r`` and angle ``a`` has the path length
 ``s_k - r phi_k cos(theta_k - a)``; ``l`` sums that over the sections the
-tendon crosses.  Because the shape depends on the tensions, (D1) is solved for
-all nine tensions together, per sample, by Newton's method on
-``F(t) = t - max(0, h(t))`` with the exact Jacobian
-``I - diag(h > 0) k dl/dt`` (``dl/dt`` by complex step, exact to rounding):
-a slack tendon contributes the identity row (its tension is pinned at zero and
-does not depend on the others).  With ``slack_smoothing: w > 0`` the kink is
-replaced by ``w log(1 + exp(h / w))`` and the Jacobian by its sigmoid.
+tendon crosses.
+
+Because the shape depends on the tensions, (D1) is solved for all nine tensions
+together, per sample (:func:`solve_d1`).  With ``G(t) = t - h(t)`` and
+``h = t0 + k (q - l0 + l(t))``, (D1) is the complementarity problem ``t >= 0``,
+``G(t) >= 0``, ``t G(t) = 0`` (a tendon is taut, ``G = 0``, or slack, ``t = 0``),
+i.e. ``Phi(t) = 0`` with the Fischer-Burmeister function
+``Phi_i = sqrt(t_i^2 + G_i^2) - t_i - G_i``.  Semismooth Newton on ``Phi`` with an
+Armijo line search on ``psi = |Phi|^2 / 2``, which is continuously differentiable
+(steepest descent where a Newton step does not descend), converges from any start
+to a stationary point of ``psi``.  ``dG/dt = I + k C`` with ``C = -dl/dt`` the arm's
+compliance as the tendons see it (closed form, :class:`QuadraticPaths`: ``l`` is
+quadratic in ``t`` for both variants); the symmetric part of ``C`` is positive
+semidefinite (exactly at the straight arm of the ``consistent`` variant, a sum of
+Gram matrices; checked at every solution of ``bench/tension_solve.py``'s sweep), so
+``dG/dt`` is a P-matrix: the stationary point is the unique solution, and near it
+the steps are Newton's on the taut set (quadratic, the active set found exactly).
+With ``slack_smoothing: w > 0`` the kink is replaced by ``w log(1 + exp(h / w))``:
+``Phi = t - w log(1 + exp(h / w))``, damped Newton on the same merit.  A sample it
+cannot solve (a non-finite displacement, no convergence, a solution with an arc
+length or a path length <= 0) is reported, not raised (:class:`TensionSolution`);
+:func:`solve_tensions` raises for it.
 
 For positive tensions (D1) inverts in closed form:
 ``q = (t - t0) / k + l0 - l(t)`` (:func:`displacements_for`), which is how IK
@@ -38,8 +53,9 @@ The block::
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -50,8 +66,12 @@ from .params import TENDONS_PER_SECTION, ArmParams, ArmParamsError, check_keys
 MODES = ("tension", "displacement")
 _KEYS = {"mode", "series_stiffness", "pretension", "slack_smoothing"}
 _COMPLEX_STEP = 1e-30
-NEWTON_TOLERANCE = 1e-9  # N, largest tension change at which Newton stops
-NEWTON_ITERATIONS = 60
+NEWTON_TOLERANCE = 1e-9  # N: the solve stops where |t - max(0, h(t))| <= this, (D1)
+SOLVE_ITERATIONS = 100
+LINE_SEARCH_HALVINGS = 40
+_ARMIJO = 1e-4  # sufficient decrease of the merit, a fraction of the predicted one
+_DESCENT = 1e-10  # a Newton step must descend at least this much (times |d|^2.1)
+_FB_DIAGONAL = 1.0 / np.sqrt(2.0)
 
 
 class DisplacementError(ValueError):
@@ -181,20 +201,27 @@ def rest_path_lengths(arm: ArmParams) -> np.ndarray:
 
 
 class QuadraticPaths:
-    """Path lengths and their exact Jacobian in closed form for the ``consistent``
-    variant, where they are quadratic in the tensions: in section k the moment is
-    ``m_k = sum_j t_j d_kj`` (every tendon crossing k, at its offset ``d_kj`` in the
-    frame of k, eqs. (13)-(14)), so ``phi_k cos(theta_k - a_q) r_q = s_k (d_kq . m_k) / B_k``
-    and ``l_q = sum_k C_kq (L_k - S_k . t) (1 - A_kq . t)`` with ``A_kq = d_kq d_k^T / B_k``
-    (symmetric: the compliance of a conservative arm).  A few einsums per call."""
+    """Path lengths and their exact Jacobian in closed form; both variants make them
+    quadratic in the tensions.  In section k the moment is ``m_k = sum_j t_j d_kj``
+    (every tendon crossing k, at its offset ``d_kj`` in the frame of k, eqs. (13)-(14)).
+    ``consistent``: ``phi_k cos(theta_k - a_q) r_q = s_k (d_kq . m_k) / B_k``, so
+    ``l_q = sum_k C_kq (L_k - S_k . t) (1 - A_kq . t)`` with ``A_kq = d_kq d_k^T / B_k``
+    (symmetric: the compliance of a conservative arm).  ``paper`` (eq. (12): the distal
+    term ``B_N Phi_N`` unscaled): each tendon's moment is weighted by the arc length of
+    the section it ends in, ``s_o(j)``, so ``l_q = sum_k C_kq (s_k - sum_j A_kqj s_o(j) t_j)``.
+    A few einsums per call."""
 
     def __init__(self, arm: ArmParams) -> None:
         crosses, offsets = _routing(arm)
+        self.paper = arm.variant == "paper"
         self.C = crosses  # (n, 3n)
         self.S = crosses / (3.0 * arm.axial_stiffness)[:, None]  # eq. (6) with 3K
         self.L = arm.lengths.copy()
         self.A = np.einsum("kqc,kjc->kqj", offsets, offsets) \
             / arm.effective_bending_stiffness[:, None, None]
+        self.owner = np.repeat(np.arange(arm.n_sections), TENDONS_PER_SECTION)
+        self.P = np.einsum("kq,kqj->qj", crosses, self.A)  # paper: sum over the sections
+        self.axial = crosses.T @ self.S  # (3n, 3n): d (sum_k C_kq s_k) / dt = -axial
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.L - t @ self.S.T  # (M, n)
@@ -202,17 +229,24 @@ class QuadraticPaths:
         return s, a
 
     def lengths(self, t: np.ndarray) -> np.ndarray:
+        if self.paper:
+            s = self.L - t @ self.S.T
+            return s @ self.C - (t * s[:, self.owner]) @ self.P.T
         s, a = self._parts(t)
         return np.einsum("mk,mkq,kq->mq", s, 1.0 - a, self.C)
 
     def jacobian(self, t: np.ndarray) -> np.ndarray:
+        if self.paper:
+            s = self.L - t @ self.S.T
+            return (-self.axial[None] - self.P[None] * s[:, self.owner][:, None, :]
+                    + (self.P[None] * t[:, None, :]) @ self.S[self.owner])
         s, a = self._parts(t)
         return (-np.einsum("kq,kj,mkq->mqj", self.C, self.S, 1.0 - a)
                 - np.einsum("kq,mk,kqj->mqj", self.C, s, self.A))
 
 
 def _fast_paths(arm: ArmParams) -> QuadraticPaths | None:
-    return QuadraticPaths(arm) if arm.variant == "consistent" else None
+    return QuadraticPaths(arm) if arm.variant in ("consistent", "paper") else None
 
 
 def path_lengths(arm: ArmParams, tensions: np.ndarray, variant: str | None = None
@@ -254,24 +288,76 @@ LengthFn = Callable[[np.ndarray], np.ndarray]
 JacobianFn = Callable[[np.ndarray], np.ndarray]
 
 
-def solve_tensions(arm: ArmParams, displacements: Any, *,
-                   lengths: LengthFn | None = None, length_jacobian: JacobianFn | None = None,
-                   initial: np.ndarray | None = None, tolerance: float = NEWTON_TOLERANCE,
-                   max_iterations: int = NEWTON_ITERATIONS, strict: bool = True
-                   ) -> np.ndarray:
-    """Tensions (M, 3n) that satisfy (D1) for displacements (M, 3n) (module docstring).
+@dataclass(frozen=True)
+class TensionSolution:
+    """Per-sample result of :func:`solve_d1`."""
+
+    tensions: np.ndarray  # (M, 3n) N; where not solved the best iterate (NaN: input not finite)
+    solved: np.ndarray  # (M,) bool: (D1) holds to the tolerance and the shape is physical
+    residual: np.ndarray  # (M,) N: max_i |t_i - max(0, h_i(t))|, the residual of (D1)
+    iterations: np.ndarray  # (M,) int
+    reasons: dict[int, str] = field(default_factory=dict)  # row -> why it was not solved
+
+    @property
+    def n_unsolved(self) -> int:
+        return int(np.count_nonzero(~self.solved))
+
+    def failures(self) -> list[tuple[int, str]]:
+        return sorted(self.reasons.items())
+
+
+def _fischer_burmeister(a: np.ndarray, b: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``phi(a, b) = sqrt(a^2 + b^2) - a - b`` (zero iff a >= 0, b >= 0, a b = 0) and its
+    partial derivatives; at (0, 0) the element (1/sqrt 2 - 1, 1/sqrt 2 - 1) of the
+    generalised gradient."""
+    r = np.hypot(a, b)
+    both = (a > 0) & (b > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # both positive: the same value without the cancellation of r - a - b
+        phi = np.where(both, -2.0 * a * b / np.where(both, r + a + b, 1.0), r - a - b)
+        safe = r > 0
+        rr = np.where(safe, r, 1.0)
+        da = np.where(safe, a / rr, _FB_DIAGONAL) - 1.0
+        db = np.where(safe, b / rr, _FB_DIAGONAL) - 1.0
+    return phi, da, db
+
+
+def _start(base: np.ndarray, k: np.ndarray, l0: np.ndarray, width: float) -> np.ndarray:
+    # the straight arm's path lengths: (D1) with l = l0
+    return _slack(base + k * l0, width)[0]
+
+
+def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = None,
+             length_jacobian: JacobianFn | None = None, initial: np.ndarray | None = None,
+             tolerance: float = NEWTON_TOLERANCE, max_iterations: int = SOLVE_ITERATIONS
+             ) -> TensionSolution:
+    """Tensions (M, 3n) that satisfy (D1) for displacements (M, 3n), sample by sample,
+    never raising on a sample (module docstring, "the solve").
+
+    With ``slack_smoothing: 0`` (D1) is the complementarity problem ``t >= 0``,
+    ``G(t) = t - h(t) >= 0``, ``t G = 0``, written as ``Phi(t) = FB(t, G(t)) = 0`` with
+    the Fischer-Burmeister function; with ``w > 0`` it is the smooth equation
+    ``Phi(t) = t - w log(1 + exp(h / w)) = 0``.  Semismooth Newton on ``Phi`` with an
+    Armijo line search on the merit ``psi = |Phi|^2 / 2`` (continuously differentiable;
+    the steepest descent ``-H^T Phi`` where the Newton step does not descend).
 
     ``lengths``/``length_jacobian`` default to the constant-curvature path lengths and
-    their exact Jacobian; a model with more physics passes its own path lengths (and
-    may pass the constant-curvature Jacobian as a quasi-Newton matrix).  Steps are
-    halved where they would not lower ``|F|`` (kinks of the slack switch).  A sample
-    that does not converge raises :class:`DisplacementError`, or with ``strict=False``
-    keeps its last iterate (a fit then sees a large residual, not a crash)."""
+    their exact Jacobian; a model with more physics passes its own path lengths (then
+    always evaluated on the whole batch, in order, since they may carry history) and
+    may pass the constant-curvature Jacobian as a quasi-Newton matrix.  A sample with a
+    non-finite displacement, one not solved in ``max_iterations`` steps, and one whose
+    solution is not a physical shape (an arc length of eq. (6) or a path length <= 0)
+    is reported in ``reasons`` and has ``solved = False``."""
     act = actuation_of(arm)
     if not act.displacement:
         raise DisplacementError(f"{arm.source}: the arm is tension-driven (no actuation "
                                 "block with mode: displacement)")
-    q = check_displacements(arm, displacements)
+    q_in = _displacement_rows(arm, displacements)
+    M, nt = q_in.shape
+    finite = np.all(np.isfinite(q_in), axis=1)
+    q = np.where(finite[:, None], q_in, 0.0)  # placeholders: reported, not solved
+    separable = lengths is None
     fast = _fast_paths(arm)
     if lengths is None:
         lengths = fast.lengths if fast else (lambda t: path_lengths(arm, t))
@@ -279,44 +365,187 @@ def solve_tensions(arm: ArmParams, displacements: Any, *,
         length_jacobian = fast.jacobian if fast else (lambda t: path_length_jacobian(arm, t))
     k, t0, l0 = act.series_stiffness, act.pretension, rest_path_lengths(arm)
     width = act.slack_smoothing
-    M, nt = q.shape
     base = t0 + k * (q - l0)  # h(t) = base + k l(t)
 
-    def residual(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        h = base + k * lengths(t)
-        g, dg = _slack(h, width)
-        return t - g, dg
+    t = _start(base, k, l0, width)
+    if initial is not None:
+        given = np.asarray(initial, dtype=float).reshape(M, nt)
+        ok = np.all(np.isfinite(given), axis=1)
+        t[ok] = given[ok]
 
-    if initial is None:
-        # the straight arm's path lengths: a start that is never far (bending gives
-        # back at most r phi per section)
-        t = _slack(base + k * l0, width)[0]
-    else:
-        t = np.maximum(np.asarray(initial, dtype=float).reshape(M, nt), 0.0)
-    F, dg = residual(t)
+    def h_of(tt: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """h (len(rows), nt) at the tensions ``tt`` of ``rows`` (the others as in ``t``)."""
+        if separable:
+            return base[rows] + k * lengths(tt)
+        full = t.copy()
+        full[rows] = tt
+        return (base + k * lengths(full))[rows]
+
+    def merit(tt: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Phi, psi and the (D1) residual max |t - max(0, h)|."""
+        if width > 0:
+            phi = tt - _slack(h, width)[0]
+            res = np.max(np.abs(phi), axis=1)
+        else:
+            phi = _fischer_burmeister(tt, tt - h)[0]
+            res = np.max(np.abs(tt - np.maximum(h, 0.0)), axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            psi = 0.5 * np.sum(phi * phi, axis=1)
+        return phi, np.where(np.isfinite(psi), psi, np.inf), np.where(np.isfinite(res), res,
+                                                                    np.inf)
+
+    every = np.arange(M)
+    h = h_of(t[every], every) if separable else h_of(t, every)
+    phi, psi, res = merit(t, h)
+    # iterate below the tolerance, to where rounding in h = base + k l sets the floor: the
+    # last steps are Newton's (quadratic), so this costs about one step
+    floor = 64.0 * np.finfo(float).eps * np.max(np.abs(base) + k * np.abs(l0), axis=1)
+    target = np.clip(floor, 1e-3 * tolerance, tolerance)
+    iterations = np.zeros(M, dtype=int)
+    converged = finite & (res <= target)
+    gradient_next = np.zeros(M, dtype=bool)  # the Newton step failed: steepest descent once
+    stalled = np.zeros(M, dtype=bool)
     eye = np.eye(nt)
     for _ in range(max_iterations):
-        Jf = eye[None] - (dg * k)[:, :, None] * length_jacobian(t)
-        step = np.linalg.solve(Jf, F[..., None])[..., 0]
-        alpha = np.ones(M)
-        norm0 = np.linalg.norm(F, axis=1)
-        for _ in range(12):
-            t_new = np.maximum(t - alpha[:, None] * step, 0.0)
-            F_new, dg_new = residual(t_new)
-            worse = np.linalg.norm(F_new, axis=1) > norm0 * (1.0 - 1e-4 * alpha) + 1e-12
-            if not worse.any():
+        rows = np.flatnonzero(finite & ~converged & ~stalled)
+        if rows.size == 0:
+            break
+        iterations[rows] += 1
+        tr, hr, phir = t[rows], h[rows], phi[rows]
+        Lt = length_jacobian(tr)
+        if width > 0:
+            dg = _slack(hr, width)[1]
+            H = eye[None] - (dg * k)[:, :, None] * Lt
+        else:
+            _, da, db = _fischer_burmeister(tr, tr - hr)
+            H = (da + db)[:, :, None] * eye[None] - (db * k)[:, :, None] * Lt
+        grad = np.einsum("mji,mj->mi", H, phir)  # grad psi = H^T Phi
+        step = _newton_steps(H, -phir)
+        slope = np.einsum("mi,mi->m", grad, step)
+        norm = np.linalg.norm(step, axis=1)
+        descent = np.isfinite(slope) & (slope <= -_DESCENT * norm ** 2.1) \
+            & ~gradient_next[rows]
+        step = np.where(descent[:, None], step, -grad)
+        slope = np.where(descent, slope, -np.sum(grad * grad, axis=1))
+        gradient_next[rows] = False
+        alpha = np.ones(rows.size)
+        pending = np.ones(rows.size, dtype=bool)
+        for _ in range(LINE_SEARCH_HALVINGS):
+            idx = np.flatnonzero(pending)
+            trial = tr[idx] + alpha[idx, None] * step[idx]
+            h_new = h_of(trial, rows[idx])
+            phi_new, psi_new, res_new = merit(trial, h_new)
+            ok = psi_new <= psi[rows[idx]] + _ARMIJO * alpha[idx] * slope[idx]
+            acc = rows[idx[ok]]
+            t[acc], h[acc], phi[acc], psi[acc], res[acc] = (trial[ok], h_new[ok], phi_new[ok],
+                                                            psi_new[ok], res_new[ok])
+            pending[idx[ok]] = False
+            if not pending.any():
                 break
-            alpha = np.where(worse, 0.5 * alpha, alpha)
-        change = np.max(np.abs(t_new - t), axis=1)
-        t, F, dg = t_new, F_new, dg_new
-        if np.all((change < tolerance) | (np.max(np.abs(F), axis=1) < tolerance)):
-            return t
-    worst = int(np.argmax(np.max(np.abs(F), axis=1)))
-    if strict and np.max(np.abs(F[worst])) > 1e3 * tolerance:
-        raise DisplacementError(
-            f"{arm.source}: tensions for displacements {q[worst].tolist()} did not converge "
-            f"in {max_iterations} Newton steps (|F| = {np.max(np.abs(F[worst])):.3g} N)")
+            alpha[pending] *= 0.5
+        failed = rows[pending]
+        # no decrease along the Newton step: try steepest descent; along that too: stalled
+        gradient_next[failed[descent[pending]]] = True
+        stalled[failed[~descent[pending]]] = True
+        converged |= finite & (res <= target)
+
+    # The answer has t >= 0 (the kinematics refuse less) and a slack tendon at exactly 0.
+    # Clipping moves the others by up to k |dl/dt| times what it removes (hundreds of
+    # times on a soft arm behind stiff springs), so one Newton step on (D1) with the
+    # solution's switch follows it, kept where it lowers the residual.
+    rows = np.flatnonzero(finite)
+    tc = np.maximum(t[rows], 0.0)
+    t[rows] = tc
+    hc = h_of(tc, rows)
+    g, dg = _slack(hc, width)
+    res_c = np.max(np.abs(tc - g), axis=1)
+    J = eye[None] - (dg * k)[:, :, None] * length_jacobian(tc)
+    tn = np.maximum(tc - _newton_steps(J, tc - g), 0.0)
+    tn = np.where(np.isfinite(tn), tn, tc)
+    hn = h_of(tn, rows)
+    res_n = np.max(np.abs(tn - _slack(hn, width)[0]), axis=1)
+    better = res_n < res_c
+    t[rows] = np.where(better[:, None], tn, tc)
+    h[rows] = np.where(better[:, None], hn, hc)
+    res[rows] = np.where(better, res_n, res_c)
+    converged = finite & (res <= tolerance)
+
+    reasons: dict[int, str] = {}
+    for row in np.flatnonzero(~finite):
+        col = int(np.flatnonzero(~np.isfinite(q_in[row]))[0])
+        reasons[int(row)] = f"displacement {arm.joint_names[col]} is not finite"
+    for row in np.flatnonzero(finite & ~converged):
+        how = "the line search stalled" if stalled[row] else \
+            f"not converged in {max_iterations} steps"
+        reasons[int(row)] = f"{how} (|F| = {res[row]:.3g} N)"
+    # (h - base) / k is the path length at the answer
+    s_arc = kin.arc_lengths(arm, t.reshape(M, arm.n_sections, TENDONS_PER_SECTION))
+    with np.errstate(invalid="ignore"):
+        physical = np.all(s_arc > 0, axis=1) & np.all((h - base) / k > 0, axis=1)
+    for row in np.flatnonzero(converged & ~physical):
+        reasons[int(row)] = ("no physical solution: (D1) holds only with an arc length "
+                             "(eq. (6)) or a tendon path length <= 0")
+    solved = converged & physical
+    t[~finite] = np.nan
+    return TensionSolution(tensions=t, solved=solved, residual=np.where(finite, res, np.nan),
+                           iterations=iterations, reasons=reasons)
+
+
+def _newton_steps(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve ``H d = rhs`` per sample; NaN where ``H`` is singular."""
+    try:
+        return np.linalg.solve(H, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full_like(rhs, np.nan)
+        for m in range(H.shape[0]):
+            with contextlib.suppress(np.linalg.LinAlgError):
+                out[m] = np.linalg.solve(H[m], rhs[m])
+        return out
+
+
+def _displacement_rows(arm: ArmParams, displacements: Any) -> np.ndarray:
+    """(M, 3n) float displacements, shape checked (not finiteness)."""
+    q = np.asarray(displacements)
+    if not np.issubdtype(q.dtype, np.number):
+        raise DisplacementError(f"displacements must be numbers, got dtype {q.dtype}")
+    nt = arm.n_tendons
+    if q.ndim == 1:
+        q = q.reshape(1, -1)
+    if q.ndim != 2 or q.shape[1] != nt:
+        raise DisplacementError(f"expected {nt} displacements per sample, got shape {q.shape}")
+    return q.astype(float, copy=False)
+
+
+def solve_tensions(arm: ArmParams, displacements: Any, *,
+                   lengths: LengthFn | None = None, length_jacobian: JacobianFn | None = None,
+                   initial: np.ndarray | None = None, tolerance: float = NEWTON_TOLERANCE,
+                   max_iterations: int = SOLVE_ITERATIONS, strict: bool = True
+                   ) -> np.ndarray:
+    """Tensions (M, 3n) that satisfy (D1) for displacements (M, 3n) (:func:`solve_d1`).
+
+    A non-finite displacement raises :class:`DisplacementError` naming the sample and
+    the tendon, and so does a sample that is not solved; with ``strict=False`` such
+    samples are NaN instead (the others are kept)."""
+    if strict:
+        check_displacements(arm, displacements)
+    sol = solve_d1(arm, displacements, lengths=lengths, length_jacobian=length_jacobian,
+                   initial=initial, tolerance=tolerance, max_iterations=max_iterations)
+    if strict and sol.n_unsolved:
+        raise unsolved_error(arm, displacements, sol)
+    t = sol.tensions.copy()
+    t[~sol.solved] = np.nan
     return t
+
+
+def unsolved_error(arm: ArmParams, displacements: Any, sol: TensionSolution
+                   ) -> DisplacementError:
+    """The error for the samples ``sol`` could not solve (the first named, all counted)."""
+    q = _displacement_rows(arm, displacements)
+    row, why = sol.failures()[0]
+    more = f" ({sol.n_unsolved} of {q.shape[0]} samples not solved)" \
+        if sol.n_unsolved > 1 else ""
+    return DisplacementError(f"{arm.source}: sample {row}: tensions for displacements "
+                             f"{q[row].tolist()} m: {why}{more}")
 
 
 def tension_sensitivity(arm: ArmParams, tensions: np.ndarray,
