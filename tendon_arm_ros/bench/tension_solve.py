@@ -178,14 +178,45 @@ def shared_displacements(data_dir: Path) -> np.ndarray:
                       for name in RECORDINGS])
 
 
+DATA_DIR = REPO.parent / "shared" / "data" / "real" / "opencr_mujoco_v4"
+
+
+def run(quick: bool = False) -> list:
+    """Bench rows: the solve on the v4 recordings against the previous solver, timed in
+    alternation, at the file's parameters and at the reproducer of issue 22."""
+    from ..model.params import load_arm
+    from .common import BenchRow, paired_median_times
+
+    if not (DATA_DIR / RECORDINGS[0]).is_file():
+        return []
+    q = shared_displacements(DATA_DIR)[::4 if quick else 1]
+    arm = load_arm(ARM_FILE)
+    stiff = arm.replace(actuation={**arm.actuation, "series_stiffness": 60000.0,
+                                   "pretension": 20.0})
+    cases = [("v4 arm file", arm), ("v4, k = 60000 N/m, t0 = 20 N", stiff)]
+    if not quick:
+        cases.insert(1, ("v4, paper variant", arm.replace(variant="paper")))
+    rows = []
+    for label, a in cases:
+        old_t, new_t = paired_median_times(lambda a=a: previous_newton(a, q),
+                                           lambda a=a: disp.solve_d1(a, q),
+                                           repeat=2 if quick else 10)
+        _, ok = previous_newton(a, q)
+        sol = disp.solve_d1(a, q)
+        rows.append(BenchRow(
+            SECTION, f"(D1) tensions, {q.shape[0]} samples of the v4 recordings, {label}",
+            new_t, "s", "previous solver (projected Newton)", old_t,
+            note=f"unsolved: {sol.n_unsolved} (previous: {int(np.count_nonzero(~ok))})"))
+    return rows
+
+
 def main() -> int:
     import argparse
 
     from ..model.params import load_arm
 
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data" / "real"
-                   / "opencr_mujoco_v4", help="the v4 recordings")
+    p.add_argument("--data", type=Path, default=DATA_DIR, help="the v4 recordings")
     p.add_argument("--every", type=int, default=1, help="use every N-th sample")
     args = p.parse_args()
     q = shared_displacements(args.data)[::args.every]

@@ -9,7 +9,7 @@ import sys
 
 # each section's modules, each with run(quick) -> rows; the ROS halves live in apps/
 SECTIONS = {
-    "model": ("tendon_arm_ros.bench.model",),
+    "model": ("tendon_arm_ros.bench.model", "tendon_arm_ros.bench.tension_solve"),
     "hardware": ("tendon_arm_ros.bench.hardware", "tendon_arm_ros.apps.bench_hardware"),
     "physics": ("tendon_arm_ros.bench.physics",),
     "nodes": ("tendon_arm_ros.apps.bench_nodes",),

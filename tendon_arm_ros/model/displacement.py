@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -478,13 +478,19 @@ def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = N
         how = "the line search stalled" if stalled[row] else \
             f"not converged in {max_iterations} steps"
         reasons[int(row)] = f"{how} (|F| = {res[row]:.3g} N)"
-    # (h - base) / k is the path length at the answer
     s_arc = kin.arc_lengths(arm, t.reshape(M, arm.n_sections, TENDONS_PER_SECTION))
     with np.errstate(invalid="ignore"):
-        physical = np.all(s_arc > 0, axis=1) & np.all((h - base) / k > 0, axis=1)
+        path = (h - base) / k  # the path lengths at the answer
+        physical = np.all(s_arc > 0, axis=1) & np.all(path > 0, axis=1)
     for row in np.flatnonzero(converged & ~physical):
-        reasons[int(row)] = ("no physical solution: (D1) holds only with an arc length "
-                             "(eq. (6)) or a tendon path length <= 0")
+        if np.any(s_arc[row] <= 0):
+            i = int(np.argmin(s_arc[row]))
+            what = f"section {i + 1}'s arc length (eq. (6)) {1e3 * s_arc[row, i]:.4g} mm"
+        else:
+            i = int(np.argmin(path[row]))
+            what = f"{arm.joint_names[i]}'s path length {1e3 * path[row, i]:.4g} mm"
+        reasons[int(row)] = (f"no physical solution: (D1) holds only with {what} "
+                             f"(tensions up to {np.max(t[row]):.4g} N)")
     solved = converged & physical
     t[~finite] = np.nan
     return TensionSolution(tensions=t, solved=solved, residual=np.where(finite, res, np.nan),
@@ -599,11 +605,16 @@ class DisplacementModel:
     ``backbone``, ``markers``, ``jacobian``), so calibration and the tools run it.
     """
 
-    def __init__(self, arm: ArmParams, inner: Any = None, warm_start: dict | None = None
-                 ) -> None:
+    def __init__(self, arm: ArmParams, inner: Any = None, warm_start: dict | None = None,
+                 *, strict: bool = True) -> None:
         """``warm_start``: a dict the model reads and updates with its last solution, so
         that fitting (the same displacements at nearby parameters, over and over)
-        starts Newton next to the answer; results agree to ``NEWTON_TOLERANCE``."""
+        starts next to the answer; results agree to ``NEWTON_TOLERANCE``.
+
+        ``strict``: a sample (D1) cannot be solved for (a non-finite displacement, no
+        physical solution) raises :class:`DisplacementError`; with ``strict=False`` its
+        tensions, poses and markers are NaN and ``unsolved_`` lists it as (row, reason)
+        (what a fit over a recording wants: the other samples are kept)."""
         from .base import ConstantCurvatureModel
 
         if not arm.displacement_driven:
@@ -614,40 +625,70 @@ class DisplacementModel:
         self.inner = inner if inner is not None else ConstantCurvatureModel(arm)
         self._mechanics = tension_arm(arm)
         self._warm = warm_start
+        self.strict = strict
+        self.unsolved_: list[tuple[int, str]] = []
 
     def tensions(self, displacements: Any) -> np.ndarray:
-        q = check_displacements(self.arm, displacements)
+        """(M, 3n) tensions of (D1); NaN rows for unsolved samples (``strict=False``)."""
+        q = check_displacements(self.arm, displacements) if self.strict \
+            else _displacement_rows(self.arm, displacements)
         warm = self._warm
         initial = None
         if warm is not None and warm.get("q") is not None and warm["q"].shape == q.shape \
-                and np.array_equal(warm["q"], q):
+                and np.array_equal(warm["q"], q, equal_nan=True):
             initial = warm["t"]
-        t = solve_tensions(self.arm, q, initial=initial)
+        sol = solve_d1(self.arm, q, initial=initial)
+        self.unsolved_ = sol.failures()
+        if self.strict and sol.n_unsolved:
+            raise unsolved_error(self.arm, q, sol)
+        t = np.where(sol.solved[:, None], sol.tensions, np.nan)
         if warm is not None:
             warm.update(q=q.copy(), t=t)
         return t
 
+    def _solved(self, displacements: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The tensions of the solved samples (at least one row) and the solved mask."""
+        t = self.tensions(displacements)
+        ok = np.all(np.isfinite(t), axis=1)
+        return (t[ok] if ok.any() else np.zeros((1, t.shape[1]))), ok
+
+    @staticmethod
+    def _pad(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """Per-sample values of the solved samples, NaN for the others."""
+        if ok.all():
+            return x
+        full = np.full((ok.size, *x.shape[1:]), np.nan)
+        full[ok] = x[:int(ok.sum())]
+        return full
+
     def tip_pose(self, displacements: Any) -> kin.Pose:
-        return kin.forward_kinematics(self._mechanics, self.tensions(displacements))
+        t, ok = self._solved(displacements)
+        pose = kin.forward_kinematics(self._mechanics, t)
+        return kin.Pose(position=self._pad(pose.position, ok),
+                        rotation=self._pad(pose.rotation, ok))
 
     def backbone(self, displacements: Any, stations_per_section: int = 20,
                  stations: np.ndarray | None = None) -> kin.Backbone:
-        return kin.backbone(self._mechanics, self.tensions(displacements),
-                            stations_per_section=stations_per_section, stations=stations)
+        t, ok = self._solved(displacements)
+        bb = kin.backbone(self._mechanics, t, stations_per_section=stations_per_section,
+                          stations=stations)
+        return replace(bb, position=self._pad(bb.position, ok),
+                       rotation=self._pad(bb.rotation, ok), arc=self._pad(bb.arc, ok))
 
     def markers(self, displacements: Any, marker_stations: np.ndarray) -> np.ndarray:
         from .base import marker_positions_from_backbone
 
-        t = self.tensions(displacements)
-        return marker_positions_from_backbone(
+        t, ok = self._solved(displacements)
+        return self._pad(marker_positions_from_backbone(
             lambda tt, stations: kin.backbone(self._mechanics, tt, stations=stations), t,
-            marker_stations, self.arm)
+            marker_stations, self.arm), ok)
 
     def jacobian(self, displacements: Any, orientation: bool = False) -> np.ndarray:
         """Exact tip Jacobian (3|6, 3n) or (M, 3|6, 3n) with respect to displacements:
         the tension Jacobian times ``dt/dq``."""
         single = np.ndim(displacements) == 1
-        t = self.tensions(displacements)
+        t, ok = self._solved(displacements)
         Jt = kin.jacobian(self._mechanics, t, orientation=orientation)
-        J = Jt.reshape(t.shape[0], -1, self.arm.n_tendons) @ tension_sensitivity(self.arm, t)
+        J = self._pad(Jt.reshape(t.shape[0], -1, self.arm.n_tendons)
+                      @ tension_sensitivity(self.arm, t), ok)
         return J[0] if single else J
