@@ -69,6 +69,8 @@ _COMPLEX_STEP = 1e-30
 NEWTON_TOLERANCE = 1e-9  # N: the solve stops where |t - max(0, h(t))| <= this, (D1)
 SOLVE_ITERATIONS = 100
 LINE_SEARCH_HALVINGS = 40
+BATCH_HALVINGS = 8  # path lengths with a history: each halving is a whole-batch shape
+STRIKES = 3
 _ARMIJO = 1e-4  # sufficient decrease of the merit, a fraction of the predicted one
 _DESCENT = 1e-10  # a Newton step must descend at least this much (times |d|^2.1)
 _FB_DIAGONAL = 1.0 / np.sqrt(2.0)
@@ -333,7 +335,7 @@ def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = N
              tolerance: float = NEWTON_TOLERANCE, max_iterations: int = SOLVE_ITERATIONS
              ) -> TensionSolution:
     """Tensions (M, 3n) that satisfy (D1) for displacements (M, 3n), sample by sample,
-    never raising on a sample (module docstring, "the solve").
+    never raising on a sample (the method: the module docstring).
 
     With ``slack_smoothing: 0`` (D1) is the complementarity problem ``t >= 0``,
     ``G(t) = t - h(t) >= 0``, ``t G = 0``, written as ``Phi(t) = FB(t, G(t)) = 0`` with
@@ -405,9 +407,13 @@ def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = N
     converged = finite & (res <= target)
     gradient_next = np.zeros(M, dtype=bool)  # the Newton step failed: steepest descent once
     stalled = np.zeros(M, dtype=bool)
+    strikes = np.zeros(M, dtype=int)
     eye = np.eye(nt)
     for _ in range(max_iterations):
-        rows = np.flatnonzero(finite & ~converged & ~stalled)
+        # path lengths with a history (friction) couple the samples: every one is checked
+        # again after each step, since a neighbour's step moves it too
+        active = finite & ~stalled & ((res > target) if not separable else ~converged)
+        rows = np.flatnonzero(active)
         if rows.size == 0:
             break
         iterations[rows] += 1
@@ -425,6 +431,19 @@ def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = N
         norm = np.linalg.norm(step, axis=1)
         descent = np.isfinite(slope) & (slope <= -_DESCENT * norm ** 2.1) \
             & ~gradient_next[rows]
+        if not separable:
+            # a quasi-Newton matrix gives no true gradient to fall back on
+            step = np.where(np.isfinite(step), step, 0.0)
+            failed = _batch_line_search(t, rows, step, slope, psi,
+                                        lambda tt: base + k * lengths(tt), merit,
+                                        (h, phi, psi, res))
+            # a sample without decrease in STRIKES steps running is left where it is (a
+            # switch of its friction direction, say): it would only make every halving
+            # of the others' steps a whole-batch shape again
+            strikes[rows] = np.where(failed, strikes[rows] + 1, 0)
+            stalled |= strikes >= STRIKES
+            converged = finite & (res <= target)
+            continue
         step = np.where(descent[:, None], step, -grad)
         slope = np.where(descent, slope, -np.sum(grad * grad, axis=1))
         gradient_next[rows] = False
@@ -453,21 +472,26 @@ def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = N
     # Clipping moves the others by up to k |dl/dt| times what it removes (hundreds of
     # times on a soft arm behind stiff springs), so one Newton step on (D1) with the
     # solution's switch follows it, kept where it lowers the residual.
-    rows = np.flatnonzero(finite)
-    tc = np.maximum(t[rows], 0.0)
-    t[rows] = tc
-    hc = h_of(tc, rows)
-    g, dg = _slack(hc, width)
-    res_c = np.max(np.abs(tc - g), axis=1)
-    J = eye[None] - (dg * k)[:, :, None] * length_jacobian(tc)
-    tn = np.maximum(tc - _newton_steps(J, tc - g), 0.0)
-    tn = np.where(np.isfinite(tn), tn, tc)
-    hn = h_of(tn, rows)
-    res_n = np.max(np.abs(tn - _slack(hn, width)[0]), axis=1)
-    better = res_n < res_c
-    t[rows] = np.where(better[:, None], tn, tc)
-    h[rows] = np.where(better[:, None], hn, hc)
-    res[rows] = np.where(better, res_n, res_c)
+    rows = np.flatnonzero(finite & np.any(t < 0, axis=1))
+    if rows.size:
+        tc = np.maximum(t[rows], 0.0)
+        t[rows] = tc
+        hc = h_of(tc, rows)
+        g, dg = _slack(hc, width)
+        res_c = np.max(np.abs(tc - g), axis=1)
+        J = eye[None] - (dg * k)[:, :, None] * length_jacobian(tc)
+        tn = np.maximum(tc - _newton_steps(J, tc - g), 0.0)
+        tn = np.where(np.isfinite(tn), tn, tc)
+        hn = h_of(tn, rows)
+        res_n = np.max(np.abs(tn - _slack(hn, width)[0]), axis=1)
+        better = res_n < res_c
+        t[rows] = np.where(better[:, None], tn, tc)
+        if separable:
+            h[rows] = np.where(better[:, None], hn, hc)
+            res[rows] = np.where(better, res_n, res_c)
+        else:  # the whole batch at the answer, evaluated together
+            h[...] = base + k * lengths(t)
+            res[...] = np.max(np.abs(t - _slack(h, width)[0]), axis=1)
     converged = finite & (res <= tolerance)
 
     reasons: dict[int, str] = {}
@@ -495,6 +519,29 @@ def solve_d1(arm: ArmParams, displacements: Any, *, lengths: LengthFn | None = N
     t[~finite] = np.nan
     return TensionSolution(tensions=t, solved=solved, residual=np.where(finite, res, np.nan),
                            iterations=iterations, reasons=reasons)
+
+
+def _batch_line_search(t: np.ndarray, rows: np.ndarray, step: np.ndarray, slope: np.ndarray,
+                       psi0: np.ndarray, h_fn: Callable[[np.ndarray], np.ndarray],
+                       merit: Callable, state: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Backtracking for path lengths that couple the samples (a history): every trial
+    evaluates the whole batch, each sample at its own step length, so the state left
+    is one consistent evaluation; a sample without decrease after the last halving
+    takes that (small) step.  Updates ``t`` and ``state = (h, phi, psi, res)`` in place
+    and returns, per row of ``rows``, whether it found no decrease."""
+    alpha = np.ones(rows.size)
+    tr = t[rows].copy()
+    for _ in range(BATCH_HALVINGS):
+        t[rows] = tr + alpha[:, None] * step
+        h = h_fn(t)
+        phi, psi, res = merit(t, h)
+        worse = ~(psi[rows] <= psi0[rows] + _ARMIJO * alpha * slope)
+        if not worse.any():
+            break
+        alpha[worse] *= 0.5
+    for old, new in zip(state, (h, phi, psi, res), strict=True):
+        old[...] = new
+    return worse
 
 
 def _newton_steps(H: np.ndarray, rhs: np.ndarray) -> np.ndarray:
