@@ -44,6 +44,7 @@ def run_real_chain(args: argparse.Namespace) -> int:
         print(json.dumps(report.to_dict(), indent=2, default=str))
         return 0
     print(report.table())
+    print(report.samples_line())
     reg = report.registration
     print(f"registration (base -> measuring frame): translation "
           f"{[round(1e3 * v, 2) for v in reg['translation_m']]} mm, rotation "

@@ -154,6 +154,9 @@ class CalibrationResult:
     fit_seconds: float
     segments: dict[int, int] = field(default_factory=dict)
     source: str = ""
+    # samples not used, named: row (of the recording given), time_s, pattern, reason,
+    # stage ('start': set aside before the fit; 'fitted': the fitted model cannot use it)
+    unused_samples: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def train_rms(self) -> float:
@@ -187,6 +190,7 @@ class CalibrationResult:
             "correlation": {"names": [p.name for p in self.parameters],
                             "matrix": np.round(self.correlation, 6).tolist()},
             "n_bootstrap": self.n_bootstrap,
+            "unused_samples": list(self.unused_samples),
             "warnings": list(self.warnings),
             "initial_arm_source": self.initial_arm.source,
             "fitted_arm": self.arm.to_dict(),
@@ -389,6 +393,54 @@ def error_summary(model: ArmModel, rec: Recording) -> ErrorSummary:
                         median=float(np.sqrt(np.median(total))) if total.size else math.nan)
 
 
+def sample_label(rec: Recording, row: int) -> dict[str, Any]:
+    """Where a sample is: its row in ``rec``, its time and its pose group's label (the
+    pattern of a third-party recording) when the recording has them."""
+    out: dict[str, Any] = {"row": int(row), "time_s": float(rec.time[row])}
+    if rec.segment is not None:
+        gid = int(rec.segment[row])
+        labels = dict(re.findall(r"(\d+)=(.*?)(?= \d+=|$)", rec.metadata.get("groups", "")))
+        out["pattern"] = labels.get(str(gid), str(gid))
+    return out
+
+
+def unusable_samples(model: ArmModel, rec: Recording) -> list[dict[str, Any]]:
+    """The samples a model cannot use, each named (:func:`sample_label`) with the reason:
+    a non-finite input, a sample whose tensions the model could not solve for (a
+    displacement-driven arm, (D1); the model's ``unsolved_``), or another non-finite
+    prediction of a marker that was seen."""
+    inputs = rec.model_inputs(model.arm)
+    kind = "displacement" if inputs is rec.displacements else "tension"
+    bad_input = ~np.all(np.isfinite(inputs), axis=1)
+    reasons: dict[int, str] = {}
+    for row in np.flatnonzero(bad_input):
+        col = int(np.flatnonzero(~np.isfinite(inputs[row]))[0])
+        reasons[int(row)] = f"{kind} {model.arm.joint_names[col]} is not finite"
+    rows = np.flatnonzero(~bad_input)
+    if rows.size:
+        pred = model.markers(inputs[rows], rec.marker_stations)
+        for r, why in getattr(model, "unsolved_", []):
+            reasons.setdefault(int(rows[r]), why)
+        seen = rec.visible()[rows]
+        lost = np.any(seen & ~np.all(np.isfinite(pred), axis=2), axis=1)
+        for r in np.flatnonzero(lost):
+            reasons.setdefault(int(rows[r]), "the model's prediction is not finite")
+    return [{**sample_label(rec, row), "reason": why} for row, why in sorted(reasons.items())]
+
+
+def unused_summary(unused: Sequence[Mapping[str, Any]], total: int) -> str:
+    """``"2 of 810 samples not used (sample 12, t = 3.4 s, pattern x: reason; ...)"``."""
+    def one(u: Mapping[str, Any]) -> str:
+        where = f"sample {u['row']}, t = {u['time_s']:.3f} s"
+        if "pattern" in u:
+            where += f", pattern {u['pattern']!r}"
+        return f"{where}: {u['reason']}"
+
+    shown = "; ".join(one(u) for u in list(unused)[:3])
+    more = f"; and {len(unused) - 3} more" if len(unused) > 3 else ""
+    return f"{len(unused)} of {total} samples not used ({shown}{more})"
+
+
 def correlation_warnings(names: Sequence[str], corr: np.ndarray,
                          threshold: float = CORRELATION_WARNING) -> list[str]:
     """One warning per cluster of parameters linked by |correlation| >= threshold."""
@@ -480,7 +532,9 @@ class Calibrator:
             def model_factory(a: ArmParams, warm: dict = warm) -> ArmModel:
                 from ..model.displacement import DisplacementModel
 
-                return DisplacementModel(a, warm_start=warm)
+                # a sample (D1) cannot be solved for is a NaN prediction (a finite
+                # penalty in the residuals), not the end of the fit
+                return DisplacementModel(a, warm_start=warm, strict=False)
         self.model_factory = model_factory
         self.start_arm_ = split_sections(arm, self.segments)
         self.specs_ = _specs_for(self.start_arm_, parse_fit_spec(fit, arm.n_sections))
@@ -541,6 +595,17 @@ class Calibrator:
 
         t_start = time.perf_counter()
         rec = recording
+        # samples the start model cannot use (a non-finite input, tensions (D1) has no
+        # solution for) are set aside, named, before the fit: they would only add a
+        # constant penalty
+        unused = [{**u, "stage": "start"}
+                  for u in unusable_samples(self.model_factory(self.start_arm_), rec)]
+        if unused:
+            rec = rec.select(np.setdiff1d(np.arange(rec.n_samples), [u["row"] for u in unused]))
+            if rec.n_samples == 0:
+                raise CalibrationError(f"{recording.source}: no usable samples: "
+                                       + unused_summary(unused, recording.n_samples))
+        kept = np.setdiff1d(np.arange(recording.n_samples), [u["row"] for u in unused])
         seen_points = int(rec.visible().sum()) * 3
         p = len(self.specs_)
         if seen_points <= p:
@@ -652,6 +717,13 @@ class Calibrator:
         self.arm_ = arm_fit
         self.model_ = self.model_factory(arm_fit)
         self.marker_stations_ = rec.marker_stations.copy()
+        # and those the fitted model cannot use (rows of the recording as given)
+        for u in unusable_samples(self.model_, rec):
+            unused.append({**sample_label(recording, int(kept[u["row"]])),
+                           "reason": u["reason"], "stage": "fitted"})
+        if unused:
+            warnings.append(unused_summary(unused, recording.n_samples)
+                            + "; the errors are over the others")
         self.result_ = CalibrationResult(
             parameters=estimates,
             before=error_summary(self.model_factory(self.start_arm_), rec),
@@ -662,7 +734,7 @@ class Calibrator:
             n_groups=int(np.unique(groups).size), loss=self.loss, success=bool(sol.success),
             message=str(sol.message), nfev=int(sol.nfev), n_bootstrap=len(boot),
             fit_seconds=time.perf_counter() - t_start, segments=dict(self.segments),
-            source=rec.source)
+            source=rec.source, unused_samples=unused)
         return self
 
     def predict(self, tensions: np.ndarray, marker_stations: np.ndarray | None = None

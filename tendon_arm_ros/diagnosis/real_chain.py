@@ -36,12 +36,13 @@ from typing import Any
 
 import numpy as np
 
-from ..model.base import model_from_params
+from ..model.base import ArmModel, model_from_params
+from ..model.displacement import DisplacementModel
 from ..model.measurement import Measurement, measurement_block, parse_measurement, to_base_frame
 from ..model.params import ArmParams, load_arm
-from .calibrate import Calibrator
+from .calibrate import Calibrator, unusable_samples, unused_summary
 from .doctor import Doctor
-from .recordings import Recording
+from .recordings import Recording, RecordingError
 from .third_party import load_mapping, read_third_party
 
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
@@ -62,11 +63,25 @@ class ChainReport:
     registration: dict[str, Any] = field(default_factory=dict)
     timing_s: dict[str, float] = field(default_factory=dict)
     files: dict[str, str] = field(default_factory=dict)
+    # per recording: rows read, rows the reader skipped, samples not used (named)
+    samples: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"table": self.rows, "calibration": self.calibration,
+        return {"table": self.rows, "samples": self.samples, "calibration": self.calibration,
                 "diagnosis": self.diagnosis, "registration": self.registration,
                 "timing_s": self.timing_s, "files": self.files}
+
+    def samples_line(self) -> str:
+        """One line per recording: how many samples were read, skipped and not used."""
+        parts = []
+        for name, s in self.samples.items():
+            text = f"{name}: {s['used']} of {s['read'] + s['skipped_reading']} rows used"
+            if s["skipped_reading"]:
+                text += f"; {s['reader']}"
+            if s["not_used"]:
+                text += "; " + unused_summary(s["not_used"], s["read"])
+            parts.append(text)
+        return "samples: " + " | ".join(parts)
 
     def table(self) -> str:
         lines = ["| model | val RMSE, mean offset removed (mm) | val RMS, own registration (mm) |",
@@ -95,8 +110,32 @@ def plain_rms(measured: np.ndarray, predicted: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(d ** 2, axis=1)))) if d.size else math.nan
 
 
+def chain_model(arm: ArmParams) -> ArmModel:
+    """The arm's model; for a displacement-driven arm one that gives NaN for a sample
+    (D1) cannot be solved for instead of raising (the chain counts such samples)."""
+    if arm.displacement_driven and not arm.effects:
+        return DisplacementModel(arm, strict=False)
+    return model_from_params(arm)
+
+
 def predict(arm: ArmParams, rec: Recording) -> np.ndarray:
-    return model_from_params(arm).markers(rec.model_inputs(arm), rec.marker_stations)
+    """Marker predictions (T, K, 3); NaN for a sample the model could not solve."""
+    model = chain_model(arm)
+    pred = model.markers(rec.model_inputs(arm), rec.marker_stations)
+    for row, _why in getattr(model, "unsolved_", []):
+        pred[row] = np.nan  # the augmented model keeps its best iterate there
+    return pred
+
+
+def usable(arm: ArmParams, rec: Recording, stage: str) -> tuple[Recording, list[dict[str, Any]]]:
+    """The samples of ``rec`` the arm's model can use, and the others, named (row of
+    ``rec``, time, pattern, reason) with ``stage``."""
+    unused = unusable_samples(chain_model(arm), rec)
+    if not unused:
+        return rec, []
+    drop = [u["row"] for u in unused]
+    return (rec.select(np.setdiff1d(np.arange(rec.n_samples), drop)),
+            [{**u, "stage": stage} for u in unused])
 
 
 def center_registration(arm: ArmParams, rec: Recording) -> ArmParams:
@@ -125,7 +164,7 @@ def with_model_tensions(arm: ArmParams, rec: Recording) -> Recording:
     """The recording with ``tensions`` filled by the model's solution of (D1)
     (docs/real_data.md: a displacement-driven robot has no load cells)."""
     out = rec.select(np.arange(rec.n_samples))
-    out.tensions = model_from_params(arm).tensions(rec.displacements)
+    out.tensions = DisplacementModel(arm).tensions(rec.displacements)  # screened: all solve
     out.metadata["tensions"] = f"solved by the calibrated model of {Path(arm.source).name}"
     return out
 
@@ -156,8 +195,10 @@ def concatenate(first: Recording, second: Recording) -> tuple[Recording, np.ndar
 
 def _row(name: str, arm: ArmParams, val: Recording) -> dict[str, Any]:
     pred = predict(arm, val)
+    missing = np.any(val.visible() & ~np.all(np.isfinite(pred), axis=2), axis=1)
     return {"model": name, "val_rmse_offset_free_mm": 1e3 * offset_free_rmse(val.markers, pred),
-            "val_rms_registered_mm": 1e3 * plain_rms(val.markers, pred)}
+            "val_rms_registered_mm": 1e3 * plain_rms(val.markers, pred),
+            "val_samples_scored": int(val.n_samples - missing.sum())}
 
 
 def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[str],
@@ -173,9 +214,23 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     report = ChainReport()
     t0 = time.perf_counter()
     mapping = load_mapping(mapping_path)
-    train = read_third_party(train_path, mapping)
-    val = read_third_party(val_path, mapping)
-    nominal = center_registration(load_arm(arm_path), train)
+    recs = {"train": read_third_party(train_path, mapping),
+            "val": read_third_party(val_path, mapping)}
+    nominal = center_registration(load_arm(arm_path), recs["train"])
+    # a sample the nominal model cannot use (a non-finite input, no solution of (D1)) is
+    # set aside, named, and the chain goes on with the others
+    for name, rec in recs.items():
+        recs[name], unused = usable(nominal, rec, "nominal arm")
+        report.samples[name] = {"file": str(rec.source), "read": rec.n_samples,
+                                "skipped_reading": rec.skipped.total,
+                                "reader": rec.skipped.summary(), "not_used": unused,
+                                "used": recs[name].n_samples}
+        if recs[name].n_samples == 0:
+            raise RecordingError(f"{rec.source}: no usable samples: "
+                                 + unused_summary(unused, rec.n_samples))
+    train, val = recs["train"], recs["val"]
+    if any(s["not_used"] or s["skipped_reading"] for s in report.samples.values()):
+        say(report.samples_line())
     report.timing_s["read"] = time.perf_counter() - t0
     report.rows.append(_row("nominal arm file", nominal, val))
     say(f"nominal: val {report.rows[-1]['val_rmse_offset_free_mm']:.2f} mm")
@@ -188,6 +243,23 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     cal = Calibrator(nominal, fit, n_folds=0, max_nfev=60).fit(fit_rec)
     calibrated = cal.arm_
     report.timing_s["calibrate"] = time.perf_counter() - t1
+    # and the samples the calibrated model cannot use (the table then compares every
+    # model on the same samples of val)
+    for name, rec in (("train", train), ("val", val)):
+        kept, unused = usable(calibrated, rec, "calibrated arm")
+        if unused:
+            # rows of the recording as read: after the first screen they are shifted
+            earlier = list(report.samples[name]["not_used"])
+            report.samples[name]["not_used"].extend(
+                [{**u, "row": _row_as_read(earlier, u["row"])} for u in unused])
+            report.samples[name]["used"] = kept.n_samples
+            if name == "val":
+                val = kept
+                report.rows[0] = _row("nominal arm file", nominal, val)
+            else:
+                train = kept
+        if kept.n_samples == 0:
+            raise RecordingError(f"{rec.source}: no sample is usable with the calibrated arm")
     report.rows.append(_row("after calibration", calibrated, val))
     say(f"calibrated: val {report.rows[-1]['val_rmse_offset_free_mm']:.2f} mm "
         f"({report.timing_s['calibrate']:.1f} s)")
@@ -231,6 +303,10 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
         f" mm ({report.timing_s['diagnose']:.1f} s)")
     report.diagnosis = {**diag.to_dict(), "file": str(diag_path)}
     report.timing_s["total"] = time.perf_counter() - t0
+    for s in report.samples.values():
+        s["not_used"].sort(key=lambda u: u["row"])
+        s["summary"] = (unused_summary(s["not_used"], s["read"]) if s["not_used"]
+                        else f"all {s['read']} samples used")
     report.files = {"calibrated_arm": str(cal_path), "diagnosed_arm": str(diag_path)}
     if figures:
         report.files.update(_figures(out, val, {r["model"]: a for r, a in
@@ -239,6 +315,14 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     (out / "report.json").write_text(json.dumps(report.to_dict(), indent=2, default=_json))
     report.files["report"] = str(out / "report.json")
     return report
+
+
+def _row_as_read(earlier: list[dict[str, Any]], row: int) -> int:
+    """The row in the recording as read of ``row`` in it with ``earlier``'s rows removed."""
+    for r in sorted(u["row"] for u in earlier):
+        if r <= row:
+            row += 1
+    return row
 
 
 def _json(obj: Any) -> Any:
