@@ -85,9 +85,12 @@ def test_path_length_matches_the_geometric_tendon_path(arm):
 
 def test_quadratic_paths_equal_the_complex_step_ones(arm):
     t = np.abs(np.random.default_rng(3).normal(0.0, 8.0, (20, 9)))
+    for a in (arm, arm.replace(variant="paper")):  # closed form for both variants
+        fast = disp.QuadraticPaths(a)
+        np.testing.assert_allclose(fast.lengths(t), disp.path_lengths(a, t), atol=1e-15)
+        np.testing.assert_allclose(fast.jacobian(t), disp.path_length_jacobian(a, t),
+                                   atol=1e-15)
     fast = disp.QuadraticPaths(arm)
-    np.testing.assert_allclose(fast.lengths(t), disp.path_lengths(arm, t), atol=1e-15)
-    np.testing.assert_allclose(fast.jacobian(t), disp.path_length_jacobian(arm, t), atol=1e-15)
     # symmetric: the compliance of a conservative arm (consistent variant)
     J = fast.jacobian(t)
     L0 = disp.path_length_jacobian(arm, np.zeros((1, 9)))[0]
