@@ -33,6 +33,28 @@ VARIANTS = ("consistent", "paper")
 SMOOTHING = (0.0, 0.5)  # N
 
 
+class _PreviousPaths:
+    """The closed-form path lengths as the previous solver had them (``consistent`` only;
+    the ``paper`` variant went through the complex step), so that the speed is compared
+    with the previous solver as a whole."""
+
+    def __init__(self, arm: ArmParams) -> None:
+        p = disp.QuadraticPaths(arm)
+        self.C, self.S, self.L, self.A = p.C, p.S, p.L, p.A
+
+    def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.L - t @ self.S.T, np.einsum("mj,kqj->mkq", t, self.A)
+
+    def lengths(self, t: np.ndarray) -> np.ndarray:
+        s, a = self._parts(t)
+        return np.einsum("mk,mkq,kq->mq", s, 1.0 - a, self.C)
+
+    def jacobian(self, t: np.ndarray) -> np.ndarray:
+        s, a = self._parts(t)
+        return (-np.einsum("kq,kj,mkq->mqj", self.C, self.S, 1.0 - a)
+                - np.einsum("kq,mk,kqj->mqj", self.C, s, self.A))
+
+
 def previous_newton(arm: ArmParams, displacements: np.ndarray, tolerance: float = 1e-9,
                     max_iterations: int = 60) -> tuple[np.ndarray, np.ndarray]:
     """The solver this project used before (kept to compare numbers and speed): Newton
@@ -40,7 +62,7 @@ def previous_newton(arm: ArmParams, displacements: np.ndarray, tolerance: float 
     ``|F|``.  Returns the tensions and, per sample, whether it converged."""
     act = disp.actuation_of(arm)
     q = disp.check_displacements(arm, displacements)
-    fast = disp.QuadraticPaths(arm) if arm.variant == "consistent" else None
+    fast = _PreviousPaths(arm) if arm.variant == "consistent" else None
     lengths = fast.lengths if fast else (lambda t: disp.path_lengths(arm, t))
     jac = fast.jacobian if fast else (lambda t: disp.path_length_jacobian(arm, t))
     k, t0, l0 = act.series_stiffness, act.pretension, disp.rest_path_lengths(arm)

@@ -224,10 +224,13 @@ class QuadraticPaths:
         self.owner = np.repeat(np.arange(arm.n_sections), TENDONS_PER_SECTION)
         self.P = np.einsum("kq,kqj->qj", crosses, self.A)  # paper: sum over the sections
         self.axial = crosses.T @ self.S  # (3n, 3n): d (sum_k C_kq s_k) / dt = -axial
+        n, nt = crosses.shape
+        self._A_flat = self.A.reshape(n * nt, nt).T  # t @ this = (A_kq . t) flattened
+        self._CA_flat = (crosses[:, :, None] * self.A).reshape(n, nt * nt)
 
     def _parts(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.L - t @ self.S.T  # (M, n)
-        a = np.einsum("mj,kqj->mkq", t, self.A)  # (M, n, 3n)
+        a = (t @ self._A_flat).reshape(t.shape[0], *self.C.shape)  # (M, n, 3n): A_kq . t
         return s, a
 
     def lengths(self, t: np.ndarray) -> np.ndarray:
@@ -235,7 +238,7 @@ class QuadraticPaths:
             s = self.L - t @ self.S.T
             return s @ self.C - (t * s[:, self.owner]) @ self.P.T
         s, a = self._parts(t)
-        return np.einsum("mk,mkq,kq->mq", s, 1.0 - a, self.C)
+        return s @ self.C - np.einsum("mk,mkq->mq", s, a * self.C)
 
     def jacobian(self, t: np.ndarray) -> np.ndarray:
         if self.paper:
@@ -243,8 +246,10 @@ class QuadraticPaths:
             return (-self.axial[None] - self.P[None] * s[:, self.owner][:, None, :]
                     + (self.P[None] * t[:, None, :]) @ self.S[self.owner])
         s, a = self._parts(t)
-        return (-np.einsum("kq,kj,mkq->mqj", self.C, self.S, 1.0 - a)
-                - np.einsum("kq,mk,kqj->mqj", self.C, s, self.A))
+        nt = self.C.shape[1]
+        # -sum_k C_kq S_kj (1 - A_kq . t) - sum_k C_kq s_k A_kqj
+        return (-np.swapaxes(self.C * (1.0 - a), 1, 2) @ self.S
+                - (s @ self._CA_flat).reshape(t.shape[0], nt, nt))
 
 
 def _fast_paths(arm: ArmParams) -> QuadraticPaths | None:
