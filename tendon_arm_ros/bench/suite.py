@@ -25,7 +25,7 @@ from .common import BenchRow
 
 #: section -> its modules, run in this order (the pure half first)
 SECTIONS: dict[str, tuple[str, ...]] = {
-    "model": ("tendon_arm_ros.bench.model",),
+    "model": ("tendon_arm_ros.bench.model", "tendon_arm_ros.bench.tension_solve"),
     "hardware": ("tendon_arm_ros.bench.hardware", "tendon_arm_ros.bench.ros.hardware"),
     "physics": ("tendon_arm_ros.bench.physics",),
     "nodes": ("tendon_arm_ros.bench.ros.nodes",),

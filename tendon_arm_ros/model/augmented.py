@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import kinematics as kin
-from .displacement import QuadraticPaths, actuation_of, check_displacements, solve_tensions
+from .displacement import QuadraticPaths, actuation_of, check_displacements, solve_d1
 from .effects import EFFECT_NAMES, STANDARD_GRAVITY, TORSION_RATIO, Terms, terms_of
 from .effects.backlash import play_operator
 from .friction import PullDirection, StickSlipState, pull_direction
@@ -153,6 +153,7 @@ class AugmentedModel:
         self._held_factor: np.ndarray | None = None  # (T, J, 9) capstan factors
         self._want_lengths = False
         self._wrap_out: np.ndarray | None = None  # (T, J) the last shape's wrap angles
+        self.unsolved_: list[tuple[int, str]] = []  # displacement samples (D1) left unsolved
 
     # ----------------------------------------------------------------- tensions
     def true_tensions(self, reported: np.ndarray, time: np.ndarray | None = None
@@ -225,7 +226,14 @@ class AugmentedModel:
         """Tensions for a displacement-driven arm (``model/displacement.py``, (D1)),
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
-        Jacobian of the path lengths as the (quasi-Newton) matrix."""
+        Jacobian of the path lengths as the (quasi-Newton) matrix.  Never raises on a
+        sample (``solve_d1``): one it cannot solve keeps its best iterate and is listed
+        in ``unsolved_`` as (row, reason)."""
+
+        def solved(sol) -> np.ndarray:
+            self.unsolved_ = sol.failures()
+            return sol.tensions
+
         q = check_displacements(self.arm, displacements)
         arm = self._effective_arm()
         v = self.values
@@ -242,27 +250,33 @@ class AugmentedModel:
             start = warm["t"]
         if not v.mechanical:
             # no effect changes the mechanics (load-cell effects do not apply to servos)
-            t = solve_tensions(arm, q, initial=start)
+            t = solved(solve_d1(arm, q, initial=start))
         else:
             # the constant-curvature arm nearest to this model, for the Newton matrix
             cc = arm.replace(variant="consistent",
                              plane_offsets=arm.plane_offsets + self.values.plane_offset)
-            t = solve_tensions(cc, q) if start is None else start
+            t = solved(solve_d1(cc, q)) if start is None else start
             paths = QuadraticPaths(cc)
             ends = [np.array([1.0])] * arm.n_sections
+            failed: dict[int, str] = {}
             if v.friction > 0 and v.friction_direction == "tension" \
                     and self.friction_solve == "fixed_point":
-                t = self._solve_stick_slip(arm, q, t, paths.jacobian, ends)
+                t = self._solve_stick_slip(arm, q, t, paths.jacobian, ends, failed)
             else:
-                t = self._solve_paths(arm, q, t, paths.jacobian, ends)
+                t = self._solve_paths(arm, q, t, paths.jacobian, ends, failed)
+            self.unsolved_ = sorted(failed.items())
         if warm is not None:
             warm.update(q=q.copy(), t=t)
         return t
 
     def _solve_paths(self, arm: ArmParams, q: np.ndarray, t: np.ndarray, jacobian,
-                     ends: list[np.ndarray]) -> np.ndarray:
-        """(D1) with the path lengths of this model's shape: Newton from ``t`` with the
-        constant-curvature Jacobian of the path lengths as the (quasi-Newton) matrix."""
+                     ends: list[np.ndarray], failed: dict[int, str],
+                     rows: np.ndarray | None = None) -> np.ndarray:
+        """(D1) with the path lengths of this model's shape: semismooth Newton from
+        ``t`` (``solve_d1``) with the constant-curvature Jacobian of the path lengths as
+        the (quasi-Newton) matrix.  A sample it cannot solve keeps its best iterate and
+        is named in ``failed`` (its row in the whole batch: ``rows[i]`` for row ``i``
+        of ``q``); one solved now is taken out."""
         streaming = self._streaming
 
         def lengths(tt: np.ndarray) -> np.ndarray:
@@ -276,11 +290,17 @@ class AugmentedModel:
 
         # tight: fits difference this model numerically, and a loose solve would
         # turn their derivatives into noise
-        return solve_tensions(arm, q, lengths=lengths, length_jacobian=jacobian,
-                              initial=t, tolerance=1e-9, max_iterations=60, strict=False)
+        sol = solve_d1(arm, q, lengths=lengths, length_jacobian=jacobian, initial=t,
+                       tolerance=1e-9, max_iterations=60)
+        index = np.arange(q.shape[0]) if rows is None else rows
+        for i in index:
+            failed.pop(int(i), None)
+        for i, reason in sol.failures():
+            failed[int(index[i])] = reason
+        return sol.tensions
 
     def _solve_stick_slip(self, arm: ArmParams, q: np.ndarray, t: np.ndarray, jacobian,
-                          ends: list[np.ndarray]) -> np.ndarray:
+                          ends: list[np.ndarray], failed: dict[int, str]) -> np.ndarray:
         """(D1) of a displacement-driven arm with friction that sticks before it slides,
         on the tensions the model solves for: an outer fixed point.  The capstan factors
         ``exp(-sigma mu wrap)`` are held while (D1) is solved for the batch (its path
@@ -314,7 +334,8 @@ class AugmentedModel:
                 self._held_factor = np.exp(-mu * sigma[rows, None, :] * wrap[rows, :, None])
                 self._held_sigma = sigma[rows]
                 try:
-                    t[rows] = self._solve_paths(arm, q[rows], t[rows], jacobian, ends)
+                    t[rows] = self._solve_paths(arm, q[rows], t[rows], jacobian, ends,
+                                                failed, rows)
                     new_wrap[rows] = self._wrap_field(t[rows], ends)
                 finally:
                     self._held_factor = self._held_sigma = None
