@@ -21,11 +21,11 @@ from tendon_arm_ros.diagnosis.doctor import (
     EffectFitter,
     FittingProblem,
     estimate_noise_floor,
-    gravity_angles,
 )
 from tendon_arm_ros.model.arm_file import load_arm
 from tendon_arm_ros.model.augmented import AugmentedModel
 from tendon_arm_ros.model.effects import effect
+from tendon_arm_ros.model.effects.gravity import gravity_angles
 from tendon_arm_ros.model.factory import load_model
 from tendon_arm_ros.recordings import Recording, write_csv
 
@@ -43,7 +43,7 @@ def test_gravity_is_found_with_its_parameters_inside_the_intervals(gravity_docto
     d = gravity_doctor.diagnosis_
     assert d.verdict == "gravity"
     chosen = next(f for f in d.findings if f.accepted)
-    tilt, azimuth = gravity_angles(3.0 / 9.2, -1.0 / 9.2)
+    tilt, azimuth = gravity_angles(np.array([3.0, -1.0, -9.2]))
     truth = {"linear_density_1": 0.03, "linear_density_2": 0.02, "linear_density_3": 0.012,
              "tilt_deg": tilt, "azimuth_deg": azimuth}
     # the direction as angles: the gravity effect's own reading of its fit (a no-op once

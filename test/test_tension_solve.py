@@ -229,7 +229,7 @@ def test_real_chain_names_what_it_could_not_use_and_finishes(data_dir, tmp_path,
     non-finite one in val: the chain runs to the end and says so, in the printed output
     and in report.json (through the command, the chain kept small)."""
     from tendon_arm_ros.cli import main
-    from tendon_arm_ros.diagnosis import real_chain
+    from tendon_arm_ros.real_robot import chain as real_chain
 
     # tendon_1_1 is the column servo_4_mm (the mapping), in mm
     bad_train = _scratch_csv(data_dir / f"{PREFIX}train.csv", tmp_path / "train.csv", 6,

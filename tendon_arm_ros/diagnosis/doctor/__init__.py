@@ -38,7 +38,6 @@ What it does with a recording (time-ordered tensions and measured markers), and 
 names an effect.  The doctor sees only the recording and the arm file it is given.
 """
 
-from .effect_rules import gravity_angles, readable_gravity
 from .estimator import Doctor, diagnose_file
 from .fit_result import Fit
 from .fitting import EffectFitter
@@ -58,5 +57,5 @@ __all__ = [
     "FitRegistry", "FittingProblem", "Intervals", "Rules", "SearchContext", "SearchOutcome",
     "SearchStrategy", "WorstGroups", "cluster_robust_intervals", "decide", "diagnose_file",
     "estimate_noise_floor", "estimate_tension_noise", "fit_single_candidates",
-    "gravity_angles", "judge", "readable_gravity", "settled_samples",
+    "judge", "settled_samples",
 ]

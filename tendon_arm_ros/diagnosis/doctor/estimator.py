@@ -6,17 +6,19 @@ import math
 import os
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ...model.arm_file import load_arm
-from ...model.augmented import AugmentedModel
+from ...model.augmented import EFFECT_NAMES, AugmentedModel
 from ...model.factory import model_from_params
 from ...model.params import ArmParams
 from ...model.protocol import ArmModel
 from ...recordings import Recording, read_recording
+from ..effects import EFFECTS
 from ..locate import locate
 from .fit_result import Fit
 from .fitting import EffectFitter
@@ -30,7 +32,7 @@ from .nuisance import NuisanceCalibration
 from .problem import FittingProblem
 from .registry import FitRegistry, WorstGroups
 from .report_rows import Diagnosis, Finding, report_rows
-from .samples import choose_samples
+from .samples import DiagnosisError, choose_samples
 from .search import WORLD_OFFSET_SHARE, ConditionalSearch, SearchContext
 from .settings import DoctorSettings
 from .verdict import conclude, identifiability_warnings
@@ -56,6 +58,13 @@ class Doctor:
         (``holdout_fraction``)."""
         t_start = time.perf_counter()
         s = self.settings
+        drive = "displacement" if arm.displacement_driven else "tension"
+        applicable = tuple(n for n in s.candidates if drive in EFFECTS[n].drives)
+        skipped = [n for n in s.candidates if n not in applicable]
+        if not applicable:
+            raise DiagnosisError(f"no candidate applies to a {drive}-driven arm "
+                                 f"({', '.join(skipped)} act on the other kind only)")
+        s = replace(s, candidates=applicable)
         search = s.search if s.search is not None else ConditionalSearch()
         samples = choose_samples(
             recording, arm, heldout, settle=s.settle, holdout_fraction=s.holdout_fraction,
@@ -66,6 +75,9 @@ class Doctor:
         self.groups_, self.fit_rows_, self.test_rows_ = (samples.groups, samples.fit_rows,
                                                          samples.test_rows)
         self.warnings_ = list(samples.warnings)
+        if skipped and self.settings.candidates != EFFECT_NAMES:
+            self.warnings_.append(f"not tried on a {drive}-driven arm: {', '.join(skipped)} "
+                                  "(they act on the other kind of arm only)")
         self.dead_band_ = reversal_dead_band(rec, arm)
         self.noise_floor_ = floor = self._noise_floor(rec, arm)
         problem = FittingProblem(rec, arm, loss=s.loss, reversal_dead_band=self.dead_band_)

@@ -40,6 +40,8 @@ class Fit:
     history: bool = False  # evaluated on the whole recording in time order
     arm: ArmParams | None = field(default=None, repr=False)  # calibrated (None: the file's)
     calibration: dict[str, list[float]] | None = None  # the nuisances' scales, if calibrated
+    #: the alternative each discrete effect of ``names`` was evaluated at (a swapped pair)
+    choices: dict[str, Block] = field(default_factory=dict)
 
     @property
     def label(self) -> str | list[str]:

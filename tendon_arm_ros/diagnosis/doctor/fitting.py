@@ -8,12 +8,14 @@ held-out rows and by the information criterion, and returns a
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from scipy.optimize import OptimizeResult
 
 from ...model.params import ArmParamsError
 from ..effects import Block
@@ -32,7 +34,9 @@ FD_STEP = 1e-4
 def slack_corrected(problem: FittingProblem, block: Block, rows: np.ndarray) -> bool:
     """True when a load-cell correction in ``block`` makes some reading of ``rows`` a
     tension below zero (which the model clips: a slack tendon)."""
-    return bool(np.any(corrected_readings(block, problem.recording.tensions[rows]) < 0.0))
+    rec = problem.recording
+    return bool(np.any(corrected_readings(block, rec.tensions, problem.arm.n_sections,
+                                          rec.time)[rows] < 0.0))
 
 
 class EffectFitter:
@@ -54,14 +58,46 @@ class EffectFitter:
         self.say = say
 
     def fit(self, names: Sequence[str], rows: np.ndarray,
-            starts: Sequence[np.ndarray] | None = None, continuation: bool = False) -> Fit:
+            starts: Sequence[np.ndarray] | None = None, continuation: bool = False,
+            choices: dict[str, Block] | None = None) -> Fit:
         """Fit the effects ``names`` on ``rows`` from every start (the null values by
         default), keep the lowest cost.  ``continuation``: when the fit leaves a tendon
         slack under effects that kink there, also go through the smooth problem's
-        minimum (see :func:`~.effect_rules.kinks_at_slack`)."""
+        minimum (see :func:`~.effect_rules.kinks_at_slack`).
+
+        A discrete effect (``Effect.alternatives``: a swapped pair of tendons) has
+        nothing to fit: every alternative is tried with the other effects fitted beside
+        it (``choices`` fixes them instead), the lowest cost is kept, and the
+        information criterion is charged ``2 log K`` for the choice among ``K``."""
+        names = tuple(names)
+        discrete = [n for n in names if self.problem.alternatives(n) is not None
+                    and n not in (choices or {})]
+        if discrete:
+            return self._fit_alternatives(names, rows, discrete, starts, continuation,
+                                          dict(choices or {}))
+        return self._fit(names, rows, starts, continuation, dict(choices or {}))
+
+    def _fit_alternatives(self, names: tuple[str, ...], rows: np.ndarray,
+                          discrete: list[str], starts: Sequence[np.ndarray] | None,
+                          continuation: bool, choices: dict[str, Block]) -> Fit:
+        options = [self.problem.alternatives(n) or [] for n in discrete]
+        best: Fit | None = None
+        for combo in itertools.product(*options):
+            fit = self._fit(names, rows, starts, continuation,
+                            {**choices, **dict(zip(discrete, combo, strict=True))})
+            if not fit.failed and (best is None or fit.solution.cost < best.solution.cost):
+                best = fit
+        if best is None:
+            return Fit(names, note="the fit failed (see the log)")
+        penalty = 2.0 * sum(math.log(max(len(o), 1)) for o in options)
+        return replace(best, delta_ic=best.delta_ic + penalty)
+
+    def _fit(self, names: tuple[str, ...], rows: np.ndarray,
+             starts: Sequence[np.ndarray] | None, continuation: bool,
+             choices: dict[str, Block]) -> Fit:
         from scipy.optimize import least_squares
 
-        problem, names = self.problem, tuple(names)
+        problem = self.problem
         params = [p for n in names for p in problem.parameters(n)]
         history = problem.needs_history(names)
         lo = np.array([p.bounds[0] for p in params])
@@ -76,7 +112,8 @@ class EffectFitter:
         sigma = self.noise_floor / math.sqrt(3.0)
 
         def fun(z: np.ndarray, smooth: bool) -> np.ndarray:
-            r = problem.residuals(problem.block(names, z), rows, history, smooth=smooth)
+            r = problem.residuals(problem.block(names, z, choices), rows, history,
+                                  smooth=smooth)
             if prior.size:  # priors in units of the per-coordinate noise
                 r = np.concatenate([r, sigma * (z[prior] - x0_default[prior])
                                     / prior_sd[prior]])
@@ -104,6 +141,14 @@ class EffectFitter:
                 return J
 
             problem.reset_warm_start()
+            if not params:  # every effect discrete: nothing to fit, one evaluation
+                try:
+                    r = fun(x0, smooth)
+                except (ArmParamsError, ValueError, FloatingPointError) as exc:
+                    self.say(f"  evaluation of {'+'.join(names)} failed: {exc}")
+                    return None
+                return OptimizeResult(x=x0, fun=r, jac=np.zeros((r.size, 0)),
+                                      cost=0.5 * float(r @ r))
             # off a bound: trf's bound scaling stalls a start sitting on one
             x0 = np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale)
             try:
@@ -121,7 +166,7 @@ class EffectFitter:
             if sol is not None and (best is None or sol.cost < best.cost):
                 best = sol
         if continuation and best is not None and kinks_at_slack(names) \
-                and slack_corrected(problem, problem.block(names, best.x), rows):
+                and slack_corrected(problem, problem.block(names, best.x, choices), rows):
             # the slack clip kinks the landscape into local minima; the smooth model agrees
             # with it at the truth and has no kinks: its minimum is one more start
             smooth = solve(best.x, smooth=True)
@@ -131,7 +176,7 @@ class EffectFitter:
         if best is None:
             return Fit(names, note="the fit failed (see the log)")
         x = best.x
-        block = problem.block(names, x)
+        block = problem.block(names, x, choices)
         n_data = best.fun.size - prior.size
         r_data = problem.residuals(block, rows, history) if problem.loss != "linear" \
             else best.fun[:n_data]
@@ -140,12 +185,15 @@ class EffectFitter:
         heldout = problem.rms(block, self.test_rows, history)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
         base_ic = problem.baseline_ic(rows)
-        plain = cluster_robust_intervals(best.jac, best.fun, self.groups[rows],
-                                         problem.recording.n_markers)
-        half, correlation = plain.half_widths, plain.correlation
+        if params:
+            plain = cluster_robust_intervals(best.jac, best.fun, self.groups[rows],
+                                             problem.recording.n_markers)
+            half, correlation = plain.half_widths, plain.correlation
+        else:
+            half, correlation = np.zeros(0), np.eye(0)
         if kinks_at_slack(names):
             smooth = slack_free_intervals(problem, names, x, best.fun, best.jac, rows,
-                                          history, scale, self.groups[rows])
+                                          history, scale, self.groups[rows], choices)
             half = np.maximum(half, smooth.half_widths)
             correlation = smooth.correlation if smooth.correlation is not None \
                 else correlation
@@ -166,7 +214,7 @@ class EffectFitter:
                    within_tolerance=bool(within) and len(within) == len(names),
                    n_scalar=n_scalar, x=x, block=block,
                    correlation=np.eye(len(params)) if correlation is None else correlation,
-                   solution=best, rows=rows, history=history)
+                   solution=best, rows=rows, history=history, choices=choices)
 
     def refit_past_the_slack_clip(self, fit: Fit) -> Fit:
         """``fit`` refitted through the smooth problem when it has effects that kink at a
@@ -177,7 +225,8 @@ class EffectFitter:
         if not kinks_at_slack(fit.names) or fit.x is None or fit.solution is None \
                 or not slack_corrected(self.problem, fit.block, fit.rows):
             return fit  # no tendon slack: no kink, and the fit it would repeat is this one
-        refit = self.fit(fit.names, fit.rows, [fit.x], continuation=True)
+        refit = self.fit(fit.names, fit.rows, [fit.x], continuation=True,
+                         choices=fit.choices)
         if refit.solution is None or not refit.solution.cost < fit.solution.cost * (1.0 - 1e-9):
             return fit
         self.say(f"  {'+'.join(fit.names)}: a lower minimum past the slack clip "

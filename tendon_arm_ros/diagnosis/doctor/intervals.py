@@ -9,12 +9,13 @@ direction as angles, needs it).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ...calibration.uncertainty import Z95, covariance_from_information
+from ..effects import Block
 from .problem import FittingProblem
 
 
@@ -59,21 +60,22 @@ def cluster_robust_intervals(jac: np.ndarray, fun: np.ndarray, groups: np.ndarra
 
 def slack_free_intervals(problem: FittingProblem, names: Sequence[str], x: np.ndarray,
                          fun: np.ndarray, jac: np.ndarray, rows: np.ndarray, history: bool,
-                         scale: np.ndarray, groups: np.ndarray) -> Intervals:
+                         scale: np.ndarray, groups: np.ndarray,
+                         choices: Mapping[str, Block] | None = None) -> Intervals:
     """Intervals from the Jacobian of the smooth model (a corrected reading below zero
     pulls instead of going slack), at the fitted ``x`` (``fun``/``jac``: the fit's
     residual and Jacobian, whose prior rows are kept).  A fit can settle where a tendon's
     corrected tension is exactly zero: there the slack clip is a kink whose one-sided
     slope pins a direction the bending cannot see, and the Wald interval comes out far
     too narrow; the smooth model's slope is the one of the side the data do not pin."""
-    r0 = problem.residuals(problem.block(names, x), rows, history, smooth=True)
+    r0 = problem.residuals(problem.block(names, x, choices), rows, history, smooth=True)
     cols = []
     for k in range(x.size):
         h = 1e-4 * scale[k]
         z = x.copy()
         z[k] += h
-        cols.append((problem.residuals(problem.block(names, z), rows, history, smooth=True)
-                     - r0) / h)
+        cols.append((problem.residuals(problem.block(names, z, choices), rows, history,
+                                       smooth=True) - r0) / h)
     J = np.stack(cols, axis=1)
     if fun.size > r0.size:  # the prior rows are linear: their Jacobian is the fit's
         J = np.vstack([J, jac[r0.size:]])

@@ -165,7 +165,7 @@ class NuisanceCalibration:
             x1 = np.clip(fit.x + damping * delta[:p], lo, hi)
             c1 = damping * delta[p:]
             arm1 = nuisance_arm(problem.arm, kinds, c1)
-            block1 = problem.block(fit.names, x1)
+            block1 = problem.block(fit.names, x1, fit.choices)
             try:
                 r_data = problem.residuals(block1, fit.rows, fit.history, arm1)
             except (ArmParamsError, ValueError, FloatingPointError):

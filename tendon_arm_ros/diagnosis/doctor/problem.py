@@ -10,7 +10,7 @@ fit resets it (at each of its starts) and the score test (for each candidate).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -70,11 +70,20 @@ class FittingProblem:
             k += m
         raise KeyError(name)
 
-    def block(self, names: Sequence[str], x: np.ndarray) -> Block:
-        """The ``effects:`` block of a model of ``names`` with parameter vector ``x``."""
+    def alternatives(self, name: str) -> list[Block] | None:
+        """A discrete effect's alternatives on this arm (None: continuous parameters)."""
+        return EFFECTS[name].alternatives(self.arm)
+
+    def block(self, names: Sequence[str], x: np.ndarray,
+              choices: Mapping[str, Block] | None = None) -> Block:
+        """The ``effects:`` block of a model of ``names`` with parameter vector ``x``;
+        a discrete effect's entry is its alternative in ``choices``."""
         out, k = {}, 0
         for name in names:
             e = EFFECTS[name]
+            if choices is not None and name in choices:
+                out[e.name] = dict(choices[name])
+                continue
             n = len(e.parameters(self.arm))
             out[e.name] = e.to_block(self.arm, x[k:k + n])
             k += n
@@ -98,9 +107,12 @@ class FittingProblem:
             # the nominal model reads a load cell's reading below zero as slack; the
             # augmented model takes the readings (its load-cell effects explain them)
             inputs = np.maximum(inputs, 0.0)
+        # the samples' times, for the effects that read them (a time offset)
+        when = {"time": rec.time if history else rec.time[rows]} \
+            if isinstance(model, AugmentedModel) else {}
         if history:
-            return model.markers(inputs, rec.marker_stations)[rows]
-        return model.markers(inputs[rows], rec.marker_stations)
+            return model.markers(inputs, rec.marker_stations, **when)[rows]
+        return model.markers(inputs[rows], rec.marker_stations, **when)
 
     def residuals(self, block: Block, rows: np.ndarray, history: bool,
                   arm: ArmParams | None = None, smooth: bool = False) -> np.ndarray:

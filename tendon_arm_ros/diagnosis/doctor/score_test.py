@@ -48,7 +48,8 @@ def score_candidates(problem: FittingProblem, rows: np.ndarray, candidates: Sequ
         names = [*current.names, name]
         history = current.history or problem.needs_history([name])
         problem.reset_warm_start()
-        base = problem.residuals(problem.block(names, np.concatenate([current.x, x0])),
+        base = problem.residuals(problem.block(names, np.concatenate([current.x, x0]),
+                                               current.choices),
                                  rows, history)
         cols = []
         for j in range(x0.size):
@@ -56,8 +57,8 @@ def score_candidates(problem: FittingProblem, rows: np.ndarray, candidates: Sequ
             z = x0.copy()
             z[j] += h
             try:
-                rj = problem.residuals(problem.block(names, np.concatenate([current.x, z])),
-                                       rows, history)
+                rj = problem.residuals(problem.block(names, np.concatenate([current.x, z]),
+                                                     current.choices), rows, history)
             except (ArmParamsError, ValueError, FloatingPointError):
                 rj = base
             cols.append((rj - base) / h)

@@ -155,11 +155,14 @@ def statement(arm: ArmParams, chosen: Fit | None, location: dict[str, Any],
     parts, k = [], 0
     for name in chosen.names:
         e = EFFECTS[name]
-        n = len(e.parameters(arm))
+        if name in chosen.choices:  # a discrete effect: the alternative it was found at
+            modelled = e.describe_entry(arm, chosen.choices[name])
+        else:
+            n = len(e.parameters(arm))
+            modelled = describe_parameters(arm, name, chosen.x[k:k + n])
+            k += n
         parts.append(f"{name} ({e.summary}; expected signature: {e.signature}; the model "
-                     f"leaves it out: {e.assumption}), modelled as "
-                     f"{describe_parameters(arm, name, chosen.x[k:k + n])}")
-        k += n
+                     f"leaves it out: {e.assumption}), modelled as {modelled}")
     calibrated = ""
     if chosen.calibration:
         words = []

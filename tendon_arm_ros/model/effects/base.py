@@ -118,6 +118,9 @@ class Effect:
     #: its correction can make a reading below zero (a slack tendon): the doctor fits it
     #: through the smooth problem too, and reads its interval off the smooth slope
     makes_slack: ClassVar[bool] = False
+    #: it is a load whose shape the model iterates to a fixed point (the arm's weight, a
+    #: tip load): the slowest effects to evaluate
+    load: ClassVar[bool] = False
     #: the prover's two-effect draws take effects from two different groups
     prover_group: ClassVar[str | None] = None
     #: order within the group (the prover's draws are reproducible from a seed)

@@ -111,6 +111,7 @@ SEPARATE_FROM_TIP_LOAD = (
 
 
 class Gravity(Effect):
+    load = True
     name = "gravity"
     short = "self-weight of backbone and spacers"
     keys = (

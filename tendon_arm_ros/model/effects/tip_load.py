@@ -15,6 +15,7 @@ from .terms import Terms
 
 
 class TipLoad(Effect):
+    load = True
     name = "tip_load"
     short = "a constant wrench at the tip"
     keys = (Key("force", 3, "N", "constant force at the tip, base frame"),
