@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 from test_doctor_data import nominal_arm, recording_with
 
+from tendon_arm_ros.calibration.uncertainty import Z95
 from tendon_arm_ros.diagnosis.doctor import (
     Doctor,
     Fit,
     Rules,
     decide,
-    gravity_angles,
     judge,
-    readable_gravity,
 )
+from tendon_arm_ros.model.effects import effect
+from tendon_arm_ros.model.effects.gravity import direction_chart, gravity_angles
 
 FLOOR = 1e-3  # m
 RULES = Rules(min_gain=0.1, min_explained=0.3, ic_threshold=10.0, noise_factor=1.25)
@@ -121,34 +122,36 @@ def test_implausible_fitted_parameters_give_none():
 
 
 # ---------------------------------------------------------------- gravity as angles
-def _readable_gravity(tx, ty, half_x, half_y):
-    """The report's reading of a gravity fit: (parameters, intervals)."""
-    return readable_gravity({"linear_density_1": 0.03, "tilt_x": tx, "tilt_y": ty},
-                            {"linear_density_1": [0.02, 0.04],
-                             "tilt_x": [tx - half_x, tx + half_x],
-                             "tilt_y": [ty - half_y, ty + half_y]}, np.eye(3))
+def _readable_gravity(direction, half):
+    """The report's reading of a gravity fit along ``direction`` with chart intervals
+    of half-width ``half``: (parameters, intervals)."""
+    u, v = direction_chart(np.asarray(direction, dtype=float))
+    return effect("gravity").readable(
+        {"linear_density_1": 0.03, "direction_u": u, "direction_v": v},
+        {"linear_density_1": [0.02, 0.04], "direction_u": [u - half, u + half],
+         "direction_v": [v - half, v + half]}, np.eye(3), Z95)
 
 
 def test_gravity_direction_reads_as_tilt_and_azimuth_in_degrees():
-    tilt, az = gravity_angles(math.tan(math.radians(30)), 0.0)
+    tilt, az = gravity_angles(np.array([math.tan(math.radians(30)), 0.0, -1.0]))
     assert (tilt, az) == pytest.approx((30.0, 0.0))
-    parameters, intervals = _readable_gravity(0.0, -math.tan(math.radians(45)), 0.01, 0.01)
+    parameters, intervals = _readable_gravity([0.0, -1.0, -1.0], 0.005)
     assert list(parameters) == ["linear_density_1", "tilt_deg", "azimuth_deg"]
     assert parameters["tilt_deg"] == pytest.approx(45.0)
     assert parameters["azimuth_deg"] == pytest.approx(-90.0)
     lo, hi = intervals["tilt_deg"]
-    assert 44.0 < lo < 45.0 < hi < 46.0
+    assert 43.0 < lo < 45.0 < hi < 47.0
     lo, hi = intervals["azimuth_deg"]
-    assert -91.0 < lo < -90.0 < hi < -89.0
+    assert -92.0 < lo < -90.0 < hi < -88.0
 
 
 def test_gravity_intervals_respect_their_range():
     # a nearly hanging arm with a wide interval: the tilt interval stops at 0 and the
-    # azimuth is then undetermined; it never reads like tilt_x 30 [-346.2, 406.2]
-    _, intervals = _readable_gravity(0.05, 0.0, 0.5, 0.5)
+    # azimuth is then undetermined; it never reads like a tilt of 30 [-346.2, 406.2]
+    _, intervals = _readable_gravity([0.05, 0.0, -1.0], 0.5)
     assert intervals["tilt_deg"][0] == 0.0 and intervals["tilt_deg"][1] <= 180.0
     assert intervals["azimuth_deg"] == [-180.0, 180.0]
     # an azimuth interval through +-180 is written with lo > hi
-    _, intervals = _readable_gravity(-1.0, 0.02, 0.05, 0.05)
+    _, intervals = _readable_gravity([-1.0, 0.02, -1.0], 0.02)
     lo, hi = intervals["azimuth_deg"]
     assert -180.0 <= hi < 0.0 < lo <= 180.0
