@@ -46,10 +46,11 @@ def test_gravity_is_found_with_its_parameters_inside_the_intervals(gravity_docto
     tilt, azimuth = gravity_angles(np.array([3.0, -1.0, -9.2]))
     truth = {"linear_density_1": 0.03, "linear_density_2": 0.02, "linear_density_3": 0.012,
              "tilt_deg": tilt, "azimuth_deg": azimuth}
-    # the direction as angles: the gravity effect's own reading of its fit (a no-op once
-    # the doctor has read it so)
-    _, intervals = effect("gravity").readable(chosen.parameters, chosen.intervals,
-                                              chosen.corr, Z95)
+    # the direction as angles: the report carries the gravity effect's own reading of its
+    # fit, and reading it again changes nothing
+    intervals = chosen.intervals
+    assert effect("gravity").readable(chosen.parameters, intervals, None, Z95) == \
+        (chosen.parameters, intervals)
     for name, value in truth.items():
         lo, hi = intervals[name]
         assert lo <= value <= hi, (name, value, lo, hi)

@@ -30,6 +30,7 @@ from tendon_arm_ros.diagnosis.doctor import effect_rules as rules_of_effects
 from tendon_arm_ros.diagnosis.doctor.nuisance import NuisanceCalibration
 from tendon_arm_ros.diagnosis.doctor.samples import choose_samples
 from tendon_arm_ros.model.augmented import EFFECT_NAMES
+from tendon_arm_ros.model.effects.gravity import gravity_direction
 
 ROOT = Path(__file__).resolve().parents[1] / "tendon_arm_ros"
 BIAS = [0.0, 0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
@@ -201,16 +202,23 @@ def test_the_effect_rules():
     assert not rules_of_effects.kinks_at_slack(["load_cell_gain"])
     assert [n for n in EFFECT_NAMES if rules_of_effects.rescales_the_arm_file(n)] == \
         ["stiffness", "load_cell_gain", "routing_radius"]
-    block = {"load_cell_bias": {"bias": [1.0, 0.0]}, "load_cell_gain": {"gain": [2.0, 1.0]}}
-    np.testing.assert_allclose(rules_of_effects.corrected_readings(block, np.array([[3.0, 2.0]])),
-                               [[1.0, 2.0]])
+    readings = np.array([[3.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]])
+    block = {"load_cell_bias": {"bias": [1.0] + [0.0] * 8},
+             "load_cell_gain": {"gain": [2.0] + [1.0] * 8}}
+    np.testing.assert_allclose(rules_of_effects.corrected_readings(block, readings, 3),
+                               [[1.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]])
     assert rules_of_effects.with_reversal_dead_band({"friction": {}}, 0.25) == \
         {"friction": {"dead_band": 0.25}}
     assert rules_of_effects.with_reversal_dead_band({"friction": {}}, 0.0) == {"friction": {}}
     arm = nominal_arm()
     lean = np.array([0.6, 0.0, -0.8])
-    (start,) = rules_of_effects.start_values("gravity", arm, np.zeros(5), lean)
-    np.testing.assert_allclose(start, [0.02, 0.02, 0.02, 0.75, 0.0])
+    starts = rules_of_effects.start_values("gravity", arm, np.zeros(5), lean)
+    # the first along the residual's lean; then hanging, upright and lying (none within
+    # 30 deg of an earlier one)
+    first = gravity_direction(*starts[0][3:])
+    np.testing.assert_allclose(first, lean / np.linalg.norm(lean), atol=1e-9)
+    np.testing.assert_allclose(starts[0][:3], [0.02, 0.02, 0.02])
+    assert 3 <= len(starts) <= 7
     assert rules_of_effects.start_values("tip_load", arm, np.zeros(3), None) is None
     assert rules_of_effects.start_values("friction", arm, np.zeros(1), lean) is None
 
@@ -221,10 +229,9 @@ def _effect_names_in(path: Path) -> list[str]:
                    and node.value in EFFECT_NAMES})
 
 
-def test_only_the_effect_rules_name_an_effect():
+def test_no_module_of_the_doctor_names_an_effect():
     package = ROOT / "diagnosis" / "doctor"
     named = {p.name: _effect_names_in(p) for p in sorted(package.glob("*.py"))}
-    assert named.pop("effect_rules.py"), "the rules name the effects they are about"
     assert len(named) >= 10 and not any(named.values()), named
     assert _effect_names_in(ROOT / "bench" / "shortlist_search.py") == []
 

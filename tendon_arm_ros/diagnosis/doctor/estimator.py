@@ -58,6 +58,12 @@ class Doctor:
         (``holdout_fraction``)."""
         t_start = time.perf_counter()
         s = self.settings
+        search = s.search if s.search is not None else ConditionalSearch()
+        samples = choose_samples(
+            recording, arm, heldout, settle=s.settle, holdout_fraction=s.holdout_fraction,
+            seed=s.seed, max_fit_samples=s.max_fit_samples if s.max_fit_samples is not None
+            else search.fit_samples)
+        rec = samples.recording
         drive = "displacement" if arm.displacement_driven else "tension"
         applicable = tuple(n for n in s.candidates if drive in EFFECTS[n].drives)
         skipped = [n for n in s.candidates if n not in applicable]
@@ -65,12 +71,6 @@ class Doctor:
             raise DiagnosisError(f"no candidate applies to a {drive}-driven arm "
                                  f"({', '.join(skipped)} act on the other kind only)")
         s = replace(s, candidates=applicable)
-        search = s.search if s.search is not None else ConditionalSearch()
-        samples = choose_samples(
-            recording, arm, heldout, settle=s.settle, holdout_fraction=s.holdout_fraction,
-            seed=s.seed, max_fit_samples=s.max_fit_samples if s.max_fit_samples is not None
-            else search.fit_samples)
-        rec = samples.recording
         self.recording_, self.arm_ = rec, arm
         self.groups_, self.fit_rows_, self.test_rows_ = (samples.groups, samples.fit_rows,
                                                          samples.test_rows)

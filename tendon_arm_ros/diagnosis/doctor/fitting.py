@@ -29,6 +29,8 @@ from .rules import within_tolerance
 #: (or of its value, when larger): large against the load fixed point's 1e-10 m stop,
 #: small against the curvature of the fit over one scale
 FD_STEP = 1e-4
+#: starts fitted at most; more are screened by their cost where they start
+FITTED_STARTS = 2
 
 
 def slack_corrected(problem: FittingProblem, block: Block, rows: np.ndarray) -> bool:
@@ -160,6 +162,8 @@ class EffectFitter:
                 self.say(f"  fit of {'+'.join(names)} failed from {x0}: {exc}")
                 return None
 
+        if len(starts) > FITTED_STARTS:
+            starts = self._screened(starts, fun, lo, hi, scale)
         best = None
         for x0 in starts:
             sol = solve(x0)
@@ -215,6 +219,21 @@ class EffectFitter:
                    n_scalar=n_scalar, x=x, block=block,
                    correlation=np.eye(len(params)) if correlation is None else correlation,
                    solution=best, rows=rows, history=history, choices=choices)
+
+    def _screened(self, starts: Sequence[np.ndarray], fun: Callable[..., np.ndarray],
+                  lo: np.ndarray, hi: np.ndarray, scale: np.ndarray) -> list[np.ndarray]:
+        """The ``FITTED_STARTS`` starts of lowest cost where they start (one evaluation
+        each instead of a fit each: a gravity fit has a start per way an arm can hang)."""
+        costs = []
+        for x0 in starts:
+            self.problem.reset_warm_start()
+            try:
+                r = fun(np.clip(x0, lo + 0.2 * scale, hi - 0.2 * scale), False)
+                costs.append(float(r @ r))
+            except (ArmParamsError, ValueError, FloatingPointError):
+                costs.append(math.inf)
+        order = np.argsort(costs, kind="stable")[:FITTED_STARTS]
+        return [starts[i] for i in sorted(order)]
 
     def refit_past_the_slack_clip(self, fit: Fit) -> Fit:
         """``fit`` refitted through the smooth problem when it has effects that kink at a
