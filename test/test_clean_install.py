@@ -89,16 +89,22 @@ def test_every_third_party_import_is_declared_for_pip_and_rosdep():
 
 
 def _install_interface_package(venv: Path) -> None:
-    """The workspace's own interface package, as colcon gives it to a ROS machine: the
-    files scripts/setup.sh built and installed into this venv, copied to the same places
-    under ``venv`` (its libraries to lib/, where the ROS wheels' start-up hook looks)."""
+    """The workspace's own interface packages, as colcon gives them to a ROS machine: the
+    files scripts/setup.sh built and installed into this venv (tendon_arm_interfaces, and
+    tf2_msgs where ROS from PyPI has none), copied to the same places under ``venv`` (their
+    libraries to lib/, where the ROS wheels' start-up hook looks)."""
     prefix = Path(sys.prefix)
     manifest = prefix / "build" / "tendon_arm_interfaces" / "install_manifest.txt"
     assert manifest.is_file(), "scripts/setup.sh has not built tendon_arm_interfaces"
-    for line in manifest.read_text().splitlines():
-        target = venv / Path(line).relative_to(prefix)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(line, target)
+    manifests = [manifest]
+    tf2 = prefix / "build" / "tf2_msgs" / "install_manifest.txt"
+    if tf2.is_file():  # built by setup.sh (a ROS install has its own tf2_msgs)
+        manifests.append(tf2)
+    for m in manifests:
+        for line in m.read_text().splitlines():
+            target = venv / Path(line).relative_to(prefix)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(line, target)
 
 
 @pytest.mark.slow
