@@ -68,8 +68,26 @@ class ConstantCurvatureModel:
         return marker_positions_from_backbone(self.backbone, tensions, marker_stations,
                                               self.arm)
 
+    def section_frames(self, tensions: np.ndarray) -> kin.Pose:
+        return kin.section_end_frames(self.arm, tensions)
+
     def jacobian(self, tensions: np.ndarray, orientation: bool = False) -> np.ndarray:
         return kin.jacobian(self.arm, tensions, orientation=orientation)
+
+
+_SECTION_ENDS = np.array([1.0])
+
+
+def section_frames(model: ArmModel, tensions: np.ndarray) -> kin.Pose:
+    """The frames at the end of every section, position (M, n, 3) and rotation
+    (M, n, 3, 3); the last is the tip pose.  The model's own ``section_frames`` where it
+    has one (the constant-curvature kernel's plain-float path), else its backbone at the
+    section ends (what an augmented model's ``tip_pose`` computes anyway)."""
+    own = getattr(model, "section_frames", None)
+    if own is not None:
+        return own(tensions)
+    bb = model.backbone(tensions, stations=_SECTION_ENDS)
+    return kin.Pose(position=bb.position[:, 1:], rotation=bb.rotation[:, 1:])
 
 
 def model_from_params(arm: ArmParams, variant: str | None = None) -> ArmModel:

@@ -317,6 +317,39 @@ class _UniformKernel:
     def single(self, t: list[float]) -> tuple[list[float], list[list[float]]]:
         """The same FK for one configuration in plain floats (about 10x less overhead)."""
         n = self.n
+        frames = self.local_frames(t)
+        # position from the tip inward (exact sums for the straight arm), then the rotation
+        px = py = pz = 0.0
+        for i in range(n - 1, -1, -1):
+            qx, qy, qz, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frames[i]
+            px, py, pz = (qx + a00 * px + a01 * py + a02 * pz,
+                          qy + a10 * px + a11 * py + a12 * pz,
+                          qz + a20 * px + a21 * py + a22 * pz)
+            c, sn = self._cb[i], self._sb[i]
+            if sn != 0.0:  # Rz(-beta_i)
+                px, py = c * px + sn * py, c * py - sn * px
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        for i in range(n):
+            c, sn = self._cb[i], self._sb[i]
+            if sn != 0.0:  # R <- R Rz(-beta_i)
+                r00, r01 = r00 * c - r01 * sn, r00 * sn + r01 * c
+                r10, r11 = r10 * c - r11 * sn, r10 * sn + r11 * c
+                r20, r21 = r20 * c - r21 * sn, r20 * sn + r21 * c
+            _, _, _, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frames[i]
+            r00, r01, r02 = (r00 * a00 + r01 * a10 + r02 * a20, r00 * a01 + r01 * a11 + r02 * a21,
+                             r00 * a02 + r01 * a12 + r02 * a22)
+            r10, r11, r12 = (r10 * a00 + r11 * a10 + r12 * a20, r10 * a01 + r11 * a11 + r12 * a21,
+                             r10 * a02 + r11 * a12 + r12 * a22)
+            r20, r21, r22 = (r20 * a00 + r21 * a10 + r22 * a20, r20 * a01 + r21 * a11 + r22 * a21,
+                             r20 * a02 + r21 * a12 + r22 * a22)
+        return [px, py, pz], [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]
+
+
+    def local_frames(self, t: list[float]) -> list[tuple[float, ...]]:
+        """Each section's own transform for one configuration, in plain floats: the
+        12-tuple (position x, y, z, then the rotation row by row) of its end in its start
+        frame (before the joint offset Rz(-beta_i))."""
+        n = self.n
         through = 0.0
         s = [0.0] * n
         ox = [0.0] * n
@@ -358,32 +391,32 @@ class _UniformKernel:
                            1.0 - g1 * x * x, -gxy, -swx,
                            -gxy, 1.0 - g1 * y * y, -swy,
                            swx, swy, 1.0 - g1 * xx2))
-        # position from the tip inward (exact sums for the straight arm), then the rotation
+        return frames
+
+    def section_ends(self, t: list[float]) -> list[tuple[list[float], list[list[float]]]]:
+        """Position and rotation of the end of every section in the base frame, for one
+        configuration in plain floats (the frames ``backbone`` gives at fraction 1)."""
+        ends = []
         px = py = pz = 0.0
-        for i in range(n - 1, -1, -1):
-            qx, qy, qz, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frames[i]
-            px, py, pz = (qx + a00 * px + a01 * py + a02 * pz,
-                          qy + a10 * px + a11 * py + a12 * pz,
-                          qz + a20 * px + a21 * py + a22 * pz)
-            c, sn = self._cb[i], self._sb[i]
-            if sn != 0.0:  # Rz(-beta_i)
-                px, py = c * px + sn * py, c * py - sn * px
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-        for i in range(n):
+        for i, frame in enumerate(self.local_frames(t)):
             c, sn = self._cb[i], self._sb[i]
             if sn != 0.0:  # R <- R Rz(-beta_i)
                 r00, r01 = r00 * c - r01 * sn, r00 * sn + r01 * c
                 r10, r11 = r10 * c - r11 * sn, r10 * sn + r11 * c
                 r20, r21 = r20 * c - r21 * sn, r20 * sn + r21 * c
-            _, _, _, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frames[i]
+            qx, qy, qz, a00, a01, a02, a10, a11, a12, a20, a21, a22 = frame
+            px, py, pz = (px + r00 * qx + r01 * qy + r02 * qz,
+                          py + r10 * qx + r11 * qy + r12 * qz,
+                          pz + r20 * qx + r21 * qy + r22 * qz)
             r00, r01, r02 = (r00 * a00 + r01 * a10 + r02 * a20, r00 * a01 + r01 * a11 + r02 * a21,
                              r00 * a02 + r01 * a12 + r02 * a22)
             r10, r11, r12 = (r10 * a00 + r11 * a10 + r12 * a20, r10 * a01 + r11 * a11 + r12 * a21,
                              r10 * a02 + r11 * a12 + r12 * a22)
             r20, r21, r22 = (r20 * a00 + r21 * a10 + r22 * a20, r20 * a01 + r21 * a11 + r22 * a21,
                              r20 * a02 + r21 * a12 + r22 * a22)
-        return [px, py, pz], [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]
-
+            ends.append(([px, py, pz], [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]))
+        return ends
 
 _kernels: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -440,6 +473,13 @@ def forward_kinematics(arm: ArmParams, tensions: np.ndarray | list[float],
 
 def section_end_frames(arm: ArmParams, tensions, variant: str | None = None) -> Pose:
     """Frames at the end of every section: position (M, n, 3), rotation (M, n, 3, 3)."""
+    kernel = _kernel(arm, variant)
+    if kernel is not None and not np.iscomplexobj(tensions):
+        t = check_tensions(arm, tensions)
+        if t.shape[0] == 1:  # one configuration: the plain-float path
+            ends = kernel.section_ends(t.reshape(-1).tolist())
+            return Pose(position=np.array([[p for p, _ in ends]]),
+                        rotation=np.array([[R for _, R in ends]]))
     bb = backbone(arm, tensions, variant=variant, stations=[1.0])
     return Pose(position=bb.position[:, 1:], rotation=bb.rotation[:, 1:])
 
