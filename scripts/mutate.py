@@ -124,7 +124,10 @@ NAMED: tuple[Mutation, ...] = (
 # Operator sweep: every comparison, arithmetic and boolean operator of these functions
 # flipped one at a time (``--sweep``), against the tests of that module.
 SWEEP: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
-    (M + "kinematics.py", ("bending", "single", "arc_lengths", "bending_vectors"), KIN_TESTS),
+    # single's per-section transforms are local_frames (shared with section_ends)
+    (M + "kinematics.py", ("bending", "single", "local_frames", "arc_lengths",
+                           "bending_vectors"), KIN_TESTS),
+    (M + "kinematics.py", ("section_ends",), ("test/test_frames.py",)),
     (H + "controller.py", ("clip_command", "step", "_feedforward_rate", "interpolate_efforts"),
      ("test/test_controller.py",)),
     (H + "protocol.py", ("feed", "_check", "encode_frame"), ("test/test_protocol.py",)),
