@@ -1,4 +1,4 @@
-"""The names the arm's processes agree on, as plain data (no rclpy): namespace, frame,
+"""The names the arm's processes agree on, as plain data (no rclpy): namespace, frames,
 joint names, node names, topics, services and QoS settings (docs/design.md §4).
 
 Topic and service names are relative to the stack's namespace (the nodes are started
@@ -16,6 +16,23 @@ FRAME_ID = "tendon_arm_base"
 
 SECTIONS = 3
 TENDONS_PER_SECTION = 3
+
+# --- TF frames (docs/ros.md, "TF"): world -> tendon_arm_base (the mount, /tf_static)
+# -> the end of each section (/tf, from the fk node) -> tendon_arm_tip (/tf_static) ------
+#: The mount's default parent frame (the fk node's ``mount_parent_frame``).
+WORLD_FRAME = "world"
+
+
+def section_frame(section: int) -> str:
+    """The frame at the end of ``section`` (from 1, base section = 1): its origin on the
+    backbone, z along the tangent pointing back up the arm, as the model's section-end
+    frame (before the next section's joint offset)."""
+    return f"tendon_arm_section_{section}_end"
+
+
+SECTION_FRAMES: tuple[str, ...] = tuple(section_frame(i) for i in range(1, SECTIONS + 1))
+#: The tip: fixed to the end of the last section (identity), for tools to hang from.
+TIP_FRAME = "tendon_arm_tip"
 
 
 def joint_name(section: int, tendon: int) -> str:
@@ -52,6 +69,8 @@ MEASURED_TIP = "measured_tip"                # PoseStamped from motion capture (
 MARKER_STATIONS = "marker_stations"          # String (JSON), latched, from the mock
 SCHEDULE_SEGMENT = "schedule_segment"        # Int32 pose id, from the recorder
 DIAGNOSTICS = "/diagnostics"                 # DiagnosticArray (absolute, ROS convention)
+TF = "/tf"                                   # tf2_msgs/TFMessage, section frames (fk node)
+TF_STATIC = "/tf_static"                     # tf2_msgs/TFMessage, mount and tip (fk node)
 
 # --- services ---------------------------------------------------------------------------
 PLAN = "plan"                    # nav_msgs/GetPlan, ik node
@@ -98,3 +117,10 @@ PLAN_STATUS_QOS = QoS(depth=10, transient_local=True)
 RECORD_QOS = QoS(depth=1000)
 #: /diagnostics, as rclpy's default (depth 10, reliable, volatile).
 DIAGNOSTICS_QOS = QoS(depth=10)
+#: /tf, as tf2_ros' broadcasters and listeners (depth 100, reliable, volatile).
+TF_QOS = QoS(depth=100)
+#: /tf_static, as tf2_ros' static broadcaster (one message with every static transform,
+#: transient local, so a listener that starts later still gets it).
+TF_STATIC_QOS = QoS(depth=1, transient_local=True)
+#: A /tf_static subscription, as tf2_ros' static listener (depth 100, transient local).
+TF_STATIC_LISTENER_QOS = QoS(depth=100, transient_local=True)

@@ -1,4 +1,5 @@
-"""Forward-kinematics publisher: ``tendon_states`` → tip pose, backbone Path and RViz markers.
+"""Forward-kinematics publisher: ``tendon_states`` → tip pose, TF, backbone Path and RViz
+markers.
 
 Parameters (validated on set; a rejected change keeps the previous model):
 
@@ -14,6 +15,11 @@ Parameters (validated on set; a rejected change keeps the previous model):
   input in the subscription's callback; 0 = draw every input).
 - ``negative_tension_tolerance`` (N, 0.5): measured tensions this far below zero
   (load-cell noise on a slack tendon) read as 0 N; more negative ones are rejected.
+- ``publish_tf`` (bool, true): the section-end frames on ``/tf`` (for every input, with
+  its stamp, while anyone subscribes) and the tip on ``/tf_static``.
+- ``publish_mount`` (bool, true): the mount on ``/tf_static``: ``tendon_arm_base`` in
+  ``mount_parent_frame`` (string, ``world``) at ``mount_translation`` (m, [0, 0, 0])
+  rotated by ``mount_rotation`` (quaternion x, y, z, w, [0, 0, 0, 1]; normalised).
 """
 
 from __future__ import annotations
@@ -29,16 +35,24 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from tendon_arm_ros.interfaces import (
     BACKBONE,
     BACKBONE_MARKERS,
     FK_NODE,
+    FRAME_ID,
+    SECTION_FRAMES,
     TENDON_STATES,
+    TF,
+    TF_STATIC,
+    TIP_FRAME,
     TIP_POSE,
+    WORLD_FRAME,
 )
-from tendon_arm_ros.model.base import ArmModel, load_model
+from tendon_arm_ros.model import frames
+from tendon_arm_ros.model.base import ArmModel, load_model, section_frames
 from tendon_arm_ros.model.params import VARIANTS
 
 from . import messages as m
@@ -69,7 +83,24 @@ PARAMETERS = table([
                   range=(0.0, 1000.0)),
     NodeParameter("publish_markers", True,
                   "publish backbone_markers (visualization_msgs/MarkerArray)"),
+    NodeParameter("publish_tf", True,
+                  "publish the section-end frames on /tf (while anyone subscribes) and the "
+                  "tip frame on /tf_static"),
+    NodeParameter("publish_mount", True,
+                  "publish the mount (tendon_arm_base in mount_parent_frame) on /tf_static; "
+                  "false where something else places the base (a robot's URDF)"),
+    NodeParameter("mount_parent_frame", WORLD_FRAME,
+                  "the frame the arm's base is mounted in (non-empty, no leading '/')"),
+    NodeParameter("mount_translation", [0.0, 0.0, 0.0],
+                  "the base's origin in mount_parent_frame: x, y, z (m)"),
+    NodeParameter("mount_rotation", [0.0, 0.0, 0.0, 1.0],
+                  "the base's orientation in mount_parent_frame: quaternion x, y, z, w "
+                  "(normalised; [0, 0, 0, 1] = aligned; [1, 0, 0, 0] = hung upside down)"),
 ])
+
+#: The TF parameters: checked together by tf_config, applied without a model rebuild.
+TF_PARAMETERS = ("publish_tf", "publish_mount", "mount_parent_frame", "mount_translation",
+                 "mount_rotation")
 
 
 class ModelConfigError(ValueError):
@@ -85,6 +116,27 @@ class FkConfig:
     stations_per_section: int
     spacer_fractions: np.ndarray
     publish_markers: bool
+
+
+@dataclass(frozen=True)
+class TfConfig:
+    """What the node publishes on TF: the mount, and whether to publish at all."""
+
+    publish_tf: bool
+    publish_mount: bool
+    parent: str
+    mount: frames.Mount
+
+
+def tf_config(publish_tf: bool, publish_mount: bool, mount_parent_frame: str,
+              mount_translation: list[float], mount_rotation: list[float]) -> TfConfig:
+    """The TF parameters checked together, or frames.FrameError with the reason."""
+    parent = frames.check_frame_id(mount_parent_frame, "mount_parent_frame")
+    if parent in (FRAME_ID, *SECTION_FRAMES, TIP_FRAME):
+        raise frames.FrameError(f"mount_parent_frame {parent!r} is one of the arm's own "
+                                "frames: the mount would make a loop in the TF tree")
+    return TfConfig(publish_tf=bool(publish_tf), publish_mount=bool(publish_mount),
+                    parent=parent, mount=frames.mount(mount_translation, mount_rotation))
 
 
 def build_config(arm_file: str, model_file: str, variant: str, stations_per_section: int,
@@ -128,9 +180,14 @@ class FkNode(Node):
         self.messages_rejected = 0
         self._negative_tolerance = float(self.get_parameter("negative_tension_tolerance").value)
         self._visualization_period = _period(self.get_parameter("visualization_rate").value)
+        self._tf = tf_config(**{n: self.get_parameter(n).value for n in TF_PARAMETERS})
+        self._warn_unit(self._tf)
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS)
+        self._tf_pub = self.create_publisher(TFMessage, TF, m.TF_QOS)
+        self._tf_static_pub = self.create_publisher(TFMessage, TF_STATIC, m.TF_STATIC_QOS)
+        self._publish_static()
         self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS)
         # The tip first: its callback only computes and publishes the tip pose.  The
@@ -166,6 +223,15 @@ class FkNode(Node):
         changes = {p.name: p.value for p in params}
         tolerance = changes.pop("negative_tension_tolerance", None)
         rate = changes.pop("visualization_rate", None)
+        tf_changes = {k: changes.pop(k) for k in TF_PARAMETERS if k in changes}
+        tf = None
+        if tf_changes:
+            try:
+                tf = tf_config(**{n: tf_changes.get(n, self.get_parameter(n).value)
+                                  for n in TF_PARAMETERS})
+            except (frames.FrameError, TypeError) as exc:
+                self.get_logger().warning(f"TF parameter change rejected: {exc}")
+                return SetParametersResult(successful=False, reason=str(exc))
         if changes:
             try:
                 candidate = build_config(**self._current_values(changes))
@@ -185,7 +251,32 @@ class FkNode(Node):
         if rate is not None:
             self._visualization_period = _period(rate)
             self._visual_wake.set()  # the timer thread picks up the new period now
+        if tf is not None:
+            self._tf = tf
+            self._warn_unit(tf)
+            self._publish_static()
         return SetParametersResult(successful=True)
+
+    def _warn_unit(self, tf: TfConfig) -> None:
+        norm = tf.mount.normalised_from
+        if abs(norm - 1.0) > frames.UNIT_TOLERANCE:
+            self.get_logger().warning(
+                f"mount_rotation has norm {norm:.6g}, not 1: normalised to "
+                f"{np.round(tf.mount.quaternion, 9).tolist()} (x, y, z, w)")
+
+    def _publish_static(self) -> None:
+        """/tf_static: the mount and the tip, in one latched message (tf2_ros' static
+        broadcaster sends every static transform of a node in one message)."""
+        tf = self._tf
+        stamp = self.get_clock().now().to_msg()
+        transforms = []
+        if tf.publish_mount:
+            transforms.append(m.transform_stamped(tf.parent, FRAME_ID, tf.mount.translation,
+                                                  tf.mount.quaternion, stamp))
+        if tf.publish_tf:
+            transforms.append(m.transform_stamped(SECTION_FRAMES[-1], TIP_FRAME, np.zeros(3),
+                                                  np.array([0.0, 0.0, 0.0, 1.0]), stamp))
+        self._tf_static_pub.publish(TFMessage(transforms=transforms))
 
     def _visual_loop(self) -> None:
         """The visualisation timer: every ``visualization_rate`` period (or every input
@@ -212,10 +303,18 @@ class FkNode(Node):
     def _on_tendon_states(self, msg: JointState) -> None:
         cfg = self._config
         self.messages_received += 1
+        # the section-end frames only while anyone listens on /tf; then the tip is the
+        # last of them (one FK for both)
+        want_tf = self._tf.publish_tf and self._tf_pub.get_subscription_count() > 0
         try:
             tensions = m.tensions_from_joint_state(msg, cfg.model.arm.joint_names,
                                                    self._negative_tolerance)
-            tip = cfg.model.tip_pose(tensions)
+            if want_tf:
+                ends = section_frames(cfg.model, tensions)
+                tip_position, tip_rotation = ends.position[0, -1], ends.rotation[0, -1]
+            else:
+                tip = cfg.model.tip_pose(tensions)
+                tip_position, tip_rotation = tip.position[0], tip.rotation[0]
         except ValueError as exc:  # MessageError, TensionError: bad input, never a crash
             self.messages_rejected += 1
             self.get_logger().warning(f"skipping tendon_states: {exc}",
@@ -224,8 +323,11 @@ class FkNode(Node):
         stamp = msg.header.stamp
         if m.is_zero_stamp(stamp):
             stamp = self.get_clock().now().to_msg()
-        self._tip_pub.publish(m.pose_stamped(tip.position[0],
-                                             m.quaternion_from_rotation(tip.rotation[0]), stamp))
+        self._tip_pub.publish(m.pose_stamped(tip_position,
+                                             m.quaternion_from_rotation(tip_rotation), stamp))
+        if want_tf:
+            self._tf_pub.publish(m.section_transforms(
+                frames.chain(ends.position[0], ends.rotation[0]), stamp))
         self._latest = (self.messages_received, tensions, stamp)
         if self._visualization_period == 0:
             self._visual_wake.set()
@@ -267,7 +369,8 @@ def main(args: list[str] | None = None) -> int:
     # the visualisation thread hands the GIL back within 0.5 ms (not Python's 5 ms) when
     # a tendon_states arrives while it builds messages
     sys.setswitchinterval(0.0005)
-    return run_node(FkNode, args, name="fk_node", startup_errors=(ModelConfigError,))
+    return run_node(FkNode, args, name="fk_node",
+                    startup_errors=(ModelConfigError, frames.FrameError))
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """Message conversion shared by the nodes: pure translation, no mechanics.
 
-JointState ↔ tensions (checked by joint name), poses, paths, trajectories and
-the RViz markers of a backbone, plus the rclpy QoS profiles built from the settings
-in :mod:`tendon_arm_ros.interfaces` (docs/design.md §4).
+JointState ↔ tensions (checked by joint name), poses, paths, trajectories, the TF of
+the arm's frames and the RViz markers of a backbone, plus the rclpy QoS profiles built
+from the settings in :mod:`tendon_arm_ros.interfaces` (docs/design.md §4).
 Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
 """
 
@@ -12,11 +12,12 @@ from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
-from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, TransformStamped
 from nav_msgs.msg import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
+from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -43,6 +44,9 @@ LATCHED_QOS = PLAN_QOS
 PLAN_STATUS_QOS = qos_profile(interfaces.PLAN_STATUS_QOS)
 RECORD_QOS = qos_profile(interfaces.RECORD_QOS)
 DIAGNOSTICS_QOS = qos_profile(interfaces.DIAGNOSTICS_QOS)
+TF_QOS = qos_profile(interfaces.TF_QOS)
+TF_STATIC_QOS = qos_profile(interfaces.TF_STATIC_QOS)
+TF_STATIC_LISTENER_QOS = qos_profile(interfaces.TF_STATIC_LISTENER_QOS)
 
 
 class MessageError(ValueError):
@@ -199,6 +203,40 @@ def tensions_from_trajectory(msg: JointTrajectory,
         rows.append(np.asarray(pt.effort, dtype=float)[order])
         times.append(duration_to_seconds(pt.time_from_start))
     return np.array(rows).reshape(-1, len(names)), np.array(times)
+
+
+# --- TF -----------------------------------------------------------------------------
+
+def transform_stamped(parent: str, child: str, translation: np.ndarray,
+                      quaternion_xyzw: np.ndarray, stamp: Time) -> TransformStamped:
+    """``child`` in ``parent``: a translation (m) and a quaternion (x, y, z, w)."""
+    msg = TransformStamped(header=Header(stamp=stamp, frame_id=parent), child_frame_id=child)
+    t, q = msg.transform.translation, msg.transform.rotation
+    t.x, t.y, t.z = (float(v) for v in translation)
+    q.x, q.y, q.z, q.w = (float(v) for v in quaternion_xyzw)
+    return msg
+
+
+def section_transforms(chain: Sequence[tuple[np.ndarray, np.ndarray]],
+                       stamp: Time) -> TFMessage:
+    """The /tf message of the arm's section-end frames: ``chain`` (translation,
+    quaternion) of each section's end in the frame before it (``model.frames.chain``),
+    from ``tendon_arm_base`` to ``tendon_arm_section_<n>_end``."""
+    parents = (FRAME_ID, *interfaces.SECTION_FRAMES)
+    return TFMessage(transforms=[
+        transform_stamped(parents[k], interfaces.SECTION_FRAMES[k], t, q, stamp)
+        for k, (t, q) in enumerate(chain)])
+
+
+def transforms_of(msg: TFMessage) -> dict[str, tuple[str, np.ndarray, np.ndarray, float]]:
+    """child frame -> (parent frame, translation, quaternion x y z w, stamp in s)."""
+    out = {}
+    for ts in msg.transforms:
+        t, q = ts.transform.translation, ts.transform.rotation
+        out[ts.child_frame_id] = (ts.header.frame_id, np.array([t.x, t.y, t.z]),
+                                  np.array([q.x, q.y, q.z, q.w]),
+                                  stamp_to_seconds(ts.header.stamp))
+    return out
 
 
 # --- RViz markers -----------------------------------------------------------------------
