@@ -460,7 +460,8 @@ def plot(result: DemoResult, output: Path) -> Path:
             ax.set_ylabel("xyz"[j] + " (m)")
             ax.set_aspect("equal", adjustable="datalim")
             ax.grid(True, alpha=0.3)
-            ax.set_title(f"{job.name}, {view}: {job.path_rms_m * 1e3:.1f} mm RMS from the "
+            # two lines: one is wider than a panel and ran off the figure's right edge
+            ax.set_title(f"{job.name}, {view}\n{job.path_rms_m * 1e3:.1f} mm RMS from the "
                          f"plan ({job.rms_m * 1e3:.1f} mm at the waypoint times)", fontsize=10)
         row[0].legend(loc="best", fontsize=8)
     fig.tight_layout()
