@@ -10,3 +10,8 @@
     publish_markers: true     # visualization_msgs/MarkerArray for RViz
     visualization_rate: 30.0  # Hz cap on backbone + backbone_markers (0 = every input)
     negative_tension_tolerance: 0.5  # N below 0 read as a slack tendon
+    publish_tf: true          # section-end frames on /tf, the tip frame on /tf_static
+    publish_mount: true       # the mount on /tf_static (false: a URDF places the base)
+    mount_parent_frame: world           # tendon_arm_base hangs in this frame ...
+    mount_translation: [0.0, 0.0, 0.0]  # ... at this origin (m) ...
+    mount_rotation: [0.0, 0.0, 0.0, 1.0]  # ... turned by this quaternion (x, y, z, w)

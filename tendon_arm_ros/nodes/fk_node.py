@@ -95,7 +95,8 @@ PARAMETERS = table([
                   "the base's origin in mount_parent_frame: x, y, z (m)"),
     NodeParameter("mount_rotation", [0.0, 0.0, 0.0, 1.0],
                   "the base's orientation in mount_parent_frame: quaternion x, y, z, w "
-                  "(normalised; [0, 0, 0, 1] = aligned; [1, 0, 0, 0] = hung upside down)"),
+                  "(normalised; [0, 0, 0, 1] = aligned, the arm hanging along -z; [1, 0, 0, 0] "
+                  "= flipped about x, the arm pointing up)"),
 ])
 
 #: The TF parameters: checked together by tf_config, applied without a model rebuild.
