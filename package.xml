@@ -31,6 +31,10 @@
   <!-- not in rosdep's Debian keys: pip keys, like setup.py's install_requires -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-cobs-pip</exec_depend>
+  <!-- launch/bringup.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -146,3 +146,110 @@ def test_each_node_executable_starts_and_joins_the_graph(install, ros, tmp_path)
             f.close()
     assert all(c == 0 for c in codes.values()), {
         n: (c, (tmp_path / f"{n}.log").read_text()[-2000:]) for n, c in codes.items() if c}
+
+
+# --- launch/bringup.launch.py ---------------------------------------------------------
+
+LAUNCH_FILE = "bringup.launch.py"
+#: a launch argument -> the bringup option it stands for
+BRINGUP_OPTION = {"namespace": "--namespace", "port": "--port", "arm_file": "--arm-file",
+                  "params_file": "--params-file", "respawn": "--respawn-limit",
+                  "respawn_delay": "--respawn-delay"}
+
+
+def _read_launch_file(path: Path) -> dict[str, object]:
+    """The launch file's tables and the names it uses, read without importing it (here
+    ``launch`` and ``launch_ros`` cannot be installed)."""
+    import ast
+    import contextlib
+
+    tree = ast.parse(path.read_text(), str(path))
+    found: dict[str, object] = {}
+    for stmt in tree.body:
+        if isinstance(stmt, ast.Assign) and len(stmt.targets) == 1 \
+                and isinstance(stmt.targets[0], ast.Name):
+            with contextlib.suppress(ValueError):  # not a literal: not a table
+                found[stmt.targets[0].id] = ast.literal_eval(stmt.value)
+    calls = [c for c in ast.walk(tree) if isinstance(c, ast.Call)
+             and isinstance(c.func, ast.Name) and c.args
+             and isinstance(c.args[0], ast.Constant)]
+    found["used_arguments"] = {c.args[0].value for c in calls
+                               if c.func.id in ("arg", "LaunchConfiguration")}
+    found["started"] = {c.args[0].value for c in calls if c.func.id == "node"}
+    found["imports"] = {(n.module if isinstance(n, ast.ImportFrom) else a.name).split(".")[0]
+                        for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))
+                        for a in n.names}
+    return found
+
+
+def test_the_launch_file_names_only_what_the_install_has_and_what_bringup_starts(
+        install, ros, tmp_path):
+    from tendon_arm_ros.nodes.bringup import StackConfig, build_parser
+
+    share = Path(install["prefix"]) / "share" / PACKAGE
+    installed = share / "launch" / LAUNCH_FILE
+    assert installed.is_file(), f"{LAUNCH_FILE} is not installed under {share}/launch"
+    assert installed.read_text() == (REPO / "launch" / LAUNCH_FILE).read_text()
+    table = _read_launch_file(installed)
+    assert table["PACKAGE"] == PACKAGE
+    # what a ROS install has: the launch system and the ament index, nothing of this repo
+    assert table["imports"] <= {"os", "shutil", "tempfile", "ament_index_python", "launch",
+                                "launch_ros"}, table["imports"]
+    # every executable it starts is where `ros2 run` / launch_ros look
+    lib = Path(install["prefix"]) / "lib" / PACKAGE
+    nodes: dict[str, tuple[str, ...]] = table["NODES"]
+    assert table["started"] == set(nodes)
+    for exe, files in nodes.items():
+        assert os.access(lib / exe, os.X_OK), f"{exe} is not an executable in {lib}"
+        for f in files:
+            assert (share / "config" / f).is_file(), f"{f} is not in {share}/config"
+    # the same nodes, in the same order, with the same parameter files as bringup
+    specs = StackConfig(link_dir=tmp_path / "link").specs()
+    assert list(nodes) == [s.name for s in specs]
+    assert {s.name: tuple(p.name for p in s.params_files) for s in specs} == nodes
+    # every argument it reads is declared, and is one of bringup's options, with its default
+    arguments: dict[str, tuple[str, str]] = table["ARGUMENTS"]
+    assert table["used_arguments"] <= set(arguments), table["used_arguments"] - set(arguments)
+    options = {o: a for a in build_parser()._actions for o in a.option_strings}
+    for name, (default, _text) in arguments.items():
+        assert BRINGUP_OPTION[name] in options, (name, BRINGUP_OPTION[name])
+        ours = options[BRINGUP_OPTION[name]].default
+        if name == "respawn":
+            assert (default == "true") == (ours > 0)
+        elif name == "params_file":
+            assert default == "" and ours == []
+        else:
+            assert default == ("" if ours is None else str(ours)), (name, default, ours)
+    # the driver starts once the mock logs this: the mock still says it
+    mock_source = (REPO / PACKAGE / "nodes" / "mock_hardware_node.py").read_text()
+    assert table["MOCK_READY"] in mock_source
+
+    import importlib.util
+
+    if importlib.util.find_spec("launch_ros") is None:
+        return  # here: ROS from PyPI has no launch; on a ROS install it runs, below
+    env = dict(install["env"])
+    env.update({k: v for k, v in ros.env.items() if k.startswith("ROS_")})
+    code = ("import sys; from launch import LaunchDescription, LaunchService; "
+            "from launch.actions import IncludeLaunchDescription; "
+            "from launch.launch_description_sources import PythonLaunchDescriptionSource; "
+            "ls = LaunchService(); ls.include_launch_description(LaunchDescription(["
+            f"IncludeLaunchDescription(PythonLaunchDescriptionSource({str(installed)!r}))]));"
+            " sys.exit(ls.run())")
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=install["root"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = ros.node("launch_probe")
+    try:
+        def graph() -> set[str]:
+            return {n for n, ns in probe.get_node_names_and_namespaces()
+                    if ns == "/tendon_arm"}
+
+        assert wait_for(lambda: graph() >= set(nodes), timeout=90), graph()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            output = proc.communicate(timeout=30)[0]
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            output = proc.communicate()[0]
+    assert proc.returncode == 0, output[-3000:]
