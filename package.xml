@@ -31,6 +31,7 @@
   <!-- not in rosdep's Debian keys: pip keys, like setup.py's install_requires -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-cobs-pip</exec_depend>
+  <exec_depend>python3-viser-pip</exec_depend>
   <!-- launch/bringup.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

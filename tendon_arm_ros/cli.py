@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "tendon_arm_ros.commands.real",       # real-chain
     "tendon_arm_ros.commands.stack",      # demo, watch (rclpy, imported lazily)
     "tendon_arm_ros.commands.loop",       # loop: diagnose, re-plan, rerun (rclpy, lazily)
+    "tendon_arm_ros.commands.view",       # view: the live 3D view (rclpy, viser, lazily)
     "tendon_arm_ros.commands.bench",      # bench
 )
 

@@ -27,7 +27,8 @@ PACKAGE = "tendon_arm_ros"
 ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "pyserial": "python3-serial",
                "PyYAML": "python3-yaml", "matplotlib": "python3-matplotlib",
                "joblib": "python3-joblib", "tqdm": "python3-tqdm",
-               "rosbags": "python3-rosbags-pip", "cobs": "python3-cobs-pip"}
+               "rosbags": "python3-rosbags-pip", "cobs": "python3-cobs-pip",
+               "viser": "python3-viser-pip"}
 OPTIONAL = {"dask"}  # tendon-arm prove --backend dask: an extra, not a requirement
 
 

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from ..interfaces import NAMESPACE
+from .view import add_view_arguments, view_for
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,6 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(%(default)s)")
     p.add_argument("--max-after-mm", type=float, default=3.0,
                    help="exit 1 unless every path ends at or below this RMS (%(default)s)")
+    add_view_arguments(p)
     p.set_defaults(func=run_loop)
 
 
@@ -81,7 +83,8 @@ def run_loop(args: argparse.Namespace) -> int:
         options = LoopOptions(paths=("line",) if args.no_helix else ("line", "helix"),
                               **common)
     try:
-        result = run_closed_loop(options)
+        with view_for(args, lambda text: print(f"loop: {text}", flush=True)):
+            result = run_closed_loop(options)
     except DemoError as exc:
         raise CommandError(str(exc)) from exc
     for line in summary_lines(result):

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..interfaces import NAMESPACE
+from .view import add_view_arguments, view_for
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,6 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "the driver's own default is 50 ms)")
     p.add_argument("--every", type=int, default=None,
                    help="print every k-th waypoint row (default 1, quick 5)")
+    add_view_arguments(p)
     p.set_defaults(func=run_demo)
 
     w = sub.add_parser("watch", help="print the live tip pose and its tracking error")
@@ -94,7 +96,8 @@ def run_demo(args: argparse.Namespace) -> int:
         print(f"demo: {text}", file=sys.stderr, flush=True)
 
     try:
-        result = run_demo(options, log=log)
+        with view_for(args, log):
+            result = run_demo(options, log=log)
     except DemoError as exc:
         raise CommandLineError(f"{exc} (node logs in {args.log_dir})") from exc
     every = args.every or (5 if args.quick else 1)

@@ -1,0 +1,120 @@
+"""A real browser for the tests: Debian's chromium, headless, rendering WebGL in software
+(swiftshader), driven over the DevTools protocol so that one page can be screenshotted
+several times while it runs (docs/testing.md, "The live view in a browser").
+
+A missing browser is a failure with what to install, never a skip: ``scripts/test.sh``
+installs it where it runs as root (CI).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import itertools
+import json
+import shutil
+import subprocess
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
+INSTALL_HINT = ("install Debian's chromium (apt-get install chromium; scripts/test.sh does "
+                "this itself when it runs as root)")
+
+#: Headless with software WebGL (swiftshader), no network of its own, a fresh profile.
+FLAGS = ("--headless=new", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
+         "--enable-unsafe-swiftshader", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--no-first-run",
+         "--no-default-browser-check", "--disable-gpu-sandbox", "--mute-audio")
+
+
+def find_chromium() -> str | None:
+    for name in CANDIDATES:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+class Browser:
+    """One headless chromium with one page, over the DevTools protocol."""
+
+    def __init__(self, profile: Path, width: int = 1000, height: int = 700,
+                 timeout: float = 30.0) -> None:
+        from websockets.sync.client import connect
+
+        exe = find_chromium()
+        if exe is None:
+            raise FileNotFoundError(f"no chromium on PATH ({', '.join(CANDIDATES)}): "
+                                    f"{INSTALL_HINT}")
+        profile.mkdir(parents=True, exist_ok=True)
+        self.log = (profile / "chromium.log").open("w")
+        self.proc = subprocess.Popen(
+            [exe, *FLAGS, f"--window-size={width},{height}", f"--user-data-dir={profile}",
+             "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0",
+             "about:blank"], stdout=self.log, stderr=subprocess.STDOUT)
+        port_file = profile / "DevToolsActivePort"
+        deadline = time.monotonic() + timeout
+        while not (port_file.is_file() and port_file.read_text().strip()):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.close()
+                raise RuntimeError(f"chromium did not start (exit {self.proc.poll()}): "
+                                   f"{(profile / 'chromium.log').read_text()[-2000:]}")
+            time.sleep(0.05)
+        port = int(port_file.read_text().split()[0])
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
+            pages = [t for t in json.load(r) if t.get("type") == "page"]
+        self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=None,
+                          open_timeout=timeout)
+        self._ids = itertools.count(1)
+        self.width, self.height = width, height
+
+    def call(self, method: str, timeout: float = 60.0, **params) -> dict:
+        """One DevTools command; its result (events on the way are passed over)."""
+        ident = next(self._ids)
+        self.ws.send(json.dumps({"id": ident, "method": method, "params": params}))
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"{method}: no answer within {timeout:g} s")
+            reply = json.loads(self.ws.recv(timeout=left))
+            if reply.get("id") == ident:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply.get("result", {})
+
+    def open(self, url: str) -> None:
+        self.call("Page.enable")
+        self.call("Emulation.setDeviceMetricsOverride", width=self.width,
+                  height=self.height, deviceScaleFactor=1, mobile=False)
+        self.call("Page.navigate", url=url)
+
+    def screenshot(self) -> tuple[np.ndarray, bytes]:
+        """The page as an (H, W, 3) uint8 array, and the PNG it came from."""
+        from PIL import Image
+
+        png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")), png
+
+    def close(self) -> None:
+        ws = getattr(self, "ws", None)
+        if ws is not None:
+            ws.close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+
+
+def colour_mask(image: np.ndarray, rgb: tuple[int, int, int], tolerance: int = 40
+                ) -> np.ndarray:
+    """Pixels within ``tolerance`` (per channel) of ``rgb``."""
+    return np.all(np.abs(image.astype(int) - np.array(rgb)) <= tolerance, axis=-1)
