@@ -121,6 +121,9 @@ def test_static_and_dynamic_frames_compose_to_the_tip_pose_through_the_mount(ros
         assert tip.header.frame_id == api.FRAME_ID
         expected_p = MOUNT_R.apply([tp.x, tp.y, tp.z]) + MOUNT_T
         expected_R = MOUNT_R * Rotation.from_quat([tq.x, tq.y, tq.z, tq.w])
+        print(f"composed vs tip_pose through the mount: "
+              f"{np.linalg.norm(p_world - expected_p):.2e} m, "
+              f"{(expected_R.inv() * R_world).magnitude():.2e} rad")
         assert np.linalg.norm(p_world - expected_p) < 1e-9, (p_world, expected_p)
         assert (expected_R.inv() * R_world).magnitude() < 1e-9
         # and the tip is the model's, section ends are the model's (not just consistent)

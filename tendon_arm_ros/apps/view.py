@@ -71,6 +71,7 @@ class ViewFollower:
         from nav_msgs.msg import Path
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
         from tendon_arm_interfaces.msg import PlanReport, PlanStatus
         from tf2_msgs.msg import TFMessage
@@ -82,10 +83,12 @@ class ViewFollower:
         self._codes = {getattr(PlanStatus, n): n for n in dir(PlanStatus)
                        if n.isupper() and isinstance(getattr(PlanStatus, n), int)}
         self.context = Context()
+        # no rclpy signal handlers: the command (serve) ends on SIGINT/SIGTERM itself
+        options = {"signal_handler_options": SignalHandlerOptions.NO}
         if domain_id is None:
-            rclpy.init(context=self.context)
+            rclpy.init(context=self.context, **options)
         else:
-            rclpy.init(context=self.context, domain_id=domain_id)
+            rclpy.init(context=self.context, domain_id=domain_id, **options)
         self.node = rclpy.create_node("tendon_arm_view", namespace=namespace,
                                       context=self.context)
         self.received: dict[str, int] = {}
