@@ -118,3 +118,24 @@ def colour_mask(image: np.ndarray, rgb: tuple[int, int, int], tolerance: int = 4
                 ) -> np.ndarray:
     """Pixels within ``tolerance`` (per channel) of ``rgb``."""
     return np.all(np.abs(image.astype(int) - np.array(rgb)) <= tolerance, axis=-1)
+
+
+def orange_mask(image: np.ndarray) -> np.ndarray:
+    """Orange pixels, whatever the shading: red high, green between, blue low.  The
+    backbone's (255, 110, 0) is drawn as (242, 132, 28) in one session and (244, 155,
+    71) in another (three.js' colour management, the page's fade while it connects);
+    the scene's other colours (red and yellow axes, blue, green, purple, grey) are not
+    orange."""
+    r, g, b = (image[..., k].astype(int) for k in range(3))
+    return (r >= 200) & (g >= 90) & (g <= 175) & (b <= 90) & (r - g >= 50)
+
+
+def close_notices(browser: Browser) -> None:
+    """Close the page's notices (viser tells a software-WebGL browser so, with an orange
+    stripe), as a person would with their close buttons, and keep their corner empty
+    while one closes or a new one comes."""
+    browser.call("Runtime.evaluate", expression=(
+        "document.querySelectorAll('.mantine-Notification-closeButton')"
+        ".forEach(b => b.click());"
+        "document.querySelectorAll('.mantine-Notifications-root')"
+        ".forEach(e => { e.style.display = 'none'; })"))

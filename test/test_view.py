@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from browser import INSTALL_HINT, Browser, colour_mask, find_chromium
+from browser import INSTALL_HINT, Browser, close_notices, find_chromium, orange_mask
 from scipy.spatial.transform import Rotation
 
 from tendon_arm_ros import interfaces as api
@@ -81,14 +81,10 @@ def test_the_driver_summary_reads_its_diagnostics():
 
 # --- the page in a real browser ---------------------------------------------------------
 
-#: The backbone's orange, COLOURS["backbone"] = (255, 110, 0), as chromium's software
-#: WebGL draws viser's lines (three.js' colour management): measured here.  Distinct
-#: from the orange of the page's own widgets (Mantine's #fd7e14 = (253, 126, 20): the
-#: software-WebGL notice's stripe, a tension bar above 80 %).
-BACKBONE_ON_SCREEN = (244, 155, 71)
-TOLERANCE = 24
 #: The 3D scene's part of the 1000 x 700 page: left of the control panel (fixed, on the
-#: right, from x = 676 px).
+#: right, from x = 676 px), whose tension bars turn orange above 80 % of the limit.  The
+#: backbone is the scene's only orange (browser.orange_mask) once the page's notice
+#: about software WebGL (an orange stripe) is closed.
 SCENE_COLUMNS = slice(0, 640)
 #: Backbone pixels for "the arm is drawn": the 1.4 m backbone at 7 px from the initial
 #: camera covers ~1300 px; an empty scene none.
@@ -106,6 +102,9 @@ def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser_during_the_demo(ro
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
            "sys.exit(main())", "demo", "--quick", "--view", "--view-port", "0",
            "--output", str(tmp_path / "demo.png"), "--log-dir", str(tmp_path / "logs")]
+    t0 = time.monotonic()
+    # the browser first (its start-up is not the view's), then the demo
+    browser = Browser(tmp_path / "chromium-profile")
     demo = subprocess.Popen(cmd, env=ros.env, cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
@@ -137,18 +136,23 @@ def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser_during_the_demo(ro
             f"{what} (demo exit {demo.poll()}):\n{''.join(lines)[-3000:]}"
         return value
 
-    browser = None
     shots = tmp_path / "shots"
     shots.mkdir()
+
+    def stamp(what: str) -> None:
+        print(f"{time.monotonic() - t0:6.1f} s  {what}; the demo's last line: "
+              f"{lines[-1].strip() if lines else '-'}")
+
     try:
         url = wait(lambda: seen(r"live view: open (\S+) in a browser"), 90.0,
                    "the demo printed no view address").group(1)
-        browser = Browser(tmp_path / "chromium-profile")
+        stamp(f"view at {url}")
         browser.open(url)
 
         def arm_pixels():
+            close_notices(browser)
             image, png = browser.screenshot()
-            mask = colour_mask(image[:, SCENE_COLUMNS], BACKBONE_ON_SCREEN, TOLERANCE)
+            mask = orange_mask(image[:, SCENE_COLUMNS])
             return image, png, mask
 
         # drawn: the backbone's colour over a long, narrow region (a hanging arm, not a
@@ -158,6 +162,7 @@ def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser_during_the_demo(ro
             return (image, png, mask) if mask.sum() >= MIN_ARM_PIXELS else None
 
         _first, first_png, first_mask = wait(drawn, 90.0, "the arm was not drawn")
+        stamp(f"the arm drawn, {int(first_mask.sum())} px")
         (shots / "before.png").write_bytes(first_png)
         rows = np.flatnonzero(first_mask.any(axis=1))
         assert rows.max() - rows.min() > 150, "the backbone is not a long line"
@@ -172,13 +177,13 @@ def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser_during_the_demo(ro
 
         _second, second_png, second_mask = wait(moved, 120.0, "the arm did not move in "
                                                 "the view while the demo ran")
+        stamp("the arm moved")
         (shots / "moving.png").write_bytes(second_png)
         changed = int((second_mask ^ first_mask).sum())
         print(f"backbone pixels {int(first_mask.sum())} -> {int(second_mask.sum())}, "
               f"{changed} changed; screenshots in {shots}")
     finally:
-        if browser is not None:
-            browser.close()
+        browser.close()
         try:
             code = demo.wait(timeout=180)
         except subprocess.TimeoutExpired:
