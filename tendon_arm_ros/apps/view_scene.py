@@ -3,7 +3,12 @@
 :class:`ViewState` holds what the view's follower (``apps/view.py``, the rclpy side) hears
 from the stack, under a lock; :class:`ArmView` serves the page with viser (its built web
 client ships inside the wheel: nothing is fetched at run time) and draws the latest state
-at a fixed rate, so that 200 Hz of ``tendon_states`` cost the browser nothing.
+at a fixed rate, so that 200 Hz of ``tendon_states`` cost the browser nothing.  It sends
+only what a person could see change: geometry that moved by at least
+``ArmView.tolerance_m`` (1 mm, a third of a pixel from the initial camera) and the panel's
+text at most ``panel_rate`` times a second, so that an arm at rest, with its sensors'
+noise, costs the browser no frames at all (a software-WebGL browser on a loaded machine
+otherwise spends its time redrawing sub-pixel noise).
 
 What it shows (docs/ros.md, "The live view"): the TF frames (the mount's parent, the base,
 each section's end, the tip), the model's backbone (the fk node's ``backbone``), the
@@ -210,13 +215,22 @@ class ArmView:
     ``state`` ``rate`` times a second in a thread of its own, until :meth:`close`."""
 
     def __init__(self, state: ViewState, *, host: str = "127.0.0.1", port: int = 8080,
-                 rate: float = 15.0, title: str = "tendon arm: live view") -> None:
+                 rate: float = 15.0, panel_rate: float = 2.0, tolerance_m: float = 1e-3,
+                 title: str = "tendon arm: live view") -> None:
         import viser
 
-        if not rate > 0:
-            raise ValueError(f"the view's drawing rate must be > 0 Hz, got {rate}")
+        if not rate > 0 or not panel_rate > 0:
+            raise ValueError(f"the view's drawing rates must be > 0 Hz, got {rate}, "
+                             f"{panel_rate}")
+        if not tolerance_m >= 0:
+            raise ValueError(f"the view's tolerance must be >= 0 m, got {tolerance_m}")
         self.state = state
         self.period = 1.0 / rate
+        self.panel_period = 1.0 / panel_rate
+        self.tolerance_m = float(tolerance_m)
+        self._sent: dict[str, np.ndarray] = {}  # what -> the values last sent
+        self._panel_at = -np.inf
+        self._panel_version = -1
         with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: we print the URL
             self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         self.host = host
@@ -330,16 +344,36 @@ class ArmView:
                 if self._stop.is_set():
                     break
 
-    def draw(self) -> None:
-        """Push what changed since the last drawing to the browser(s)."""
+    def draw(self, now: float | None = None) -> None:
+        """Push what visibly changed since the last drawing to the browser(s)."""
         snap = self.state.snapshot()
-        if snap["version"] == self._drawn_version:
+        version = int(snap["version"])
+        now = time.monotonic() if now is None else now
+        # the panel once per panel period, and the last state also once nothing comes
+        panel = version != self._panel_version and now - self._panel_at >= self.panel_period
+        if version == self._drawn_version and not panel:
             return
-        self._drawn_version = int(snap["version"])
         with self.server.atomic():
-            self._draw_frames(snap["transforms"])
-            self._draw_geometry(snap)
-            self._draw_gui(snap)
+            if version != self._drawn_version:
+                self._draw_frames(snap["transforms"])
+                self._draw_geometry(snap)
+                self._drawn_version = version
+            if panel:
+                self._draw_gui(snap)
+                self._panel_at, self._panel_version = now, version
+
+    def _moved(self, what: str, values: np.ndarray, tolerance: float | None = None) -> bool:
+        """Whether ``values`` differ visibly from what was last sent as ``what`` (a new
+        shape, or an element by ``tolerance``, default ``tolerance_m``); if so they are
+        recorded as sent."""
+        values = np.asarray(values, dtype=float)
+        last = self._sent.get(what)
+        tol = self.tolerance_m if tolerance is None else tolerance
+        if last is not None and last.shape == values.shape and (
+                values.size == 0 or np.max(np.abs(values - last)) < tol):
+            return False
+        self._sent[what] = values.copy()
+        return True
 
     def _draw_frames(self, transforms: Mapping[str, Transform]) -> None:
         root, poses = root_poses(transforms)
@@ -360,31 +394,34 @@ class ArmView:
                                 (0.03, 0.0, 0.0),
                                 font_screen_scale=0.7)
                 self._frames[name] = handle
-            handle.position = tuple(float(v) for v in p)
-            handle.wxyz = _wxyz(R)
+            # a frame's axes are 0.2 m: 1 mm at their ends is 5 mrad
+            if self._moved(f"frame {name}", np.concatenate([p, 0.2 * R.ravel()])):
+                handle.position = tuple(float(v) for v in p)
+                handle.wxyz = _wxyz(R)
         base = poses.get(api.FRAME_ID)
-        if base is not None:
+        if base is not None and self._moved("arm", np.concatenate([base[0], base[1].ravel()])):
             self.arm.position = tuple(float(v) for v in base[0])
             self.arm.wxyz = _wxyz(base[1])
 
     def _draw_geometry(self, snap: Mapping[str, object]) -> None:
         backbone = snap["backbone"]
-        if backbone is not None:
+        if backbone is not None and self._moved("backbone", backbone):
             self.backbone.points = polyline_segments(backbone)
         markers = snap["markers"]
-        if markers is not None:
+        if markers is not None and self._moved("markers", markers):
             self.markers.points = markers  # one colour for all (viser broadcasts it)
             # the measured backbone: from the base through the markers
             self.measured_line.points = polyline_segments(np.vstack([np.zeros(3), markers]))
         tip = snap["measured_tip"]
-        if tip is not None:
+        if tip is not None and self._moved("measured_tip", tip):
             self.measured_tip.position = tuple(float(v) for v in tip)
             self.measured_tip.visible = True
-        self.trail.points = polyline_segments(snap["trail"])
-        if snap["planned"] is not None:
+        if self._moved("trail", snap["trail"]):
+            self.trail.points = polyline_segments(snap["trail"])
+        if snap["planned"] is not None and self._moved("planned", snap["planned"]):
             self.planned.points = polyline_segments(snap["planned"])
         requested = snap["requested"]
-        if requested is not None:
+        if requested is not None and self._moved("requested", requested):
             self.requested.points = requested
 
     def _draw_gui(self, snap: Mapping[str, object]) -> None:
