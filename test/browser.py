@@ -43,7 +43,7 @@ class Browser:
     """One headless chromium with one page, over the DevTools protocol."""
 
     def __init__(self, profile: Path, width: int = 1000, height: int = 700,
-                 timeout: float = 30.0) -> None:
+                 timeout: float = 120.0) -> None:
         from websockets.sync.client import connect
 
         exe = find_chromium()
@@ -72,7 +72,7 @@ class Browser:
         self._ids = itertools.count(1)
         self.width, self.height = width, height
 
-    def call(self, method: str, timeout: float = 60.0, **params) -> dict:
+    def call(self, method: str, timeout: float = 180.0, **params) -> dict:
         """One DevTools command; its result (events on the way are passed over)."""
         ident = next(self._ids)
         self.ws.send(json.dumps({"id": ident, "method": method, "params": params}))
@@ -87,17 +87,28 @@ class Browser:
                     raise RuntimeError(f"{method}: {reply['error']}")
                 return reply.get("result", {})
 
-    def open(self, url: str) -> None:
+    def open(self, url: str, hidden: tuple[str, ...] = ()) -> None:
+        """Navigate to ``url`` at one CSS pixel per device pixel; elements matching the
+        CSS selectors ``hidden`` are never shown (a style installed before the page's own
+        scripts run, so there is no moment at which they could be screenshotted)."""
         self.call("Page.enable")
         self.call("Emulation.setDeviceMetricsOverride", width=self.width,
                   height=self.height, deviceScaleFactor=1, mobile=False)
+        if hidden:
+            rule = json.dumps(", ".join(hidden) + " { display: none !important; }")
+            self.call("Page.addScriptToEvaluateOnNewDocument", source=(
+                "document.addEventListener('DOMContentLoaded', () => {"
+                " const s = document.createElement('style');"
+                f" s.textContent = {rule}; document.head.appendChild(s); }});"))
         self.call("Page.navigate", url=url)
 
-    def screenshot(self) -> tuple[np.ndarray, bytes]:
-        """The page as an (H, W, 3) uint8 array, and the PNG it came from."""
+    def screenshot(self, timeout: float = 180.0) -> tuple[np.ndarray, bytes]:
+        """The page as an (H, W, 3) uint8 array, and the PNG it came from (a software
+        renderer on a loaded machine may take minutes to its next frame: ``timeout``)."""
         from PIL import Image
 
-        png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        png = base64.b64decode(self.call("Page.captureScreenshot", timeout=timeout,
+                                         format="png")["data"])
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")), png
 
     def close(self) -> None:
@@ -130,12 +141,16 @@ def orange_mask(image: np.ndarray) -> np.ndarray:
     return (r >= 200) & (g >= 90) & (g <= 175) & (b <= 90) & (r - g >= 50)
 
 
-def close_notices(browser: Browser) -> None:
-    """Close the page's notices (viser tells a software-WebGL browser so, with an orange
-    stripe), as a person would with their close buttons, and keep their corner empty
-    while one closes or a new one comes."""
-    browser.call("Runtime.evaluate", expression=(
-        "document.querySelectorAll('.mantine-Notification-closeButton')"
-        ".forEach(b => b.click());"
-        "document.querySelectorAll('.mantine-Notifications-root')"
-        ".forEach(e => { e.style.display = 'none'; })"))
+#: viser's notices (it tells a software-WebGL browser so, with an orange stripe over the
+#: scene): hidden from the first frame with ``Browser.open(url, hidden=NOTICES)``, as a
+#: person would close them.
+NOTICES = (".mantine-Notifications-root",)
+
+
+def lowest_columns(mask: np.ndarray, rows: int = 8) -> float:
+    """The mean column of the mask's pixels in its ``rows`` lowest rows that have any:
+    where the lower end of a hanging line is drawn."""
+    ys = np.flatnonzero(mask.any(axis=1))
+    if len(ys) == 0:
+        return float("nan")
+    return float(np.nonzero(mask[ys[-rows:]])[1].mean())

@@ -1,19 +1,23 @@
 """The live 3D view (docs/ros.md, "The live view"): its state and TF composition without
 ROS, its reading of the driver's /diagnostics, and the page in a real browser (Debian's
-chromium, headless, software WebGL) while ``tendon-arm demo --quick --view`` runs: from
-the pixels, the arm is drawn and it moves between two screenshots."""
+chromium, headless, software WebGL) following the stack on the mock: from the pixels, the
+arm is drawn, and it moves between two screenshots when the stack bends it."""
 
 from __future__ import annotations
 
-import re
-import subprocess
-import sys
-import threading
+import contextlib
 import time
 
 import numpy as np
 import pytest
-from browser import INSTALL_HINT, Browser, close_notices, find_chromium, orange_mask
+from browser import (
+    INSTALL_HINT,
+    NOTICES,
+    Browser,
+    find_chromium,
+    lowest_columns,
+    orange_mask,
+)
 from scipy.spatial.transform import Rotation
 
 from tendon_arm_ros import interfaces as api
@@ -79,121 +83,226 @@ def test_the_driver_summary_reads_its_diagnostics():
     assert driver_summary([DiagnosticStatus(name="other")]) is None
 
 
+def test_the_page_gets_only_what_a_person_could_see_change():
+    """Sensor noise below the tolerance (1 mm) sends nothing, a real move does; the panel
+    is refreshed at most ``panel_rate`` a second, and shows the last state once the
+    stream stops."""
+    from tendon_arm_ros.apps.view_scene import ArmView
+
+    state = ViewState()
+    view = ArmView(state, port=0, rate=0.01, panel_rate=2.0)  # drawn here, not by its thread
+    try:
+        line = np.column_stack([np.zeros(5), np.zeros(5), np.linspace(0.0, -1.4, 5)])
+        state.set_backbone(line)
+        view.draw(now=0.0)
+        sent = np.array(view.backbone.points)
+        state.set_backbone(line + 4e-4)  # noise: a tenth of a pixel from the camera
+        view.draw(now=0.1)
+        np.testing.assert_array_equal(view.backbone.points, sent)
+        state.set_backbone(line + np.array([2e-3, 0.0, 0.0]))
+        view.draw(now=0.2)
+        np.testing.assert_allclose(np.array(view.backbone.points)[..., 0], 2e-3, rtol=1e-6)
+        state.set_tensions(["tendon_1_1"], [10.0])
+        view.draw(now=0.3)  # 0.3 s after the last panel: not yet
+        assert "10.0 N" not in view.tension_rows[0][1].content
+        view.draw(now=0.6)  # nothing new came, but the panel is behind: drawn
+        assert "10.0 N" in view.tension_rows[0][1].content
+    finally:
+        view.close()
+
+
 # --- the page in a real browser ---------------------------------------------------------
 
 #: The 3D scene's part of the 1000 x 700 page: left of the control panel (fixed, on the
 #: right, from x = 676 px), whose tension bars turn orange above 80 % of the limit.  The
-#: backbone is the scene's only orange (browser.orange_mask) once the page's notice
-#: about software WebGL (an orange stripe) is closed.
+#: backbone is the scene's only orange (browser.orange_mask) with viser's notices hidden.
 SCENE_COLUMNS = slice(0, 640)
 #: Backbone pixels for "the arm is drawn": the 1.4 m backbone at 7 px from the initial
-#: camera covers ~1300 px; an empty scene none.
+#: camera covers ~2900 px; an empty scene none.
 MIN_ARM_PIXELS = 600
-#: Backbone pixels that must differ between the two screenshots for "it moved".
+#: ... over more rows than this: a hanging line (~420 px tall), not a blob.
+MIN_ARM_ROWS = 150
+#: Backbone pixels that must differ between the two screenshots for "it moved" (the bend
+#: below changes ~4700).
 MIN_MOVED_PIXELS = 400
+#: The bend the test commands: each section pulled by its third tendon (240 deg about +z,
+#: away from the camera's right), straight arm -> tip about 0.26 m aside, which from the
+#: initial camera moves the backbone's lower end ~70 px to the left.
+BENT = np.array([5.0, 5.0, 120.0, 5.0, 5.0, 80.0, 5.0, 5.0, 40.0])
+MIN_TIP_SHIFT_PX = 30.0
+#: How far the fk node's tip must go before the arm counts as bent in the stack (m).
+MIN_TIP_TRAVEL = 0.15
+
+
+class _Latest:
+    """The latest message of one topic, and how many came."""
+
+    def __init__(self, node, msg_type, topic: str, qos) -> None:
+        self.msg, self.count = None, 0
+        node.create_subscription(msg_type, topic, self._on_msg, qos)
+
+    def _on_msg(self, msg) -> None:
+        self.msg, self.count = msg, self.count + 1
 
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser_during_the_demo(ros,
-                                                                               tmp_path):
+@pytest.mark.timeout(1500)  # the suite's 300 s, and the two waits on the renderer below
+def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser(ros, tmp_path):
+    """The stack on the mock (mock, driver, fk: processes), ``tendon-arm view`` beside it,
+    both over DDS, and the page in headless chromium.  The test paces the motion on what
+    the browser shows, so a slow software renderer only makes it wait: first the arm
+    drawn at rest, then the bend commanded (a tension trajectory, held by the driver),
+    then a screenshot in which the arm has moved, each step with a generous deadline."""
     if find_chromium() is None:
         pytest.fail(f"the browser test needs chromium: {INSTALL_HINT}")
-    cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
-           "sys.exit(main())", "demo", "--quick", "--view", "--view-port", "0",
-           "--output", str(tmp_path / "demo.png"), "--log-dir", str(tmp_path / "logs")]
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from std_srvs.srv import SetBool, Trigger
+    from trajectory_msgs.msg import JointTrajectory
+
+    from tendon_arm_ros.apps.view import driver_summary, view_beside
+    from tendon_arm_ros.nodes import messages as m
+    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
+
     t0 = time.monotonic()
-    # the browser first (its start-up is not the view's), then the demo
-    browser = Browser(tmp_path / "chromium-profile")
-    demo = subprocess.Popen(cmd, env=ros.env, cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    out: list[str] = []
+    log: list[str] = []
 
-    def read(stream, box) -> None:
-        for line in stream:
-            box.append(line)
-
-    readers = [threading.Thread(target=read, args=(demo.stderr, lines), daemon=True),
-               threading.Thread(target=read, args=(demo.stdout, out), daemon=True)]
-    for r in readers:
-        r.start()
-
-    def seen(pattern: str) -> re.Match | None:
-        return next((m for m in (re.search(pattern, ln) for ln in list(lines)) if m), None)
-
-    def wait(predicate, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = predicate()
-            if value is not None and value is not False:
-                return value
-            if demo.poll() is not None:
-                break
-            time.sleep(0.05)
-        value = predicate()
-        assert value is not None and value is not False, \
-            f"{what} (demo exit {demo.poll()}):\n{''.join(lines)[-3000:]}"
-        return value
+    def stamp(what: str) -> None:
+        print(f"{time.monotonic() - t0:6.1f} s  {what}", flush=True)
 
     shots = tmp_path / "shots"
     shots.mkdir()
+    # the mock's link timeout as the demo sets it (its 1 kHz loop stalls on a loaded host)
+    config = StackConfig(nodes=("mock_hardware_node", "driver_node", "fk_node"),
+                         overrides={"driver_node": {"link_timeout": 0.15}})
+    stack = Stack(config, env=ros.env, log_dir=tmp_path / "logs")
+    codes: dict[str, int] = {}
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(lambda: codes.update(stack.stop()))
+        stack.start()
+        url = cleanup.enter_context(view_beside(port=0, env=ros.env, log=log.append))
+        browser = Browser(tmp_path / "chromium-profile")
+        cleanup.callback(browser.close)
+        stamp(f"stack started, view at {url}, browser up")
 
-    def stamp(what: str) -> None:
-        print(f"{time.monotonic() - t0:6.1f} s  {what}; the demo's last line: "
-              f"{lines[-1].strip() if lines else '-'}")
+        probe = ros.node("view_test_probe", namespace=api.NAMESPACE)
+        tip = _Latest(probe, PoseStamped, api.TIP_POSE, m.STATE_QOS)
+        diagnostics = _Latest(probe, DiagnosticArray, api.DIAGNOSTICS, m.DIAGNOSTICS_QOS)
+        trajectories = probe.create_publisher(JointTrajectory, api.TENSION_TRAJECTORY,
+                                              m.COMMAND_QOS)
+        enable = probe.create_client(SetBool, api.ENABLE)
+        reset_fault = probe.create_client(Trigger, api.RESET_FAULT)
 
-    try:
-        url = wait(lambda: seen(r"live view: open (\S+) in a browser"), 90.0,
-                   "the demo printed no view address").group(1)
-        stamp(f"view at {url}")
-        browser.open(url)
+        def driver_state() -> str:
+            msg = diagnostics.msg
+            summary = None if msg is None else driver_summary(msg.status)
+            return "no /diagnostics" if summary is None else \
+                f"level {summary[0]}: {summary[1]} ({summary[2]} link losses)"
 
-        def arm_pixels():
-            close_notices(browser)
-            image, png = browser.screenshot()
-            mask = orange_mask(image[:, SCENE_COLUMNS])
-            return image, png, mask
+        deadline = [0.0]  # of the step under way: a screenshot may take up to its end
 
-        # drawn: the backbone's colour over a long, narrow region (a hanging arm, not a
-        # blob)
+        def wait(predicate, timeout: float, what: str, period: float = 0.05):
+            deadline[0] = time.monotonic() + timeout
+            while time.monotonic() < deadline[0]:
+                value = predicate()
+                if value is not None and value is not False:
+                    return value
+                assert not stack.exited(), f"{what}: {stack.exited()} stopped"
+                time.sleep(period)
+            value = predicate()
+            what = what() if callable(what) else what
+            assert value is not None and value is not False, (
+                f"{what} within {timeout:g} s; driver {driver_state()}; "
+                f"view log: {log[-20:]}; node logs in {tmp_path / 'logs'}")
+            return value
+
+        def call(client, request):
+            wait(client.service_is_ready, 60.0, f"{client.srv_name} ready")
+            future = client.call_async(request)
+            return wait(lambda: future.result() if future.done() else None, 60.0,
+                        f"{client.srv_name} answered")
+
+        wait(lambda: tip.count > 5 and diagnostics.msg is not None, 120.0,
+             "the fk node's tip_pose and the driver's /diagnostics")
+        rest = m.position_of(tip.msg)
+        stamp(f"stack up, tip at rest at {np.round(rest, 3)}")
+
+        browser.open(url, hidden=NOTICES)
+
+        def backbone():
+            image, png = browser.screenshot(timeout=max(10.0, deadline[0] - time.monotonic()))
+            return png, orange_mask(image[:, SCENE_COLUMNS])
+
         def drawn():
-            image, png, mask = arm_pixels()
-            return (image, png, mask) if mask.sum() >= MIN_ARM_PIXELS else None
-
-        _first, first_png, first_mask = wait(drawn, 90.0, "the arm was not drawn")
-        stamp(f"the arm drawn, {int(first_mask.sum())} px")
-        (shots / "before.png").write_bytes(first_png)
-        rows = np.flatnonzero(first_mask.any(axis=1))
-        assert rows.max() - rows.min() > 150, "the backbone is not a long line"
-
-        # moved: a later screenshot whose backbone differs (the line, then the quarter
-        # helix, move the arm after the stack is up)
-        def moved():
-            image, png, mask = arm_pixels()
-            if mask.sum() >= MIN_ARM_PIXELS and (mask ^ first_mask).sum() >= MIN_MOVED_PIXELS:
-                return image, png, mask
+            png, mask = backbone()
+            rows = np.flatnonzero(mask.any(axis=1))
+            if mask.sum() >= MIN_ARM_PIXELS and rows.max() - rows.min() >= MIN_ARM_ROWS:
+                return png, mask
             return None
 
-        _second, second_png, second_mask = wait(moved, 120.0, "the arm did not move in "
-                                                "the view while the demo ran")
-        stamp("the arm moved")
-        (shots / "moving.png").write_bytes(second_png)
-        changed = int((second_mask ^ first_mask).sum())
-        print(f"backbone pixels {int(first_mask.sum())} -> {int(second_mask.sum())}, "
-              f"{changed} changed; screenshots in {shots}")
-    finally:
-        browser.close()
-        try:
-            code = demo.wait(timeout=180)
-        except subprocess.TimeoutExpired:
-            demo.kill()
-            code = demo.wait()
-        for r in readers:
-            r.join(timeout=5)
-    # the demo itself succeeded beside its view, and stopped the view with the stack
-    assert code == 0, "".join(lines)[-3000:] + "".join(out)[-2000:]
-    assert seen(r"stopped .*fk_node"), "".join(lines)[-2000:]
+        # 1. the arm drawn at rest: however long software WebGL takes to its first frame
+        # (a screenshot a second at most: each one makes the browser draw a frame)
+        first_png, first = wait(drawn, 540.0, "the arm drawn in the page", period=1.0)
+        (shots / "rest.png").write_bytes(first_png)
+        stamp(f"the arm drawn at rest, {int(first.sum())} px")
+
+        # 2. only now the motion, in the stack: a ramp to BENT over 1.5 s, held by the
+        # driver until the next command
+        call(enable, SetBool.Request(data=True))
+        wait(lambda: trajectories.get_subscription_count() > 0, 60.0,
+             "the driver subscribed to tension_trajectory")
+
+        def command() -> None:
+            trajectories.publish(m.trajectory_from_tensions(
+                BENT[None, :], np.array([1.5]), api.JOINT_NAMES,
+                probe.get_clock().now().to_msg()))
+
+        command()
+        recovered = [diagnostics.count]  # the /diagnostics count at the last (re)command
+
+        def bent():
+            travel = float(np.linalg.norm(m.position_of(tip.msg) - rest))
+            if travel >= MIN_TIP_TRAVEL:
+                return travel
+            msg = diagnostics.msg
+            summary = None if msg is None else driver_summary(msg.status)
+            fresh = diagnostics.count > recovered[-1] + 1  # published after the last one
+            if summary is not None and summary[0] >= 2 and fresh:
+                assert len(recovered) <= 3, f"the driver kept failing: {driver_state()}"
+                # a fault or lost link drops the trajectory and turns the motors off
+                # (docs/ros.md): the driver's reaction, not the view's; recover, say
+                # so, and command the bend again
+                stamp(f"driver {driver_state()}: reset_fault, enable, the bend again")
+                call(reset_fault, Trigger.Request())
+                call(enable, SetBool.Request(data=True))
+                command()
+                recovered.append(diagnostics.count)
+            return None
+
+        travel = wait(bent, 120.0, "the tip bent aside in the stack")
+        stamp(f"the stack's tip moved {travel:.3f} m")
+
+        # 3. the page shows the bend: its backbone differs, its lower end went left
+        shift: list[float] = []
+
+        def moved():
+            png, mask = backbone()
+            rows = np.flatnonzero(mask.any(axis=1))
+            if mask.sum() < MIN_ARM_PIXELS or rows.max() - rows.min() < MIN_ARM_ROWS:
+                return None
+            shift[:] = [lowest_columns(mask) - lowest_columns(first)]
+            if (mask ^ first).sum() >= MIN_MOVED_PIXELS and shift[0] <= -MIN_TIP_SHIFT_PX:
+                return png, mask
+            return None
+
+        second_png, second = wait(moved, 540.0, lambda: "the arm moved in the page "
+                                  f"(the last shift of its lower end: {shift} px)", period=1.0)
+        (shots / "bent.png").write_bytes(second_png)
+        stamp(f"the arm moved in the page: {int((second ^ first).sum())} px changed, its "
+              f"lower end {shift[0]:+.0f} px; screenshots in {shots}")
+    # every process of the stack stopped cleanly with the test
+    assert all(c == 0 for c in codes.values()), codes
 
 
 @pytest.mark.ros
