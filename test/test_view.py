@@ -173,9 +173,15 @@ def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser(ros, tmp_path):
 
     shots = tmp_path / "shots"
     shots.mkdir()
-    # the mock's link timeout as the demo sets it (its 1 kHz loop stalls on a loaded host)
+    # the stack without its real-time threads: at SCHED_FIFO its device loop and driver
+    # would take the cores from the browser under test (measured: ~75 % of a core, the
+    # page's first frame not within 540 s at load 35).  Without them the loops stall
+    # longer on a loaded host, so the link and the device's watchdog get 0.5 s.
     config = StackConfig(nodes=("mock_hardware_node", "driver_node", "fk_node"),
-                         overrides={"driver_node": {"link_timeout": 0.15}})
+                         overrides={"driver_node": {"link_timeout": 0.5,
+                                                    "realtime_priority": 0},
+                                    "mock_hardware_node": {"watchdog_ms": 500,
+                                                           "realtime_priority": 0}})
     stack = Stack(config, env=ros.env, log_dir=tmp_path / "logs")
     codes: dict[str, int] = {}
     with contextlib.ExitStack() as cleanup:
