@@ -224,8 +224,8 @@ def serve(namespace: str = api.NAMESPACE, *, host: str = "127.0.0.1", port: int 
 @contextlib.contextmanager
 def view_beside(namespace: str = api.NAMESPACE, *, port: int = 8080,
                 env: dict[str, str] | None = None, log: Callable[[str], None] = print,
-                startup_timeout: float = 60.0, tension_limit: float | None = None
-                ) -> Iterator[str]:
+                startup_timeout: float = 60.0, tension_limit: float | None = None,
+                rate: float | None = None) -> Iterator[str]:
     """``tendon-arm view`` as a child process for the duration of the block; yields its
     address (printed with ``log``).  The child gets SIGTERM if this process dies."""
     from ..nodes.bringup import _die_with_parent
@@ -235,6 +235,8 @@ def view_beside(namespace: str = api.NAMESPACE, *, port: int = 8080,
            "--namespace", namespace, "--port", str(port)]
     if tension_limit is not None:
         cmd += ["--tension-limit", f"{tension_limit:g}"]
+    if rate is not None:
+        cmd += ["--rate", f"{rate:g}"]
     child_env = dict(os.environ if env is None else env)
     child_env.setdefault("PYTHONUNBUFFERED", "1")
     proc = subprocess.Popen(cmd, env=child_env, stdout=subprocess.PIPE,
