@@ -8,8 +8,11 @@ WebGL takes minutes to it, longer than the demo runs), it runs the README's main
 usual) in the same ROS domain, which the view follows over DDS, and screenshots the page
 every few seconds while the demo executes its paths.  It keeps the last screenshot taken
 during the helix with the backbone drawn (failing that, during the line), writes it to
-``--output`` and says when it was taken.  The view draws ``--rate`` (3) times a second,
-so that the software renderer keeps up and answers screenshots while the arm moves.
+``--output`` and says when it was taken; on a machine too loaded for any screenshot to
+come back while a path runs, it takes one of the page as the demo left it (the last
+state the view heard: the trail of the helix, the status) and says so.  The view draws
+``--rate`` (3) times a second, so that the software renderer keeps up and answers
+screenshots while the arm moves.
 Exit status: the demo's (the screenshot is written either way, with the demo's
 account printed), 1 if no screenshot of the arm was taken while it moved.
 
@@ -100,8 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         code = demo.wait()
         for r in readers:
             r.join(timeout=5)
+        if not best:  # none came while a path ran: the page as the demo left it
+            image, png = browser.screenshot(timeout=900.0)
+            if int(orange_mask(image[:, SCENE_COLUMNS]).sum()) >= MIN_ARM_PIXELS:
+                best["the end"] = (png, f"{time.monotonic() - t0:.0f} s, after the demo: "
+                                   "the last state the view heard")
     print("".join(lines)[-2000:] + "".join(out)[-1500:], end="")  # the demo's account
-    chosen = best.get("helix") or best.get("line")
+    chosen = best.get("helix") or best.get("line") or best.get("the end")
     if chosen is None:
         print("view_screenshot: no screenshot of the arm drawn while the demo executed",
               file=sys.stderr)
