@@ -19,6 +19,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>tendon_arm_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -30,6 +31,11 @@
   <!-- not in rosdep's Debian keys: pip keys, like setup.py's install_requires -->
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-cobs-pip</exec_depend>
+  <exec_depend>python3-viser-pip</exec_depend>
+  <!-- launch/bringup.launch.py -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -13,6 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/config/robots", glob("config/robots/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
     # What the code imports at run time (package.xml's exec_depend names the same for
     # rosdep); ROS itself (rclpy, the message packages) comes from ROS, not from here.
@@ -27,6 +28,7 @@ setup(
         "joblib>=1.3",
         "tqdm>=4.66",
         "cobs>=1.2",
+        "viser>=1.1",
     ],
     extras_require={"dask": ["dask[distributed]>=2024.1"]},  # tendon-arm prove --backend dask
     zip_safe=True,

@@ -30,5 +30,8 @@ class ConstantCurvatureModel:
         return marker_positions_from_backbone(self.backbone, tensions, marker_stations,
                                               self.arm)
 
+    def section_frames(self, tensions: np.ndarray) -> kin.Pose:
+        return kin.section_end_frames(self.arm, tensions)
+
     def jacobian(self, tensions: np.ndarray, orientation: bool = False) -> np.ndarray:
         return kin.jacobian(self.arm, tensions, orientation=orientation)
