@@ -59,7 +59,7 @@ class Setpoint:
     """A streamed ``tension_command``: constant tensions, stale after ``command_timeout``."""
 
     tensions: np.ndarray        # (9,) N
-    received: float             # time.monotonic() when accepted
+    received: float             # DriverCore.monotonic() when accepted
     sent_wall: float | None = None  # sender's stamp (s), for latency
     epoch: int = 0              # DriverCore.epoch it was accepted in
 
@@ -79,7 +79,7 @@ class TrajectoryCommand:
     times: np.ndarray           # (N,) s after ``start``
     efforts: np.ndarray         # (N, 9) N
     start: float                # node-clock time at which ``times`` are measured from
-    received: float             # time.monotonic() when accepted
+    received: float             # DriverCore.monotonic() when accepted
     sent_wall: float | None = None
     epoch: int = 0
 
@@ -212,11 +212,14 @@ class DriverCore:
     def __init__(self, config: DriverConfig,
                  compliance_fn: Callable[[np.ndarray], np.ndarray] | None = None,
                  log: Callable[[str, str], None] | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+                 clock: Callable[[], float] | None = None,
+                 monotonic: Callable[[], float] | None = None) -> None:
         self.config = config
         # trajectory times and state stamps are on this clock (the node's: sim time
-        # works); the link and dead-man timeouts stay on time.monotonic()
+        # works); the link and dead-man timeouts stay on ``monotonic`` (time.monotonic;
+        # a test stepping a simulated device gives its own)
         self.clock = clock or time.monotonic
+        self.monotonic = monotonic or time.monotonic
         self.calibration = config.calibration
         self.controller = TensionController(config.controller)
         self.compliance_fn = compliance_fn
@@ -264,6 +267,9 @@ class DriverCore:
         self._last_raw: np.ndarray | None = None
         self._last_sample: int | None = None
         self._same_raw = np.zeros(p.N_CHANNELS, dtype=int)
+        self._last_valid = self.monotonic()
+        self._valid_streak = 0
+        self.reset_loop()
 
     # ------------------------------------------------------------------ link
     def open(self) -> p.Info:
@@ -286,19 +292,19 @@ class DriverCore:
         self.port, self.info = port, info
         self.decoder.reset()
         self.link_state, self.link_reason = "ok", ""
-        self._last_valid = time.monotonic()
+        self._last_valid = self.monotonic()
         self._valid_streak = cfg.recovery_frames
         return info
 
     def _handshake(self, port: serial.SerialBase) -> p.Info:
         token = int(time.monotonic_ns() & 0xFFFFFFFF)
         decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
-        deadline = time.monotonic() + self.config.handshake_timeout
+        deadline = self.monotonic() + self.config.handshake_timeout
         next_hello = 0.0
-        while time.monotonic() < deadline:
-            if time.monotonic() >= next_hello:
+        while self.monotonic() < deadline:
+            if self.monotonic() >= next_hello:
                 port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, token)))
-                next_hello = time.monotonic() + 0.05
+                next_hello = self.monotonic() + 0.05
             for frame in decoder.feed(port.read(max(1, port.in_waiting))):
                 if frame.type == p.FrameType.INFO:
                     info = frame.message()
@@ -351,83 +357,102 @@ class DriverCore:
     def _run(self) -> None:
         self.scheduling = make_thread_realtime(self.config.realtime_priority)
         self._log("info", f"control thread: {self.scheduling}")
-        backoff = self.config.reconnect_min
-        next_attempt = 0.0
-        last_tick: float | None = None
-        last_read = time.monotonic()
-        next_keepalive = 0.0
+        self.reset_loop()
         while not self._stop.is_set():
-            if self.port is None:
-                now = time.monotonic()
-                if now < next_attempt:
-                    self._stop.wait(min(0.01, next_attempt - now))
-                    continue
-                try:
-                    info = self.open()
-                except LinkError as exc:
-                    self.link_reason = (f"{self._lost_cause}; reconnecting (next try in "
-                                        f"{backoff:g} s): {exc}")
-                    next_attempt = time.monotonic() + backoff
-                    backoff = min(backoff * 2, self.config.reconnect_max)
-                    continue
-                self.reconnects += 1
-                backoff = self.config.reconnect_min
-                self._valid_streak = 0
-                self.link_state = "lost"  # resumes after recovery_frames valid frames
-                self.link_reason = "reconnected, waiting for a steady stream"
-                self._log("info", f"reconnected to {self.config.port} (firmware "
-                                  f"{'.'.join(map(str, info.firmware_version))})")
-                last_tick = None
-                continue
+            wait = self.service()
+            if wait > 0:
+                self._stop.wait(wait)
+
+    def reset_loop(self) -> None:
+        """The control loop's own state, as at the start of the thread."""
+        self._backoff = self.config.reconnect_min
+        self._next_attempt = 0.0
+        self._last_tick: float | None = None
+        self._last_read = self.monotonic()
+        self._next_keepalive = 0.0
+
+    def service(self) -> float:
+        """One pass of the control thread: reconnect if the port is gone, else read what
+        the device sent (waiting at most ``_READ_TIMEOUT``) and answer the newest STATE.
+        Returns how long to wait before the next pass (s; 0 = at once).  The thread calls
+        it in a loop; a test may call it itself, in step with a simulated device."""
+        if self.port is None:
+            return self._reconnect()
+        try:
+            data = self.port.read(max(1, self.port.in_waiting))
+        except (serial.SerialException, OSError, TypeError) as exc:
+            # TypeError: pyserial's posix read on a vanished pty (fd gone) may raise it
+            self._port_lost(f"port {self.config.port!r} vanished: {exc}")
+            return 0.0
+        self._answer(data, self.monotonic())
+        return 0.0
+
+    def _reconnect(self) -> float:
+        now = self.monotonic()
+        if now < self._next_attempt:
+            return min(0.01, self._next_attempt - now)
+        try:
+            info = self.open()
+        except LinkError as exc:
+            self.link_reason = (f"{self._lost_cause}; reconnecting (next try in "
+                                f"{self._backoff:g} s): {exc}")
+            self._next_attempt = self.monotonic() + self._backoff
+            self._backoff = min(self._backoff * 2, self.config.reconnect_max)
+            return 0.0
+        self.reconnects += 1
+        self._backoff = self.config.reconnect_min
+        self._valid_streak = 0
+        self.link_state = "lost"  # resumes after recovery_frames valid frames
+        self.link_reason = "reconnected, waiting for a steady stream"
+        self._log("info", f"reconnected to {self.config.port} (firmware "
+                          f"{'.'.join(map(str, info.firmware_version))})")
+        self._last_tick = None
+        return 0.0
+
+    def _answer(self, data: bytes, now: float) -> None:
+        """Bytes read at ``now``: answer the newest STATE, or watch the link timeout."""
+        # Time this thread itself did not run (the host was stalled) is not silence
+        # of the device: it does not count toward the link timeout.  The device's
+        # watchdog keeps the arm safe across a host stall.
+        unattended = now - self._last_read - _READ_TIMEOUT
+        if unattended > 0.01:
+            self._last_valid += unattended
+            self.host_stalls += 1
+        self._last_read = now
+        states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
+        if states:
+            self._last_valid = now
+            self._valid_streak += len(states)
+            self._skipped += len(states) - 1
+            if self._last_tick is not None:
+                self._periods.append(now - self._last_tick)
+            self._last_tick = now
             try:
-                data = self.port.read(max(1, self.port.in_waiting))
-            except (serial.SerialException, OSError, TypeError) as exc:
-                # TypeError: pyserial's posix read on a vanished pty (fd gone) may raise it
-                self._port_lost(f"port {self.config.port!r} vanished: {exc}")
-                continue
-            now = time.monotonic()
-            # Time this thread itself did not run (the host was stalled) is not silence
-            # of the device: it does not count toward the link timeout.  The device's
-            # watchdog keeps the arm safe across a host stall.
-            unattended = now - last_read - _READ_TIMEOUT
-            if unattended > 0.01:
-                self._last_valid += unattended
-                self.host_stalls += 1
-            last_read = now
-            states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
-            if states:
-                self._last_valid = now
-                self._valid_streak += len(states)
-                self._skipped += len(states) - 1
-                if last_tick is not None:
-                    self._periods.append(now - last_tick)
-                last_tick = now
+                self._tick(states[-1].message(), now)
+            except serial.SerialTimeoutException:
+                self.tx_timeouts += 1  # device not reading: the link timeout decides
+            except (serial.SerialException, OSError) as exc:
+                self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
+                return
+            self._compute.append(self.monotonic() - now)
+        elif now - self._last_valid > self.config.link_timeout:
+            if self.link_state == "ok":
+                what = "corrupt reply" if self.decoder.bytes_since_valid else "no reply"
+                self._link_lost(f"{what}: no valid frame for "
+                                f"{(now - self._last_valid) * 1e3:.0f} ms "
+                                f"({self.decoder.bytes_since_valid} bytes since)")
+            self._valid_streak = 0
+            self._last_tick = None
+            if now >= self._next_keepalive:  # keep the device streaming and its motors off
                 try:
-                    self._tick(states[-1].message(), now)
+                    self._send(p.Command(False, 0))
+                    with self._write_lock:
+                        self.port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
                 except serial.SerialTimeoutException:
-                    self.tx_timeouts += 1  # device not reading: the link timeout decides
+                    self.tx_timeouts += 1
                 except (serial.SerialException, OSError) as exc:
                     self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
-                    continue
-                self._compute.append(time.monotonic() - now)
-            elif now - self._last_valid > self.config.link_timeout:
-                if self.link_state == "ok":
-                    what = "corrupt reply" if self.decoder.bytes_since_valid else "no reply"
-                    self._link_lost(f"{what}: no valid frame for "
-                                    f"{(now - self._last_valid) * 1e3:.0f} ms "
-                                    f"({self.decoder.bytes_since_valid} bytes since)")
-                self._valid_streak = 0
-                last_tick = None
-                if now >= next_keepalive:  # keep the device streaming and its motors off
-                    try:
-                        self._send(p.Command(False, 0))
-                        with self._write_lock:
-                            self.port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
-                    except serial.SerialTimeoutException:
-                        self.tx_timeouts += 1
-                    except (serial.SerialException, OSError) as exc:
-                        self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
-                    next_keepalive = now + 0.02
+                self._next_keepalive = now + 0.02
 
     def _enter_safe(self, now: float) -> None:
         self.controller.reset()
@@ -450,7 +475,7 @@ class DriverCore:
         self.link_state, self.link_reason = "lost", reason
         self.link_losses += 1
         self._drop(f"link lost: {reason}")
-        self._enter_safe(time.monotonic())
+        self._enter_safe(self.monotonic())
         self._log("error", f"link lost, motors off: {reason}")
         with contextlib.suppress(serial.SerialException, OSError):
             self._send(p.Command(False, 0))
@@ -463,7 +488,7 @@ class DriverCore:
             self._drop(f"link lost: {reason}")
         self.link_state, self.link_reason = "disconnected", reason
         self._lost_cause = reason
-        self._enter_safe(time.monotonic())
+        self._enter_safe(self.monotonic())
 
     # ------------------------------------------------------------------ control
     def _tick(self, state: p.State, now: float) -> None:
@@ -532,7 +557,7 @@ class DriverCore:
         self._send(p.Command(motors, state.sample, out.duty))
         if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
             self._latency_for = setpoint
-            self._latency.append((time.monotonic() - setpoint.received) * 1e3)
+            self._latency.append((self.monotonic() - setpoint.received) * 1e3)
             if setpoint.sent_wall:
                 self._latency_wall.append((time.time() - setpoint.sent_wall) * 1e3)
         self.snapshot = Snapshot(clock_now, state.sample,
@@ -595,16 +620,23 @@ class DriverCore:
         if not enabled:
             self._drop("motors disabled")
             return True, "motors disabled"
-        if self.estopped or self.fault:
-            return False, ("cannot enable: " + ("emergency stop" if self.estopped else
-                                                f"fault latched ({self.fault})")
-                           + " - call reset_fault first")
-        if self.port is None or self.link_state == "disconnected":
-            return False, f"cannot enable: link is {self.link_state} ({self.link_reason})"
+        why = self.cannot_enable()
+        if why:
+            return False, why
         self.enable_requested = True
         if self.link_state != "ok":
             return True, f"enabled; motors start when the link recovers ({self.link_reason})"
         return True, "motors enabled"
+
+    def cannot_enable(self) -> str:
+        """'' if ``enable`` would be accepted now, else why not."""
+        if self.estopped or self.fault:
+            return ("cannot enable: " + ("emergency stop" if self.estopped else
+                                         f"fault latched ({self.fault})")
+                    + " - call reset_fault first")
+        if self.port is None or self.link_state == "disconnected":
+            return f"cannot enable: link is {self.link_state} ({self.link_reason})"
+        return ""
 
     def cannot_run(self) -> str:
         """'' if a trajectory would run now, else why not."""
@@ -625,7 +657,7 @@ class DriverCore:
         """Validate a streamed tension command and make it the one in force (a running
         trajectory ends here); raises CommandError with the reason."""
         command = constant_setpoint(names, efforts, self.config.controller.tension_max,
-                                    time.monotonic(), sent_wall, self.epoch)
+                                    self.monotonic(), sent_wall, self.epoch)
         self.setpoint = command
         return command
 
@@ -647,7 +679,7 @@ class DriverCore:
         except TrajectoryError as exc:
             raise CommandError(f"tension_trajectory: {exc}") from exc
         command = trajectory_command(names, times, efforts, self.config.controller.tension_max,
-                                     start, time.monotonic(), sent_wall, epoch)
+                                     start, self.monotonic(), sent_wall, epoch)
         self.setpoint = command
         return command, warning
 
@@ -656,7 +688,7 @@ class DriverCore:
         if self.cannot_run():
             return None
         command = TrajectoryCommand(np.zeros(0), np.zeros((0, p.N_CHANNELS)), self.clock(),
-                                    time.monotonic(), None, self.epoch)
+                                    self.monotonic(), None, self.epoch)
         self.setpoint = command
         return command
 
@@ -678,7 +710,7 @@ class DriverCore:
     def estop(self) -> tuple[bool, str]:
         self.estopped = True
         self._drop("emergency stop")
-        self._enter_safe(time.monotonic())
+        self._enter_safe(self.monotonic())
         try:  # do not wait for the next tick
             self._send(p.Command(False, 0))
         except (serial.SerialException, OSError) as exc:

@@ -132,26 +132,38 @@ class PtyMcuServer:
                 return b""
             raise
 
+    def follow_plug(self) -> None:
+        """Unplug or plug the port as the ``unplugged`` fault says."""
+        if self.mcu.faults.unplugged and self.plugged:
+            self.unplug()
+        elif not self.mcu.faults.unplugged and not self.plugged:
+            self.plug()
+
+    def step(self, now: float) -> bytes | None:
+        """One device period at ``now``: take the host's bytes, advance the plant, send
+        the STATE frame (returned; None when none was sent).  The motor thread calls it;
+        a test may step the device itself."""
+        data = self._read()
+        with self._lock:
+            for reply in self.mcu.receive(data, now) if data else ():
+                self._write(reply)
+            frame = self.mcu.tick(now, 1.0 / self.mcu.state_rate_hz)
+        if frame is None or not self.plugged:
+            return None
+        self._write(frame)
+        return frame
+
     def _motor_loop(self) -> None:
         self.scheduling = make_thread_realtime(self.realtime_priority)
         period = 1.0 / self.mcu.state_rate_hz
         next_tick = time.monotonic()
         last = next_tick
         while not self._stop.is_set():
-            if self.mcu.faults.unplugged and self.plugged:
-                self.unplug()
-            elif not self.mcu.faults.unplugged and not self.plugged:
-                self.plug()
+            self.follow_plug()
             now = time.monotonic()
             ticks = 0
             while next_tick <= now and ticks < self.max_catch_up:
-                data = self._read()
-                with self._lock:
-                    for reply in self.mcu.receive(data, now) if data else ():
-                        self._write(reply)
-                    frame = self.mcu.tick(now, period)
-                if frame is not None and self.plugged:
-                    self._write(frame)
+                self.step(now)
                 next_tick += period
                 ticks += 1
             if ticks:
@@ -163,25 +175,30 @@ class PtyMcuServer:
                 next_tick = now  # too far behind (process was stopped): drop the backlog
             time.sleep(max(0.0, next_tick - time.monotonic()))
 
+    def update_shape(self, solved_for: np.ndarray | None) -> np.ndarray | None:
+        """One pass of the shape thread: re-solve the shape if the tensions moved since
+        ``solved_for``; returns the tensions the shape is now solved for."""
+        sampled_at = time.time()
+        tensions = self.mcu.plant.tension.copy()
+        # re-solve only when the tensions moved (a resting arm costs nothing); a shape
+        # that is not re-solved is still the equilibrium of the tensions sampled now
+        if solved_for is None or np.max(np.abs(tensions - solved_for)) > 0.02:
+            shape = self.mcu.plant.provider.solve(tensions)
+            with self._lock:
+                self.mcu.plant.set_shape(shape)
+                self.shape_time = sampled_at
+            self.shape_solves += 1
+            return tensions
+        with self._lock:
+            self.shape_time = sampled_at
+        return solved_for
+
     def _shape_loop(self) -> None:
         period = 1.0 / self.shape_rate
         solved_for = None
         while not self._stop.is_set():
             t0 = time.monotonic()
-            sampled_at = time.time()
-            tensions = self.mcu.plant.tension.copy()
-            # re-solve only when the tensions moved (a resting arm costs nothing); a shape
-            # that is not re-solved is still the equilibrium of the tensions sampled now
-            if solved_for is None or np.max(np.abs(tensions - solved_for)) > 0.02:
-                shape = self.mcu.plant.provider.solve(tensions)
-                with self._lock:
-                    self.mcu.plant.set_shape(shape)
-                    self.shape_time = sampled_at
-                solved_for = tensions
-                self.shape_solves += 1
-            else:
-                with self._lock:
-                    self.shape_time = sampled_at
+            solved_for = self.update_shape(solved_for)
             elapsed = time.monotonic() - t0
             # at most half a core for a slow solver (Cosserat: ~40 ms a solve)
             self._stop.wait(max(period - elapsed, elapsed, 0.001))
