@@ -233,10 +233,13 @@ class DriverCore:
         self._stop = threading.Event()
         # hand-offs from callbacks: single reference assignments
         self.setpoint: Setpoint | TrajectoryCommand | None = None
-        self.enable_requested = False
         # every event that must stop motion (link loss, e-stop, fault, disable) starts a
-        # new epoch; a command accepted in an older epoch is never run
+        # new epoch; a command or an enable accepted in an older epoch never counts.  A
+        # request reads the epoch before its checks and carries it: a drop that happens
+        # between the checks and the hand-over (the control thread runs meanwhile) voids
+        # it, without a lock between the callbacks and the loop
         self.epoch = 0
+        self._enabled_epoch = -1  # the epoch of the last accepted enable
         self.drop_reason = ""
         self.running: tuple[TrajectoryCommand, Spliced] | None = None  # set by the thread
         self.snapshot = Snapshot()
@@ -460,10 +463,14 @@ class DriverCore:
         if self.safe_since is None:
             self.safe_since = now
 
+    @property
+    def enable_requested(self) -> bool:
+        """An enable was accepted and nothing has dropped it since."""
+        return self._enabled_epoch == self.epoch
+
     def _drop(self, reason: str) -> None:
         """Stop for good: motors stay off until ``enable``, no command survives."""
-        self.epoch += 1
-        self.enable_requested = False
+        self.epoch += 1  # voids the enable and every command accepted so far
         had = self.setpoint is not None
         self.setpoint = None
         self.running = None
@@ -620,10 +627,13 @@ class DriverCore:
         if not enabled:
             self._drop("motors disabled")
             return True, "motors disabled"
+        epoch = self.epoch  # before the checks: a drop after them voids this enable
         why = self.cannot_enable()
         if why:
             return False, why
-        self.enable_requested = True
+        self._enabled_epoch = epoch
+        if self.epoch != epoch:
+            return False, f"not enabled: {self.drop_reason} meanwhile"
         if self.link_state != "ok":
             return True, f"enabled; motors start when the link recovers ({self.link_reason})"
         return True, "motors enabled"
@@ -656,10 +666,18 @@ class DriverCore:
                        sent_wall: float | None = None) -> Setpoint:
         """Validate a streamed tension command and make it the one in force (a running
         trajectory ends here); raises CommandError with the reason."""
+        epoch = self.epoch
         command = constant_setpoint(names, efforts, self.config.controller.tension_max,
-                                    self.monotonic(), sent_wall, self.epoch)
+                                    self.monotonic(), sent_wall, epoch)
         self.setpoint = command
+        self._check_epoch(epoch, "tension_command")
         return command
+
+    def _check_epoch(self, epoch: int, what: str) -> None:
+        """Tell the sender when a drop came between its checks and the hand-over (the
+        loop never runs such a command: it is of an older epoch)."""
+        if self.epoch != epoch:
+            raise CommandError(f"{what} dropped before it ran: {self.drop_reason}")
 
     def submit_trajectory(self, names: Sequence[str], times: Sequence[float],
                           efforts: Sequence[Sequence[float]], stamp: float | None,
@@ -681,16 +699,18 @@ class DriverCore:
         command = trajectory_command(names, times, efforts, self.config.controller.tension_max,
                                      start, self.monotonic(), sent_wall, epoch)
         self.setpoint = command
+        self._check_epoch(epoch, "tension_trajectory")
         return command, warning
 
     def hold(self) -> TrajectoryCommand | None:
         """Hold the command in force (a cancelled trajectory); None if nothing runs."""
+        epoch = self.epoch  # before the check, as for a trajectory
         if self.cannot_run():
             return None
         command = TrajectoryCommand(np.zeros(0), np.zeros((0, p.N_CHANNELS)), self.clock(),
-                                    self.monotonic(), None, self.epoch)
+                                    self.monotonic(), None, epoch)
         self.setpoint = command
-        return command
+        return command if self.epoch == epoch else None
 
     def trajectory_status(self, command: TrajectoryCommand) -> tuple[str, str]:
         """What became of ``command``: (state, detail).
