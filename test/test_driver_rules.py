@@ -378,6 +378,21 @@ def test_a_vanished_port_reconnects_and_stays_off_until_enable(rig) -> None:
     _nothing_resumed(rig)
 
 
+def test_a_reconnect_is_not_a_host_stall(rig) -> None:
+    """The time the port was gone is not time the control thread went unscheduled:
+    it neither counts as a host stall nor postpones the next link-timeout check."""
+    rig.enable()
+    _unplug(rig)
+    rig.run(0.5)
+    _replug(rig)
+    assert rig.core.host_stalls == 0, rig.why()
+    rig.mcu.faults.drop_fraction = 1.0
+    last = rig.clock()
+    assert rig.run_until(lambda: rig.core.link_state == "lost"
+                         and rig.core.link_losses == 2, 0.5), rig.why()
+    assert rig.clock() - last <= rig.config.link_timeout + 2 * PERIOD
+
+
 def test_tare_needs_the_motors_disabled(rig) -> None:
     rig.enable()
     ok, why = rig.core.tare()

@@ -410,6 +410,9 @@ class DriverCore:
         self._log("info", f"reconnected to {self.config.port} (firmware "
                           f"{'.'.join(map(str, info.firmware_version))})")
         self._last_tick = None
+        # the time the port was gone is no stall of this thread (its next read would
+        # count it as one, and push the link timeout out by the outage)
+        self._last_read = self.monotonic()
         return 0.0
 
     def _answer(self, data: bytes, now: float) -> None:
