@@ -355,3 +355,55 @@ def test_feedforward_follows_the_first_ramp_after_enable_without_a_hold() -> Non
     history, _ = _closed_loop(plan, seconds=end + 0.3, rate=plan_rate)
     lag = _lag_s(history, plan, (0.5 * (start + end), end))
     assert lag <= 0.01, f"the first ramp's tensions lag the plan by {lag} s"
+
+
+def test_the_controller_equals_its_direct_form() -> None:
+    """The 1 kHz controller (written for its rate) gives exactly what the direct numpy
+    form gives (test/reference_controller.py, the controller before the rewrite), step by
+    step, on the simulated plant under a random mix of what the driver hands it: step
+    commands inside and outside the limits, planned rates (some beyond the rate limit,
+    one not finite), disabled spells, dt jitter and compliance updates.  Every branch is
+    visited: clipped commands, slewing, feedforward, saturation, learning, disabled."""
+    from reference_controller import ReferenceTensionController
+
+    rng = np.random.default_rng(26)
+    provider = sim.ModelShapeProvider(ARM)
+    plant = sim.TendonPlant(provider)
+    fast, reference = TensionController(_config()), ReferenceTensionController(_config())
+    stiffness = np.full(9, 2e4)
+    command, rate, enabled = np.full(9, 2.0), None, True
+    seen = {"learned": False, "saturated": False, "clipped": False, "rate": False,
+            "disabled": False}
+    for k in range(3000):
+        if k % 10 == 0:
+            plant.set_shape(provider.solve(plant.tension))
+        if k % 20 == 0:
+            c = take_up_compliance(lambda t: kin.tendon_lengths(ARM, t), fast.t_ref, stiffness)
+            fast.set_compliance(c)
+            reference.set_compliance(c)
+        if k % 150 == 0:
+            command = rng.uniform(0.0, 40.0, 9)
+            if rng.random() < 0.3:  # one beyond the cap or below the floor
+                command[rng.integers(9)] = rng.choice([-5.0, 0.5, 320.0])
+            seen["clipped"] |= bool(np.any((command < 2.0) | (command > 300.0)))
+            rate = None if rng.random() < 0.3 else rng.uniform(-600.0, 600.0, 9)
+            if rate is not None and rng.random() < 0.2:
+                rate[rng.integers(9)] = np.nan
+            enabled = rng.random() > 0.15
+        counts = np.floor(plant.angle / (2 * np.pi) * 16384)
+        tension = plant.tension + rng.normal(0.0, 0.03, 9)
+        dt = 1e-3 * (1.0 + (rng.random() < 0.05) * rng.integers(1, 30))
+        a = fast.step(counts, tension, command, dt, enabled, tension_rate=rate)
+        b = reference.step(counts, tension, command, dt, enabled, tension_rate=rate)
+        for name in ("duty", "tension_setpoint", "position_reference", "saturated",
+                     "over_limit"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        for name in ("x_ref", "t_ref", "velocity", "load_following", "velocity_following",
+                     "_moments"):
+            assert np.array_equal(getattr(fast, name), getattr(reference, name)), (k, name)
+        plant.step(a.duty, dt)
+        seen["learned"] |= bool(np.any(fast.load_following > 0))
+        seen["saturated"] |= bool(a.saturated.any())
+        seen["rate"] |= rate is not None and enabled
+        seen["disabled"] |= not enabled
+    assert all(seen.values()), seen

@@ -34,6 +34,7 @@ or saturates).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -120,6 +121,12 @@ class TensionController:
         self.load_following = np.zeros(N_CHANNELS)
         self.velocity_following = np.zeros(N_CHANNELS)
         self._moments = np.zeros((5, N_CHANNELS))
+        # the configuration's constants, computed once (step runs at 1 kHz)
+        cfg = self.config
+        self._max_err = cfg.max_following_error / cfg.metres_per_count
+        self._learn_bound = self._max_err / cfg.tension_max
+        self._alpha_dt = math.nan  # the dt the velocity filter's gain was computed for
+        self._alpha = 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -137,79 +144,89 @@ class TensionController:
         self.compliance = c
 
     def clip_command(self, tension_command: np.ndarray) -> np.ndarray:
+        """The command within [tension_min, tension_max] (the limits are never left)."""
         cfg = self.config
-        return np.clip(tension_command, cfg.tension_min, cfg.tension_max)
+        return np.minimum(np.maximum(tension_command, cfg.tension_min), cfg.tension_max)
 
     def step(self, counts: np.ndarray, tension: np.ndarray, tension_command: np.ndarray,
              dt: float, enabled: bool, tension_rate: np.ndarray | None = None
              ) -> ControlOutput:
         """One tick.  ``tension_rate`` (9,) N/s is the planned rate of ``tension_command``
         (the slope of the trajectory being executed; None or zeros for a constant command).
+
+        Written for its rate (1 kHz on nine channels): every operation is one numpy call
+        on the (9,) arrays, none of the slow generic helpers (``np.clip``, ``np.where``),
+        and arrays handed out are never written to afterwards (no copies).  Equal to the
+        direct form (test/reference_controller.py; test_controller.py checks it).
         """
         cfg = self.config
-        counts = np.asarray(counts, dtype=float)
+        counts = np.array(counts, dtype=float)  # a copy: kept as the last counts
         tension = np.asarray(tension, dtype=float)
-        dt = float(np.clip(dt, 1e-4, 0.05))
-        if self._last_counts is None:
-            self._last_counts = counts.copy()
-        raw_v = (counts - self._last_counts) / dt
-        alpha = 1.0 - np.exp(-2 * np.pi * cfg.velocity_filter_hz * dt)
-        self.velocity += alpha * (raw_v - self.velocity)
-        self._last_counts = counts.copy()
+        dt = min(max(float(dt), 1e-4), 0.05)
+        last = self._last_counts if self._last_counts is not None else counts
+        if dt != self._alpha_dt:
+            self._alpha_dt = dt
+            self._alpha = 1.0 - np.exp(-2 * np.pi * cfg.velocity_filter_hz * dt)
+        self.velocity = self.velocity + self._alpha * ((counts - last) / dt - self.velocity)
+        self._last_counts = counts
         over = tension > cfg.abort_tension
-        if not enabled:
+        if not enabled or not self._active:
             # bumpless: the next enable starts from where the arm is
-            self.x_ref = counts.copy()
-            self.t_ref = np.clip(tension, cfg.tension_min, cfg.tension_max)
-            self._active = False
-            zeros = np.zeros(N_CHANNELS)
-            return ControlOutput(zeros, self.t_ref.copy(), self.x_ref.copy(),
-                                 np.zeros(N_CHANNELS, bool), over)
-        if not self._active:
-            self.x_ref = counts.copy()
-            self.t_ref = np.clip(tension, cfg.tension_min, cfg.tension_max)
-            self._active = True
+            self.x_ref = counts
+            self.t_ref = self.clip_command(tension)
+            self._active = enabled
+            if not enabled:
+                zeros = np.zeros(N_CHANNELS)
+                return ControlOutput(zeros, self.t_ref, self.x_ref,
+                                     np.zeros(N_CHANNELS, bool), over)
         target = self.clip_command(tension_command)
         step_max = cfg.tension_rate_limit * dt
         gap = target - self.t_ref
-        self.t_ref = self.t_ref + np.clip(gap, -step_max, step_max)
-        rate = np.zeros(N_CHANNELS) if tension_rate is None else \
-            self._feedforward_rate(tension_rate, tension_command, target, gap, step_max)
-        ref_velocity = self.compliance @ ((self.t_ref - tension) / cfg.tension_time_constant
-                                          + rate)
-        ref_velocity = np.clip(ref_velocity, -cfg.position_rate_limit, cfg.position_rate_limit)
-        self.x_ref = self.x_ref + (ref_velocity / cfg.metres_per_count
-                                   + self.load_following * rate) * dt
-        max_err = cfg.max_following_error / cfg.metres_per_count
-        self.x_ref = np.clip(self.x_ref, counts - max_err, counts + max_err)
-        duty = cfg.kp * (self.x_ref - counts) - cfg.kd * self.velocity
+        self.t_ref = self.t_ref + np.minimum(np.maximum(gap, -step_max), step_max)
+        drive = (self.t_ref - tension) / cfg.tension_time_constant
+        rate = None
+        if tension_rate is not None and np.count_nonzero(tension_rate):
+            rate = self._feedforward_rate(tension_rate, tension_command, target, gap, step_max)
+            drive += rate
+        ref_velocity = self.compliance @ drive
+        limit = cfg.position_rate_limit
+        ref_velocity = np.minimum(np.maximum(ref_velocity, -limit), limit)
+        advance = ref_velocity / cfg.metres_per_count
+        if rate is not None:
+            advance += self.load_following * rate
+        max_err = self._max_err
+        x_ref = self.x_ref + advance * dt
+        self.x_ref = x_ref = np.minimum(np.maximum(x_ref, counts - max_err), counts + max_err)
+        following = x_ref - counts
+        duty = cfg.kp * following - cfg.kd * self.velocity
         saturated = np.abs(duty) >= cfg.duty_limit
-        following = self.x_ref - counts
-        learn = (tension > self.LEARN_FLOOR_N) & ~saturated & \
-            (np.abs(following) < 0.99 * max_err)  # not held at the anti-windup clamp
-        if learn.any():
-            self._learn_following(learn, tension, following, dt, max_err)
-        duty = np.clip(duty, -cfg.duty_limit, cfg.duty_limit)
-        return ControlOutput(duty, self.t_ref.copy(), self.x_ref.copy(), saturated, over)
+        learn = tension > self.LEARN_FLOOR_N
+        if np.count_nonzero(learn):
+            learn &= ~saturated & (np.abs(following) < 0.99 * max_err)  # not at the clamp
+            if np.count_nonzero(learn):
+                self._learn_following(learn, tension, following, dt)
+        duty = np.minimum(np.maximum(duty, -cfg.duty_limit), cfg.duty_limit)
+        return ControlOutput(duty, self.t_ref, x_ref, saturated, over)
 
     def _learn_following(self, learn: np.ndarray, tension: np.ndarray,
-                         following: np.ndarray, dt: float, max_err: np.ndarray) -> None:
+                         following: np.ndarray, dt: float) -> None:
         """One recursive least-squares step of ``e = beta t + gamma v`` on the channels
         in ``learn`` (exponentially weighted moments, solved in closed form per channel)."""
         t, v, e = tension, self.velocity, following
         w = min(dt / self.LEARN_TIME_CONSTANT_S, 1.0)
-        sample = np.stack([t * t, t * v, v * v, t * e, v * e])
-        self._moments = np.where(learn, self._moments + w * (sample - self._moments),
-                                 self._moments)
-        tt, tv, vv, te, ve = self._moments
+        m = self._moments
+        sample = np.array([t * t, t * v, v * v, t * e, v * e])
+        np.copyto(m, m + w * (sample - m), where=learn)
+        tt, tv, vv, te, ve = m
         vv = vv + self.LEARN_VELOCITY_RIDGE
         det = tt * vv - tv * tv
         ok = learn & (tt > self.LEARN_FLOOR_N ** 2) & (det > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            beta = (vv * te - tv * ve) / det
-            gamma = (tt * ve - tv * te) / det
-        self.load_following = np.where(
-            ok, np.clip(beta, 0.0, max_err / self.config.tension_max), self.load_following)
+        if not np.count_nonzero(ok):
+            return
+        beta = np.divide(vv * te - tv * ve, det, out=np.zeros(N_CHANNELS), where=ok)
+        gamma = np.divide(tt * ve - tv * te, det, out=np.zeros(N_CHANNELS), where=ok)
+        beta = np.minimum(np.maximum(beta, 0.0), self._learn_bound)
+        self.load_following = np.where(ok, beta, self.load_following)
         self.velocity_following = np.where(ok, gamma, self.velocity_following)
 
     def _feedforward_rate(self, tension_rate, tension_command, target, gap, step_max
@@ -219,11 +236,13 @@ class TensionController:
         setpoint is still slewing to catch up with the command (its rate is the slew limit,
         and feedback alone is the tested step response)."""
         cfg = self.config
-        rate = np.nan_to_num(np.asarray(tension_rate, dtype=float), nan=0.0, posinf=0.0,
-                             neginf=0.0)
-        rate = np.clip(rate, -cfg.tension_rate_limit, cfg.tension_rate_limit)
+        rate = np.asarray(tension_rate, dtype=float)
+        if np.count_nonzero(np.isfinite(rate)) != rate.size:
+            rate = np.nan_to_num(rate, nan=0.0, posinf=0.0, neginf=0.0)
+        limit = cfg.tension_rate_limit
+        rate = np.minimum(np.maximum(rate, -limit), limit)
         follows = (np.abs(gap) <= step_max) & (np.asarray(tension_command) == target)
-        return np.where(follows, rate, 0.0)
+        return rate * follows
 
 
 def take_up_compliance(tendon_lengths_fn, tensions: np.ndarray, tendon_stiffness: np.ndarray,
