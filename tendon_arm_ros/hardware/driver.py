@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
+import select
 import threading
 import time
 from collections import deque
@@ -147,6 +149,10 @@ def trajectory_command(names: Sequence[str], times: Sequence[float],
     return TrajectoryCommand(t, np.array(rows), start, now, sent_wall, epoch)
 
 
+_NO_RATE = np.zeros(p.N_CHANNELS)  # the planned rate of a constant command
+_NO_RATE.flags.writeable = False
+
+
 def _p(values, q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if len(values) else math.nan
 
@@ -227,6 +233,7 @@ class DriverCore:
         self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
         self.writer = p.FrameWriter()
         self.port: serial.SerialBase | None = None
+        self._fd: int | None = None  # the port's file descriptor, if it has one
         self.info: p.Info | None = None
         self._write_lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -270,6 +277,7 @@ class DriverCore:
         self._last_raw: np.ndarray | None = None
         self._last_sample: int | None = None
         self._same_raw = np.zeros(p.N_CHANNELS, dtype=int)
+        self._compliance_for: np.ndarray | None = None  # the t_ref of the compliance
         self._last_valid = self.monotonic()
         self._valid_streak = 0
         self.reset_loop()
@@ -293,6 +301,10 @@ class DriverCore:
             port.close()
             raise
         self.port, self.info = port, info
+        try:  # a device path or pty has a file descriptor; loop:// and socket:// do not
+            self._fd: int | None = port.fileno()
+        except (AttributeError, OSError, ValueError):
+            self._fd = None
         self.decoder.reset()
         self.link_state, self.link_reason = "ok", ""
         self._last_valid = self.monotonic()
@@ -330,6 +342,7 @@ class DriverCore:
             with contextlib.suppress(serial.SerialException, OSError):
                 self.port.close()
         self.port = None
+        self._fd = None
 
     def _send(self, command: p.Command) -> None:
         port = self.port  # the control thread may drop it meanwhile (a closed port raises)
@@ -382,13 +395,32 @@ class DriverCore:
         if self.port is None:
             return self._reconnect()
         try:
-            data = self.port.read(max(1, self.port.in_waiting))
+            data = self._read()
         except (serial.SerialException, OSError, TypeError) as exc:
             # TypeError: pyserial's posix read on a vanished pty (fd gone) may raise it
             self._port_lost(f"port {self.config.port!r} vanished: {exc}")
             return 0.0
         self._answer(data, self.monotonic())
         return 0.0
+
+    def _read(self) -> bytes:
+        """Every byte the device has sent, waiting at most ``_READ_TIMEOUT`` for the
+        first: one ``select`` and one ``read`` on a file descriptor (pyserial's
+        ``read(1)`` returns the first byte of a frame alone, and the rest of the frame
+        took a pass of its own); a pyserial URL without one reads through pyserial."""
+        fd = self._fd
+        if fd is None:
+            return self.port.read(max(1, self.port.in_waiting))
+        if not select.select([fd], [], [], _READ_TIMEOUT)[0]:
+            return b""
+        try:
+            data = os.read(fd, 65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if not data:  # readable but empty: the device is gone (as pyserial reports it)
+            raise serial.SerialException("device reports readiness to read but returned "
+                                         "no data (device disconnected?)")
+        return data
 
     def _reconnect(self) -> float:
         now = self.monotonic()
@@ -515,7 +547,7 @@ class DriverCore:
         if setpoint is not None and setpoint.epoch != self.epoch:
             setpoint = None  # accepted just before a drop: never run
         clock_now = self.clock()
-        rate = np.zeros(p.N_CHANNELS)
+        rate = _NO_RATE
         if setpoint is None:
             command = cfg.controller.tension_min
             self.command_state = "none"
@@ -541,7 +573,7 @@ class DriverCore:
             self.command_state = "active"
             self.running = None
         over = tension > cfg.controller.abort_tension
-        if over.any() and not self.fault:
+        if np.count_nonzero(over) and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
             self._latch(f"tension above abort limit on {names}: "
                         f"{np.round(tension[over], 1).tolist()} N", now)
@@ -561,7 +593,11 @@ class DriverCore:
         elif self.safe_since is None:
             self.safe_since = now
         if (self.compliance_fn is not None and motors
-                and state.sample % cfg.compliance_period == 0):
+                and state.sample % cfg.compliance_period == 0
+                and not np.array_equal(self.controller.t_ref, self._compliance_for)):
+            # the compliance is a function of the setpoint alone: at rest (a constant
+            # setpoint) the last one holds exactly
+            self._compliance_for = self.controller.t_ref
             self.controller.set_compliance(self.compliance_fn(self.controller.t_ref))
         out = self.controller.step(counts, tension, command, dt, motors, tension_rate=rate)
         self._send(p.Command(motors, state.sample, out.duty))
@@ -586,9 +622,13 @@ class DriverCore:
             self._stall_timer[:] = 0
             return
         stuck = (np.abs(duty) > 0.9) & (np.abs(counts - last) < 1)
-        self._stall_timer = np.where(stuck, self._stall_timer + dt, 0.0)
+        if not np.count_nonzero(stuck):
+            if np.count_nonzero(self._stall_timer):
+                self._stall_timer = np.zeros(p.N_CHANNELS)
+            return
+        self._stall_timer = (self._stall_timer + dt) * stuck
         stalled = self._stall_timer > self.config.stall_timeout
-        if stalled.any() and not self.fault:
+        if np.count_nonzero(stalled) and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(stalled)]
             self.channel_fault_names = names
             self._latch(f"motor stalled on {names}: full duty for "
@@ -604,9 +644,9 @@ class DriverCore:
         self._last_raw = raw
         if last is None:
             return
-        self._same_raw = np.where(raw == last, self._same_raw + 1, 0)
+        self._same_raw = (self._same_raw + 1) * (raw == last)
         stuck = self._same_raw >= limit
-        if stuck.any() and self.snapshot.motors_on and not self.fault:
+        if np.count_nonzero(stuck) and self.snapshot.motors_on and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(stuck)]
             self.channel_fault_names = names
             self._latch(f"load cell stuck on {names}: the same raw reading {limit} times "

@@ -108,9 +108,12 @@ class Command:
     _S = struct.Struct("<BBI9h")
 
     def pack(self) -> bytes:
-        d = np.clip(np.nan_to_num(np.asarray(self.duty, dtype=float)), -1.0, 1.0)
-        q = np.round(d * DUTY_FULL_SCALE).astype(int)
-        return self._S.pack(1 if self.enable else 0, 0, self.ack_sample & 0xFFFFFFFF, *q)
+        d = np.asarray(self.duty, dtype=float)
+        if np.count_nonzero(np.isfinite(d)) != d.size:
+            d = np.nan_to_num(d)
+        q = np.rint(np.minimum(np.maximum(d, -1.0), 1.0) * DUTY_FULL_SCALE).astype(int)
+        return self._S.pack(1 if self.enable else 0, 0, self.ack_sample & 0xFFFFFFFF,
+                            *q.tolist())
 
     @classmethod
     def unpack(cls, payload: bytes) -> Command:
