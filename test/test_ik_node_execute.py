@@ -45,7 +45,7 @@ def test_execute_makes_the_mock_follow_the_planned_path(ros, tmp_path):
         assert wait_for(lambda: len(states) > 20 and len(measured) > 20, timeout=40), \
             f"driver/mock not streaming; logs in {tmp_path / 'logs'}"
         # the ik node knows the arm's current tensions from the driver
-        assert wait_for(lambda: ik._current_tensions is not None, timeout=10)
+        assert wait_for(lambda: ik.current_tensions() is not None, timeout=10)
 
         diagnostics = Inbox(probe, DiagnosticArray, "/diagnostics", 10)
         plan_client = probe.create_client(GetPlan, "plan")
@@ -172,7 +172,7 @@ def test_execute_during_estop_is_refused_with_the_reason_and_never_runs(ros, tmp
         # the mock's motion capture too: the check below reads it (a separate topic,
         # discovered on its own)
         assert wait_for(lambda: len(states) > 20 and len(measured) > 5
-                        and ik._current_tensions is not None, 40), \
+                        and ik.current_tensions() is not None, 40), \
             f"driver or mock not streaming; logs in {tmp_path / 'logs'}"
         request = GetPlan.Request()
         request.goal.header.frame_id = m.FRAME_ID

@@ -22,9 +22,11 @@ Interfaces (docs/design.md §4, relative to the node's namespace):
   time-parameterised at ``speed``) and ``planned_path`` (Path), transient local.
 - service ``execute`` (std_srvs/Trigger): sends the last plan to ``tension_trajectory``.
 
-Solving runs in a reentrant callback group, so ``execute``, ``tendon_states`` and
-parameter services stay responsive under a MultiThreadedExecutor while a plan is
-being solved.
+Solving runs in a reentrant callback group, so ``execute`` and the parameter services
+stay responsive under a MultiThreadedExecutor while a plan is being solved.  The
+driver's ``tendon_states`` is read when a request needs the arm's state (the newest
+message, kept by the middleware: ``nodes/offload.PolledSubscription``), so an ik node
+that is not asked for a plan is not woken at the state rate.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ from tendon_arm_ros.model.trajectory import straight_line
 
 from . import messages as m
 from .action_client import SafeActionClient
-from .offload import SideSubscription
+from .offload import PolledSubscription
 from .parameters import NodeParameter, declare, table
 from .parameters import values as parameter_values
 from .run import run_node
@@ -261,9 +263,10 @@ class IkNode(Node):
         self.create_subscription(Path, PATH_REQUEST, self._on_path_request, m.COMMAND_QOS,
                                  callback_group=solving)
         self.create_service(Trigger, EXECUTE, self._on_execute, callback_group=io)
-        # the driver's 200 Hz stream, off this node's multi-threaded executor (offload.py)
-        self._states = SideSubscription(self, "tendon_states", JointState, TENDON_STATES,
-                                        self._on_tendon_states, m.STATE_QOS)
+        # the driver's 200 Hz stream is read when a plan needs it, never spun (offload.py):
+        # an idle ik node is not woken at the state rate
+        self._states = PolledSubscription(self, "tendon_states", JointState, TENDON_STATES,
+                                          self._on_tendon_states, m.STATE_QOS)
         s = self._planner.solver
         self.get_logger().info(
             f"ik_node ready: tensions [{s.tension_min:g}, {s.tension_max:g}] N, arc lengths >= "
@@ -421,8 +424,14 @@ class IkNode(Node):
         pr.check_orientations(quaternions)
         return positions
 
+    def current_tensions(self) -> np.ndarray | None:
+        """The arm's tensions now (the driver's newest tendon_states; None before any)."""
+        self._states.poll()
+        return self._current_tensions
+
     def _on_plan(self, request: GetPlan.Request, response: GetPlan.Response
                  ) -> GetPlan.Response:
+        self.current_tensions()
         planner = self._planner
         try:
             targets = self._line_targets(planner, request)
@@ -435,6 +444,7 @@ class IkNode(Node):
         return response
 
     def _on_path_request(self, msg: Path) -> None:
+        self.current_tensions()
         planner = self._planner
         try:
             targets = self._path_targets(msg)
@@ -446,6 +456,7 @@ class IkNode(Node):
 
     def _on_plan_path(self, request: PlanPath.Request, response: PlanPath.Response
                       ) -> PlanPath.Response:
+        self.current_tensions()
         planner = self._planner
         waypoints = request.waypoints
         try:

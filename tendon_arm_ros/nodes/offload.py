@@ -10,7 +10,10 @@ node's blocking execute) therefore publish and receive their high-rate messages 
 * :class:`PeriodicThread` calls a function at a fixed rate from a plain thread
   (``publish`` is thread-safe in rclpy);
 * :class:`SideSubscription` receives one topic on a node of its own, spun by a
-  SingleThreadedExecutor in a thread of its own.
+  SingleThreadedExecutor in a thread of its own;
+* :class:`PolledSubscription` keeps the newest message of a topic in the middleware and
+  takes it only when asked (:meth:`PolledSubscription.poll`): a node that needs the
+  state now and then (the ik node, when it plans) is not woken at the state's rate.
 """
 
 from __future__ import annotations
@@ -87,3 +90,48 @@ class SideSubscription:
         self._executor.shutdown(timeout_sec=2.0)
         self._thread.join(2.0)
         self.node.destroy_node()
+
+
+class PolledSubscription:
+    """The newest message of one topic, taken only on :meth:`poll`.
+
+    The subscription (keep-last 1, the reliability of ``qos``) lives on a node of its
+    own (``<owner>_<suffix>``) that no executor spins: the middleware keeps the newest
+    message, nothing in Python runs when one arrives, and :meth:`poll` takes it (as an
+    executor takes a message: the subscription handle's ``take_message``) and hands it
+    to ``callback``, or nothing if none came since the last poll.  A 200 Hz stream costs
+    the idle owner nothing but the middleware's receipt.
+    """
+
+    def __init__(self, owner: Node, suffix: str, msg_type, topic: str,
+                 callback: Callable, qos) -> None:
+        import rclpy
+        from rclpy.qos import HistoryPolicy, QoSProfile
+
+        self.node = rclpy.create_node(f"{owner.get_name()}_{suffix}",
+                                      namespace=owner.get_namespace(),
+                                      context=owner.context,
+                                      start_parameter_services=False)
+        newest = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                            reliability=qos.reliability, durability=qos.durability)
+        self.subscription = self.node.create_subscription(msg_type, topic, callback, newest)
+        self._callback = callback
+        self._lock = threading.Lock()
+
+    def poll(self) -> None:
+        """Run ``callback`` on the newest message that arrived since the last poll."""
+        from rclpy.exceptions import InvalidHandle
+
+        sub = self.subscription
+        with self._lock:
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except InvalidHandle:  # destroyed meanwhile
+                return
+        if taken is not None:
+            self._callback(taken[0])
+
+    def destroy(self) -> None:
+        with self._lock:
+            self.node.destroy_node()
