@@ -221,3 +221,34 @@ def test_an_augmented_model_file_from_the_doctor_is_served(ros, tmp_path: Path):
     assert not results[0].successful and "broken_effects.yaml" in results[0].reason
     assert type(fk.config.model).__name__ == "AugmentedModel"
     assert fk.get_parameter("model_file").value == str(augmented)
+
+
+@pytest.mark.parametrize("stations, spacers", [(20, 5), (7, 4), (1, 3)])
+def test_the_visuals_equal_the_direct_drawing(stations, spacers):
+    """One backbone evaluation and refilled messages give exactly what two evaluations
+    and freshly built messages gave: the Path at stations_per_section stations, the
+    spacers and the base and section-end frames."""
+    from builtin_interfaces.msg import Time
+
+    from tendon_arm_ros.nodes import messages as m
+    from tendon_arm_ros.nodes.fk_node import build_config
+
+    cfg = build_config("", "", "", stations, spacers, True)
+    model = cfg.model
+    stamp = Time(sec=17, nanosec=5)
+    for tensions in (TENSIONS, np.zeros(9), np.full(9, 40.0)):
+        line = model.backbone(tensions, stations_per_section=stations)
+        spacer_bb = model.backbone(tensions, stations=cfg.spacer_fractions)
+        ends = np.concatenate([[0], np.flatnonzero(spacer_bb.fraction == 1.0)])
+        path = m.path_from_positions(line.position[0],
+                                     m.quaternion_from_rotation(line.rotation[0]), stamp)
+        markers = m.backbone_markers(line.position[0], spacer_bb.position[0, 1:],
+                                     spacer_bb.position[0, ends], spacer_bb.rotation[0, ends],
+                                     stamp)
+        bb = model.backbone(tensions, stations=cfg.fractions)
+        pos, rot = bb.position[0], bb.rotation[0]
+        assert cfg.visuals.fill_path(pos[cfg.line_index], m.quaternion_from_rotation(
+            rot[cfg.line_index]), stamp) == path
+        assert cfg.visuals.fill_markers(pos[cfg.line_index], pos[cfg.spacer_index],
+                                        pos[cfg.frame_index], rot[cfg.frame_index],
+                                        stamp) == markers

@@ -26,6 +26,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -85,6 +86,30 @@ class FkConfig:
     stations_per_section: int
     spacer_fractions: np.ndarray
     publish_markers: bool
+    #: the visuals' stations, from one backbone evaluation at these fractions: the
+    #: indices of the Path's stations (base first), the spacers' and the frames' (base
+    #: and section ends) among them
+    fractions: np.ndarray
+    line_index: np.ndarray
+    spacer_index: np.ndarray
+    frame_index: np.ndarray
+    #: the Path and MarkerArray of this layout, refilled for every drawing
+    visuals: m.BackboneMessages
+
+
+def _visual_layout(n_sections: int, stations_per_section: int, spacer_fractions: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fractions of one backbone evaluation that serves the Path (``stations_per_section``
+    evenly spaced), the spacers and the section-end frames, and their station indices."""
+    line = np.arange(1, stations_per_section + 1) / stations_per_section
+    fractions = np.union1d(line, spacer_fractions)
+    k = fractions.size
+
+    def stations(fr: np.ndarray) -> np.ndarray:
+        at = np.searchsorted(fractions, fr)
+        return (1 + k * np.arange(n_sections)[:, None] + at[None, :]).ravel()
+    return (fractions, np.concatenate([[0], stations(line)]), stations(spacer_fractions),
+            np.concatenate([[0], stations(np.array([1.0]))]))
 
 
 def build_config(arm_file: str, model_file: str, variant: str, stations_per_section: int,
@@ -110,14 +135,20 @@ def build_config(arm_file: str, model_file: str, variant: str, stations_per_sect
                                f"{type(exc).__name__}: {exc}") from exc
     if not np.all(np.isfinite(tip)):
         raise ModelConfigError(f"{which} {path}: the model gives a non-finite tip at zero tension")
-    fractions = np.arange(1, spacers_per_section + 1) / spacers_per_section
+    spacers = np.arange(1, spacers_per_section + 1) / spacers_per_section
+    n = model.arm.n_sections
+    fractions, line, spacer, frame = _visual_layout(n, stations_per_section, spacers)
     return FkConfig(model=model, source=f"{which}={path or '(package default)'}",
-                    stations_per_section=stations_per_section, spacer_fractions=fractions,
-                    publish_markers=publish_markers)
+                    stations_per_section=stations_per_section, spacer_fractions=spacers,
+                    publish_markers=publish_markers, fractions=fractions, line_index=line,
+                    spacer_index=spacer, frame_index=frame,
+                    visuals=m.BackboneMessages(line.size, spacer.size, frame.size))
 
 
 class FkNode(Node):
     """Publishes the model's tip pose, backbone and markers for every ``tendon_states``."""
+
+    IDLE_CHECK_S = 1.0  # s, the visualisation thread's look for listeners while none
 
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault("namespace", m.NAMESPACE)
@@ -131,8 +162,13 @@ class FkNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
 
         self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS)
-        self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS)
-        self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS)
+        # a subscriber of the visuals coming or going wakes the visualisation thread, which
+        # otherwise sleeps while nobody listens (it draws only for listeners)
+        listeners = PublisherEventCallbacks(matched=lambda _info: self._visual_wake.set())
+        self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS,
+                                               event_callbacks=listeners)
+        self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS,
+                                                 event_callbacks=listeners)
         # The tip first: its callback only computes and publishes the tip pose.  The
         # visuals (several ms of message building) are drawn from the latest input by a
         # timer thread of their own at visualization_rate, so a tip pose never waits
@@ -140,7 +176,7 @@ class FkNode(Node):
         # pose its thread hand-over instead).
         self._latest: tuple[int, np.ndarray, object] | None = None
         self._visualized = -1  # sequence number of the last input drawn
-        self._visual_wake = threading.Event()
+        self._visual_wake = threading.Event()  # before the publishers: their events set it
         self._visual_lock = threading.Lock()  # a drawing, or a change of parameters
         self._visual_stop = threading.Event()
         self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
@@ -187,12 +223,23 @@ class FkNode(Node):
             self._visual_wake.set()  # the timer thread picks up the new period now
         return SetParametersResult(successful=True)
 
+    def _visuals_wanted(self) -> bool:
+        return (self._path_pub.get_subscription_count() > 0
+                or (self._config.publish_markers
+                    and self._marker_pub.get_subscription_count() > 0))
+
     def _visual_loop(self) -> None:
         """The visualisation timer: every ``visualization_rate`` period (or every input
-        when it is 0) draw the latest input, until the node is destroyed."""
+        when it is 0) draw the latest input, until the node is destroyed.  While nobody
+        listens it sleeps until a listener comes (the publishers' matched events; a
+        missed one is caught within a second)."""
         while not self._visual_stop.is_set():
             period = self._visualization_period
-            self._visual_wake.wait(period if period > 0 else 0.5)
+            if not self._visuals_wanted():
+                timeout = self.IDLE_CHECK_S
+            else:  # at the rate, or woken by every input (rate 0)
+                timeout = period if period > 0 else 0.5
+            self._visual_wake.wait(timeout)
             self._visual_wake.clear()
             if self._visual_stop.is_set():
                 break
@@ -247,16 +294,17 @@ class FkNode(Node):
         if not (want_path or want_markers):
             return
         self._visualized = seq
-        line = cfg.model.backbone(tensions, stations_per_section=cfg.stations_per_section)
+        # one backbone evaluation for the Path, the spacers and the frames
+        bb = cfg.model.backbone(tensions, stations=cfg.fractions)
+        position, rotation = bb.position[0], bb.rotation[0]
+        line = position[cfg.line_index]
         if want_path:
-            self._path_pub.publish(m.path_from_positions(
-                line.position[0], m.quaternion_from_rotation(line.rotation[0]), stamp))
+            self._path_pub.publish(cfg.visuals.fill_path(
+                line, m.quaternion_from_rotation(rotation[cfg.line_index]), stamp))
         if want_markers:
-            spacers = cfg.model.backbone(tensions, stations=cfg.spacer_fractions)
-            ends = np.concatenate([[0], np.flatnonzero(spacers.fraction == 1.0)])
-            self._marker_pub.publish(m.backbone_markers(
-                line.position[0], spacers.position[0, 1:], spacers.position[0, ends],
-                spacers.rotation[0, ends], stamp))
+            self._marker_pub.publish(cfg.visuals.fill_markers(
+                line, position[cfg.spacer_index], position[cfg.frame_index],
+                rotation[cfg.frame_index], stamp))
 
 
 def _period(rate: float) -> float:

@@ -241,3 +241,63 @@ def backbone_markers(backbone_positions: np.ndarray, spacer_positions: np.ndarra
             arrow.points = [_point(origin), _point(origin + axis_length * R[:, axis])]
             markers.append(arrow)
     return MarkerArray(markers=markers)
+
+
+class BackboneMessages:
+    """The backbone Path and MarkerArray of one layout (path poses, spacers, frames),
+    built once and refilled in place for every drawing.
+
+    Building sixty-odd poses and a hundred points afresh took a few ms of Python, almost
+    all of it constructing message objects; refilling them is a tenth of that.  rclpy
+    converts a message when it is published, so refilling the same objects for the next
+    drawing is safe.  Every message of the layout shares one header.  The messages equal
+    :func:`path_from_positions` and :func:`backbone_markers` of the same input
+    (test_fk_node.py).
+    """
+
+    def __init__(self, n_path: int, n_spacers: int, n_frames: int, *,
+                 axis_length: float = 0.06, **style: float) -> None:
+        self.header = header(Time())
+        self.axis_length = axis_length
+        identity = np.tile([0.0, 0.0, 0.0, 1.0], (n_path, 1))
+        self.path = path_from_positions(np.zeros((n_path, 3)), identity, Time())
+        self.markers = backbone_markers(np.zeros((n_path, 3)), np.zeros((n_spacers, 3)),
+                                        np.zeros((n_frames, 3)),
+                                        np.tile(np.eye(3), (n_frames, 1, 1)), Time(),
+                                        axis_length=axis_length, **style)
+        self.path.header = self.header
+        for ps in self.path.poses:
+            ps.header = self.header
+        for marker in self.markers.markers:
+            marker.header = self.header
+        line, spheres, *arrows = self.markers.markers
+        self._line_points, self._spacer_points = line.points, spheres.points
+        self._arrows = [arrow.points for arrow in arrows]
+
+    def fill_path(self, positions: np.ndarray, quaternions_xyzw: np.ndarray,
+                  stamp: Time) -> Path:
+        self.header.stamp = stamp
+        for ps, (x, y, z), (qx, qy, qz, qw) in zip(self.path.poses, positions.tolist(),
+                                                   quaternions_xyzw.tolist(), strict=True):
+            p, q = ps.pose.position, ps.pose.orientation
+            p.x, p.y, p.z = x, y, z
+            q.x, q.y, q.z, q.w = qx, qy, qz, qw
+        return self.path
+
+    def fill_markers(self, backbone_positions: np.ndarray, spacer_positions: np.ndarray,
+                     frame_positions: np.ndarray, frame_rotations: np.ndarray,
+                     stamp: Time) -> MarkerArray:
+        self.header.stamp = stamp
+        for points, positions in ((self._line_points, backbone_positions),
+                                  (self._spacer_points, spacer_positions)):
+            for pt, (x, y, z) in zip(points, positions.tolist(), strict=True):
+                pt.x, pt.y, pt.z = x, y, z
+        tips = frame_positions[:, None, :] + self.axis_length * np.swapaxes(frame_rotations,
+                                                                            1, 2)
+        arrows = iter(self._arrows)
+        for origin, ends in zip(frame_positions.tolist(), tips.tolist(), strict=True):
+            for end in ends:  # x, y, z axes
+                start, stop = next(arrows)
+                start.x, start.y, start.z = origin
+                stop.x, stop.y, stop.z = end
+        return self.markers
