@@ -57,7 +57,11 @@
     realtime_priority: 20
     fault_drop_fraction: 0.0
     fault_corrupt_fraction: 0.0
+    fault_truncate_fraction: 0.0
     fault_stall_motor: 0
     fault_stuck_load_cell: 0
     fault_stuck_load_cell_newtons: -1.0
     fault_unplugged: false
+    fault_load_cell_spike: 0
+    fault_load_cell_spike_newtons: 400.0
+    fault_load_cell_spike_samples: 5

@@ -121,6 +121,27 @@ def test_faults_drop_corrupt_stall_stuck() -> None:
     assert np.all(raws[:, 1] == round(400.0 / 1e-3))
 
 
+def test_truncated_frames_and_a_load_cell_spike() -> None:
+    """Truncated STATE frames reach the decoder as frames shorter than they say (counted,
+    never decoded); a spike reads its value for its samples on its channel, then clears."""
+    mcu = _mcu(seed=4)
+    mcu.receive(p.encode_message(p.Hello(), 0), now=0.0)
+    dec = p.FrameDecoder()
+    mcu.faults.truncate_fraction = 1.0
+    for k in range(100):
+        dec.feed(mcu.tick(k * 1e-3, 1e-3) or b"")
+    assert dec.stats.frames == 0 and dec.stats.truncated + dec.stats.bad_cobs == 100
+    assert dec.stats.truncated > 50
+    mcu.faults.truncate_fraction = 0.0
+    assert dec.feed(mcu.tick(0.1, 1e-3))  # whole again
+    mcu.faults.load_cell_spike, mcu.faults.load_cell_spike_samples = 3, 4
+    raws = np.array([mcu.load_cell_raw() for _ in range(6)])
+    spike = round(400.0 / 1e-3)
+    assert np.all(raws[:4, 2] == spike) and np.all(raws[4:, 2] < 1000)
+    assert np.all(np.abs(np.delete(raws, 2, axis=1)) < 1000)  # only that channel
+    assert mcu.faults.load_cell_spike == 0  # cleared itself
+
+
 def _open(path: str) -> serial.SerialBase:
     return serial.serial_for_url(path, timeout=0.01)
 

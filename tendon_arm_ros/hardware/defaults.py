@@ -67,8 +67,12 @@ MOCK_DEFAULTS: dict[str, object] = {
     "realtime_priority": 20,
     "fault_drop_fraction": 0.0,
     "fault_corrupt_fraction": 0.0,
+    "fault_truncate_fraction": 0.0,
     "fault_stall_motor": 0,
     "fault_stuck_load_cell": 0,
     "fault_stuck_load_cell_newtons": -1.0,
     "fault_unplugged": False,
+    "fault_load_cell_spike": 0,
+    "fault_load_cell_spike_newtons": 400.0,
+    "fault_load_cell_spike_samples": 5,
 }

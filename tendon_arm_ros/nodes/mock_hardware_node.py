@@ -78,6 +78,8 @@ PARAMETERS = table([
                   "fraction of frames dropped (STATE not sent, COMMAND ignored)"),
     NodeParameter("fault_corrupt_fraction", _D["fault_corrupt_fraction"],
                   "fraction of STATE frames with one byte flipped"),
+    NodeParameter("fault_truncate_fraction", _D["fault_truncate_fraction"],
+                  "fraction of STATE frames cut short (their tail lost on the wire)"),
     NodeParameter("fault_stall_motor", _D["fault_stall_motor"],
                   "1..9: block that motor's rotor; 0: none"),
     NodeParameter("fault_stuck_load_cell", _D["fault_stuck_load_cell"],
@@ -86,6 +88,13 @@ PARAMETERS = table([
                   "the stuck reading, N (< 0: its last reading)"),
     NodeParameter("fault_unplugged", _D["fault_unplugged"],
                   "true: the port vanishes (pty closed); false: plugged back in"),
+    NodeParameter("fault_load_cell_spike", _D["fault_load_cell_spike"],
+                  "1..9: that load cell reads a spike of fault_load_cell_spike_newtons for "
+                  "fault_load_cell_spike_samples samples (set it again for another); 0: none"),
+    NodeParameter("fault_load_cell_spike_newtons", _D["fault_load_cell_spike_newtons"],
+                  "the spike's reading, N"),
+    NodeParameter("fault_load_cell_spike_samples", _D["fault_load_cell_spike_samples"],
+                  "STATE samples a spike lasts (>= 1)"),
 ])
 
 
@@ -158,11 +167,15 @@ class MockHardwareNode(Node):
                     return SetParametersResult(successful=False,
                                                reason="port_path is an output of this node")
                 continue
-            if prm.name in ("fault_drop_fraction", "fault_corrupt_fraction") \
-                    and not 0.0 <= v <= 1.0:
+            if prm.name in ("fault_drop_fraction", "fault_corrupt_fraction",
+                            "fault_truncate_fraction") and not 0.0 <= v <= 1.0:
                 return SetParametersResult(successful=False,
                                            reason=f"{prm.name} must be in [0, 1], got {v}")
-            if prm.name in ("fault_stall_motor", "fault_stuck_load_cell") and not 0 <= v <= 9:
+            if prm.name == "fault_load_cell_spike_samples" and v < 1:
+                return SetParametersResult(successful=False,
+                                           reason=f"{prm.name} must be >= 1, got {v}")
+            if prm.name in ("fault_stall_motor", "fault_stuck_load_cell",
+                            "fault_load_cell_spike") and not 0 <= v <= 9:
                 return SetParametersResult(successful=False,
                                            reason=f"{prm.name} must be 0 (none) or 1..9, "
                                                   f"got {v}")
@@ -188,7 +201,7 @@ class MockHardwareNode(Node):
 
     def _apply_faults(self, faults: dict) -> None:
         self.device.set_faults(**{n.removeprefix("fault_"): v for n, v in faults.items()})
-        active = {k: v for k, v in faults.items() if v not in (0, 0.0, False, -1.0)}
+        active = {k: v for k, v in faults.items() if v != PARAMETERS[k].default}
         if active:
             self.get_logger().warning(f"fault injection: {active}")
 

@@ -19,10 +19,14 @@ class Faults:
 
     drop_fraction: float = 0.0      # STATE frames not sent and COMMAND frames ignored
     corrupt_fraction: float = 0.0   # STATE frames with one byte flipped
+    truncate_fraction: float = 0.0  # STATE frames cut short (their tail lost on the wire)
     stall_motor: int = 0            # 1..9: that motor's rotor is blocked; 0: none
     stuck_load_cell: int = 0        # 1..9: that load cell repeats one reading; 0: none
     stuck_load_cell_newtons: float = -1.0  # value it sticks at; < 0: its last reading
     unplugged: bool = False         # the port vanishes (pty closed) until cleared
+    load_cell_spike: int = 0        # 1..9: that load cell reads a spike, then clears itself
+    load_cell_spike_newtons: float = 400.0  # the spike's reading, N
+    load_cell_spike_samples: int = 5        # how many STATE samples it lasts
 
 
 @dataclass
@@ -59,6 +63,8 @@ class SimulatedMcu:
         self.state_sent_at: dict[int, float] = {}
         self.round_trip_us = 0
         self._stuck_raw: tuple[tuple[int, float], float] | None = None
+        self._spike_left = 0  # samples of the current load-cell spike still to send
+        self._spike_channel = 0
         self.commands_applied = 0
         self.watchdog_trips = 0
 
@@ -111,6 +117,9 @@ class SimulatedMcu:
             self.writer.seq = (self.writer.seq + 1) & 0xFF  # lost on the wire
             return None
         data = self.writer.encode(state)
+        if self.faults.truncate_fraction and self.rng.random() < self.faults.truncate_fraction:
+            # bytes lost mid-frame: the receiver sees a frame shorter than it says
+            data = data[:int(self.rng.integers(1, len(data) - 1))] + p.DELIMITER
         if self.faults.corrupt_fraction and self.rng.random() < self.faults.corrupt_fraction:
             buf = bytearray(data)
             i = int(self.rng.integers(0, len(buf) - 1))
@@ -136,6 +145,16 @@ class SimulatedMcu:
             raw[ch] = self._stuck_raw[1]
         else:
             self._stuck_raw = None
+        ch = self.faults.load_cell_spike - 1
+        if 0 <= ch < p.N_CHANNELS:  # a spike starts: it lasts its samples, then clears
+            self._spike_left = max(int(self.faults.load_cell_spike_samples), 1)
+            self._spike_channel = ch
+            self.faults.load_cell_spike = 0
+        if self._spike_left > 0:
+            self._spike_left -= 1
+            ch = self._spike_channel
+            raw[ch] = round(self.faults.load_cell_spike_newtons / s.newtons_per_count[ch]
+                            + s.load_cell_offset[ch])
         return raw.astype(np.int64)
 
     def encoder_counts(self) -> np.ndarray:
