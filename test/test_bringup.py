@@ -176,6 +176,18 @@ def test_bringup_respawns_a_child_and_gives_up_after_its_limit(ros, tmp_path):
     assert not [p for p in pids if _alive(p)], text
 
 
+def test_a_respawned_driver_comes_back_with_its_motors_off(tmp_path):
+    """The first start enables the motors (autostart); a respawn does not: a driver that
+    died comes back active with its motors off until enable."""
+    from tendon_arm_ros.nodes.bringup import Stack, StackConfig
+
+    stack = Stack(StackConfig(link_dir=tmp_path))
+    spec = next(s for s in stack.config.specs() if s.name == "driver_node")
+    first, again = stack.command(spec), stack.command(spec, respawn=True)
+    assert "autostart:=true" in first and not any("enable_on_activate" in a for a in first)
+    assert "autostart:=true" in again and "enable_on_activate:=false" in again
+
+
 def test_mock_killed_mid_motion_is_respawned_and_nothing_moves_until_enable(ros, tmp_path):
     """The mock dies during a trajectory; bringup respawns it, the driver reconnects, and
     the motors stay off: no motion until enable, and the old trajectory never resumes."""

@@ -689,6 +689,20 @@ def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
     assert wait_for(lambda: np.all(np.abs(rig.tension() - command) < 0.3), 10.0)
 
 
+def test_with_enable_on_activate_false_activate_leaves_the_motors_off_until_enable(
+        rig_factory) -> None:
+    """What a respawned driver runs with (bringup): active, streaming, motors off."""
+    rig = rig_factory(driver_params={"enable_on_activate": False}, wait_motors=False)
+    assert wait_for(lambda: len(rig.states) > 20 and rig.diag_value("link", "state") == "ok",
+                    30.0), rig.why()
+    assert rig.diag_value("control", "motors_on") == "False"
+    assert "call enable" in rig.diag_message("control")
+    assert not rig.device_motors_on()
+    assert rig.call("enable").success
+    assert wait_for(lambda: rig.diag_value("control", "motors_on") == "True", 10.0)
+    assert rig.hold(np.full(9, 6.0)), rig.why()
+
+
 # ---------------------------------------------------------------------- the action
 def _send_goal(rig: Rig, traj: JointTrajectory, feedback: list | None = None, **goal_fields):
     """Send a FollowTensionTrajectory goal; (goal handle, result future)."""

@@ -19,6 +19,7 @@ DRIVER_DEFAULTS: dict[str, object] = {
     "port": "",
     "baudrate": 2_000_000,
     "autostart": False,
+    "enable_on_activate": True,
     "arm_file": "",
     "state_publish_rate": 200.0,
     "diagnostics_rate": 1.0,

@@ -46,6 +46,8 @@ class NodeSpec:
     class_name: str                # rclpy Node subclass, for --compose
     params_files: list[Path] = field(default_factory=list)
     params: dict[str, object] = field(default_factory=dict)
+    #: parameters a respawned process gets on top of ``params``
+    respawn_params: dict[str, object] = field(default_factory=dict)
 
 
 def _ros_value(value: object) -> str:
@@ -74,10 +76,12 @@ class StackConfig:
             "mock_hardware_node": NodeSpec(
                 "mock_hardware_node", "mock_hardware_node", "MockHardwareNode",
                 params={"port_link": link, "arm_file": self.arm_file}),
+            # a respawned driver (it died, its motors were stopped by the device's
+            # watchdog) comes back active with its motors off: nothing moves until enable
             "driver_node": NodeSpec(
                 "driver_node", "driver_node", "DriverNode",
                 [p for p in [cfg / "driver.yaml"] if p.is_file()],
-                {"port": port, "autostart": True}),
+                {"port": port, "autostart": True}, {"enable_on_activate": False}),
             "fk_node": NodeSpec("fk_node", "fk_node", "FkNode", [cfg / "fk.yaml"],
                                 {"arm_file": self.arm_file}),
             "ik_node": NodeSpec("ik_node", "ik_node", "IkNode", [cfg / "ik.yaml"],
@@ -100,11 +104,12 @@ class StackConfig:
         self.link_dir.mkdir(parents=True, exist_ok=True)
         return self.link_dir / "mcu"
 
-    def ros_args(self, spec: NodeSpec) -> list[str]:
+    def ros_args(self, spec: NodeSpec, respawn: bool = False) -> list[str]:
         args = ["--ros-args", "-r", f"__ns:={self.namespace}"]
         for f in spec.params_files:
             args += ["--params-file", str(f)]
-        for k, v in spec.params.items():
+        params = {**spec.params, **(spec.respawn_params if respawn else {})}
+        for k, v in params.items():
             args += ["-p", f"{k}:={_ros_value(v)}"]
         return args
 
@@ -158,10 +163,10 @@ class Stack:
         self.children: dict[str, subprocess.Popen] = {}
         self._logs: list = []
 
-    def command(self, spec: NodeSpec) -> list[str]:
+    def command(self, spec: NodeSpec, respawn: bool = False) -> list[str]:
         code = (f"import sys; from tendon_arm_ros.nodes.{spec.module} import main; "
                 "sys.exit(main())")
-        return [sys.executable, "-c", code, *self.config.ros_args(spec)]
+        return [sys.executable, "-c", code, *self.config.ros_args(spec, respawn)]
 
     def start(self) -> Stack:
         specs = self.config.specs()
@@ -185,8 +190,9 @@ class Stack:
             out = open(self.log_dir / f"{spec.name}.log", mode)  # noqa: SIM115 (closed in stop)
             self._logs.append(out)
         self.children[spec.name] = subprocess.Popen(
-            self.command(spec), env=self.env, stdout=out, stderr=subprocess.STDOUT if out
-            else None, start_new_session=True, preexec_fn=_die_with_parent)
+            self.command(spec, respawn=spec.name in self.restarts), env=self.env,
+            stdout=out, stderr=subprocess.STDOUT if out else None, start_new_session=True,
+            preexec_fn=_die_with_parent)
         verb = "respawned" if spec.name in self.restarts else "started"
         print(f"bringup: {verb} {spec.name} (pid {self.children[spec.name].pid})",
               file=sys.stderr, flush=True)

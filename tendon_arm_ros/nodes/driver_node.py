@@ -54,9 +54,10 @@ _D = DRIVER_DEFAULTS  # the values: hardware/defaults.py (shared with the mock)
 #: Parameters that take effect while the driver runs; every other one is read at
 #: configure and refused while the driver is configured (cleanup first).
 LIVE_PARAMETERS = frozenset({
-    "state_publish_rate", "diagnostics_rate", "command_timeout", "trajectory_max_start_delay",
-    "link_timeout", "handshake_timeout", "reconnect_backoff_min", "reconnect_backoff_max",
-    "stall_timeout", "stuck_load_cell_samples"})
+    "enable_on_activate", "state_publish_rate", "diagnostics_rate", "command_timeout",
+    "trajectory_max_start_delay", "link_timeout", "handshake_timeout",
+    "reconnect_backoff_min", "reconnect_backoff_max", "stall_timeout",
+    "stuck_load_cell_samples"})
 #: The driver's parameters; ranges are inclusive (per element for the per-channel lists).
 PARAMETERS = table([
     NodeParameter("port", _D["port"],
@@ -66,6 +67,9 @@ PARAMETERS = table([
                   range=(1200, 20_000_000)),
     NodeParameter("autostart", _D["autostart"], "configure and activate at start-up",
                   read_only=True),
+    NodeParameter("enable_on_activate", _D["enable_on_activate"],
+                  "activate enables the motors (false: they stay off until the enable "
+                  "service; bringup respawns a driver so)"),
     NodeParameter("arm_file", _D["arm_file"],
                   "arm YAML for the take-up compliance of the tension loop ('' = Table I); "
                   "read at configure"),
@@ -280,10 +284,17 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        ok, message = self.core.set_enabled(True)
-        if not ok:
-            self.get_logger().error(f"activate failed: {message}")
-            return TransitionCallbackReturn.FAILURE
+        if self._param("enable_on_activate"):
+            ok, message = self.core.set_enabled(True)
+            if not ok:
+                self.get_logger().error(f"activate failed: {message}")
+                return TransitionCallbackReturn.FAILURE
+        else:
+            why = self.core.cannot_enable()
+            if why:
+                self.get_logger().error(f"activate failed: {why}")
+                return TransitionCallbackReturn.FAILURE
+            message = "motors off until enable (enable_on_activate false)"
         self._active = True
         self.get_logger().info(f"active: {message}")
         return super().on_activate(state)
