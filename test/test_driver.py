@@ -672,6 +672,8 @@ def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
     assert not rig.call("enable").success  # not active yet
     assert rig.transition(1)  # configure: open + handshake
     assert wait_for(lambda: rig.diag_value("link", "state") == "ok", 10.0)
+    refused = rig.call("enable")  # configured, not active: refused with the reason
+    assert not refused.success and "not active" in refused.message, refused.message
     assert rig.diag_value("control", "motors_on") == "False"
     assert np.all(rig.true_tension() == 0.0)
     shifted = [o + 500.0 for o in rig.mock.get_parameter("load_cell_offset").value]

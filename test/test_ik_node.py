@@ -129,6 +129,19 @@ def test_unreachable_or_invalid_requests_give_an_empty_path_and_a_logged_reason(
     assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 40
 
 
+def test_execute_answers_why_it_cannot_run_a_plan(ros):
+    """No plan yet, and a plan but no driver serving the action: refused, with the reason
+    (the driver's own refusals are test_ik_node_execute.py's)."""
+    from std_srvs.srv import Trigger
+
+    s = _start(ros, waypoints=20)
+    refused = call(s["execute"], Trigger.Request())
+    assert not refused.success and "no plan yet" in refused.message, refused.message
+    assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 20
+    refused = call(s["execute"], Trigger.Request())
+    assert not refused.success and "no driver serves" in refused.message, refused.message
+
+
 def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
     s = _start(ros)
     line = paper_line(150)
