@@ -8,9 +8,12 @@
   process), against the in-process ``solve_path`` of the same line and the paper's
   "10s of milliseconds" per point.
 * idle CPU: each node's CPU with the stack up and at rest (the driver streaming its
-  200 Hz states), against two bare subscribers of the same stream in the same run, one
-  on a SingleThreadedExecutor and one on rclpy's MultiThreadedExecutor (what the ik
-  node's own subscription cost before nodes/offload.py).
+  200 Hz states), and the three processes beside a real arm (driver, fk, ik) together,
+  against two bare subscribers of the same stream in the same windows, one on a
+  SingleThreadedExecutor and one on rclpy's MultiThreadedExecutor (what the ik node's
+  own subscription cost before nodes/offload.py); three windows, the median.
+* moving CPU: the same while a plan executes, with the fk node's tip and visuals
+  subscribed.
 * loop jitter: the driver's control-loop period jitter (its /diagnostics) with the
   stack as separate processes and composed in one process, while the ik node solves.
 """
@@ -297,52 +300,164 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def idle_cpu(duration: float = 10.0) -> list[BenchRow]:
-    """The stack at rest (mock, driver, fk, ik) and the two bare subscribers: % of a core
-    each, over ``duration`` s after they have all started."""
+#: the processes that run beside a real arm (the mock and its device stand in for it)
+HOST_NODES = ("driver_node", "fk_node", "ik_node")
+
+
+def _sample_cpu(pids: dict[str, int], duration: float, repeats: int) -> dict[str, list[float]]:
+    """% of one core of each process over ``repeats`` consecutive windows of
+    ``duration`` s (the same windows for all: a noisy spell of the machine falls on the
+    baseline too)."""
+    out: dict[str, list[float]] = {name: [] for name in pids}
+    for _ in range(repeats):
+        start = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+        t0 = time.monotonic()
+        time.sleep(duration)
+        elapsed = time.monotonic() - t0
+        for name, pid in pids.items():
+            out[name].append(100.0 * (_cpu_seconds(pid) - start[name]) / elapsed)
+    return out
+
+
+def _stack_pids(stack: Stack) -> dict[str, int]:
+    pids = {name: proc.pid for name, proc in stack.children.items()}
+    mock = pids.get("mock_hardware_node")
+    if mock is not None:  # its simulated device runs in a process of its own
+        with contextlib.suppress(OSError, ValueError):
+            kids = Path(f"/proc/{mock}/task/{mock}/children").read_text().split()
+            if kids:
+                pids["simulated device"] = int(kids[0])
+    return pids
+
+
+def _bare_subscribers(env: dict[str, str], kinds: tuple[str, ...]) -> dict[str, object]:
     import subprocess
 
-    domain = _bench_domain()
-    env = _child_env(domain)
     code = ("import sys; from tendon_arm_ros.apps.bench_nodes import subscriber_main; "
             "sys.exit(subscriber_main(sys.argv[1]))")
+    return {kind: subprocess.Popen([sys.executable, "-c", code, kind], env=env)
+            for kind in kinds}
+
+
+def _cpu_rows(label: str, pct: dict[str, list[float]], note: str, total_target: str,
+              driver_target: str) -> list[BenchRow]:
+    """Per process (median of the windows) and the host processes together, each against
+    the bare subscriber of the same windows."""
+    med = {name: float(np.median(v)) for name, v in pct.items()}
+    spread = {name: f"{min(v):.1f}-{max(v):.1f}" for name, v in pct.items()}
+    base, windows = med["bare single"], len(pct["bare single"])
+    baseline = "bare subscriber, SingleThreadedExecutor"
+    rows = [BenchRow(SECTION, f"{label} CPU, {name}", med[name], "% core", baseline, base,
+                     driver_target if name == "driver_node" else "",
+                     f"{note}; median of {windows} windows ({spread[name]}), bare "
+                     f"{spread['bare single']}")
+            for name in (*HOST_NODES, "mock_hardware_node", "simulated device") if name in med]
+    together = [sum(pct[n][k] for n in HOST_NODES) for k in range(windows)]
+    rows.append(BenchRow(SECTION, f"{label} CPU, driver + fk + ik together",
+                         float(np.median(together)), "% core", baseline, base, total_target,
+                         f"{note}; the three processes beside a real arm; median of "
+                         f"{windows} windows ({min(together):.1f}-{max(together):.1f})"))
+    return rows
+
+
+def idle_cpu(duration: float = 10.0, repeats: int = 3) -> list[BenchRow]:
+    """The stack at rest (mock, driver, fk, ik; nothing commanded, nobody listening to the
+    fk node) and the two bare subscribers: % of a core each, over ``repeats`` windows of
+    ``duration`` s after they have all started."""
+    domain = _bench_domain()
+    env = _child_env(domain)
     stack = Stack(StackConfig(overrides={"mock_hardware_node": {"shape_rate": 50.0,
                                                                 "marker_rate": 100.0},
                                          "driver_node": {"link_timeout": 0.15}}), env=env)
     bare = {}
     try:
         stack.start()
-        for kind in ("single", "multi"):
-            bare[kind] = subprocess.Popen([sys.executable, "-c", code, kind], env=env)
+        bare = _bare_subscribers(env, ("single", "multi"))
         time.sleep(6.0)  # every node up, discovered, streaming
-        pids = {name: proc.pid for name, proc in stack.children.items()}
-        mock = pids.get("mock_hardware_node")
-        if mock is not None:  # its simulated device runs in a process of its own
-            with contextlib.suppress(OSError, ValueError):
-                kids = Path(f"/proc/{mock}/task/{mock}/children").read_text().split()
-                if kids:
-                    pids["simulated device"] = int(kids[0])
+        pids = _stack_pids(stack)
         pids.update({f"bare {k}": proc.pid for k, proc in bare.items()})
-        start = {name: _cpu_seconds(pid) for name, pid in pids.items()}
-        t0 = time.monotonic()
-        time.sleep(duration)
-        elapsed = time.monotonic() - t0
-        pct = {name: 100.0 * (_cpu_seconds(pid) - start[name]) / elapsed
-               for name, pid in pids.items()}
+        pct = _sample_cpu(pids, duration, repeats)
     finally:
         for proc in bare.values():
             stop_process(proc)
         stack.stop()
-    note = "stack at rest, tendon_states at 200 Hz; % of one core"
-    rows = [BenchRow(SECTION, f"idle CPU, {name}", pct[name], "% core",
-                     "bare subscriber, SingleThreadedExecutor", pct["bare single"], "", note)
-            for name in ("ik_node", "fk_node", "driver_node", "mock_hardware_node",
-                         "simulated device")
-            if name in pct]
+    rows = _cpu_rows("idle", pct, "stack at rest, tendon_states at 200 Hz; % of one core",
+                     "<= 35 % together (issue 26)", "<= 15 % (issue 26)")
     rows.append(BenchRow(SECTION, "idle CPU, bare subscriber on MultiThreadedExecutor",
-                         pct["bare multi"], "% core", "bare subscriber, SingleThreadedExecutor",
-                         pct["bare single"], "", "the same subscription, rclpy's executors"))
+                         float(np.median(pct["bare multi"])), "% core",
+                         "bare subscriber, SingleThreadedExecutor",
+                         float(np.median(pct["bare single"])), "",
+                         "the same subscription, rclpy's executors"))
     return rows
+
+
+#: the motion of the moving benchmark: from the straight arm to this tip, slowly
+MOVING_GOAL = (0.15, 0.10, -1.30)
+MOVING_SPEED = 0.015  # m/s: the 0.21 m line lasts ~15 s
+
+
+def moving_cpu(duration: float = 8.0) -> list[BenchRow]:
+    """The stack while a plan executes (the driver running a trajectory, the fk node's
+    tip and visuals listened to as by RViz, the mock moving): % of a core of each
+    process over the middle ``duration`` s of a ~15 s motion."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+    from nav_msgs.srv import GetPlan
+    from std_srvs.srv import Trigger
+    from visualization_msgs.msg import MarkerArray
+
+    from ..nodes import messages as m
+
+    domain = _bench_domain()
+    env = _child_env(domain)
+    stack = Stack(StackConfig(overrides={"driver_node": {"link_timeout": 0.15},
+                                         "ik_node": {"speed": MOVING_SPEED}}), env=env)
+    session, bare = None, {}
+    try:
+        stack.start()
+        bare = _bare_subscribers(env, ("single",))
+        session = _Session(domain)
+        node = session.node
+        for msg_type, topic in ((PoseStamped, api.TIP_POSE), (PathMsg, api.BACKBONE),
+                                (MarkerArray, api.BACKBONE_MARKERS)):
+            node.create_subscription(msg_type, topic, lambda _msg: None, m.STATE_QOS)
+        plan = node.create_client(GetPlan, api.PLAN)
+        execute = node.create_client(Trigger, api.EXECUTE)
+        if not (plan.wait_for_service(timeout_sec=30) and execute.wait_for_service(30)):
+            raise RuntimeError("the ik node's services did not appear within 30 s")
+        time.sleep(4.0)  # the driver streaming, the ik node seeing its states
+        request = GetPlan.Request()
+        request.goal = PoseStamped(header=m.header(node.get_clock().now().to_msg()),
+                                   pose=m.pose(np.array(MOVING_GOAL)))
+        planned = _call(plan, request, 60.0)
+        if not planned.plan.poses:
+            raise RuntimeError("the moving benchmark's plan failed")
+        done = _call(execute, Trigger.Request(), 30.0)
+        if not done.success:
+            raise RuntimeError(f"execute failed: {done.message}")
+        time.sleep(2.0)  # the ramp to the first waypoint
+        pids = _stack_pids(stack)
+        pids["bare single"] = bare["single"].pid
+        pct = _sample_cpu(pids, duration, 1)
+    finally:
+        if session is not None:
+            session.close()
+        for proc in bare.values():
+            stop_process(proc)
+        stack.stop()
+    return _cpu_rows("moving", pct, "a plan executing (the driver on a trajectory, tip "
+                     "and visuals subscribed, the mock moving); % of one core",
+                     "<= 60 % together (issue 26)", "")
+
+
+def _call(client, request, timeout: float):
+    future = client.call_async(request)
+    deadline = time.monotonic() + timeout
+    while not future.done():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"{client.srv_name} did not answer within {timeout:g} s")
+        time.sleep(0.01)
+    return future.result()
 
 
 def plan_latency(repeat: int = 10) -> list[BenchRow]:
@@ -510,7 +625,8 @@ def run(quick: bool = False) -> list[BenchRow]:
     """Every row of the section, each with a same-run baseline."""
     rows = fk_latency(duration=2.0 if quick else 10.0, rate=200.0)
     rows += plan_latency(repeat=3 if quick else 10)
-    rows += idle_cpu(duration=3.0 if quick else 10.0)
+    rows += idle_cpu(duration=3.0 if quick else 10.0, repeats=1 if quick else 3)
+    rows += moving_cpu(duration=4.0 if quick else 8.0)
     if not quick:  # two stacks of four processes, ~40 s
         rows += loop_jitter_rows()
     return rows
