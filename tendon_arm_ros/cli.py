@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "tendon_arm_ros.commands.stack",      # demo, watch (rclpy, imported lazily)
     "tendon_arm_ros.commands.loop",       # loop: diagnose, re-plan, rerun (rclpy, lazily)
     "tendon_arm_ros.commands.bench",      # bench
+    "tendon_arm_ros.commands.soak",       # soak (rclpy, imported lazily)
 )
 
 
