@@ -401,3 +401,19 @@ def test_tare_needs_the_motors_disabled(rig) -> None:
     rig.step(2)
     ok, why = rig.blocking(rig.core.tare, loop=True)
     assert ok, why
+
+
+def test_a_spike_in_a_reading_the_loop_skipped_still_aborts(rig) -> None:
+    """After a stall of the control thread the device's frames arrive together and only
+    the newest is answered; an over-tension spike in one of the others still latches the
+    fault (the soak found a 5-sample spike passing unseen in a starved run)."""
+    rig.enable()
+    rig.command(10.0)
+    rig.run(0.2)
+    rig.mcu.faults.load_cell_spike, rig.mcu.faults.load_cell_spike_samples = 4, 2
+    rig.device_only()  # the spike: two periods the control loop does not run in
+    rig.device_only()
+    rig.device_only()  # the reading after it is normal again, and the newest
+    rig.step()
+    assert "abort limit" in rig.core.fault and "tendon_2_1" in rig.core.fault, rig.why()
+    assert not rig.core.snapshot.motors_on

@@ -458,6 +458,8 @@ class DriverCore:
             self.host_stalls += 1
         self._last_read = now
         states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
+        if len(states) > 1:  # only the newest is answered, but every reading counts
+            self._check_skipped(states[:-1], now)
         if states:
             self._last_valid = now
             self._valid_streak += len(states)
@@ -612,6 +614,21 @@ class DriverCore:
                                  tension, out.tension_setpoint, out.duty,
                                  self.controller.clip_command(command), rate, state.status,
                                  state.channel_faults, motors)
+
+    def _check_skipped(self, frames: list[p.Frame], now: float) -> None:
+        """The abort rule on the STATEs a stall of this thread made it skip (it answers
+        the newest only): a spike of a few samples must not pass unseen in between."""
+        if self.fault:
+            return
+        for frame in frames:
+            tension = self.calibration.tension(frame.message().load_cell_raw)
+            over = tension > self.config.controller.abort_tension
+            if np.count_nonzero(over):
+                names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
+                self._latch(f"tension above abort limit on {names}: "
+                            f"{np.round(tension[over], 1).tolist()} N (in a skipped reading)",
+                            now)
+                return
 
     def _check_stall(self, counts: np.ndarray, dt: float, now: float) -> None:
         """A motor driven at full duty whose encoder does not move is stalled."""
