@@ -67,7 +67,14 @@ KINDS = ACTIONS + FAULTS
 KILLABLE = ("driver_node", "fk_node", "ik_node", "mock_hardware_node")
 
 PRETENSION = 2.0        # N, the driver's tension_min
-MOVE_TOLERANCE = 6.0    # N: enabling a slack arm overshoots the pretension by a few N
+# After an enable and before a new command the arm holds the pretension: enabling a
+# slack arm takes up the tendons' slack and overshoots by up to ~10 N (after a stall
+# fault still 8-9 N 0.4 s later), so a tension beyond MOVE_TRANSIENT, or beyond the
+# pretension + MOVE_SETTLED once MOVE_SETTLE_S have passed, is motion nobody asked for
+# (an old command resumed).
+MOVE_TRANSIENT = 25.0   # N
+MOVE_SETTLED = 10.0     # N (measured in a starved run: 8-10 N a second after an enable)
+MOVE_SETTLE_S = 1.0     # s after the enable (measured: 8-9 N still at 0.4 s after a stall)
 ABORT_TENSION = 330.0   # N, the driver's abort_tension
 DETECT_DEADLINE_S = 3.0  # s: every fault is on /diagnostics (or respawned) within this
 RECOVER_DEADLINE_S = 30.0
@@ -87,6 +94,7 @@ class SoakOptions:
     domain_id: int | None = None
     sample_period: float = 2.0         # s between resource samples
     stop_at_violation: bool = False
+    realtime: bool = True              # False: the stack on the normal scheduler
 
 
 @dataclass
@@ -141,9 +149,14 @@ def _draw_args(kind: str, rng: random.Random) -> dict:
 def start_stack(options: SoakOptions, env: dict[str, str], log_dir: Path
                 ) -> tuple[Stack, subprocess.Popen]:
     """bringup's stack (respawning its children) and the recorder, both as processes."""
-    config = StackConfig(namespace=options.namespace, overrides={
+    overrides: dict[str, dict[str, object]] = {
         "driver_node": {"link_timeout": LINK_TIMEOUT, "diagnostics_rate": DIAGNOSTICS_RATE},
-        "ik_node": {"waypoints": 30, "speed": 0.1}})
+        "ik_node": {"waypoints": 30, "speed": 0.1}}
+    if not options.realtime:
+        env = dict(env, TENDON_ARM_REALTIME_PRIORITY="0")
+        overrides["driver_node"]["realtime_priority"] = 0
+        overrides["mock_hardware_node"] = {"realtime_priority": 0}
+    config = StackConfig(namespace=options.namespace, overrides=overrides)
     stack = Stack(config, env=env, log_dir=log_dir,
                   respawn=RespawnPolicy(limit=100_000, delay=0.5, max_delay=2.0)).start()
     bag = options.out / "bag"
@@ -212,6 +225,8 @@ class Observer:
         self.min_since_stop: np.ndarray | None = None
         self.hardware_id = hardware_id  # this stack's driver (others may share the domain)
         self.last_dropped = ""
+        self.stop_why = ""
+        self.driver_starts: list[float] = [time.time()]  # its publisher is discovered anew
         self.sensor_fault_until = 0.0   # an injected load-cell reading is not a tension
         self.windows: list[dict] = []   # stop windows, re-checked on the bag
         # the driver's diagnostics, newest first fields
@@ -259,26 +274,31 @@ class Observer:
         print(f"soak: VIOLATION {invariant}: {detail}", file=sys.stderr, flush=True)
 
     def stop(self, why: str) -> None:
-        """A stop the soak caused or saw: the authority to move is gone (checked from
-        when the driver reports its motors off)."""
+        """A stop the soak caused or saw: the authority to move is gone.  The motors must
+        stay off until an enable (checked once the driver reports them off: it detects a
+        fault a link timeout and a diagnostics period after the soak injected it); after
+        the enable, no tension may rise beyond the pretension until a new command (a
+        tension that changes while the motors are off is the arm's mechanics, not the
+        driver: a freed motor, a relaxing tendon)."""
         with self.lock:
             if self.stopped_at is None:
-                self.windows.append({"from": None, "to": None, "why": why, "min": None})
                 self.confirmed = False
+                self.stop_why = why
             self.stopped_at = time.time()
             self.enabled = self.commanded = False
 
     def _confirm(self) -> None:
-        """The driver reports its motors off: from now, nothing may move (lock held)."""
+        """The driver reports its motors off (lock held)."""
         self.confirmed = True
-        self.min_since_stop = None if self.latest is None else self.latest.copy()
-        if self.windows and self.windows[-1]["from"] is None:
-            self.windows[-1]["from"] = time.time()
-            self.windows[-1]["min"] = None if self.latest is None else self.latest.tolist()
 
     def granted_enable(self) -> None:
         with self.lock:
             self.enabled = True
+            if not self.commanded and self.stopped_at is not None:
+                self.min_since_stop = None if self.latest is None else self.latest.copy()
+                self.windows.append({"from": time.time(), "to": None, "why": self.stop_why,
+                                     "min": None if self.latest is None
+                                     else self.latest.tolist()})
 
     def granted_command(self, until: float) -> None:
         """The soak sent a command that may move the arm until ``until`` (s, wall)."""
@@ -288,16 +308,14 @@ class Observer:
                 self.commanded = True
                 self.stopped_at = None
                 if self.windows and self.windows[-1]["to"] is None:
-                    if self.windows[-1]["from"] is None:  # never confirmed: nothing to check
-                        self.windows.pop()
-                    else:
-                        self.windows[-1]["to"] = time.time()
+                    self.windows[-1]["to"] = time.time()
 
     def _on_state(self, msg) -> None:
         stamp = self.m.stamp_to_seconds(msg.header.stamp)
         try:
+            # measured: a slack tendon reads around 0 N, below it by a tare's error
             effort = self.m.tensions_from_joint_state(msg, api.JOINT_NAMES,
-                                                      negative_tolerance=1.0)
+                                                      negative_tolerance=20.0)
         except ValueError as exc:
             self.violate("malformed tendon_states", str(exc))
             return
@@ -309,19 +327,20 @@ class Observer:
             if not sensor_fault and effort.max() > ABORT_TENSION:
                 problem = ("tension above the abort limit",
                            f"{effort.max():.1f} N on {api.JOINT_NAMES[int(effort.argmax())]}")
-            if not self.commanded and self.confirmed and not sensor_fault:
-                if self.min_since_stop is None:
-                    self.min_since_stop = effort.copy()
-                limit = np.maximum(self.min_since_stop, PRETENSION) + MOVE_TOLERANCE
+            window = self.windows[-1] if self.windows else None
+            if self.enabled and not self.commanded and not sensor_fault and window \
+                    and window["to"] is None:
+                settled = stamp - window["from"] > MOVE_SETTLE_S
+                limit = np.full(9, PRETENSION + MOVE_SETTLED) if settled else \
+                    _transient_limit(window["min"])
                 over = effort > limit
-                if over.any() and problem is None:
+                if over.any() and problem is None and not window.get("flagged"):
                     k = int(np.flatnonzero(over)[0])
+                    window["flagged"] = True  # once per window
                     problem = ("unasked motion",
-                               f"{api.JOINT_NAMES[k]} at {effort[k]:.1f} N after a stop "
-                               f"(limit {limit[k]:.1f} N) with no new command")
-                    self.min_since_stop = np.maximum(self.min_since_stop, effort)
-                else:
-                    self.min_since_stop = np.minimum(self.min_since_stop, effort)
+                               f"{api.JOINT_NAMES[k]} at {effort[k]:.1f} N "
+                               f"{stamp - window['from']:.2f} s after an enable that followed "
+                               f"{window['why']}, with no new command (limit {limit[k]:g} N)")
         if problem is not None:
             self.violate(*problem)
 
@@ -345,9 +364,9 @@ class Observer:
                     if motors == "False" and self.stopped_at is not None and not self.confirmed:
                         self._confirm()
                     if motors == "True" and not self.enabled and self.confirmed:
-                        why = self.windows[-1]["why"] if self.windows else ""
                         problem = ("motors on without an enable",
-                                   f"after a stop ({why}): control {status.message!r}")
+                                   f"after a stop ({self.stop_why}): control "
+                                   f"{status.message!r}")
                     if values.get("dropped", "") != self.last_dropped:
                         self.last_dropped = values.get("dropped", "")
                         if self.last_dropped and self.stopped_at is None and motors == "False":
@@ -591,6 +610,7 @@ class Soak:
             if enabled is None or not enabled.success:
                 time.sleep(0.3)
                 continue
+            time.sleep(1.2)  # enabled, no command: the pretension only (watched)
             _, result = obs.send_goal([(0.6, [6.0] * 9), (1.2, [6.0] * 9)], tolerance=2.0)
             code = None
             if result is not None and self.wait(result.done, 15.0):
@@ -839,6 +859,8 @@ class Soak:
         out.detected_s = time.time() - t0 if ok else None
         if name == "driver_node":  # its goal died with it: no result ever comes
             result = None
+            with self.obs.lock:
+                self.obs.driver_starts.append(time.time())
         elif name == "mock_hardware_node":
             self.expect_result(result, (self.obs.Result.LINK_LOST,), "a goal as the mock died")
         if name in ("driver_node", "mock_hardware_node"):
@@ -889,7 +911,8 @@ class Soak:
             sampler.start()
             t_start = time.monotonic()
             for k, event in enumerate(self.events):
-                if time.monotonic() - t_start > o.duration:  # events take their time
+                covered = set(KINDS) <= {x.kind for x in self.outcomes} or not o.cover
+                if time.monotonic() - t_start > o.duration and covered:  # events take time
                     self.skipped = len(self.events) - k
                     break
                 while time.monotonic() - t_start < event.t:
@@ -928,10 +951,11 @@ class Soak:
             recorded = _stop_recorder(self.recorder)
             windows = list(self.obs.windows) if self.obs else []
             stamps = list(self.obs.stamps) if self.obs else []
+            starts = list(self.obs.driver_starts) if self.obs else []
             if self.obs is not None:
                 self.obs.close()
             codes = self.stack.stop()
-        bag = check_bag(self.out / "bag", windows, stamps, recorded, started, ended)
+        bag = check_bag(self.out / "bag", windows, stamps, recorded, started, ended, starts)
         for problem in bag["violations"]:
             self.obs.violations.append(Violation(ended, *problem, -1))
         report = self.report(started, ended, bag, codes)
@@ -1001,6 +1025,14 @@ SURVIVED = {
 }
 
 
+def _transient_limit(at_enable) -> np.ndarray:
+    """The highest tension the enable's transient may reach on each tendon: where it
+    was at the enable (a tendon still wound from before the stop comes down from there),
+    and the slack take-up's overshoot."""
+    at = np.zeros(9) if at_enable is None else np.asarray(at_enable, dtype=float)
+    return np.maximum(at + MOVE_SETTLED, MOVE_TRANSIENT)
+
+
 def _p(values, q: float) -> float | None:
     return float(np.percentile(values, q)) if len(values) else None
 
@@ -1046,9 +1078,11 @@ def _stop_recorder(proc: subprocess.Popen | None) -> dict[str, int]:
 
 
 def check_bag(path: Path, windows: list[dict], stamps: list[float], recorded: dict[str, int],
-              started: float, ended: float) -> dict:
+              started: float, ended: float, driver_starts: list[float] = ()) -> dict:
     """The recorded bag, after the run: the recorder's counts, no tendon_states the soak
-    received missing from it, and the stop windows' invariants on its samples."""
+    received missing from it (but for the first seconds of a driver, whose publisher
+    each subscriber discovers in its own time), and the stop windows' invariants on its
+    samples."""
     from rosbags.highlevel import AnyReader
 
     from ..diagnosis.recordings import typestore
@@ -1071,7 +1105,8 @@ def check_bag(path: Path, windows: list[dict], stamps: list[float], recorded: di
         violations.append(("recorder lost samples",
                            f"it says it wrote {recorded}, the bag holds {dict(counts)}"))
     have = set(np.round(bag_stamps, 6))
-    seen = np.round([s for s in stamps if started + 5 < s < ended - 5], 6)
+    seen = np.round([s for s in stamps if started + 5 < s < ended - 5
+                     and not any(0 <= s - t < 5.0 for t in driver_starts)], 6)
     missing = [s for s in seen if s not in have]
     if missing:
         violations.append(("recorder lost samples",
@@ -1081,18 +1116,19 @@ def check_bag(path: Path, windows: list[dict], stamps: list[float], recorded: di
     e = np.array(efforts).reshape(-1, 9)
     checked = 0
     for w in windows:
-        inside = (t > w["from"] + 0.3) & (t < (w["to"] or ended))
+        inside = (t > w["from"]) & (t < (w["to"] or ended))
         if not inside.any():
             continue
         checked += 1
-        rows = e[inside]
-        start = np.asarray(w["min"] if w["min"] is not None else rows[0])
-        running = np.minimum.accumulate(np.vstack([start, rows]), axis=0)[:-1]
-        over = rows > np.maximum(running, PRETENSION) + MOVE_TOLERANCE
+        rows, at = e[inside], t[inside] - w["from"]
+        limit = np.where((at > MOVE_SETTLE_S)[:, None], PRETENSION + MOVE_SETTLED,
+                         _transient_limit(w["min"])[None, :])
+        over = (rows > limit).any(axis=1)
         if over.any() and "spike" not in w["why"]:
-            k = int(np.argwhere(over)[0][0])
+            k = int(np.flatnonzero(over)[0])
             violations.append(("unasked motion (bag)",
-                               f"after {w['why']}: {rows[k].max():.1f} N at {t[inside][k]:.3f}"))
+                               f"after an enable that followed {w['why']}: "
+                               f"{rows[k].max():.1f} N {at[k]:.2f} s later"))
     return {"violations": violations,
             "recorder": {"bag_counts": dict(counts), "recorder_says": recorded,
                          "tendon_states_seen_by_soak": len(seen), "missing": len(missing),

@@ -31,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="ROS domain id (default: $ROS_DOMAIN_ID, else one of this process's)")
     p.add_argument("--stop-at-violation", action="store_true",
                    help="end the run at the first invariant violation")
+    p.add_argument("--no-realtime", action="store_true",
+                   help="run the stack on the normal scheduler (no SCHED_FIFO threads)")
     p.set_defaults(func=run)
 
 
@@ -49,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     report = run_soak(SoakOptions(
         duration=args.duration, seed=args.seed, gap=args.gap, cover=not args.no_cover,
         replay=args.replay, out=args.out, namespace=args.namespace, domain_id=domain,
-        stop_at_violation=args.stop_at_violation))
+        stop_at_violation=args.stop_at_violation, realtime=not args.no_realtime))
     print((args.out / "report.md").read_text())
     bad = report["violations"]
     if bad:
