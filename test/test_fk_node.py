@@ -252,3 +252,24 @@ def test_the_visuals_equal_the_direct_drawing(stations, spacers):
         assert cfg.visuals.fill_markers(pos[cfg.line_index], pos[cfg.spacer_index],
                                         pos[cfg.frame_index], rot[cfg.frame_index],
                                         stamp) == markers
+
+
+def test_the_node_follows_tendon_states_only_while_someone_listens(ros):
+    """Nobody listening: no subscription (an idle fk node is not woken by the driver's
+    200 Hz); a listener of tip_pose: subscribed and answering; the listener gone:
+    unsubscribed again."""
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+
+    from tendon_arm_ros.nodes.fk_node import FkNode
+
+    fk = ros.add(FkNode(context=ros.context))
+    probe = ros.node("listener_probe", namespace="/tendon_arm")
+    pub = probe.create_publisher(JointState, "tendon_states", 10)
+    assert not fk.following and pub.get_subscription_count() == 0
+    tips = Inbox(probe, PoseStamped, "tip_pose")
+    assert wait_for(lambda: fk.following, timeout=10)
+    assert publish_until(pub, _joint_state(TENSIONS), lambda: len(tips) > 0)
+    probe.destroy_subscription(tips.subscription)
+    assert wait_for(lambda: not fk.following, timeout=10)
+    assert wait_for(lambda: pub.get_subscription_count() == 0, timeout=10)

@@ -161,10 +161,14 @@ class FkNode(Node):
         self._visualization_period = _period(self.get_parameter("visualization_rate").value)
         self.add_on_set_parameters_callback(self._validate_parameters)
 
-        self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS)
-        # a subscriber of the visuals coming or going wakes the visualisation thread, which
-        # otherwise sleeps while nobody listens (it draws only for listeners)
-        listeners = PublisherEventCallbacks(matched=lambda _info: self._visual_wake.set())
+        # a subscriber of an output coming or going: the node follows tendon_states only
+        # while someone listens (an fk node nobody reads costs nothing), and the
+        # visualisation thread draws only for listeners (it sleeps otherwise)
+        listeners = PublisherEventCallbacks(matched=self._on_listeners)
+        self._states_sub = None
+        self._sub_lock = threading.Lock()
+        self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, m.STATE_QOS,
+                                              event_callbacks=listeners)
         self._path_pub = self.create_publisher(Path, BACKBONE, m.STATE_QOS,
                                                event_callbacks=listeners)
         self._marker_pub = self.create_publisher(MarkerArray, BACKBONE_MARKERS, m.STATE_QOS,
@@ -179,8 +183,9 @@ class FkNode(Node):
         self._visual_wake = threading.Event()  # before the publishers: their events set it
         self._visual_lock = threading.Lock()  # a drawing, or a change of parameters
         self._visual_stop = threading.Event()
-        self.create_subscription(JointState, TENDON_STATES, self._on_tendon_states,
-                                 m.STATE_QOS)
+        #: the publishers whose listeners make the node follow tendon_states
+        self.outputs = [self._tip_pub, self._path_pub, self._marker_pub]
+        self._follow_listeners()
         self._visual_thread = threading.Thread(target=self._visual_loop,
                                                name="fk_node visuals", daemon=True)
         self._visual_thread.start()
@@ -223,6 +228,26 @@ class FkNode(Node):
             self._visual_wake.set()  # the timer thread picks up the new period now
         return SetParametersResult(successful=True)
 
+    def _on_listeners(self, _info=None) -> None:
+        self._follow_listeners()
+        self._visual_wake.set()
+
+    def _follow_listeners(self) -> None:
+        """Subscribe to tendon_states while anyone listens to an output, not otherwise."""
+        with self._sub_lock:
+            listening = any(pub.get_subscription_count() > 0 for pub in self.outputs)
+            if listening and self._states_sub is None:
+                self._states_sub = self.create_subscription(
+                    JointState, TENDON_STATES, self._on_tendon_states, m.STATE_QOS)
+            elif not listening and self._states_sub is not None:
+                self.destroy_subscription(self._states_sub)
+                self._states_sub = None
+
+    @property
+    def following(self) -> bool:
+        """Subscribed to tendon_states (someone listens to an output)."""
+        return self._states_sub is not None
+
     def _visuals_wanted(self) -> bool:
         return (self._path_pub.get_subscription_count() > 0
                 or (self._config.publish_markers
@@ -235,6 +260,7 @@ class FkNode(Node):
         missed one is caught within a second)."""
         while not self._visual_stop.is_set():
             period = self._visualization_period
+            self._follow_listeners()  # a missed matched event is caught here
             if not self._visuals_wanted():
                 timeout = self.IDLE_CHECK_S
             else:  # at the rate, or woken by every input (rate 0)
