@@ -298,7 +298,8 @@ NAMED: tuple[Mutation, ...] = (
               "reason_and_never_runs",)),
     Mutation("ik node: the tension-rate limit of the time parameterisation dropped",
              N + "ik_node.py", "tension_rate=planner.tension_rate)", "tension_rate=0.0)",
-             ("test/test_ik_node.py::test_time_parameterisation_limits_the_tension_rate",)),
+             ("test/test_ik_node.py::test_the_planned_trajectory_keeps_the_tension_rate_"
+              "parameter",)),
 )
 
 # Operator sweep: every comparison, arithmetic and boolean operator of these functions

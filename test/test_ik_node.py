@@ -295,3 +295,18 @@ def test_an_augmented_arm_file_is_planned_on_the_augmented_model(ros, tmp_path):
     t_nom = IKSolver(arm.replace(effects={}), tension_max=250.0).solve_path(line).tensions
     miss_nominal = np.linalg.norm(AugmentedModel(arm).tip_pose(t_nom).position - line, axis=1)
     assert np.sqrt(np.mean(miss_nominal ** 2)) > 3e-3
+
+
+def test_the_planned_trajectory_keeps_the_tension_rate_parameter(ros):
+    """The node hands its tension_rate to the time parameterisation: no tendon's tension
+    changes faster along the plan (the function's own test is the model's)."""
+    s = _start(ros, waypoints=40, tension_rate=5.0)
+    assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 40
+    assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=10)
+    points = s["trajectory"].latest().points
+    efforts = np.array([p.effort for p in points])
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in points])
+    rates = np.abs(np.diff(efforts, axis=0)) / np.diff(times)[:, None]
+    assert rates.max() <= 5.0 * (1 + 1e-6), rates.max()
+    assert np.ptp(efforts, axis=0).max() > 20.0  # the line asks for real tension changes
