@@ -45,6 +45,7 @@ from .trajectory import Spliced, TrajectoryError, resolve_start, splice
 
 JOINT_NAMES: tuple[str, ...] = tuple(joint_names(3))
 _READ_TIMEOUT = 0.002  # s, the longest a read waits for the device
+_WRITE_TIMEOUT = 0.05  # s, the longest a write waits for the device to take a frame
 
 
 class CommandError(ValueError):
@@ -288,7 +289,7 @@ class DriverCore:
         cfg = self.config
         try:
             port = serial.serial_for_url(cfg.port, baudrate=cfg.baudrate, timeout=_READ_TIMEOUT,
-                                         write_timeout=0.05)
+                                         write_timeout=_WRITE_TIMEOUT)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(f"cannot open port {cfg.port!r}: {exc}") from exc
         try:
@@ -338,18 +339,42 @@ class DriverCore:
                         f"{decoder.stats.bytes} bytes, {decoder.stats.bad_frames} bad frames)")
 
     def _close_port(self) -> None:
-        if self.port is not None:
-            with contextlib.suppress(serial.SerialException, OSError):
-                self.port.close()
-        self.port = None
-        self._fd = None
+        with self._write_lock:  # a write in flight finishes on the open descriptor
+            if self.port is not None:
+                with contextlib.suppress(serial.SerialException, OSError):
+                    self.port.close()
+            self.port = None
+            self._fd = None
 
     def _send(self, command: p.Command) -> None:
+        self._write(self.writer.encode(command))
+
+    def _write(self, data: bytes) -> None:
+        """Write one frame: on a file descriptor with one ``write`` (pyserial's write
+        with a write timeout polls the port after every write, a second system call per
+        tick), waiting for room only when the device does not read; raises
+        ``SerialTimeoutException`` after ``_WRITE_TIMEOUT`` as pyserial does."""
         port = self.port  # the control thread may drop it meanwhile (a closed port raises)
         if port is None:
             return
         with self._write_lock:
-            port.write(self.writer.encode(command))
+            fd = self._fd
+            if fd is None:
+                port.write(data)
+                return
+            view = memoryview(data)
+            deadline = None
+            while view:
+                try:
+                    view = view[os.write(fd, view):]
+                except BlockingIOError:
+                    pass
+                if not view:
+                    return
+                now = time.monotonic()
+                deadline = deadline or now + _WRITE_TIMEOUT
+                if now >= deadline or not select.select([], [fd], [], deadline - now)[1]:
+                    raise serial.SerialTimeoutException("Write timeout")
 
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
@@ -486,8 +511,7 @@ class DriverCore:
             if now >= self._next_keepalive:  # keep the device streaming and its motors off
                 try:
                     self._send(p.Command(False, 0))
-                    with self._write_lock:
-                        self.port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
+                    self._write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
                 except serial.SerialTimeoutException:
                     self.tx_timeouts += 1
                 except (serial.SerialException, OSError) as exc:
