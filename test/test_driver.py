@@ -71,6 +71,7 @@ class Rig:
                                        stderr=subprocess.STDOUT, text=True)
         self.node = ros.node("driver_tester", namespace=NS)
         self.states: deque = deque(maxlen=4000)
+        self.received = 0
         self.malformed: list = []
         self.stamped: deque = deque(maxlen=4000)  # (driver wall-clock stamp, efforts)
         self.diag: dict[str, tuple[int, str, dict]] = {}
@@ -97,6 +98,7 @@ class Rig:
         if msg.header.frame_id != "tendon_arm_base" or list(msg.name) != list(JOINT_NAMES):
             self.malformed.append(msg)
         self.states.append((time.monotonic(), np.array(msg.effort), np.array(msg.position)))
+        self.received += 1  # the deque keeps the last 4000: its length stops growing
         self.stamped.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                              np.array(msg.effort)))
 
@@ -426,8 +428,8 @@ def test_link_loss_drops_the_trajectory_and_nothing_moves_until_enable(rig_facto
     set_mock(rig, fault_unplugged=False)
     assert wait_for(lambda: rig.diag_level("link") == 0, 15.0), rig.diag.get("link")
     # reconnected: the motors stay off, the old trajectory is gone
-    n = len(rig.states)
-    assert wait_for(lambda: len(rig.states) > n + 400, 15.0)  # 0.4 s+ of fresh readings
+    n = rig.received
+    assert wait_for(lambda: rig.received > n + 400, 15.0)  # 2 s of fresh readings (200 Hz)
     assert rig.diag_value("control", "motors_on") == "False"
     assert not rig.device_motors_on() and np.all(rig.mock.device.latest.duty == 0)
     assert "link lost" in rig.diag_value("control", "dropped")
