@@ -7,6 +7,7 @@
   <maintainer email="maintainers@tendon-arm.dev">tendon_arm_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <build_depend>cython3</build_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

@@ -1,8 +1,27 @@
+import sys
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = "tendon_arm_ros"
+
+
+def compiled_kernel() -> list:
+    """The driver's compiled 1 kHz tick (hardware/_kernel.pyx), where Cython and a C
+    compiler are there; optional: without it the pure-Python tick runs (the reference)."""
+    try:
+        from Cython.Build import cythonize
+    except ImportError:
+        print("tendon_arm_ros: Cython is not installed: the driver's compiled kernel is not "
+              "built (the pure-Python tick runs)", file=sys.stderr)
+        return []
+    # -ffp-contract=off: no fused multiply-add, each rounding is the Python reference's
+    kernel = Extension(package_name + ".hardware._kernel",
+                       ["tendon_arm_ros/hardware/_kernel.pyx"],
+                       extra_compile_args=["-O2", "-ffp-contract=off"], optional=True)
+    return cythonize([kernel], build_dir="build/cython", quiet=True,
+                     compiler_directives={"language_level": 3})
+
 
 setup(
     name=package_name,
@@ -29,7 +48,8 @@ setup(
         "cobs>=1.2",
     ],
     extras_require={"dask": ["dask[distributed]>=2024.1"]},  # tendon-arm prove --backend dask
-    zip_safe=True,
+    ext_modules=compiled_kernel(),
+    zip_safe=False,
     maintainer="tendon_arm_ros maintainers",
     maintainer_email="maintainers@tendon-arm.dev",
     description="Mechanics, driver, mock, FK/IK nodes and a mismatch doctor for a tendon arm.",

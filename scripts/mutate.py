@@ -67,6 +67,10 @@ DOCTOR_TESTS = ("test/test_doctor_gates.py",)
 
 # The issue 15 table first (re-checked on every run), then what the new tests pin down
 # (the tension clip of issue 15 is the controller's row below, after its rewrite).
+# the controller's tests run the compiled step (the default where it is built), and one
+# of them compares it with the Python step
+KERNEL_STEP = "test/test_controller.py"
+KERNEL_FRAME = "test/test_protocol.py::test_the_compiled_command_frame_is_the_python_one"
 NAMED: tuple[Mutation, ...] = (
     Mutation("coupling rotation sign flipped, single path", M + "kinematics.py",
              "dx, dy = c * bx + sn * by, c * by - sn * bx",
@@ -300,6 +304,32 @@ NAMED: tuple[Mutation, ...] = (
              N + "ik_node.py", "tension_rate=planner.tension_rate)", "tension_rate=0.0)",
              ("test/test_ik_node.py::test_the_planned_trajectory_keeps_the_tension_rate_"
               "parameter",)),
+    # the compiled tick (hardware/_kernel.pyx, rebuilt in the copy): the limits it applies
+    # are the Python step's, and the test that it equals the Python step must notice
+    Mutation("kernel: command not clipped to tension_max", H + "_kernel.pyx",
+             "target = _min(_max(command[i], t_min[i]), t_max[i])",
+             "target = _max(command[i], t_min[i])", (KERNEL_STEP,)),
+    Mutation("kernel: command not raised to tension_min", H + "_kernel.pyx",
+             "target = _min(_max(command[i], t_min[i]), t_max[i])",
+             "target = _min(command[i], t_max[i])", (KERNEL_STEP,)),
+    Mutation("kernel: the setpoint's slew not limited", H + "_kernel.pyx",
+             "t_ref[i] = t_ref_old[i] + _min(_max(gap_i, -step_max), step_max)",
+             "t_ref[i] = t_ref_old[i] + gap_i", (KERNEL_STEP,)),
+    Mutation("kernel: the following error not clamped", H + "_kernel.pyx",
+             "x = _min(_max(x, lo), hi)", "x = x", (KERNEL_STEP,)),
+    Mutation("kernel: the duty not limited", H + "_kernel.pyx",
+             "duty[i] = _min(_max(d, -duty_limit), duty_limit)", "duty[i] = d",
+             (KERNEL_STEP,)),
+    Mutation("kernel: the over-limit flag inverted", H + "_kernel.pyx",
+             "over[i] = tension[i] > abort[i]", "over[i] = tension[i] <= abort[i]",
+             (KERNEL_STEP,)),
+    Mutation("kernel: a non-finite planned rate kept", H + "_kernel.pyx",
+             "            if not isfinite(r):", "            if False:", (KERNEL_STEP,)),
+    Mutation("kernel: a NaN duty sent as full duty in the COMMAND frame", H + "_kernel.pyx",
+             "            d = 0.0\n", "            d = 1.0\n", (KERNEL_FRAME,)),
+    Mutation("kernel: the COMMAND frame's CRC polynomial", H + "_kernel.pyx",
+             "crc = ((crc << 1) ^ 0x1021) & 0xFFFF", "crc = ((crc << 1) ^ 0x1022) & 0xFFFF",
+             (KERNEL_FRAME,)),
 )
 
 # Operator sweep: every comparison, arithmetic and boolean operator of these functions
@@ -415,6 +445,12 @@ def run_one(m: Mutation, timeout: float) -> Outcome:
         if mutated is None:
             return Outcome(m, "stale", 0.0, f"snippet not found in {m.path}: {m.old!r}")
         target.write_text(mutated)
+        if m.path.endswith(".pyx"):  # the compiled kernel: rebuilt in the copy
+            build = subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+                                   cwd=repo, capture_output=True, text=True, timeout=timeout)
+            if build.returncode != 0:
+                return Outcome(m, "error (build)", time.monotonic() - t0,
+                               (build.stdout + build.stderr)[-1500:])
         code, out = _pytest(repo, m.tests, timeout)
     failed = [ln.split(" ", 1)[1].split(" - ")[0] for ln in out.splitlines()
               if ln.startswith(("FAILED ", "ERROR "))]

@@ -9,8 +9,9 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 stamp=.venv/.tendon_arm_ros_deps
+# setup.py builds the driver's compiled tick from its .pyx: a changed kernel reinstalls
 want="$(cat requirements.txt requirements-dev.txt requirements-interfaces.txt setup.py \
-  | sha256sum | cut -d' ' -f1)"
+  pyproject.toml tendon_arm_ros/hardware/_kernel.pyx | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   .venv/bin/python -m pip install --quiet --upgrade pip
   .venv/bin/python -m pip install --quiet -r requirements-dev.txt -r requirements-interfaces.txt

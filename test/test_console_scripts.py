@@ -58,21 +58,24 @@ def test_colcon_sees_an_ament_python_package_and_installs_every_executable(insta
             in install["list"]), install["list"]
     env = install["env"]
     code = ("import json; from ament_index_python.packages import get_package_prefix, "
-            "get_package_share_directory; import tendon_arm_ros; print(json.dumps(["
+            "get_package_share_directory; import tendon_arm_ros; "
+            "from tendon_arm_ros.hardware import _kernel; print(json.dumps(["
             f"get_package_prefix('{PACKAGE}'), get_package_share_directory('{PACKAGE}'), "
-            "tendon_arm_ros.__file__]))")
+            "tendon_arm_ros.__file__, _kernel.__file__]))")
     # run outside the source tree: `python -c` puts the working directory on sys.path
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, check=True, cwd=install["root"]).stdout
     import json
 
-    prefix, share, module = json.loads(out)
+    prefix, share, module, kernel = json.loads(out)
     assert Path(prefix) == install["prefix"]
     assert (Path(share) / "config" / "fk.yaml").is_file()
     assert (Path(share) / "config" / "ik.yaml").is_file()
     assert (Path(share) / "package.xml").is_file()
     # the clone's code, not the editable install this test runs from
     assert Path(module).is_relative_to(install["root"])
+    # colcon built the driver's compiled tick (hardware/_kernel.pyx) into the install tree
+    assert Path(kernel).is_relative_to(install["prefix"]), kernel
     lib = Path(prefix) / "lib" / PACKAGE
     found = {p.name for p in lib.iterdir() if os.access(p, os.X_OK)}
     assert found >= EXECUTABLES, found

@@ -369,7 +369,8 @@ def test_the_controller_equals_its_direct_form() -> None:
     rng = np.random.default_rng(26)
     provider = sim.ModelShapeProvider(ARM)
     plant = sim.TendonPlant(provider)
-    fast, reference = TensionController(_config()), ReferenceTensionController(_config())
+    fast = TensionController(_config(), compiled=False)
+    reference = ReferenceTensionController(_config())
     stiffness = np.full(9, 2e4)
     command, rate, enabled = np.full(9, 2.0), None, True
     seen = {"learned": False, "saturated": False, "clipped": False, "rate": False,
@@ -406,4 +407,73 @@ def test_the_controller_equals_its_direct_form() -> None:
         seen["saturated"] |= bool(a.saturated.any())
         seen["rate"] |= rate is not None and enabled
         seen["disabled"] |= not enabled
+    assert all(seen.values()), seen
+
+
+def test_the_compiled_kernel_is_built() -> None:
+    """scripts/setup.sh (pip install) builds hardware/_kernel.pyx: the driver runs it."""
+    from tendon_arm_ros.hardware.controller import compiled_kernel_available
+
+    assert compiled_kernel_available(), "hardware/_kernel.pyx was not built (setup.py)"
+    assert TensionController(_config()).compiled
+
+
+def test_the_compiled_step_equals_the_python_step() -> None:
+    """The compiled step (hardware/_kernel.pyx) against the pure-Python step, its
+    reference, under the same random mix as above, both fed the same inputs each step.
+    Everything that does not pass through the 9x9 compliance product is equal bit for
+    bit (the setpoint, the velocity, the saturation and over-limit flags); what does (the
+    duty, the position reference, the learned following) agrees to rounding: numpy hands
+    the product to BLAS, which sums in an order of its own."""
+    rng = np.random.default_rng(26)
+    provider = sim.ModelShapeProvider(ARM)
+    plant = sim.TendonPlant(provider)
+    compiled = TensionController(_config(), compiled=True)
+    python = TensionController(_config(), compiled=False)
+    stiffness = np.full(9, 2e4)
+    command, rate, enabled = np.full(9, 2.0), None, True
+    seen = {"learned": False, "saturated": False, "clipped": False, "rate": False,
+            "disabled": False, "non-finite rate": False, "at the cap": False}
+    for k in range(3000):
+        if k % 10 == 0:
+            plant.set_shape(provider.solve(plant.tension))
+        if k % 20 == 0:
+            c = take_up_compliance(lambda t: kin.tendon_lengths(ARM, t), python.t_ref,
+                                   stiffness)
+            compiled.set_compliance(c)
+            python.set_compliance(c)
+        if k % 150 == 0:
+            command = rng.uniform(0.0, 40.0, 9)
+            if rng.random() < 0.4:  # one beyond the cap, one below the floor
+                high, low = rng.choice(9, 2, replace=False)
+                command[high], command[low] = 320.0, rng.choice([-5.0, 0.5])
+                seen["clipped"] = True
+            rate = None if rng.random() < 0.3 else rng.uniform(-600.0, 600.0, 9)
+            if rate is not None and (rng.random() < 0.2 or not seen["non-finite rate"]):
+                rate[rng.integers(9)] = rng.choice([np.nan, np.inf])
+                seen["non-finite rate"] = True
+            enabled = rng.random() > 0.15
+            if 1200 <= k < 2400:  # long enough at 400 N/s for the setpoint to reach the cap
+                command[0], enabled = 320.0, True
+        counts = np.floor(plant.angle / (2 * np.pi) * 16384)
+        tension = plant.tension + rng.normal(0.0, 0.03, 9)
+        dt = 1e-3 * (1.0 + (rng.random() < 0.05) * rng.integers(1, 30))
+        a = compiled.step(counts, tension, command, dt, enabled, tension_rate=rate)
+        b = python.step(counts, tension, command, dt, enabled, tension_rate=rate)
+        for name in ("tension_setpoint", "saturated", "over_limit"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        for name in ("t_ref", "velocity"):
+            assert np.array_equal(getattr(compiled, name), getattr(python, name)), (k, name)
+        np.testing.assert_allclose(a.duty, b.duty, rtol=1e-12, atol=1e-13, err_msg=str(k))
+        np.testing.assert_allclose(a.position_reference, b.position_reference, rtol=1e-14,
+                                   atol=0, err_msg=str(k))
+        for name in ("x_ref", "load_following", "velocity_following", "_moments"):
+            np.testing.assert_allclose(getattr(compiled, name), getattr(python, name),
+                                       rtol=1e-10, atol=1e-14, err_msg=f"{k} {name}")
+        plant.step(b.duty, dt)
+        seen["learned"] |= bool(np.any(python.load_following > 0))
+        seen["saturated"] |= bool(b.saturated.any())
+        seen["rate"] |= rate is not None and enabled
+        seen["disabled"] |= not enabled
+        seen["at the cap"] |= bool(python.t_ref[0] == 300.0)
     assert all(seen.values()), seen

@@ -167,3 +167,22 @@ def test_known_type_with_the_wrong_payload_size_or_not_accepted_is_rejected() ->
     frames = host.feed(short_state + command + p.encode_message(_state(1), 3))
     assert [f.seq for f in frames] == [3]
     assert host.stats.bad_type == 2 and host.stats.bad_crc == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                          st.integers(-40000, 40000).map(lambda q: q / 2 / p.DUTY_FULL_SCALE)),
+                min_size=9, max_size=9),
+       st.booleans(), st.integers(0, 2 ** 40), st.integers(0, 255))
+def test_the_compiled_command_frame_is_the_python_one(duty, enable, ack, seq) -> None:
+    """The compiled COMMAND encoder (hardware/_kernel.pyx) gives the bytes of
+    encode_message, its reference: any duty (beyond +-1, NaN, infinite, the halves that
+    round to even), any sample counter (wrapped to 32 bits), any sequence number."""
+    compiled, python = p.FrameWriter(compiled=True), p.FrameWriter(compiled=False)
+    compiled.seq = python.seq = seq
+    command = p.Command(enable, ack, np.array(duty))
+    data = compiled.encode(command)
+    assert data == python.encode(command) == p.encode_message(command, seq)
+    assert compiled.seq == python.seq == (seq + 1) & 0xFF
+    (frame,) = p.FrameDecoder().feed(data)
+    assert frame.message().ack_sample == ack & 0xFFFFFFFF

@@ -43,6 +43,16 @@ import numpy as np
 from .calibration import channel_array
 from .protocol import N_CHANNELS
 
+try:  # the compiled tick (hardware/_kernel.pyx), where it was built
+    from . import _kernel
+except ImportError:
+    _kernel = None
+
+
+def compiled_kernel_available() -> bool:
+    """The compiled kernel was built (setup.py: where Cython and a C compiler are)."""
+    return _kernel is not None
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -97,6 +107,9 @@ class TensionController:
 
     config: ControllerConfig
     compliance: np.ndarray = field(default=None)  # (9, 9) m/N
+    #: run :meth:`step` compiled (hardware/_kernel.pyx): None = where it was built; False =
+    #: the pure-Python step (the reference the compiled one is tested equal to)
+    compiled: bool | None = None
     x_ref: np.ndarray = field(init=False)
     t_ref: np.ndarray = field(init=False)
     velocity: np.ndarray = field(init=False)
@@ -127,6 +140,11 @@ class TensionController:
         self._learn_bound = self._max_err / cfg.tension_max
         self._alpha_dt = math.nan  # the dt the velocity filter's gain was computed for
         self._alpha = 0.0
+        if self.compiled is None:
+            self.compiled = _kernel is not None
+        elif self.compiled and _kernel is None:
+            raise RuntimeError("the compiled kernel is not built (setup.py: Cython and a C "
+                               "compiler); compiled=None runs the pure-Python step")
         self.reset()
 
     def reset(self) -> None:
@@ -157,8 +175,12 @@ class TensionController:
         Written for its rate (1 kHz on nine channels): every operation is one numpy call
         on the (9,) arrays, none of the slow generic helpers (``np.clip``, ``np.where``),
         and arrays handed out are never written to afterwards (no copies).  Equal to the
-        direct form (test/reference_controller.py; test_controller.py checks it).
+        direct form (test/reference_controller.py; test_controller.py checks it).  The
+        compiled kernel, where it runs, is this arithmetic in C (tested equal to it).
         """
+        if self.compiled:
+            return ControlOutput(*_kernel.controller_step(
+                self, counts, tension, tension_command, float(dt), enabled, tension_rate))
         cfg = self.config
         counts = np.array(counts, dtype=float)  # a copy: kept as the last counts
         tension = np.asarray(tension, dtype=float)

@@ -25,6 +25,11 @@ from enum import IntEnum, IntFlag
 import numpy as np
 from cobs import cobs
 
+try:  # the compiled tick (hardware/_kernel.pyx), where it was built
+    from . import _kernel
+except ImportError:
+    _kernel = None
+
 PROTOCOL_VERSION = 1
 N_CHANNELS = 9
 DELIMITER = b"\x00"
@@ -167,13 +172,24 @@ def encode_message(message, seq: int) -> bytes:
 
 
 class FrameWriter:
-    """Encodes messages with this sender's running sequence number."""
+    """Encodes messages with this sender's running sequence number.
 
-    def __init__(self) -> None:
+    ``compiled``: a COMMAND is encoded by the compiled kernel (hardware/_kernel.pyx: the
+    same bytes as :func:`encode_message`, tested so); None = where it was built."""
+
+    def __init__(self, compiled: bool | None = None) -> None:
         self.seq = 0
+        self.compiled = (_kernel is not None) if compiled is None else compiled
+        if self.compiled and _kernel is None:
+            raise RuntimeError("the compiled kernel is not built")
 
     def encode(self, message) -> bytes:
-        data = encode_message(message, self.seq)
+        if self.compiled and type(message) is Command:
+            data = _kernel.encode_command(self.seq, message.enable,
+                                          message.ack_sample & 0xFFFFFFFF, message.duty,
+                                          DUTY_FULL_SCALE)
+        else:
+            data = encode_message(message, self.seq)
         self.seq = (self.seq + 1) & 0xFF
         return data
 
