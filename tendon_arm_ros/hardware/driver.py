@@ -211,6 +211,9 @@ class DriverConfig:
     tare_samples: int = 100
     realtime_priority: int = 20
     max_start_delay: float = 5.0          # s, a trajectory starting later is rejected
+    #: the tick's arithmetic compiled (hardware/_kernel.pyx): None = where it was built,
+    #: False = the pure-Python reference
+    compiled: bool | None = None
 
 
 class DriverCore:
@@ -228,11 +231,11 @@ class DriverCore:
         self.clock = clock or time.monotonic
         self.monotonic = monotonic or time.monotonic
         self.calibration = config.calibration
-        self.controller = TensionController(config.controller)
+        self.controller = TensionController(config.controller, compiled=config.compiled)
         self.compliance_fn = compliance_fn
         self._log = log or (lambda level, msg: None)
         self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
-        self.writer = p.FrameWriter()
+        self.writer = p.FrameWriter(compiled=config.compiled)
         self.port: serial.SerialBase | None = None
         self._fd: int | None = None  # the port's file descriptor, if it has one
         self.info: p.Info | None = None
@@ -365,10 +368,8 @@ class DriverCore:
             view = memoryview(data)
             deadline = None
             while view:
-                try:
+                with contextlib.suppress(BlockingIOError):  # no room yet: wait below
                     view = view[os.write(fd, view):]
-                except BlockingIOError:
-                    pass
                 if not view:
                     return
                 now = time.monotonic()
@@ -662,7 +663,9 @@ class DriverCore:
         if last is None or not self.snapshot.motors_on:
             self._stall_timer[:] = 0
             return
-        stuck = (np.abs(duty) > 0.9) & (np.abs(counts - last) < 1)
+        stuck = np.abs(duty) > 0.9
+        if np.count_nonzero(stuck):  # only a motor at full duty can be stalled
+            stuck &= np.abs(counts - last) < 1
         if not np.count_nonzero(stuck):
             if np.count_nonzero(self._stall_timer):
                 self._stall_timer = np.zeros(p.N_CHANNELS)

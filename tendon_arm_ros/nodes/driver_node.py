@@ -7,6 +7,7 @@ own thread; this node only translates messages, parameters and services.
 
 from __future__ import annotations
 
+import array
 import functools
 import math
 import os
@@ -165,6 +166,8 @@ class DriverNode(LifecycleNode):
             1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,
             callback_group=self._timer_cb)
         self._last_published_sample = -1
+        self._state_msg = JointState(name=list(core.JOINT_NAMES))
+        self._state_msg.header.frame_id = FRAME_ID
         self._active = False
         if (self.get_parameter("autostart").value
                 and self.trigger_configure() == TransitionCallbackReturn.SUCCESS):
@@ -236,7 +239,9 @@ class DriverNode(LifecycleNode):
             stall_timeout=self._param("stall_timeout"),
             stuck_load_cell_samples=self._param("stuck_load_cell_samples"),
             realtime_priority=self._param("realtime_priority"),
-            max_start_delay=self._param("trajectory_max_start_delay"))
+            max_start_delay=self._param("trajectory_max_start_delay"),
+            # TENDON_ARM_KERNEL=python: the pure-Python tick (the compiled one's reference)
+            compiled=False if os.environ.get("TENDON_ARM_KERNEL") == "python" else None)
         stiffness = np.asarray(self._param("tendon_stiffness"), dtype=float)
 
         def compliance(t: np.ndarray) -> np.ndarray:
@@ -245,8 +250,13 @@ class DriverNode(LifecycleNode):
         return core.DriverCore(config, compliance, self._log, clock=self._clock_seconds)
 
     def _clock_seconds(self) -> float:
-        """The node's clock (ROS time: simulated with use_sim_time), in seconds."""
-        return self.get_clock().now().nanoseconds * 1e-9
+        """The node's clock (ROS time: simulated with use_sim_time), in seconds.  Without
+        simulated time ROS time is the system clock, read as such (the control thread
+        reads it every tick: rclpy's ``now()`` builds a Time object each call)."""
+        clock = self.get_clock()
+        if clock.ros_time_is_active:
+            return clock.now().nanoseconds * 1e-9
+        return time.time()
 
     def _log(self, level: str, message: str) -> None:
         # rclpy ties a severity to each call site: one call per level
@@ -487,13 +497,14 @@ class DriverNode(LifecycleNode):
         if snap.sample == self._last_published_sample:
             return
         self._last_published_sample = snap.sample
-        msg = JointState()
-        msg.header.frame_id = FRAME_ID
-        msg.header.stamp = _to_stamp(snap.stamp)
-        msg.name = list(core.JOINT_NAMES)
-        msg.position = snap.position.tolist()
-        msg.velocity = snap.velocity.tolist()
-        msg.effort = snap.tension.tolist()
+        # one message, refilled: publish serialises it at once, and the names and frame
+        # never change; array('d') is taken by the setters without a check per element
+        msg = self._state_msg
+        sec = int(snap.stamp)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, int((snap.stamp - sec) * 1e9)
+        msg.position = array.array("d", snap.position.tobytes())
+        msg.velocity = array.array("d", snap.velocity.tobytes())
+        msg.effort = array.array("d", snap.tension.tobytes())
         self._state_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
@@ -572,6 +583,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "command_latency_wall_p99_ms": f"{st.command_latency_wall_p99_ms:.3f}",
         "tx_timeouts": c.tx_timeouts, "host_stalls": c.host_stalls,
         "scheduling": getattr(c, "scheduling", ""),
+        "kernel": "compiled" if c.controller.compiled else "python",
         "skipped_states": st.skipped_states,
         "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"}, port)
     cfg = c.config.controller
