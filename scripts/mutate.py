@@ -304,6 +304,10 @@ NAMED: tuple[Mutation, ...] = (
              N + "ik_node.py", "tension_rate=planner.tension_rate)", "tension_rate=0.0)",
              ("test/test_ik_node.py::test_the_planned_trajectory_keeps_the_tension_rate_"
               "parameter",)),
+    Mutation("driver: the controller runs on through the device's watchdog stop", DRV,
+             "driving = motors and bool(state.status & _MOTORS_ENABLED)", "driving = motors",
+             (RULES + "test_after_the_device_watchdog_stopped_the_motors_the_loop_restarts_"
+                      "from_the_arm",)),
     # the compiled tick (hardware/_kernel.pyx, rebuilt in the copy): the limits it applies
     # are the Python step's, and the test that it equals the Python step must notice
     Mutation("kernel: command not clipped to tension_max", H + "_kernel.pyx",

@@ -393,6 +393,29 @@ def test_a_reconnect_is_not_a_host_stall(rig) -> None:
     assert rig.clock() - last <= rig.config.link_timeout + 2 * PERIOD
 
 
+def test_after_the_device_watchdog_stopped_the_motors_the_loop_restarts_from_the_arm(
+        rig) -> None:
+    """A stall of the control thread past the device's watchdog (100 ms) while holding
+    the pretension: the device stops the motors and the tendons relax.  When the thread
+    runs again the controller restarts from where the arm is, as after an enable: no
+    burst of duty from a reference the motors did not follow meanwhile (found by the
+    soak in a starved run: 8.7 N on a base tendon held at 2 N, 1 s after an enable)."""
+    rig.enable()
+    rig.command(2.0)
+    rig.run(1.0)
+    trips = rig.mcu.watchdog_trips
+    for _ in range(340):  # the device runs, the control loop does not
+        rig.device_only()
+    assert rig.mcu.watchdog_trips == trips + 1 and rig.true_tension.min() < 0.5, rig.why()
+    peak = np.zeros(9)
+    for _ in range(1000):
+        rig.step()
+        peak = np.maximum(peak, rig.true_tension)
+    assert rig.core.snapshot.motors_on and rig.core.host_stalls == 1, rig.why()
+    assert peak.max() < 2.3, f"tensions after the host came back: {np.round(peak, 2)}"
+    assert np.all(np.abs(rig.true_tension - 2.0) < 0.3), rig.why()
+
+
 def test_tare_needs_the_motors_disabled(rig) -> None:
     rig.enable()
     ok, why = rig.core.tare()

@@ -150,6 +150,7 @@ def trajectory_command(names: Sequence[str], times: Sequence[float],
     return TrajectoryCommand(t, np.array(rows), start, now, sent_wall, epoch)
 
 
+_MOTORS_ENABLED = int(p.StatusFlags.MOTORS_ENABLED)
 _NO_RATE = np.zeros(p.N_CHANNELS)  # the planned rate of a constant command
 _NO_RATE.flags.writeable = False
 
@@ -626,7 +627,12 @@ class DriverCore:
             # setpoint) the last one holds exactly
             self._compliance_for = self.controller.t_ref
             self.controller.set_compliance(self.compliance_fn(self.controller.t_ref))
-        out = self.controller.step(counts, tension, command, dt, motors, tension_rate=rate)
+        # the controller runs only while the device applies its duties: after its
+        # watchdog stopped the motors (this thread did not answer in time) it restarts
+        # from where the arm is, as after an enable, instead of from a reference the
+        # motors did not follow meanwhile (a burst of full duty when they resume)
+        driving = motors and bool(state.status & _MOTORS_ENABLED)
+        out = self.controller.step(counts, tension, command, dt, driving, tension_rate=rate)
         self._send(p.Command(motors, state.sample, out.duty))
         if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
             self._latency_for = setpoint
