@@ -67,14 +67,18 @@ KINDS = ACTIONS + FAULTS
 KILLABLE = ("driver_node", "fk_node", "ik_node", "mock_hardware_node")
 
 PRETENSION = 2.0        # N, the driver's tension_min
-# After an enable and before a new command the arm holds the pretension: enabling a
-# slack arm takes up the tendons' slack and overshoots by up to ~10 N (after a stall
-# fault still 8-9 N 0.4 s later), so a tension beyond MOVE_TRANSIENT, or beyond the
-# pretension + MOVE_SETTLED once MOVE_SETTLE_S have passed, is motion nobody asked for
-# (an old command resumed).
+# After an enable and before a new command the arm holds the pretension: the tensions
+# fall from where the enable found them (a tendon the motors left loaded) to the
+# pretension within ~0.4 s, a slack tendon is taken up without overshoot (in lockstep,
+# test_driver_rules.py; starved passes and stalls of up to 72 ms included: <= 3 N a
+# second after the enable).  So a tension beyond MOVE_TRANSIENT (or the enable's own plus
+# MOVE_SETTLED), or beyond the pretension + MOVE_SETTLED once MOVE_SETTLE_S have passed, is
+# motion nobody asked for (an old command resumed).  The 8-10 N a starved run once showed
+# a second after an enable was the controller resuming after the device's watchdog had
+# stopped the motors, from a reference they had not followed: fixed in the driver.
 MOVE_TRANSIENT = 25.0   # N
-MOVE_SETTLED = 10.0     # N (measured in a starved run: 8-10 N a second after an enable)
-MOVE_SETTLE_S = 1.0     # s after the enable (measured: 8-9 N still at 0.4 s after a stall)
+MOVE_SETTLED = 5.0      # N
+MOVE_SETTLE_S = 1.0     # s after the enable
 ABORT_TENSION = 330.0   # N, the driver's abort_tension
 DETECT_DEADLINE_S = 3.0  # s: every fault is on /diagnostics (or respawned) within this
 RECOVER_DEADLINE_S = 30.0
@@ -217,6 +221,9 @@ class Observer:
         # the authority to move: after a stop, motors only after an enable, tensions
         # beyond the pretension only after a new command
         self.enabled = True   # bringup's first start enables the motors (autostart)
+        # an enable on its way: the driver may report its motors on (its diagnostics)
+        # before its answer reaches the soak, which is authority enough
+        self.enable_pending = False
         self.commanded = True
         self.stopped_at: float | None = None
         # a stop counts once the driver reports its motors off (it detects a fault a
@@ -363,7 +370,8 @@ class Observer:
                     motors = values.get("motors_on")
                     if motors == "False" and self.stopped_at is not None and not self.confirmed:
                         self._confirm()
-                    if motors == "True" and not self.enabled and self.confirmed:
+                    if (motors == "True" and not (self.enabled or self.enable_pending)
+                            and self.confirmed):
                         problem = ("motors on without an enable",
                                    f"after a stop ({self.stop_why}): control "
                                    f"{status.message!r}")
@@ -416,9 +424,15 @@ class Observer:
     def enable(self, on: bool = True):
         from std_srvs.srv import SetBool
 
-        response = self.call(api.ENABLE, SetBool.Request(data=on))
-        if on and response is not None and response.success:
-            self.granted_enable()
+        with self.lock:
+            self.enable_pending = on
+        try:
+            response = self.call(api.ENABLE, SetBool.Request(data=on))
+            if on and response is not None and response.success:
+                self.granted_enable()
+        finally:
+            with self.lock:
+                self.enable_pending = False
         return response
 
     def publish_command(self, level: float) -> None:
