@@ -308,6 +308,14 @@ NAMED: tuple[Mutation, ...] = (
              "driving = motors and bool(state.status & _MOTORS_ENABLED)", "driving = motors",
              (RULES + "test_after_the_device_watchdog_stopped_the_motors_the_loop_restarts_"
                       "from_the_arm",)),
+    Mutation("controller: a slack tendon's take-up not floored at its own rate",
+             H + "controller.py",
+             "        if np.count_nonzero(slack):\n            ref_velocity = self._slack_take_up(",
+             "        if False:\n            ref_velocity = self._slack_take_up(",
+             ("test/test_controller.py::test_the_controller_equals_its_direct_form",
+              RULES + "test_after_a_stall_fault_the_pretension_is_taken_up_without_chatter")),
+    Mutation("kernel: a slack tendon's take-up not floored at its own rate", H + "_kernel.pyx",
+             "            if own > 0 and own > acc:", "            if False:", (KERNEL_STEP,)),
     # the compiled tick (hardware/_kernel.pyx, rebuilt in the copy): the limits it applies
     # are the Python step's, and the test that it equals the Python step must notice
     Mutation("kernel: command not clipped to tension_max", H + "_kernel.pyx",

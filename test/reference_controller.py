@@ -98,8 +98,12 @@ class ReferenceTensionController:
         self.t_ref = self.t_ref + np.clip(gap, -step_max, step_max)
         rate = np.zeros(N_CHANNELS) if tension_rate is None else \
             self._feedforward_rate(tension_rate, tension_command, target, gap, step_max)
-        ref_velocity = self.compliance @ ((self.t_ref - tension) / cfg.tension_time_constant
-                                          + rate)
+        drive = (self.t_ref - tension) / cfg.tension_time_constant + rate
+        ref_velocity = self.compliance @ drive
+        # a slack tendon to be tensioned: at least its own take-up rate
+        own = np.diagonal(self.compliance) * drive
+        ref_velocity = np.where((tension < 0.5) & (own > 0) & (own > ref_velocity), own,
+                                ref_velocity)
         ref_velocity = np.clip(ref_velocity, -cfg.position_rate_limit, cfg.position_rate_limit)
         self.x_ref = self.x_ref + (ref_velocity / cfg.metres_per_count
                                    + self.load_following * rate) * dt

@@ -416,6 +416,31 @@ def test_after_the_device_watchdog_stopped_the_motors_the_loop_restarts_from_the
     assert np.all(np.abs(rig.true_tension - 2.0) < 0.3), rig.why()
 
 
+def test_after_a_stall_fault_the_pretension_is_taken_up_without_chatter(rig) -> None:
+    """The soak's stuck motor: a goal of 6 N with 60 N on a blocked motor faults; reset
+    and enable, no command: every tendon at the pretension within a second and held
+    there.  A slack tendon is taken up at least at its own rate (without that floor its
+    take-up was cancelled by its section's coupling: tendon_3_1 stayed slack for seconds
+    and the base and middle sections chattered between 0 and 5 N, 8 N in a starved run)."""
+    rig.enable()
+    rig.command(6.0)
+    rig.run(1.0)
+    rig.mcu.faults.stall_motor = 7
+    tensions = [6.0] * 9
+    tensions[6] = 60.0
+    rig.core.submit_trajectory(JOINT_NAMES, [0.5, 4.0], [tensions, tensions], None)
+    assert rig.run_until(lambda: "stalled" in rig.core.fault, 3.0), rig.why()
+    rig.mcu.faults.stall_motor = 0
+    rig.run(0.5)
+    assert rig.core.reset_fault()[0] and rig.core.set_enabled(True)[0], rig.why()
+    rig.run(1.0)
+    low, high = np.full(9, np.inf), np.zeros(9)
+    for _ in range(1500):
+        rig.step()
+        low, high = np.minimum(low, rig.true_tension), np.maximum(high, rig.true_tension)
+    assert np.all(low > 1.7) and np.all(high < 2.3), (np.round(low, 2), np.round(high, 2))
+
+
 def test_tare_needs_the_motors_disabled(rig) -> None:
     rig.enable()
     ok, why = rig.core.tare()

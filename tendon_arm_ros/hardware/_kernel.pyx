@@ -122,7 +122,10 @@ def controller_step(ctl, counts_in, tension_in, command_in, double dt, bint enab
     cdef const double[::1] kp = cfg.kp
     cdef const double[::1] kd = cfg.kd
     cdef double duty_limit = cfg.duty_limit
-    cdef double acc, advance, x, lo, hi, d
+    cdef double acc, advance, x, lo, hi, d, own
+    # a slack tendon to be tensioned is taken up at least at its own rate
+    # (TensionController._slack_take_up)
+    cdef double slack_n = ctl.SLACK_N
     x_arr = np.empty(N)
     cdef double[::1] x_ref = x_arr
     duty_arr = np.empty(N)
@@ -136,6 +139,10 @@ def controller_step(ctl, counts_in, tension_in, command_in, double dt, bint enab
         acc = 0.0
         for j in range(N):
             acc = acc + compliance[i, j] * drive[j]
+        if tension[i] < slack_n:
+            own = compliance[i, i] * drive[i]
+            if own > 0 and own > acc:
+                acc = own
         acc = _min(_max(acc, -pos_limit), pos_limit)
         advance = acc / mpc[i]
         if has_rate:

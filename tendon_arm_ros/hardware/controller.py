@@ -127,6 +127,8 @@ class TensionController:
     LEARN_FLOOR_N: ClassVar[float] = 5.0
     LEARN_TIME_CONSTANT_S: ClassVar[float] = 0.5
     LEARN_VELOCITY_RIDGE: ClassVar[float] = 100.0
+    #: a tendon measured below this (N) is slack (_slack_take_up)
+    SLACK_N: ClassVar[float] = 0.5
 
     def __post_init__(self) -> None:
         if self.compliance is None:
@@ -160,6 +162,19 @@ class TensionController:
         if c.shape != (N_CHANNELS, N_CHANNELS) or not np.all(np.isfinite(c)):
             raise ValueError(f"compliance must be a finite {N_CHANNELS}x{N_CHANNELS} array")
         self.compliance = c
+
+    def _slack_take_up(self, ref_velocity: np.ndarray, drive: np.ndarray,
+                       slack: np.ndarray) -> np.ndarray:
+        """A slack tendon (measured below ``SLACK_N``) that is to be tensioned is taken up
+        at least at its own rate, ``C_ii drive_i``: the take-up model's coupling to its
+        section (the others' tensions bend the arm and move its path) holds for a taut
+        tendon, and for a slack one it can cancel the take-up.  Without this floor, after
+        a stall fault a freed tendon stayed slack for seconds at the pretension while its
+        siblings, above it, could not unwind (their coupling to it), and the sections
+        chattered between 0 and 5 N (8 N in a starved run)."""
+        own = np.diagonal(self.compliance) * drive
+        lift = slack & (own > 0) & (own > ref_velocity)
+        return np.where(lift, own, ref_velocity) if np.count_nonzero(lift) else ref_velocity
 
     def clip_command(self, tension_command: np.ndarray) -> np.ndarray:
         """The command within [tension_min, tension_max] (the limits are never left)."""
@@ -211,6 +226,9 @@ class TensionController:
             rate = self._feedforward_rate(tension_rate, tension_command, target, gap, step_max)
             drive += rate
         ref_velocity = self.compliance @ drive
+        slack = tension < self.SLACK_N
+        if np.count_nonzero(slack):
+            ref_velocity = self._slack_take_up(ref_velocity, drive, slack)
         limit = cfg.position_rate_limit
         ref_velocity = np.minimum(np.maximum(ref_velocity, -limit), limit)
         advance = ref_velocity / cfg.metres_per_count
