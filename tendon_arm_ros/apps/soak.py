@@ -81,6 +81,10 @@ MOVE_SETTLED = 5.0      # N
 MOVE_SETTLE_S = 1.0     # s after the enable
 ABORT_TENSION = 330.0   # N, the driver's abort_tension
 DETECT_DEADLINE_S = 3.0  # s: every fault is on /diagnostics (or respawned) within this
+#: how long the soak waits for the /diagnostics that show a fault: their stamp (the
+#: driver's clock when it published them) is what is judged against DETECT_DEADLINE_S,
+#: not when a loaded machine delivered them to the soak
+DELIVERY_WAIT_S = 20.0
 RECOVER_DEADLINE_S = 30.0
 LINK_TIMEOUT = 0.15     # s, the driver's against the mock (apps/demo.py says why)
 DIAGNOSTICS_RATE = 10.0  # Hz, the driver's during a soak
@@ -239,6 +243,7 @@ class Observer:
         # the driver's diagnostics, newest first fields
         self.diag: dict[str, tuple[int, str, dict[str, str]]] = {}
         self.diag_at = 0.0
+        self.diag_stamp = 0.0  # the latest /diagnostics' own stamp (the driver's clock)
         self.loop: list[tuple[float, float, float]] = []  # (t, period p50, jitter p99) ms
         self.executed = 0
         self.active_until = 0.0  # a command of the soak may run until then
@@ -363,6 +368,7 @@ class Observer:
             with self.lock:
                 self.diag[name] = (level, status.message, values)
                 self.diag_at = now
+                self.diag_stamp = self.m.stamp_to_seconds(msg.header.stamp)
                 if name == "control":
                     with contextlib.suppress(ValueError, KeyError):
                         self.loop.append((now, float(values["period_p50_ms"]),
@@ -578,11 +584,22 @@ class Soak:
         return None
 
     def detect(self, t0: float, signature) -> float | None:
-        """Seconds until the driver's /diagnostics show ``signature(link, control)``,
-        or None past the deadline (a violation)."""
-        ok = self.wait(lambda: signature(self.obs.status("link"), self.obs.status("control")),
-                       DETECT_DEADLINE_S)
-        return time.time() - t0 if ok else None
+        """Seconds from ``t0`` until the driver's /diagnostics showed
+        ``signature(link, control)``, by the stamp the driver gave them; None if that is
+        past the deadline, or if none came within DELIVERY_WAIT_S (a violation)."""
+        stamps: list[float] = []
+
+        def shown() -> bool:
+            with self.obs.lock:
+                stamp = self.obs.diag_stamp
+            if signature(self.obs.status("link"), self.obs.status("control")):
+                stamps.append(stamp)
+                return True
+            return False
+        if not self.wait(shown, DELIVERY_WAIT_S):
+            return None
+        detected = max(stamps[0] - t0, 0.0)
+        return detected if detected <= DETECT_DEADLINE_S else None
 
     def motion(self, event: Event) -> tuple[object, object]:
         """A goal that moves the arm for the fault to strike (during_motion)."""
