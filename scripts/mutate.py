@@ -71,6 +71,7 @@ DOCTOR_TESTS = ("test/test_doctor_gates.py",)
 # of them compares it with the Python step
 KERNEL_STEP = "test/test_controller.py"
 KERNEL_FRAME = "test/test_protocol.py::test_the_compiled_command_frame_is_the_python_one"
+KERNEL_STATE = "test/test_protocol.py::test_the_compiled_state_decoder_is_the_python_one"
 NAMED: tuple[Mutation, ...] = (
     Mutation("coupling rotation sign flipped, single path", M + "kinematics.py",
              "dx, dy = c * bx + sn * by, c * by - sn * bx",
@@ -339,6 +340,16 @@ NAMED: tuple[Mutation, ...] = (
              "            if not isfinite(r):", "            if False:", (KERNEL_STEP,)),
     Mutation("kernel: a NaN duty sent as full duty in the COMMAND frame", H + "_kernel.pyx",
              "            d = 0.0\n", "            d = 1.0\n", (KERNEL_FRAME,)),
+    Mutation("kernel: a STATE frame with a bad CRC decoded", H + "_kernel.pyx",
+             "    if _crc16(body, STATE_BODY - 2) != _u16(body + STATE_BODY - 2):\n",
+             "    if False:\n", (KERNEL_STATE,)),
+    Mutation("kernel: a frame of a STATE's size decoded whatever its type", H + "_kernel.pyx",
+             "body[0] != 0x82 or ", "", (KERNEL_STATE,)),
+    Mutation("kernel: a STATE frame decoded whatever its declared length", H + "_kernel.pyx",
+             " or _u16(body + 2) != 88:", ":", (KERNEL_STATE,)),
+    Mutation("kernel: a zero inside a COBS run accepted", H + "_kernel.pyx",
+             "            if chunk[i] == 0 or o >= STATE_BODY:",
+             "            if o >= STATE_BODY:", (KERNEL_STATE,)),
     Mutation("kernel: the COMMAND frame's CRC polynomial", H + "_kernel.pyx",
              "crc = ((crc << 1) ^ 0x1021) & 0xFFFF", "crc = ((crc << 1) ^ 0x1022) & 0xFFFF",
              (KERNEL_FRAME,)),

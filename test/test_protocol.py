@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -186,3 +187,87 @@ def test_the_compiled_command_frame_is_the_python_one(duty, enable, ack, seq) ->
     assert compiled.seq == python.seq == (seq + 1) & 0xFF
     (frame,) = p.FrameDecoder().feed(data)
     assert frame.message().ack_sample == ack & 0xFFFFFFFF
+
+
+def _state_fields(draw_ints) -> p.State:
+    v = draw_ints
+    return p.State(v[0], v[1], v[2] & 0xFFFF, v[3] & 0xFFFF, v[4] & 0xFFFF, v[5] & 0xFFFF,
+                   np.array(v[6:15]), np.array(v[15:24]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(
+    st.lists(st.integers(-2 ** 31, 2 ** 31 - 1), min_size=24, max_size=24),
+    st.integers(0, 255),
+    st.sampled_from(["ok", "ok", "flip", "cut", "zero", "extra", "retype", "relength",
+                     "info", "command"]),
+    st.integers(0, 10 ** 6)), min_size=1, max_size=12),
+    st.lists(st.integers(1, 400), min_size=1, max_size=6))
+def test_the_compiled_state_decoder_is_the_python_one(frames, splits) -> None:
+    """The compiled STATE decoder (hardware/_kernel.pyx) gives what the Python decoder,
+    its reference, gives: the same frames and messages (every field, from any u32/i32
+    value), the same counts of every kind of bad frame and the same bytes since the last
+    valid one, for STATE frames intact, with a byte flipped, cut short, with a zero or a
+    byte too many, of a STATE's size under another type or length (with a valid CRC),
+    among INFO and COMMAND frames, fed in arbitrary pieces."""
+    wire = b""
+    for ints, seq, fault, at in frames:
+        ints = [i & 0xFFFFFFFF for i in ints[:2]] + ints[2:]
+        data = bytearray(p.encode_message(_state_fields(ints), seq))
+        body = data[:-1]
+        k = at % len(body)
+        if fault == "flip":
+            body[k] ^= 1 << (at % 8)
+        elif fault == "cut":
+            del body[k:]
+        elif fault == "zero":
+            body[k] = 0
+        elif fault == "extra":
+            body.insert(k, 1 + at % 255)
+        elif fault in ("retype", "relength"):  # a valid CRC over a wrong type or length
+            payload = p.State._S.size
+            kind = (0x01, 0x02, 0x81, 0x83)[at % 4] if fault == "retype" else 0x82
+            length = payload if fault == "retype" else (payload - 1, payload + 1)[at % 2]
+            head = p.HEADER.pack(kind, seq, length) + bytes(data[:payload])
+            body = bytearray(cobs.encode(head + p.CRC.pack(p.crc16(head))))
+        elif fault == "info":
+            body = bytearray(p.encode_message(p.Info(1, (1, 2, 3), 9, 1000, 100, 4096, at),
+                                              seq)[:-1])
+        elif fault == "command":
+            body = bytearray(p.encode_message(p.Command(True, at), seq)[:-1])
+        wire += bytes(body) + p.DELIMITER
+    accept = {p.FrameType.INFO, p.FrameType.STATE}
+    compiled = p.FrameDecoder(accept=accept, compiled=True)
+    python = p.FrameDecoder(accept=accept, compiled=False)
+    got, want, start = [], [], 0
+    for cut in [*splits, len(wire)]:
+        end = min(start + cut, len(wire))
+        got += compiled.feed(wire[start:end])
+        want += python.feed(wire[start:end])
+        assert compiled.bytes_since_valid == python.bytes_since_valid
+        start = end
+    assert [(f.type, f.seq, f.payload) for f in got] == [(f.type, f.seq, f.payload)
+                                                         for f in want]
+    for a, b in zip(got, want, strict=True):
+        ma, mb = a.message(), b.message()
+        assert type(ma) is type(mb)
+        if isinstance(ma, p.State):
+            assert ma.encoder_counts.dtype == mb.encoder_counts.dtype == np.int64
+            assert ma.load_cell_raw.dtype == mb.load_cell_raw.dtype == np.int64
+            for name in ("sample", "timestamp_us", "status", "channel_faults", "rx_errors",
+                         "round_trip_us"):
+                assert getattr(ma, name) == getattr(mb, name), name
+            assert np.array_equal(ma.encoder_counts, mb.encoder_counts)
+            assert np.array_equal(ma.load_cell_raw, mb.load_cell_raw)
+        else:
+            assert ma == mb
+    assert compiled.stats == python.stats
+
+
+def test_the_decoder_decodes_states_compiled_where_the_kernel_is_built() -> None:
+    from tendon_arm_ros.hardware.controller import compiled_kernel_available
+
+    assert compiled_kernel_available()
+    assert p.FrameDecoder(accept={p.FrameType.STATE}).compiled
+    frame, = p.FrameDecoder().feed(p.encode_message(_state(5), 1))
+    assert frame.parsed is not None and frame.message().sample == 5

@@ -289,3 +289,67 @@ def encode_command(int seq, bint enable, unsigned int ack_sample, duty_in, int f
     out[code_at] = code
     out[o] = 0
     return (<char*>out)[:o + 1]
+
+
+# ---------------------------------------------------------------------- STATE frame
+cdef enum:
+    STATE_BODY = 4 + 88 + 2  # header, payload, crc
+
+
+cdef inline long _u32(const unsigned char* b) noexcept nogil:
+    return (<long>b[0]) | (<long>b[1] << 8) | (<long>b[2] << 16) | (<long>b[3] << 24)
+
+
+cdef inline int _i32(const unsigned char* b) noexcept nogil:
+    return <int>(<unsigned int>_u32(b))
+
+
+cdef inline int _u16(const unsigned char* b) noexcept nogil:
+    return b[0] | (b[1] << 8)
+
+
+def decode_state(const unsigned char[::1] chunk):
+    """A complete, valid STATE frame's fields from its wire bytes (the delimiter
+    excluded): (seq, payload, sample, timestamp_us, status, channel_faults, rx_errors,
+    round_trip_us, encoder_counts, load_cell_raw), or None when ``chunk`` is anything
+    else (another type, or a frame with any fault: the Python decoder then looks at it,
+    and counts what is wrong).  What ``FrameDecoder`` gives for such a chunk (COBS, the
+    declared length, the CRC, the type and its payload size), tested so."""
+    cdef Py_ssize_t n = chunk.shape[0]
+    cdef unsigned char body[STATE_BODY]
+    cdef Py_ssize_t i = 0, o = 0, k
+    cdef unsigned char code
+    if n != STATE_BODY + 1:  # COBS adds one byte to a body shorter than 254
+        return None
+    # COBS decode (cobs.decode): each code byte c > 0 is followed by c - 1 data bytes,
+    # then a zero unless c is 0xFF or it ends the chunk
+    while i < n:
+        code = chunk[i]
+        if code == 0 or i + code > n:
+            return None
+        i += 1
+        for k in range(code - 1):
+            if chunk[i] == 0 or o >= STATE_BODY:
+                return None
+            body[o] = chunk[i]
+            o += 1
+            i += 1
+        if code < 0xFF and i < n:
+            if o >= STATE_BODY:
+                return None
+            body[o] = 0
+            o += 1
+    if o != STATE_BODY or body[0] != 0x82 or _u16(body + 2) != 88:
+        return None
+    if _crc16(body, STATE_BODY - 2) != _u16(body + STATE_BODY - 2):
+        return None
+    cdef const unsigned char* pl = body + 4
+    counts_arr = np.empty(N, dtype=np.int64)
+    raw_arr = np.empty(N, dtype=np.int64)
+    cdef long long[::1] counts = counts_arr
+    cdef long long[::1] raw = raw_arr
+    for k in range(N):
+        counts[k] = _i32(pl + 16 + 4 * k)
+        raw[k] = _i32(pl + 52 + 4 * k)
+    return (body[1], (<char*>pl)[:88], _u32(pl), _u32(pl + 4), _u16(pl + 8), _u16(pl + 10),
+            _u16(pl + 12), _u16(pl + 14), counts_arr, raw_arr)

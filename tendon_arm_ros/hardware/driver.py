@@ -235,7 +235,8 @@ class DriverCore:
         self.controller = TensionController(config.controller, compiled=config.compiled)
         self.compliance_fn = compliance_fn
         self._log = log or (lambda level, msg: None)
-        self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
+        self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE},
+                                      compiled=config.compiled)
         self.writer = p.FrameWriter(compiled=config.compiled)
         self.port: serial.SerialBase | None = None
         self._fd: int | None = None  # the port's file descriptor, if it has one

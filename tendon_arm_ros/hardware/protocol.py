@@ -157,6 +157,8 @@ class State:
 
 MESSAGE_TYPES: dict[int, type] = {m.TYPE: m for m in (Hello, Info, Command, State)}
 PAYLOAD_SIZES: dict[int, int] = {t: m._S.size for t, m in MESSAGE_TYPES.items()}
+#: a STATE frame's size on the wire, the delimiter excluded (COBS adds one byte)
+_STATE_WIRE = HEADER.size + State._S.size + CRC.size + 1
 
 
 def encode_frame(frame_type: int, seq: int, payload: bytes) -> bytes:
@@ -199,9 +201,13 @@ class Frame:
     type: int
     seq: int
     payload: bytes
+    #: the message, where the decoder already parsed it (the compiled STATE decoder)
+    parsed: object = field(default=None, compare=False, repr=False)
 
     def message(self):
         """The typed message (Hello/Info/Command/State); the decoder checked the size."""
+        if self.parsed is not None:
+            return self.parsed
         return MESSAGE_TYPES[self.type].unpack(self.payload)
 
 
@@ -235,11 +241,20 @@ class FrameDecoder:
     (length, CRC, known type and payload size).  Anything wrong is counted and dropped,
     and decoding resumes after the next delimiter.  ``bytes_since_valid`` tells "no
     reply" (nothing arrived) from "corrupt reply" (bytes arrived, no valid frame).
+
+    ``compiled``: a valid STATE frame is decoded by the compiled kernel
+    (hardware/_kernel.pyx: the same frame and message, tested so); any other chunk, and
+    every chunk with a fault, goes through the Python checks below, which count it.
+    None = where it was built.
     """
 
-    def __init__(self, accept: set[int] | None = None) -> None:
+    def __init__(self, accept: set[int] | None = None, compiled: bool | None = None) -> None:
         self.stats = DecoderStats()
         self.accept = set(MESSAGE_TYPES) if accept is None else set(accept)
+        self.compiled = (_kernel is not None) if compiled is None else compiled
+        if self.compiled and _kernel is None:
+            raise RuntimeError("the compiled kernel is not built")
+        self._fast_state = self.compiled and FrameType.STATE in self.accept
         self._buffer = bytearray()
         self._last_seq: int | None = None
         self.bytes_since_valid = 0
@@ -275,6 +290,11 @@ class FrameDecoder:
         self.stats.discarded_bytes += len(chunk) + 1
 
     def _check(self, chunk: bytes) -> Frame | None:
+        if self._fast_state and len(chunk) == _STATE_WIRE:
+            fields = _kernel.decode_state(chunk)
+            if fields is not None:
+                return self._valid(FrameType.STATE, fields[0], fields[1],
+                                   State(*fields[2:]))
         if len(chunk) > MAX_WIRE:
             self._reject("length_mismatch", chunk)
             return None
@@ -301,9 +321,12 @@ class FrameDecoder:
         if frame_type not in self.accept or PAYLOAD_SIZES.get(frame_type) != length:
             self._reject("bad_type", chunk)
             return None
+        return self._valid(frame_type, seq, body[HEADER.size: HEADER.size + length])
+
+    def _valid(self, frame_type: int, seq: int, payload: bytes, parsed=None) -> Frame:
         if self._last_seq is not None:
             self.stats.seq_gaps += (seq - self._last_seq - 1) & 0xFF
         self._last_seq = seq
         self.stats.frames += 1
         self.bytes_since_valid = 0
-        return Frame(frame_type, seq, body[HEADER.size: HEADER.size + length])
+        return Frame(frame_type, seq, payload, parsed)
