@@ -7,7 +7,6 @@ own thread; this node only translates messages, parameters and services.
 
 from __future__ import annotations
 
-import array
 import functools
 import math
 import os
@@ -46,7 +45,7 @@ from ..interfaces import (
 )
 from ..model import kinematics as kin
 from ..model.params import ArmParamsError, load_arm
-from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
+from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, SerializedJointState
 from .offload import PeriodicThread
 from .parameters import NodeParameter, declare, table, values
 from .run import run_node
@@ -166,8 +165,8 @@ class DriverNode(LifecycleNode):
             1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,
             callback_group=self._timer_cb)
         self._last_published_sample = -1
-        self._state_msg = JointState(name=list(core.JOINT_NAMES))
-        self._state_msg.header.frame_id = FRAME_ID
+        # tendon_states kept serialised and refilled in place (messages.py)
+        self._state_msg = SerializedJointState(core.JOINT_NAMES, FRAME_ID)
         self._active = False
         if (self.get_parameter("autostart").value
                 and self.trigger_configure() == TransitionCallbackReturn.SUCCESS):
@@ -497,15 +496,10 @@ class DriverNode(LifecycleNode):
         if snap.sample == self._last_published_sample:
             return
         self._last_published_sample = snap.sample
-        # one message, refilled: publish serialises it at once, and the names and frame
-        # never change; array('d') is taken by the setters without a check per element
-        msg = self._state_msg
-        sec = int(snap.stamp)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, int((snap.stamp - sec) * 1e9)
-        msg.position = array.array("d", snap.position.tobytes())
-        msg.velocity = array.array("d", snap.velocity.tobytes())
-        msg.effort = array.array("d", snap.tension.tobytes())
-        self._state_pub.publish(msg)
+        # the message's bytes, refilled (the names and frame never change): rclpy
+        # converts a Python message field by field on every publish, names included
+        self._state_pub.publish(self._state_msg.fill(snap.stamp, snap.position,
+                                                     snap.velocity, snap.tension))
 
     def _publish_diagnostics(self) -> None:
         msg = DiagnosticArray()

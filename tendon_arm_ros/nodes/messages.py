@@ -8,6 +8,7 @@ Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -43,6 +44,9 @@ LATCHED_QOS = PLAN_QOS
 PLAN_STATUS_QOS = qos_profile(interfaces.PLAN_STATUS_QOS)
 RECORD_QOS = qos_profile(interfaces.RECORD_QOS)
 DIAGNOSTICS_QOS = qos_profile(interfaces.DIAGNOSTICS_QOS)
+
+
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
 
 
 class MessageError(ValueError):
@@ -301,3 +305,52 @@ class BackboneMessages:
                 start.x, start.y, start.z = origin
                 stop.x, stop.y, stop.z = end
         return self.markers
+
+
+# --- a JointState serialised in place ----------------------------------------------------
+
+class SerializedJointState:
+    """A JointState of fixed names and frame, kept serialised (CDR, as the middleware
+    sends it) and refilled in place: the stamp and the position, velocity and effort
+    arrays are written at their offsets, and ``publish`` takes the bytes as they are.
+    A Python message would be converted to C field by field on every publish, the nine
+    names included (about 3x the cost of handing the middleware its bytes).
+
+    The offsets are found by serialising the message once with rclpy itself (distinct
+    marker values in every field written later), so the layout is the middleware's own;
+    equal to ``serialize_message`` of the message it stands for (test_messages.py).
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = FRAME_ID) -> None:
+        from rclpy.serialization import serialize_message
+
+        n = len(names)
+        marks = [np.arange(n, dtype=float) + 0.125 + 1000.0 * k for k in range(1, 4)]
+        msg = JointState(name=list(names), position=marks[0].tolist(),
+                         velocity=marks[1].tolist(), effort=marks[2].tolist())
+        msg.header.frame_id = frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x1A2B3C4D, 0x0E1F2A3B
+        data = serialize_message(msg)
+        stamp = np.array([0x1A2B3C4D, 0x0E1F2A3B], dtype="<u4").tobytes()
+        found = [data.find(stamp)] + [data.find(m.astype("<f8").tobytes()) for m in marks]
+        if min(found) < 0 or any(data.count(b) != 1 for b in
+                                 [stamp] + [m.astype("<f8").tobytes() for m in marks]):
+            raise RuntimeError("SerializedJointState: the serialised layout was not found")
+        self.n = n
+        self._stamp_at = found[0]
+        self._arrays_at = found[1:]
+        self._buffer = bytearray(data)
+        self._view = memoryview(self._buffer)
+
+    def fill(self, stamp: float, position: np.ndarray, velocity: np.ndarray,
+             effort: np.ndarray) -> bytes:
+        """The serialised message with this stamp (s) and these (n,) float arrays."""
+        view, size = self._view, 8 * self.n
+        sec = int(stamp)
+        _STAMP.pack_into(view, self._stamp_at, sec, int((stamp - sec) * 1e9))
+        for at, values in zip(self._arrays_at, (position, velocity, effort), strict=True):
+            data = np.ascontiguousarray(values, dtype="<f8").data.cast("B")
+            if data.nbytes != size:
+                raise ValueError(f"expected {self.n} values, got {data.nbytes // 8}")
+            view[at:at + size] = data
+        return bytes(self._buffer)
