@@ -246,6 +246,11 @@ NAMED: tuple[Mutation, ...] = (
     Mutation("driver: enable while the port is gone", DRV,
              "if self.port is None or self.link_state == \"disconnected\":", "if False:",
              (RULES + "test_a_vanished_port_reconnects_and_stays_off_until_enable",)),
+    Mutation("driver: a dropped command is still reported (no tick while the port is gone)",
+             DRV, "        self.command_state = \"none\"\n        self.drop_reason = reason",
+             "        self.drop_reason = reason",
+             (RULES + "test_a_trajectory_dropped_by_a_vanished_port_is_not_reported_as_"
+                      "running",)),
     Mutation("driver: a reconnect counts the outage as a host stall", DRV,
              "        self._last_read = self.monotonic()\n        return 0.0", "        return 0.0",
              (RULES + "test_a_reconnect_is_not_a_host_stall",)),

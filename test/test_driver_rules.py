@@ -378,6 +378,21 @@ def test_a_vanished_port_reconnects_and_stays_off_until_enable(rig) -> None:
     _nothing_resumed(rig)
 
 
+def test_a_trajectory_dropped_by_a_vanished_port_is_not_reported_as_running(rig) -> None:
+    """While the port is gone no tick runs: what the driver reports of its command must
+    still say the trajectory was dropped (found by the 30-minute soak: /diagnostics said
+    'command: trajectory' for 2.6 s of an unplug after a trajectory, motors off)."""
+    rig.enable()
+    rig.trajectory([(0.3, 20.0), (5.0, 20.0)])
+    assert rig.run_until(lambda: rig.core.command_state == "trajectory", 0.5), rig.why()
+    _unplug(rig)
+    assert rig.core.command_state == "none", rig.why()
+    rig.run(0.5)  # still gone
+    assert rig.core.command_state == "none" and rig.core.setpoint is None, rig.why()
+    _replug(rig)
+    _nothing_resumed(rig)
+
+
 def test_a_reconnect_is_not_a_host_stall(rig) -> None:
     """The time the port was gone is not time the control thread went unscheduled:
     it neither counts as a host stall nor postpones the next link-timeout check."""

@@ -538,6 +538,9 @@ class DriverCore:
         had = self.setpoint is not None
         self.setpoint = None
         self.running = None
+        # what /diagnostics report: the loop sets it each tick, but no tick runs while
+        # the port is gone (a dropped trajectory was reported as running meanwhile)
+        self.command_state = "none"
         self.drop_reason = reason
         if had:
             self._log("warn", f"command dropped ({reason}); motors stay off until enable")
