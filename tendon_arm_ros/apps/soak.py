@@ -340,6 +340,12 @@ class Observer:
                 problem = ("tension above the abort limit",
                            f"{effort.max():.1f} N on {api.JOINT_NAMES[int(effort.argmax())]}")
             window = self.windows[-1] if self.windows else None
+            if window and window["to"] is None and stamp <= window["from"]:
+                # stamped before the enable, delivered after it (a loaded machine delays
+                # the soak's subscription by seconds): the motors were off; the tension
+                # the enable found is the newest such reading
+                window["min"] = effort.tolist()
+                window = None
             if self.enabled and not self.commanded and not sensor_fault and window \
                     and window["to"] is None:
                 settled = stamp - window["from"] > MOVE_SETTLE_S
@@ -1152,8 +1158,10 @@ def check_bag(path: Path, windows: list[dict], stamps: list[float], recorded: di
             continue
         checked += 1
         rows, at = e[inside], t[inside] - w["from"]
+        before = np.flatnonzero(t <= w["from"])  # the bag's reading the enable found
+        found = e[before[-1]] if before.size else w["min"]
         limit = np.where((at > MOVE_SETTLE_S)[:, None], PRETENSION + MOVE_SETTLED,
-                         _transient_limit(w["min"])[None, :])
+                         _transient_limit(found)[None, :])
         over = (rows > limit).any(axis=1)
         if over.any() and "spike" not in w["why"]:
             k = int(np.flatnonzero(over)[0])
