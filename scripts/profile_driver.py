@@ -4,9 +4,10 @@ commanded (the motors on, holding the pretension), sampled by py-spy.
 
     .venv/bin/python scripts/profile_driver.py [--seconds 20] [--out out/profile]
 
-Prints each thread's CPU from ``/proc`` over the window, named by py-spy (which also
-writes ``driver.txt``, its collapsed stacks: where the threads wait, mostly; its
-sampling does not tell a thread in ``select`` from one computing); then, with
+Prints each thread's CPU from ``/proc`` over the window (nothing attached meanwhile),
+named by ``py-spy dump``; with ``--spy S`` py-spy then records S seconds of stacks
+(``driver.txt``; its samples show where the threads wait, mostly: it does not tell a
+thread in ``select`` from one computing); with
 ``--tick``, the control loop's own CPU per tick by part: the driver's core and the
 simulated device stepped in lockstep on a pty (test/lockstep.py, no DDS), each part's
 thread CPU time summed over 3000 ticks at rest.  On a shared machine run it under the
@@ -125,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="sampling window (20)")
     ap.add_argument("--settle", type=float, default=8.0, help="wait after start-up (8)")
+    ap.add_argument("--spy", type=float, default=0.0,
+                    help="after the window, record py-spy stacks for this long (s)")
     ap.add_argument("--rate", type=int, default=250, help="py-spy samples per second")
     ap.add_argument("--out", type=Path, default=REPO / "out" / "profile")
     ap.add_argument("--tick", action="store_true", help="also the tick's parts (lockstep)")
@@ -141,12 +144,18 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(args.settle)
         before = _thread_cpu(pid)
         t0 = time.monotonic()
-        raw = args.out / "driver.txt"
-        subprocess.run([spy, "record", "--nonblocking", "--threads", "--format", "raw",
-                        "--rate", str(args.rate), "--duration", str(int(args.seconds)),
-                        "--output", str(raw), "--pid", str(pid)], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(args.seconds)  # the CPU window: nothing attached to the process
         after, wall = _thread_cpu(pid), time.monotonic() - t0
+        dump = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True,
+                              text=True).stdout
+        names = {int(t): n for t, n in re.findall(r"Thread (\d+) \(\w+\): \"([^\"]+)\"",
+                                                    dump)}
+        raw = args.out / "driver.txt"
+        if args.spy:
+            subprocess.run([spy, "record", "--nonblocking", "--threads", "--format", "raw",
+                            "--rate", str(args.rate), "--duration", str(int(args.spy)),
+                            "--output", str(raw), "--pid", str(pid)], check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     finally:
         stack.terminate()
         try:
@@ -154,14 +163,14 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             stack.kill()
     cpu = {t: (after.get(t, 0.0) - before.get(t, 0.0)) / wall for t in after}
-    print(f"driver process CPU over {wall:.1f} s: {sum(cpu.values()):.1%} of one core "
-          "(py-spy sampling included)")
-    print("| thread id | CPU (/proc) |\n|---|---|")
+    print(f"driver process CPU over {wall:.1f} s: {sum(cpu.values()):.1%} of one core")
+    print("| thread | CPU (/proc) |\n|---|---|")
     for t, c in sorted(cpu.items(), key=lambda kv: -kv[1]):
         if c > 0.001:
-            print(f"| {t} | {c:.1%} |")
-    print()
-    print(summarise(raw.read_text().splitlines(), {}, top=12))
+            print(f"| {names.get(t, t)} | {c:.1%} |")
+    if args.spy:
+        print()
+        print(summarise(raw.read_text().splitlines(), names, top=12))
     if args.tick:
         print()
         print(tick_parts())
