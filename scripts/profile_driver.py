@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         after, wall = _thread_cpu(pid), time.monotonic() - t0
         dump = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True,
                               text=True).stdout
-        names = {int(t): n for t, n in re.findall(r"Thread (\d+) \(\w+\): \"([^\"]+)\"",
+        names = {int(t): n for t, n in re.findall(r"Thread (\d+) \([^)]*\): \"([^\"]+)\"",
                                                     dump)}
         raw = args.out / "driver.txt"
         if args.spy:
