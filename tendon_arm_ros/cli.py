@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "tendon_arm_ros.commands.loop",       # loop: diagnose, re-plan, rerun (rclpy, lazily)
     "tendon_arm_ros.commands.view",       # view: the live 3D view (rclpy, viser, lazily)
     "tendon_arm_ros.commands.bench",      # bench
+    "tendon_arm_ros.commands.soak",       # soak (rclpy, imported lazily)
 )
 
 

@@ -71,6 +71,7 @@ class Rig:
                                        stderr=subprocess.STDOUT, text=True)
         self.node = ros.node("driver_tester", namespace=NS)
         self.states: deque = deque(maxlen=4000)
+        self.received = 0
         self.malformed: list = []
         self.stamped: deque = deque(maxlen=4000)  # (driver wall-clock stamp, efforts)
         self.diag: dict[str, tuple[int, str, dict]] = {}
@@ -97,6 +98,7 @@ class Rig:
         if msg.header.frame_id != "tendon_arm_base" or list(msg.name) != list(JOINT_NAMES):
             self.malformed.append(msg)
         self.states.append((time.monotonic(), np.array(msg.effort), np.array(msg.position)))
+        self.received += 1  # the deque keeps the last 4000: its length stops growing
         self.stamped.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
                              np.array(msg.effort)))
 
@@ -426,8 +428,8 @@ def test_link_loss_drops_the_trajectory_and_nothing_moves_until_enable(rig_facto
     set_mock(rig, fault_unplugged=False)
     assert wait_for(lambda: rig.diag_level("link") == 0, 15.0), rig.diag.get("link")
     # reconnected: the motors stay off, the old trajectory is gone
-    n = len(rig.states)
-    assert wait_for(lambda: len(rig.states) > n + 400, 15.0)  # 0.4 s+ of fresh readings
+    n = rig.received
+    assert wait_for(lambda: rig.received > n + 400, 15.0)  # 2 s of fresh readings (200 Hz)
     assert rig.diag_value("control", "motors_on") == "False"
     assert not rig.device_motors_on() and np.all(rig.mock.device.latest.duty == 0)
     assert "link lost" in rig.diag_value("control", "dropped")
@@ -672,6 +674,8 @@ def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
     assert not rig.call("enable").success  # not active yet
     assert rig.transition(1)  # configure: open + handshake
     assert wait_for(lambda: rig.diag_value("link", "state") == "ok", 10.0)
+    refused = rig.call("enable")  # configured, not active: refused with the reason
+    assert not refused.success and "not active" in refused.message, refused.message
     assert rig.diag_value("control", "motors_on") == "False"
     assert np.all(rig.true_tension() == 0.0)
     shifted = [o + 500.0 for o in rig.mock.get_parameter("load_cell_offset").value]
@@ -687,6 +691,20 @@ def test_lifecycle_and_tare_zeroes_load_cell_offsets(rig_factory) -> None:
     command = np.full(9, 10.0)
     assert rig.hold(command), rig.why()  # the tared calibration reads true tensions
     assert wait_for(lambda: np.all(np.abs(rig.tension() - command) < 0.3), 10.0)
+
+
+def test_with_enable_on_activate_false_activate_leaves_the_motors_off_until_enable(
+        rig_factory) -> None:
+    """What a respawned driver runs with (bringup): active, streaming, motors off."""
+    rig = rig_factory(driver_params={"enable_on_activate": False}, wait_motors=False)
+    assert wait_for(lambda: len(rig.states) > 20 and rig.diag_value("link", "state") == "ok",
+                    30.0), rig.why()
+    assert rig.diag_value("control", "motors_on") == "False"
+    assert "call enable" in rig.diag_message("control")
+    assert not rig.device_motors_on()
+    assert rig.call("enable").success
+    assert wait_for(lambda: rig.diag_value("control", "motors_on") == "True", 10.0)
+    assert rig.hold(np.full(9, 6.0)), rig.why()
 
 
 # ---------------------------------------------------------------------- the action

@@ -129,6 +129,19 @@ def test_unreachable_or_invalid_requests_give_an_empty_path_and_a_logged_reason(
     assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 40
 
 
+def test_execute_answers_why_it_cannot_run_a_plan(ros):
+    """No plan yet, and a plan but no driver serving the action: refused, with the reason
+    (the driver's own refusals are test_ik_node_execute.py's)."""
+    from std_srvs.srv import Trigger
+
+    s = _start(ros, waypoints=20)
+    refused = call(s["execute"], Trigger.Request())
+    assert not refused.success and "no plan yet" in refused.message, refused.message
+    assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 20
+    refused = call(s["execute"], Trigger.Request())
+    assert not refused.success and "no driver serves" in refused.message, refused.message
+
+
 def test_path_request_of_the_paper_line_gives_a_150_point_trajectory(ros):
     s = _start(ros)
     line = paper_line(150)
@@ -282,3 +295,18 @@ def test_an_augmented_arm_file_is_planned_on_the_augmented_model(ros, tmp_path):
     t_nom = IKSolver(arm.replace(effects={}), tension_max=250.0).solve_path(line).tensions
     miss_nominal = np.linalg.norm(AugmentedModel(arm).tip_pose(t_nom).position - line, axis=1)
     assert np.sqrt(np.mean(miss_nominal ** 2)) > 3e-3
+
+
+def test_the_planned_trajectory_keeps_the_tension_rate_parameter(ros):
+    """The node hands its tension_rate to the time parameterisation: no tendon's tension
+    changes faster along the plan (the function's own test is the model's)."""
+    s = _start(ros, waypoints=40, tension_rate=5.0)
+    assert len(call(s["plan"], _plan_request(START, REACHABLE_GOAL)).plan.poses) == 40
+    assert wait_for(lambda: len(s["trajectory"]) > 0, timeout=10)
+    points = s["trajectory"].latest().points
+    efforts = np.array([p.effort for p in points])
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in points])
+    rates = np.abs(np.diff(efforts, axis=0)) / np.diff(times)[:, None]
+    assert rates.max() <= 5.0 * (1 + 1e-6), rates.max()
+    assert np.ptp(efforts, axis=0).max() > 20.0  # the line asks for real tension changes

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
+import select
 import threading
 import time
 from collections import deque
@@ -43,6 +45,7 @@ from .tension_trajectory import Spliced, TrajectoryError, resolve_start, splice
 
 JOINT_NAMES: tuple[str, ...] = tuple(joint_names(3))
 _READ_TIMEOUT = 0.002  # s, the longest a read waits for the device
+_WRITE_TIMEOUT = 0.05  # s, the longest a write waits for the device to take a frame
 
 
 class CommandError(ValueError):
@@ -59,7 +62,7 @@ class Setpoint:
     """A streamed ``tension_command``: constant tensions, stale after ``command_timeout``."""
 
     tensions: np.ndarray        # (9,) N
-    received: float             # time.monotonic() when accepted
+    received: float             # DriverCore.monotonic() when accepted
     sent_wall: float | None = None  # sender's stamp (s), for latency
     epoch: int = 0              # DriverCore.epoch it was accepted in
 
@@ -79,7 +82,7 @@ class TrajectoryCommand:
     times: np.ndarray           # (N,) s after ``start``
     efforts: np.ndarray         # (N, 9) N
     start: float                # node-clock time at which ``times`` are measured from
-    received: float             # time.monotonic() when accepted
+    received: float             # DriverCore.monotonic() when accepted
     sent_wall: float | None = None
     epoch: int = 0
 
@@ -147,6 +150,11 @@ def trajectory_command(names: Sequence[str], times: Sequence[float],
     return TrajectoryCommand(t, np.array(rows), start, now, sent_wall, epoch)
 
 
+_MOTORS_ENABLED = int(p.StatusFlags.MOTORS_ENABLED)
+_NO_RATE = np.zeros(p.N_CHANNELS)  # the planned rate of a constant command
+_NO_RATE.flags.writeable = False
+
+
 def _p(values, q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if len(values) else math.nan
 
@@ -204,6 +212,9 @@ class DriverConfig:
     tare_samples: int = 100
     realtime_priority: int = 20
     max_start_delay: float = 5.0          # s, a trajectory starting later is rejected
+    #: the tick's arithmetic compiled (hardware/_kernel.pyx): None = where it was built,
+    #: False = the pure-Python reference
+    compiled: bool | None = None
 
 
 class DriverCore:
@@ -212,28 +223,36 @@ class DriverCore:
     def __init__(self, config: DriverConfig,
                  compliance_fn: Callable[[np.ndarray], np.ndarray] | None = None,
                  log: Callable[[str, str], None] | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+                 clock: Callable[[], float] | None = None,
+                 monotonic: Callable[[], float] | None = None) -> None:
         self.config = config
         # trajectory times and state stamps are on this clock (the node's: sim time
-        # works); the link and dead-man timeouts stay on time.monotonic()
+        # works); the link and dead-man timeouts stay on ``monotonic`` (time.monotonic;
+        # a test stepping a simulated device gives its own)
         self.clock = clock or time.monotonic
+        self.monotonic = monotonic or time.monotonic
         self.calibration = config.calibration
-        self.controller = TensionController(config.controller)
+        self.controller = TensionController(config.controller, compiled=config.compiled)
         self.compliance_fn = compliance_fn
         self._log = log or (lambda level, msg: None)
-        self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
-        self.writer = p.FrameWriter()
+        self.decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE},
+                                      compiled=config.compiled)
+        self.writer = p.FrameWriter(compiled=config.compiled)
         self.port: serial.SerialBase | None = None
+        self._fd: int | None = None  # the port's file descriptor, if it has one
         self.info: p.Info | None = None
         self._write_lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         # hand-offs from callbacks: single reference assignments
         self.setpoint: Setpoint | TrajectoryCommand | None = None
-        self.enable_requested = False
         # every event that must stop motion (link loss, e-stop, fault, disable) starts a
-        # new epoch; a command accepted in an older epoch is never run
+        # new epoch; a command or an enable accepted in an older epoch never counts.  A
+        # request reads the epoch before its checks and carries it: a drop that happens
+        # between the checks and the hand-over (the control thread runs meanwhile) voids
+        # it, without a lock between the callbacks and the loop
         self.epoch = 0
+        self._enabled_epoch = -1  # the epoch of the last accepted enable
         self.drop_reason = ""
         self.running: tuple[TrajectoryCommand, Spliced] | None = None  # set by the thread
         self.snapshot = Snapshot()
@@ -264,6 +283,10 @@ class DriverCore:
         self._last_raw: np.ndarray | None = None
         self._last_sample: int | None = None
         self._same_raw = np.zeros(p.N_CHANNELS, dtype=int)
+        self._compliance_for: np.ndarray | None = None  # the t_ref of the compliance
+        self._last_valid = self.monotonic()
+        self._valid_streak = 0
+        self.reset_loop()
 
     # ------------------------------------------------------------------ link
     def open(self) -> p.Info:
@@ -271,7 +294,7 @@ class DriverCore:
         cfg = self.config
         try:
             port = serial.serial_for_url(cfg.port, baudrate=cfg.baudrate, timeout=_READ_TIMEOUT,
-                                         write_timeout=0.05)
+                                         write_timeout=_WRITE_TIMEOUT)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(f"cannot open port {cfg.port!r}: {exc}") from exc
         try:
@@ -284,21 +307,25 @@ class DriverCore:
             port.close()
             raise
         self.port, self.info = port, info
+        try:  # a device path or pty has a file descriptor; loop:// and socket:// do not
+            self._fd: int | None = port.fileno()
+        except (AttributeError, OSError, ValueError):
+            self._fd = None
         self.decoder.reset()
         self.link_state, self.link_reason = "ok", ""
-        self._last_valid = time.monotonic()
+        self._last_valid = self.monotonic()
         self._valid_streak = cfg.recovery_frames
         return info
 
     def _handshake(self, port: serial.SerialBase) -> p.Info:
         token = int(time.monotonic_ns() & 0xFFFFFFFF)
         decoder = p.FrameDecoder(accept={p.FrameType.INFO, p.FrameType.STATE})
-        deadline = time.monotonic() + self.config.handshake_timeout
+        deadline = self.monotonic() + self.config.handshake_timeout
         next_hello = 0.0
-        while time.monotonic() < deadline:
-            if time.monotonic() >= next_hello:
+        while self.monotonic() < deadline:
+            if self.monotonic() >= next_hello:
                 port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, token)))
-                next_hello = time.monotonic() + 0.05
+                next_hello = self.monotonic() + 0.05
             for frame in decoder.feed(port.read(max(1, port.in_waiting))):
                 if frame.type == p.FrameType.INFO:
                     info = frame.message()
@@ -317,17 +344,40 @@ class DriverCore:
                         f"{decoder.stats.bytes} bytes, {decoder.stats.bad_frames} bad frames)")
 
     def _close_port(self) -> None:
-        if self.port is not None:
-            with contextlib.suppress(serial.SerialException, OSError):
-                self.port.close()
-        self.port = None
+        with self._write_lock:  # a write in flight finishes on the open descriptor
+            if self.port is not None:
+                with contextlib.suppress(serial.SerialException, OSError):
+                    self.port.close()
+            self.port = None
+            self._fd = None
 
     def _send(self, command: p.Command) -> None:
+        self._write(self.writer.encode(command))
+
+    def _write(self, data: bytes) -> None:
+        """Write one frame: on a file descriptor with one ``write`` (pyserial's write
+        with a write timeout polls the port after every write, a second system call per
+        tick), waiting for room only when the device does not read; raises
+        ``SerialTimeoutException`` after ``_WRITE_TIMEOUT`` as pyserial does."""
         port = self.port  # the control thread may drop it meanwhile (a closed port raises)
         if port is None:
             return
         with self._write_lock:
-            port.write(self.writer.encode(command))
+            fd = self._fd
+            if fd is None:
+                port.write(data)
+                return
+            view = memoryview(data)
+            deadline = None
+            while view:
+                with contextlib.suppress(BlockingIOError):  # no room yet: wait below
+                    view = view[os.write(fd, view):]
+                if not view:
+                    return
+                now = time.monotonic()
+                deadline = deadline or now + _WRITE_TIMEOUT
+                if now >= deadline or not select.select([], [fd], [], deadline - now)[1]:
+                    raise serial.SerialTimeoutException("Write timeout")
 
     # ------------------------------------------------------------------ thread
     def start(self) -> None:
@@ -351,83 +401,125 @@ class DriverCore:
     def _run(self) -> None:
         self.scheduling = make_thread_realtime(self.config.realtime_priority)
         self._log("info", f"control thread: {self.scheduling}")
-        backoff = self.config.reconnect_min
-        next_attempt = 0.0
-        last_tick: float | None = None
-        last_read = time.monotonic()
-        next_keepalive = 0.0
+        self.reset_loop()
         while not self._stop.is_set():
-            if self.port is None:
-                now = time.monotonic()
-                if now < next_attempt:
-                    self._stop.wait(min(0.01, next_attempt - now))
-                    continue
-                try:
-                    info = self.open()
-                except LinkError as exc:
-                    self.link_reason = (f"{self._lost_cause}; reconnecting (next try in "
-                                        f"{backoff:g} s): {exc}")
-                    next_attempt = time.monotonic() + backoff
-                    backoff = min(backoff * 2, self.config.reconnect_max)
-                    continue
-                self.reconnects += 1
-                backoff = self.config.reconnect_min
-                self._valid_streak = 0
-                self.link_state = "lost"  # resumes after recovery_frames valid frames
-                self.link_reason = "reconnected, waiting for a steady stream"
-                self._log("info", f"reconnected to {self.config.port} (firmware "
-                                  f"{'.'.join(map(str, info.firmware_version))})")
-                last_tick = None
-                continue
+            wait = self.service()
+            if wait > 0:
+                self._stop.wait(wait)
+
+    def reset_loop(self) -> None:
+        """The control loop's own state, as at the start of the thread."""
+        self._backoff = self.config.reconnect_min
+        self._next_attempt = 0.0
+        self._last_tick: float | None = None
+        self._last_read = self.monotonic()
+        self._next_keepalive = 0.0
+
+    def service(self) -> float:
+        """One pass of the control thread: reconnect if the port is gone, else read what
+        the device sent (waiting at most ``_READ_TIMEOUT``) and answer the newest STATE.
+        Returns how long to wait before the next pass (s; 0 = at once).  The thread calls
+        it in a loop; a test may call it itself, in step with a simulated device."""
+        if self.port is None:
+            return self._reconnect()
+        try:
+            data = self._read()
+        except (serial.SerialException, OSError, TypeError) as exc:
+            # TypeError: pyserial's posix read on a vanished pty (fd gone) may raise it
+            self._port_lost(f"port {self.config.port!r} vanished: {exc}")
+            return 0.0
+        self._answer(data, self.monotonic())
+        return 0.0
+
+    def _read(self) -> bytes:
+        """Every byte the device has sent, waiting at most ``_READ_TIMEOUT`` for the
+        first: one ``select`` and one ``read`` on a file descriptor (pyserial's
+        ``read(1)`` returns the first byte of a frame alone, and the rest of the frame
+        took a pass of its own); a pyserial URL without one reads through pyserial."""
+        fd = self._fd
+        if fd is None:
+            return self.port.read(max(1, self.port.in_waiting))
+        if not select.select([fd], [], [], _READ_TIMEOUT)[0]:
+            return b""
+        try:
+            data = os.read(fd, 65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        if not data:  # readable but empty: the device is gone (as pyserial reports it)
+            raise serial.SerialException("device reports readiness to read but returned "
+                                         "no data (device disconnected?)")
+        return data
+
+    def _reconnect(self) -> float:
+        now = self.monotonic()
+        if now < self._next_attempt:
+            return min(0.01, self._next_attempt - now)
+        try:
+            info = self.open()
+        except LinkError as exc:
+            self.link_reason = (f"{self._lost_cause}; reconnecting (next try in "
+                                f"{self._backoff:g} s): {exc}")
+            self._next_attempt = self.monotonic() + self._backoff
+            self._backoff = min(self._backoff * 2, self.config.reconnect_max)
+            return 0.0
+        self.reconnects += 1
+        self._backoff = self.config.reconnect_min
+        self._valid_streak = 0
+        self.link_state = "lost"  # resumes after recovery_frames valid frames
+        self.link_reason = "reconnected, waiting for a steady stream"
+        self._log("info", f"reconnected to {self.config.port} (firmware "
+                          f"{'.'.join(map(str, info.firmware_version))})")
+        self._last_tick = None
+        # the time the port was gone is no stall of this thread (its next read would
+        # count it as one, and push the link timeout out by the outage)
+        self._last_read = self.monotonic()
+        return 0.0
+
+    def _answer(self, data: bytes, now: float) -> None:
+        """Bytes read at ``now``: answer the newest STATE, or watch the link timeout."""
+        # Time this thread itself did not run (the host was stalled) is not silence
+        # of the device: it does not count toward the link timeout.  The device's
+        # watchdog keeps the arm safe across a host stall.
+        unattended = now - self._last_read - _READ_TIMEOUT
+        if unattended > 0.01:
+            self._last_valid += unattended
+            self.host_stalls += 1
+        self._last_read = now
+        states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
+        if len(states) > 1:  # only the newest is answered, but every reading counts
+            self._check_skipped(states[:-1], now)
+        if states:
+            self._last_valid = now
+            self._valid_streak += len(states)
+            self._skipped += len(states) - 1
+            if self._last_tick is not None:
+                self._periods.append(now - self._last_tick)
+            self._last_tick = now
             try:
-                data = self.port.read(max(1, self.port.in_waiting))
-            except (serial.SerialException, OSError, TypeError) as exc:
-                # TypeError: pyserial's posix read on a vanished pty (fd gone) may raise it
-                self._port_lost(f"port {self.config.port!r} vanished: {exc}")
-                continue
-            now = time.monotonic()
-            # Time this thread itself did not run (the host was stalled) is not silence
-            # of the device: it does not count toward the link timeout.  The device's
-            # watchdog keeps the arm safe across a host stall.
-            unattended = now - last_read - _READ_TIMEOUT
-            if unattended > 0.01:
-                self._last_valid += unattended
-                self.host_stalls += 1
-            last_read = now
-            states = [f for f in self.decoder.feed(data) if f.type == p.FrameType.STATE]
-            if states:
-                self._last_valid = now
-                self._valid_streak += len(states)
-                self._skipped += len(states) - 1
-                if last_tick is not None:
-                    self._periods.append(now - last_tick)
-                last_tick = now
+                self._tick(states[-1].message(), now)
+            except serial.SerialTimeoutException:
+                self.tx_timeouts += 1  # device not reading: the link timeout decides
+            except (serial.SerialException, OSError) as exc:
+                self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
+                return
+            self._compute.append(self.monotonic() - now)
+        elif now - self._last_valid > self.config.link_timeout:
+            if self.link_state == "ok":
+                what = "corrupt reply" if self.decoder.bytes_since_valid else "no reply"
+                self._link_lost(f"{what}: no valid frame for "
+                                f"{(now - self._last_valid) * 1e3:.0f} ms "
+                                f"({self.decoder.bytes_since_valid} bytes since)")
+            self._valid_streak = 0
+            self._last_tick = None
+            if now >= self._next_keepalive:  # keep the device streaming and its motors off
                 try:
-                    self._tick(states[-1].message(), now)
+                    self._send(p.Command(False, 0))
+                    self._write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
                 except serial.SerialTimeoutException:
-                    self.tx_timeouts += 1  # device not reading: the link timeout decides
+                    self.tx_timeouts += 1
                 except (serial.SerialException, OSError) as exc:
                     self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
-                    continue
-                self._compute.append(time.monotonic() - now)
-            elif now - self._last_valid > self.config.link_timeout:
-                if self.link_state == "ok":
-                    what = "corrupt reply" if self.decoder.bytes_since_valid else "no reply"
-                    self._link_lost(f"{what}: no valid frame for "
-                                    f"{(now - self._last_valid) * 1e3:.0f} ms "
-                                    f"({self.decoder.bytes_since_valid} bytes since)")
-                self._valid_streak = 0
-                last_tick = None
-                if now >= next_keepalive:  # keep the device streaming and its motors off
-                    try:
-                        self._send(p.Command(False, 0))
-                        with self._write_lock:
-                            self.port.write(self.writer.encode(p.Hello(p.PROTOCOL_VERSION, 0)))
-                    except serial.SerialTimeoutException:
-                        self.tx_timeouts += 1
-                    except (serial.SerialException, OSError) as exc:
-                        self._port_lost(f"port {self.config.port!r} vanished (write failed: {exc})")
-                    next_keepalive = now + 0.02
+                self._next_keepalive = now + 0.02
 
     def _enter_safe(self, now: float) -> None:
         self.controller.reset()
@@ -435,13 +527,20 @@ class DriverCore:
         if self.safe_since is None:
             self.safe_since = now
 
+    @property
+    def enable_requested(self) -> bool:
+        """An enable was accepted and nothing has dropped it since."""
+        return self._enabled_epoch == self.epoch
+
     def _drop(self, reason: str) -> None:
         """Stop for good: motors stay off until ``enable``, no command survives."""
-        self.epoch += 1
-        self.enable_requested = False
+        self.epoch += 1  # voids the enable and every command accepted so far
         had = self.setpoint is not None
         self.setpoint = None
         self.running = None
+        # what /diagnostics report: the loop sets it each tick, but no tick runs while
+        # the port is gone (a dropped trajectory was reported as running meanwhile)
+        self.command_state = "none"
         self.drop_reason = reason
         if had:
             self._log("warn", f"command dropped ({reason}); motors stay off until enable")
@@ -450,7 +549,7 @@ class DriverCore:
         self.link_state, self.link_reason = "lost", reason
         self.link_losses += 1
         self._drop(f"link lost: {reason}")
-        self._enter_safe(time.monotonic())
+        self._enter_safe(self.monotonic())
         self._log("error", f"link lost, motors off: {reason}")
         with contextlib.suppress(serial.SerialException, OSError):
             self._send(p.Command(False, 0))
@@ -463,7 +562,7 @@ class DriverCore:
             self._drop(f"link lost: {reason}")
         self.link_state, self.link_reason = "disconnected", reason
         self._lost_cause = reason
-        self._enter_safe(time.monotonic())
+        self._enter_safe(self.monotonic())
 
     # ------------------------------------------------------------------ control
     def _tick(self, state: p.State, now: float) -> None:
@@ -480,7 +579,7 @@ class DriverCore:
         if setpoint is not None and setpoint.epoch != self.epoch:
             setpoint = None  # accepted just before a drop: never run
         clock_now = self.clock()
-        rate = np.zeros(p.N_CHANNELS)
+        rate = _NO_RATE
         if setpoint is None:
             command = cfg.controller.tension_min
             self.command_state = "none"
@@ -506,7 +605,7 @@ class DriverCore:
             self.command_state = "active"
             self.running = None
         over = tension > cfg.controller.abort_tension
-        if over.any() and not self.fault:
+        if np.count_nonzero(over) and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
             self._latch(f"tension above abort limit on {names}: "
                         f"{np.round(tension[over], 1).tolist()} N", now)
@@ -526,13 +625,22 @@ class DriverCore:
         elif self.safe_since is None:
             self.safe_since = now
         if (self.compliance_fn is not None and motors
-                and state.sample % cfg.compliance_period == 0):
+                and state.sample % cfg.compliance_period == 0
+                and not np.array_equal(self.controller.t_ref, self._compliance_for)):
+            # the compliance is a function of the setpoint alone: at rest (a constant
+            # setpoint) the last one holds exactly
+            self._compliance_for = self.controller.t_ref
             self.controller.set_compliance(self.compliance_fn(self.controller.t_ref))
-        out = self.controller.step(counts, tension, command, dt, motors, tension_rate=rate)
+        # the controller runs only while the device applies its duties: after its
+        # watchdog stopped the motors (this thread did not answer in time) it restarts
+        # from where the arm is, as after an enable, instead of from a reference the
+        # motors did not follow meanwhile (a burst of full duty when they resume)
+        driving = motors and bool(state.status & _MOTORS_ENABLED)
+        out = self.controller.step(counts, tension, command, dt, driving, tension_rate=rate)
         self._send(p.Command(motors, state.sample, out.duty))
         if setpoint is not None and motors and getattr(self, "_latency_for", None) is not setpoint:
             self._latency_for = setpoint
-            self._latency.append((time.monotonic() - setpoint.received) * 1e3)
+            self._latency.append((self.monotonic() - setpoint.received) * 1e3)
             if setpoint.sent_wall:
                 self._latency_wall.append((time.time() - setpoint.sent_wall) * 1e3)
         self.snapshot = Snapshot(clock_now, state.sample,
@@ -542,6 +650,21 @@ class DriverCore:
                                  self.controller.clip_command(command), rate, state.status,
                                  state.channel_faults, motors)
 
+    def _check_skipped(self, frames: list[p.Frame], now: float) -> None:
+        """The abort rule on the STATEs a stall of this thread made it skip (it answers
+        the newest only): a spike of a few samples must not pass unseen in between."""
+        if self.fault:
+            return
+        for frame in frames:
+            tension = self.calibration.tension(frame.message().load_cell_raw)
+            over = tension > self.config.controller.abort_tension
+            if np.count_nonzero(over):
+                names = [JOINT_NAMES[i] for i in np.flatnonzero(over)]
+                self._latch(f"tension above abort limit on {names}: "
+                            f"{np.round(tension[over], 1).tolist()} N (in a skipped reading)",
+                            now)
+                return
+
     def _check_stall(self, counts: np.ndarray, dt: float, now: float) -> None:
         """A motor driven at full duty whose encoder does not move is stalled."""
         last = self._last_counts
@@ -550,10 +673,16 @@ class DriverCore:
         if last is None or not self.snapshot.motors_on:
             self._stall_timer[:] = 0
             return
-        stuck = (np.abs(duty) > 0.9) & (np.abs(counts - last) < 1)
-        self._stall_timer = np.where(stuck, self._stall_timer + dt, 0.0)
+        stuck = np.abs(duty) > 0.9
+        if np.count_nonzero(stuck):  # only a motor at full duty can be stalled
+            stuck &= np.abs(counts - last) < 1
+        if not np.count_nonzero(stuck):
+            if np.count_nonzero(self._stall_timer):
+                self._stall_timer = np.zeros(p.N_CHANNELS)
+            return
+        self._stall_timer = (self._stall_timer + dt) * stuck
         stalled = self._stall_timer > self.config.stall_timeout
-        if stalled.any() and not self.fault:
+        if np.count_nonzero(stalled) and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(stalled)]
             self.channel_fault_names = names
             self._latch(f"motor stalled on {names}: full duty for "
@@ -569,9 +698,9 @@ class DriverCore:
         self._last_raw = raw
         if last is None:
             return
-        self._same_raw = np.where(raw == last, self._same_raw + 1, 0)
+        self._same_raw = (self._same_raw + 1) * (raw == last)
         stuck = self._same_raw >= limit
-        if stuck.any() and self.snapshot.motors_on and not self.fault:
+        if np.count_nonzero(stuck) and self.snapshot.motors_on and not self.fault:
             names = [JOINT_NAMES[i] for i in np.flatnonzero(stuck)]
             self.channel_fault_names = names
             self._latch(f"load cell stuck on {names}: the same raw reading {limit} times "
@@ -595,16 +724,26 @@ class DriverCore:
         if not enabled:
             self._drop("motors disabled")
             return True, "motors disabled"
-        if self.estopped or self.fault:
-            return False, ("cannot enable: " + ("emergency stop" if self.estopped else
-                                                f"fault latched ({self.fault})")
-                           + " - call reset_fault first")
-        if self.port is None or self.link_state == "disconnected":
-            return False, f"cannot enable: link is {self.link_state} ({self.link_reason})"
-        self.enable_requested = True
+        epoch = self.epoch  # before the checks: a drop after them voids this enable
+        why = self.cannot_enable()
+        if why:
+            return False, why
+        self._enabled_epoch = epoch
+        if self.epoch != epoch:
+            return False, f"not enabled: {self.drop_reason} meanwhile"
         if self.link_state != "ok":
             return True, f"enabled; motors start when the link recovers ({self.link_reason})"
         return True, "motors enabled"
+
+    def cannot_enable(self) -> str:
+        """'' if ``enable`` would be accepted now, else why not."""
+        if self.estopped or self.fault:
+            return ("cannot enable: " + ("emergency stop" if self.estopped else
+                                         f"fault latched ({self.fault})")
+                    + " - call reset_fault first")
+        if self.port is None or self.link_state == "disconnected":
+            return f"cannot enable: link is {self.link_state} ({self.link_reason})"
+        return ""
 
     def cannot_run(self) -> str:
         """'' if a trajectory would run now, else why not."""
@@ -624,10 +763,18 @@ class DriverCore:
                        sent_wall: float | None = None) -> Setpoint:
         """Validate a streamed tension command and make it the one in force (a running
         trajectory ends here); raises CommandError with the reason."""
+        epoch = self.epoch
         command = constant_setpoint(names, efforts, self.config.controller.tension_max,
-                                    time.monotonic(), sent_wall, self.epoch)
+                                    self.monotonic(), sent_wall, epoch)
         self.setpoint = command
+        self._check_epoch(epoch, "tension_command")
         return command
+
+    def _check_epoch(self, epoch: int, what: str) -> None:
+        """Tell the sender when a drop came between its checks and the hand-over (the
+        loop never runs such a command: it is of an older epoch)."""
+        if self.epoch != epoch:
+            raise CommandError(f"{what} dropped before it ran: {self.drop_reason}")
 
     def submit_trajectory(self, names: Sequence[str], times: Sequence[float],
                           efforts: Sequence[Sequence[float]], stamp: float | None,
@@ -647,18 +794,20 @@ class DriverCore:
         except TrajectoryError as exc:
             raise CommandError(f"tension_trajectory: {exc}") from exc
         command = trajectory_command(names, times, efforts, self.config.controller.tension_max,
-                                     start, time.monotonic(), sent_wall, epoch)
+                                     start, self.monotonic(), sent_wall, epoch)
         self.setpoint = command
+        self._check_epoch(epoch, "tension_trajectory")
         return command, warning
 
     def hold(self) -> TrajectoryCommand | None:
         """Hold the command in force (a cancelled trajectory); None if nothing runs."""
+        epoch = self.epoch  # before the check, as for a trajectory
         if self.cannot_run():
             return None
         command = TrajectoryCommand(np.zeros(0), np.zeros((0, p.N_CHANNELS)), self.clock(),
-                                    time.monotonic(), None, self.epoch)
+                                    self.monotonic(), None, epoch)
         self.setpoint = command
-        return command
+        return command if self.epoch == epoch else None
 
     def trajectory_status(self, command: TrajectoryCommand) -> tuple[str, str]:
         """What became of ``command``: (state, detail).
@@ -678,7 +827,7 @@ class DriverCore:
     def estop(self) -> tuple[bool, str]:
         self.estopped = True
         self._drop("emergency stop")
-        self._enter_safe(time.monotonic())
+        self._enter_safe(self.monotonic())
         try:  # do not wait for the next tick
             self._send(p.Command(False, 0))
         except (serial.SerialException, OSError) as exc:

@@ -46,7 +46,7 @@ from ..interfaces import (
 from ..model import kinematics as kin
 from ..model.arm_file import load_arm
 from ..model.params import ArmParamsError
-from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS
+from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, SerializedJointState
 from .offload import PeriodicThread
 from .parameters import NodeParameter, declare, table, values
 from .run import run_node
@@ -55,9 +55,10 @@ _D = DRIVER_DEFAULTS  # the values: hardware/defaults.py (shared with the mock)
 #: Parameters that take effect while the driver runs; every other one is read at
 #: configure and refused while the driver is configured (cleanup first).
 LIVE_PARAMETERS = frozenset({
-    "state_publish_rate", "diagnostics_rate", "command_timeout", "trajectory_max_start_delay",
-    "link_timeout", "handshake_timeout", "reconnect_backoff_min", "reconnect_backoff_max",
-    "stall_timeout", "stuck_load_cell_samples"})
+    "enable_on_activate", "state_publish_rate", "diagnostics_rate", "command_timeout",
+    "trajectory_max_start_delay", "link_timeout", "handshake_timeout",
+    "reconnect_backoff_min", "reconnect_backoff_max", "stall_timeout",
+    "stuck_load_cell_samples"})
 #: The driver's parameters; ranges are inclusive (per element for the per-channel lists).
 PARAMETERS = table([
     NodeParameter("port", _D["port"],
@@ -67,6 +68,9 @@ PARAMETERS = table([
                   range=(1200, 20_000_000)),
     NodeParameter("autostart", _D["autostart"], "configure and activate at start-up",
                   read_only=True),
+    NodeParameter("enable_on_activate", _D["enable_on_activate"],
+                  "activate enables the motors (false: they stay off until the enable "
+                  "service; bringup respawns a driver so)"),
     NodeParameter("arm_file", _D["arm_file"],
                   "arm YAML for the take-up compliance of the tension loop ('' = Table I); "
                   "read at configure"),
@@ -162,6 +166,8 @@ class DriverNode(LifecycleNode):
             1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,
             callback_group=self._timer_cb)
         self._last_published_sample = -1
+        # tendon_states kept serialised and refilled in place (messages.py)
+        self._state_msg = SerializedJointState(core.JOINT_NAMES, FRAME_ID)
         self._active = False
         if (self.get_parameter("autostart").value
                 and self.trigger_configure() == TransitionCallbackReturn.SUCCESS):
@@ -233,7 +239,9 @@ class DriverNode(LifecycleNode):
             stall_timeout=self._param("stall_timeout"),
             stuck_load_cell_samples=self._param("stuck_load_cell_samples"),
             realtime_priority=self._param("realtime_priority"),
-            max_start_delay=self._param("trajectory_max_start_delay"))
+            max_start_delay=self._param("trajectory_max_start_delay"),
+            # TENDON_ARM_KERNEL=python: the pure-Python tick (the compiled one's reference)
+            compiled=False if os.environ.get("TENDON_ARM_KERNEL") == "python" else None)
         stiffness = np.asarray(self._param("tendon_stiffness"), dtype=float)
 
         def compliance(t: np.ndarray) -> np.ndarray:
@@ -242,8 +250,13 @@ class DriverNode(LifecycleNode):
         return core.DriverCore(config, compliance, self._log, clock=self._clock_seconds)
 
     def _clock_seconds(self) -> float:
-        """The node's clock (ROS time: simulated with use_sim_time), in seconds."""
-        return self.get_clock().now().nanoseconds * 1e-9
+        """The node's clock (ROS time: simulated with use_sim_time), in seconds.  Without
+        simulated time ROS time is the system clock, read as such (the control thread
+        reads it every tick: rclpy's ``now()`` builds a Time object each call)."""
+        clock = self.get_clock()
+        if clock.ros_time_is_active:
+            return clock.now().nanoseconds * 1e-9
+        return time.time()
 
     def _log(self, level: str, message: str) -> None:
         # rclpy ties a severity to each call site: one call per level
@@ -281,10 +294,17 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        ok, message = self.core.set_enabled(True)
-        if not ok:
-            self.get_logger().error(f"activate failed: {message}")
-            return TransitionCallbackReturn.FAILURE
+        if self._param("enable_on_activate"):
+            ok, message = self.core.set_enabled(True)
+            if not ok:
+                self.get_logger().error(f"activate failed: {message}")
+                return TransitionCallbackReturn.FAILURE
+        else:
+            why = self.core.cannot_enable()
+            if why:
+                self.get_logger().error(f"activate failed: {why}")
+                return TransitionCallbackReturn.FAILURE
+            message = "motors off until enable (enable_on_activate false)"
         self._active = True
         self.get_logger().info(f"active: {message}")
         return super().on_activate(state)
@@ -477,14 +497,10 @@ class DriverNode(LifecycleNode):
         if snap.sample == self._last_published_sample:
             return
         self._last_published_sample = snap.sample
-        msg = JointState()
-        msg.header.frame_id = FRAME_ID
-        msg.header.stamp = _to_stamp(snap.stamp)
-        msg.name = list(core.JOINT_NAMES)
-        msg.position = snap.position.tolist()
-        msg.velocity = snap.velocity.tolist()
-        msg.effort = snap.tension.tolist()
-        self._state_pub.publish(msg)
+        # the message's bytes, refilled (the names and frame never change): rclpy
+        # converts a Python message field by field on every publish, names included
+        self._state_pub.publish(self._state_msg.fill(snap.stamp, snap.position,
+                                                     snap.velocity, snap.tension))
 
     def _publish_diagnostics(self) -> None:
         msg = DiagnosticArray()
@@ -562,6 +578,7 @@ def diagnostics(c: core.DriverCore | None, port: str, active: bool) -> list[Diag
         "command_latency_wall_p99_ms": f"{st.command_latency_wall_p99_ms:.3f}",
         "tx_timeouts": c.tx_timeouts, "host_stalls": c.host_stalls,
         "scheduling": getattr(c, "scheduling", ""),
+        "kernel": "compiled" if c.controller.compiled else "python",
         "skipped_states": st.skipped_states,
         "safe_since": "" if c.safe_since is None else f"{c.safe_since:.3f}"}, port)
     cfg = c.config.controller

@@ -8,6 +8,7 @@ Every message gets ``header.frame_id = tendon_arm_base`` and a stamp.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -47,6 +48,9 @@ DIAGNOSTICS_QOS = qos_profile(interfaces.DIAGNOSTICS_QOS)
 TF_QOS = qos_profile(interfaces.TF_QOS)
 TF_STATIC_QOS = qos_profile(interfaces.TF_STATIC_QOS)
 TF_STATIC_LISTENER_QOS = qos_profile(interfaces.TF_STATIC_LISTENER_QOS)
+
+
+_STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
 
 
 class MessageError(ValueError):
@@ -279,3 +283,112 @@ def backbone_markers(backbone_positions: np.ndarray, spacer_positions: np.ndarra
             arrow.points = [_point(origin), _point(origin + axis_length * R[:, axis])]
             markers.append(arrow)
     return MarkerArray(markers=markers)
+
+
+class BackboneMessages:
+    """The backbone Path and MarkerArray of one layout (path poses, spacers, frames),
+    built once and refilled in place for every drawing.
+
+    Building sixty-odd poses and a hundred points afresh took a few ms of Python, almost
+    all of it constructing message objects; refilling them is a tenth of that.  rclpy
+    converts a message when it is published, so refilling the same objects for the next
+    drawing is safe.  Every message of the layout shares one header.  The messages equal
+    :func:`path_from_positions` and :func:`backbone_markers` of the same input
+    (test_fk_node.py).
+    """
+
+    def __init__(self, n_path: int, n_spacers: int, n_frames: int, *,
+                 axis_length: float = 0.06, **style: float) -> None:
+        self.header = header(Time())
+        self.axis_length = axis_length
+        identity = np.tile([0.0, 0.0, 0.0, 1.0], (n_path, 1))
+        self.path = path_from_positions(np.zeros((n_path, 3)), identity, Time())
+        self.markers = backbone_markers(np.zeros((n_path, 3)), np.zeros((n_spacers, 3)),
+                                        np.zeros((n_frames, 3)),
+                                        np.tile(np.eye(3), (n_frames, 1, 1)), Time(),
+                                        axis_length=axis_length, **style)
+        self.path.header = self.header
+        for ps in self.path.poses:
+            ps.header = self.header
+        for marker in self.markers.markers:
+            marker.header = self.header
+        line, spheres, *arrows = self.markers.markers
+        self._line_points, self._spacer_points = line.points, spheres.points
+        self._arrows = [arrow.points for arrow in arrows]
+
+    def fill_path(self, positions: np.ndarray, quaternions_xyzw: np.ndarray,
+                  stamp: Time) -> Path:
+        self.header.stamp = stamp
+        for ps, (x, y, z), (qx, qy, qz, qw) in zip(self.path.poses, positions.tolist(),
+                                                   quaternions_xyzw.tolist(), strict=True):
+            p, q = ps.pose.position, ps.pose.orientation
+            p.x, p.y, p.z = x, y, z
+            q.x, q.y, q.z, q.w = qx, qy, qz, qw
+        return self.path
+
+    def fill_markers(self, backbone_positions: np.ndarray, spacer_positions: np.ndarray,
+                     frame_positions: np.ndarray, frame_rotations: np.ndarray,
+                     stamp: Time) -> MarkerArray:
+        self.header.stamp = stamp
+        for points, positions in ((self._line_points, backbone_positions),
+                                  (self._spacer_points, spacer_positions)):
+            for pt, (x, y, z) in zip(points, positions.tolist(), strict=True):
+                pt.x, pt.y, pt.z = x, y, z
+        tips = frame_positions[:, None, :] + self.axis_length * np.swapaxes(frame_rotations,
+                                                                            1, 2)
+        arrows = iter(self._arrows)
+        for origin, ends in zip(frame_positions.tolist(), tips.tolist(), strict=True):
+            for end in ends:  # x, y, z axes
+                start, stop = next(arrows)
+                start.x, start.y, start.z = origin
+                stop.x, stop.y, stop.z = end
+        return self.markers
+
+
+# --- a JointState serialised in place ----------------------------------------------------
+
+class SerializedJointState:
+    """A JointState of fixed names and frame, kept serialised (CDR, as the middleware
+    sends it) and refilled in place: the stamp and the position, velocity and effort
+    arrays are written at their offsets, and ``publish`` takes the bytes as they are.
+    A Python message would be converted to C field by field on every publish, the nine
+    names included (about 3x the cost of handing the middleware its bytes).
+
+    The offsets are found by serialising the message once with rclpy itself (distinct
+    marker values in every field written later), so the layout is the middleware's own;
+    equal to ``serialize_message`` of the message it stands for (test_messages.py).
+    """
+
+    def __init__(self, names: Sequence[str], frame_id: str = FRAME_ID) -> None:
+        from rclpy.serialization import serialize_message
+
+        n = len(names)
+        marks = [np.arange(n, dtype=float) + 0.125 + 1000.0 * k for k in range(1, 4)]
+        msg = JointState(name=list(names), position=marks[0].tolist(),
+                         velocity=marks[1].tolist(), effort=marks[2].tolist())
+        msg.header.frame_id = frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x1A2B3C4D, 0x0E1F2A3B
+        data = serialize_message(msg)
+        stamp = np.array([0x1A2B3C4D, 0x0E1F2A3B], dtype="<u4").tobytes()
+        found = [data.find(stamp)] + [data.find(m.astype("<f8").tobytes()) for m in marks]
+        if min(found) < 0 or any(data.count(b) != 1 for b in
+                                 [stamp] + [m.astype("<f8").tobytes() for m in marks]):
+            raise RuntimeError("SerializedJointState: the serialised layout was not found")
+        self.n = n
+        self._stamp_at = found[0]
+        self._arrays_at = found[1:]
+        self._buffer = bytearray(data)
+        self._view = memoryview(self._buffer)
+
+    def fill(self, stamp: float, position: np.ndarray, velocity: np.ndarray,
+             effort: np.ndarray) -> bytes:
+        """The serialised message with this stamp (s) and these (n,) float arrays."""
+        view, size = self._view, 8 * self.n
+        sec = int(stamp)
+        _STAMP.pack_into(view, self._stamp_at, sec, int((stamp - sec) * 1e9))
+        for at, values in zip(self._arrays_at, (position, velocity, effort), strict=True):
+            data = np.ascontiguousarray(values, dtype="<f8").data.cast("B")
+            if data.nbytes != size:
+                raise ValueError(f"expected {self.n} values, got {data.nbytes // 8}")
+            view[at:at + size] = data
+        return bytes(self._buffer)
