@@ -173,6 +173,15 @@ class Lockstep:
         """One device period without the control loop."""
         self._device_step()
 
+    def wait_for_host_bytes(self, n: int, timeout: float = 0.5) -> None:
+        """Wait (in real time) until ``n`` bytes from the device wait for the host: frames
+        the device sent while the loop did not run arrive together only once the pty has
+        delivered them all (a loaded machine delivers them late)."""
+        deadline = time.monotonic() + timeout
+        while self.core.port.in_waiting < n and time.monotonic() < deadline:
+            time.sleep(0.0001)
+        assert self.core.port.in_waiting >= n, (self.core.port.in_waiting, n)
+
     def run(self, seconds: float) -> None:
         self.step(round(seconds / PERIOD))
 

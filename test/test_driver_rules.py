@@ -17,6 +17,7 @@ import pytest
 from lockstep import PERIOD, Lockstep
 
 from tendon_arm_ros.hardware import driver
+from tendon_arm_ros.hardware import protocol as p
 from tendon_arm_ros.hardware.driver import JOINT_NAMES, CommandError
 
 PRETENSION = 2.0  # N, tension_min
@@ -477,6 +478,9 @@ def test_a_spike_in_a_reading_the_loop_skipped_still_aborts(rig) -> None:
     rig.device_only()  # the spike: two periods the control loop does not run in
     rig.device_only()
     rig.device_only()  # the reading after it is normal again, and the newest
+    # all three in the pass that answers them (under load the pty delivered the spike's
+    # frames alone, answered them, and this rule's mutation survived a run)
+    rig.wait_for_host_bytes(3 * (p._STATE_WIRE + 1))
     rig.step()
     assert "abort limit" in rig.core.fault and "tendon_2_1" in rig.core.fault, rig.why()
     assert not rig.core.snapshot.motors_on

@@ -271,3 +271,17 @@ def test_the_decoder_decodes_states_compiled_where_the_kernel_is_built() -> None
     assert p.FrameDecoder(accept={p.FrameType.STATE}).compiled
     frame, = p.FrameDecoder().feed(p.encode_message(_state(5), 1))
     assert frame.parsed is not None and frame.message().sample == 5
+
+
+def test_the_compiled_state_decoder_refuses_a_zero_inside_a_frame() -> None:
+    """The compiled decoder on its own (the stream decoder splits at every zero, so it
+    never hands it one): a chunk with a zero anywhere is no STATE, as cobs.decode says."""
+    from tendon_arm_ros.hardware import _kernel
+
+    chunk = p.encode_message(_state(9), 4)[:-1]
+    assert _kernel.decode_state(chunk) is not None
+    for k in range(len(chunk)):
+        bad = chunk[:k] + b"\x00" + chunk[k + 1:]
+        with pytest.raises(cobs.DecodeError):
+            cobs.decode(bad)
+        assert _kernel.decode_state(bad) is None, k
