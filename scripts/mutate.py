@@ -355,8 +355,8 @@ NAMED: tuple[Mutation, ...] = (
     Mutation("kernel: a zero inside a COBS run accepted", H + "_kernel.pyx",
              "            if chunk[i] == 0 or o >= STATE_BODY:",
              "            if o >= STATE_BODY:",
-             ("test/test_protocol.py::test_the_compiled_state_decoder_refuses_a_zero_inside_a_"
-              "frame", KERNEL_STATE)),
+             ("test/test_protocol.py::test_the_compiled_state_decoder_refuses_a_zero_written_"
+              "into_a_run", KERNEL_STATE)),
     Mutation("kernel: the COMMAND frame's CRC polynomial", H + "_kernel.pyx",
              "crc = ((crc << 1) ^ 0x1021) & 0xFFFF", "crc = ((crc << 1) ^ 0x1022) & 0xFFFF",
              (KERNEL_FRAME,)),

@@ -285,3 +285,27 @@ def test_the_compiled_state_decoder_refuses_a_zero_inside_a_frame() -> None:
         with pytest.raises(cobs.DecodeError):
             cobs.decode(bad)
         assert _kernel.decode_state(bad) is None, k
+
+
+def test_the_compiled_state_decoder_refuses_a_zero_written_into_a_run() -> None:
+    """A zero of the body written as a literal inside a COBS run (two runs merged: the
+    second run's code byte replaced by 0x00, the first's code extended over it) keeps the
+    chunk's length and its decoded bytes, CRC included; cobs.decode refuses it, and so
+    must the compiled decoder."""
+    from tendon_arm_ros.hardware import _kernel
+
+    chunk = bytearray(p.encode_message(_state(9), 4)[:-1])
+    merged = 0
+    at = 0
+    while at < len(chunk):
+        code = chunk[at]
+        nxt = at + code
+        if nxt < len(chunk) and code < 0xFF and code + chunk[nxt] <= 0xFF:
+            bad = bytearray(chunk)
+            bad[at], bad[nxt] = code + chunk[nxt], 0
+            with pytest.raises(cobs.DecodeError):
+                cobs.decode(bytes(bad))
+            assert _kernel.decode_state(bytes(bad)) is None, at
+            merged += 1
+        at = nxt
+    assert merged >= 3  # the STATE has zero bytes: several runs to merge
