@@ -123,7 +123,9 @@ def _mapping_dict() -> dict:
     (lambda m: m["displacement"]["columns"].pop("tendon_2_2"), "no column for tendon_2_2"),
     (lambda m: m["displacement"].update(unit="inch"), "unknown unit 'inch'"),
     (lambda m: m["displacement"].update(sign=2), "sign: must be 1 or -1"),
-    (lambda m: m["displacement"]["columns"].update(tendon_4_1="x"), "unknown joint 'tendon_4_1'"),
+    (lambda m: m["displacement"]["columns"].update(tendon_1_4="x"), "unknown joint 'tendon_1_4'"),
+    # a fourth section named: every tendon of it is needed
+    (lambda m: m["displacement"]["columns"].update(tendon_4_1="x"), "no column for tendon_4_2"),
     (lambda m: m["markers"][0].update(station=[3, 1.5]), "fraction in"),
     (lambda m: m.pop("time"), "missing key 'time'"),
     (lambda m: m.update(colour="red"), "unknown key 'colour'"),

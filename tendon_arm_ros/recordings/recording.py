@@ -93,9 +93,11 @@ class Recording:
         self.markers = np.asarray(self.markers, dtype=float)
         T, K = self.time.shape[0], self.marker_stations.shape[0]
         where = self.source
-        if self.tensions.shape != (T, N_TENSIONS):
-            raise RecordingError(f"{where}: tensions must be ({T}, {N_TENSIONS}), "
-                                 f"got {self.tensions.shape}")
+        # nine tendons (three sections) by default; an arm of n sections has 3n
+        if self.tensions.ndim != 2 or self.tensions.shape[0] != T \
+                or self.tensions.shape[1] % 3 or self.tensions.shape[1] == 0:
+            raise RecordingError(f"{where}: tensions must be ({T}, {N_TENSIONS}) (or ({T}, "
+                                 f"3n) for an arm of n sections), got {self.tensions.shape}")
         if self.markers.shape != (T, K, 3):
             raise RecordingError(f"{where}: markers must be ({T}, {K}, 3), "
                                  f"got {self.markers.shape}")
@@ -113,8 +115,9 @@ class Recording:
                                      f"got {self.segment.shape}")
         if self.displacements is not None:
             self.displacements = np.asarray(self.displacements, dtype=float)
-            if self.displacements.shape != (T, N_TENSIONS):
-                raise RecordingError(f"{where}: displacements must be ({T}, {N_TENSIONS}), "
+            if self.displacements.shape != self.tensions.shape:
+                raise RecordingError(f"{where}: displacements must be "
+                                     f"{self.tensions.shape} like the tensions, "
                                      f"got {self.displacements.shape}")
         self.metadata = {str(k): str(v) for k, v in dict(self.metadata).items()}
 

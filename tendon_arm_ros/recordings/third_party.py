@@ -45,6 +45,7 @@ LENGTH_UNITS = {"m": 1.0, "mm": 1e-3, "um": 1e-6}
 FORCE_UNITS = {"N": 1.0, "kN": 1e3, "mN": 1e-3}
 _TOP = {"source", "delimiter", "time", "group", "displacement", "tension", "markers", "frame"}
 JOINTS = tuple(joint_names(3))
+_JOINT = re.compile(r"^tendon_([1-9][0-9]*)_[123]$")
 
 
 class MappingError(ValueError):
@@ -92,6 +93,7 @@ class ColumnMapping:
                     raise MappingError(f"{source}: group.pattern: not a regular expression: "
                                        f"{exc}") from None
         self.inputs: dict[str, tuple[list[str], float]] = {}
+        self.n_sections = 0  # from the joints the input blocks name
         for kind, table, default in (("displacement", LENGTH_UNITS, "m"),
                                      ("tension", FORCE_UNITS, "N")):
             block = data.get(kind)
@@ -101,17 +103,25 @@ class ColumnMapping:
             cols = _need(block, "columns", where)
             if not isinstance(cols, Mapping):
                 raise MappingError(f"{where}.columns: must map joint names to columns")
-            bad = sorted(set(cols) - set(JOINTS))
+            bad = sorted(str(c) for c in cols if not _JOINT.match(str(c)))
             if bad:
                 raise MappingError(f"{where}.columns: unknown joint {bad[0]!r} "
-                                   f"(joints: {', '.join(JOINTS)})")
-            missing = [j for j in JOINTS if j not in cols]
+                                   f"(joints: {', '.join(JOINTS)}, or tendon_1_1 ... "
+                                   "tendon_N_3 for an arm of N sections)")
+            # the arm's sections: as many as the highest one named (every tendon of
+            # every section needed)
+            n_sections = max(int(_JOINT.match(str(c)).group(1)) for c in cols)
+            missing = [j for j in joint_names(n_sections) if j not in cols]
             if missing:
                 raise MappingError(f"{where}.columns: no column for {missing[0]}")
+            if self.n_sections and n_sections != self.n_sections:
+                raise MappingError(f"{where}.columns: {n_sections} sections, but the other "
+                                   f"input block names {self.n_sections}")
+            self.n_sections = n_sections
             sign = block.get("sign", 1)
             if sign not in (1, -1):
                 raise MappingError(f"{where}.sign: must be 1 or -1, got {sign!r}")
-            self.inputs[kind] = ([str(cols[j]) for j in JOINTS],
+            self.inputs[kind] = ([str(cols[j]) for j in joint_names(n_sections)],
                                  float(sign) * _unit(block, table, where, default))
         if not self.inputs:
             raise MappingError(f"{source}: needs a 'displacement' or a 'tension' block")
@@ -231,7 +241,8 @@ def read_third_party(path: str | os.PathLike[str], mapping: ColumnMapping | str 
     if not times:
         raise RecordingError(f"{p}: no usable data rows")
     T, K = len(times), len(m.markers)
-    tensions = np.array(inputs["tension"]) if "tension" in inputs else np.full((T, 9), np.nan)
+    tensions = np.array(inputs["tension"]) if "tension" in inputs \
+        else np.full((T, 3 * m.n_sections), np.nan)
     if "tension" in inputs and np.any(tensions < 0):
         row = int(np.argwhere(tensions < 0)[0][0])
         raise RecordingError(f"{p}: sample {row}: negative tension after the mapping's sign "
