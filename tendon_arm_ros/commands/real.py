@@ -33,18 +33,25 @@ def run_real_chain(args: argparse.Namespace) -> int:
     # threads, 47 s with one).  Set before numpy loads; a user's own setting wins.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    from ..real_robot.chain import DEFAULT_FIT, run_chain
+    from ..real_robot.chain import run_chain
 
     def say(msg: str) -> None:
         print(msg, file=sys.stderr)
 
     report = run_chain(args.train, args.val, args.mapping, args.arm, args.out,
-                       fit=args.fit or DEFAULT_FIT, figures=not args.no_figures, progress=say)
+                       fit=args.fit, figures=not args.no_figures, progress=say)
     if args.json:
         print(json.dumps(report.to_dict(), indent=2, default=str))
         return 0
     print(report.table())
     print(report.samples_line())
+    print(report.noise_line())
+    sel = report.selection
+    print(f"selection: the doctor fitted on {sel['fitted_on_groups']} of train's patterns and "
+          f"selected on the other {sel['selected_on_groups']} ({sel['selected_on_samples']} "
+          f"samples, grouped fold {sel['fold'] + 1} of {sel['folds']}); val only scores")
+    if report.patterns:
+        print(report.patterns_table())
     reg = report.registration
     print(f"registration (base -> measuring frame): translation "
           f"{[round(1e3 * v, 2) for v in reg['translation_m']]} mm, rotation "

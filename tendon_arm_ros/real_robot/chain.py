@@ -10,13 +10,17 @@ the pure function behind it::
 3. the arm fit (``calibration/arm_fit.py``, :class:`Calibrator`) fits the arm
    (stiffnesses, offsets, the series springs and the registration to the measuring
    frame) on ``train`` and is scored on ``val``;
-4. the mismatch doctor (:class:`Doctor`, public API) looks for the physics
-   the calibrated arm leaves out, fitting on ``train`` and judging every candidate on
-   the poses of ``val`` (appended as held-out samples).  It works in the arm's base
-   frame: the markers are mapped back through the fitted registration, and the
-   tensions it reads are the ones the calibrated model solves for (the robot has no
-   load cells);
-5. the exported arm file (effects plus the registration) is scored on ``val``.
+4. the noise floor of the markers is measured from ``train`` itself (the scatter of
+   the calibrated model's residual about a local quadratic along time within each
+   pattern, :func:`measure_noise_floor`) and given to the doctor for every gate;
+5. the mismatch doctor (:class:`Doctor`, public API) looks for the physics the
+   calibrated arm leaves out on ``train`` only: it fits on some of train's patterns and
+   selects on the others (grouped folds, a pattern = a group: :func:`selection_mask`);
+   it never sees ``val``.  It works in the arm's base frame: the markers are mapped back
+   through the fitted registration, and the tensions it reads are the ones the
+   calibrated model solves for (the robot has no load cells);
+6. only then is ``val`` read again: the exported arm file (effects plus the
+   registration) is scored on it, in total and per pattern family.
 
 Every score is the authors' measure (:func:`offset_free_rmse`): the Euclidean tip
 RMSE after removing the mean offset between measured and predicted tips over the
@@ -29,6 +33,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,8 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from ..calibration.arm_fit import Calibrator, unusable_samples, unused_summary
+from ..calibration.arm_fit import Calibrator, grouped_folds, unusable_samples, unused_summary
 from ..diagnosis.doctor import Doctor
+from ..diagnosis.doctor.noise import NoiseFloor, local_fit_noise_floor
 from ..model.arm_file import load_arm
 from ..model.displacement import DisplacementModel
 from ..model.factory import model_from_params
@@ -49,12 +55,44 @@ from ..recordings.third_party import load_mapping, read_third_party
 
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")
-ASSUMED_NOISE_FLOOR_M = 5e-4
+
+
+def default_fit(n_sections: int) -> str:
+    """The calibration's parameters for an arm of ``n_sections``: :data:`DEFAULT_FIT`
+    with the plane offsets of sections 2 … n (section 1's is the registration's turn
+    about the arm)."""
+    offsets = [f"plane_offset{i}" for i in range(2, int(n_sections) + 1)]
+    return ",".join(["registration", "stiffness", "pretension", "B", "radius", *offsets,
+                     "marker_offset"])
+ASSUMED_NOISE_FLOOR_M = 5e-4  # only when the recording cannot tell (too few windows)
+#: train's patterns are dealt into this many grouped folds; the doctor fits on all but
+#: one and selects on that one (``SELECTION_FOLD``)
+SELECTION_FOLDS = 3
+SELECTION_FOLD = 0
 # the doctor's candidates that make sense without load cells (bias and gain model the
-# sensor; backlash acts on the servo displacement, model/augmented.py)
-DISPLACEMENT_CANDIDATES = ("gravity", "friction", "stiffness", "nonconstant_curvature",
+# sensor; backlash is the tension-driven arms' play, servo_play the servos'), and the
+# effects of real servo-driven arms (issue 22): a play in the transmission, the servos' zeros and
+# drum radii, the actuation stream against the capture's clock, a pre-bent backbone.
+# Capstan friction is left out by default: behind the stiff tendons such arms have its
+# servo-side signature is a play (servo_play), and its stick-slip solve is the slowest
+# fit there is (v4: 288 s wall on the loaded host, held-out error unchanged, IC +6.4);
+# ask for it with doctor_options={"candidates": [..., "friction"]}.
+DISPLACEMENT_CANDIDATES = ("servo_play", "zero_offset", "spool_gain", "time_offset",
+                           "rest_curvature", "gravity", "stiffness", "nonconstant_curvature",
                            "torsion", "coupling", "axial_compliance", "routing_radius",
-                           "plane_offset", "tip_load", "backlash")
+                           "plane_offset", "tip_load")
+#: the gates on a real arm.  The doctor's defaults (an effect must lower the held-out
+#: error by 10 % and explain 30 % of it above the noise) are set for one concealed effect
+#: on a simulated arm; a real arm's residual is several effects at once, and those gates
+#: refused the hysteresis the v4 recordings show.  Every addition must still lower the
+#: error on train's held-out patterns by 3 %, explain 5 % of it above the measured floor
+#: and lower the information criterion by more than 10.
+REAL_ARM_RULES = {"min_gain": 0.03, "min_explained": 0.05}
+#: the search on a real arm: combinations of up to three effects, following the best
+#: first pick only (a wider beam doubled the v4 diagnosis for the same verdict), every
+#: candidate fitted on 400 of train's rows (effects with nine parameters, a zero offset
+#: per servo, need more rows than one with one parameter to clear the criterion)
+REAL_ARM_SEARCH = {"max_effects": 3, "beam_width": 1, "max_fit_samples": 400}
 
 
 @dataclass
@@ -67,11 +105,36 @@ class ChainReport:
     files: dict[str, str] = field(default_factory=dict)
     # per recording: rows read, rows the reader skipped, samples not used (named)
     samples: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # how the marker noise floor was measured, and its value (every gate uses it)
+    noise_floor: dict[str, Any] = field(default_factory=dict)
+    # what the doctor selected on (grouped folds of train) and what it never saw (val)
+    selection: dict[str, Any] = field(default_factory=dict)
+    # val's RMSE (mean offset removed) per pattern family, per model
+    patterns: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {"table": self.rows, "samples": self.samples, "calibration": self.calibration,
-                "diagnosis": self.diagnosis, "registration": self.registration,
-                "timing_s": self.timing_s, "files": self.files}
+                "noise_floor": self.noise_floor, "selection": self.selection,
+                "diagnosis": self.diagnosis, "patterns": self.patterns,
+                "registration": self.registration, "timing_s": self.timing_s,
+                "files": self.files}
+
+    def noise_line(self) -> str:
+        n = self.noise_floor
+        return (f"noise floor: {1e3 * n['floor_m']:.2f} mm (3-D) measured on {n['measured_on']}: "
+                f"{n['method']}")
+
+    def patterns_table(self) -> str:
+        """val's RMSE per pattern family, one column per model."""
+        if not self.patterns:
+            return ""
+        models = [r["model"] for r in self.rows]
+        lines = ["| val pattern family | samples | " + " | ".join(models) + " |",
+                 "|---|---|" + "---|" * len(models)]
+        for p in self.patterns:
+            lines.append(f"| {p['family']} | {p['samples']} | "
+                         + " | ".join(f"{p['rmse_mm'][m]:.2f}" for m in models) + " |")
+        return "\n".join(lines)
 
     def samples_line(self) -> str:
         """One line per recording: how many samples were read, skipped and not used."""
@@ -123,7 +186,10 @@ def chain_model(arm: ArmParams) -> ArmModel:
 def predict(arm: ArmParams, rec: Recording) -> np.ndarray:
     """Marker predictions (T, K, 3); NaN for a sample the model could not solve."""
     model = chain_model(arm)
-    pred = model.markers(rec.model_inputs(arm), rec.marker_stations)
+    if arm.effects:  # the augmented model: history and time effects read the times
+        pred = model.markers(rec.model_inputs(arm), rec.marker_stations, time=rec.time)
+    else:
+        pred = model.markers(rec.model_inputs(arm), rec.marker_stations)
     for row, _why in getattr(model, "unsolved_", []):
         pred[row] = np.nan  # the augmented model keeps its best iterate there
     return pred
@@ -195,6 +261,73 @@ def concatenate(first: Recording, second: Recording) -> tuple[Recording, np.ndar
     return rec, mask
 
 
+def measure_noise_floor(arm: ArmParams, rec: Recording) -> NoiseFloor | None:
+    """The marker noise floor of ``rec`` measured from the recording itself: the scatter
+    of ``arm``'s residual about a local quadratic along time within each pattern
+    (:func:`~..diagnosis.doctor.noise.local_fit_noise_floor`).  None when the recording
+    has too few runs of five samples of one pattern."""
+    pred = predict(arm, rec)
+    groups = rec.segment if rec.segment is not None else None
+    return local_fit_noise_floor(rec.markers - pred, groups)
+
+
+def selection_mask(rec: Recording, n_folds: int = SELECTION_FOLDS,
+                   fold: int = SELECTION_FOLD, seed: int = 0) -> np.ndarray:
+    """(T,) mask of the samples the doctor selects its model on: one of ``n_folds``
+    grouped folds of ``rec``'s pose groups (a pattern and its hold are one group,
+    ``recordings/third_party.py``), so no pattern is both fitted and scored."""
+    folds = grouped_folds(rec.pose_groups(), n_folds, seed)
+    if not folds:
+        raise RecordingError(f"{rec.source}: fewer than two pose groups; the doctor needs "
+                             "patterns to hold out (a group column in the mapping)")
+    return folds[fold % len(folds)]
+
+
+FAMILY_SUFFIX = re.compile(r"(_(dir|deg|angle|plane)?-?\d+(\.\d+)?)+$")
+FAMILY_PREFIX = re.compile(r"^(rep|run|trial)\d+_")
+
+
+def pattern_family(label: str) -> str:
+    """A pattern's family: its label without a repetition prefix (``rep1_``) or a
+    trailing direction or number (``_dir60``): ``rep1_all3_same_dir60`` ->
+    ``all3_same``."""
+    out = FAMILY_PREFIX.sub("", label)
+    return FAMILY_SUFFIX.sub("", out) or label
+
+
+def pattern_labels(rec: Recording) -> np.ndarray:
+    """(T,) the label of every sample's pattern (the mapping's group column), or its
+    pose-group number when the recording has no labels."""
+    groups = rec.segment if rec.segment is not None else rec.pose_groups()
+    text = rec.metadata.get("groups", "")
+    names = {}
+    for kv in str(text).split():
+        key, _, value = kv.partition("=")
+        if value:
+            names[int(key)] = value
+    return np.array([names.get(int(g), f"group{int(g)}") for g in groups])
+
+
+def per_family_rmse(rec: Recording, preds: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Per pattern family of ``rec``: samples and each model's tip RMSE (mm) with the
+    mean offset over the whole recording removed (the same shift as the total)."""
+    fam = np.array([pattern_family(str(lab)) for lab in pattern_labels(rec)])
+    errs = {}
+    for name, pred in preds.items():
+        d = (rec.markers - pred).reshape(rec.n_samples, -1, 3)
+        ok = np.all(np.isfinite(d), axis=2)
+        shift = np.mean(d[ok], axis=0) if ok.any() else np.zeros(3)
+        e2 = np.where(ok, np.sum((d - shift) ** 2, axis=2), np.nan)
+        errs[name] = e2
+    rows = []
+    for f in dict.fromkeys(fam):
+        sel = fam == f
+        rows.append({"family": str(f), "samples": int(sel.sum()),
+                     "rmse_mm": {name: float(1e3 * np.sqrt(np.nanmean(e2[sel])))
+                                 for name, e2 in errs.items()}})
+    return rows
+
+
 def _row(name: str, arm: ArmParams, val: Recording) -> dict[str, Any]:
     pred = predict(arm, val)
     missing = np.any(val.visible() & ~np.all(np.isfinite(pred), axis=2), axis=1)
@@ -205,7 +338,7 @@ def _row(name: str, arm: ArmParams, val: Recording) -> dict[str, Any]:
 
 def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[str],
               mapping_path: str | os.PathLike[str], arm_path: str | os.PathLike[str],
-              out_dir: str | os.PathLike[str], *, fit: str = DEFAULT_FIT,
+              out_dir: str | os.PathLike[str], *, fit: str | None = None,
               max_fit_samples: int = 1000, doctor_options: dict[str, Any] | None = None,
               figures: bool = True, progress=None) -> ChainReport:
     """Run the chain (module docstring); writes ``calibrated_arm.yaml``,
@@ -219,6 +352,8 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     recs = {"train": read_third_party(train_path, mapping),
             "val": read_third_party(val_path, mapping)}
     nominal = center_registration(load_arm(arm_path), recs["train"])
+    if fit is None or (fit == DEFAULT_FIT and nominal.n_sections != 3):
+        fit = default_fit(nominal.n_sections)  # the defaults follow the arm's sections
     # a sample the nominal model cannot use (a non-finite input, no solution of (D1)) is
     # set aside, named, and the chain goes on with the others
     for name, rec in recs.items():
@@ -282,17 +417,34 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
         "val_rms_registered_mm": report.rows[-1]["val_rms_registered_mm"]}
 
     t2 = time.perf_counter()
+    # the noise floor, from train itself (the calibrated model's residual is smooth along
+    # a pattern's motion; what scatters about a local quadratic is the capture's noise)
+    noise = measure_noise_floor(calibrated, train)
+    if noise is not None:
+        floor = noise.floor_m
+        report.noise_floor = {**noise.to_dict(), "measured_on": "train",
+                              "model": "the calibrated arm"}
+    else:
+        floor = ASSUMED_NOISE_FLOOR_M
+        report.noise_floor = {"floor_m": floor, "method": "assumed (train has too few runs "
+                              "of five samples of one pattern to measure it)",
+                              "measured_on": "nothing", "windows": 0}
+    say(report.noise_line())
     base_arm, train_b = in_base_frame(calibrated, train)
-    _, val_b = in_base_frame(calibrated, val)
-    both, heldout = concatenate(with_model_tensions(base_arm, train_b),
-                                with_model_tensions(base_arm, val_b))
-    # Samples of these recordings are never repeated at a hold, so the noise cannot be
-    # measured (the doctor's fallback would read the motion between neighbouring samples
-    # as noise); the floor is stated instead: a motion-capture marker, 0.5 mm 3-D.
-    options = {"candidates": list(DISPLACEMENT_CANDIDATES), "max_effects": 2,
-               "settle": False, "noise_floor_m": ASSUMED_NOISE_FLOOR_M,
+    # the doctor sees train only: it fits on some of its patterns and selects on the
+    # others; val is read again only to score the model it chose
+    select_on = selection_mask(train_b)
+    report.selection = {
+        "recording": "train", "folds": SELECTION_FOLDS, "fold": SELECTION_FOLD,
+        "selected_on_groups": int(np.unique(train_b.pose_groups()[select_on]).size),
+        "selected_on_samples": int(select_on.sum()),
+        "fitted_on_groups": int(np.unique(train_b.pose_groups()[~select_on]).size),
+        "val_seen_by_doctor": False}
+    options = {"candidates": list(DISPLACEMENT_CANDIDATES), "settle": False,
+               "noise_floor_m": floor, **REAL_ARM_SEARCH, **REAL_ARM_RULES,
                **(doctor_options or {})}
-    doctor = Doctor(**options).fit(both, base_arm, heldout=heldout)
+    doctor = Doctor(**options).fit(with_model_tensions(base_arm, train_b), base_arm,
+                                   heldout=select_on)
     report.timing_s["diagnose"] = time.perf_counter() - t2
     diag = doctor.diagnosis_
     effects = dict(doctor.final_effects_)
@@ -303,6 +455,12 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     report.rows.append(_row("after the doctor", diagnosed, val))
     say(f"doctor: verdict {diag.verdict}, val {report.rows[-1]['val_rmse_offset_free_mm']:.2f}"
         f" mm ({report.timing_s['diagnose']:.1f} s)")
+    report.patterns = per_family_rmse(val, {
+        r["model"]: predict(a, val) for r, a in zip(report.rows, (nominal, calibrated,
+                                                                  diagnosed), strict=True)})
+    val_noise = measure_noise_floor(calibrated, val)
+    if val_noise is not None:  # a check only, after the doctor
+        report.noise_floor["val_check_m"] = val_noise.floor_m
     report.diagnosis = {**diag.to_dict(), "file": str(diag_path)}
     report.timing_s["total"] = time.perf_counter() - t0
     for s in report.samples.values():

@@ -9,6 +9,8 @@ tension path.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -87,3 +89,76 @@ def reversal_dead_band(rec: Recording, arm: ArmParams) -> float:
     if arm.displacement_driven:
         return 0.0
     return REVERSAL_DEAD_BAND_SIGMAS * estimate_tension_noise(rec.model_inputs(arm))
+
+
+#: the median of a chi-square variable with two degrees of freedom (a 5-point quadratic
+#: fit leaves 5 - 3 = 2 for the noise)
+CHI2_2_MEDIAN = 2.0 * math.log(2.0)
+
+
+@dataclass(frozen=True)
+class NoiseFloor:
+    """A noise floor measured from a recording, and how."""
+
+    floor_m: float  # 3-D RMS of the marker noise
+    method: str  # in words
+    windows: int  # how many windows the estimate is the median over
+    per_axis_m: tuple[float, ...]  # the noise's standard deviation per coordinate
+    second_differences_m: float | None  # the same from second differences (a check)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"floor_m": self.floor_m, "method": self.method, "windows": self.windows,
+                "per_axis_m": list(self.per_axis_m),
+                "second_differences_m": self.second_differences_m}
+
+
+def local_fit_noise_floor(residual: np.ndarray, groups: np.ndarray | None = None,
+                          window: int = 5, min_windows: int = 30) -> NoiseFloor | None:
+    """The marker noise of a recording without holds, from the scatter of a model's
+    residual about a local smooth fit along time.
+
+    ``residual`` (T, K, 3) or (T, 3): measured minus predicted markers in time order
+    (any model whose error changes smoothly along a motion: the calibrated one);
+    ``groups`` (T,): the pattern of every sample (a window never spans two patterns:
+    between them the arm may jump).  In every ``window`` consecutive samples of one
+    pattern a quadratic in the sample index is fitted to each coordinate; its residual
+    sum of squares is ``sigma^2`` times a chi-square variable with ``window - 3`` degrees
+    of freedom, so the median over windows, divided by that distribution's median, is a
+    robust ``sigma^2`` (a window over a corner of the motion is an outlier the median
+    ignores).  Returned as the 3-D RMS ``sigma sqrt(3)`` (per coordinate summed over the
+    axes), with the second-difference estimate beside it.  None with fewer than
+    ``min_windows`` windows."""
+    r = np.asarray(residual, dtype=float)
+    if r.ndim == 2:
+        r = r[:, None, :]
+    n = r.shape[0]
+    if window != 5:
+        raise ValueError("window: only 5 samples are implemented")
+    g = np.zeros(n, dtype=int) if groups is None else np.asarray(groups)
+    if n < window:
+        return None
+    starts = np.arange(n - window + 1)
+    same = np.all(g[starts[:, None] + np.arange(window)] == g[starts, None], axis=1)
+    x = np.arange(window, dtype=float) - (window - 1) / 2.0
+    A = np.vander(x, 3)
+    # the residual-forming matrix of the quadratic fit: I - A (A^T A)^-1 A^T
+    M = np.eye(window) - A @ np.linalg.solve(A.T @ A, A.T)
+    win = r[starts[same, None] + np.arange(window)]  # (W, window, K, 3)
+    ssr = np.einsum("ij,wjka->wika", M, win)
+    ssr = np.sum(ssr ** 2, axis=1)  # (W, K, 3)
+    ok = np.all(np.isfinite(ssr), axis=-1)
+    if ok.sum() < min_windows:
+        return None
+    per_axis = np.sqrt(np.median(ssr[ok], axis=0) / CHI2_2_MEDIAN)  # (3,)
+    floor = float(np.sqrt(np.sum(per_axis ** 2)))
+    d2 = r[:-2] - 2.0 * r[1:-1] + r[2:]
+    in_one = (g[:-2] == g[1:-1]) & (g[1:-1] == g[2:])
+    d2 = d2[in_one][np.all(np.isfinite(d2[in_one]), axis=-1)]
+    second = None
+    if d2.shape[0] >= min_windows:
+        s = MAD_TO_SIGMA * np.median(np.abs(d2), axis=0) / math.sqrt(6.0)
+        second = float(np.sqrt(np.sum(s ** 2)))
+    method = (f"scatter of the residual about a quadratic fitted along time to every "
+              f"{window} consecutive samples of one pattern ({int(ok.sum())} windows; median "
+              f"of the residual sum of squares over its chi-square(2) median)")
+    return NoiseFloor(floor, method, int(ok.sum()), tuple(float(v) for v in per_axis), second)
