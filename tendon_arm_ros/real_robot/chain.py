@@ -69,18 +69,22 @@ ASSUMED_NOISE_FLOOR_M = 5e-4  # only when the recording cannot tell (too few win
 #: one and selects on that one (``SELECTION_FOLD``)
 SELECTION_FOLDS = 3
 SELECTION_FOLD = 0
-# the doctor's candidates that make sense without load cells (bias and gain model the
-# sensor; backlash is the tension-driven arms' play, servo_play the servos'), and the
-# effects of real servo-driven arms (issue 22): a play in the transmission, the servos' zeros and
-# drum radii, the actuation stream against the capture's clock, a pre-bent backbone.
-# Capstan friction is left out by default: behind the stiff tendons such arms have its
-# servo-side signature is a play (servo_play), and its stick-slip solve is the slowest
-# fit there is (v4: 288 s wall on the loaded host, held-out error unchanged, IC +6.4);
-# ask for it with doctor_options={"candidates": [..., "friction"]}.
+# The doctor's default candidates on a servo-driven arm without load cells (bias and
+# gain model the sensor; backlash is the tension-driven arms' play, servo_play the
+# servos'): the effects of real servo-driven arms (issue 22: a play in the
+# transmission, the servos' zeros and drum radii, the actuation stream against the
+# capture's clock, a pre-bent backbone), the arm's weight in any direction and B.
+# The mechanical effects that need no load cell (taper, torsion, coupling, axial
+# compliance, routing radius, plane offset, tip load; capstan friction) are not tried by
+# default: on a calibrated servo-driven arm calibration has absorbed what they explain
+# (v4: each changed the held-out error by less than 1 %, docs/real_data.md), and with
+# them the search costs minutes of CPU (v4 with all fifteen on 400 rows: over 4 min of
+# CPU, not finished after 30 min wall on the loaded host; friction alone 288 s wall);
+# ask for them with doctor_options={"candidates": [...]} (EXTRA_CANDIDATES).
 DISPLACEMENT_CANDIDATES = ("servo_play", "zero_offset", "spool_gain", "time_offset",
-                           "rest_curvature", "gravity", "stiffness", "nonconstant_curvature",
-                           "torsion", "coupling", "axial_compliance", "routing_radius",
-                           "plane_offset", "tip_load")
+                           "rest_curvature", "gravity", "stiffness")
+EXTRA_CANDIDATES = ("nonconstant_curvature", "torsion", "coupling", "axial_compliance",
+                    "routing_radius", "plane_offset", "tip_load", "friction")
 #: the gates on a real arm.  The doctor's defaults (an effect must lower the held-out
 #: error by 10 % and explain 30 % of it above the noise) are set for one concealed effect
 #: on a simulated arm; a real arm's residual is several effects at once, and those gates
@@ -89,10 +93,9 @@ DISPLACEMENT_CANDIDATES = ("servo_play", "zero_offset", "spool_gain", "time_offs
 #: and lower the information criterion by more than 10.
 REAL_ARM_RULES = {"min_gain": 0.03, "min_explained": 0.05}
 #: the search on a real arm: combinations of up to three effects, following the best
-#: first pick only (a wider beam doubled the v4 diagnosis for the same verdict), every
-#: candidate fitted on 400 of train's rows (effects with nine parameters, a zero offset
-#: per servo, need more rows than one with one parameter to clear the criterion)
-REAL_ARM_SEARCH = {"max_effects": 3, "beam_width": 1, "max_fit_samples": 400}
+#: first pick only (a beam of three took the v4 diagnosis to 1083 s wall for the same
+#: verdict), every candidate fitted on the doctor's 200 training rows
+REAL_ARM_SEARCH = {"max_effects": 3, "beam_width": 1}
 
 
 @dataclass
@@ -442,7 +445,7 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
         "val_seen_by_doctor": False}
     options = {"candidates": list(DISPLACEMENT_CANDIDATES), "settle": False,
                "noise_floor_m": floor, **REAL_ARM_SEARCH, **REAL_ARM_RULES,
-               **(doctor_options or {})}
+               "progress": progress, **(doctor_options or {})}
     doctor = Doctor(**options).fit(with_model_tensions(base_arm, train_b), base_arm,
                                    heldout=select_on)
     report.timing_s["diagnose"] = time.perf_counter() - t2
