@@ -195,19 +195,25 @@ def _slice_csv(src: Path, dst: Path, step: int) -> Path:
 
 def test_the_whole_chain_on_a_slice(data_dir, tmp_path):
     """real-chain end to end on every 4th row of both files (a scratch copy, not
-    committed): calibrated beats nominal on val, the doctor runs with one tip marker and
-    val's poses held out, and every file of the report is written."""
+    committed): calibrated beats nominal on val, the doctor runs with one tip marker,
+    selecting on a grouped fold of train (never val), and every file of the report is
+    written."""
     from tendon_arm_ros.real_robot.chain import run_chain
 
     train = _slice_csv(data_dir / f"{PREFIX}train.csv", tmp_path / "train.csv", 4)
     val = _slice_csv(data_dir / f"{PREFIX}val.csv", tmp_path / "val.csv", 4)
     report = run_chain(train, val, MAPPING, ARM, tmp_path / "out", max_fit_samples=200,
-                       doctor_options={"candidates": ["backlash", "stiffness"]})
+                       doctor_options={"candidates": ["servo_play", "stiffness"]})
     rows = {r["model"]: r["val_rmse_offset_free_mm"] for r in report.rows}
     assert rows["after calibration"] < 0.8 * rows["nominal arm file"]
     assert rows["after the doctor"] <= rows["after calibration"] + 0.3
     assert report.diagnosis["verdict"] is not None and report.diagnosis["statement"]
-    assert {f["effect"] for f in report.diagnosis["findings"]} >= {"backlash", "stiffness"}
+    singles = {f["effect"] for f in report.diagnosis["findings"] if isinstance(f["effect"], str)}
+    assert singles >= {"servo_play", "stiffness"}
+    assert report.selection["val_seen_by_doctor"] is False
+    # measured, not assumed (on every 4th row a window of five spans twenty samples of
+    # the motion, so the floor reads high: 1.5 mm here, 0.27 mm on every row)
+    assert report.noise_floor["measured_on"] == "train" and report.noise_floor["method"]
     for path in report.files.values():
         assert Path(path).is_file()
     again = load_arm(report.files["diagnosed_arm"])
