@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+from pathlib import Path
 
 SELECTIONS = ("conditional", "shortlist")  # the doctor's search strategies by name
 
@@ -44,7 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("prove", help="diagnose recordings with a concealed effect, blind, and "
                                      "score the doctor")
-    p.add_argument("--trials", type=int, default=160, help="number of trials (default 160)")
+    p.add_argument("--trials", type=int, default=None,
+                   help="number of trials (default 160; with --real 90)")
     p.add_argument("--selection", choices=SELECTIONS, default="conditional",
                    help="the doctor's selection rule (shortlist: the older one, a baseline)")
     p.add_argument("--seed", type=int, default=0)
@@ -58,6 +61,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", choices=("auto", "physics", "augmented"), default="auto",
                    help="generator of the truth (auto: the physics simulator when installed)")
     p.add_argument("--quiet", action="store_true", help="no per-trial progress on stderr")
+    real = p.add_argument_group(
+        "on a real robot's recording (--real; docs/real_data.md, 'Proof on the real "
+        "recordings'): the arm (--arm, default the FTDCR v4's) is calibrated on the "
+        "recording once, and each trial conceals a known effect in a random subset of its "
+        "patterns, with the robot's own residual underneath")
+    real.add_argument("--real", action="store_true",
+                      help="prove on a real recording instead of simulated ones")
+    real.add_argument("--recording", type=Path, default=None, metavar="THEIR.csv",
+                      help="the robot's recording (default: the shared FTDCR v4 train file)")
+    real.add_argument("--mapping", type=Path, default=None, metavar="MAP.yaml",
+                      help="its column mapping (default: config/robots/opencr_v4_mapping.yaml)")
+    real.add_argument("--calibrated", type=Path, default=None, metavar="ARM.yaml",
+                      help="a calibrated arm file to use as the reference (with its "
+                           "registration, e.g. real-chain's calibrated_arm.yaml) instead of "
+                           "calibrating")
+    real.add_argument("--cache", type=Path, default=None, metavar="DIR",
+                      help="keep the calibration in DIR for the next run with the same files")
+    real.add_argument("--out", type=Path, default=None, metavar="DIR",
+                      help="write prove_real.json and prove_real.md there")
+    real.add_argument("--patterns", type=int, default=None,
+                      help="patterns drawn per trial (default 12)")
+    real.add_argument("--fit-samples", type=int, default=None,
+                      help="training rows the doctor fits each candidate on (default 150)")
     p.set_defaults(func=run_prove)
 
 
@@ -126,10 +152,45 @@ def run_diagnose(args: argparse.Namespace) -> int:
 def run_prove(args: argparse.Namespace) -> int:
     from ..diagnosis.prove import prove, report_json
 
+    if args.real:
+        args.trials = 90 if args.trials is None else args.trials
+    elif args.trials is None:
+        args.trials = 160
     if args.trials < 1:
         raise ValueError("--trials must be >= 1")
+    if args.real:
+        return run_prove_real(args)
     report = prove(args.trials, args.seed, jobs=args.jobs, backend=args.backend,
                    scheduler=args.scheduler, nominal_path=args.arm, source=args.source,
                    progress=_progress(args.quiet or args.json), search=_search(args.selection))
     print(report_json(report) if args.json else report.text())
+    return 0
+
+
+def run_prove_real(args: argparse.Namespace) -> int:
+    """``prove --real``: concealed effects in a real recording (real_robot/prove.py)."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # thousands of 9 x 9 problems: threads only contend
+    from ..real_robot import prove as real
+
+    repo = Path(__file__).resolve().parents[2]
+    recording = args.recording or (repo.parent / "shared" / "data" / "real" / "opencr_mujoco_v4"
+                                   / "tdcr_sysid_20260511-183002_train.csv")
+    mapping = args.mapping or repo / "config" / "robots" / "opencr_v4_mapping.yaml"
+    arm = Path(args.arm) if args.arm else repo / "config" / "robots" / "opencr_v4.yaml"
+    for what, path in (("recording", recording), ("mapping", mapping), ("arm", arm)):
+        if not Path(path).exists():
+            raise ValueError(f"prove --real: the {what} {path} does not exist (--{what})")
+    options = {k: v for k, v in (("patterns", args.patterns),
+                                 ("fit_samples", args.fit_samples)) if v is not None}
+    report = real.prove_real(recording, mapping, arm, args.trials, args.seed,
+                             jobs=args.jobs or 1, calibrated_path=args.calibrated,
+                             cache_dir=args.cache, progress=_progress(args.quiet or args.json),
+                             **options)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "prove_real.json").write_text(json.dumps(report.to_dict(), indent=2,
+                                                             default=float))
+        (args.out / "prove_real.md").write_text(report.markdown() + "\n")
+    print(json.dumps(report.to_dict(), indent=2, default=float) if args.json else report.text())
     return 0

@@ -1,0 +1,99 @@
+"""``tendon-arm prove --real`` on a slice: effects concealed in the FTDCR v4 recording
+(read from ../shared/data/real, not copied), diagnosed blind against its calibrated arm.
+
+The slice is a few trials with effects far above the robot's own residual and a null,
+so a doctor that stops naming what is there (or starts naming what is not) fails it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tendon_arm_ros.model.factory import model_from_params
+from tendon_arm_ros.real_robot import prove as real
+
+REPO = Path(__file__).resolve().parents[1]
+ARM = REPO / "config" / "robots" / "opencr_v4.yaml"
+MAPPING = REPO / "config" / "robots" / "opencr_v4_mapping.yaml"
+TRAIN = "tdcr_sysid_20260511-183002_train.csv"
+# the doctor's candidates in this slice: a few of the prover's, still more than one per
+# trial (it is never told which one is concealed)
+CANDIDATES = ("tendon_swap", "time_offset", "marker_offset", "capture_frame", "capture_scale")
+
+
+@pytest.fixture(scope="module")
+def ref(shared_data, tmp_path_factory) -> real.Reference:
+    # a light calibration (fewer samples and steps than the prover's) keeps the slice short
+    path = shared_data / "real" / "opencr_mujoco_v4" / TRAIN
+    return real.reference(path, MAPPING, ARM, cache_dir=tmp_path_factory.mktemp("cal"),
+                          max_fit_samples=300, max_nfev=15)
+
+
+def test_the_noise_floor_is_measured_on_the_recording(ref):
+    # the robot's own residual is an order of magnitude above its noise
+    assert 1e-4 < ref.noise_floor_m < 6e-4
+    assert ref.own_rms_m > 5 * ref.noise_floor_m
+    assert "measured" in ref.noise_method
+
+
+def test_concealment_moves_the_recording_as_the_effect_says(ref):
+    rng = np.random.default_rng(3)
+    sub, held = real._subset(ref.recording, rng, 6)
+    assert held.any() and not held.all()
+    groups = sub.pose_groups()
+    assert not set(groups[held]) & set(groups[~held])  # no pattern in both
+    # an input-side effect: its own model maps the concealed inputs back
+    rec, truth, size = real.conceal(ref.arm, sub, "zero_offset", np.random.default_rng(4))
+    from tendon_arm_ros.model.effects import terms_of
+
+    terms = terms_of(truth.block, ref.arm.n_sections)
+    back = terms.transmit(rec.displacements, displacement=True)
+    assert np.allclose(back, sub.displacements, atol=1e-12)
+    assert np.array_equal(rec.markers, sub.markers, equal_nan=True) and size > 0
+    # a physical effect: the model's difference is added to the measured markers
+    rec, truth, size = real.conceal(ref.arm, sub, "tip_load", np.random.default_rng(5))
+    assert np.array_equal(rec.displacements, sub.displacements) and size > 0
+    base = model_from_params(ref.arm).markers(sub.displacements, sub.marker_stations)
+    from tendon_arm_ros.model.augmented import AugmentedModel
+
+    moved = AugmentedModel(ref.arm, truth.block).markers(sub.displacements, sub.marker_stations)
+    assert np.allclose(rec.markers - sub.markers, moved - base, atol=1e-12)
+
+
+def test_a_slice_of_the_real_prover_names_what_was_concealed(ref):
+    specs = [real.RealTrialSpec(0, 11, "tendon_swap", 8),
+             real.RealTrialSpec(1, 12, "capture_frame", 8),
+             real.RealTrialSpec(2, 13, None, 8)]
+    # sizes well above the robot's residual: drawn until the effect is large
+    report = real.prove_real(None, None, None, specs=_large(ref, specs), ref=ref,
+                             candidates=CANDIDATES, fit_samples=60)
+    s = report.summary()
+    by = {r.truth: r for r in report.results}
+    assert not s["errors"]
+    assert by["none"].verdict == "none"
+    for name in ("tendon_swap", "capture_frame"):
+        r = by[name]
+        assert r.verdict == name, (name, r.verdict, r.reason)
+        assert r.final_heldout_m < r.baseline_heldout_m
+    assert all(by["capture_frame"].recovered.values()), by["capture_frame"].checks
+    assert math.isfinite(s["top1"]) and "| capture_frame |" in report.markdown()
+
+
+def _large(ref: real.Reference, specs: list[real.RealTrialSpec]) -> list[real.RealTrialSpec]:
+    """The specs with seeds whose concealed effect moves the markers by at least twice
+    the robot's own residual (a slice must not depend on a draw near the threshold)."""
+    out = []
+    for s in specs:
+        seed = s.seed
+        while s.effect is not None:
+            rng = np.random.default_rng(seed)
+            sub, _ = real._subset(ref.recording, rng, s.patterns)
+            _, _, size = real.conceal(ref.arm, sub, s.effect, rng)
+            if size > 2 * ref.own_rms_m:
+                break
+            seed += 1000
+        out.append(real.RealTrialSpec(s.index, seed, s.effect, s.patterns))
+    return out
