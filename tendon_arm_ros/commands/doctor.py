@@ -80,10 +80,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="keep the calibration in DIR for the next run with the same files")
     real.add_argument("--out", type=Path, default=None, metavar="DIR",
                       help="write prove_real.json and prove_real.md there")
+    real.add_argument("--candidates", default=None,
+                      help="comma-separated effects the doctor tries in every trial (default: "
+                           "the nine the prover conceals)")
     real.add_argument("--patterns", type=int, default=None,
                       help="patterns drawn per trial (default 12)")
     real.add_argument("--fit-samples", type=int, default=None,
-                      help="training rows the doctor fits each candidate on (default 150)")
+                      help="training rows the doctor fits each candidate on (default 100)")
     p.set_defaults(func=run_prove)
 
 
@@ -183,6 +186,11 @@ def run_prove_real(args: argparse.Namespace) -> int:
             raise ValueError(f"prove --real: the {what} {path} does not exist (--{what})")
     options = {k: v for k, v in (("patterns", args.patterns),
                                  ("fit_samples", args.fit_samples)) if v is not None}
+    if args.candidates:
+        options["candidates"] = [c.strip() for c in args.candidates.split(",") if c.strip()]
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        options["log_path"] = args.out / "prove_real_trials.jsonl"
     report = real.prove_real(recording, mapping, arm, args.trials, args.seed,
                              jobs=args.jobs or 1, calibrated_path=args.calibrated,
                              cache_dir=args.cache, progress=_progress(args.quiet or args.json),

@@ -69,7 +69,8 @@ DEFAULT_CANDIDATES = REAL_EFFECTS
 NULL_SHARE = 0.2
 PATTERNS_PER_TRIAL = 12
 HELDOUT_SHARE = 0.35
-FIT_SAMPLES = 150  # training rows the doctor fits each candidate on
+FIT_SAMPLES = 100  # training rows the doctor fits each candidate on
+MAX_STARTS = 3  # of a load's starting points (gravity: the residual's direction, hanging, upright)
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")
 
@@ -298,7 +299,7 @@ def run_real_trial(spec: RealTrialSpec, ref: Reference, candidates: Sequence[str
     try:
         doc = Doctor(list(candidates), settle=False, noise_floor_m=ref.noise_floor_m,
                      max_effects=max_effects, max_fit_samples=fit_samples,
-                     seed=spec.seed % 1000).fit(rec, arm, heldout=held)
+                     max_starts=MAX_STARTS, seed=spec.seed % 1000).fit(rec, arm, heldout=held)
     except Exception as exc:  # a crash is a failed trial, reported, not a failed run
         res.error = f"{type(exc).__name__}: {exc}"
         res.seconds = time.perf_counter() - t0
@@ -481,9 +482,10 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
                effects: Sequence[str] = REAL_EFFECTS, null_share: float = NULL_SHARE,
                patterns: int = PATTERNS_PER_TRIAL, fit_samples: int = FIT_SAMPLES,
                max_effects: int = 1, specs: Sequence[RealTrialSpec] | None = None,
-               ref: Reference | None = None,
+               ref: Reference | None = None, log_path: str | Path | None = None,
                progress: Callable[[str], None] | None = None) -> RealProofReport:
-    """Calibrate once (:func:`reference`), then run the trials (joblib, ``jobs``)."""
+    """Calibrate once (:func:`reference`), then run the trials (joblib, ``jobs``);
+    ``log_path``: every trial's result appended there as one JSON line when it ends."""
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     if ref is None:
@@ -500,8 +502,13 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
         gen = joblib.Parallel(n_jobs=jobs, return_as="generator")(
             joblib.delayed(run_real_trial)(s, ref, tuple(candidates), fit_samples, max_effects)
             for s in specs)
+    if log_path is not None:
+        Path(log_path).write_text("")
     for r in gen:
         results.append(r)
+        if log_path is not None:
+            with Path(log_path).open("a") as log:
+                log.write(json.dumps(asdict(r), default=float) + "\n")
         say(f"trial {r.index}: {r.truth} ({1e3 * r.size_m:.2f} mm) -> {r.verdict or r.error} "
             f"({'ok' if r.correct else 'WRONG'}; {r.seconds:.1f} s)")
     results.sort(key=lambda r: r.index)
@@ -513,5 +520,6 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
     settings = {"trials": len(specs), "seed": seed, "candidates": list(candidates),
                 "effects": list(effects), "null_share": null_share, "patterns": patterns,
                 "heldout_share": HELDOUT_SHARE, "fit_samples": fit_samples,
+                "max_starts": MAX_STARTS,
                 "max_effects": max_effects}
     return RealProofReport(results, time.perf_counter() - t0, jobs, info, settings)

@@ -104,7 +104,9 @@ class SearchContext:
         """Starting values of ``name`` alone (None: its null values); a load starts
         along ``world_offset``, the arm file's residual's by default."""
         offset = self.baseline_offset if world_offset is None else world_offset
-        return start_values(name, self.problem.arm, self.problem.null_values(name), offset)
+        starts = start_values(name, self.problem.arm, self.problem.null_values(name), offset)
+        limit = self.settings.max_starts
+        return starts[:limit] if starts is not None and limit is not None else starts
 
     def start_beside(self, name: str, current: Fit) -> np.ndarray:
         """Starting values of ``name`` added to ``current`` (a load along the current

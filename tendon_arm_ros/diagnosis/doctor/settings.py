@@ -55,6 +55,10 @@ class DoctorSettings:
     beam_width: int = 3  # first picks the conditional search follows
     explain_factor: float = 1.5  # final held-out above this x the floor: not all explained
     concentrated_factor: float = 2.0  # the same for the worst held-out groups
+    # at most this many of an effect's starting points (Effect.starts, in its order: a
+    # gravity fit starts along the residual's direction, then hanging, upright, lying);
+    # None: all.  Each start of a load is a whole fit: a budget for slow recordings
+    max_starts: int | None = None
 
     def __post_init__(self) -> None:
         names = tuple(self.candidates if self.candidates is not None else EFFECT_NAMES)
@@ -69,6 +73,8 @@ class DoctorSettings:
                              f"{self.arm_tolerance!r}")
         if not 0.0 < self.holdout_fraction < 1.0:
             raise ValueError(f"holdout_fraction must be in (0, 1), got {self.holdout_fraction!r}")
+        if self.max_starts is not None and self.max_starts < 1:
+            raise ValueError(f"max_starts must be at least 1, got {self.max_starts!r}")
         for name in ("max_effects", "second_candidates", "beam_width"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)!r}")
