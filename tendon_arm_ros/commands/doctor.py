@@ -86,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     real.add_argument("--patterns", type=int, default=None,
                       help="patterns drawn per trial (default 12)")
     real.add_argument("--fit-samples", type=int, default=None,
-                      help="training rows the doctor fits each candidate on (default 100)")
+                      help="training rows the doctor fits each candidate on (default 80)")
     p.set_defaults(func=run_prove)
 
 

@@ -69,8 +69,8 @@ DEFAULT_CANDIDATES = REAL_EFFECTS
 NULL_SHARE = 0.2
 PATTERNS_PER_TRIAL = 12
 HELDOUT_SHARE = 0.35
-FIT_SAMPLES = 100  # training rows the doctor fits each candidate on
-MAX_STARTS = 3  # of a load's starting points (gravity: the residual's direction, hanging, upright)
+FIT_SAMPLES = 80  # training rows the doctor fits each candidate on
+MAX_STARTS = 2  # of a load's starting points (gravity: the residual's direction, then hanging)
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")
 
@@ -87,6 +87,10 @@ class Reference:
     own_rms_m: float  # the calibrated model's RMS on the whole recording
     calibrated_path: str
     seconds: float
+    #: per effect, the values the doctor fits to the unconcealed recording (the robot's
+    #: own share of each parameter, which a concealed value adds to); see :func:`own_values`
+    own: dict[str, dict[str, float]] = field(default_factory=dict)
+    own_verdict: str = ""
 
 
 def measured_noise_floor(arm: ArmParams, rec: Recording) -> tuple[float, str]:
@@ -111,6 +115,48 @@ def measured_noise_floor(arm: ArmParams, rec: Recording) -> tuple[float, str]:
     return float(sigma * math.sqrt(3.0)), how
 
 
+#: effects whose parameters compose additively (to first order) with the robot's own
+#: values; a spool gain composes as a product; gravity's density and direction do not
+#: compose into one gravity (two fields), so its truth is the concealed value alone
+ADDITIVE = ("zero_offset", "time_offset", "marker_offset", "capture_frame", "capture_scale")
+OWN_FIT_SAMPLES = 150
+
+
+def own_values(arm: ArmParams, rec: Recording, noise_floor: float,
+               candidates: Sequence[str], seed: int = 0) -> tuple[dict[str, dict[str, float]],
+                                                                  str]:
+    """What every candidate fits on the *unconcealed* recording (the doctor's own fits,
+    on ``OWN_FIT_SAMPLES`` training rows of its grouped split), and the doctor's verdict
+    there: a real robot has some zero offset, some registration error, some delay of its
+    own, so the doctor's estimate on a concealed recording is the concealed value plus
+    the robot's own.  Gravity is left out (two gravity fields do not add up to one), and so
+    is a tip load (the loads are the slowest fits; its truth is the concealed value)."""
+    from ..diagnosis.doctor import Doctor
+
+    names = [c for c in candidates if c in ADDITIVE or c == "spool_gain"]
+    if not names:
+        return {}, ""
+    doc = Doctor(names, settle=False, noise_floor_m=noise_floor, max_effects=1,
+                 max_fit_samples=OWN_FIT_SAMPLES, max_starts=MAX_STARTS, seed=seed,
+                 holdout_fraction=HELDOUT_SHARE).fit(rec, arm)
+    d = doc.diagnosis_.to_dict()
+    own = {f["effect"]: {k: float(v) for k, v in f["parameters"].items()}
+           for f in d["findings"] if isinstance(f["effect"], str)}
+    verdict = d["verdict"] if isinstance(d["verdict"], str) else "+".join(d["verdict"])
+    return own, verdict
+
+
+def with_own(name: str, truth: dict[str, float], own: dict[str, dict[str, float]]
+             ) -> dict[str, float]:
+    """The true values of the concealed effect ``name`` on top of the robot's own."""
+    mine = own.get(name, {})
+    if name == "spool_gain":
+        return {k: v * mine.get(k, 1.0) for k, v in truth.items()}
+    if name in ADDITIVE:
+        return {k: v + mine.get(k, 0.0) for k, v in truth.items()}
+    return dict(truth)
+
+
 def _digest(*paths: Path, extra: str = "") -> str:
     h = hashlib.sha256(extra.encode())
     for p in paths:
@@ -121,6 +167,7 @@ def _digest(*paths: Path, extra: str = "") -> str:
 def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: str | Path,
               *, calibrated_path: str | Path | None = None, cache_dir: str | Path | None = None,
               fit: str = DEFAULT_FIT, max_fit_samples: int = 1000, max_nfev: int = 60,
+              own_candidates: Sequence[str] = (),
               progress: Callable[[str], None] | None = None) -> Reference:
     """Calibrate the arm on the recording as ``real-chain`` does (every pose group keeps
     its share of at most ``max_fit_samples`` samples), or load ``calibrated_path``, or
@@ -164,9 +211,14 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
     pred = model_from_params(arm).markers(rec_b.displacements, rec_b.marker_stations)
     own = float(np.sqrt(np.nanmean(np.sum((rec_b.markers - pred) ** 2, axis=2))))
     say(f"reference: residual {1e3 * own:.2f} mm RMS, noise floor {1e3 * floor:.3f} mm ({how})")
+    t1 = time.perf_counter()
+    values, verdict = own_values(arm, rec_b, floor, own_candidates)
+    if own_candidates:
+        say(f"reference: the doctor on the unconcealed recording: {verdict or 'none'} "
+            f"({time.perf_counter() - t1:.1f} s)")
     return Reference(arm, rec_b, floor, how, own,
                      str(calibrated_path) if calibrated_path is not None else "",
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, values, verdict)
 
 
 # --------------------------------------------------------------------------- trials
@@ -258,8 +310,11 @@ class RealTrialResult:
     baseline_heldout_m: float = math.nan
     final_heldout_m: float = math.nan
     status: str = ""
+    #: true value (concealed on top of the robot's own) inside the 95 % interval
     recovered: dict[str, bool] = field(default_factory=dict)
-    #: per recovered parameter: [truth, estimate, interval low, interval high]
+    recovered_concealed_only: dict[str, bool] = field(default_factory=dict)
+    #: per recovered parameter: [concealed, concealed + the robot's own, estimate,
+    #: interval low, interval high]
     checks: dict[str, list[float]] = field(default_factory=dict)
     block: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
@@ -317,10 +372,13 @@ def run_real_trial(spec: RealTrialSpec, ref: Reference, candidates: Sequence[str
         res.reason = str(own_finding.get("reason", ""))
     if res.correct and spec.effect is not None:
         chosen = next(f for f in d["findings"] if f["accepted"])
+        total = with_own(spec.effect, truth.recover, ref.own)
         for name, value in truth.recover.items():
             lo, hi = chosen["intervals"].get(name, [math.nan, math.nan])
-            res.recovered[name] = _inside(name, value, lo, hi)
-            res.checks[name] = [float(value), float(chosen["parameters"].get(name, math.nan)),
+            res.recovered[name] = _inside(name, total[name], lo, hi)
+            res.recovered_concealed_only[name] = _inside(name, value, lo, hi)
+            res.checks[name] = [float(value), float(total[name]),
+                                float(chosen["parameters"].get(name, math.nan)),
                                 float(lo), float(hi)]
     return res
 
@@ -350,12 +408,14 @@ class RealProofReport:
         nulls = [r for r in res if r.truth == NULL]
         present = [r for r in res if r.truth != NULL]
         rec = [v for r in res for v in r.recovered.values()]
+        rec_c = [v for r in res for v in r.recovered_concealed_only.values()]
         per: dict[str, list[RealTrialResult]] = defaultdict(list)
         for r in res:
             per[r.truth].append(r)
         table = {}
         for name, rs in sorted(per.items()):
             params = [v for r in rs for v in r.recovered.values()]
+            params_c = [v for r in rs for v in r.recovered_concealed_only.values()]
             red = [1 - r.final_heldout_m / r.baseline_heldout_m for r in rs
                    if math.isfinite(r.baseline_heldout_m) and r.baseline_heldout_m > 0]
             exc = [r.excess_removed for r in rs if math.isfinite(r.excess_removed)]
@@ -365,6 +425,8 @@ class RealProofReport:
                 "false_positive": (sum(r.verdict != NULL for r in rs) / len(rs))
                 if name == NULL else None,
                 "parameters_in_interval": (sum(params) / len(params)) if params else None,
+                "parameters_in_interval_concealed_only": (sum(params_c) / len(params_c))
+                if params_c else None,
                 "parameters_checked": len(params),
                 "median_size_mm": 1e3 * float(np.median([r.size_m for r in rs])),
                 "median_heldout_before_mm": 1e3 * float(np.median([r.baseline_heldout_m
@@ -387,6 +449,7 @@ class RealProofReport:
             "null_false_positive_rate": (sum(r.verdict != NULL for r in nulls) / len(nulls))
             if nulls else None,
             "parameter_recovery": (sum(rec) / len(rec)) if rec else None,
+            "parameter_recovery_concealed_only": (sum(rec_c) / len(rec_c)) if rec_c else None,
             "parameters_checked": len(rec),
             "heldout_lowered_fraction": float(np.mean(
                 [r.final_heldout_m < r.baseline_heldout_m for r in present if r.correct]))
@@ -416,7 +479,8 @@ class RealProofReport:
                  "|---|---|---|---|---|---|---|---|---|"]
         for name, e in s["per_effect"].items():
             pin = "-" if e["parameters_in_interval"] is None else \
-                f"{pct(e['parameters_in_interval'])} ({e['parameters_checked']})"
+                f"{pct(e['parameters_in_interval'])} " \
+                f"({pct(e['parameters_in_interval_concealed_only'])}) of {e['parameters_checked']}"
             verdicts = ", ".join(f"{k} {v}" for k, v in e["verdicts"].items())
             lines.append(
                 f"| {name} | {e['trials']} | {pct(e['top1'])} | {pct(e['false_positive'])} "
@@ -426,7 +490,8 @@ class RealProofReport:
         lines.append(
             f"| **all** | {s['trials']} | {pct(s['top1'])} | "
             f"{pct(s['null_false_positive_rate'])} | {pct(s['parameter_recovery'])} "
-            f"({s['parameters_checked']}) | | | | |")
+            f"({pct(s['parameter_recovery_concealed_only'])}) of {s['parameters_checked']} "
+            "| | | | |")
         lines.append("")
         lines.append("| concealed size at the markers (mm RMS) | trials | top-1 |")
         lines.append("|---|---|---|")
@@ -490,7 +555,7 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
     t0 = time.perf_counter()
     if ref is None:
         ref = reference(recording_path, mapping_path, arm_path, calibrated_path=calibrated_path,
-                        cache_dir=cache_dir, progress=say)
+                        cache_dir=cache_dir, own_candidates=candidates, progress=say)
     specs = list(specs) if specs is not None else plan(trials, seed, effects, null_share,
                                                        patterns)
     results: list[RealTrialResult] = []
@@ -516,7 +581,8 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
             "samples": ref.recording.n_samples,
             "patterns": int(np.unique(ref.recording.pose_groups()).size),
             "own_rms_m": ref.own_rms_m, "noise_floor_m": ref.noise_floor_m,
-            "noise_method": ref.noise_method, "reference_seconds": ref.seconds}
+            "noise_method": ref.noise_method, "reference_seconds": ref.seconds,
+            "own_values": ref.own, "own_verdict": ref.own_verdict or NULL}
     settings = {"trials": len(specs), "seed": seed, "candidates": list(candidates),
                 "effects": list(effects), "null_share": null_share, "patterns": patterns,
                 "heldout_share": HELDOUT_SHARE, "fit_samples": fit_samples,
