@@ -82,7 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="write prove_real.json and prove_real.md there")
     real.add_argument("--candidates", default=None,
                       help="comma-separated effects the doctor tries in every trial (default: "
-                           "the nine the prover conceals)")
+                           "the nine the prover conceals); only these are concealed")
     real.add_argument("--patterns", type=int, default=None,
                       help="patterns drawn per trial (default 12)")
     real.add_argument("--fit-samples", type=int, default=None,
@@ -188,6 +188,11 @@ def run_prove_real(args: argparse.Namespace) -> int:
                                  ("fit_samples", args.fit_samples)) if v is not None}
     if args.candidates:
         options["candidates"] = [c.strip() for c in args.candidates.split(",") if c.strip()]
+        # conceal only what the doctor may name
+        options["effects"] = [e for e in real.REAL_EFFECTS if e in options["candidates"]]
+        if not options["effects"]:
+            raise ValueError("prove --real: --candidates holds none of the effects the prover "
+                             f"conceals ({', '.join(real.REAL_EFFECTS)})")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         options["log_path"] = args.out / "prove_real_trials.jsonl"

@@ -520,6 +520,20 @@ class RealProofReport:
         return "\n".join(out)
 
 
+def report_from_log(log_path: str | Path, reference: dict[str, Any] | None = None,
+                    settings: dict[str, Any] | None = None, seconds: float = math.nan,
+                    jobs: int = 0) -> RealProofReport:
+    """The report of the trials a run has written to its JSON-lines log so far (a run
+    stopped early is still read)."""
+    results = []
+    for line in Path(log_path).read_text().splitlines():
+        if line.strip():
+            results.append(RealTrialResult(**json.loads(line)))
+    results.sort(key=lambda r: r.index)
+    return RealProofReport(results, seconds, jobs, reference or {"own_rms_m": math.nan},
+                           settings or {})
+
+
 def _count(items) -> dict[str, int]:
     out: dict[str, int] = defaultdict(int)
     for i in items:

@@ -123,7 +123,9 @@ def fit_single_candidates(context: SearchContext,
     arm file's tolerance (:func:`judge_against_tolerance`)."""
     singles: list[RecordId] = []
     for name in context.settings.candidates:
-        if not context.problem.parameters(name):
+        # nothing to fit and nothing to choose (an effect without parameters on this arm);
+        # a discrete effect (a swapped pair) has no parameters but its alternatives
+        if not context.problem.parameters(name) and context.problem.alternatives(name) is None:
             continue
         t0 = time.perf_counter()
         rows = context.fit_rows if rows_for is None else rows_for([name])
