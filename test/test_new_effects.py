@@ -376,6 +376,16 @@ def test_a_tendon_swap_is_found_among_its_alternatives():
         e.to_block(arm, np.zeros(0))
 
 
+def test_the_doctor_names_a_tendon_swap():
+    """A discrete effect has no parameters: the doctor still tries it alone (its single
+    candidates once skipped every effect without parameters, so a swap was never named)."""
+    rec = recording_with({}, seed=5, steps=2, sweep=4, combined=2)
+    rec.tensions = rec.tensions[:, [0, 1, 2, 7, 4, 5, 6, 3, 8]]  # columns 2_1 and 3_2 mixed up
+    doc = Doctor(["tendon_swap", "plane_offset"]).fit(rec, nominal_arm())
+    assert doc.diagnosis_.verdict == "tendon_swap"
+    assert doc.final_effects_["tendon_swap"] == {"pair": ["tendon_2_1", "tendon_3_2"]}
+
+
 # ------------------------------------------------------------------ a pre-bent backbone
 def test_rest_curvature_model_and_rod_agree():
     t = _tensions()

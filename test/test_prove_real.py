@@ -28,8 +28,9 @@ CANDIDATES = ("tendon_swap", "time_offset", "marker_offset", "capture_frame", "c
 def ref(shared_data, tmp_path_factory) -> real.Reference:
     # a light calibration (fewer samples and steps than the prover's) keeps the slice short
     path = shared_data / "real" / "opencr_mujoco_v4" / TRAIN
+    # the robot's own delay is part of a concealed delay's truth (one cheap fit)
     return real.reference(path, MAPPING, ARM, cache_dir=tmp_path_factory.mktemp("cal"),
-                          max_fit_samples=300, max_nfev=15)
+                          max_fit_samples=300, max_nfev=15, own_candidates=("time_offset",))
 
 
 def test_the_noise_floor_is_measured_on_the_recording(ref):
@@ -64,8 +65,10 @@ def test_concealment_moves_the_recording_as_the_effect_says(ref):
 
 
 def test_a_slice_of_the_real_prover_names_what_was_concealed(ref):
+    # a swapped pair and a delay: effects one tip marker can tell apart (a turned capture
+    # frame and a marker offset at the tip it cannot always: docs/real_data.md)
     specs = [real.RealTrialSpec(0, 11, "tendon_swap", 8),
-             real.RealTrialSpec(1, 12, "capture_frame", 8),
+             real.RealTrialSpec(1, 12, "time_offset", 8),
              real.RealTrialSpec(2, 13, None, 8)]
     # sizes well above the robot's residual: drawn until the effect is large
     report = real.prove_real(None, None, None, specs=_large(ref, specs), ref=ref,
@@ -74,12 +77,12 @@ def test_a_slice_of_the_real_prover_names_what_was_concealed(ref):
     by = {r.truth: r for r in report.results}
     assert not s["errors"]
     assert by["none"].verdict == "none"
-    for name in ("tendon_swap", "capture_frame"):
+    for name in ("tendon_swap", "time_offset"):
         r = by[name]
         assert r.verdict == name, (name, r.verdict, r.reason)
         assert r.final_heldout_m < r.baseline_heldout_m
-    assert all(by["capture_frame"].recovered.values()), by["capture_frame"].checks
-    assert math.isfinite(s["top1"]) and "| capture_frame |" in report.markdown()
+    assert by["time_offset"].recovered == {"delay": True}, by["time_offset"].checks
+    assert math.isfinite(s["top1"]) and "| time_offset |" in report.markdown()
 
 
 def _large(ref: real.Reference, specs: list[real.RealTrialSpec]) -> list[real.RealTrialSpec]:
