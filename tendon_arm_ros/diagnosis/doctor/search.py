@@ -104,7 +104,9 @@ class SearchContext:
         """Starting values of ``name`` alone (None: its null values); a load starts
         along ``world_offset``, the arm file's residual's by default."""
         offset = self.baseline_offset if world_offset is None else world_offset
-        return start_values(name, self.problem.arm, self.problem.null_values(name), offset)
+        starts = start_values(name, self.problem.arm, self.problem.null_values(name), offset)
+        limit = self.settings.max_starts
+        return starts[:limit] if starts is not None and limit is not None else starts
 
     def start_beside(self, name: str, current: Fit) -> np.ndarray:
         """Starting values of ``name`` added to ``current`` (a load along the current
@@ -121,7 +123,9 @@ def fit_single_candidates(context: SearchContext,
     arm file's tolerance (:func:`judge_against_tolerance`)."""
     singles: list[RecordId] = []
     for name in context.settings.candidates:
-        if not context.problem.parameters(name):
+        # nothing to fit and nothing to choose (an effect without parameters on this arm);
+        # a discrete effect (a swapped pair) has no parameters but its alternatives
+        if not context.problem.parameters(name) and context.problem.alternatives(name) is None:
             continue
         t0 = time.perf_counter()
         rows = context.fit_rows if rows_for is None else rows_for([name])
