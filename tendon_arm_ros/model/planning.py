@@ -70,10 +70,18 @@ class PlannedPath:
 
 
 def _load_cell_values(model) -> tuple[np.ndarray, np.ndarray]:
-    values = getattr(model, "values", None)
+    """The load cells' affine reading ``reported = gain * felt + bias`` of ``model``'s
+    effects (the readings of its terms, e.g. a load-cell bias and gain), per tendon."""
     n = model.arm.n_tendons
-    bias = np.broadcast_to(np.asarray(getattr(values, "bias", 0.0), dtype=float), (n,))
-    gain = np.broadcast_to(np.asarray(getattr(values, "gain", 1.0), dtype=float), (n,))
+    readings = getattr(getattr(model, "values", None), "readings", None) or []
+
+    def report(t: np.ndarray) -> np.ndarray:
+        for term in reversed(readings):
+            t = term.report(t)
+        return t
+
+    bias = np.asarray(report(np.zeros((1, n))), dtype=float).reshape(n)
+    gain = np.asarray(report(np.ones((1, n))), dtype=float).reshape(n) - bias
     return bias.copy(), gain.copy()
 
 
