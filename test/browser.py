@@ -9,6 +9,7 @@ installs it where it runs as root (CI).
 from __future__ import annotations
 
 import base64
+import collections
 import io
 import itertools
 import json
@@ -70,6 +71,7 @@ class Browser:
         self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=None,
                           open_timeout=timeout)
         self._ids = itertools.count(1)
+        self._events: collections.deque = collections.deque(maxlen=200)
         self.width, self.height = width, height
 
     def call(self, method: str, timeout: float = 180.0, **params) -> dict:
@@ -82,6 +84,9 @@ class Browser:
             if left <= 0:
                 raise TimeoutError(f"{method}: no answer within {timeout:g} s")
             reply = json.loads(self.ws.recv(timeout=left))
+            if "method" in reply:  # an event on the way: kept for wait_for_event
+                self._events.append(reply)
+                continue
             if reply.get("id") == ident:
                 if "error" in reply:
                     raise RuntimeError(f"{method}: {reply['error']}")
@@ -101,6 +106,24 @@ class Browser:
                 " const s = document.createElement('style');"
                 f" s.textContent = {rule}; document.head.appendChild(s); }});"))
         self.call("Page.navigate", url=url)
+        # a navigation to another site may swap the page's renderer: until the new
+        # document has loaded, a screenshot answers "Not attached to an active page"
+        self.wait_for_event("Page.loadEventFired", timeout=600.0)
+
+    def wait_for_event(self, name: str, timeout: float) -> dict:
+        """The parameters of the next DevTools event ``name`` (others passed over)."""
+        for message in list(self._events):
+            if message.get("method") == name:
+                self._events.remove(message)
+                return message.get("params", {})
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no {name} within {timeout:g} s")
+            message = json.loads(self.ws.recv(timeout=left))
+            if message.get("method") == name:
+                return message.get("params", {})
 
     def screenshot(self, timeout: float = 180.0) -> tuple[np.ndarray, bytes]:
         """The page as an (H, W, 3) uint8 array, and the PNG it came from (a software
