@@ -103,12 +103,13 @@ class Rig:
                              np.array(msg.effort)))
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
-        for s in msg.status:
-            if s.hardware_id != f"tendon_arm@{self.link}":
-                continue  # another driver on this domain
-            self.diag[s.name.removeprefix("tendon_arm driver: ")] = (
-                s.level[0] if isinstance(s.level, bytes) else int(s.level), s.message,
-                {kv.key: kv.value for kv in s.values})
+        # one message's statuses replace the old ones in one assignment: a test reading
+        # two statuses never sees one from this message and one from the previous
+        statuses = {s.name.removeprefix("tendon_arm driver: "): (
+            s.level[0] if isinstance(s.level, bytes) else int(s.level), s.message,
+            {kv.key: kv.value for kv in s.values})
+            for s in msg.status if s.hardware_id == f"tendon_arm@{self.link}"}
+        self.diag = {**self.diag, **statuses}
 
     def diag_level(self, name: str) -> int | None:
         return self.diag.get(name, (None,))[0]
@@ -568,7 +569,10 @@ def test_over_tension_abort_latches_until_reset(rig_factory) -> None:
     assert rig.hold(np.full(9, 10.0)), rig.why()
     set_mock(rig, fault_stuck_load_cell=5, fault_stuck_load_cell_newtons=400.0)
     assert wait_for(lambda: "abort limit" in rig.diag_message("control"), 10.0)
-    assert rig.diag_level("control") == 2 and rig.diag_level("channels") == 2
+    assert rig.diag_level("control") == 2
+    # the latch can come from a frame read between two states: the channels' status
+    # names the reading with the next state's diagnostics
+    assert wait_for(lambda: rig.diag_level("channels") == 2, 2.0), rig.diag.get("channels")
     assert "tendon_2_2" in rig.diag_message("channels")
     assert wait_for(lambda: not rig.device_motors_on(), 10.0)
     assert not rig.call("enable").success  # latched

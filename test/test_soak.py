@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import next_domain_id
 
@@ -47,3 +48,24 @@ def test_a_minute_of_random_use_and_every_fault_keeps_every_invariant(tmp_path: 
     events = json.loads((out / "events.json").read_text())
     assert events["seed"] == 25
     assert len(events["events"]) == report["events"] + report["events_skipped"]
+
+
+def test_the_recorder_is_judged_from_when_it_heard_each_driver() -> None:
+    from tendon_arm_ros.apps.soak import DISCOVERY_LIMIT_S, recorder_coverage
+
+    rate = 200.0
+    soak = list(100.0 + np.arange(0, 40 * rate) / rate)       # 100 .. 140 s, two drivers
+    respawn = 120.0
+    # the recorder heard the first driver 0.6 s after the soak, the respawn 1.2 s after it
+    bag = [t for t in soak if 100.6 <= t < respawn or t >= respawn + 1.2]
+    seen, missing, late = recorder_coverage(bag, soak, 99.0, 141.0, [100.0, respawn])
+    assert not missing and not late
+    assert len(seen) == len([t for t in soak if t >= 100.6 and t < 136.0]) - int(1.2 * rate)
+    # a sample lost in the middle of a driver's life is named
+    lost = bag[:3000] + bag[3001:]
+    _, missing, _ = recorder_coverage(lost, soak, 99.0, 141.0, [100.0, respawn])
+    assert missing == [round(bag[3000], 6)]
+    # a recorder that never hears a respawned driver has lost it
+    never = [t for t in bag if t < respawn]
+    _, _, late = recorder_coverage(never, soak, 99.0, 141.0, [100.0, respawn])
+    assert late and late[0] > DISCOVERY_LIMIT_S

@@ -392,6 +392,13 @@ def summary_lines(result: LoopResult) -> list[str]:
     for name, before, after, red, scored, total in result.rows():
         lines.append(f"  {name:<8}{before:>13.2f} mm{after:>13.2f} mm{red:>11.0f} %"
                      f"   ({scored} of {total} waypoints reached by both plans)")
+    for b, a in zip(result.before.jobs, result.after.jobs, strict=True):
+        lines.append(
+            f"  {b.name}: the measured tip lags the plan by {b.lag_s:.2f} s / {a.lag_s:.2f} s "
+            f"(without the lag, against the plan: {b.lagged_rms_m * 1e3:.2f} mm / "
+            f"{a.lagged_rms_m * 1e3:.2f} mm); the tensions lag it by {b.tension_lag_s:.2f} s "
+            f"/ {a.tension_lag_s:.2f} s; fk_node tip vs measured {b.fk_vs_measured_m * 1e3:.2f}"
+            f" mm / {a.fk_vs_measured_m * 1e3:.2f} mm")
     verdict = result.verdict if isinstance(result.verdict, str) else \
         " + ".join(map(str, result.verdict or []))
     base, final = result.claimed_rms_m.get("baseline"), result.claimed_rms_m.get("final")

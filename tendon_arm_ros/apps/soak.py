@@ -1114,6 +1114,42 @@ def _stop_recorder(proc: subprocess.Popen | None) -> dict[str, int]:
     return {}
 
 
+#: A subscriber discovers a new publisher in its own time; beyond this it is a loss.
+DISCOVERY_LIMIT_S = 10.0
+
+
+def recorder_coverage(bag_stamps: list[float], stamps: list[float], started: float,
+                      ended: float, driver_starts: list[float] = ()
+                      ) -> tuple[np.ndarray, list[float], list[float]]:
+    """The tendon_states the soak received that the bag must hold, those it does not, and
+    how late the recorder heard each driver.
+
+    Each driver process (a respawn is a new publisher, discovered anew by every
+    subscriber) is judged from the first sample the bag holds of it: before that the
+    recorder had not discovered it yet (that delay is returned, and judged against
+    :data:`DISCOVERY_LIMIT_S`); after it, every sample the soak received must be in the
+    bag, up to the soak's last seconds (the recorder is stopped first)."""
+    bag = np.sort(np.round(np.asarray(bag_stamps, dtype=float), 6))
+    soak = np.round(np.asarray(stamps, dtype=float), 6)
+    soak = soak[(soak > started) & (soak < ended - 5.0)]
+    edges = sorted(t for t in driver_starts if t < ended) or [started]
+    bounds = list(zip(edges, [*edges[1:], np.inf], strict=True))
+    seen, late = [], []
+    for begin, end in bounds:
+        mine = soak[(soak >= begin) & (soak < end)]
+        recorded = bag[(bag >= begin) & (bag < end)]
+        if mine.size == 0:
+            continue
+        first = recorded[0] if recorded.size else np.inf
+        delay = min(first, mine[-1]) - max(begin, started)
+        if delay > DISCOVERY_LIMIT_S:
+            late.append(float(delay))
+        seen.append(mine[mine >= first])
+    seen_all = np.concatenate(seen) if seen else np.empty(0)
+    missing = seen_all[~np.isin(seen_all, bag)].tolist()
+    return seen_all, missing, late
+
+
 def check_bag(path: Path, windows: list[dict], stamps: list[float], recorded: dict[str, int],
               started: float, ended: float, driver_starts: list[float] = ()) -> dict:
     """The recorded bag, after the run: the recorder's counts, no tendon_states the soak
@@ -1141,10 +1177,11 @@ def check_bag(path: Path, windows: list[dict], stamps: list[float], recorded: di
     if recorded and any(counts.get(t, 0) != n for t, n in recorded.items()):
         violations.append(("recorder lost samples",
                            f"it says it wrote {recorded}, the bag holds {dict(counts)}"))
-    have = set(np.round(bag_stamps, 6))
-    seen = np.round([s for s in stamps if started + 5 < s < ended - 5
-                     and not any(0 <= s - t < 5.0 for t in driver_starts)], 6)
-    missing = [s for s in seen if s not in have]
+    seen, missing, late = recorder_coverage(bag_stamps, stamps, started, ended, driver_starts)
+    if late:
+        violations.append(("recorder lost samples",
+                           f"the recorder heard no tendon_states for {max(late):.1f} s after "
+                           f"a driver started (limit {DISCOVERY_LIMIT_S:g} s)"))
     if missing:
         violations.append(("recorder lost samples",
                            f"{len(missing)} tendon_states the soak received are not in the "

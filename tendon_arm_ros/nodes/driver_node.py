@@ -46,7 +46,7 @@ from ..interfaces import (
 from ..model import kinematics as kin
 from ..model.arm_file import load_arm
 from ..model.params import ArmParamsError
-from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_QOS, SerializedJointState
+from .messages import COMMAND_QOS, DIAGNOSTICS_QOS, STATE_PUBLISHER_QOS, SerializedJointState
 from .offload import PeriodicThread
 from .parameters import NodeParameter, declare, table, values
 from .run import run_node
@@ -146,7 +146,8 @@ class DriverNode(LifecycleNode):
         self.core: core.DriverCore | None = None
         self._cb = ReentrantCallbackGroup()
         self._timer_cb = MutuallyExclusiveCallbackGroup()
-        self._state_pub = self.create_lifecycle_publisher(JointState, TENDON_STATES, STATE_QOS)
+        self._state_pub = self.create_lifecycle_publisher(JointState, TENDON_STATES,
+                                                          STATE_PUBLISHER_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.create_subscription(JointState, TENSION_COMMAND, self._on_command, COMMAND_QOS,
                                  callback_group=self._cb)

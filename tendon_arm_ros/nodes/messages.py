@@ -40,6 +40,7 @@ def qos_profile(settings: QoS) -> QoSProfile:
 
 COMMAND_QOS = qos_profile(interfaces.COMMAND_QOS)
 STATE_QOS = qos_profile(interfaces.STATE_QOS)
+STATE_PUBLISHER_QOS = qos_profile(interfaces.STATE_PUBLISHER_QOS)
 PLAN_QOS = qos_profile(interfaces.LATCHED_QOS)
 LATCHED_QOS = PLAN_QOS
 PLAN_STATUS_QOS = qos_profile(interfaces.PLAN_STATUS_QOS)

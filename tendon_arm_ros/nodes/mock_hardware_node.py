@@ -30,7 +30,7 @@ from ..interfaces import (
 )
 from ..model.arm_file import load_arm
 from ..recordings import stations_json
-from .messages import LATCHED_QOS, STATE_QOS
+from .messages import LATCHED_QOS, STATE_PUBLISHER_QOS
 from .parameters import NodeParameter, declare, table
 from .run import run_node
 
@@ -117,8 +117,8 @@ class MockHardwareNode(Node):
         link = self.get_parameter("port_link").value
         self.get_logger().info(f"mock hardware serving the arm on {self.device.port_path}"
                                + (f" (link {link})" if link else ""))
-        self._markers_pub = self.create_publisher(PoseArray, MEASURED_MARKERS, STATE_QOS)
-        self._tip_pub = self.create_publisher(PoseStamped, MEASURED_TIP, STATE_QOS)
+        self._markers_pub = self.create_publisher(PoseArray, MEASURED_MARKERS, STATE_PUBLISHER_QOS)
+        self._tip_pub = self.create_publisher(PoseStamped, MEASURED_TIP, STATE_PUBLISHER_QOS)
         # latched: a recorder that starts later still learns which arc station each marker is
         self._stations_pub = self.create_publisher(String, MARKER_STATIONS, LATCHED_QOS)
         self._stations_pub.publish(String(data=stations_json(
