@@ -138,6 +138,10 @@ PARAMETERS = table([
 ])
 
 
+#: Seconds a finished follow_tension_trajectory goal's result waits for its client.
+RESULT_TIMEOUT_S = 60
+
+
 class DriverNode(LifecycleNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(DRIVER_NODE, **kwargs)
@@ -161,7 +165,10 @@ class DriverNode(LifecycleNode):
         self._follow = ActionServer(
             self, FollowTensionTrajectory, FOLLOW_TENSION_TRAJECTORY, self._execute_goal,
             goal_callback=lambda _goal: GoalResponse.ACCEPT,  # refusals come with a reason
-            cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=self._cb)
+            cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=self._cb,
+            # a finished goal (with its trajectory) is kept this long for its client to
+            # fetch the result; rclpy's 900 s grows a busy driver's memory for 15 minutes
+            result_timeout=RESULT_TIMEOUT_S)
         self._state_timer = None
         self._diag_timer = self.create_timer(
             1.0 / self.get_parameter("diagnostics_rate").value, self._publish_diagnostics,
