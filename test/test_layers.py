@@ -124,6 +124,37 @@ def test_the_import_graph_goes_only_downwards():
     assert not found, "\n".join(found)
 
 
+def _missing_targets(path: Path, modules: set[str], top: str = "tendon_arm_ros") -> list[str]:
+    """The package modules ``path``'s import statements name (inside functions too) that
+    do not exist: ``from X import y`` needs the module X, ``import X`` the module X."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    missing = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        targets = []
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1]
+                targets = [".".join(base + ([node.module] if node.module else []))]
+            elif node.module:
+                targets = [node.module]
+        elif isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        missing += [f"{path.relative_to(ROOT)}:{node.lineno} imports {t}, which does not exist"
+                    for t in targets if t.split(".")[0] == top and t not in modules]
+    return missing
+
+
+def test_every_import_of_the_package_names_a_module_that_exists():
+    # an import inside a function runs only when the function does: a module moved
+    # without it (bench/ros/nodes.py's "from ..nodes") breaks only that call
+    modules = set(_all_modules())
+    missing = [m for path in sorted(PACKAGE.rglob("*.py")) for m in _missing_targets(path,
+                                                                                    modules)]
+    assert not missing, "\n".join(missing)
+
+
 def test_the_interface_names_import_nothing_of_the_package():
     path = PACKAGE / "interfaces.py"
     assert not {m for m in _imports(path) if _layer(m)}, "interfaces.py is the bottom"

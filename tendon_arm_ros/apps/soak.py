@@ -56,6 +56,7 @@ import numpy as np
 from tendon_arm_ros import interfaces as api
 
 from ..nodes.bringup import RespawnPolicy, Stack, StackConfig
+from ..nodes.spun_node import SpunNode
 
 #: what users do (each handled by Soak.<kind>)
 ACTIONS = ("execute", "goal", "cancel", "replace", "command", "estop", "disable", "tare",
@@ -194,11 +195,8 @@ class Observer:
     """The soak's node: every topic and service a user has, and the live invariants."""
 
     def __init__(self, options: SoakOptions, hardware_id: str) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.srv import GetPlan
-        from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
         from sensor_msgs.msg import JointState
         from std_srvs.srv import SetBool, Trigger
         from tendon_arm_interfaces.action import FollowTensionTrajectory
@@ -208,13 +206,10 @@ class Observer:
         from ..nodes.action_client import SafeActionClient
 
         self.m = m
-        self.context = Context()
-        kwargs = {} if options.domain_id is None else {"domain_id": options.domain_id}
-        rclpy.init(context=self.context, **kwargs)
-        self.node = n = rclpy.create_node("tendon_arm_soak", namespace=options.namespace,
-                                          context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.context)
-        self.executor.add_node(n)
+        # callbacks on a pool: the soak's own calls wait on futures from its main thread
+        self._spun = SpunNode("tendon_arm_soak", namespace=options.namespace,
+                              domain_id=options.domain_id, threads=3)
+        self.node = n = self._spun.node
         self.lock = threading.Lock()
         self.violations: list[Violation] = []
         self.event = -1
@@ -262,22 +257,10 @@ class Observer:
         self.Goal = FollowTensionTrajectory.Goal
         self.Result = FollowTensionTrajectory.Result
         self._params: dict[str, object] = {}
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        with contextlib.suppress(ExternalShutdownException):
-            self.executor.spin()
+        self._spun.start()
 
     def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.executor.shutdown(timeout_sec=5.0)
-        self._thread.join(timeout=5.0)
-        self.node.destroy_node()
-        if self.context.ok():
-            self.context.shutdown()
+        self._spun.close()
 
     # ---------------------------------------------------------------- invariants
     def violate(self, invariant: str, detail: str) -> None:

@@ -65,32 +65,24 @@ class ViewFollower:
 
     def __init__(self, state: ViewState, namespace: str = api.NAMESPACE,
                  domain_id: int | None = None) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseStamped
         from nav_msgs.msg import Path
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
         from tendon_arm_interfaces.msg import PlanReport, PlanStatus
         from tf2_msgs.msg import TFMessage
 
         from ..nodes import messages as m
+        from ..nodes.spun_node import SpunNode
 
         self.m = m
         self.state = state
         self._codes = {getattr(PlanStatus, n): n for n in dir(PlanStatus)
                        if n.isupper() and isinstance(getattr(PlanStatus, n), int)}
-        self.context = Context()
         # no rclpy signal handlers: the command (serve) ends on SIGINT/SIGTERM itself
-        options = {"signal_handler_options": SignalHandlerOptions.NO}
-        if domain_id is None:
-            rclpy.init(context=self.context, **options)
-        else:
-            rclpy.init(context=self.context, domain_id=domain_id, **options)
-        self.node = rclpy.create_node("tendon_arm_view", namespace=namespace,
-                                      context=self.context)
+        self._spun = SpunNode("tendon_arm_view", namespace=namespace, domain_id=domain_id,
+                              signal_handlers=False)
+        self.node = self._spun.node
         self.received: dict[str, int] = {}
         n = self.node
         subscriptions = [
@@ -108,10 +100,7 @@ class ViewFollower:
         ]
         for msg_type, topic, callback, qos in subscriptions:
             n.create_subscription(msg_type, topic, self._counted(topic, callback), qos)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(n)
-        self._thread = threading.Thread(target=self._spin, name="view follower", daemon=True)
-        self._thread.start()
+        self._spun.start()
 
     def _counted(self, topic: str, callback: Callable) -> Callable:
         def on_message(msg) -> None:
@@ -122,12 +111,6 @@ class ViewFollower:
                 self.node.get_logger().warning(f"{topic}: {exc}", throttle_duration_sec=5.0)
 
         return on_message
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        with contextlib.suppress(ExternalShutdownException):
-            self.executor.spin()
 
     @staticmethod
     def _in_base(frame_id: str, what: str) -> None:
@@ -187,12 +170,7 @@ class ViewFollower:
             self.state.set_driver(*summary)
 
     def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.executor.shutdown(timeout_sec=5.0)
-        self._thread.join(timeout=5.0)
-        self.node.destroy_node()
-        if self.context.ok():
-            self.context.shutdown()
+        self._spun.close()
 
 
 def serve(namespace: str = api.NAMESPACE, *, host: str = "127.0.0.1", port: int = 8080,

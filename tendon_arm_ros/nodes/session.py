@@ -43,9 +43,7 @@ import numpy as np
 
 from .. import interfaces as api
 from .bringup import Stack, StackConfig
-
-#: How long the session's executor waits for work before it looks at its stop flag (s).
-SPIN_PERIOD_S = 0.05
+from .spun_node import SpunNode
 
 
 class SessionError(RuntimeError):
@@ -135,11 +133,7 @@ class StackSession:
         self.stack = Stack(config, env=self.env, log_dir=log_dir) if config else None
         self.node_name = node_name
         self.node: Any = None
-        self._context: Any = None
-        self._executor: Any = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._spin_error: BaseException | None = None
+        self._spun: SpunNode | None = None
         self._clients: dict[tuple[Any, str], Any] = {}
         self._publishers: dict[tuple[Any, str], Any] = {}
         self._parameter_clients: dict[str, Any] = {}
@@ -148,61 +142,25 @@ class StackSession:
 
     def start(self) -> StackSession:
         """Start the stack's processes, then the client node and its executor thread."""
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
         try:
             if self.stack is not None:
                 self.stack.start()
-            self._context = Context()
-            if self.domain_id is None:
-                rclpy.init(context=self._context)
-            else:
-                rclpy.init(context=self._context, domain_id=self.domain_id)
-            self.node = rclpy.create_node(self.node_name, namespace=self.namespace,
-                                          context=self._context)
             # one thread runs every callback: when it has stopped, none is pending
-            # (a multi-threaded executor's pool may still hold handlers after shutdown,
-            # which then fail on the destroyed node and print "never retrieved")
-            self._executor = SingleThreadedExecutor(context=self._context)
-            self._executor.add_node(self.node)
-            self._thread = threading.Thread(target=self._spin, name="stack-session",
-                                            daemon=True)
-            self._thread.start()
+            self._spun = SpunNode(self.node_name, namespace=self.namespace,
+                                  domain_id=self.domain_id).start()
+            self.node = self._spun.node
         except BaseException:
             self.close()
             raise
         return self
 
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            while not self._stop.is_set() and self._context.ok():
-                self._executor.spin_once(timeout_sec=SPIN_PERIOD_S)
-        except ExternalShutdownException:
-            pass
-        except BaseException as exc:  # a callback raised: the caller's next wait says so
-            self._spin_error = exc
-
     def close(self) -> dict[str, int]:
         """Tear down the client node, then stop the stack's processes (SIGINT, SIGTERM,
         SIGKILL); their exit codes.  Safe to call twice."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=10.0)
-            self._thread = None
-        if self._executor is not None:
-            self._executor.shutdown(timeout_sec=5.0)
-            self._executor = None
-        if self.node is not None:
-            self.node.destroy_node()
-            self.node = None
-        if self._context is not None:
-            if self._context.ok():
-                self._context.shutdown()
-            self._context = None
+        if self._spun is not None:
+            self._spun.close()
+            self._spun = None
+        self.node = None
         self._clients.clear()
         self._publishers.clear()
         self._parameter_clients.clear()
@@ -227,7 +185,8 @@ class StackSession:
         if self.stack is not None and self.stack.exited():
             dead = ", ".join(f"{n} (exit {c})" for n, c in self.stack.exited().items())
             raise SessionError(f"{during}{dead} stopped")
-        if self._spin_error is not None:
+        error = self._spun.error if self._spun is not None else None
+        if error is not None:
             raise SessionError(f"{during}the session's executor stopped: "
                                f"{self._spin_error!r}") from self._spin_error
 

@@ -350,7 +350,7 @@ def moving_cpu(duration: float = 8.0) -> list[BenchRow]:
     from std_srvs.srv import Trigger
     from visualization_msgs.msg import MarkerArray
 
-    from ..nodes import messages as m
+    from ...nodes import messages as m
 
     domain = _bench_domain()
     env = child_env(domain)
