@@ -59,6 +59,7 @@ from tendon_arm_ros.model.params import VARIANTS
 from tendon_arm_ros.model.protocol import ArmModel
 
 from . import messages as m
+from .offload import SideSubscription
 from .parameters import NodeParameter, declare, table
 from .run import run_node
 
@@ -332,10 +333,14 @@ class FkNode(Node):
         with self._sub_lock:
             listening = any(pub.get_subscription_count() > 0 for pub in self.outputs)
             if listening and self._states_sub is None:
-                self._states_sub = self.create_subscription(
-                    JointState, TENDON_STATES, self._on_tendon_states, m.STATE_QOS)
+                # on a node and executor of its own: rclpy's executor rebuilds a node's
+                # whole wait set (a dozen publishers, services and their events here) in
+                # Python for every message, which cost more than the FK at 200 Hz
+                self._states_sub = SideSubscription(self, "tendon_states", JointState,
+                                                    TENDON_STATES, self._on_tendon_states,
+                                                    m.STATE_QOS)
             elif not listening and self._states_sub is not None:
-                self.destroy_subscription(self._states_sub)
+                self._states_sub.destroy()
                 self._states_sub = None
 
     @property
@@ -375,6 +380,10 @@ class FkNode(Node):
         self._visual_stop.set()
         self._visual_wake.set()
         self._visual_thread.join(timeout=2.0)
+        with self._sub_lock:
+            if self._states_sub is not None:
+                self._states_sub.destroy()
+                self._states_sub = None
         super().destroy_node()
 
     def _on_tendon_states(self, msg: JointState) -> None:
