@@ -47,7 +47,7 @@ setup(
         "joblib>=1.3",
         "tqdm>=4.66",
         "cobs>=1.2",
-        "viser>=1.1",
+        "viser>=1.1.1",
     ],
     extras_require={"dask": ["dask[distributed]>=2024.1"]},  # tendon-arm prove --backend dask
     ext_modules=compiled_kernel(),

@@ -250,8 +250,9 @@ class ArmView:
     # ------------------------------------------------------------------ set-up
     def _build(self) -> None:
         s = self.server
-        s.gui.configure_theme(control_layout="fixed", control_width="medium",
-                              show_share_button=False, show_logo=False)
+        s.gui.configure_theme(control_width="medium", show_share_button=False,
+                              show_logo=False)
+        s.gui.main_panel.dock_right()  # the panel beside the scene, not over it
         # from above the mount, slightly to the side: the hanging arm fills the picture
         s.initial_camera.position = (1.3, -1.6, 0.05)
         s.initial_camera.look_at = (0.1, 0.0, -0.72)
