@@ -78,12 +78,13 @@ class RosHarness:
         return env
 
     def close(self) -> None:
-        for n in reversed(self.nodes):
-            self.executor.remove_node(n)
-            n.destroy_node()
-        self.nodes.clear()
+        # the spinning stops before any node goes: a handler still queued in the pool
+        # for a destroyed node fails ("exception was never retrieved") at exit
         self.executor.shutdown(timeout_sec=5.0)
         self._thread.join(timeout=5.0)
+        for n in reversed(self.nodes):
+            n.destroy_node()
+        self.nodes.clear()
         if self.context.ok():
             self.context.shutdown()
 

@@ -160,15 +160,7 @@ def actuation_of(arm: ArmParams) -> Actuation:
 
 def check_displacements(arm: ArmParams, displacements: Any) -> np.ndarray:
     """Validate and reshape displacements to (M, 3n).  Accepts (3n,) or (M, 3n)."""
-    q = np.asarray(displacements)
-    if not np.issubdtype(q.dtype, np.number):
-        raise DisplacementError(f"displacements must be numbers, got dtype {q.dtype}")
-    nt = arm.n_tendons
-    if q.ndim == 1:
-        q = q.reshape(1, -1)
-    if q.ndim != 2 or q.shape[1] != nt:
-        raise DisplacementError(f"expected {nt} displacements per sample, got shape {q.shape}")
-    q = q.astype(float, copy=False)
+    q = _displacement_rows(arm, displacements)
     bad = ~np.isfinite(q)
     if bad.any():
         row, col = np.argwhere(bad)[0]

@@ -62,8 +62,22 @@ class IKResult:
         return self.status == CONVERGED
 
 
+class WaypointStatuses:
+    """What a path's per-waypoint ``statuses`` say as a whole."""
+
+    statuses: list[str]
+
+    @property
+    def all_converged(self) -> bool:
+        return all(s == CONVERGED for s in self.statuses)
+
+    @property
+    def unreachable_indices(self) -> list[int]:
+        return [k for k, s in enumerate(self.statuses) if s != CONVERGED]
+
+
 @dataclass(frozen=True)
-class PathResult:
+class PathResult(WaypointStatuses):
     results: list[IKResult]
     tensions: np.ndarray
     tip_positions: np.ndarray
@@ -80,14 +94,6 @@ class PathResult:
     wide_steps: list[int] = field(default_factory=list)
     #: (N,) s: wall time spent on each waypoint (its step check included)
     solve_seconds: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-    @property
-    def all_converged(self) -> bool:
-        return all(s == CONVERGED for s in self.statuses)
-
-    @property
-    def unreachable_indices(self) -> list[int]:
-        return [k for k, s in enumerate(self.statuses) if s != CONVERGED]
 
 
 class IKKinematics(Protocol):

@@ -32,7 +32,14 @@ import numpy as np
 
 from . import kinematics as kin
 from .augmented import AugmentedModel
-from .ik import CONVERGED, INVALID_INPUT, UNREACHABLE, IKSolver, solve_box_qp
+from .ik import (
+    CONVERGED,
+    INVALID_INPUT,
+    UNREACHABLE,
+    IKSolver,
+    WaypointStatuses,
+    solve_box_qp,
+)
 from .params import ArmParams
 
 # Accept an augmented plan when the augmented model's tip is this close (m): the model's
@@ -48,7 +55,7 @@ BATCH_ACTIVE_SET_PASSES = 8
 
 
 @dataclass(frozen=True)
-class PlannedPath:
+class PlannedPath(WaypointStatuses):
     """A path planned on an arm model; tensions in newtons, positions in metres."""
 
     targets: np.ndarray          # (N, 3) requested tip positions
@@ -59,14 +66,6 @@ class PlannedPath:
     statuses: list[str]          # converged | unreachable | invalid_input per waypoint
     rounds: int                  # offset iterations used (0: nominal model)
     messages: list[str]
-
-    @property
-    def all_converged(self) -> bool:
-        return all(s == CONVERGED for s in self.statuses)
-
-    @property
-    def unreachable_indices(self) -> list[int]:
-        return [k for k, s in enumerate(self.statuses) if s != CONVERGED]
 
 
 def _load_cell_values(model) -> tuple[np.ndarray, np.ndarray]:
