@@ -44,6 +44,9 @@ def test_a_minute_of_random_use_and_every_fault_keeps_every_invariant(tmp_path: 
     recorder = report["recorder"]
     assert recorder["stop_windows_checked"] >= 5 and recorder["missing"] == 0, recorder
     assert recorder["tendon_states_seen_by_soak"] > 5000, recorder
+    # the processes were sampled, and each one's memory is in the table
+    assert (out / "processes.csv").read_text().count("driver_node") >= 5
+    assert {"driver_node", "fk_node", "ik_node"} <= set(report["memory"]), report["memory"]
     # the schedule was written out for a replay
     events = json.loads((out / "events.json").read_text())
     assert events["seed"] == 25

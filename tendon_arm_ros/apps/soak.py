@@ -27,9 +27,11 @@ recorded bag at the end (every event's window):
 
 Sampled throughout: every process's memory and CPU and the driver's loop period.  The
 report (Markdown and JSON) tabulates events, faults and how each was survived,
-violations, detect/recover times, memory slopes and the loop's p99 at the start and the
-end.  The schedule is written out first (``events.json``); on a violation the events up
-to it go to ``failing_events.json``, which ``--replay`` runs again.
+violations, detect/recover times, memory slopes (over each process's life after its
+warm-up, and over each half of it) and the loop's p99 at the start and the end; the
+samples themselves go to ``processes.csv``.  The schedule is written out first
+(``events.json``); on a violation the events up to it go to ``failing_events.json``,
+which ``--replay`` runs again.
 
 The bring-up here is small on purpose (:func:`start_stack`): a shared stack session can
 take it over.
@@ -980,6 +982,10 @@ class Soak:
             self.obs.violations.append(Violation(ended, *problem, -1))
         report = self.report(started, ended, bag, codes)
         (self.out / "report.json").write_text(json.dumps(report, indent=1, default=str))
+        # each process's memory and CPU as sampled, for a plot or a closer look
+        (self.out / "processes.csv").write_text("t_s,process,pid,rss_mb,cpu_s\n" + "".join(
+            f"{t - started:.2f},{name},{pid},{mb:.3f},{cpu:.3f}\n"
+            for t, name, pid, mb, cpu in self.samples))
         (self.out / "report.md").write_text(report_markdown(report))
         return report
 
@@ -1008,11 +1014,19 @@ class Soak:
             cpu = np.array([r[2] for r in rows])
             keep = t >= t[0] + min(60.0, 0.2 * (t[-1] - t[0]))  # after the warm-up
             slope, err = _slope(t[keep], mb[keep])
+            # a process that warms up and then holds shows a slope in its first half and
+            # none in its second; a leak shows the same slope in both
+            middle = t[keep][0] + 0.5 * (t[keep][-1] - t[keep][0]) if keep.any() else t[0]
+            first, second = keep & (t <= middle), keep & (t > middle)
+            halves = [_slope(t[h], mb[h])[0] * 3600 if h.sum() >= 5 else None
+                      for h in (first, second)]
             entry = memory.get(name)
             if entry is None or entry["span_s"] < t[-1] - t[0]:
                 memory[name] = {"pid": pid, "span_s": float(t[-1] - t[0]),
                                 "rss_start_mb": float(mb[0]), "rss_end_mb": float(mb[-1]),
                                 "slope_mb_per_h": slope * 3600, "slope_err_mb_per_h": err * 3600,
+                                "slope_first_half_mb_per_h": halves[0],
+                                "slope_second_half_mb_per_h": halves[1],
                                 "cpu_pct": float(100 * (cpu[-1] - cpu[0]) / (t[-1] - t[0]))}
         loop = self.obs.loop if self.obs else []
         head = [j for t, _, j in loop if t < loop[0][0] + 120] if loop else []
@@ -1219,12 +1233,18 @@ def report_markdown(r: dict) -> str:
     others = {k: v for k, v in r["violations_by_invariant"].items() if k not in
               {ln.split(" | ")[0][2:] for ln in lines}}
     lines += [f"| {k} | {v} |" for k, v in others.items()]
-    lines += ["", "| process | RSS start → end (MB) | slope (MB/h) | CPU (% core) |",
-              "|---|---|---|---|"]
+    lines += ["", "| process | lived (min) | RSS start → end (MB) | slope (MB/h) | "
+              "slope, first / second half (MB/h) | CPU (% core) |",
+              "|---|---|---|---|---|---|"]
+
+    def slope(v):
+        return "–" if v is None else f"{v:+.2f}"
     for name, m in sorted(r["memory"].items()):
-        lines.append(f"| {name} | {m['rss_start_mb']:.1f} → {m['rss_end_mb']:.1f} | "
-                     f"{m['slope_mb_per_h']:+.2f} ± {m['slope_err_mb_per_h']:.2f} | "
-                     f"{m['cpu_pct']:.1f} |")
+        lines.append(f"| {name} | {m['span_s'] / 60:.1f} | {m['rss_start_mb']:.1f} → "
+                     f"{m['rss_end_mb']:.1f} | {m['slope_mb_per_h']:+.2f} ± "
+                     f"{m['slope_err_mb_per_h']:.2f} | "
+                     f"{slope(m.get('slope_first_half_mb_per_h'))} / "
+                     f"{slope(m.get('slope_second_half_mb_per_h'))} | {m['cpu_pct']:.1f} |")
     loop, rec = r["loop"], r["recorder"]
     lines += ["", f"Driver loop: period p50 {s(loop['period_p50_ms'])} ms; jitter p99 "
               f"{s(loop['jitter_p99_start_ms'])} ms over the first 2 min, "
