@@ -49,7 +49,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -241,6 +241,10 @@ class Observer:
         self.diag: dict[str, tuple[int, str, dict[str, str]]] = {}
         self.diag_at = 0.0
         self.diag_stamp = 0.0  # the latest /diagnostics' own stamp (the driver's clock)
+        # every message's stamp with its link and control statuses: a detection is timed
+        # by the first message that shows the fault, even when a loaded machine delivers
+        # several at once
+        self.diag_history: deque[tuple[float, tuple, tuple]] = deque(maxlen=4000)
         self.loop: list[tuple[float, float, float]] = []  # (t, period p50, jitter p99) ms
         self.executed = 0
         self.active_until = 0.0  # a command of the soak may run until then
@@ -350,14 +354,17 @@ class Observer:
     def _on_diag(self, msg) -> None:
         now = time.time()
         problem, dropped = None, None
-        for status in msg.status:
-            if status.hardware_id != self.hardware_id:
-                continue
-            name = status.name.removeprefix("tendon_arm driver: ")
-            values = {kv.key: kv.value for kv in status.values}
-            level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
+        mine = {s.name.removeprefix("tendon_arm driver: "): (
+            s.level[0] if isinstance(s.level, bytes) else int(s.level), s.message,
+            {kv.key: kv.value for kv in s.values})
+            for s in msg.status if s.hardware_id == self.hardware_id}
+        if "control" in mine:
             with self.lock:
-                self.diag[name] = (level, status.message, values)
+                self.diag_history.append((self.m.stamp_to_seconds(msg.header.stamp),
+                                          mine.get("link", (None, "", {})), mine["control"]))
+        for name, (level, message, values) in mine.items():
+            with self.lock:
+                self.diag[name] = (level, message, values)
                 self.diag_at = now
                 self.diag_stamp = self.m.stamp_to_seconds(msg.header.stamp)
                 if name == "control":
@@ -370,15 +377,14 @@ class Observer:
                     if (motors == "True" and not (self.enabled or self.enable_pending)
                             and self.confirmed):
                         problem = ("motors on without an enable",
-                                   f"after a stop ({self.stop_why}): control "
-                                   f"{status.message!r}")
+                                   f"after a stop ({self.stop_why}): control {message!r}")
                     if values.get("dropped", "") != self.last_dropped:
                         self.last_dropped = values.get("dropped", "")
                         if self.last_dropped and self.stopped_at is None and motors == "False":
                             dropped = self.last_dropped  # the driver stopped by itself
                     if (values.get("command") == "trajectory" and now > self.active_until + 1.0):
                         problem = ("a trajectory nobody sent is running",
-                                   f"control {status.message!r}, dropped {values.get('dropped')!r}")
+                                   f"control {message!r}, dropped {values.get('dropped')!r}")
         if dropped is not None:
             self.stop(f"driver: {dropped}")
             with self.lock:
@@ -582,10 +588,11 @@ class Soak:
 
         def shown() -> bool:
             with self.obs.lock:
-                stamp = self.obs.diag_stamp
-            if signature(self.obs.status("link"), self.obs.status("control")):
-                stamps.append(stamp)
-                return True
+                history = list(self.obs.diag_history)
+            for stamp, link, control in history:
+                if stamp >= t0 and signature(link, control):
+                    stamps.append(stamp)
+                    return True
             return False
         if not self.wait(shown, DELIVERY_WAIT_S):
             return None
