@@ -111,8 +111,9 @@ STATE_QOS = QoS(depth=10)
 #: The publishers of the recorded streams (the driver's tendon_states, the mock's
 #: markers and tip): a reliable writer keeps only ``depth`` messages for a reader that
 #: has not acknowledged them, so 10 (50 ms at 200 Hz) would let a reader starved of CPU
-#: for a moment lose samples.  200 is a second of 200 Hz states.
-STATE_PUBLISHER_QOS = QoS(depth=200)
+#: for a moment lose samples.  1000 is five seconds of 200 Hz states, as deep as the
+#: recorder's own queue (RECORD_QOS): a reader starved for a second still lost samples.
+STATE_PUBLISHER_QOS = QoS(depth=1000)
 #: Latched: plans and the marker stations reach subscribers that start later.
 LATCHED_QOS = QoS(depth=1, transient_local=True)
 #: Plan reports: the last few reach a client that subscribes after its request.
