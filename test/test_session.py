@@ -87,3 +87,60 @@ def test_a_wait_ends_as_soon_as_a_process_of_the_stack_stops(ros, tmp_path):
     assert codes["fk_node"] != 0
     assert "missing.yaml" in (tmp_path / "logs" / "fk_node.log").read_text()
     session.close()  # twice is harmless
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_the_monitor_reads_when_the_driver_really_started_a_trajectory(ros, tmp_path):
+    """A trajectory that reaches the driver after its start window starts on receipt,
+    one stamped ahead starts at its stamp: the monitor takes the start from the driver's
+    action feedback (the path jobs score the tip against the schedule the driver ran,
+    so a late delivery on a loaded machine is a reported delay, not a tracking error)."""
+    code = textwrap.dedent(f"""
+        import numpy as np
+        from builtin_interfaces.msg import Time
+        from rclpy.action import ActionClient
+        from tendon_arm_interfaces.action import FollowTensionTrajectory
+        from tendon_arm_ros import interfaces as api
+        from tendon_arm_ros.nodes import messages as m
+        from tendon_arm_ros.nodes.session import (StackMonitor, StackSession,
+                                                  mock_stack_config)
+
+        config = mock_stack_config(nodes=("mock_hardware_node", "driver_node"))
+        with StackSession(config, domain_id={ros.domain_id},
+                          log_dir=r"{tmp_path / 'logs'}") as session:
+            monitor = StackMonitor(session)
+            session.wait(monitor.stack_ready, 90.0, "the mock stack")
+            session.enable_motors(True)
+            client = ActionClient(session.node, FollowTensionTrajectory,
+                                  api.FOLLOW_TENSION_TRAJECTORY)
+            assert client.wait_for_server(timeout_sec=20.0)
+
+            def run(stamp):
+                stamp_msg = Time(sec=int(stamp), nanosec=int((stamp % 1) * 1e9))
+                trajectory = m.trajectory_from_tensions(np.full((2, 9), 8.0),
+                                                        np.array([0.5, 1.0]),
+                                                        api.JOINT_NAMES, stamp_msg)
+                sent = client.send_goal_async(FollowTensionTrajectory.Goal(
+                    trajectory=trajectory))
+                session.wait(sent.done, 20.0, "the goal's answer")
+                assert sent.result().accepted
+                result = sent.result().get_result_async()
+                session.wait(result.done, 30.0, "the goal's result")
+                assert result.result().result.error_code == 0, result.result().result
+
+            late = session.now() - 0.6
+            run(late)
+            started = monitor.started_at(late)
+            assert started is not None and started - late > 0.5, (late, started)
+            ahead = session.now() + 0.4
+            run(ahead)
+            started = monitor.started_at(ahead)
+            assert started is not None and abs(started - ahead) < 0.02, (ahead, started)
+            assert monitor.started_at(session.now() + 5.0) is None
+        print("starts read")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], env=ros.env, capture_output=True,
+                         text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "starts read" in out.stdout

@@ -111,6 +111,28 @@ def test_the_page_gets_only_what_a_person_could_see_change():
         view.close()
 
 
+def test_the_base_label_moves_aside_when_the_mount_arrives():
+    """Before /tf_static the base is the root of what the view knows (its label above
+    it); once the mount's parent comes, the parent is the root and the base's label moves
+    beside the base, so an identity mount does not draw the two labels over each other."""
+    from tendon_arm_ros.apps.view_scene import ArmView
+
+    state = ViewState()
+    view = ArmView(state, port=0, rate=0.01)
+    try:
+        section = Transform(api.FRAME_ID, np.array([0.0, 0.0, -0.4]), [0, 0, 0, 1])
+        state.set_transforms({api.SECTION_FRAMES[0]: section})
+        view.draw(now=0.0)
+        assert tuple(view._labels[api.FRAME_ID][0].position) == (0.0, 0.0, 0.12)
+        state.set_transforms({api.FRAME_ID: Transform("world", np.zeros(3), [0, 0, 0, 1])})
+        view.draw(now=0.1)
+        positions = {name: tuple(label.position) for name, (label, _) in view._labels.items()}
+        assert positions["world"] == (0.0, 0.0, 0.12)
+        assert positions[api.FRAME_ID] == (0.03, 0.0, 0.0)
+    finally:
+        view.close()
+
+
 # --- the page in a real browser ---------------------------------------------------------
 
 #: The 3D scene's part of the 1000 x 700 page: left of the control panel (fixed, on the

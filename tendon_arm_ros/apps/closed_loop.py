@@ -360,7 +360,7 @@ def write_result(result: LoopResult, path: Path) -> Path:
         return {"name": j.name, "times_s": j.times.tolist(), "targets_m": j.targets.tolist(),
                 "planned_m": j.planned.tolist(), "measured_m": j.measured.tolist(),
                 "reach_residual_m": j.reach_residual.tolist(), "lag_s": j.lag_s,
-                "lagged_rms_m": j.lagged_rms_m}
+                "lagged_rms_m": j.lagged_rms_m, "start_delay_s": j.start_delay_s}
 
     data = {"rows": [dict(zip(("path", "before_mm", "after_mm", "reduction_pct", "scored",
                                "waypoints"), r, strict=True)) for r in result.rows()],
@@ -398,7 +398,8 @@ def summary_lines(result: LoopResult) -> list[str]:
             f"(without the lag, against the plan: {b.lagged_rms_m * 1e3:.2f} mm / "
             f"{a.lagged_rms_m * 1e3:.2f} mm); the tensions lag it by {b.tension_lag_s:.2f} s "
             f"/ {a.tension_lag_s:.2f} s; fk_node tip vs measured {b.fk_vs_measured_m * 1e3:.2f}"
-            f" mm / {a.fk_vs_measured_m * 1e3:.2f} mm")
+            f" mm / {a.fk_vs_measured_m * 1e3:.2f} mm; the driver started it "
+            f"{b.start_delay_s:.2f} s / {a.start_delay_s:.2f} s after its stamp")
     verdict = result.verdict if isinstance(result.verdict, str) else \
         " + ".join(map(str, result.verdict or []))
     base, final = result.claimed_rms_m.get("baseline"), result.claimed_rms_m.get("final")

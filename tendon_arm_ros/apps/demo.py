@@ -195,7 +195,8 @@ def summary_lines(result: DemoResult, print_every: int = 1) -> list[str]:
             f"{job.rms_m * 1e3:.2f} mm, max {job.max_m * 1e3:.2f} mm",
             f"{pad}the measured tip lags the plan by {job.lag_s:.2f} s; without the lag: "
             f"RMS {job.lagged_rms_m * 1e3:.2f} mm; the measured tensions lag it by "
-            f"{job.tension_lag_s:.2f} s",
+            f"{job.tension_lag_s:.2f} s; the driver started it {job.start_delay_s:.2f} s "
+            "after its stamp",
             f"{pad}distance of the measured tip from the planned path: RMS "
             f"{job.path_rms_m * 1e3:.2f} mm, max {job.path_deviation.max() * 1e3:.2f} mm",
             f"{pad}settled at the last waypoint: {job.final_error_m * 1e3:.2f} mm; fk_node "

@@ -51,6 +51,7 @@ class JobResult:
     peak_tension: float = float("nan")  # N, largest measured tension during the motion
     peak_joint: str = ""
     tension_cap: float = float("nan")   # N, the largest tension in the plan's limits
+    start_delay_s: float = 0.0     # the driver started it this long after its stamp
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -137,9 +138,19 @@ def run_job(session: StackSession, monitor: StackMonitor, name: str, targets: np
         raise SessionError(f"{name}: execute failed: {result.message}")
     session.wait(lambda: monitor.count("sent") > n_sent, 10.0,
                  f"the {name} trajectory on the wire")
-    start = m.stamp_to_seconds(monitor.latest("sent").header.stamp)
+    stamped = m.stamp_to_seconds(monitor.latest("sent").header.stamp)
+    # the schedule the driver runs: from its stamp, or from its receipt when it came
+    # later than the driver's start window (a loaded machine), as the driver reports it
+    with contextlib.suppress(SessionError):
+        session.wait(lambda: monitor.started_at(stamped) is not None, 5.0,
+                     f"the driver's feedback on the {name} trajectory")
+    driver_start = monitor.started_at(stamped)
+    start = stamped if driver_start is None else max(driver_start, stamped)
+    start_delay = start - stamped
     end = start + float(times[-1]) + settle_s
-    log(f"{name}: executing, {times[-1]:.1f} s ({result.message})")
+    log(f"{name}: executing, {times[-1]:.1f} s ({result.message})"
+        + (f"; the driver started it {start_delay:.2f} s after its stamp"
+           if start_delay > 0.05 else ""))
     session.wait(lambda: session.now() > end + 0.2
                  and len(monitor.between("measured", end, np.inf)[0]) > 0,
                  float(times[-1]) + settle_s + 60.0, f"the end of the {name} motion")
@@ -174,7 +185,8 @@ def run_job(session: StackSession, monitor: StackMonitor, name: str, targets: np
                      faults=monitor.faults_since(faults_before), lag_s=lag,
                      tension_lag_s=tension_lag, lagged_rms_m=lagged,
                      path_deviation=deviation, fk_track=pf, fk_vs_measured_m=fk_vs,
-                     peak_tension=peak, peak_joint=peak_joint, tension_cap=tension_cap)
+                     peak_tension=peak, peak_joint=peak_joint, tension_cap=tension_cap,
+                     start_delay_s=start_delay)
 
 
 def plan_only(session: StackSession, monitor: StackMonitor, name: str, targets: np.ndarray,

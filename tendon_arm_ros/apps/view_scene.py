@@ -237,6 +237,7 @@ class ArmView:
         self.port = self.server.get_port()
         self._drawn_version = -1
         self._frames: dict[str, object] = {}
+        self._labels: dict[str, tuple[object, bool]] = {}  # name -> (label, of the root)
         self._build()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="view drawing", daemon=True)
@@ -380,21 +381,29 @@ class ArmView:
         root, poses = root_poses(transforms)
         scene = self.server.scene
         for name, (p, R) in poses.items():
+            big = name == root
             handle = self._frames.get(name)
             if handle is None:
-                big = name == root
                 handle = scene.add_frame(f"/frames/{len(self._frames)}", axes_length=0.2 if big
                                          else 0.12, axes_radius=0.007 if big else 0.006,
                                          origin_radius=0.014)
-                # the root above its origin, the others beside theirs (a mount at the
-                # identity puts the base on the root)
-                scene.add_label(f"/frames/{len(self._frames)}/label",
-                                _FRAME_LABELS.get(name, name),
-                                position=(0.0, 0.0, 0.12) if big else
-                                (0.0, 0.0, -0.07) if name == api.TIP_FRAME else
-                                (0.03, 0.0, 0.0),
-                                font_screen_scale=0.7)
                 self._frames[name] = handle
+            label = self._labels.get(name)
+            if label is None or label[1] != big:
+                # the root above its origin, the others beside theirs (a mount at the
+                # identity puts the base on the root).  The base is the root until the
+                # mount's /tf_static arrives: its label moves when the mount's parent
+                # takes over, or the two would be drawn over each other
+                if label is not None:
+                    label[0].remove()
+                    handle.axes_length = 0.2 if big else 0.12
+                    handle.axes_radius = 0.007 if big else 0.006
+                path = f"{handle.name}/label"
+                self._labels[name] = (scene.add_label(
+                    path, _FRAME_LABELS.get(name, name),
+                    position=(0.0, 0.0, 0.12) if big else
+                    (0.0, 0.0, -0.07) if name == api.TIP_FRAME else (0.03, 0.0, 0.0),
+                    font_screen_scale=0.7), big)
             # a frame's axes are 0.2 m: 1 mm at their ends is 5 mrad
             if self._moved(f"frame {name}", np.concatenate([p, 0.2 * R.ravel()])):
                 handle.position = tuple(float(v) for v in p)

@@ -149,7 +149,7 @@ class Stack:
     """The stack as child processes; a context manager that always stops them."""
 
     def __init__(self, config: StackConfig, *, env: dict[str, str] | None = None,
-                 log_dir: Path | None = None, stop_timeout: float = 8.0,
+                 log_dir: Path | str | None = None, stop_timeout: float = 8.0,
                  respawn: RespawnPolicy | None = None) -> None:
         self.config = config
         self.respawn = respawn or RespawnPolicy(limit=0)
@@ -158,7 +158,7 @@ class Stack:
         self._due: dict[str, float] = {}  # child -> monotonic time of its restart
         self.env = dict(os.environ if env is None else env)
         self.env.setdefault("PYTHONUNBUFFERED", "1")
-        self.log_dir = log_dir
+        self.log_dir = None if log_dir is None else Path(log_dir)
         self.stop_timeout = stop_timeout
         self.children: dict[str, subprocess.Popen] = {}
         self._logs: list = []

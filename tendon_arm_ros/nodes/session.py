@@ -267,6 +267,11 @@ class StackSession:
                 raise SessionError(f"{node} refused {name}: {result.reason}")
 
 
+#: a feedback's stamp is the last control tick's: the start it implies may read a tick
+#: or a scheduling delay before the trajectory's stamp
+START_SLACK_S = 0.02
+
+
 class StackMonitor:
     """What the stack publishes, recorded by a session's node with the messages' stamps.
 
@@ -274,7 +279,8 @@ class StackMonitor:
     (the mock's ``measured_tip``, m), ``fk_tips`` (the fk node's ``tip_pose``, m) and
     ``tensions`` (the driver's ``tendon_states`` efforts, N); the driver's latched faults
     and link-loss count from ``/diagnostics``; and the ik node's latched
-    ``planned_trajectory``, ``planned_path`` and ``executed_trajectory`` messages.  Safe
+    ``planned_trajectory``, ``planned_path`` and ``executed_trajectory`` messages, and
+    from the driver's action feedback when it started each trajectory.  Safe
     to read from any thread.  It records until the session closes and keeps everything;
     a long run drops old samples with :meth:`forget_before`.
     """
@@ -285,7 +291,9 @@ class StackMonitor:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path as PathMsg
+        from rclpy.qos import QoSProfile
         from sensor_msgs.msg import JointState
+        from tendon_arm_interfaces.action import FollowTensionTrajectory
         from trajectory_msgs.msg import JointTrajectory
 
         from . import messages as m
@@ -301,6 +309,9 @@ class StackMonitor:
         self.plans: list[Any] = []
         self.paths: list[Any] = []
         self.sent: list[Any] = []
+        # (feedback stamp, the trajectory's start on the driver's clock) from the
+        # driver's action feedback: when it really started a trajectory
+        self.starts: list[tuple[float, float]] = []
         n = session.node
         self._subscriptions = [  # kept: a subscription lives as long as its handle
             n.create_subscription(DiagnosticArray, api.DIAGNOSTICS, self._on_diagnostics,
@@ -316,6 +327,10 @@ class StackMonitor:
                                   lambda msg: self._append(self.paths, msg), m.PLAN_QOS),
             n.create_subscription(JointTrajectory, api.EXECUTED_TRAJECTORY,
                                   lambda msg: self._append(self.sent, msg), m.PLAN_QOS),
+            # an action's feedback is a topic anyone may read; QoS as rclpy's server
+            n.create_subscription(FollowTensionTrajectory.Impl.FeedbackMessage,
+                                  f"{api.FOLLOW_TENSION_TRAJECTORY}/_action/feedback",
+                                  self._on_feedback, QoSProfile(depth=10)),
         ]
 
     def _append(self, box: list, msg: Any) -> None:
@@ -338,6 +353,28 @@ class StackMonitor:
             if effort is not None:
                 self._series["tensions"].append(
                     (self.m.stamp_to_seconds(msg.header.stamp), effort))
+
+    def _on_feedback(self, msg: Any) -> None:
+        fb = msg.feedback
+        into = fb.desired.time_from_start.sec + fb.desired.time_from_start.nanosec * 1e-9
+        if into <= 0.0:  # before its start: the feedback says nothing of when it is
+            return
+        stamp = self.m.stamp_to_seconds(fb.header.stamp)
+        with self._lock:
+            self.starts.append((stamp, stamp - into))
+
+    def started_at(self, stamped: float, within: float = 0.5) -> float | None:
+        """When the driver started the trajectory stamped ``stamped`` (s): the median
+        start its action feedback reports over the first ``within`` s of feedback after
+        ``stamped`` (None before any).  It equals the stamp when the trajectory came in
+        time; a late one (past the driver's start window) started on receipt."""
+        with self._lock:  # an earlier goal's feedback reports an earlier start
+            rows = [(t, start) for t, start in self.starts
+                    if t >= stamped and start >= stamped - START_SLACK_S]
+        if not rows:
+            return None
+        first = rows[0][0]
+        return float(np.median([start for t, start in rows if t <= first + within]))
 
     def _on_diagnostics(self, msg: Any) -> None:
         self.diagnostics_at = self.session.now()
@@ -400,3 +437,4 @@ class StackMonitor:
                 self._series[source] = [(ts, v) for ts, v in rows if ts >= t]
             for box in (self.plans, self.paths, self.sent):
                 del box[:-1]
+            self.starts = [(ts, start) for ts, start in self.starts if ts >= t]
