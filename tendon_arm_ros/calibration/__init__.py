@@ -5,5 +5,5 @@
   and intervals;
 * :mod:`.uncertainty`: the Wald intervals and covariances it shares with the doctor.
 
-The load cells' gains are calibrated elsewhere (``hardware/calibration.py``).
+The load cells' gains are calibrated elsewhere (``hardware/sensor_calibration.py``).
 """
