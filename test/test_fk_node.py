@@ -229,6 +229,9 @@ def test_the_visuals_equal_the_direct_drawing(stations, spacers):
     and freshly built messages gave: the Path at stations_per_section stations, the
     spacers and the base and section-end frames."""
     from builtin_interfaces.msg import Time
+    from nav_msgs.msg import Path
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
 
     from tendon_arm_ros.nodes import messages as m
     from tendon_arm_ros.nodes.fk_node import build_config
@@ -252,6 +255,17 @@ def test_the_visuals_equal_the_direct_drawing(stations, spacers):
         assert cfg.visuals.fill_markers(pos[cfg.line_index], pos[cfg.spacer_index],
                                         pos[cfg.frame_index], rot[cfg.frame_index],
                                         stamp) == markers
+        # what the node publishes: the same messages kept serialised (compared as they
+        # arrive: CDR's padding bytes are whatever the serialiser's buffer held)
+        def wire(msg):
+            return deserialize_message(serialize_message(msg), type(msg))
+
+        assert deserialize_message(cfg.wire.fill_path(
+            pos[cfg.line_index], m.quaternion_from_rotation(rot[cfg.line_index]), stamp),
+            Path) == wire(path)
+        assert deserialize_message(cfg.wire.fill_markers(
+            pos[cfg.line_index], pos[cfg.spacer_index], pos[cfg.frame_index],
+            rot[cfg.frame_index], stamp), MarkerArray) == wire(markers)
 
 
 def test_the_node_follows_tendon_states_only_while_someone_listens(ros):

@@ -393,3 +393,95 @@ class SerializedJointState:
                 raise ValueError(f"expected {self.n} values, got {data.nbytes // 8}")
             view[at:at + size] = data
         return bytes(self._buffer)
+
+
+# --- the backbone's Path and MarkerArray serialised in place ----------------------------
+
+def _unique_floats(n: int, first: int) -> np.ndarray:
+    """``n`` float64 values no message field holds (their 8 bytes are searched for)."""
+    return 7.0e6 + first + np.arange(n) + 0.015625
+
+
+class SerializedBackbone:
+    """The Path and MarkerArray of a :class:`BackboneMessages` kept serialised (CDR) and
+    refilled in place: every point, orientation and stamp written per drawing sits at a
+    fixed byte offset, so a drawing is one numpy scatter per message and ``publish``
+    takes the bytes as they are.  rclpy converts a Python message to C field by field
+    when it is published, holding the GIL for milliseconds for sixty poses, while the fk
+    node's tip poses wait for it.
+
+    The offsets are found once by filling the template with distinct values and
+    serialising it with rclpy (the layout is the middleware's own); equal to
+    ``serialize_message`` of the Python messages (test_fk_node.py).
+    """
+
+    def __init__(self, layout: BackboneMessages) -> None:
+        from rclpy.serialization import serialize_message
+
+        self.axis_length = layout.axis_length
+        poses = layout.path.poses
+        self.n_path = len(poses)
+        self.n_line, self.n_spacers = len(layout._line_points), len(layout._spacer_points)
+        self.n_arrows = len(layout._arrows)
+        path_values = _unique_floats(7 * self.n_path, 0)
+        for ps, (x, y, z, qx, qy, qz, qw) in zip(poses, path_values.reshape(-1, 7).tolist(),
+                                                strict=True):
+            p, q = ps.pose.position, ps.pose.orientation
+            p.x, p.y, p.z, q.x, q.y, q.z, q.w = x, y, z, qx, qy, qz, qw
+        points = [*layout._line_points, *layout._spacer_points,
+                  *(pt for arrow in layout._arrows for pt in arrow)]
+        marker_values = _unique_floats(3 * len(points), path_values.size)
+        for pt, (x, y, z) in zip(points, marker_values.reshape(-1, 3).tolist(), strict=True):
+            pt.x, pt.y, pt.z = x, y, z
+        saved = layout.header.stamp
+        layout.header.stamp = Time(sec=0x1A2B3C4D, nanosec=0x0E1F2A3B)
+        try:
+            self._path = self._layout(serialize_message(layout.path), path_values,
+                                      1 + self.n_path, "Path")
+            self._markers = self._layout(serialize_message(layout.markers), marker_values,
+                                         len(layout.markers.markers), "MarkerArray")
+        finally:
+            layout.header.stamp = saved
+
+    @staticmethod
+    def _layout(data: bytes, values: np.ndarray, n_headers: int, what: str
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The message's bytes, the byte indices of ``values`` (K, 8) and of its stamps."""
+        stamp = _STAMP.pack(0x1A2B3C4D, 0x0E1F2A3B)
+        packed = values.astype("<f8").view("V8").tolist()
+        at = [data.find(v) if data.count(v) == 1 else -1 for v in packed]
+        stamps, start = [], data.find(stamp)
+        while start >= 0:
+            stamps.append(start)
+            start = data.find(stamp, start + 1)
+        if min(at, default=0) < 0 or len(stamps) != n_headers:
+            raise RuntimeError(f"SerializedBackbone: the serialised {what} layout was not found")
+        return (np.frombuffer(bytearray(data), dtype=np.uint8),
+                np.asarray(at)[:, None] + np.arange(8), np.asarray(stamps)[:, None] + np.arange(8))
+
+    @staticmethod
+    def _fill(layout: tuple[np.ndarray, np.ndarray, np.ndarray], values: np.ndarray,
+              stamp: Time) -> bytes:
+        buffer, value_at, stamp_at = layout
+        buffer[value_at] = np.ascontiguousarray(values, dtype="<f8").reshape(-1, 1).view(np.uint8)
+        buffer[stamp_at] = np.frombuffer(_STAMP.pack(stamp.sec, stamp.nanosec), dtype=np.uint8)
+        return buffer.tobytes()
+
+    def fill_path(self, positions: np.ndarray, quaternions_xyzw: np.ndarray,
+                  stamp: Time) -> bytes:
+        """The serialised Path: (n, 3) positions and (n, 4) orientations, x y z w."""
+        values = np.hstack([np.reshape(positions, (self.n_path, 3)),
+                            np.reshape(quaternions_xyzw, (self.n_path, 4))])
+        return self._fill(self._path, values, stamp)
+
+    def fill_markers(self, backbone_positions: np.ndarray, spacer_positions: np.ndarray,
+                     frame_positions: np.ndarray, frame_rotations: np.ndarray,
+                     stamp: Time) -> bytes:
+        """The serialised MarkerArray, as :meth:`BackboneMessages.fill_markers` draws it."""
+        origins = np.asarray(frame_positions, dtype=float)
+        tips = origins[:, None, :] + self.axis_length * np.swapaxes(frame_rotations, 1, 2)
+        arrows = np.stack([np.broadcast_to(origins[:, None, :], tips.shape), tips], axis=2)
+        values = np.concatenate([np.reshape(backbone_positions, (self.n_line, 3)),
+                                 np.reshape(spacer_positions, (self.n_spacers, 3)),
+                                 arrows.reshape(self.n_arrows * 2, 3)])
+        return self._fill(self._markers, values, stamp)

@@ -82,7 +82,9 @@ def _stamp_latency(session: StackSession, out_type, out_topic: str, duration: fl
 
     pub = node.create_publisher(JointState, api.TENDON_STATES, m.STATE_QOS)
     sub = node.create_subscription(out_type, out_topic, on_reply, m.STATE_QOS)
-    extras = [node.create_subscription(t, topic, lambda _msg: None, m.STATE_QOS)
+    # the other listeners (RViz) take the visuals as bytes: deserialising them here, on
+    # the executor that times the replies, would add the measuring side's own work
+    extras = [node.create_subscription(t, topic, lambda _msg: None, m.STATE_QOS, raw=True)
               for t, topic in extra_subscriptions]
     names = joint_names(3)
     rng = np.random.default_rng(0)
