@@ -237,6 +237,9 @@ def test_the_visuals_equal_the_direct_drawing(stations, spacers):
     from tendon_arm_ros.nodes.fk_node import build_config
 
     cfg = build_config("", "", "", stations, spacers, True)
+    # the Python messages of the node's layout, refilled in place
+    layout = m.BackboneMessages(cfg.line_index.size, cfg.spacer_index.size,
+                                cfg.frame_index.size)
     model = cfg.model
     stamp = Time(sec=17, nanosec=5)
     for tensions in (TENSIONS, np.zeros(9), np.full(9, 40.0)):
@@ -250,20 +253,20 @@ def test_the_visuals_equal_the_direct_drawing(stations, spacers):
                                      stamp)
         bb = model.backbone(tensions, stations=cfg.fractions)
         pos, rot = bb.position[0], bb.rotation[0]
-        assert cfg.visuals.fill_path(pos[cfg.line_index], m.quaternion_from_rotation(
+        assert layout.fill_path(pos[cfg.line_index], m.quaternion_from_rotation(
             rot[cfg.line_index]), stamp) == path
-        assert cfg.visuals.fill_markers(pos[cfg.line_index], pos[cfg.spacer_index],
-                                        pos[cfg.frame_index], rot[cfg.frame_index],
-                                        stamp) == markers
+        assert layout.fill_markers(pos[cfg.line_index], pos[cfg.spacer_index],
+                                   pos[cfg.frame_index], rot[cfg.frame_index],
+                                   stamp) == markers
         # what the node publishes: the same messages kept serialised (compared as they
         # arrive: CDR's padding bytes are whatever the serialiser's buffer held)
         def wire(msg):
             return deserialize_message(serialize_message(msg), type(msg))
 
-        assert deserialize_message(cfg.wire.fill_path(
+        assert deserialize_message(cfg.visuals.fill_path(
             pos[cfg.line_index], m.quaternion_from_rotation(rot[cfg.line_index]), stamp),
             Path) == wire(path)
-        assert deserialize_message(cfg.wire.fill_markers(
+        assert deserialize_message(cfg.visuals.fill_markers(
             pos[cfg.line_index], pos[cfg.spacer_index], pos[cfg.frame_index],
             rot[cfg.frame_index], stamp), MarkerArray) == wire(markers)
 

@@ -240,7 +240,6 @@ class Observer:
         # the driver's diagnostics, newest first fields
         self.diag: dict[str, tuple[int, str, dict[str, str]]] = {}
         self.diag_at = 0.0
-        self.diag_stamp = 0.0  # the latest /diagnostics' own stamp (the driver's clock)
         # every message's stamp with its link and control statuses: a detection is timed
         # by the first message that shows the fault, even when a loaded machine delivers
         # several at once
@@ -366,7 +365,6 @@ class Observer:
             with self.lock:
                 self.diag[name] = (level, message, values)
                 self.diag_at = now
-                self.diag_stamp = self.m.stamp_to_seconds(msg.header.stamp)
                 if name == "control":
                     with contextlib.suppress(ValueError, KeyError):
                         self.loop.append((now, float(values["period_p50_ms"]),

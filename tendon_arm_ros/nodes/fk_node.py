@@ -128,11 +128,10 @@ class FkConfig:
     line_index: np.ndarray
     spacer_index: np.ndarray
     frame_index: np.ndarray
-    #: the Path and MarkerArray of this layout, refilled for every drawing
-    visuals: m.BackboneMessages
-    #: the same kept serialised, which the node publishes (rclpy's conversion of the
-    #: Python messages held the GIL for ~0.5 ms each, while tip poses waited)
-    wire: m.SerializedBackbone
+    #: the Path and MarkerArray of this layout, kept serialised and refilled for every
+    #: drawing (rclpy's conversion of the Python messages held the GIL for ~0.5 ms each,
+    #: while tip poses waited)
+    visuals: m.SerializedBackbone
 
 
 def _visual_layout(n_sections: int, stations_per_section: int, spacer_fractions: np.ndarray
@@ -201,9 +200,8 @@ def build_config(arm_file: str, model_file: str, variant: str, stations_per_sect
                     stations_per_section=stations_per_section, spacer_fractions=spacers,
                     publish_markers=publish_markers, fractions=fractions, line_index=line,
                     spacer_index=spacer, frame_index=frame,
-                    visuals=m.BackboneMessages(line.size, spacer.size, frame.size),
-                    wire=m.SerializedBackbone(m.BackboneMessages(line.size, spacer.size,
-                                                                 frame.size)))
+                    visuals=m.SerializedBackbone(m.BackboneMessages(line.size, spacer.size,
+                                                                    frame.size)))
 
 
 class FkNode(Node):
@@ -445,10 +443,10 @@ class FkNode(Node):
         position, rotation = bb.position[0], bb.rotation[0]
         line = position[cfg.line_index]
         if want_path:
-            self._path_pub.publish(cfg.wire.fill_path(
+            self._path_pub.publish(cfg.visuals.fill_path(
                 line, m.quaternion_from_rotation(rotation[cfg.line_index]), stamp))
         if want_markers:
-            self._marker_pub.publish(cfg.wire.fill_markers(
+            self._marker_pub.publish(cfg.visuals.fill_markers(
                 line, position[cfg.spacer_index], position[cfg.frame_index],
                 rotation[cfg.frame_index], stamp))
 

@@ -52,6 +52,8 @@ TF_STATIC_LISTENER_QOS = qos_profile(interfaces.TF_STATIC_LISTENER_QOS)
 
 
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
+#: a stamp no real message carries: the serialised layouts below find their stamps by it
+_MARK_SEC, _MARK_NANOSEC = 0x1A2B3C4D, 0x0E1F2A3B
 
 
 class MessageError(ValueError):
@@ -314,8 +316,10 @@ class BackboneMessages:
         for marker in self.markers.markers:
             marker.header = self.header
         line, spheres, *arrows = self.markers.markers
-        self._line_points, self._spacer_points = line.points, spheres.points
-        self._arrows = [arrow.points for arrow in arrows]
+        #: the Point objects each drawing refills: the line's, the spacers', and per axis
+        #: arrow of every frame its start and end
+        self.line_points, self.spacer_points = line.points, spheres.points
+        self.arrows = [arrow.points for arrow in arrows]
 
     def fill_path(self, positions: np.ndarray, quaternions_xyzw: np.ndarray,
                   stamp: Time) -> Path:
@@ -331,13 +335,13 @@ class BackboneMessages:
                      frame_positions: np.ndarray, frame_rotations: np.ndarray,
                      stamp: Time) -> MarkerArray:
         self.header.stamp = stamp
-        for points, positions in ((self._line_points, backbone_positions),
-                                  (self._spacer_points, spacer_positions)):
+        for points, positions in ((self.line_points, backbone_positions),
+                                  (self.spacer_points, spacer_positions)):
             for pt, (x, y, z) in zip(points, positions.tolist(), strict=True):
                 pt.x, pt.y, pt.z = x, y, z
         tips = frame_positions[:, None, :] + self.axis_length * np.swapaxes(frame_rotations,
                                                                             1, 2)
-        arrows = iter(self._arrows)
+        arrows = iter(self.arrows)
         for origin, ends in zip(frame_positions.tolist(), tips.tolist(), strict=True):
             for end in ends:  # x, y, z axes
                 start, stop = next(arrows)
@@ -368,9 +372,9 @@ class SerializedJointState:
         msg = JointState(name=list(names), position=marks[0].tolist(),
                          velocity=marks[1].tolist(), effort=marks[2].tolist())
         msg.header.frame_id = frame_id
-        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x1A2B3C4D, 0x0E1F2A3B
+        msg.header.stamp.sec, msg.header.stamp.nanosec = _MARK_SEC, _MARK_NANOSEC
         data = serialize_message(msg)
-        stamp = np.array([0x1A2B3C4D, 0x0E1F2A3B], dtype="<u4").tobytes()
+        stamp = _STAMP.pack(_MARK_SEC, _MARK_NANOSEC)
         found = [data.find(stamp)] + [data.find(m.astype("<f8").tobytes()) for m in marks]
         if min(found) < 0 or any(data.count(b) != 1 for b in
                                  [stamp] + [m.astype("<f8").tobytes() for m in marks]):
@@ -421,20 +425,20 @@ class SerializedBackbone:
         self.axis_length = layout.axis_length
         poses = layout.path.poses
         self.n_path = len(poses)
-        self.n_line, self.n_spacers = len(layout._line_points), len(layout._spacer_points)
-        self.n_arrows = len(layout._arrows)
+        self.n_line, self.n_spacers = len(layout.line_points), len(layout.spacer_points)
+        self.n_arrows = len(layout.arrows)
         path_values = _unique_floats(7 * self.n_path, 0)
         for ps, (x, y, z, qx, qy, qz, qw) in zip(poses, path_values.reshape(-1, 7).tolist(),
                                                 strict=True):
             p, q = ps.pose.position, ps.pose.orientation
             p.x, p.y, p.z, q.x, q.y, q.z, q.w = x, y, z, qx, qy, qz, qw
-        points = [*layout._line_points, *layout._spacer_points,
-                  *(pt for arrow in layout._arrows for pt in arrow)]
+        points = [*layout.line_points, *layout.spacer_points,
+                  *(pt for arrow in layout.arrows for pt in arrow)]
         marker_values = _unique_floats(3 * len(points), path_values.size)
         for pt, (x, y, z) in zip(points, marker_values.reshape(-1, 3).tolist(), strict=True):
             pt.x, pt.y, pt.z = x, y, z
         saved = layout.header.stamp
-        layout.header.stamp = Time(sec=0x1A2B3C4D, nanosec=0x0E1F2A3B)
+        layout.header.stamp = Time(sec=_MARK_SEC, nanosec=_MARK_NANOSEC)
         try:
             self._path = self._layout(serialize_message(layout.path), path_values,
                                       1 + self.n_path, "Path")
@@ -447,7 +451,7 @@ class SerializedBackbone:
     def _layout(data: bytes, values: np.ndarray, n_headers: int, what: str
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The message's bytes, the byte indices of ``values`` (K, 8) and of its stamps."""
-        stamp = _STAMP.pack(0x1A2B3C4D, 0x0E1F2A3B)
+        stamp = _STAMP.pack(_MARK_SEC, _MARK_NANOSEC)
         packed = values.astype("<f8").view("V8").tolist()
         at = [data.find(v) if data.count(v) == 1 else -1 for v in packed]
         stamps, start = [], data.find(stamp)
