@@ -28,9 +28,12 @@ CANDIDATES = ("tendon_swap", "time_offset", "marker_offset", "capture_frame", "c
 def ref(shared_data, tmp_path_factory) -> real.Reference:
     # a light calibration (fewer samples and steps than the prover's) keeps the slice short
     path = shared_data / "real" / "opencr_mujoco_v4" / TRAIN
-    # the robot's own delay is part of a concealed delay's truth (one cheap fit)
+    # the robot's own delay is part of a concealed delay's truth (one cheap fit); the
+    # reference is diagnosed as the prover's is, with two of the chain's candidates (the
+    # robot's hysteresis: a play or a lag), so a null is not the robot's own lag named
     return real.reference(path, MAPPING, ARM, cache_dir=tmp_path_factory.mktemp("cal"),
-                          max_fit_samples=300, max_nfev=15, own_candidates=("time_offset",))
+                          max_fit_samples=300, max_nfev=15, own_candidates=("time_offset",),
+                          diagnosed=True, diagnose_candidates=("servo_play", "time_offset"))
 
 
 def test_the_noise_floor_is_measured_on_the_recording(ref):
@@ -41,35 +44,61 @@ def test_the_noise_floor_is_measured_on_the_recording(ref):
 
 
 def test_concealment_moves_the_recording_as_the_effect_says(ref):
+    arm = ref.arm.replace(effects={})  # the calibrated arm alone (below: a diagnosed one)
     rng = np.random.default_rng(3)
     sub, held = real._subset(ref.recording, rng, 6)
     assert held.any() and not held.all()
     groups = sub.pose_groups()
     assert not set(groups[held]) & set(groups[~held])  # no pattern in both
     # an input-side effect: its own model maps the concealed inputs back
-    rec, truth, size = real.conceal(ref.arm, sub, "zero_offset", np.random.default_rng(4))
+    rec, truth, size = real.conceal(arm, sub, "zero_offset", np.random.default_rng(4))
     from tendon_arm_ros.model.effects import terms_of
 
-    terms = terms_of(truth.block, ref.arm.n_sections)
+    terms = terms_of(truth.block, arm.n_sections)
     back = terms.transmit(rec.displacements, displacement=True)
     assert np.allclose(back, sub.displacements, atol=1e-12)
     assert np.array_equal(rec.markers, sub.markers, equal_nan=True) and size > 0
     # a physical effect: the model's difference is added to the measured markers
-    rec, truth, size = real.conceal(ref.arm, sub, "tip_load", np.random.default_rng(5))
+    rec, truth, size = real.conceal(arm, sub, "tip_load", np.random.default_rng(5))
     assert np.array_equal(rec.displacements, sub.displacements) and size > 0
-    base = model_from_params(ref.arm).markers(sub.displacements, sub.marker_stations)
+    base = model_from_params(arm).markers(sub.displacements, sub.marker_stations)
     from tendon_arm_ros.model.augmented import AugmentedModel
 
-    moved = AugmentedModel(ref.arm, truth.block).markers(sub.displacements, sub.marker_stations)
+    moved = AugmentedModel(arm, truth.block).markers(sub.displacements, sub.marker_stations)
     assert np.allclose(rec.markers - sub.markers, moved - base, atol=1e-12)
+
+
+# (a time shift is undone only to the recording's interpolation between its samples, so
+# it is not among these exact checks)
+@pytest.mark.parametrize("name", ["zero_offset", "spool_gain", "tendon_swap"])
+def test_an_effect_concealed_on_a_diagnosed_reference_is_undone_by_its_own_model(ref, name):
+    # a reference that carries the robot's own physics (a play, drum gains): the concealed
+    # effect goes on top, and the reference with it on top (the doctor's composition: the
+    # candidate replaces the arm's entry of its name) reproduces what the reference
+    # predicted from the unconcealed inputs, exactly
+    from tendon_arm_ros.real_robot.chain import predict
+
+    gains = (1.0 + 0.05 * np.sin(np.arange(9))).tolist()
+    arm = ref.arm.replace(effects={"servo_play": {"width": 1e-4},
+                                   "spool_gain": {"gain": gains}})
+    sub, _ = real._subset(ref.recording, np.random.default_rng(3), 4)
+    rec, truth, size = real.conceal(arm, sub, name, np.random.default_rng(8))
+    assert size > 0 and not np.array_equal(rec.displacements, sub.displacements)
+    own = dict(arm.effects)
+    full = {**own, name: real.combined(name, own.get(name, {}), truth.block[name])}
+    if name == "spool_gain":  # a drum gain on a drum gain: their product
+        assert np.allclose(full[name]["gain"],
+                           np.asarray(gains) * np.asarray(truth.block[name]["gain"]))
+    back = predict(arm.replace(effects=full), rec)
+    assert np.allclose(back, predict(arm, sub), atol=1e-9, equal_nan=True)
 
 
 def test_a_slice_of_the_real_prover_names_what_was_concealed(ref):
     # a swapped pair and a delay: effects one tip marker can tell apart (a turned capture
     # frame and a marker offset at the tip it cannot always: docs/real_data.md)
-    specs = [real.RealTrialSpec(0, 11, "tendon_swap", 8),
-             real.RealTrialSpec(1, 12, "time_offset", 8),
-             real.RealTrialSpec(2, 13, None, 8)]
+    specs = [real.RealTrialSpec(0, 11, "tendon_swap"),
+             real.RealTrialSpec(1, 12, "time_offset"),
+             real.RealTrialSpec(2, 13, None)]
     # sizes well above the robot's residual: drawn until the effect is large
     report = real.prove_real(None, None, None, specs=_large(ref, specs), ref=ref,
                              candidates=CANDIDATES, fit_samples=60)

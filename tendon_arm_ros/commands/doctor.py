@@ -76,6 +76,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="a calibrated arm file to use as the reference (with its "
                            "registration, e.g. real-chain's calibrated_arm.yaml) instead of "
                            "calibrating")
+    real.add_argument("--reference", choices=("diagnosed", "calibrated"), default="diagnosed",
+                      help="what the concealed effects are put on and named against: the "
+                           "arm after real-chain's doctor (the robot's own physics it names, "
+                           "found on the recording's grouped folds; default), or the "
+                           "calibrated arm alone")
+    real.add_argument("--gates", choices=("default", "real"), default="default",
+                      help="the doctor's gates in every trial: its own (default), or "
+                           "real-chain's looser ones for a real arm (3 %% / 5 %%)")
     real.add_argument("--cache", type=Path, default=None, metavar="DIR",
                       help="keep the calibration in DIR for the next run with the same files")
     real.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -84,7 +92,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="comma-separated effects the doctor tries in every trial (default: "
                            "the nine the prover conceals); only these are concealed")
     real.add_argument("--patterns", type=int, default=None,
-                      help="patterns drawn per trial (default 12)")
+                      help="patterns drawn per trial (default 0: every pattern, each trial "
+                           "its own held-out split)")
     real.add_argument("--fit-samples", type=int, default=None,
                       help="training rows the doctor fits each candidate on (default 80)")
     p.set_defaults(func=run_prove)
@@ -198,6 +207,8 @@ def run_prove_real(args: argparse.Namespace) -> int:
         options["log_path"] = args.out / "prove_real_trials.jsonl"
     report = real.prove_real(recording, mapping, arm, args.trials, args.seed,
                              jobs=args.jobs or 1, calibrated_path=args.calibrated,
+                             diagnosed=args.reference == "diagnosed",
+                             rules=real.REAL_ARM_RULES if args.gates == "real" else None,
                              cache_dir=args.cache, progress=_progress(args.quiet or args.json),
                              **options)
     if args.out:

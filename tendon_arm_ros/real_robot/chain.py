@@ -35,6 +35,7 @@ import math
 import os
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -286,6 +287,22 @@ def selection_mask(rec: Recording, n_folds: int = SELECTION_FOLDS,
     return folds[fold % len(folds)]
 
 
+def diagnose_own(base_arm: ArmParams, train: Recording, floor: float,
+                 select_on: np.ndarray | None = None,
+                 doctor_options: dict[str, Any] | None = None,
+                 progress: Callable[[str], None] | None = None) -> Doctor:
+    """The chain's doctor on a real arm's training recording in the base frame: the
+    servo-driven arms' candidates, the real arm's search and gates, the measured floor,
+    fitted on some of the recording's patterns and selected on the others
+    (``select_on``, default :func:`selection_mask`)."""
+    select_on = selection_mask(train) if select_on is None else select_on
+    options = {"candidates": list(DISPLACEMENT_CANDIDATES), "settle": False,
+               "noise_floor_m": floor, **REAL_ARM_SEARCH, **REAL_ARM_RULES,
+               "progress": progress, **(doctor_options or {})}
+    return Doctor(**options).fit(with_model_tensions(base_arm, train), base_arm,
+                                 heldout=select_on)
+
+
 FAMILY_SUFFIX = re.compile(r"(_(dir|deg|angle|plane)?-?\d+(\.\d+)?)+$")
 FAMILY_PREFIX = re.compile(r"^(rep|run|trial)\d+_")
 
@@ -443,11 +460,7 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
         "selected_on_samples": int(select_on.sum()),
         "fitted_on_groups": int(np.unique(train_b.pose_groups()[~select_on]).size),
         "val_seen_by_doctor": False}
-    options = {"candidates": list(DISPLACEMENT_CANDIDATES), "settle": False,
-               "noise_floor_m": floor, **REAL_ARM_SEARCH, **REAL_ARM_RULES,
-               "progress": progress, **(doctor_options or {})}
-    doctor = Doctor(**options).fit(with_model_tensions(base_arm, train_b), base_arm,
-                                   heldout=select_on)
+    doctor = diagnose_own(base_arm, train_b, floor, select_on, doctor_options, progress)
     report.timing_s["diagnose"] = time.perf_counter() - t2
     diag = doctor.diagnosis_
     effects = dict(doctor.final_effects_)

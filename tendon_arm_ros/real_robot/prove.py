@@ -8,28 +8,35 @@ against its calibrated model stays underneath.  Per run:
 1. the training recording is read through its mapping and the arm is calibrated on it
    as ``real-chain`` does (:func:`reference`; cached per run, optionally on disk); the
    recording is mapped into the base frame through the fitted registration, so the
-   reference model is the calibrated arm without a registration;
+   reference model is the calibrated arm without a registration.  By default the
+   reference is the *diagnosed* arm: ``real-chain``'s doctor is run on the unconcealed
+   recording and the physics it names (on v4 a servo play, spool gains and a rest bend)
+   joins the reference, so the residual left underneath is what no effect explains;
 2. the marker noise floor is *measured* on the recording (:func:`measured_noise_floor`:
-   the scatter of the calibrated model's residual about a local straight line along
-   consecutive samples of one pattern), and the doctor is given it;
-3. every trial (:func:`plan`) draws a random subset of the patterns (so no two nulls are
-   the same data), splits them into fit and held-out patterns (no pattern in both), and
-   conceals one effect at a random size, or nothing (a null):
+   the scatter of the calibrated model's residual about a local quadratic along
+   consecutive samples of one pattern, as ``real-chain`` measures it), and the doctor
+   is given it;
+3. every trial (:func:`plan`) takes the recording's patterns (all by default, or a
+   random subset), splits them at random into fit and held-out patterns (no pattern in
+   both), and conceals one effect at a random size on top of the reference's own
+   effects, or nothing (a null):
 
    * actuation (a servo's zero offset, a spool gain, two tendons' columns swapped, a
      time shift between the streams): the recorded inputs are replaced by what a
      recording with that mismatch would hold, ``Terms.report`` (the effect's inverse),
-     so that the effect's own model maps them back onto what the robot was driven with;
+     so that the reference with the effect on top maps them back onto what the robot
+     was driven with;
    * measurement (a marker offset, a turned capture frame, a scale error): the markers
      are moved as the effect's model says (a frame or scale change applied to the
-     measured points; a marker offset along the calibrated model's frame at the tip);
-   * physics (a tip payload, gravity in a tilted base's direction): the calibrated
+     measured points; a marker offset along the reference model's frame at the tip);
+   * physics (a tip payload, gravity in a tilted base's direction): the reference
      model's difference with and without the effect is added to the measured markers;
 
 4. the doctor (public API, ``Doctor(...).fit(recording, arm, heldout=mask)``) is run
-   blind against the calibrated arm on the trial's recording, with the same candidates
-   every trial, and scored: the verdict against the concealed effect, the true values
-   against the reported 95 % intervals, the held-out RMS before and after.
+   blind against the reference arm on the trial's recording, with the same candidates
+   and gates every trial (:data:`TRIAL_RULES`), and scored: the verdict against the
+   concealed effect, the true values against the reported 95 % intervals, the held-out
+   RMS before and after.
 
 The truth never reaches the doctor: it gets a recording and an arm, nothing else.
 """
@@ -42,21 +49,29 @@ import json
 import math
 import time
 from collections import defaultdict
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..model.arm_file import load_arm
-from ..model.augmented import AugmentedModel
 from ..model.displacement import DisplacementModel
-from ..model.effects import Truth, effect, terms_of
-from ..model.factory import model_from_params
+from ..model.effects import Terms, Truth, effect, terms_of
 from ..model.params import ArmParams
 from ..recordings import Recording
 from ..recordings.third_party import load_mapping, read_third_party
+from .chain import (
+    REAL_ARM_RULES,
+    center_registration,
+    diagnose_own,
+    in_base_frame,
+    measure_noise_floor,
+    predict,
+    usable,
+    with_model_tensions,
+)
 
 NULL = "none"
 #: the effects a real recording can carry concealed (issue 22 section 4)
@@ -67,9 +82,17 @@ REAL_EFFECTS = ACTUATION + MEASUREMENT + PHYSICS
 #: what the doctor tries in every trial (it is never told which one is concealed)
 DEFAULT_CANDIDATES = REAL_EFFECTS
 NULL_SHARE = 0.2
-PATTERNS_PER_TRIAL = 12
+#: patterns drawn per trial (0: every pattern of the recording).  The reference is
+#: calibrated on the whole recording, so a subset of its patterns carries a registration-
+#: like bias of its own that measurement effects fit on nulls; with every pattern each
+#: trial differs by its held-out split (and by what is concealed)
+PATTERNS_PER_TRIAL = 0
 HELDOUT_SHARE = 0.35
 FIT_SAMPLES = 80  # training rows the doctor fits each candidate on
+#: the gates in every trial: the doctor's own.  ``real-chain``'s looser gates for a real
+#: arm (``REAL_ARM_RULES``, ``--gates real``) name more concealed effects but also the
+#: robot's own lag in nulls (on v4: 3 of 18, docs/real_data.md)
+TRIAL_RULES: dict[str, float] = {}
 MAX_STARTS = 2  # of a load's starting points (gravity: the residual's direction, then hanging)
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")
@@ -94,25 +117,14 @@ class Reference:
 
 
 def measured_noise_floor(arm: ArmParams, rec: Recording) -> tuple[float, str]:
-    """3-D RMS of the marker noise, measured on the recording: the second difference of
-    the model's residual over three consecutive samples of one pattern, ``r[k-1] - 2
-    r[k] + r[k+1]``, removes what changes smoothly along the motion (the model's own
-    error) and leaves the noise (variance ``6 sigma^2`` per coordinate); its median
-    absolute deviation ignores the corners of the path."""
-    pred = model_from_params(arm).markers(rec.model_inputs(arm), rec.marker_stations)
-    r = rec.markers - pred
-    seg = rec.pose_groups()
-    same = (seg[:-2] == seg[1:-1]) & (seg[1:-1] == seg[2:])
-    d = (r[:-2] - 2.0 * r[1:-1] + r[2:])[same]
-    d = d[np.all(np.isfinite(d), axis=-1)]
-    if d.size < 30:
-        raise ValueError(f"{rec.source}: too few consecutive samples within a pattern to "
-                         "measure the noise floor")
-    sigma = 1.482602218505602 * float(np.median(np.abs(d))) / math.sqrt(6.0)
-    how = (f"measured: second differences of the calibrated model's residual over "
-           f"{d.shape[0]} triples of consecutive samples within a pattern (median absolute "
-           "deviation)")
-    return float(sigma * math.sqrt(3.0)), how
+    """3-D RMS of the marker noise, measured on the recording the way ``real-chain``
+    measures it (:func:`~.chain.measure_noise_floor`: the scatter of the reference
+    model's residual about a local quadratic along consecutive samples of one pattern)."""
+    noise = measure_noise_floor(arm, rec)
+    if noise is None:
+        raise ValueError(f"{rec.source}: too few runs of five consecutive samples of one "
+                         "pattern to measure the noise floor")
+    return noise.floor_m, "measured: " + noise.method
 
 
 #: effects whose parameters compose additively (to first order) with the robot's own
@@ -138,7 +150,7 @@ def own_values(arm: ArmParams, rec: Recording, noise_floor: float,
         return {}, ""
     doc = Doctor(names, settle=False, noise_floor_m=noise_floor, max_effects=1,
                  max_fit_samples=OWN_FIT_SAMPLES, max_starts=MAX_STARTS, seed=seed,
-                 holdout_fraction=HELDOUT_SHARE).fit(rec, arm)
+                 holdout_fraction=HELDOUT_SHARE, **REAL_ARM_RULES).fit(rec, arm)
     d = doc.diagnosis_.to_dict()
     own = {f["effect"]: {k: float(v) for k, v in f["parameters"].items()}
            for f in d["findings"] if isinstance(f["effect"], str)}
@@ -167,13 +179,21 @@ def _digest(*paths: Path, extra: str = "") -> str:
 def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: str | Path,
               *, calibrated_path: str | Path | None = None, cache_dir: str | Path | None = None,
               fit: str = DEFAULT_FIT, max_fit_samples: int = 1000, max_nfev: int = 60,
-              own_candidates: Sequence[str] = (),
+              own_candidates: Sequence[str] = (), diagnosed: bool = False,
+              diagnose_candidates: Sequence[str] | None = None,
               progress: Callable[[str], None] | None = None) -> Reference:
     """Calibrate the arm on the recording as ``real-chain`` does (every pose group keeps
     its share of at most ``max_fit_samples`` samples), or load ``calibrated_path``, or
-    the calibration cached in ``cache_dir`` for the same files and settings."""
+    the calibration cached in ``cache_dir`` for the same files and settings.
+
+    ``diagnosed``: the reference is the arm after ``real-chain``'s doctor (its effects,
+    found on this recording's grouped folds, added to the calibrated arm; cached in
+    ``cache_dir`` too), so that the robot's own physics the chain names is part of the
+    reference and the residual left underneath is what no effect explains.  An arm file
+    given as ``calibrated_path`` that carries an ``effects:`` block (``real-chain``'s
+    ``diagnosed_arm.yaml``) is such a reference already.  ``diagnose_candidates``: what
+    that doctor tries (default: the chain's candidates for servo-driven arms)."""
     from ..calibration.arm_fit import Calibrator
-    from .chain import center_registration, in_base_frame, usable, with_model_tensions
 
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
@@ -207,8 +227,25 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
         say(f"reference: {len(unused)} samples the calibrated arm cannot solve set aside")
     arm, rec_b = in_base_frame(calibrated, rec)
     rec_b = with_model_tensions(arm, rec_b)
-    floor, how = measured_noise_floor(arm, rec_b)
-    pred = model_from_params(arm).markers(rec_b.displacements, rec_b.marker_stations)
+    # the floor as the chain measures it: on the calibrated arm's residual
+    floor, how = measured_noise_floor(arm.replace(effects={}), rec_b)
+    if diagnosed and not arm.effects:
+        options = None if diagnose_candidates is None else \
+            {"candidates": list(diagnose_candidates)}
+        found = cached.with_name(cached.name.replace("calibrated_", "diagnosed_effects_")
+                                 .replace(".yaml", f"_{_digest(extra=str(options))}.json")) \
+            if cached is not None else None
+        t1 = time.perf_counter()
+        if found is not None and found.exists():
+            effects = json.loads(found.read_text())
+        else:
+            effects = diagnose_own(arm, rec_b, floor, doctor_options=options).final_effects_
+            if found is not None:
+                found.write_text(json.dumps(_plain(effects)))
+        arm = arm.replace(effects=effects)
+        say(f"reference: the chain's doctor on the recording names "
+            f"{' + '.join(effects) or 'nothing'} ({time.perf_counter() - t1:.1f} s)")
+    pred = predict(arm, rec_b)
     own = float(np.sqrt(np.nanmean(np.sum((rec_b.markers - pred) ** 2, axis=2))))
     say(f"reference: residual {1e3 * own:.2f} mm RMS, noise floor {1e3 * floor:.3f} mm ({how})")
     t1 = time.perf_counter()
@@ -252,7 +289,8 @@ def _subset(rec: Recording, rng: np.random.Generator, n_patterns: int
     whole patterns, ``HELDOUT_SHARE`` of them, never in the fit."""
     groups = rec.pose_groups()
     ids = np.unique(groups)
-    pick = rng.choice(ids, size=min(n_patterns, ids.size), replace=False)
+    size = ids.size if n_patterns <= 0 else min(n_patterns, ids.size)
+    pick = rng.choice(ids, size=size, replace=False)
     sub = rec.select(np.isin(groups, pick))
     n_out = max(1, round(HELDOUT_SHARE * pick.size))
     held = np.isin(sub.pose_groups(), np.unique(sub.pose_groups())[
@@ -260,27 +298,60 @@ def _subset(rec: Recording, rng: np.random.Generator, n_patterns: int
     return sub, held
 
 
+def combined(name: str, own: Mapping[str, Any], concealed: Mapping[str, Any]
+             ) -> dict[str, Any]:
+    """The body of effect ``name`` that a reference already carrying ``own`` (its body
+    of the same effect, or nothing) holds with ``concealed`` on top: a spool gain
+    multiplies, an additive effect adds, anything else cannot be stacked."""
+    if not own:
+        return dict(concealed)
+    if name == "spool_gain":
+        return {"gain": (np.asarray(own["gain"], float)
+                         * np.asarray(concealed["gain"], float)).tolist()}
+    if name in ADDITIVE:
+        return {k: (np.asarray(own.get(k, 0.0), float) + np.asarray(v, float)).tolist()
+                for k, v in concealed.items()}
+    raise ValueError(f"prove --real: cannot conceal {name} on a reference that already "
+                     f"has its own {name} (it does not compose with itself)")
+
+
+def _stateless(terms: Terms) -> Terms:
+    return replace(terms, transmissions=[t for t in terms.transmissions if not t.stateful])
+
+
 def conceal(arm: ArmParams, rec: Recording, name: str, rng: np.random.Generator
             ) -> tuple[Recording, Truth, float]:
     """``rec`` with the effect ``name`` concealed at a random size (its own
     ``Effect.conceal``), the truth, and the RMS (m) by which it moved the markers the
-    reference model predicts (the size of the mismatch as the doctor sees it)."""
+    reference model predicts (the size of the mismatch as the doctor sees it).
+
+    The reference may carry effects of its own (``arm.effects``: the robot's physics the
+    chain named); the concealed effect goes on top of them, composed the way the doctor
+    composes a candidate with the arm's block (a candidate replaces the arm's entry of
+    the same name, so that entry holds the robot's own value and the concealed one
+    together, :func:`combined`)."""
     truth = Truth([name])
     e = effect(name)
     e.conceal(arm, rng, truth)
     block = truth.block
+    own = dict(arm.effects)
+    full = {**own, name: combined(name, own.get(name, {}), block[name])}
     terms = terms_of(block, arm.n_sections)
     out = rec.select(np.arange(rec.n_samples))
-    base = model_from_params(arm)
-    before = base.markers(rec.displacements, rec.marker_stations)
+    before = predict(arm, rec)
     if terms.recording or terms.transmissions:
-        # what a recording with this mismatch holds: the effect's inverse of the inputs
-        # the robot was driven with (its own model maps them back)
-        out.displacements = terms.report(rec.displacements, rec.time, displacement=True)
+        # what a recording with this mismatch holds: the inputs for which the reference
+        # with the effect on top drives the arm as the reference drove it from the
+        # recorded ones (the stateless servo terms inverted; a play keeps its history)
+        own_t = _stateless(terms_of(own, arm.n_sections))
+        full_t = _stateless(terms_of(full, arm.n_sections))
+        driven = own_t.transmit(own_t.unrecord(rec.displacements, displacement=True,
+                                               time=rec.time), displacement=True)
+        out.displacements = full_t.report(driven, rec.time, displacement=True)
         model = DisplacementModel(arm, strict=False)
         t = model.tensions(out.displacements)
         out.tensions = np.where(np.isfinite(t), t, rec.tensions)
-        after = base.markers(out.displacements, rec.marker_stations)
+        after = predict(arm, out)
         size = before - after  # what the reference model now gets wrong
     elif terms.capture and not any(term.needs_frames for term in terms.capture):
         moved = rec.markers
@@ -289,8 +360,7 @@ def conceal(arm: ArmParams, rec: Recording, name: str, rng: np.random.Generator
         size = moved - rec.markers
         out.markers = moved
     else:  # a marker on the backbone's frame, or a physical effect: the model's difference
-        with_effect = AugmentedModel(arm, block).markers(rec.displacements, rec.marker_stations)
-        size = with_effect - before
+        size = predict(arm.replace(effects=full), rec) - before
         out.markers = rec.markers + size
     out.metadata["generator"] = "tendon-arm prove --real"
     rms = float(np.sqrt(np.nanmean(np.sum(size ** 2, axis=-1))))
@@ -334,10 +404,10 @@ class RealTrialResult:
 
 
 def run_real_trial(spec: RealTrialSpec, ref: Reference, candidates: Sequence[str],
-                   fit_samples: int = FIT_SAMPLES, max_effects: int = 1) -> RealTrialResult:
+                   fit_samples: int = FIT_SAMPLES, max_effects: int = 1,
+                   rules: Mapping[str, float] | None = None) -> RealTrialResult:
     """Draw the trial's patterns, conceal, diagnose blind, score."""
     from ..diagnosis.doctor import Doctor
-
     rng = np.random.default_rng(spec.seed)
     sub, held = _subset(ref.recording, rng, spec.patterns)
     arm = ref.arm
@@ -345,7 +415,7 @@ def run_real_trial(spec: RealTrialSpec, ref: Reference, candidates: Sequence[str
         rec, truth, size = sub, Truth([]), 0.0
     else:
         rec, truth, size = conceal(arm, sub, spec.effect, rng)
-    pred = model_from_params(arm).markers(sub.displacements, sub.marker_stations)
+    pred = predict(arm, sub)
     own = float(np.sqrt(np.nanmean(np.sum((sub.markers - pred)[held] ** 2, axis=-1))))
     label = spec.effect or NULL
     res = RealTrialResult(spec.index, label, "", False, size, rec.n_samples, int(held.sum()),
@@ -354,7 +424,8 @@ def run_real_trial(spec: RealTrialSpec, ref: Reference, candidates: Sequence[str
     try:
         doc = Doctor(list(candidates), settle=False, noise_floor_m=ref.noise_floor_m,
                      max_effects=max_effects, max_fit_samples=fit_samples,
-                     max_starts=MAX_STARTS, seed=spec.seed % 1000).fit(rec, arm, heldout=held)
+                     max_starts=MAX_STARTS, seed=spec.seed % 1000,
+                     **(TRIAL_RULES if rules is None else rules)).fit(rec, arm, heldout=held)
     except Exception as exc:  # a crash is a failed trial, reported, not a failed run
         res.error = f"{type(exc).__name__}: {exc}"
         res.seconds = time.perf_counter() - t0
@@ -503,7 +574,9 @@ class RealProofReport:
         s = self.summary()
         ref = self.reference
         out = [f"tendon-arm prove --real: {s['trials']} trials in {s['seconds']:.0f} s "
-               f"({s['jobs']} jobs); reference residual {1e3 * ref['own_rms_m']:.2f} mm RMS, "
+               f"({s['jobs']} jobs); reference: the calibrated arm"
+               + "".join(f" + {e}" for e in ref.get("reference_effects", {}))
+               + f", residual {1e3 * ref['own_rms_m']:.2f} mm RMS, "
                f"noise floor {1e3 * ref['noise_floor_m']:.3f} mm ({ref['noise_method']})", "",
                self.markdown(), "",
                f"top-1 {100 * s['top1']:.1f} % (with an effect "
@@ -560,8 +633,10 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
                candidates: Sequence[str] = DEFAULT_CANDIDATES,
                effects: Sequence[str] = REAL_EFFECTS, null_share: float = NULL_SHARE,
                patterns: int = PATTERNS_PER_TRIAL, fit_samples: int = FIT_SAMPLES,
-               max_effects: int = 1, specs: Sequence[RealTrialSpec] | None = None,
+               max_effects: int = 1, rules: Mapping[str, float] | None = None,
+               specs: Sequence[RealTrialSpec] | None = None,
                ref: Reference | None = None, log_path: str | Path | None = None,
+               diagnosed: bool = True,
                progress: Callable[[str], None] | None = None) -> RealProofReport:
     """Calibrate once (:func:`reference`), then run the trials (joblib, ``jobs``);
     ``log_path``: every trial's result appended there as one JSON line when it ends."""
@@ -569,17 +644,20 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
     t0 = time.perf_counter()
     if ref is None:
         ref = reference(recording_path, mapping_path, arm_path, calibrated_path=calibrated_path,
-                        cache_dir=cache_dir, own_candidates=candidates, progress=say)
+                        cache_dir=cache_dir, own_candidates=candidates,
+                        diagnosed=diagnosed, progress=say)
     specs = list(specs) if specs is not None else plan(trials, seed, effects, null_share,
                                                        patterns)
     results: list[RealTrialResult] = []
     if jobs == 1:
-        gen = (run_real_trial(s, ref, tuple(candidates), fit_samples, max_effects) for s in specs)
+        gen = (run_real_trial(s, ref, tuple(candidates), fit_samples, max_effects, rules)
+               for s in specs)
     else:
         import joblib
 
         gen = joblib.Parallel(n_jobs=jobs, return_as="generator")(
-            joblib.delayed(run_real_trial)(s, ref, tuple(candidates), fit_samples, max_effects)
+            joblib.delayed(run_real_trial)(s, ref, tuple(candidates), fit_samples, max_effects,
+                                           rules)
             for s in specs)
     if log_path is not None:
         Path(log_path).write_text("")
@@ -596,10 +674,11 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
             "patterns": int(np.unique(ref.recording.pose_groups()).size),
             "own_rms_m": ref.own_rms_m, "noise_floor_m": ref.noise_floor_m,
             "noise_method": ref.noise_method, "reference_seconds": ref.seconds,
-            "own_values": ref.own, "own_verdict": ref.own_verdict or NULL}
+            "own_values": ref.own, "own_verdict": ref.own_verdict or NULL,
+            "reference_effects": _plain(dict(ref.arm.effects))}
     settings = {"trials": len(specs), "seed": seed, "candidates": list(candidates),
                 "effects": list(effects), "null_share": null_share, "patterns": patterns,
                 "heldout_share": HELDOUT_SHARE, "fit_samples": fit_samples,
-                "max_starts": MAX_STARTS,
-                "max_effects": max_effects}
+                "max_starts": MAX_STARTS, "max_effects": max_effects,
+                "rules": dict(TRIAL_RULES if rules is None else rules)}
     return RealProofReport(results, time.perf_counter() - t0, jobs, info, settings)
