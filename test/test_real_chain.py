@@ -183,6 +183,16 @@ def test_the_chain_finishes_on_an_arm_it_has_never_seen(second_arm):
     assert report.noise_floor["measured_on"] == "train"
     assert report.selection["val_seen_by_doctor"] is False
     assert (d / "out" / "report.json").is_file() and (d / "out" / "diagnosed_arm.yaml").is_file()
+    # the chosen effects are refitted on every train pattern (the doctor fitted them on
+    # 100 rows of two folds): the exported arm carries the refit, not the fold fit
+    refit = report.diagnosis["refit"]
+    assert report.diagnosis["final_model"]["effects"] and not refit["failed"]
+    # every k-th training sample, at most the chain's 200 (max_fit_samples)
+    assert refit["rows"] == len(range(0, train["used"], math.ceil(train["used"] / 200))) > 100
+    exported = load_arm(d / "out" / "diagnosed_arm.yaml").effects
+    assert set(exported) == set(report.diagnosis["final_model"]["effects"])
+    assert exported != report.diagnosis["final_model"]["effects"]
+    assert math.isfinite(refit["val_rmse_fitted_on_folds_mm"])
     print(f"second arm: val nominal {nominal:.2f} / calibrated {calibrated:.2f} / doctor "
           f"{doctor:.2f} mm; verdict {report.diagnosis['verdict']}; noise floor "
           f"{1e3 * report.noise_floor['floor_m']:.3f} mm (true {1e3 * NOISE * math.sqrt(3):.3f})")
@@ -210,6 +220,7 @@ def test_the_doctor_never_sees_val(second_arm):
     assert other.diagnosis["verdict"] == report.diagnosis["verdict"]
     assert other.diagnosis["final_model"]["effects"] == report.diagnosis["final_model"]["effects"]
     assert other.noise_floor["floor_m"] == report.noise_floor["floor_m"]
+    assert other.diagnosis["refit"]["parameters"] == report.diagnosis["refit"]["parameters"]
     assert [f["heldout_rms_m"] for f in other.diagnosis["findings"]] == \
         [f["heldout_rms_m"] for f in report.diagnosis["findings"]]
     assert other.rows[-1]["val_rmse_offset_free_mm"] > 5 * report.rows[-1][

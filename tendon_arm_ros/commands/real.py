@@ -63,7 +63,8 @@ def run_real_chain(args: argparse.Namespace) -> int:
     for w in report.diagnosis.get("warnings", []):
         print(f"  warning: {w}")
     t = report.timing_s
-    print(f"time: calibrate {t['calibrate']:.1f} s, diagnose {t['diagnose']:.1f} s, "
+    refit = f", refit {t['refit']:.1f} s" if "refit" in t else ""
+    print(f"time: calibrate {t['calibrate']:.1f} s, diagnose {t['diagnose']:.1f} s{refit}, "
           f"total {t['total']:.1f} s")
     print(f"wrote {', '.join(sorted(report.files.values()))}")
     return 0

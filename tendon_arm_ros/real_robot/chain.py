@@ -44,7 +44,9 @@ import numpy as np
 
 from ..calibration.arm_fit import Calibrator, grouped_folds, unusable_samples, unused_summary
 from ..diagnosis.doctor import Doctor
+from ..diagnosis.doctor.fitting import EffectFitter
 from ..diagnosis.doctor.noise import NoiseFloor, local_fit_noise_floor
+from ..diagnosis.doctor.problem import FittingProblem
 from ..model.arm_file import load_arm
 from ..model.displacement import DisplacementModel
 from ..model.factory import model_from_params
@@ -303,6 +305,34 @@ def diagnose_own(base_arm: ArmParams, train: Recording, floor: float,
                                  heldout=select_on)
 
 
+def refit_on_train(doctor: Doctor, base_arm: ArmParams, train: Recording, floor: float,
+                   max_samples: int = 1000) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The effects the doctor chose, refitted on every pattern of ``train``.
+
+    The doctor fits each candidate on a couple of hundred rows of two of train's folds so
+    that it can compare them on the third; once the model is chosen, all of train
+    estimates its parameters (at most ``max_samples`` rows, every pattern keeping its
+    share), from the doctor's values.  Returns the effects block and what was done ({}
+    when the doctor chose nothing; the doctor's own block when the refit fails)."""
+    chosen = doctor.chosen_fit_
+    if chosen is None or not chosen.block:
+        return {}, {}
+    rec = with_model_tensions(base_arm, train)
+    rows = np.arange(0, rec.n_samples, max(1, math.ceil(rec.n_samples / max_samples)))
+    problem = FittingProblem(rec, base_arm, loss=doctor.settings.loss,
+                             reversal_dead_band=doctor.dead_band_)
+    n_params = sum(len(problem.parameters(n)) for n in chosen.names)
+    starts = [chosen.x] if chosen.x is not None and chosen.x.size == n_params else None
+    fitter = EffectFitter(problem, np.flatnonzero(selection_mask(rec)), rec.pose_groups(),
+                          floor, doctor.settings.arm_tolerance)
+    refit = fitter.fit(chosen.names, rows, starts=starts, choices=chosen.choices)
+    if refit.failed or not math.isfinite(refit.train_rms_m):
+        return dict(chosen.block), {"rows": int(rows.size), "failed": True}
+    return dict(refit.block), {"rows": int(rows.size), "failed": False,
+                               "parameters": refit.parameters,
+                               "train_rms_m": refit.train_rms_m}
+
+
 FAMILY_SUFFIX = re.compile(r"(_(dir|deg|angle|plane)?-?\d+(\.\d+)?)+$")
 FAMILY_PREFIX = re.compile(r"^(rep|run|trial)\d+_")
 
@@ -463,21 +493,31 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     doctor = diagnose_own(base_arm, train_b, floor, select_on, doctor_options, progress)
     report.timing_s["diagnose"] = time.perf_counter() - t2
     diag = doctor.diagnosis_
-    effects = dict(doctor.final_effects_)
+    t3 = time.perf_counter()
+    effects, refit = refit_on_train(doctor, base_arm, train_b, floor, max_fit_samples)
+    if refit:
+        report.timing_s["refit"] = time.perf_counter() - t3
+        refit["val_rmse_fitted_on_folds_mm"] = _row(
+            "", calibrated.replace(effects={**dict(calibrated.effects),
+                                            **doctor.final_effects_}), val
+        )["val_rmse_offset_free_mm"]
     diagnosed = calibrated.replace(effects={**dict(calibrated.effects), **effects}) \
         if effects else calibrated
     diag_path = out / "diagnosed_arm.yaml"
     diagnosed.save(diag_path)
     report.rows.append(_row("after the doctor", diagnosed, val))
     say(f"doctor: verdict {diag.verdict}, val {report.rows[-1]['val_rmse_offset_free_mm']:.2f}"
-        f" mm ({report.timing_s['diagnose']:.1f} s)")
+        f" mm ({report.timing_s['diagnose']:.1f} s)"
+        + (f"; its effects refitted on {refit['rows']} rows of every train pattern "
+           f"({report.timing_s['refit']:.1f} s; as fitted on the doctor's folds: val "
+           f"{refit['val_rmse_fitted_on_folds_mm']:.2f} mm)" if refit else ""))
     report.patterns = per_family_rmse(val, {
         r["model"]: predict(a, val) for r, a in zip(report.rows, (nominal, calibrated,
                                                                   diagnosed), strict=True)})
     val_noise = measure_noise_floor(calibrated, val)
     if val_noise is not None:  # a check only, after the doctor
         report.noise_floor["val_check_m"] = val_noise.floor_m
-    report.diagnosis = {**diag.to_dict(), "file": str(diag_path)}
+    report.diagnosis = {**diag.to_dict(), "file": str(diag_path), "refit": refit}
     report.timing_s["total"] = time.perf_counter() - t0
     for s in report.samples.values():
         s["not_used"].sort(key=lambda u: u["row"])

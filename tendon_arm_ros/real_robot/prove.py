@@ -69,6 +69,7 @@ from .chain import (
     in_base_frame,
     measure_noise_floor,
     predict,
+    refit_on_train,
     usable,
     with_model_tensions,
 )
@@ -187,9 +188,10 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
     the calibration cached in ``cache_dir`` for the same files and settings.
 
     ``diagnosed``: the reference is the arm after ``real-chain``'s doctor (its effects,
-    found on this recording's grouped folds, added to the calibrated arm; cached in
-    ``cache_dir`` too), so that the robot's own physics the chain names is part of the
-    reference and the residual left underneath is what no effect explains.  An arm file
+    chosen on this recording's grouped folds and refitted on all of it as the chain does,
+    added to the calibrated arm; cached in ``cache_dir`` too), so that the robot's own
+    physics the chain names is part of the reference and the residual left underneath is
+    what no effect explains.  An arm file
     given as ``calibrated_path`` that carries an ``effects:`` block (``real-chain``'s
     ``diagnosed_arm.yaml``) is such a reference already.  ``diagnose_candidates``: what
     that doctor tries (default: the chain's candidates for servo-driven arms)."""
@@ -233,13 +235,14 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
         options = None if diagnose_candidates is None else \
             {"candidates": list(diagnose_candidates)}
         found = cached.with_name(cached.name.replace("calibrated_", "diagnosed_effects_")
-                                 .replace(".yaml", f"_{_digest(extra=str(options))}.json")) \
+                                 .replace(".yaml", f"_{_digest(extra=f'refit|{options}')}.json")) \
             if cached is not None else None
         t1 = time.perf_counter()
         if found is not None and found.exists():
             effects = json.loads(found.read_text())
         else:
-            effects = diagnose_own(arm, rec_b, floor, doctor_options=options).final_effects_
+            doctor = diagnose_own(arm, rec_b, floor, doctor_options=options)
+            effects = refit_on_train(doctor, arm, rec_b, floor, max_fit_samples)[0]
             if found is not None:
                 found.write_text(json.dumps(_plain(effects)))
         arm = arm.replace(effects=effects)
