@@ -32,6 +32,15 @@ class Inbox:
         with self._lock:
             self._messages.append(msg)
 
+    def wait_matched(self, node, minimum: int = 1, timeout: float = 10.0) -> bool:
+        """Until the subscription is matched with every publisher ``node`` sees on its
+        topic (at least ``minimum``).  A transient-local subscription can still miss a
+        sample published before it matched (Fast DDS, eProsima/Fast-DDS#3822), so a test
+        that waits for a log line matches first, then makes the node log it."""
+        topic = self.subscription.topic_name
+        return wait_for(lambda: self.subscription.get_publisher_count()
+                        >= max(minimum, node.count_publishers(topic)), timeout=timeout)
+
     @property
     def messages(self) -> list[Any]:
         with self._lock:

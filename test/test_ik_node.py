@@ -54,7 +54,7 @@ def _start(ros, **overrides):
     ik = ros.add(IkNode(context=ros.context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()]))
     probe = ros.node("ik_probe", namespace="/tendon_arm")
-    return {
+    out = {
         "ik": ik,
         "probe": probe,
         "plan": probe.create_client(GetPlan, "plan"),
@@ -64,6 +64,9 @@ def _start(ros, **overrides):
         "planned_path": Inbox(probe, Path, "planned_path", PLAN_QOS),
         "rosout": Inbox(probe, Log, "/rosout", rosout_qos()),
     }
+    # matched with the ik node's log writer (and the probe's own) before anything is logged
+    assert out["rosout"].wait_matched(probe, minimum=2)
+    return out
 
 
 def _request(s, points) -> None:

@@ -264,3 +264,33 @@ def test_pattern_families():
     assert pattern_family("rep2_seg1_circle") == "seg1_circle"
     assert pattern_family("both_opp_dir210") == "both_opp"
     assert pattern_family("pull3") == "pull3"  # no separator: a family of its own
+
+
+def test_a_refit_that_fails_leaves_the_doctors_fit_and_says_why(shared_data, monkeypatch):
+    from types import SimpleNamespace
+
+    from tendon_arm_ros.diagnosis.doctor.fit_result import Fit
+    from tendon_arm_ros.diagnosis.doctor.fitting import EffectFitter
+    from tendon_arm_ros.real_robot.chain import center_registration, in_base_frame, refit_on_train
+
+    d = shared_data / "real" / "opencr_mujoco_v4"
+    repo = Path(__file__).resolve().parents[1]
+    train = read_third_party(d / "tdcr_sysid_20260511-183002_train.csv",
+                             repo / "config" / "robots" / "opencr_v4_mapping.yaml")
+    train = train.select(np.arange(0, 200))
+    arm = load_arm(repo / "config" / "robots" / "opencr_v4.yaml")
+    base, rec = in_base_frame(center_registration(arm, train), train)
+    block = {"servo_play": {"width": 1e-4}}
+    doctor = SimpleNamespace(chosen_fit_=Fit(("servo_play",), block=block, x=np.array([1e-4])),
+                             settings=SimpleNamespace(loss="linear", arm_tolerance=0.05),
+                             dead_band_=0.0)
+    nothing = SimpleNamespace(chosen_fit_=None, settings=doctor.settings, dead_band_=0.0)
+    assert refit_on_train(nothing, base, rec, 3e-4) == ({}, {})
+
+    def broken(*args, **kwargs):
+        raise ValueError("a bound crossed")
+
+    monkeypatch.setattr(EffectFitter, "fit", broken)
+    effects, info = refit_on_train(doctor, base, rec, 3e-4)
+    assert effects == block
+    assert info["failed"] and "ValueError: a bound crossed" in info["error"]

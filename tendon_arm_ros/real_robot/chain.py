@@ -325,9 +325,15 @@ def refit_on_train(doctor: Doctor, base_arm: ArmParams, train: Recording, floor:
     starts = [chosen.x] if chosen.x is not None and chosen.x.size == n_params else None
     fitter = EffectFitter(problem, np.flatnonzero(selection_mask(rec)), rec.pose_groups(),
                           floor, doctor.settings.arm_tolerance)
-    refit = fitter.fit(chosen.names, rows, starts=starts, choices=chosen.choices)
+    try:
+        refit = fitter.fit(chosen.names, rows, starts=starts, choices=chosen.choices)
+    except (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError) as exc:
+        # the doctor's own fit stands; the report says why
+        return dict(chosen.block), {"rows": int(rows.size), "failed": True,
+                                    "error": f"{type(exc).__name__}: {exc}"}
     if refit.failed or not math.isfinite(refit.train_rms_m):
-        return dict(chosen.block), {"rows": int(rows.size), "failed": True}
+        return dict(chosen.block), {"rows": int(rows.size), "failed": True,
+                                    "error": refit.note or "the fit did not converge"}
     return dict(refit.block), {"rows": int(rows.size), "failed": False,
                                "parameters": refit.parameters,
                                "train_rms_m": refit.train_rms_m}
@@ -506,11 +512,16 @@ def run_chain(train_path: str | os.PathLike[str], val_path: str | os.PathLike[st
     diag_path = out / "diagnosed_arm.yaml"
     diagnosed.save(diag_path)
     report.rows.append(_row("after the doctor", diagnosed, val))
+    if not refit:
+        how = ""
+    elif refit["failed"]:
+        how = f"; the refit on all of train failed ({refit['error']}): the doctor's fit stands"
+    else:
+        how = (f"; its effects refitted on {refit['rows']} rows of every train pattern "
+               f"({report.timing_s['refit']:.1f} s; as fitted on the doctor's folds: val "
+               f"{refit['val_rmse_fitted_on_folds_mm']:.2f} mm)")
     say(f"doctor: verdict {diag.verdict}, val {report.rows[-1]['val_rmse_offset_free_mm']:.2f}"
-        f" mm ({report.timing_s['diagnose']:.1f} s)"
-        + (f"; its effects refitted on {refit['rows']} rows of every train pattern "
-           f"({report.timing_s['refit']:.1f} s; as fitted on the doctor's folds: val "
-           f"{refit['val_rmse_fitted_on_folds_mm']:.2f} mm)" if refit else ""))
+        f" mm ({report.timing_s['diagnose']:.1f} s){how}")
     report.patterns = per_family_rmse(val, {
         r["model"]: predict(a, val) for r, a in zip(report.rows, (nominal, calibrated,
                                                                   diagnosed), strict=True)})
