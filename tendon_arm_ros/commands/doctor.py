@@ -184,6 +184,7 @@ def run_prove_real(args: argparse.Namespace) -> int:
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # thousands of 9 x 9 problems: threads only contend
     from ..real_robot import prove as real
+    from ..real_robot.chain import REAL_ARM_RULES
 
     repo = Path(__file__).resolve().parents[2]
     recording = args.recording or (repo.parent / "shared" / "data" / "real" / "opencr_mujoco_v4"
@@ -208,7 +209,7 @@ def run_prove_real(args: argparse.Namespace) -> int:
     report = real.prove_real(recording, mapping, arm, args.trials, args.seed,
                              jobs=args.jobs or 1, calibrated_path=args.calibrated,
                              diagnosed=args.reference == "diagnosed",
-                             rules=real.REAL_ARM_RULES if args.gates == "real" else None,
+                             rules=REAL_ARM_RULES if args.gates == "real" else None,
                              cache_dir=args.cache, progress=_progress(args.quiet or args.json),
                              **options)
     if args.out:

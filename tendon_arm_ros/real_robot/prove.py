@@ -63,7 +63,6 @@ from ..model.params import ArmParams
 from ..recordings import Recording
 from ..recordings.third_party import load_mapping, read_third_party
 from .chain import (
-    REAL_ARM_RULES,
     center_registration,
     diagnose_own,
     in_base_frame,
@@ -136,8 +135,9 @@ OWN_FIT_SAMPLES = 150
 
 
 def own_values(arm: ArmParams, rec: Recording, noise_floor: float,
-               candidates: Sequence[str], seed: int = 0) -> tuple[dict[str, dict[str, float]],
-                                                                  str]:
+               candidates: Sequence[str], seed: int = 0,
+               rules: Mapping[str, float] | None = None
+               ) -> tuple[dict[str, dict[str, float]], str]:
     """What every candidate fits on the *unconcealed* recording (the doctor's own fits,
     on ``OWN_FIT_SAMPLES`` training rows of its grouped split), and the doctor's verdict
     there: a real robot has some zero offset, some registration error, some delay of its
@@ -151,7 +151,8 @@ def own_values(arm: ArmParams, rec: Recording, noise_floor: float,
         return {}, ""
     doc = Doctor(names, settle=False, noise_floor_m=noise_floor, max_effects=1,
                  max_fit_samples=OWN_FIT_SAMPLES, max_starts=MAX_STARTS, seed=seed,
-                 holdout_fraction=HELDOUT_SHARE, **REAL_ARM_RULES).fit(rec, arm)
+                 holdout_fraction=HELDOUT_SHARE,
+                 **(TRIAL_RULES if rules is None else rules)).fit(rec, arm)
     d = doc.diagnosis_.to_dict()
     own = {f["effect"]: {k: float(v) for k, v in f["parameters"].items()}
            for f in d["findings"] if isinstance(f["effect"], str)}
@@ -182,6 +183,7 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
               fit: str = DEFAULT_FIT, max_fit_samples: int = 1000, max_nfev: int = 60,
               own_candidates: Sequence[str] = (), diagnosed: bool = False,
               diagnose_candidates: Sequence[str] | None = None,
+              rules: Mapping[str, float] | None = None,
               progress: Callable[[str], None] | None = None) -> Reference:
     """Calibrate the arm on the recording as ``real-chain`` does (every pose group keeps
     its share of at most ``max_fit_samples`` samples), or load ``calibrated_path``, or
@@ -191,10 +193,11 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
     chosen on this recording's grouped folds and refitted on all of it as the chain does,
     added to the calibrated arm; cached in ``cache_dir`` too), so that the robot's own
     physics the chain names is part of the reference and the residual left underneath is
-    what no effect explains.  An arm file
-    given as ``calibrated_path`` that carries an ``effects:`` block (``real-chain``'s
-    ``diagnosed_arm.yaml``) is such a reference already.  ``diagnose_candidates``: what
-    that doctor tries (default: the chain's candidates for servo-driven arms)."""
+    what no effect explains.  An arm file given as ``calibrated_path`` that carries an
+    ``effects:`` block (``real-chain``'s ``diagnosed_arm.yaml``) is such a reference
+    already.  ``diagnose_candidates``: what that doctor tries (default: the chain's
+    candidates for servo-driven arms).  ``rules``: the trials' gates, which the doctor
+    on the unconcealed recording (:func:`own_values`) uses too."""
     from ..calibration.arm_fit import Calibrator
 
     say = progress or (lambda msg: None)
@@ -252,7 +255,7 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
     own = float(np.sqrt(np.nanmean(np.sum((rec_b.markers - pred) ** 2, axis=2))))
     say(f"reference: residual {1e3 * own:.2f} mm RMS, noise floor {1e3 * floor:.3f} mm ({how})")
     t1 = time.perf_counter()
-    values, verdict = own_values(arm, rec_b, floor, own_candidates)
+    values, verdict = own_values(arm, rec_b, floor, own_candidates, rules=rules)
     if own_candidates:
         say(f"reference: the doctor on the unconcealed recording: {verdict or 'none'} "
             f"({time.perf_counter() - t1:.1f} s)")
@@ -645,10 +648,11 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
     ``log_path``: every trial's result appended there as one JSON line when it ends."""
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
+    rules = dict(TRIAL_RULES if rules is None else rules)
     if ref is None:
         ref = reference(recording_path, mapping_path, arm_path, calibrated_path=calibrated_path,
                         cache_dir=cache_dir, own_candidates=candidates,
-                        diagnosed=diagnosed, progress=say)
+                        diagnosed=diagnosed, rules=rules, progress=say)
     specs = list(specs) if specs is not None else plan(trials, seed, effects, null_share,
                                                        patterns)
     results: list[RealTrialResult] = []
@@ -683,5 +687,5 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
                 "effects": list(effects), "null_share": null_share, "patterns": patterns,
                 "heldout_share": HELDOUT_SHARE, "fit_samples": fit_samples,
                 "max_starts": MAX_STARTS, "max_effects": max_effects,
-                "rules": dict(TRIAL_RULES if rules is None else rules)}
+                "rules": rules}
     return RealProofReport(results, time.perf_counter() - t0, jobs, info, settings)
