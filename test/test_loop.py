@@ -7,9 +7,12 @@ friction) is the demonstration, ``tendon-arm loop`` (docs/closed_loop.md)."""
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,22 +118,36 @@ def test_waypoints_either_plan_clips_are_not_scored_and_the_summary_says_so():
     assert "doctor's verdict: gravity" in text
 
 
-@pytest.mark.ros
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(ros, tmp_path):
+@pytest.fixture(scope="module")
+def quick_loop(tmp_path_factory):
+    """One ``tendon-arm loop --quick`` on the mock, in a domain of its own, for the tests
+    below: its output, its stderr and its work directory."""
+    from conftest import next_domain_id
+
+    tmp = tmp_path_factory.mktemp("loop")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(next_domain_id()),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     cmd = [sys.executable, "-c", "import sys; from tendon_arm_ros.cli import main; "
            "sys.exit(main())", "loop", "--quick", "--friction", "0",
            "--effects", "gravity,tip_load,plane_offset",
-           "--work-dir", str(tmp_path / "loop"), "--output", str(tmp_path / "loop.png"),
-           "--log-dir", str(tmp_path / "logs"),
+           "--work-dir", str(tmp / "loop"), "--output", str(tmp / "loop.png"),
+           "--log-dir", str(tmp / "logs"),
            # the test's claim is against the diagnosis, not the full run's fixed targets
            "--min-reduction", "0", "--max-after-mm", "1000"]
-    result = subprocess.run(cmd, env=ros.env, capture_output=True, text=True, timeout=540,
-                            cwd=tmp_path)
-    out = result.stdout
-    print(out)
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=540,
+                            cwd=tmp)
+    print(result.stdout)
     assert result.returncode == 0, f"loop exit {result.returncode}\n{result.stderr[-3000:]}"
+    return result, tmp
+
+
+@pytest.mark.ros
+@pytest.mark.stack
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(quick_loop):
+    result, tmp_path = quick_loop
+    out = result.stdout
     rows = {m.group(1): (float(m.group(2)), float(m.group(3))) for m in re.finditer(
         r"^\s+(line|helix)\s+([\d.]+) mm\s+([\d.]+) mm\s+(-?\d+) %", out, re.M)}
     claim = re.search(r"the doctor's claim \(its held-out samples\): ([\d.]+) mm -> "
@@ -146,3 +163,118 @@ def test_quick_loop_improves_the_tracking_as_the_diagnosis_claims(ros, tmp_path)
     assert (tmp_path / "loop.png").stat().st_size > 10_000
     assert "gravity:" in (tmp_path / "loop" / "fitted_arm.yaml").read_text()
     assert "never retrieved" not in result.stderr
+
+
+def _fk_node_tips(ros, files: list[Path], tensions: np.ndarray) -> list[np.ndarray]:
+    """Tip positions one real fk node publishes for each tension set, for each model
+    file (switched with a parameter set, as an operator would)."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from stack_helpers import Inbox, publish_until, set_parameters
+
+    from tendon_arm_ros.model.arm_file import load_arm
+    from tendon_arm_ros.nodes.fk_node import FkNode
+
+    ros.add(FkNode(context=ros.context, parameter_overrides=[
+        Parameter("model_file", value=str(files[0]))]))
+    probe = ros.node("loop_fk_probe", namespace="/tendon_arm")
+    pub = probe.create_publisher(JointState, "tendon_states", 10)
+    inbox = Inbox(probe, PoseStamped, "tip_pose")
+    names = load_arm().joint_names
+    out = []
+    for k, path in enumerate(files):
+        if k:
+            results = set_parameters(probe, "/tendon_arm/fk_node", {"model_file": str(path)})
+            assert all(r.successful for r in results), results
+        tips = []
+        for t in tensions:
+            msg = JointState(name=names, effort=[float(v) for v in t])
+            msg.header.frame_id = "tendon_arm_base"
+            msg.header.stamp = probe.get_clock().now().to_msg()
+            inbox.clear()
+            stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+
+            def answer(stamp=stamp):  # the tip computed from this very message
+                return [m for m in inbox.messages
+                        if (m.header.stamp.sec, m.header.stamp.nanosec) == stamp]
+
+            assert publish_until(pub, msg, lambda: bool(answer()), timeout=10)
+            p = answer()[-1].pose.position
+            tips.append([p.x, p.y, p.z])
+        out.append(np.array(tips))
+    return out
+
+
+@pytest.mark.ros
+@pytest.mark.stack
+@pytest.mark.slow
+def test_the_fk_node_runs_the_exported_model_and_its_tip_error_drops(quick_loop, ros):
+    """The model the loop exported, loaded by a real fk node: on the doctor's held-out
+    samples of the loop's session the node publishes exactly the file's model (before:
+    the nominal arm, after: the export, switched at run time), the tip error against
+    the mock's measured tip halves, and the exported file reproduces the held-out RMS
+    the diagnosis reported, so the export is the model the doctor fitted."""
+    from tendon_arm_ros.diagnosis.doctor.samples import held_out_groups
+    from tendon_arm_ros.diagnosis.doctor.settings import DoctorSettings
+    from tendon_arm_ros.model.arm_file import load_arm
+    from tendon_arm_ros.model.factory import model_from_params
+    from tendon_arm_ros.recordings import read_csv
+
+    _result, tmp_path = quick_loop
+    work = tmp_path / "loop"
+    files = [work / "nominal_arm.yaml", work / "fitted_arm.yaml"]
+    session = read_csv(work / "loop_session.csv")
+    settings = DoctorSettings()
+    held = np.flatnonzero(held_out_groups(session, settings.holdout_fraction, settings.seed))
+    tip = session.tip_index()
+    assert tip is not None and held.size >= 16
+    # the tensions as the fk node reads them: a slack tendon's load-cell noise just below
+    # zero is a slack tendon, 0 N
+    felt = np.maximum(session.tensions[held], 0.0)
+    arms = [model_from_params(load_arm(f)) for f in files]
+    models = [arm.markers(felt, session.marker_stations) for arm in arms]
+    reported = json.loads((work / "diagnosis.json").read_text())
+    for key, arm in zip(("baseline", "final_model"), arms, strict=True):
+        residual = arm.markers(session.tensions[held], session.marker_stations) \
+            - session.markers[held]
+        e2 = np.sum(residual ** 2, axis=2)
+        rms = float(np.sqrt(np.mean(e2[np.isfinite(e2)])))
+        assert rms == pytest.approx(reported[key]["heldout_rms_m"], rel=0.02), key
+    pick = np.linspace(0, held.size - 1, 16).astype(int)
+    nodes = _fk_node_tips(ros, files, felt[pick])
+    measured = session.markers[held[pick], tip]
+    errors = []
+    for node, model in zip(nodes, models, strict=True):
+        np.testing.assert_allclose(node, model[pick, tip], atol=1e-6)
+        errors.append(float(np.median(np.linalg.norm(node - measured, axis=1))))
+    print(f"tip error (median of 16 held-out samples): fk node {errors[0] * 1e3:.2f} -> "
+          f"{errors[1] * 1e3:.2f} mm")
+    assert errors[1] < 0.5 * errors[0], errors
+
+
+@pytest.mark.ros
+@pytest.mark.stack
+@pytest.mark.slow
+def test_the_doctor_reads_the_loops_recorded_bag_with_a_robust_loss(quick_loop):
+    """The identification session as ``tendon-arm record`` wrote it through the real
+    driver (a rosbag2 of a streamed session: ramps, settling), read back and diagnosed
+    the way docs/doctor.md describes for streamed sessions: the settled halves of the
+    holds, a robust loss.  The hidden weight is named, and the held-out score (the best
+    90 % of points) drops below a fifth of the nominal arm's."""
+    from tendon_arm_ros.diagnosis.doctor import Doctor
+    from tendon_arm_ros.model.arm_file import load_arm
+    from tendon_arm_ros.recordings import read_bag
+
+    _result, tmp_path = quick_loop
+    work = tmp_path / "loop"
+    rec = read_bag(work / "identification_bag")
+    assert rec.n_samples > 100 and rec.tip_index() is not None
+    doc = Doctor(["gravity", "tip_load", "stiffness", "load_cell_bias"], loss="soft_l1",
+                 max_effects=1).fit(rec, load_arm(work / "nominal_arm.yaml"))
+    d = doc.diagnosis_
+    assert d.verdict in ("gravity", ["gravity"]), d.statement
+    assert any("settled second half" in w for w in doc.warnings_), doc.warnings_
+    before, after = d.baseline["heldout_rms_m"], d.final_model["heldout_rms_m"]
+    print(f"robust held-out RMS {before * 1e3:.2f} -> {after * 1e3:.2f} mm")
+    assert after < 0.2 * before, (before, after)
