@@ -23,4 +23,7 @@ fi
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export PYTHONUNBUFFERED=1
 .venv/bin/ruff check .
-.venv/bin/python -m pytest -q -p no:cacheprovider --durations=15 "$@"
+# two workers (at most four): the tests that run a stack (marker ``stack``) share one
+# worker, one at a time (test/conftest.py); the rest spread over the others
+.venv/bin/python -m pytest -q -p no:cacheprovider --durations=15 \
+  --numprocesses=auto --maxprocesses=4 --dist loadgroup "$@"

@@ -22,7 +22,14 @@ _domain_counter = itertools.count()
 
 
 def next_domain_id() -> int:
-    """A domain id unlikely to be in use by another test process on this machine."""
+    """A domain id unlikely to be in use by another test process on this machine; under
+    pytest-xdist each worker draws from a range of its own, so two workers' tests never
+    share a domain at the same time."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    if worker.startswith("gw") and workers > 1:
+        span = 100 // workers
+        return 1 + int(worker[2:]) % workers * span + next(_domain_counter) % span
     return 1 + (os.getpid() * 7 + next(_domain_counter)) % 100
 
 
@@ -37,17 +44,22 @@ def wait_for(predicate: Callable[[], bool], timeout: float = 5.0, period: float 
 
 
 class RosHarness:
-    """A context with a multi-threaded executor spinning in a thread."""
+    """A context with an executor spinning in a thread: single-threaded, or with
+    ``threads`` > 1 a MultiThreadedExecutor, for nodes whose callbacks wait on each
+    other (the ik node's execute, the driver's action).  rclpy's multi-threaded
+    executor costs a few times the single-threaded one's CPU at the state rate, which a
+    test's stack on a small machine feels as delays."""
 
-    def __init__(self, domain_id: int) -> None:
+    def __init__(self, domain_id: int, threads: int = 1) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
         self.domain_id = domain_id
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context) \
+            if threads > 1 else SingleThreadedExecutor(context=self.context)
         self.nodes: list = []
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -90,8 +102,11 @@ class RosHarness:
 
 
 @pytest.fixture
-def ros() -> Iterator[RosHarness]:
-    harness = RosHarness(next_domain_id())
+def ros(request) -> Iterator[RosHarness]:
+    """A ROS harness of its own domain; a test marked ``multithreaded`` gets four
+    executor threads."""
+    threads = 4 if request.node.get_closest_marker("multithreaded") is not None else 1
+    harness = RosHarness(next_domain_id(), threads)
     try:
         yield harness
     finally:
@@ -119,3 +134,15 @@ def paper_reference(shared_data) -> dict:
     if not isinstance(data, dict):
         pytest.fail(f"{path.name}: expected a mapping at the top level, got {type(data).__name__}")
     return data
+
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (scripts/test.sh) the tests that run the driver or the simulated
+    device (marked ``stack``) go to one worker, one at a time: their 1 kHz loops and link
+    timeouts are measured against the wall clock, and two stacks at once on a small
+    machine turn the scheduler's delays into link losses.  Everything else spreads over
+    the other workers."""
+    for item in items:
+        if item.get_closest_marker("stack") is not None:
+            item.add_marker(pytest.mark.xdist_group("stack"))

@@ -41,6 +41,25 @@ class Inbox:
         return wait_for(lambda: self.subscription.get_publisher_count()
                         >= max(minimum, node.count_publishers(topic)), timeout=timeout)
 
+    def wait_delivering(self, node, timeout: float = 20.0) -> bool:
+        """Until a line that ``node`` (a node of this process) logs reaches this /rosout
+        subscription.  Matching is not symmetric: the subscription can list the node's
+        log writer while the writer has not matched the subscription yet, and a line it
+        publishes then is delivered later as history, which a transient-local late
+        joiner can miss (eProsima/Fast-DDS#3822).  A line logged after one has arrived
+        goes to a writer that knows the reader.  A check line is logged every half
+        second until one arrives."""
+        deadline = time.monotonic() + timeout
+        k = 0
+        while time.monotonic() < deadline:
+            token = f"test probe: /rosout check {k}"
+            node.get_logger().info(token)
+            if wait_for(lambda t=token: any(m.msg == t for m in self.messages),
+                        timeout=min(0.5, max(0.0, deadline - time.monotonic()))):
+                return True
+            k += 1
+        return False
+
     @property
     def messages(self) -> list[Any]:
         with self._lock:

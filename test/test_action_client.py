@@ -12,7 +12,7 @@ import threading
 import pytest
 from conftest import wait_for
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.multithreaded]
 
 ACTION = "race_follow"
 

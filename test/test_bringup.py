@@ -15,7 +15,7 @@ import pytest
 from conftest import wait_for
 from stack_helpers import Inbox
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.stack, pytest.mark.slow]
 
 NODES = {"mock_hardware_node", "driver_node", "fk_node", "ik_node"}
 
@@ -223,7 +223,7 @@ def test_mock_killed_mid_motion_is_respawned_and_nothing_moves_until_enable(ros,
 
         assert wait_for(lambda: control("motors_on") == "True" and len(states) > 20, 90), lines
         traj = JointTrajectory(joint_names=list(JOINT_NAMES))
-        for t in (4.0, 10.0):
+        for t in (2.0, 5.0):
             point = JointTrajectoryPoint(effort=[30.0] * 9)
             point.time_from_start.sec = int(t)
             traj.points.append(point)
@@ -245,9 +245,9 @@ def test_mock_killed_mid_motion_is_respawned_and_nothing_moves_until_enable(ros,
         enabled = time.time()
         assert wait_for(lambda: control("motors_on") == "True", 20), lines
         # long past the old trajectory's end: the pretension only, never its 30 N
-        settled = max(t0 + 12.0, enabled + 2.0)
+        settled = max(t0 + 7.0, enabled + 2.0)
         assert wait_for(lambda: stamp(states.latest()) > settled, 40)
-        after = [m for m in states.messages if stamp(m) > t0 + 10.5]
+        after = [m for m in states.messages if stamp(m) > t0 + 5.5]
         assert control("command") == "none"
         # (enabling a slack arm overshoots its 2 N pretension by a few newtons; the old
         # trajectory would hold 30 N here)

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.stack, pytest.mark.slow]
 
 # planned vs measured at the waypoint times, --quick (0.25 m/s): measured 0.82 mm (line)
 # and 0.67 mm (quarter helix) on a quiet machine, no lag; the claim is the full run's own

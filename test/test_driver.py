@@ -32,7 +32,7 @@ from tendon_arm_ros.hardware.driver import JOINT_NAMES
 from tendon_arm_ros.interfaces import DRIVER_NODE
 from tendon_arm_ros.nodes.mock_hardware_node import MockHardwareNode
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.stack]
 _rigs = itertools.count()
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE)
@@ -440,10 +440,11 @@ def test_link_loss_drops_the_trajectory_and_nothing_moves_until_enable(rig_facto
     assert wait_for(lambda: rig.diag_value("control", "rejected_commands")
                     == str(refused + 1), 10.0), rig.diag.get("control")
     assert "motors off" in rig.diag_value("control", "last_rejection")
-    # enable: the pretension, not the old trajectory's 40 N
+    # enable: the pretension, not the old trajectory's 40 N (resumed, its points now in
+    # the past, it would command its last point at once)
     assert rig.call("enable").success
     t0 = time.time()
-    assert wait_for(lambda: _states_after(rig, t0 + 8.0), 20.0), rig.why()
+    assert wait_for(lambda: _states_after(rig, t0 + 3.0), 20.0), rig.why()
     assert rig.diag_value("control", "command") == "none"
     assert rig.reached(np.full(9, 2.0)), rig.why()
     assert max(e.max() for e in _states_after(rig, t0)) < 10.0
@@ -832,8 +833,9 @@ def test_during_a_link_outage_nothing_old_is_published_as_current(rig_factory) -
 
 # ---------------------------------------------------------------------- node clock
 def test_trajectory_times_are_on_the_node_clock_with_sim_time(ros, rig_factory) -> None:
-    """use_sim_time: the test's /clock runs at a tenth of real time; the trajectory's ramp
-    follows it (half-way at 1 of 2 simulated seconds), where wall time would be 10 s on."""
+    """use_sim_time: the test's /clock runs at a quarter of real time; the trajectory's
+    ramp follows it (half-way at 1 of 2 simulated seconds), where wall time would be 4 s
+    on and long past the ramp's end."""
     import threading
 
     from rclpy.qos import QoSProfile
@@ -841,12 +843,13 @@ def test_trajectory_times_are_on_the_node_clock_with_sim_time(ros, rig_factory) 
 
     sim_start = 1000.0
     sim_now = [sim_start]
+    sim_rate = 0.25  # simulated seconds per wall second
     stop = threading.Event()
 
     def run_clock(pub) -> None:
         t0 = time.monotonic()
         while not stop.wait(0.005):
-            sim_now[0] = sim_start + 0.1 * (time.monotonic() - t0)
+            sim_now[0] = sim_start + sim_rate * (time.monotonic() - t0)
             msg = Clock()
             msg.clock.sec, msg.clock.nanosec = int(sim_now[0]), int((sim_now[0] % 1) * 1e9)
             pub.publish(msg)

@@ -13,7 +13,7 @@ from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS
 from tendon_arm_ros.hardware.sensor_calibration import Calibration
 from tendon_arm_ros.nodes.driver_node import DriverNode
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.stack, pytest.mark.multithreaded]
 TMAX = np.full(9, 300.0)
 
 

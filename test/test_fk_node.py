@@ -121,6 +121,7 @@ def test_malformed_joint_states_are_skipped_with_a_throttled_warning(ros):
     fk, probe, pub, inboxes = _start(ros)
     rosout = Inbox(probe, Log, "/rosout", rosout_qos())
     assert rosout.wait_matched(probe, minimum=2)  # the fk node's log writer and the probe's
+    assert rosout.wait_delivering(fk)
     names = list(load_model().arm.joint_names)
     bad = [
         _joint_state(TENSIONS, names=[*names[:8], "elbow"]),          # unknown name

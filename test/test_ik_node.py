@@ -9,7 +9,7 @@ from stack_helpers import Inbox, call, rosout_qos
 
 from tendon_arm_ros.model.task_paths import paper_helix, paper_line
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.multithreaded]
 
 START = (-0.05, 0.4, -1.0)        # the paper's line start (reachable)
 REACHABLE_GOAL = (0.1, 0.2, -1.05)
@@ -64,8 +64,9 @@ def _start(ros, **overrides):
         "planned_path": Inbox(probe, Path, "planned_path", PLAN_QOS),
         "rosout": Inbox(probe, Log, "/rosout", rosout_qos()),
     }
-    # matched with the ik node's log writer (and the probe's own) before anything is logged
+    # the ik node's log lines reach the probe before the test makes it log one
     assert out["rosout"].wait_matched(probe, minimum=2)
+    assert out["rosout"].wait_delivering(ik)
     return out
 
 

@@ -8,7 +8,8 @@ import pytest
 from conftest import wait_for
 from stack_helpers import Inbox, call
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.stack, pytest.mark.multithreaded,
+              pytest.mark.slow]
 
 GOAL = (0.15, 0.10, -1.30)
 EXECUTE_RMS_M = 0.003  # planned vs measured tip at the waypoint times (docs/ros.md)

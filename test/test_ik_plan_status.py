@@ -13,6 +13,9 @@ from stack_helpers import Inbox, call
 
 from tendon_arm_ros.model import plan_request as pr
 
+# in-process ik (and driver) nodes: their blocking callbacks run beside the others
+pytestmark = pytest.mark.multithreaded
+
 START = (-0.05, 0.4, -1.0)        # reachable (the paper's line start)
 REACHABLE = (0.1, 0.2, -1.05)
 UNREACHABLE = (0.9, 0.0, -0.5)

@@ -9,7 +9,7 @@ import threading
 import pytest
 from conftest import wait_for
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.multithreaded]
 
 JOINTS = [f"tendon_{s}_{k}" for s in (1, 2, 3) for k in (1, 2, 3)]
 ACTION = "follow_tension_trajectory"

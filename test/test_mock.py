@@ -19,7 +19,7 @@ from std_srvs.srv import Trigger
 from tendon_arm_ros.hardware import protocol as p
 from tendon_arm_ros.nodes.mock_hardware_node import MockHardwareNode
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.stack]
 # a namespace of its own: other engineers' stacks may share a domain id
 NS = f"tendon_arm_mock_test_{os.getpid()}"
 

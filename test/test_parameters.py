@@ -19,6 +19,9 @@ from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS, MOCK_DEFAULTS
 from tendon_arm_ros.nodes import driver_node, fk_node, ik_node, mock_hardware_node, recorder
 from tendon_arm_ros.nodes.parameters import NodeParameter, table
 
+# in-process ik (and driver) nodes: their blocking callbacks run beside the others
+pytestmark = pytest.mark.multithreaded
+
 REPO = Path(__file__).resolve().parents[1]
 TABLES = {api.DRIVER_NODE: driver_node.PARAMETERS,
           api.MOCK_HARDWARE_NODE: mock_hardware_node.PARAMETERS,

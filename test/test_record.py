@@ -285,6 +285,7 @@ def _alive(pid: int) -> bool:
     return stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] != "Z"
 
 
+@pytest.mark.stack
 def test_record_end_to_end_with_started_mock_and_driver(ros, tmp_path):
     """--start-mock: the real mock_hardware_node and driver_node as subprocesses; the bag has
     the driver's measured tensions and the mock's markers at its configured stations."""

@@ -35,6 +35,7 @@ def test_the_mock_stack_is_the_main_jobs_with_overrides_on_top():
 
 
 @pytest.mark.ros
+@pytest.mark.stack
 def test_a_session_records_its_traffic_and_tears_down_without_rclpy_complaints(ros):
     """A session closed while 500 messages a second arrive: every callback has run or
     never will, so rclpy prints nothing ("The following exception was never
@@ -72,6 +73,7 @@ def test_a_session_records_its_traffic_and_tears_down_without_rclpy_complaints(r
 
 
 @pytest.mark.ros
+@pytest.mark.stack
 def test_a_wait_ends_as_soon_as_a_process_of_the_stack_stops(ros, tmp_path):
     from tendon_arm_ros.nodes.bringup import StackConfig
     from tendon_arm_ros.nodes.session import SessionError, StackSession
@@ -90,6 +92,7 @@ def test_a_wait_ends_as_soon_as_a_process_of_the_stack_stops(ros, tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.stack
 @pytest.mark.slow
 def test_the_monitor_reads_when_the_driver_really_started_a_trajectory(ros, tmp_path):
     """A trajectory that reaches the driver after its start window starts on receipt,

@@ -16,7 +16,7 @@ from conftest import next_domain_id
 
 from tendon_arm_ros.apps.soak import FAULTS, KINDS
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.stack, pytest.mark.slow]
 
 
 def test_a_minute_of_random_use_and_every_fault_keeps_every_invariant(tmp_path: Path):

@@ -168,6 +168,7 @@ class _Latest:
 
 
 @pytest.mark.ros
+@pytest.mark.stack
 @pytest.mark.slow
 @pytest.mark.timeout(1500)  # the suite's 300 s, and the two waits on the renderer below
 def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser(ros, tmp_path):
