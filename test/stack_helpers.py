@@ -50,7 +50,7 @@ class Inbox:
         goes to a writer that knows the reader.  A check line is logged every half
         second until one arrives."""
         deadline = time.monotonic() + timeout
-        k = 0
+        k = len(self.messages)
         while time.monotonic() < deadline:
             token = f"test probe: /rosout check {k}"
             node.get_logger().info(token)

@@ -118,11 +118,14 @@ def test_unreachable_or_invalid_requests_give_an_empty_path_and_a_logged_reason(
     s = _start(ros, waypoints=40)
     response = call(s["plan"], _plan_request(START, UNREACHABLE_GOAL))
     assert len(response.plan.poses) == 0
+    # a line the node logs after the reason has arrived: the reason came before it
+    assert s["rosout"].wait_delivering(s["ik"])
     assert wait_for(lambda: any("plan rejected" in log.msg and "unreachable" in log.msg
                                 for log in s["rosout"].messages), timeout=15)
     bad_frame = _plan_request(START, REACHABLE_GOAL)
     bad_frame.goal.header.frame_id = "world"
     assert len(call(s["plan"], bad_frame).plan.poses) == 0
+    assert s["rosout"].wait_delivering(s["ik"])
     assert wait_for(lambda: any("'world'" in log.msg for log in s["rosout"].messages), timeout=15)
     nan_goal = _plan_request(START, (np.nan, 0.0, -1.0))
     assert len(call(s["plan"], nan_goal).plan.poses) == 0

@@ -167,8 +167,10 @@ class _Latest:
         self.msg, self.count = msg, self.count + 1
 
 
+# not ``stack``: its stack runs without real-time threads and with the link and the
+# device watchdog at 0.5 s, and the test paces itself on what the browser shows, so it
+# shares the machine with another worker's stack
 @pytest.mark.ros
-@pytest.mark.stack
 @pytest.mark.slow
 @pytest.mark.timeout(1500)  # the suite's 300 s, and the two waits on the renderer below
 def test_the_view_shows_the_arm_drawn_and_moving_in_a_browser(ros, tmp_path):
