@@ -5,6 +5,7 @@ own, a spinning executor in a thread, and tear down nodes → executor → threa
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import os
 import threading
@@ -94,11 +95,21 @@ class RosHarness:
         # for a destroyed node fails ("exception was never retrieved") at exit
         self.executor.shutdown(timeout_sec=5.0)
         self._thread.join(timeout=5.0)
+        errors = []
         for n in reversed(self.nodes):
-            n.destroy_node()
+            try:
+                n.destroy_node()
+            except Exception as exc:  # the others are still destroyed
+                errors.append(f"{n.get_name()}: {exc}")
         self.nodes.clear()
         if self.context.ok():
             self.context.shutdown()
+        # rcl keeps one /rosout publisher per logger name for the whole process, and a
+        # node handle freed by the garbage collector unregisters its name: collected
+        # here, a node some test dropped cannot silence a later test's node of the
+        # same name
+        gc.collect()
+        assert not errors, f"nodes that did not destroy cleanly: {errors}"
 
 
 @pytest.fixture
