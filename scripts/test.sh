@@ -22,6 +22,9 @@ then
 fi
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export PYTHONUNBUFFERED=1
+# one BLAS thread per process: the workers already fill the cores, and OpenBLAS's
+# threads spinning beside them oversubscribe a small machine
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1
 .venv/bin/ruff check .
 # two workers (at most four): the tests that run a stack (marker ``stack``) share one
 # worker, one at a time (test/conftest.py); the rest spread over the others
