@@ -104,6 +104,55 @@ def test_rows_and_history(bias_problem):
     assert p.parameter_slice(["gravity", "friction"], "friction") == slice(5, 6)
 
 
+def test_an_arm_files_own_history_effects_are_evaluated_in_time_order(bias_problem):
+    # friction and a time offset in the arm file itself: every model on that arm reads
+    # the whole recording in time order, whatever is fitted beside them (on a few rows
+    # alone a delay would interpolate between them, a friction state skip the moves)
+    rec = bias_problem.recording
+    arm = nominal_arm().replace(effects={"friction": {"coefficient": 0.1},
+                                         "time_offset": {"delay": 0.05}})
+    p = FittingProblem(rec, arm)
+    rows = np.array([3, 10, 40])
+    assert p.needs_history(["load_cell_bias"])
+    whole = p.predict({}, np.arange(rec.n_samples), history=True)
+    np.testing.assert_allclose(p.predict({}, rows, history=False), whole[rows], atol=1e-12)
+    block = p.block(["load_cell_bias"], np.array(BIAS))
+    np.testing.assert_allclose(p.predict(block, rows, history=False),
+                               p.predict(block, np.arange(rec.n_samples), True)[rows],
+                               atol=1e-12)
+    # without friction the shape is solved for the rows alone, after the terms that read
+    # the sequence (a dead band on the tensions, a delay)
+    lean = FittingProblem(rec, nominal_arm().replace(effects={
+        "backlash": {"width": 2.0}, "time_offset": {"delay": 0.05}}))
+    np.testing.assert_allclose(lean.predict({}, rows, history=False),
+                               lean.predict({}, np.arange(rec.n_samples), True)[rows],
+                               atol=1e-12)
+    # the doctor on such an arm: its baseline reads the samples' times (it raised
+    # "a delay ... needs the samples' times" before)
+    doc = Doctor(["load_cell_bias"], max_fit_samples=40, seed=1).fit(rec, arm)
+    assert math.isfinite(doc.diagnosis_.baseline["heldout_rms_m"])
+
+
+def test_a_displacement_driven_sequence_is_read_whole_and_solved_on_its_rows():
+    # a servo play and a delay read the servo stream in time order; the rows' markers
+    # equal the whole sequence's at those rows
+    from tendon_arm_ros.model.arm_file import load_arm
+    from tendon_arm_ros.model.augmented import AugmentedModel
+
+    arm = load_arm(ROOT.parent / "config" / "robots" / "opencr_v4.yaml")
+    time = np.arange(120) * 0.05
+    phase = np.arange(arm.n_tendons)[None, :]
+    q = 2e-3 * np.maximum(np.sin(0.7 * time[:, None] + phase), 0.0)
+    model = AugmentedModel(arm, {"servo_play": {"width": 2e-4}, "time_offset": {"delay": 0.08}})
+    stations = np.array([[3, 1.0]])
+    rows = np.array([5, 17, 60, 119])
+    whole = model.markers(q, stations, time=time)
+    np.testing.assert_allclose(model.markers(q, stations, time=time, rows=rows), whole[rows],
+                               atol=1e-12)
+    # and the rows alone are not the same thing (the play and the delay need the sequence)
+    assert not np.allclose(model.markers(q[rows], stations, time=time[rows]), whole[rows])
+
+
 # ---------------------------------------------------------------- fits and intervals
 def test_a_fit_is_a_value(bias_problem):
     p = bias_problem

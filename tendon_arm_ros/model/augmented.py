@@ -184,14 +184,24 @@ class AugmentedModel:
                             arc=arc)
 
     def markers(self, tensions: np.ndarray, marker_stations: np.ndarray,
-                time: np.ndarray | None = None) -> np.ndarray:
+                time: np.ndarray | None = None, rows: np.ndarray | None = None
+                ) -> np.ndarray:
+        """``rows``: the markers of these samples only, of a sequence given whole
+        (``tensions`` and ``time`` hold all of it).  The terms that read the sequence in
+        time order (a play, a delay) see all of it; the shape is solved for the rows
+        alone, unless friction needs every sample's shape."""
         ms = np.asarray(marker_stations, dtype=float).reshape(-1, 2)
         n = self.arm.n_sections
         per_section = [np.unique(ms[ms[:, 0] == k + 1, 1]) for k in range(n)]
         if np.any((ms[:, 0] < 1) | (ms[:, 0] > n)) or np.any((ms[:, 1] <= 0) | (ms[:, 1] > 1)):
             raise ValueError(f"marker stations must be (section 1..{n}, fraction in (0, 1])")
-        t = self._prepare(tensions, time)
+        if rows is not None:
+            rows = np.asarray(rows, dtype=int).reshape(-1)
+        alone = rows is not None and not self.values.friction > 0  # friction: every shape
+        t = self._prepare(tensions, time, rows if alone else None)
         pos, rot, _arc = self._shape(t, per_section)
+        if rows is not None and not alone:
+            pos, rot = pos[rows], rot[rows]
         offsets = np.cumsum([1] + [len(p) for p in per_section])
         idx = [offsets[int(sec) - 1] + int(np.searchsorted(per_section[int(sec) - 1], f))
                for sec, f in ms]
@@ -205,12 +215,15 @@ class AugmentedModel:
         self._history = _History()
 
     # ----------------------------------------------------------------- internals
-    def _prepare(self, tensions: np.ndarray, time: np.ndarray | None = None) -> np.ndarray:
+    def _prepare(self, tensions: np.ndarray, time: np.ndarray | None = None,
+                 rows: np.ndarray | None = None) -> np.ndarray:
+        """What the arm feels, per sample; ``rows``: of these samples only, after the
+        terms that read the whole sequence."""
         if time is not None:
             time = np.asarray(time, dtype=float).reshape(-1)
         if self.arm.displacement_driven:
             self._streaming = np.ndim(tensions) == 1
-            return self._displacement_tensions(tensions, time)
+            return self._displacement_tensions(tensions, time, rows)
         # reported tensions: a biased load cell may read below zero
         t = kin.check_tensions(self.arm, tensions, allow_negative=True).reshape(
             -1, self.arm.n_tendons)
@@ -219,10 +232,13 @@ class AugmentedModel:
         self._streaming = streaming
         t = v.transmit(v.read(t, time, live=streaming),
                        self._history.inputs if streaming else None)
+        if rows is not None:
+            t = t[rows]
         return np.maximum(t, 0.0) if self.clip_slack else t
 
     def _displacement_tensions(self, displacements: np.ndarray,
-                               time: np.ndarray | None = None) -> np.ndarray:
+                               time: np.ndarray | None = None,
+                               rows: np.ndarray | None = None) -> np.ndarray:
         """Tensions for a displacement-driven arm (``model/displacement.py``, (D1)),
         with the path lengths of this model's own shape (loads, friction, ... included):
         Newton from the constant-curvature solution, with the constant-curvature
@@ -243,6 +259,8 @@ class AugmentedModel:
             q = v.transmit(q, self._history.inputs if self._streaming else None,
                            displacement=True,
                            series_stiffness=actuation_of(arm).series_stiffness)
+        if rows is not None:
+            q = q[rows]
         warm = self._warm
         start = None
         if warm is not None and warm.get("q") is not None and warm["q"].shape == q.shape \

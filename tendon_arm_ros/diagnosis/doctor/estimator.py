@@ -144,9 +144,9 @@ class Doctor:
     def _baseline(self, problem: FittingProblem) -> None:
         """The arm file's model: where it fails (the locator) and its scores."""
         rec, arm, floor = self.recording_, self.arm_, self.noise_floor_
-        inputs = rec.model_inputs(arm) if arm.displacement_driven \
-            else np.maximum(rec.tensions, 0.0)
-        base_pred = model_from_params(arm).markers(inputs, rec.marker_stations)
+        # the whole recording in time order: an arm file's own effects may read the
+        # samples' times (a time offset) or their history (a play)
+        base_pred = problem.predict({}, np.arange(rec.n_samples), True)
         self.location_ = locate(rec, arm, base_pred, floor)
         rows = self.fit_rows_
         r_train = problem.residuals({}, rows, False)

@@ -58,7 +58,13 @@ class FittingProblem:
 
     def needs_history(self, names: Sequence[str]) -> bool:
         """True when a model of ``names`` needs the samples in time order."""
-        return any(EFFECTS[n].history for n in names)
+        return any(EFFECTS[n].history for n in names) or self._arm_needs_history(self.arm)
+
+    @staticmethod
+    def _arm_needs_history(arm: ArmParams) -> bool:
+        """True when the arm file's own effects (a play, a time offset) read the samples
+        in time order: then every model on it does, whatever is fitted beside them."""
+        return any(n in EFFECTS and EFFECTS[n].history for n in arm.effects)
 
     def parameter_slice(self, names: Sequence[str], name: str) -> slice:
         """Where ``name``'s parameters sit in the vector of a model of ``names``."""
@@ -97,6 +103,7 @@ class FittingProblem:
         backlash depend on it) and take ``rows``.  ``smooth``: a corrected reading below
         zero pulls instead of going slack (no kink where a tendon turns slack)."""
         arm = self.arm if arm is None else arm
+        history = history or self._arm_needs_history(arm)
         model = AugmentedModel(arm, {**dict(arm.effects), **block}, self._warm) \
             if block or arm.effects else model_from_params(arm)
         if smooth and isinstance(model, AugmentedModel):
@@ -110,6 +117,9 @@ class FittingProblem:
         # the samples' times, for the effects that read them (a time offset)
         when = {"time": rec.time if history else rec.time[rows]} \
             if isinstance(model, AugmentedModel) else {}
+        if history and isinstance(model, AugmentedModel):
+            # the sequence in time order, the shape of the rows alone where it can be
+            return model.markers(inputs, rec.marker_stations, rows=rows, **when)
         if history:
             return model.markers(inputs, rec.marker_stations, **when)[rows]
         return model.markers(inputs[rows], rec.marker_stations, **when)
@@ -132,18 +142,31 @@ class FittingProblem:
             e2 = np.sort(e2)[:max(1, int(0.9 * e2.size))]
         return float(np.sqrt(np.mean(e2)))
 
-    def worst_groups_rms(self, block: Block, history: bool, arm: ArmParams | None,
-                         rows: np.ndarray, groups: np.ndarray) -> float:
-        """Pooled RMS of the worst ``WORST_GROUP_SHARE`` of the pose groups of ``rows``
-        (``groups``: the group of every sample)."""
+    def group_errors(self, block: Block, history: bool, arm: ArmParams | None,
+                     rows: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per pose group of ``rows`` (``groups``: the group of every sample; in the order
+        of ``np.unique``): the sum of squared 3-D marker errors and the markers seen."""
         r = self.predict(block, rows, history, arm) - self.recording.markers[rows]
         seen = np.all(np.isfinite(r), axis=2)
         e2 = np.where(seen, np.sum(np.where(np.isfinite(r), r, 0.0) ** 2, axis=2), 0.0).sum(1)
         n = seen.sum(axis=1)
-        groups = groups[rows]
-        ids = np.unique(groups)
-        sse = np.array([e2[groups == g].sum() for g in ids])
-        cnt = np.array([n[groups == g].sum() for g in ids])
+        ids, which = np.unique(groups[rows], return_inverse=True)
+        return (np.bincount(which, weights=e2, minlength=ids.size),
+                np.bincount(which, weights=n, minlength=ids.size))
+
+    def group_mse(self, block: Block, history: bool, arm: ArmParams | None,
+                  rows: np.ndarray, groups: np.ndarray) -> np.ndarray:
+        """Mean squared 3-D marker error of every pose group of ``rows`` (NaN: a group
+        with no marker seen), in the order of ``np.unique(groups[rows])``."""
+        sse, cnt = self.group_errors(block, history, arm, rows, groups)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(cnt > 0, sse / np.maximum(cnt, 1), np.nan)
+
+    def worst_groups_rms(self, block: Block, history: bool, arm: ArmParams | None,
+                         rows: np.ndarray, groups: np.ndarray) -> float:
+        """Pooled RMS of the worst ``WORST_GROUP_SHARE`` of the pose groups of ``rows``
+        (``groups``: the group of every sample)."""
+        sse, cnt = self.group_errors(block, history, arm, rows, groups)
         ok = cnt > 0
         if not ok.any():
             return math.nan
