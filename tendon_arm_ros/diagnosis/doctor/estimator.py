@@ -88,7 +88,9 @@ class Doctor:
         worst_groups = WorstGroups(problem, self.test_rows_, self.groups_)
         self.registry_ = registry = FitRegistry()
         context = SearchContext(s, problem, fitter, registry, worst_groups, self.fit_rows_,
-                                floor, self.base_held_, _world_offset(self.location_))
+                                floor, self.base_held_, _world_offset(self.location_),
+                                problem.group_mse({}, False, None, self.test_rows_,
+                                                  self.groups_))
         outcome = search.select(context)
         self.warnings_ += identifiability_warnings(registry, outcome.singles, outcome.chosen,
                                                    self.base_held_, floor)

@@ -27,6 +27,8 @@ class Fit:
     intervals: dict[str, list[float]] = field(default_factory=dict)
     train_rms_m: float = math.nan
     heldout_rms_m: float = math.nan
+    #: mean squared 3-D error of every held-out pose group (m^2; the significance gate)
+    heldout_group_mse: np.ndarray | None = field(default=None, repr=False)
     delta_ic: float = math.nan  # information criterion against the arm file's
     plausible: bool = False
     note: str = ""

@@ -186,7 +186,10 @@ class EffectFitter:
             else best.fun[:n_data]
         rss = float(r_data @ r_data)
         train_rms = math.sqrt(rss / max(n_scalar / 3, 1))
-        heldout = problem.rms(block, self.test_rows, history)
+        sse, cnt = problem.group_errors(block, history, None, self.test_rows, self.groups)
+        group_mse = np.where(cnt > 0, sse / np.maximum(cnt, 1), np.nan)
+        heldout = problem.rms(block, self.test_rows, history) if problem.loss != "linear" \
+            else (math.sqrt(float(sse.sum() / cnt.sum())) if cnt.sum() > 0 else math.nan)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
         base_ic = problem.baseline_ic(rows)
         if params:
@@ -213,7 +216,7 @@ class EffectFitter:
             note = "; ".join([note] if note else []) + (
                 f"every fitted scale of {', '.join(within)} is within the arm file's "
                 f"tolerance (1 +- {self.arm_tolerance:g}): the file's own uncertainty")
-        return Fit(names, par, ints, train_rms, heldout, ic - base_ic,
+        return Fit(names, par, ints, train_rms, heldout, group_mse, ic - base_ic,
                    plausible=not implausible and not within, note=note,
                    within_tolerance=bool(within) and len(within) == len(names),
                    n_scalar=n_scalar, x=x, block=block,
@@ -252,6 +255,7 @@ class EffectFitter:
                  f"(cost {fit.solution.cost:.4g} -> {refit.solution.cost:.4g})")
         return replace(fit, parameters=refit.parameters, intervals=refit.intervals,
                        train_rms_m=refit.train_rms_m, heldout_rms_m=refit.heldout_rms_m,
+                       heldout_group_mse=refit.heldout_group_mse,
                        x=refit.x, block=refit.block, solution=refit.solution,
                        correlation=refit.correlation)
 

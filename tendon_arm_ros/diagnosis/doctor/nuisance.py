@@ -184,6 +184,7 @@ class NuisanceCalibration:
                      f"{fit.heldout_rms_m * 1e3:.3f} -> {held * 1e3:.3f} mm")
             return replace(
                 fit, x=x1, block=block1, heldout_rms_m=held,
+                heldout_group_mse=None,  # the decisions are made; not computed again
                 train_rms_m=math.sqrt(float(r_data @ r_data) / max(r_data.size / 3, 1)),
                 parameters={k: float(v) for k, v in zip(fit.parameters, x1, strict=True)},
                 arm=arm1, calibration=calibration_summary(problem.arm, kinds, c1))

@@ -25,6 +25,34 @@ class Rules:
     min_explained: float = 0.3  # share of the reference's error variance above the noise
     ic_threshold: float = 10.0  # the information criterion must drop by more than this
     noise_factor: float = 1.25  # the reference must miss by more than this x the floor
+    #: None: the relative gates (min_gain, min_explained).  A level (0.01): instead of
+    #: them, the held-out improvement must be consistent across the held-out pose groups,
+    #: a one-sided paired t-test of the groups' mean squared errors at that level
+    significance: float | None = None
+
+
+def group_gain_t(reference_mse: np.ndarray | None, fit_mse: np.ndarray | None
+                 ) -> tuple[float, int]:
+    """The paired t statistic of the per-group held-out improvement (the reference's
+    mean squared error minus the fit's, one value per held-out pose group) and the number
+    of groups; (nan, n) when it cannot be formed (fewer than three groups, no groups)."""
+    if reference_mse is None or fit_mse is None or reference_mse.shape != fit_mse.shape:
+        return math.nan, 0
+    d = (reference_mse - fit_mse)[np.isfinite(reference_mse) & np.isfinite(fit_mse)]
+    if d.size < 3:
+        return math.nan, int(d.size)
+    sd = float(d.std(ddof=1))
+    mean = float(d.mean())
+    if sd == 0.0:
+        return (math.inf if mean > 0 else 0.0), int(d.size)
+    return mean / (sd / math.sqrt(d.size)), int(d.size)
+
+
+def critical_t(level: float, groups: int) -> float:
+    """One-sided critical value of Student's t with ``groups - 1`` degrees of freedom."""
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(1.0 - level, max(groups - 1, 1)))
 
 
 @dataclass(frozen=True)
@@ -36,9 +64,12 @@ class Decision:
 
 
 def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
-          implausible_reason: str, floor: float, rules: Rules) -> tuple[bool, str]:
+          implausible_reason: str, floor: float, rules: Rules,
+          consistency: tuple[float, int] = (math.nan, 0)) -> tuple[bool, str]:
     """Accept a candidate against its reference model only if it clears every gate;
-    returns (accepted, reason), the reason listing every gate it fails."""
+    returns (accepted, reason), the reason listing every gate it fails.
+    ``consistency``: :func:`group_gain_t` of the fit against the reference (read when
+    ``rules.significance`` is set)."""
     excess = ref_heldout ** 2 - floor ** 2
     explained = (ref_heldout ** 2 - heldout ** 2) / excess if excess > 0 else 0.0
     gain = 1.0 - heldout / ref_heldout
@@ -46,12 +77,23 @@ def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
     if ref_heldout <= rules.noise_factor * floor:
         fails.append(f"the reference model is already within {rules.noise_factor:g}x the "
                      f"noise floor ({ref_heldout * 1e3:.2f} vs {floor * 1e3:.2f} mm)")
-    if gain < rules.min_gain:
-        fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
-                     f"(needs {100 * rules.min_gain:.0f} %)")
-    if explained < rules.min_explained:
-        fails.append(f"explains {100 * max(explained, 0):.0f} % of the error above the noise "
-                     f"(needs {100 * rules.min_explained:.0f} %)")
+    t_stat, n_groups = consistency
+    if rules.significance is not None:
+        need = critical_t(rules.significance, n_groups) if n_groups >= 3 else math.inf
+        if gain <= 0:
+            fails.append(f"held-out RMS does not improve ({ref_heldout * 1e3:.2f} -> "
+                         f"{heldout * 1e3:.2f} mm)")
+        elif not t_stat > need:
+            fails.append(f"the held-out improvement is not consistent across the "
+                         f"{n_groups} held-out pose groups (paired t {t_stat:.2f}, needs "
+                         f"> {need:.2f} for p < {rules.significance:g})")
+    else:
+        if gain < rules.min_gain:
+            fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
+                         f"(needs {100 * rules.min_gain:.0f} %)")
+        if explained < rules.min_explained:
+            fails.append(f"explains {100 * max(explained, 0):.0f} % of the error above the "
+                         f"noise (needs {100 * rules.min_explained:.0f} %)")
     if delta_ic > -rules.ic_threshold:
         fails.append(f"information criterion changes by {delta_ic:+.1f} "
                      f"(needs < -{rules.ic_threshold:g})")
@@ -59,19 +101,23 @@ def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
         fails.append(implausible_reason or "implausible fitted parameters")
     if fails:
         return False, "; ".join(fails)
+    consistent = f", paired t {t_stat:.1f} over {n_groups} held-out groups" \
+        if rules.significance is not None else ""
     return True, ("clears every test: held-out RMS "
                   f"{ref_heldout * 1e3:.2f} -> {heldout * 1e3:.2f} mm "
                   f"({100 * gain:.0f} % lower, {100 * explained:.0f} % of the excess over "
-                  f"noise), IC {delta_ic:+.1f}, parameters plausible")
+                  f"noise{consistent}), IC {delta_ic:+.1f}, parameters plausible")
 
 
 def decide(fit: Fit, reference: Fit | None, reference_heldout: float, floor: float,
-           rules: Rules, why_implausible: str) -> Decision:
+           rules: Rules, why_implausible: str,
+           reference_group_mse: np.ndarray | None = None) -> Decision:
     """:func:`judge` of ``fit`` against a reference model: ``reference`` (its criterion
     is compared per measured coordinate, the two may have been fitted on different
-    rows), or, when None, a model with the arm file's criterion and held-out RMS
-    ``reference_heldout``.  ``why_implausible``: the reason to give when the fit is not
-    plausible (the last one recorded for this set of effects)."""
+    rows), or, when None, a model with the arm file's criterion, held-out RMS
+    ``reference_heldout`` and held-out groups' errors ``reference_group_mse``.
+    ``why_implausible``: the reason to give when the fit is not plausible (the last one
+    recorded for this set of effects)."""
     if not math.isfinite(fit.heldout_rms_m):
         return Decision(False, why_implausible or "no held-out error (fit failed)")
     if reference is None:
@@ -79,18 +125,20 @@ def decide(fit: Fit, reference: Fit | None, reference_heldout: float, floor: flo
     else:
         n = max(fit.n_scalar, reference.n_scalar)
         dic = (fit.delta_ic / fit.n_scalar - reference.delta_ic / reference.n_scalar) * n
+    groups = reference.heldout_group_mse if reference is not None else reference_group_mse
     accepted, reason = judge(fit.heldout_rms_m, reference_heldout, dic, fit.plausible,
-                             why_implausible, floor, rules)
+                             why_implausible, floor, rules,
+                             group_gain_t(groups, fit.heldout_group_mse))
     return Decision(accepted, reason)
 
 
 def passes_if_plausible(fit: Fit, baseline_heldout: float, floor: float,
-                        rules: Rules) -> bool:
+                        rules: Rules, baseline_group_mse: np.ndarray | None = None) -> bool:
     """True when ``fit`` fails the arm file's tests only by an implausible value."""
     if not math.isfinite(fit.heldout_rms_m):
         return False
     return judge(fit.heldout_rms_m, baseline_heldout, fit.delta_ic, True, "", floor,
-                 rules)[0]
+                 rules, group_gain_t(baseline_group_mse, fit.heldout_group_mse))[0]
 
 
 def within_tolerance(names: Sequence[str], x: np.ndarray, tolerance: float,

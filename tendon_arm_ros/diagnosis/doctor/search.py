@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,6 +55,8 @@ class SearchContext:
     noise_floor: float
     baseline_heldout: float
     baseline_offset: np.ndarray | None  # unit world offset of the arm file's residual
+    #: the arm file's mean squared error per held-out pose group (the significance gate)
+    baseline_group_mse: np.ndarray | None = None
 
     def say(self, msg: str) -> None:
         self.settings.say(msg)
@@ -64,17 +66,19 @@ class SearchContext:
 
     def rules(self, noise_factor: float | None = None) -> Rules:
         rules = self.settings.rules
-        return rules if noise_factor is None else Rules(
-            rules.min_gain, rules.min_explained, rules.ic_threshold, noise_factor)
+        return rules if noise_factor is None else replace(rules, noise_factor=noise_factor)
 
     # ------------------------------------------------------------ decisions
-    def judge_against_baseline(self, rid: RecordId, reference_heldout: float | None = None
+    def judge_against_baseline(self, rid: RecordId, within_tolerance: Fit | None = None
                                ) -> Decision:
         """Judge the record against the arm file's model (or a model with its criterion
-        and held-out RMS ``reference_heldout``) and record the decision."""
-        held = self.baseline_heldout if reference_heldout is None else reference_heldout
+        and the held-out errors of ``within_tolerance``, the file rescaled within its
+        tolerance) and record the decision."""
+        held, groups = (self.baseline_heldout, self.baseline_group_mse) \
+            if within_tolerance is None else (within_tolerance.heldout_rms_m,
+                                              within_tolerance.heldout_group_mse)
         decision = decide(self.fit_of(rid), None, held, self.noise_floor, self.rules(),
-                          self.registry.reason(rid))
+                          self.registry.reason(rid), groups)
         self.registry.decide(rid, decision)
         return decision
 
@@ -158,7 +162,7 @@ def judge_against_tolerance(context: SearchContext, singles: Sequence[RecordId])
     for rid in singles:
         if registry.fit(rid).within_tolerance or not registry.accepted(rid):
             continue
-        decision = context.judge_against_baseline(rid, best.heldout_rms_m)
+        decision = context.judge_against_baseline(rid, best)
         if not decision.accepted:
             registry.decide(rid, Decision(False, decision.reason + (
                 f" (against {best.label} within the arm file's tolerance, "
@@ -213,7 +217,8 @@ class _ConditionalRun:
         provisional = [rid for rid in singles if not registry.accepted(rid)
                        and not self.fit(rid).plausible and not self.fit(rid).within_tolerance
                        and passes_if_plausible(self.fit(rid), context.baseline_heldout,
-                                               context.noise_floor, s.rules)]
+                                               context.noise_floor, s.rules,
+                                               context.baseline_group_mse)]
         starts = sorted(accepted + provisional, key=self.heldout)
         if not starts:
             return None

@@ -43,6 +43,8 @@ class DoctorSettings:
     min_explained: float = 0.3
     ic_threshold: float = 10.0
     noise_factor: float = 1.25
+    # None: the relative gates; a level: the paired test over held-out groups instead
+    significance: float | None = None
     noise_floor_m: float | None = None  # None: measured from the recording
     max_fit_samples: int | None = None  # training rows (None: the search's own number)
     arm_tolerance: float = ARM_TOLERANCE  # relative uncertainty of B and the tendon radii
@@ -82,13 +84,18 @@ class DoctorSettings:
             raise ValueError(f"max_fit_samples must be at least 1, got {self.max_fit_samples!r}")
         if self.loss not in LOSSES:
             raise ValueError(f"loss must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+        if self.significance is not None and not 0.0 < self.significance < 0.5:
+            raise ValueError("significance must be a one-sided test level in (0, 0.5) "
+                             f"(0.01), or None for the relative gates; got "
+                             f"{self.significance!r}")
         if self.noise_floor_m is not None and not self.noise_floor_m > 0:
             raise ValueError(f"noise_floor_m must be positive, got {self.noise_floor_m!r}")
 
     @property
     def rules(self) -> Rules:
         """The gates against the arm file's model."""
-        return Rules(self.min_gain, self.min_explained, self.ic_threshold, self.noise_factor)
+        return Rules(self.min_gain, self.min_explained, self.ic_threshold, self.noise_factor,
+                     self.significance)
 
     def say(self, msg: str) -> None:
         if self.progress:
