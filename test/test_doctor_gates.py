@@ -162,62 +162,81 @@ SIGNIFICANT = Rules(min_gain=0.1, min_explained=0.3, ic_threshold=10.0, noise_fa
                     significance=0.01)
 
 
-def test_the_paired_t_statistic_of_the_groups_improvement():
-    from tendon_arm_ros.diagnosis.doctor.rules import critical_t, group_gain_t
+def test_the_signed_rank_test_of_the_groups_improvement():
+    from scipy.stats import wilcoxon
 
-    ref = np.array([4.0, 5.0, 6.0, 5.0, np.nan])
-    fit = np.array([3.0, 4.5, 5.0, 4.5, 1.0])  # the last group seen by one side only
-    d = np.array([1.0, 0.5, 1.0, 0.5])
-    t, n = group_gain_t(ref, fit)
-    assert n == 4 and t == pytest.approx(d.mean() / (d.std(ddof=1) / 2.0))
-    assert group_gain_t(ref[:2], fit[:2]) == (pytest.approx(math.nan, nan_ok=True), 2)
-    assert math.isnan(group_gain_t(None, fit)[0])
-    # one-sided Student t with groups - 1 degrees of freedom
-    assert critical_t(0.01, 23) == pytest.approx(2.508, abs=1e-3)
+    from tendon_arm_ros.diagnosis.doctor.rules import group_gain_p
+
+    ref = np.array([4.0, 5.0, 6.0, 5.0, 7.0, 3.0, np.nan])
+    fit = np.array([3.0, 4.4, 5.2, 4.7, 6.1, 3.1, 1.0])  # the last group seen by one side
+    p, n = group_gain_p(ref, fit)
+    assert n == 6
+    assert p == pytest.approx(wilcoxon(ref[:6] - fit[:6], alternative="greater").pvalue)
+    assert 0.0 < p < 0.05
+    assert math.isnan(group_gain_p(ref[:2], fit[:2])[0])
+    assert math.isnan(group_gain_p(None, fit)[0])
+    assert math.isnan(group_gain_p(ref[:6], ref[:6])[0])  # nothing changed: no test
 
 
 def test_a_small_improvement_consistent_over_the_groups_is_accepted():
-    from tendon_arm_ros.diagnosis.doctor.rules import group_gain_t
+    from tendon_arm_ros.diagnosis.doctor.rules import group_gain_p
 
     # 3.50 -> 3.45 mm under a residual far above the floor: 1.4 % lower and 3 % of the
     # excess, so the relative gates refuse it; every one of 20 held-out groups improves by
-    # about the same amount, which the paired test accepts
+    # about the same amount, which the signed-rank test accepts
     rng = np.random.default_rng(1)
     d = 0.35e-6 + 0.05e-6 * rng.standard_normal(20)
     ref = 12e-6 + 2e-6 * rng.standard_normal(20)
-    consistency = group_gain_t(ref, ref - d)
+    consistency = group_gain_p(ref, ref - d)
     assert not judge(3.45e-3, 3.5e-3, -50.0, True, "", 0.27e-3, RULES, consistency)[0]
     accepted, reason = judge(3.45e-3, 3.5e-3, -50.0, True, "", 0.27e-3, SIGNIFICANT,
                              consistency)
     assert accepted, reason
-    assert "paired t" in reason and "over 20 held-out groups" in reason
+    assert "signed-rank p" in reason and "over 20 held-out groups" in reason
+
+
+def test_a_large_improvement_on_the_groups_it_touches_is_accepted():
+    # a swapped pair: the groups that move those tendons improve a lot, the others not at
+    # all (to rounding); a t-test calls that inconsistent, the rank test does not
+    from tendon_arm_ros.diagnosis.doctor.rules import group_gain_p
+
+    rng = np.random.default_rng(2)
+    ref = np.full(23, 11e-6) + 1e-9 * rng.standard_normal(23)
+    fit = ref - 1e-10 * rng.standard_normal(23)
+    fit[:7] = 11e-6
+    ref[:7] = [900e-6, 20e-6, 400e-6, 60e-6, 2000e-6, 35e-6, 150e-6]
+    d = ref - fit
+    assert d.mean() / (d.std(ddof=1) / math.sqrt(d.size)) < 2.51  # t-test at 1 %: no
+    accepted, reason = judge(3.4e-3, 22e-3, -2000.0, True, "", FLOOR, SIGNIFICANT,
+                             group_gain_p(ref, fit))
+    assert accepted, reason
 
 
 def test_a_large_improvement_carried_by_one_group_is_refused():
     # the held-out RMS falls by a third, but only because one group improves: the others
-    # get a little worse.  The relative gates accept it, the paired test does not
-    from tendon_arm_ros.diagnosis.doctor.rules import group_gain_t
+    # get a little worse.  The relative gates accept it, the signed-rank test does not
+    from tendon_arm_ros.diagnosis.doctor.rules import group_gain_p
 
     ref = np.full(12, 4e-6)
     ref[0] = 100e-6
-    fit = ref + 0.2e-6
+    fit = ref + 0.2e-6 * np.linspace(0.5, 1.5, 12)
     fit[0] = 10e-6
-    consistency = group_gain_t(ref, fit)
+    consistency = group_gain_p(ref, fit)
     assert judge(1.2e-3, 4e-3, -200.0, True, "", FLOOR, RULES, consistency)[0]
     accepted, reason = judge(1.2e-3, 4e-3, -200.0, True, "", FLOOR, SIGNIFICANT, consistency)
     assert not accepted
     assert reason.startswith("the held-out improvement is not consistent across the 12 "
-                             "held-out pose groups (paired t 0.97, needs > 2.72 for p < 0.01)")
+                             "held-out pose groups (signed-rank p 0.987, needs < 0.01)")
     # without groups to test on, nothing is accepted under the significance gate
     assert not judge(1.2e-3, 4e-3, -200.0, True, "", FLOOR, SIGNIFICANT)[0]
     # a held-out RMS that rises is refused whatever the groups say
     accepted, reason = judge(4.1e-3, 4e-3, -200.0, True, "", FLOOR, SIGNIFICANT,
-                             (10.0, 20))
+                             (1e-6, 20))
     assert not accepted and reason.startswith("held-out RMS does not improve")
 
 
 def test_decide_reads_the_groups_of_the_fit_and_its_reference():
-    groups_ref = np.array([5.0, 6.0, 5.5, 6.5, 5.0]) * 1e-6
+    groups_ref = np.array([5.0, 6.0, 5.5, 6.5, 5.0, 5.2, 6.1, 5.8]) * 1e-6
     ref = Fit(("gravity",), heldout_rms_m=2.4e-3, heldout_group_mse=groups_ref,
               delta_ic=-100.0, n_scalar=300, plausible=True)
     better = Fit(("gravity", "friction"), heldout_rms_m=2.2e-3, delta_ic=-200.0,
@@ -225,7 +244,8 @@ def test_decide_reads_the_groups_of_the_fit_and_its_reference():
     assert decide(better, ref, ref.heldout_rms_m, 1e-4, SIGNIFICANT, "").accepted
     noisy = Fit(("gravity", "friction"), heldout_rms_m=2.2e-3, delta_ic=-200.0,
                 n_scalar=300, plausible=True,
-                heldout_group_mse=groups_ref + np.array([-3, 2.5, -3, 2.4, -1.0]) * 1e-6)
+                heldout_group_mse=groups_ref + np.array([-3, 2.5, -3, 2.4, -1.0, 1.0, 0.5,
+                                                         -0.2]) * 1e-6)
     assert not decide(noisy, ref, ref.heldout_rms_m, 1e-4, SIGNIFICANT, "").accepted
     # against the arm file: the baseline's groups are given
     assert decide(better, None, 2.4e-3, 1e-4, SIGNIFICANT, "", groups_ref).accepted

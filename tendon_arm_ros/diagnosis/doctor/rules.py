@@ -27,32 +27,28 @@ class Rules:
     noise_factor: float = 1.25  # the reference must miss by more than this x the floor
     #: None: the relative gates (min_gain, min_explained).  A level (0.01): instead of
     #: them, the held-out improvement must be consistent across the held-out pose groups,
-    #: a one-sided paired t-test of the groups' mean squared errors at that level
+    #: a one-sided signed-rank test of the groups' mean squared errors at that level
     significance: float | None = None
 
 
-def group_gain_t(reference_mse: np.ndarray | None, fit_mse: np.ndarray | None
+def group_gain_p(reference_mse: np.ndarray | None, fit_mse: np.ndarray | None
                  ) -> tuple[float, int]:
-    """The paired t statistic of the per-group held-out improvement (the reference's
-    mean squared error minus the fit's, one value per held-out pose group) and the number
-    of groups; (nan, n) when it cannot be formed (fewer than three groups, no groups)."""
+    """One-sided p-value of the Wilcoxon signed-rank test that the held-out improvement
+    (the reference's mean squared error minus the fit's, one value per held-out pose
+    group) is positive, and the number of groups; (nan, n) when it cannot be formed.
+
+    A rank test, not a t-test: an effect moves the poses that use it, so the
+    improvements are large on some groups and near zero on the rest (a swapped pair of
+    tendons: 22 -> 3 mm where they move, nothing elsewhere), which a t-test reads as
+    inconsistent."""
     if reference_mse is None or fit_mse is None or reference_mse.shape != fit_mse.shape:
         return math.nan, 0
     d = (reference_mse - fit_mse)[np.isfinite(reference_mse) & np.isfinite(fit_mse)]
-    if d.size < 3:
+    if d.size < 3 or not np.any(d != 0):
         return math.nan, int(d.size)
-    sd = float(d.std(ddof=1))
-    mean = float(d.mean())
-    if sd == 0.0:
-        return (math.inf if mean > 0 else 0.0), int(d.size)
-    return mean / (sd / math.sqrt(d.size)), int(d.size)
+    from scipy.stats import wilcoxon
 
-
-def critical_t(level: float, groups: int) -> float:
-    """One-sided critical value of Student's t with ``groups - 1`` degrees of freedom."""
-    from scipy.stats import t as student_t
-
-    return float(student_t.ppf(1.0 - level, max(groups - 1, 1)))
+    return float(wilcoxon(d, alternative="greater").pvalue), int(d.size)
 
 
 @dataclass(frozen=True)
@@ -68,7 +64,7 @@ def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
           consistency: tuple[float, int] = (math.nan, 0)) -> tuple[bool, str]:
     """Accept a candidate against its reference model only if it clears every gate;
     returns (accepted, reason), the reason listing every gate it fails.
-    ``consistency``: :func:`group_gain_t` of the fit against the reference (read when
+    ``consistency``: :func:`group_gain_p` of the fit against the reference (read when
     ``rules.significance`` is set)."""
     excess = ref_heldout ** 2 - floor ** 2
     explained = (ref_heldout ** 2 - heldout ** 2) / excess if excess > 0 else 0.0
@@ -77,16 +73,15 @@ def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
     if ref_heldout <= rules.noise_factor * floor:
         fails.append(f"the reference model is already within {rules.noise_factor:g}x the "
                      f"noise floor ({ref_heldout * 1e3:.2f} vs {floor * 1e3:.2f} mm)")
-    t_stat, n_groups = consistency
+    p_value, n_groups = consistency
     if rules.significance is not None:
-        need = critical_t(rules.significance, n_groups) if n_groups >= 3 else math.inf
         if gain <= 0:
             fails.append(f"held-out RMS does not improve ({ref_heldout * 1e3:.2f} -> "
                          f"{heldout * 1e3:.2f} mm)")
-        elif not t_stat > need:
+        elif not p_value < rules.significance:
             fails.append(f"the held-out improvement is not consistent across the "
-                         f"{n_groups} held-out pose groups (paired t {t_stat:.2f}, needs "
-                         f"> {need:.2f} for p < {rules.significance:g})")
+                         f"{n_groups} held-out pose groups (signed-rank p {p_value:.3g}, "
+                         f"needs < {rules.significance:g})")
     else:
         if gain < rules.min_gain:
             fails.append(f"held-out RMS improves by only {100 * gain:.0f} % "
@@ -101,7 +96,7 @@ def judge(heldout: float, ref_heldout: float, delta_ic: float, plausible: bool,
         fails.append(implausible_reason or "implausible fitted parameters")
     if fails:
         return False, "; ".join(fails)
-    consistent = f", paired t {t_stat:.1f} over {n_groups} held-out groups" \
+    consistent = f", signed-rank p {p_value:.2g} over {n_groups} held-out groups" \
         if rules.significance is not None else ""
     return True, ("clears every test: held-out RMS "
                   f"{ref_heldout * 1e3:.2f} -> {heldout * 1e3:.2f} mm "
@@ -128,7 +123,7 @@ def decide(fit: Fit, reference: Fit | None, reference_heldout: float, floor: flo
     groups = reference.heldout_group_mse if reference is not None else reference_group_mse
     accepted, reason = judge(fit.heldout_rms_m, reference_heldout, dic, fit.plausible,
                              why_implausible, floor, rules,
-                             group_gain_t(groups, fit.heldout_group_mse))
+                             group_gain_p(groups, fit.heldout_group_mse))
     return Decision(accepted, reason)
 
 
@@ -138,7 +133,7 @@ def passes_if_plausible(fit: Fit, baseline_heldout: float, floor: float,
     if not math.isfinite(fit.heldout_rms_m):
         return False
     return judge(fit.heldout_rms_m, baseline_heldout, fit.delta_ic, True, "", floor,
-                 rules, group_gain_t(baseline_group_mse, fit.heldout_group_mse))[0]
+                 rules, group_gain_p(baseline_group_mse, fit.heldout_group_mse))[0]
 
 
 def within_tolerance(names: Sequence[str], x: np.ndarray, tolerance: float,
