@@ -26,6 +26,10 @@ class Scale(MarkerTerm):
         return (1.0 + self.error) * np.asarray(positions, dtype=float) + self.translation
 
 
+#: the largest scale error the prover conceals (the plausible range is 5 %)
+MAX_CONCEALED_ERROR = 0.04
+
+
 class CaptureScale(Effect):
     name = "capture_scale"
     short = "a scale error of the capture system"
@@ -77,9 +81,11 @@ class CaptureScale(Effect):
 
     def conceal(self, arm: ArmParams, rng: np.random.Generator, truth: Truth) -> None:
         """A scale error that stretches the straight arm by 0.3-20 mm, either way, about a
-        centre within one arm length of the base."""
+        centre within one arm length of the base; at most 4 %, inside the plausible 5 %
+        (a short arm: 20 mm of a 187 mm arm would be 11 %, which no capture system has)."""
         L = reach(arm)
-        error = float(rng.choice([-1.0, 1.0])) * loguniform(rng, 3e-4, 0.02) / L
+        error = float(rng.choice([-1.0, 1.0])) * min(loguniform(rng, 3e-4, 0.02) / L,
+                                                      MAX_CONCEALED_ERROR)
         centre = L * rng.uniform(0.0, 1.0) ** (1.0 / 3.0) * random_unit(rng)
         translation = -error * centre
         truth.block[self.name] = {"error": error, "translation": translation.tolist()}
