@@ -93,6 +93,53 @@ def test_an_effect_concealed_on_a_diagnosed_reference_is_undone_by_its_own_model
     assert np.allclose(back, predict(arm, sub), atol=1e-9, equal_nan=True)
 
 
+def test_the_saturated_reference_carries_the_robots_own_share(ref):
+    # the robot's own marker offset and capture scale, fitted on (a few patterns of) the
+    # recording on top of the reference's own physics, join the reference; a concealed
+    # value goes on top of them and its truth is their sum
+    from tendon_arm_ros.real_robot.chain import predict
+
+    sub, _ = real._subset(ref.recording, np.random.default_rng(2), 8)
+    names = ("marker_offset", "capture_scale")
+    extra = real.saturated(ref.arm, sub, ref.noise_floor_m, names, max_samples=150)
+    assert set(extra) == set(names)
+    sat = ref.arm.replace(effects={**dict(ref.arm.effects), **extra})
+
+    def rms(arm):
+        return float(np.sqrt(np.nanmean(np.sum((predict(arm, sub) - sub.markers) ** 2, -1))))
+
+    assert rms(sat) < rms(ref.arm)
+    own = real.entry_values(sat, "marker_offset")
+    assert list(own) == ["marker_x", "marker_y", "marker_z"]
+    assert np.allclose(list(own.values()), extra["marker_offset"]["offset"])
+    assert set(real.entry_values(sat, "capture_scale")) == {
+        "scale_error", "scale_translation_x", "scale_translation_y", "scale_translation_z"}
+    # nothing new to fit when the arm carries them already
+    assert real.saturated(sat, sub, ref.noise_floor_m, names) == {}
+    # a concealed offset at the same station: the offsets add, the station stays
+    station = extra["marker_offset"]["station"]
+    body = real.combined("marker_offset", sat.effects["marker_offset"],
+                         {"offset": [1e-3, 0.0, 0.0], "station": station})
+    assert body["station"] == station
+    assert np.allclose(body["offset"], np.add(extra["marker_offset"]["offset"], [1e-3, 0, 0]))
+    truth = real.with_own("marker_offset", {"marker_x": 1e-3}, {"marker_offset": own})
+    assert truth["marker_x"] == pytest.approx(1e-3 + own["marker_x"])
+    with pytest.raises(ValueError, match="cannot conceal marker_offset at station"):
+        real.combined("marker_offset", sat.effects["marker_offset"],
+                      {"offset": [0.0, 0.0, 0.0], "station": [2, 0.5]})
+    # fields in another order (a hand-written file) are read by name; an entry without
+    # every field the parameters describe is refused, not misread
+    turned = sat.replace(effects={**dict(sat.effects),
+                                  "capture_scale": {"translation": [1e-3, 0.0, 0.0],
+                                                    "error": 0.01}})
+    assert real.entry_values(turned, "capture_scale") == pytest.approx(
+        {"scale_error": 0.01, "scale_translation_x": 1e-3, "scale_translation_y": 0.0,
+         "scale_translation_z": 0.0})
+    bad = sat.replace(effects={**dict(sat.effects), "capture_scale": {"error": 0.01}})
+    with pytest.raises(ValueError, match="is not one the doctor's parameters"):
+        real.entry_values(bad, "capture_scale")
+
+
 def test_a_slice_of_the_real_prover_names_what_was_concealed(ref):
     # a swapped pair and a delay: effects one tip marker can tell apart (a turned capture
     # frame and a marker offset at the tip it cannot always: docs/real_data.md)

@@ -76,14 +76,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="a calibrated arm file to use as the reference (with its "
                            "registration, e.g. real-chain's calibrated_arm.yaml) instead of "
                            "calibrating")
-    real.add_argument("--reference", choices=("diagnosed", "calibrated"), default="diagnosed",
+    real.add_argument("--reference", choices=("saturated", "diagnosed", "calibrated"),
+                      default="saturated",
                       help="what the concealed effects are put on and named against: the "
-                           "arm after real-chain's doctor (the robot's own physics it names, "
-                           "found on the recording's grouped folds; default), or the "
-                           "calibrated arm alone")
-    real.add_argument("--gates", choices=("default", "real"), default="default",
-                      help="the doctor's gates in every trial: its own (default), or "
-                           "real-chain's looser ones for a real arm (3 %% / 5 %%)")
+                           "arm after real-chain's doctor with the robot's own share of "
+                           "every stateless actuation and capture candidate fitted on the "
+                           "whole recording (default), the arm after real-chain's doctor "
+                           "alone, or the calibrated arm alone")
+    real.add_argument("--gates", choices=("significance", "relative", "real"),
+                      default="significance",
+                      help="the doctor's gates in every trial: a held-out improvement "
+                           "consistent across the held-out patterns (paired t-test, p < "
+                           "0.01; default), the doctor's relative gates (10 %% / 30 %%), or "
+                           "real-chain's looser relative ones (3 %% / 5 %%)")
     real.add_argument("--cache", type=Path, default=None, metavar="DIR",
                       help="keep the calibration in DIR for the next run with the same files")
     real.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -95,7 +100,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="patterns drawn per trial (default 0: every pattern, each trial "
                            "its own held-out split)")
     real.add_argument("--fit-samples", type=int, default=None,
-                      help="training rows the doctor fits each candidate on (default 80)")
+                      help="training rows the doctor fits each candidate on (default 200)")
     p.set_defaults(func=run_prove)
 
 
@@ -208,8 +213,10 @@ def run_prove_real(args: argparse.Namespace) -> int:
         options["log_path"] = args.out / "prove_real_trials.jsonl"
     report = real.prove_real(recording, mapping, arm, args.trials, args.seed,
                              jobs=args.jobs or 1, calibrated_path=args.calibrated,
-                             diagnosed=args.reference == "diagnosed",
-                             rules=REAL_ARM_RULES if args.gates == "real" else None,
+                             diagnosed=args.reference != "calibrated",
+                             saturate=None if args.reference == "saturated" else (),
+                             rules={"significance": real.TRIAL_RULES, "relative":
+                                    real.RELATIVE_RULES, "real": REAL_ARM_RULES}[args.gates],
                              cache_dir=args.cache, progress=_progress(args.quiet or args.json),
                              **options)
     if args.out:

@@ -9,9 +9,11 @@ against its calibrated model stays underneath.  Per run:
    as ``real-chain`` does (:func:`reference`; cached per run, optionally on disk); the
    recording is mapped into the base frame through the fitted registration, so the
    reference model is the calibrated arm without a registration.  By default the
-   reference is the *diagnosed* arm: ``real-chain``'s doctor is run on the unconcealed
-   recording and the physics it names (on v4 a servo play, spool gains and a rest bend)
-   joins the reference, so the residual left underneath is what no effect explains;
+   reference is the *diagnosed and saturated* arm: ``real-chain``'s doctor is run on the
+   unconcealed recording and the physics it names (on v4 a servo play, spool gains and a
+   rest bend) joins the reference, and so does the robot's own share of every stateless
+   actuation and capture candidate, fitted on the whole recording (:func:`saturated`),
+   so the residual left underneath is what no effect explains;
 2. the marker noise floor is *measured* on the recording (:func:`measured_noise_floor`:
    the scatter of the calibrated model's residual about a local quadratic along
    consecutive samples of one pattern, as ``real-chain`` measures it), and the doctor
@@ -88,11 +90,15 @@ NULL_SHARE = 0.2
 #: trial differs by its held-out split (and by what is concealed)
 PATTERNS_PER_TRIAL = 0
 HELDOUT_SHARE = 0.35
-FIT_SAMPLES = 80  # training rows the doctor fits each candidate on
-#: the gates in every trial: the doctor's own.  ``real-chain``'s looser gates for a real
-#: arm (``REAL_ARM_RULES``, ``--gates real``) name more concealed effects but also the
-#: robot's own lag in nulls (on v4: 3 of 18, docs/real_data.md)
-TRIAL_RULES: dict[str, float] = {}
+FIT_SAMPLES = 200  # training rows the doctor fits each candidate on
+#: the gates in every trial: a held-out improvement consistent across the held-out
+#: patterns (a one-sided signed-rank test over them at this level) instead of the doctor's
+#: relative gates (``--gates relative``: 10 % lower and 30 % of the excess over the floor,
+#: which under a residual of the robot's own 13x the floor cannot name anything below
+#: about 2 mm, docs/real_data.md), with the information criterion as before.
+#: ``real-chain``'s looser relative gates: ``REAL_ARM_RULES``, ``--gates real``
+TRIAL_RULES: dict[str, float] = {"significance": 0.01}
+RELATIVE_RULES: dict[str, float] = {}
 MAX_STARTS = 2  # of a load's starting points (gravity: the residual's direction, then hanging)
 DEFAULT_FIT = ("registration,stiffness,pretension,B,radius,plane_offset2,plane_offset3,"
                "marker_offset")
@@ -132,6 +138,8 @@ def measured_noise_floor(arm: ArmParams, rec: Recording) -> tuple[float, str]:
 #: compose into one gravity (two fields), so its truth is the concealed value alone
 ADDITIVE = ("zero_offset", "time_offset", "marker_offset", "capture_frame", "capture_scale")
 OWN_FIT_SAMPLES = 150
+#: keys of an effect's body that say where it acts (a marker's station), not how much
+WHERE_KEYS = ("station",)
 
 
 def own_values(arm: ArmParams, rec: Recording, noise_floor: float,
@@ -171,6 +179,60 @@ def with_own(name: str, truth: dict[str, float], own: dict[str, dict[str, float]
     return dict(truth)
 
 
+#: the effects whose robot's own share the default reference carries (``saturate``):
+#: the stateless actuation and capture effects, which compose with a concealed value
+SATURATE = ("zero_offset", "spool_gain", "time_offset", "marker_offset", "capture_frame",
+            "capture_scale")
+
+
+def entry_values(arm: ArmParams, name: str) -> dict[str, float]:
+    """The doctor's parameters (by name) of the arm's own ``effects`` entry ``name``:
+    the inverse of the effect's ``to_block``, checked by mapping them back."""
+    e = effect(name)
+    entry = dict(arm.effects[name])
+    params = e.parameters(arm)
+    # the fields in the order the effect writes them (a file may list them otherwise)
+    template = e.to_block(arm, np.array([p.initial for p in params]))
+    leaves = [np.ravel(np.asarray(entry[k], float)) for k, v in template.items()
+              if k in entry and k not in WHERE_KEYS and not isinstance(v, str)]
+    x = np.concatenate(leaves) if leaves else np.zeros(0)
+    back = e.to_block(arm, x) if x.size == len(params) else None
+    if back is None or any(not np.allclose(np.asarray(back.get(k, v), float),
+                                           np.asarray(v, float))
+                           for k, v in entry.items() if not isinstance(v, str)):
+        raise ValueError(f"prove --real: the reference's {name} entry {entry} is not one "
+                         "the doctor's parameters of that effect describe")
+    return {p.name: float(v) for p, v in zip(params, x, strict=True)}
+
+
+def saturated(arm: ArmParams, rec: Recording, floor: float, names: Sequence[str],
+              max_samples: int = 1000) -> dict[str, Any]:
+    """The robot's own share of every one of ``names`` the arm does not carry yet, fitted
+    jointly on the whole recording (every pattern keeping its share of at most
+    ``max_samples`` rows) on top of the arm's own effects: the effects block to add.
+
+    A reference with it is the robot as characterised: whatever of its residual these
+    effects can explain is in the model, so what is left underneath is orthogonal to
+    them (to first order), and a concealed value on top is a change of the robot, which
+    the doctor's estimate adds to the robot's own."""
+    from ..diagnosis.doctor.fitting import EffectFitter
+    from ..diagnosis.doctor.problem import FittingProblem
+    from .chain import selection_mask
+
+    todo = [n for n in names if n not in arm.effects]
+    if not todo:
+        return {}
+    rows = np.arange(0, rec.n_samples, max(1, math.ceil(rec.n_samples / max_samples)))
+    problem = FittingProblem(rec, arm)
+    fitter = EffectFitter(problem, np.flatnonzero(selection_mask(rec)), rec.pose_groups(),
+                          floor, 0.0)
+    fit = fitter.fit(todo, rows)
+    if fit.failed:
+        raise RuntimeError(f"prove --real: the robot's own {' + '.join(todo)} could not be "
+                           f"fitted on the recording ({fit.note})")
+    return _plain(fit.block)
+
+
 def _digest(*paths: Path, extra: str = "") -> str:
     h = hashlib.sha256(extra.encode())
     for p in paths:
@@ -183,6 +245,7 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
               fit: str = DEFAULT_FIT, max_fit_samples: int = 1000, max_nfev: int = 60,
               own_candidates: Sequence[str] = (), diagnosed: bool = False,
               diagnose_candidates: Sequence[str] | None = None,
+              saturate: Sequence[str] = (),
               rules: Mapping[str, float] | None = None,
               progress: Callable[[str], None] | None = None) -> Reference:
     """Calibrate the arm on the recording as ``real-chain`` does (every pose group keeps
@@ -196,8 +259,11 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
     what no effect explains.  An arm file given as ``calibrated_path`` that carries an
     ``effects:`` block (``real-chain``'s ``diagnosed_arm.yaml``) is such a reference
     already.  ``diagnose_candidates``: what that doctor tries (default: the chain's
-    candidates for servo-driven arms).  ``rules``: the trials' gates, which the doctor
-    on the unconcealed recording (:func:`own_values`) uses too."""
+    candidates for servo-driven arms).  ``saturate``: effects whose robot's own share is
+    fitted on the whole recording and added to the reference (:func:`saturated`; cached
+    too); the robot's own value of a concealed parameter is then the reference's entry.
+    ``rules``: the trials' gates, which the doctor on the unconcealed recording
+    (:func:`own_values`) uses too."""
     from ..calibration.arm_fit import Calibrator
 
     say = progress or (lambda msg: None)
@@ -251,11 +317,29 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
         arm = arm.replace(effects=effects)
         say(f"reference: the chain's doctor on the recording names "
             f"{' + '.join(effects) or 'nothing'} ({time.perf_counter() - t1:.1f} s)")
+    entries: dict[str, dict[str, float]] = {}
+    if saturate:
+        what = json.dumps([_plain(dict(arm.effects)), list(saturate)], sort_keys=True)
+        found = cached.with_name(cached.name.replace("calibrated_", "saturated_").replace(
+            ".yaml", f"_{_digest(extra=what)}.json")) if cached is not None else None
+        t1 = time.perf_counter()
+        if found is not None and found.exists():
+            extra = json.loads(found.read_text())
+        else:
+            extra = saturated(arm, rec_b, floor, saturate, max_fit_samples)
+            if found is not None:
+                found.write_text(json.dumps(extra))
+        arm = arm.replace(effects={**dict(arm.effects), **extra})
+        entries = {n: entry_values(arm, n) for n in saturate if n in arm.effects}
+        say(f"reference: the robot's own {' + '.join(extra) or 'nothing new'} fitted on "
+            f"the whole recording ({time.perf_counter() - t1:.1f} s)")
     pred = predict(arm, rec_b)
     own = float(np.sqrt(np.nanmean(np.sum((rec_b.markers - pred) ** 2, axis=2))))
     say(f"reference: residual {1e3 * own:.2f} mm RMS, noise floor {1e3 * floor:.3f} mm ({how})")
     t1 = time.perf_counter()
     values, verdict = own_values(arm, rec_b, floor, own_candidates, rules=rules)
+    if saturate:  # the robot's own share is the reference's: the doctor's run is the check
+        values = entries
     if own_candidates:
         say(f"reference: the doctor on the unconcealed recording: {verdict or 'none'} "
             f"({time.perf_counter() - t1:.1f} s)")
@@ -315,8 +399,17 @@ def combined(name: str, own: Mapping[str, Any], concealed: Mapping[str, Any]
         return {"gain": (np.asarray(own["gain"], float)
                          * np.asarray(concealed["gain"], float)).tolist()}
     if name in ADDITIVE:
-        return {k: (np.asarray(own.get(k, 0.0), float) + np.asarray(v, float)).tolist()
-                for k, v in concealed.items()}
+        out = {}
+        for k, v in concealed.items():
+            if k in WHERE_KEYS:  # where the effect acts, not how much: one place
+                if k in own and not np.allclose(np.asarray(own[k], float),
+                                                np.asarray(v, float)):
+                    raise ValueError(f"prove --real: cannot conceal {name} at {k} {v} on a "
+                                     f"reference whose own {name} is at {own[k]}")
+                out[k] = v
+            else:
+                out[k] = (np.asarray(own.get(k, 0.0), float) + np.asarray(v, float)).tolist()
+        return out
     raise ValueError(f"prove --real: cannot conceal {name} on a reference that already "
                      f"has its own {name} (it does not compose with itself)")
 
@@ -642,17 +735,21 @@ def prove_real(recording_path: str | Path, mapping_path: str | Path, arm_path: s
                max_effects: int = 1, rules: Mapping[str, float] | None = None,
                specs: Sequence[RealTrialSpec] | None = None,
                ref: Reference | None = None, log_path: str | Path | None = None,
-               diagnosed: bool = True,
+               diagnosed: bool = True, saturate: Sequence[str] | None = None,
                progress: Callable[[str], None] | None = None) -> RealProofReport:
     """Calibrate once (:func:`reference`), then run the trials (joblib, ``jobs``);
-    ``log_path``: every trial's result appended there as one JSON line when it ends."""
+    ``log_path``: every trial's result appended there as one JSON line when it ends.
+    ``saturate``: the effects whose robot's own share the reference carries (default:
+    those of :data:`SATURATE` among the candidates; () for none)."""
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     rules = dict(TRIAL_RULES if rules is None else rules)
+    if saturate is None:
+        saturate = tuple(n for n in SATURATE if n in candidates)
     if ref is None:
         ref = reference(recording_path, mapping_path, arm_path, calibrated_path=calibrated_path,
                         cache_dir=cache_dir, own_candidates=candidates,
-                        diagnosed=diagnosed, rules=rules, progress=say)
+                        diagnosed=diagnosed, saturate=saturate, rules=rules, progress=say)
     specs = list(specs) if specs is not None else plan(trials, seed, effects, null_share,
                                                        patterns)
     results: list[RealTrialResult] = []
