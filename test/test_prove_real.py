@@ -28,12 +28,14 @@ CANDIDATES = ("tendon_swap", "time_offset", "marker_offset", "capture_frame", "c
 def ref(shared_data, tmp_path_factory) -> real.Reference:
     # a light calibration (fewer samples and steps than the prover's) keeps the slice short
     path = shared_data / "real" / "opencr_mujoco_v4" / TRAIN
-    # the robot's own delay is part of a concealed delay's truth (one cheap fit); the
-    # reference is diagnosed as the prover's is, with two of the chain's candidates (the
-    # robot's hysteresis: a play or a lag), so a null is not the robot's own lag named
+    # the reference is diagnosed as the prover's is, with two of the chain's candidates (the
+    # robot's hysteresis: a play or a lag), so a null is not the robot's own lag named, and
+    # saturated as the prover's is, with two of its candidates: the robot's own delay and
+    # marker offset are part of the reference and of a concealed one's truth
     return real.reference(path, MAPPING, ARM, cache_dir=tmp_path_factory.mktemp("cal"),
                           max_fit_samples=300, max_nfev=15, own_candidates=("time_offset",),
-                          diagnosed=True, diagnose_candidates=("servo_play", "time_offset"))
+                          diagnosed=True, diagnose_candidates=("servo_play", "time_offset"),
+                          saturate=("time_offset", "marker_offset"))
 
 
 def test_the_noise_floor_is_measured_on_the_recording(ref):
@@ -99,16 +101,21 @@ def test_the_saturated_reference_carries_the_robots_own_share(ref):
     # value goes on top of them and its truth is their sum
     from tendon_arm_ros.real_robot.chain import predict
 
+    # the fixture's reference is saturated with a delay and a marker offset: its own
+    # values are its entries
+    assert ref.own["marker_offset"] == real.entry_values(ref.arm, "marker_offset")
+    assert set(ref.own) == {"time_offset", "marker_offset"}
     sub, _ = real._subset(ref.recording, np.random.default_rng(2), 8)
     names = ("marker_offset", "capture_scale")
-    extra = real.saturated(ref.arm, sub, ref.noise_floor_m, names, max_samples=150)
+    base = ref.arm.replace(effects={k: v for k, v in ref.arm.effects.items() if k not in names})
+    extra = real.saturated(base, sub, ref.noise_floor_m, names, max_samples=150)
     assert set(extra) == set(names)
-    sat = ref.arm.replace(effects={**dict(ref.arm.effects), **extra})
+    sat = base.replace(effects={**dict(base.effects), **extra})
 
     def rms(arm):
         return float(np.sqrt(np.nanmean(np.sum((predict(arm, sub) - sub.markers) ** 2, -1))))
 
-    assert rms(sat) < rms(ref.arm)
+    assert rms(sat) < rms(base)
     own = real.entry_values(sat, "marker_offset")
     assert list(own) == ["marker_x", "marker_y", "marker_z"]
     assert np.allclose(list(own.values()), extra["marker_offset"]["offset"])
