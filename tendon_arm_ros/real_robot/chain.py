@@ -35,7 +35,7 @@ import math
 import os
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,7 @@ import numpy as np
 
 from ..calibration.arm_fit import Calibrator, grouped_folds, unusable_samples, unused_summary
 from ..diagnosis.doctor import Doctor
+from ..diagnosis.doctor.fit_result import Fit
 from ..diagnosis.doctor.fitting import EffectFitter
 from ..diagnosis.doctor.noise import NoiseFloor, local_fit_noise_floor
 from ..diagnosis.doctor.problem import FittingProblem
@@ -305,6 +306,29 @@ def diagnose_own(base_arm: ArmParams, train: Recording, floor: float,
                                  heldout=select_on)
 
 
+def every_pattern_rows(rec: Recording, max_samples: int) -> np.ndarray:
+    """At most ``max_samples`` rows of ``rec``, evenly along it: every pattern keeps its
+    share."""
+    return np.arange(0, rec.n_samples, max(1, math.ceil(rec.n_samples / max_samples)))
+
+
+def fit_on_every_pattern(arm: ArmParams, rec: Recording, floor: float,
+                         names: Sequence[str], max_samples: int = 1000, *,
+                         loss: str = "linear", reversal_dead_band: float = 0.0,
+                         arm_tolerance: float = 0.0, start: np.ndarray | None = None,
+                         choices: dict[str, Any] | None = None) -> Fit:
+    """The effects ``names`` fitted on top of ``arm`` on every pattern of ``rec``
+    (:func:`every_pattern_rows`), from ``start`` when it has their parameters' size
+    (else their null values); scored on the chain's selection fold."""
+    problem = FittingProblem(rec, arm, loss=loss, reversal_dead_band=reversal_dead_band)
+    n_params = sum(len(problem.parameters(n)) for n in names)
+    starts = [start] if start is not None and start.size == n_params else None
+    fitter = EffectFitter(problem, np.flatnonzero(selection_mask(rec)), rec.pose_groups(),
+                          floor, arm_tolerance)
+    return fitter.fit(names, every_pattern_rows(rec, max_samples), starts=starts,
+                      choices=choices)
+
+
 def refit_on_train(doctor: Doctor, base_arm: ArmParams, train: Recording, floor: float,
                    max_samples: int = 1000) -> tuple[dict[str, Any], dict[str, Any]]:
     """The effects the doctor chose, refitted on every pattern of ``train``.
@@ -318,15 +342,13 @@ def refit_on_train(doctor: Doctor, base_arm: ArmParams, train: Recording, floor:
     if chosen is None or not chosen.block:
         return {}, {}
     rec = with_model_tensions(base_arm, train)
-    rows = np.arange(0, rec.n_samples, max(1, math.ceil(rec.n_samples / max_samples)))
-    problem = FittingProblem(rec, base_arm, loss=doctor.settings.loss,
-                             reversal_dead_band=doctor.dead_band_)
-    n_params = sum(len(problem.parameters(n)) for n in chosen.names)
-    starts = [chosen.x] if chosen.x is not None and chosen.x.size == n_params else None
-    fitter = EffectFitter(problem, np.flatnonzero(selection_mask(rec)), rec.pose_groups(),
-                          floor, doctor.settings.arm_tolerance)
+    rows = every_pattern_rows(rec, max_samples)
     try:
-        refit = fitter.fit(chosen.names, rows, starts=starts, choices=chosen.choices)
+        refit = fit_on_every_pattern(base_arm, rec, floor, chosen.names, max_samples,
+                                     loss=doctor.settings.loss,
+                                     reversal_dead_band=doctor.dead_band_,
+                                     arm_tolerance=doctor.settings.arm_tolerance,
+                                     start=chosen.x, choices=chosen.choices)
     except (ValueError, ArithmeticError, RuntimeError, np.linalg.LinAlgError) as exc:
         # the doctor's own fit stands; the report says why
         return dict(chosen.block), {"rows": int(rows.size), "failed": True,

@@ -67,6 +67,7 @@ from ..recordings.third_party import load_mapping, read_third_party
 from .chain import (
     center_registration,
     diagnose_own,
+    fit_on_every_pattern,
     in_base_frame,
     measure_noise_floor,
     predict,
@@ -215,18 +216,10 @@ def saturated(arm: ArmParams, rec: Recording, floor: float, names: Sequence[str]
     effects can explain is in the model, so what is left underneath is orthogonal to
     them (to first order), and a concealed value on top is a change of the robot, which
     the doctor's estimate adds to the robot's own."""
-    from ..diagnosis.doctor.fitting import EffectFitter
-    from ..diagnosis.doctor.problem import FittingProblem
-    from .chain import selection_mask
-
     todo = [n for n in names if n not in arm.effects]
     if not todo:
         return {}
-    rows = np.arange(0, rec.n_samples, max(1, math.ceil(rec.n_samples / max_samples)))
-    problem = FittingProblem(rec, arm)
-    fitter = EffectFitter(problem, np.flatnonzero(selection_mask(rec)), rec.pose_groups(),
-                          floor, 0.0)
-    fit = fitter.fit(todo, rows)
+    fit = fit_on_every_pattern(arm, rec, floor, todo, max_samples)
     if fit.failed:
         raise RuntimeError(f"prove --real: the robot's own {' + '.join(todo)} could not be "
                            f"fitted on the recording ({fit.note})")
@@ -238,6 +231,22 @@ def _digest(*paths: Path, extra: str = "") -> str:
     for p in paths:
         h.update(Path(p).read_bytes())
     return h.hexdigest()[:16]
+
+
+def _cached_json(calibrated: Path | None, prefix: str, key: str,
+                 compute: Callable[[], Any]) -> Any:
+    """``compute()``, kept as JSON beside the cached calibration ``calibrated`` (named by
+    ``prefix``, the calibration's key and a digest of ``key``) and read from there by the
+    next run; computed every time without a cache."""
+    if calibrated is None:
+        return _plain(compute())
+    path = calibrated.with_name(calibrated.name.replace("calibrated_", prefix).replace(
+        ".yaml", f"_{_digest(extra=key)}.json"))
+    if path.exists():
+        return json.loads(path.read_text())
+    value = _plain(compute())
+    path.write_text(json.dumps(value))
+    return value
 
 
 def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: str | Path,
@@ -303,32 +312,22 @@ def reference(recording_path: str | Path, mapping_path: str | Path, arm_path: st
     if diagnosed and not arm.effects:
         options = None if diagnose_candidates is None else \
             {"candidates": list(diagnose_candidates)}
-        found = cached.with_name(cached.name.replace("calibrated_", "diagnosed_effects_")
-                                 .replace(".yaml", f"_{_digest(extra=f'refit|{options}')}.json")) \
-            if cached is not None else None
         t1 = time.perf_counter()
-        if found is not None and found.exists():
-            effects = json.loads(found.read_text())
-        else:
+
+        def diagnose() -> dict[str, Any]:
             doctor = diagnose_own(arm, rec_b, floor, doctor_options=options)
-            effects = refit_on_train(doctor, arm, rec_b, floor, max_fit_samples)[0]
-            if found is not None:
-                found.write_text(json.dumps(_plain(effects)))
+            return refit_on_train(doctor, arm, rec_b, floor, max_fit_samples)[0]
+
+        effects = _cached_json(cached, "diagnosed_effects_", f"refit|{options}", diagnose)
         arm = arm.replace(effects=effects)
         say(f"reference: the chain's doctor on the recording names "
             f"{' + '.join(effects) or 'nothing'} ({time.perf_counter() - t1:.1f} s)")
     entries: dict[str, dict[str, float]] = {}
     if saturate:
         what = json.dumps([_plain(dict(arm.effects)), list(saturate)], sort_keys=True)
-        found = cached.with_name(cached.name.replace("calibrated_", "saturated_").replace(
-            ".yaml", f"_{_digest(extra=what)}.json")) if cached is not None else None
         t1 = time.perf_counter()
-        if found is not None and found.exists():
-            extra = json.loads(found.read_text())
-        else:
-            extra = saturated(arm, rec_b, floor, saturate, max_fit_samples)
-            if found is not None:
-                found.write_text(json.dumps(extra))
+        extra = _cached_json(cached, "saturated_", what,
+                             lambda: saturated(arm, rec_b, floor, saturate, max_fit_samples))
         arm = arm.replace(effects={**dict(arm.effects), **extra})
         entries = {n: entry_values(arm, n) for n in saturate if n in arm.effects}
         say(f"reference: the robot's own {' + '.join(extra) or 'nothing new'} fitted on "

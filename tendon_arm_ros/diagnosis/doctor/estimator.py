@@ -89,8 +89,7 @@ class Doctor:
         self.registry_ = registry = FitRegistry()
         context = SearchContext(s, problem, fitter, registry, worst_groups, self.fit_rows_,
                                 floor, self.base_held_, _world_offset(self.location_),
-                                problem.group_mse({}, False, None, self.test_rows_,
-                                                  self.groups_))
+                                self.base_group_mse_)
         outcome = search.select(context)
         self.warnings_ += identifiability_warnings(registry, outcome.singles, outcome.chosen,
                                                    self.base_held_, floor)
@@ -153,7 +152,8 @@ class Doctor:
         rows = self.fit_rows_
         r_train = problem.residuals({}, rows, False)
         self.base_train_ = math.sqrt(float(r_train @ r_train) / max(problem.n_scalar(rows) / 3, 1))
-        self.base_held_ = problem.rms({}, self.test_rows_, False)
+        self.base_held_, self.base_group_mse_ = problem.heldout_scores(
+            {}, False, None, self.test_rows_, self.groups_)
         self.settings.say(f"baseline: train {self.base_train_ * 1e3:.2f} mm, held-out "
                           f"{self.base_held_ * 1e3:.2f} mm, noise floor {floor * 1e3:.2f} mm")
 

@@ -186,10 +186,8 @@ class EffectFitter:
             else best.fun[:n_data]
         rss = float(r_data @ r_data)
         train_rms = math.sqrt(rss / max(n_scalar / 3, 1))
-        sse, cnt = problem.group_errors(block, history, None, self.test_rows, self.groups)
-        group_mse = np.where(cnt > 0, sse / np.maximum(cnt, 1), np.nan)
-        heldout = problem.rms(block, self.test_rows, history) if problem.loss != "linear" \
-            else (math.sqrt(float(sse.sum() / cnt.sum())) if cnt.sum() > 0 else math.nan)
+        heldout, group_mse = problem.heldout_scores(block, history, None, self.test_rows,
+                                                    self.groups)
         ic = n_scalar * math.log(max(rss, 1e-300) / n_scalar) + len(params) * math.log(n_scalar)
         base_ic = problem.baseline_ic(rows)
         if params:

@@ -154,13 +154,18 @@ class FittingProblem:
         return (np.bincount(which, weights=e2, minlength=ids.size),
                 np.bincount(which, weights=n, minlength=ids.size))
 
-    def group_mse(self, block: Block, history: bool, arm: ArmParams | None,
-                  rows: np.ndarray, groups: np.ndarray) -> np.ndarray:
-        """Mean squared 3-D marker error of every pose group of ``rows`` (NaN: a group
-        with no marker seen), in the order of ``np.unique(groups[rows])``."""
+    def heldout_scores(self, block: Block, history: bool, arm: ArmParams | None,
+                       rows: np.ndarray, groups: np.ndarray) -> tuple[float, np.ndarray]:
+        """The 3-D RMS over the seen markers of ``rows`` (as :meth:`rms`) and the mean
+        squared 3-D error of every pose group of them (NaN: a group with no marker seen;
+        in the order of ``np.unique(groups[rows])``), from one evaluation when the loss is
+        linear."""
         sse, cnt = self.group_errors(block, history, arm, rows, groups)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(cnt > 0, sse / np.maximum(cnt, 1), np.nan)
+        group_mse = np.where(cnt > 0, sse / np.maximum(cnt, 1), np.nan)
+        if self.loss != "linear":  # scored robustly: the best 90 % of the points
+            return self.rms(block, rows, history, arm), group_mse
+        total = float(cnt.sum())
+        return (math.sqrt(float(sse.sum()) / total) if total > 0 else math.nan), group_mse
 
     def worst_groups_rms(self, block: Block, history: bool, arm: ArmParams | None,
                          rows: np.ndarray, groups: np.ndarray) -> float:
