@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import wait_for
@@ -16,7 +17,7 @@ from rclpy.parameter import Parameter
 
 from tendon_arm_ros import interfaces as api
 from tendon_arm_ros.hardware.defaults import DRIVER_DEFAULTS, MOCK_DEFAULTS
-from tendon_arm_ros.nodes import driver_node, fk_node, ik_node, mock_hardware_node, recorder
+from tendon_arm_ros.nodes import driver_node, fk_node, ik_node, mock_hardware_node, recorder, run
 from tendon_arm_ros.nodes.parameters import NodeParameter, table
 
 # in-process ik (and driver) nodes: their blocking callbacks run beside the others
@@ -103,17 +104,34 @@ def test_the_nodes_declare_their_tables_with_ranges_that_rclpy_enforces(ros):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize("following", [False, True], ids=["idle", "following"])
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_a_node_main_ends_cleanly_on_a_signal(ros, signum, tmp_path):
+def test_a_node_main_ends_cleanly_on_a_signal(ros, signum, following, tmp_path):
+    """Idle, or following a state stream for a listener (its states thread waiting in
+    the middleware when the signal comes)."""
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+
+    from tendon_arm_ros.model.params import joint_names
+    from tendon_arm_ros.nodes import messages as m
+
     log = tmp_path / "fk.log"
     with open(log, "w") as out:
         proc = subprocess.Popen([sys.executable, "-m", "tendon_arm_ros.nodes.fk_node",
                                  "--ros-args", "-r", "__ns:=/tendon_arm"], env=ros.env,
                                 stdout=out, stderr=subprocess.STDOUT)
-        probe = ros.node("main_probe")
+        probe = ros.node("main_probe", namespace="/tendon_arm")
         try:
             assert wait_for(lambda: ("fk_node", "/tendon_arm") in
                             probe.get_node_names_and_namespaces(), timeout=60), log.read_text()
+            if following:
+                tips: list[PoseStamped] = []
+                probe.create_subscription(PoseStamped, "tip_pose", tips.append, m.STATE_QOS)
+                states = probe.create_publisher(JointState, "tendon_states", m.STATE_QOS)
+                state = m.joint_state_from_tensions(np.full(9, 5.0), joint_names(3),
+                                                    probe.get_clock().now().to_msg())
+                probe.create_timer(0.01, lambda: states.publish(state))
+                assert wait_for(lambda: len(tips) > 5, timeout=30), log.read_text()
             proc.send_signal(signum)
             code = proc.wait(timeout=30)
         finally:
@@ -121,7 +139,7 @@ def test_a_node_main_ends_cleanly_on_a_signal(ros, signum, tmp_path):
                 proc.kill()
                 proc.wait()
     text = log.read_text()
-    assert code == 0 and "Traceback" not in text, text
+    assert code == 0 and "Traceback" not in text and "terminate called" not in text, text
 
 
 def test_a_node_that_cannot_start_says_why_and_exits_1(tmp_path):
@@ -133,3 +151,33 @@ def test_a_node_that_cannot_start_says_why_and_exits_1(tmp_path):
     assert out.stderr.startswith("ik_node: arm_file") and "nowhere.yaml" in out.stderr, \
         out.stderr
     assert "Traceback" not in out.stderr
+
+
+_MISSED_WAKE = """
+import threading, time
+import rclpy
+from rclpy.executors import Executor
+from tendon_arm_ros.nodes.run import run_node
+
+Executor.wake = lambda self: None  # the shutdown's wake-up is lost
+def shut_down_later():
+    time.sleep(1.0)
+    rclpy.shutdown()
+threading.Thread(target=shut_down_later, daemon=True).start()
+t0 = time.monotonic()
+code = run_node(lambda: rclpy.create_node("missed_wake"), name="missed_wake")
+print(f"returned {code} after {time.monotonic() - t0:.1f} s")
+"""
+
+
+@pytest.mark.ros
+def test_a_node_main_ends_when_the_shutdown_does_not_wake_its_executor(ros):
+    """rclpy wakes the executor, then shuts the context down; a wake-up that comes
+    before the shutdown is spent on a context still up, and a wait without a timeout
+    then never ends (an fk node was alive 15 s after SIGTERM).  Here the wake-up is
+    lost altogether: the node's main still ends within its poll."""
+    out = subprocess.run([sys.executable, "-c", _MISSED_WAKE], env=ros.env,
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    seconds = float(out.stdout.split()[-2])
+    assert seconds < 1.0 + 2 * run.SHUTDOWN_POLL_S + 1.0, out.stdout

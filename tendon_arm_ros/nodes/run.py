@@ -16,6 +16,9 @@ from rclpy.executors import (
 from rclpy.node import Node
 
 
+SHUTDOWN_POLL_S = 0.5  # the longest an executor waits before it looks at the context
+
+
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
              name: str, threads: int = 1,
              startup_errors: tuple[type[BaseException], ...] = (ValueError,),
@@ -41,7 +44,12 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, *,
             print(f"{name}: {exc}", file=sys.stderr)
             return startup_exit_code
         executor.add_node(node)
-        executor.spin()
+        # spin() waits without a timeout, and a signal's wake-up can come before the
+        # context is down (rclpy triggers the executor, then shuts the context down):
+        # that wait then never ends (seen: an fk node alive 15 s after SIGTERM, its
+        # executor in rcl_wait on a shut-down context).  A bounded wait looks again.
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=SHUTDOWN_POLL_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
