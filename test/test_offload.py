@@ -70,3 +70,46 @@ def test_a_polled_subscription_hands_over_the_newest_message_only_when_polled(ro
         assert len(got) == n + 1
     finally:
         polled.destroy()
+
+
+@pytest.mark.ros
+def test_a_waited_subscription_hands_over_every_message_in_order_and_survives_errors(ros):
+    """Every message, oldest first, from its own thread (no executor spins the owner);
+    an exception in the callback is reported and the next message still comes; destroy
+    ends the thread at once, without waiting out its wait."""
+    from std_msgs.msg import Int32
+
+    from tendon_arm_ros.nodes.offload import WaitedSubscription
+
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    owner = ros.node("owner", namespace="/waited")
+    got: list[int] = []
+    errors: list[BaseException] = []
+    threads: set[str] = set()
+
+    def callback(msg) -> None:
+        threads.add(threading.current_thread().name)
+        got.append(msg.data)
+        if msg.data == 5:
+            raise RuntimeError("a bad message")
+
+    waited = WaitedSubscription(owner, "side", Int32, "count", callback, qos,
+                                on_error=errors.append)
+    destroyed = False
+    try:
+        pub = ros.node("source", namespace="/waited").create_publisher(Int32, "count", qos)
+        assert wait_for(lambda: pub.get_subscription_count() == 1, timeout=10.0)
+        for k in range(50):
+            pub.publish(Int32(data=k))
+        assert wait_for(lambda: got[-1:] == [49], timeout=10.0), got
+        assert got == list(range(50))
+        assert [str(e) for e in errors] == ["a bad message"]
+        assert threads == {"owner_side"}
+        start = time.monotonic()
+        waited.destroy()
+        destroyed = True
+        assert time.monotonic() - start < WaitedSubscription.WAIT_S
+        assert not any(t.name == "owner_side" and t.is_alive() for t in threading.enumerate())
+    finally:
+        if not destroyed:
+            waited.destroy()

@@ -59,7 +59,7 @@ from tendon_arm_ros.model.params import VARIANTS
 from tendon_arm_ros.model.protocol import ArmModel
 
 from . import messages as m
-from .offload import SideSubscription
+from .offload import WaitedSubscription
 from .parameters import NodeParameter, declare, table
 from .run import run_node
 
@@ -336,12 +336,17 @@ class FkNode(Node):
         with self._sub_lock:
             listening = any(pub.get_subscription_count() > 0 for pub in self.outputs)
             if listening and self._states_sub is None:
-                # on a node and executor of its own: rclpy's executor rebuilds a node's
-                # whole wait set (a dozen publishers, services and their events here) in
-                # Python for every message, which cost more than the FK at 200 Hz
-                self._states_sub = SideSubscription(self, "tendon_states", JointState,
-                                                    TENDON_STATES, self._on_tendon_states,
-                                                    m.STATE_QOS)
+                # on a node of its own, taken without an executor: rclpy's executor
+                # rebuilds a node's whole wait set (a dozen publishers, services and
+                # their events here) in Python for every message, and even a
+                # SingleThreadedExecutor of this subscription alone costs more than the
+                # FK at 200 Hz (nodes/offload.py)
+                self._states_sub = WaitedSubscription(
+                    self, "tendon_states", JointState, TENDON_STATES,
+                    self._on_tendon_states, m.STATE_QOS,
+                    on_error=lambda exc: self.get_logger().error(
+                        f"tendon_states callback failed: {exc!r}",
+                        throttle_duration_sec=WARN_THROTTLE_S))
             elif not listening and self._states_sub is not None:
                 self._states_sub.destroy()
                 self._states_sub = None

@@ -9,8 +9,10 @@ node's blocking execute) therefore publish and receive their high-rate messages 
 
 * :class:`PeriodicThread` calls a function at a fixed rate from a plain thread
   (``publish`` is thread-safe in rclpy);
-* :class:`SideSubscription` receives one topic on a node of its own, spun by a
-  SingleThreadedExecutor in a thread of its own;
+* :class:`WaitedSubscription` receives one topic on a node of its own, in a thread of
+  its own that waits on a wait set of that subscription alone (no executor: even a
+  SingleThreadedExecutor of one subscription runs its task machinery for every message;
+  a bare subscriber of the 200 Hz states cost 14.3 % of a core spun by one, 7.4 % so);
 * :class:`PolledSubscription` keeps the newest message of a topic in the middleware and
   takes it only when asked (:meth:`PolledSubscription.poll`): a node that needs the
   state now and then (the ik node, when it plans) is not woken at the state's rate.
@@ -23,7 +25,6 @@ import threading
 import time
 from collections.abc import Callable
 
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 
@@ -62,33 +63,77 @@ class PeriodicThread:
             self._thread.join(timeout_s)
 
 
-class SideSubscription:
-    """A subscription of ``owner``'s namespace and context on a node of its own
-    (``<owner>_<suffix>``), spun by a SingleThreadedExecutor in a daemon thread."""
+class WaitedSubscription:
+    """Every message of one topic, handed to ``callback`` from a thread of its own.
+
+    The subscription lives on a node of its own (``<owner>_<suffix>``) that no executor
+    spins; the thread waits (GIL released) on an rcl wait set holding that subscription
+    and a guard condition that :meth:`destroy` triggers, then takes every message that
+    is there, in order, as an executor takes one (the subscription handle's
+    ``take_message``).  The messages and the callback an executor would give,
+    for the cost of the wait and the take.  An exception in ``callback`` is reported by
+    ``on_error`` and the loop goes on.
+    """
+
+    WAIT_S = 0.5  # the longest wait, so a context shut down under it is noticed
 
     def __init__(self, owner: Node, suffix: str, msg_type, topic: str,
-                 callback: Callable, qos) -> None:
+                 callback: Callable, qos,
+                 on_error: Callable[[BaseException], None] | None = None) -> None:
         import rclpy
+        from rclpy.guard_condition import GuardCondition
 
         self.node = rclpy.create_node(f"{owner.get_name()}_{suffix}",
                                       namespace=owner.get_namespace(),
                                       context=owner.context,
                                       start_parameter_services=False)
-        self.node.create_subscription(msg_type, topic, callback, qos)
-        self._executor = SingleThreadedExecutor(context=owner.context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name=self.node.get_name(),
+        self.subscription = self.node.create_subscription(msg_type, topic, callback, qos)
+        self._wake = GuardCondition(None, None, context=owner.context)
+        self._callback, self._on_error = callback, on_error
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name=self.node.get_name(),
                                         daemon=True)
         self._thread.start()
 
-    def _spin(self) -> None:
-        # the context may go down with the process while spinning
-        with contextlib.suppress(ExternalShutdownException, RuntimeError):
-            self._executor.spin()
+    def _run(self) -> None:
+        from rclpy.exceptions import InvalidHandle
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        context, sub, wake = self.node.context, self.subscription, self._wake
+        timeout_ns = int(self.WAIT_S * 1e9)
+        try:
+            with context.handle:
+                wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, context.handle)
+            while not self._stopping and context.ok():
+                with sub.handle, wake.handle, context.handle:
+                    wait_set.clear_entities()
+                    wait_set.add_subscription(sub.handle)
+                    wait_set.add_guard_condition(wake.handle)
+                    wait_set.wait(timeout_ns)
+                    if self._stopping:
+                        break
+                    # every message there, oldest first (the history's depth bounds it)
+                    while (taken := sub.handle.take_message(sub.msg_type, sub.raw)) \
+                            is not None:
+                        try:
+                            self._callback(taken[0])
+                        except Exception as exc:
+                            if self._on_error is None:
+                                raise
+                            self._on_error(exc)
+        except (InvalidHandle, RuntimeError):
+            if not self._stopping and context.ok():
+                raise  # not the context going down with the process
 
     def destroy(self) -> None:
-        self._executor.shutdown(timeout_sec=2.0)
-        self._thread.join(2.0)
+        self._stopping = True
+        from rclpy.exceptions import InvalidHandle
+
+        with contextlib.suppress(InvalidHandle, RuntimeError):
+            self._wake.trigger()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(2.0)
+        self._wake.destroy()
         self.node.destroy_node()
 
 
