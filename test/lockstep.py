@@ -126,25 +126,39 @@ class Lockstep:
             self._solved_for = self.device.update_shape(self._solved_for)
         return frame
 
-    def step(self, n: int = 1) -> None:
+    def step(self, n: int = 1, *, device_late: float = 0.0, host_late: float = 0.0) -> None:
         """``n`` device periods, each followed by one pass of the control loop.
 
         A pty hands bytes to the other side asynchronously (the kernel's flip buffer):
         each side waits (in real time, at most 50 ms) until what the other wrote has
         arrived, so that every pass sees the frame of its period and every period the
-        commands written before it."""
+        commands written before it.  ``device_late`` (s): the device's tick (its STATE's
+        stamp) comes that long after its period's time, and the loop's pass with it;
+        ``host_late``: the loop's pass comes that long after the device's tick; the
+        clock returns to the period's time after each."""
         for _ in range(n):
-            frame = self._device_step()
-            port = self.core.port
-            if port is None:  # the reconnect handshakes with the device
-                self.blocking(self.core.service)
-                continue
-            if frame is not None:
-                deadline = time.monotonic() + 0.05
-                with contextlib.suppress(OSError, TypeError, serial.SerialException):
-                    while port.in_waiting < len(frame) and time.monotonic() < deadline:
-                        time.sleep(0.0001)
+            self.clock.t += device_late
+            try:
+                self._step_once(host_late)
+            finally:
+                self.clock.t -= device_late
+
+    def _step_once(self, host_late: float) -> None:
+        frame = self._device_step()
+        port = self.core.port
+        if port is None:  # the reconnect handshakes with the device
+            self.blocking(self.core.service)
+            return
+        if frame is not None:
+            deadline = time.monotonic() + 0.05
+            with contextlib.suppress(OSError, TypeError, serial.SerialException):
+                while port.in_waiting < len(frame) and time.monotonic() < deadline:
+                    time.sleep(0.0001)
+        self.clock.t += host_late
+        try:
             self.core.service()
+        finally:
+            self.clock.t -= host_late
 
     def blocking(self, fn: Callable[[], object], *, loop: bool = False) -> object:
         """Call ``fn``, which waits for the device (``loop``: for the control loop too),

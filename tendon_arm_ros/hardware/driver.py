@@ -167,6 +167,12 @@ class LoopStats:
     jitter_p50_ms: float = 0.0
     jitter_p99_ms: float = 0.0
     jitter_max_ms: float = 0.0
+    # the period jitter split by the device's own clock (each STATE's timestamp_us): the
+    # device's sending (|its period - nominal|) and this host's share (|the period seen
+    # here - the device's period for the same STATEs|): with a microcontroller the first
+    # is microseconds, with the simulated device it is a Python process's
+    device_jitter_p99_ms: float = 0.0
+    host_jitter_p99_ms: float = 0.0
     compute_p99_ms: float = 0.0          # STATE read -> COMMAND written
     round_trip_p50_ms: float = 0.0       # device-measured STATE sent -> COMMAND received
     command_latency_ms: float = math.nan   # p50, setpoint accepted -> first COMMAND with it
@@ -272,7 +278,9 @@ class DriverCore:
         self.safe_since: float | None = None  # monotonic time the last safe state began
         self.channel_fault_names: list[str] = []
         self._tare_request: tuple[threading.Event, list] | None = None
-        self._periods: deque[float] = deque(maxlen=2000)
+        # (period seen here, the device's period for the same STATEs by their stamps), s;
+        # one deque of pairs: the node's thread reads it while this thread appends
+        self._periods: deque[tuple[float, float]] = deque(maxlen=2000)
         self._compute: deque[float] = deque(maxlen=2000)
         self._round_trips: deque[int] = deque(maxlen=2000)
         self._latency: deque[float] = deque(maxlen=500)       # accepted -> first COMMAND, ms
@@ -412,6 +420,7 @@ class DriverCore:
         self._backoff = self.config.reconnect_min
         self._next_attempt = 0.0
         self._last_tick: float | None = None
+        self._last_stamp_us = 0  # the device clock of the STATE answered at _last_tick
         self._last_read = self.monotonic()
         self._next_keepalive = 0.0
 
@@ -492,11 +501,13 @@ class DriverCore:
             self._last_valid = now
             self._valid_streak += len(states)
             self._skipped += len(states) - 1
+            state = states[-1].message()
             if self._last_tick is not None:
-                self._periods.append(now - self._last_tick)
-            self._last_tick = now
+                self._periods.append((now - self._last_tick, (
+                    (state.timestamp_us - self._last_stamp_us) & 0xFFFFFFFF) * 1e-6))
+            self._last_tick, self._last_stamp_us = now, state.timestamp_us
             try:
-                self._tick(states[-1].message(), now)
+                self._tick(state, now)
             except serial.SerialTimeoutException:
                 self.tx_timeouts += 1  # device not reading: the link timeout decides
             except (serial.SerialException, OSError) as exc:
@@ -869,9 +880,11 @@ class DriverCore:
 
     # ------------------------------------------------------------------ stats
     def loop_stats(self) -> LoopStats:
-        periods = np.array(self._periods)
-        compute = np.array(self._compute)
-        rt = np.array(self._round_trips, dtype=float)
+        # tuple(): a copy in one step while the control thread appends
+        pairs = np.array(tuple(self._periods)).reshape(-1, 2)
+        periods, device = pairs[:, 0], pairs[:, 1]
+        compute = np.array(tuple(self._compute))
+        rt = np.array(tuple(self._round_trips), dtype=float)
         if periods.size < 10:
             return replace(LoopStats(), skipped_states=self._skipped)
         nominal = 1.0 / (self.info.state_rate_hz if self.info else 1000)
@@ -882,6 +895,8 @@ class DriverCore:
             jitter_p50_ms=float(np.percentile(jitter, 50)),
             jitter_p99_ms=float(np.percentile(jitter, 99)),
             jitter_max_ms=float(jitter.max()),
+            device_jitter_p99_ms=float(np.percentile(np.abs(device - nominal), 99) * 1e3),
+            host_jitter_p99_ms=float(np.percentile(np.abs(periods - device), 99) * 1e3),
             compute_p99_ms=float(np.percentile(compute, 99) * 1e3) if compute.size else 0.0,
             round_trip_p50_ms=float(np.median(rt) / 1e3) if rt.size else 0.0,
             command_latency_ms=_p(self._latency, 50), command_latency_p99_ms=_p(self._latency, 99),
@@ -890,4 +905,4 @@ class DriverCore:
             skipped_states=self._skipped)
 
     def loop_periods(self) -> np.ndarray:
-        return np.array(self._periods)
+        return np.array(tuple(self._periods)).reshape(-1, 2)[:, 0]
