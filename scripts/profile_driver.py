@@ -29,12 +29,14 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _thread_cpu(pid: int) -> dict[int, float]:
+def _thread_cpu(pid: int) -> dict[int, tuple[float, float]]:
+    """Each thread's (user, system) CPU seconds so far."""
     out = {}
+    tick = os.sysconf("SC_CLK_TCK")
     for task in Path(f"/proc/{pid}/task").iterdir():
         with open(task / "stat") as f:
             fields = f.read().rsplit(")", 1)[1].split()
-        out[int(task.name)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        out[int(task.name)] = (int(fields[11]) / tick, int(fields[12]) / tick)
     return out
 
 
@@ -162,12 +164,17 @@ def main(argv: list[str] | None = None) -> int:
             stack.wait(20)
         except subprocess.TimeoutExpired:
             stack.kill()
-    cpu = {t: (after.get(t, 0.0) - before.get(t, 0.0)) / wall for t in after}
-    print(f"driver process CPU over {wall:.1f} s: {sum(cpu.values()):.1%} of one core")
-    print("| thread | CPU (/proc) |\n|---|---|")
+    zero = (0.0, 0.0)
+    split = {t: tuple((a - b) / wall for a, b in zip(after[t], before.get(t, zero)))
+             for t in after}
+    cpu = {t: sum(s) for t, s in split.items()}
+    print(f"driver process CPU over {wall:.1f} s: {sum(cpu.values()):.1%} of one core "
+          f"(user {sum(s[0] for s in split.values()):.1%}, "
+          f"system {sum(s[1] for s in split.values()):.1%})")
+    print("| thread | CPU (/proc) | user | system |\n|---|---|---|---|")
     for t, c in sorted(cpu.items(), key=lambda kv: -kv[1]):
         if c > 0.001:
-            print(f"| {names.get(t, t)} | {c:.1%} |")
+            print(f"| {names.get(t, t)} | {c:.1%} | {split[t][0]:.1%} | {split[t][1]:.1%} |")
     if args.spy:
         print()
         print(summarise(raw.read_text().splitlines(), names, top=12))

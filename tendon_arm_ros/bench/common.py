@@ -50,6 +50,15 @@ def paired_median_times(baseline: Callable[[], object], candidate: Callable[[], 
     return statistics.median(a), statistics.median(b)
 
 
+def process_cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process and its threads so far (Linux /proc)."""
+    import os
+
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def median_time(fn: Callable[[], object], *, repeat: int = 200, warmup: int = 5) -> float:
     """Median wall time of one call, in seconds."""
     for _ in range(warmup):

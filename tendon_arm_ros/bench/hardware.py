@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from ..hardware import protocol as p
-from .common import BenchRow
+from .common import BenchRow, process_cpu_seconds
 
 SECTION = "hardware"
 
@@ -117,6 +117,71 @@ def decoder_rows(quick: bool) -> list[BenchRow]:
                      "frames/s", "naive per-byte decoder", timings["naive"],
                      target="> 1000 frames/s (the state stream)",
                      note=f"{n} frames of {len(stream) // n} bytes in 4 KiB reads")]
+
+
+def bare_link_main(port: str) -> int:
+    """A baseline process: the driver's handshake on ``port``, then a loop that answers
+    every STATE the device sends with one COMMAND (motors off), as the driver's control
+    thread does (one ``select``, one ``read``, one ``write`` per STATE, under the same
+    scheduling) but with nothing else: what the 1 kHz link itself costs a Python thread
+    on this host.  Runs until killed."""
+    import os
+    import select
+
+    from ..hardware.controller import ControllerConfig
+    from ..hardware.defaults import DRIVER_DEFAULTS
+    from ..hardware.driver import DriverConfig, DriverCore
+    from ..hardware.realtime import make_thread_realtime
+    from ..hardware.sensor_calibration import Calibration
+    from ..model.arm_file import load_arm
+
+    v = DRIVER_DEFAULTS
+    controller = ControllerConfig.from_values(
+        kp=v["kp"], kd=v["kd"], metres_per_count=v["metres_per_count"],
+        tension_min=v["tension_min"], tension_max=load_arm().limits.tension_max,
+        abort_tension=v["abort_tension"])
+    calibration = Calibration.from_values(v["metres_per_count"], v["newtons_per_count"],
+                                          v["load_cell_offset"])
+    core = DriverCore(DriverConfig(port=port, calibration=calibration, controller=controller))
+    core.open()  # the handshake: the device streams STATEs from here on
+    fd = core._fd
+    if fd is None:
+        raise RuntimeError(f"{port}: no file descriptor to read")
+    make_thread_realtime(core.config.realtime_priority)
+    writer = p.FrameWriter()
+    while True:
+        if not select.select([fd], [], [], 0.002)[0]:
+            continue
+        if p.DELIMITER in os.read(fd, 65536):
+            os.write(fd, writer.encode(p.Command(False, 0)))
+
+
+def link_floor_cpu(duration: float, repeats: int) -> list[float]:
+    """% of one core of :func:`bare_link_main` answering the simulated device (in a
+    process of its own, as the mock runs it) over ``repeats`` windows of ``duration`` s."""
+    import subprocess
+    import sys
+
+    from ..sim.process import McuProcess, MockConfig
+
+    device = McuProcess(MockConfig())
+    code = ("import sys; from tendon_arm_ros.bench.hardware import bare_link_main; "
+            "sys.exit(bare_link_main(sys.argv[1]))")
+    loop = subprocess.Popen([sys.executable, "-c", code, device.port_path])
+    try:
+        time.sleep(3.0)  # imports, handshake, streaming
+        if loop.poll() is not None:
+            raise RuntimeError(f"the bare link loop exited with {loop.returncode}")
+        out = []
+        for _ in range(repeats):
+            start, t0 = process_cpu_seconds(loop.pid), time.monotonic()
+            time.sleep(duration)
+            out.append(100.0 * (process_cpu_seconds(loop.pid) - start) / (time.monotonic() - t0))
+        return out
+    finally:
+        loop.kill()
+        loop.wait()
+        device.stop()
 
 
 def run(quick: bool = False) -> list[BenchRow]:

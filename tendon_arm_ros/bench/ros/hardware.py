@@ -124,6 +124,11 @@ def loop_rows(duration: float = 8.0) -> list[BenchRow]:
                  "bare sleep loop p50", b50, "", note),
         BenchRow(SECTION, "driver period jitter p99", float(c["jitter_p99_ms"]), "ms",
                  "bare sleep loop p99", b99, "<= 0.5 ms", note),
+        BenchRow(SECTION, "driver period jitter p99, the host's share", float(
+            c["host_jitter_p99_ms"]), "ms", "bare sleep loop p99", b99, "<= 0.5 ms",
+            "the period seen by the driver minus the device's own for the same STATEs "
+            f"(their stamps); the simulated device's own jitter p99 "
+            f"{c['device_jitter_p99_ms']} ms"),
         BenchRow(SECTION, "driver period jitter max", float(c["jitter_max_ms"]), "ms",
                  "bare sleep loop max", bmax, "", note),
         BenchRow(SECTION, "command-to-PWM latency p50 (stamp -> COMMAND frame)",

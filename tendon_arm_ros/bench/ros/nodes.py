@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tendon_arm_ros import interfaces as api
-from tendon_arm_ros.bench.common import BenchRow, median_time
+from tendon_arm_ros.bench.common import BenchRow, median_time, process_cpu_seconds
 
 from ...nodes.bringup import Stack, StackConfig
 from ...nodes.session import StackSession, child_env, stop_process
@@ -211,7 +211,8 @@ def echo_main() -> int:
 
 def subscriber_main(executor: str) -> int:
     """A bare subscriber of ``tendon_states`` spun by a ``single`` or ``multi`` (4 threads)
-    executor: the idle-CPU benchmark's baselines."""
+    executor, or ``waited`` on a wait set of its own (offload.WaitedSubscription, as the
+    fk node takes its states): the idle-CPU benchmark's baselines."""
     import rclpy
     from rclpy.executors import (
         ExternalShutdownException,
@@ -224,6 +225,20 @@ def subscriber_main(executor: str) -> int:
 
     rclpy.init()
     node = rclpy.create_node(f"bare_subscriber_{executor}", namespace=api.NAMESPACE)
+    if executor == "waited":
+        from ...nodes.offload import WaitedSubscription
+
+        side = WaitedSubscription(node, "tendon_states", JointState, api.TENDON_STATES,
+                                  lambda _msg: None, m.STATE_QOS)
+        try:
+            rclpy.spin(node)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            side.destroy()
+            node.destroy_node()
+            rclpy.try_shutdown()
+        return 0
     node.create_subscription(JointState, api.TENDON_STATES, lambda _msg: None, m.STATE_QOS)
     spinner = MultiThreadedExecutor(num_threads=4) if executor == "multi" \
         else SingleThreadedExecutor()
@@ -239,13 +254,6 @@ def subscriber_main(executor: str) -> int:
     return 0
 
 
-def _cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process and its threads (Linux /proc)."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 #: the processes that run beside a real arm (the mock and its device stand in for it)
 HOST_NODES = ("driver_node", "fk_node", "ik_node")
 
@@ -256,12 +264,12 @@ def _sample_cpu(pids: dict[str, int], duration: float, repeats: int) -> dict[str
     baseline too)."""
     out: dict[str, list[float]] = {name: [] for name in pids}
     for _ in range(repeats):
-        start = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+        start = {name: process_cpu_seconds(pid) for name, pid in pids.items()}
         t0 = time.monotonic()
         time.sleep(duration)
         elapsed = time.monotonic() - t0
         for name, pid in pids.items():
-            out[name].append(100.0 * (_cpu_seconds(pid) - start[name]) / elapsed)
+            out[name].append(100.0 * (process_cpu_seconds(pid) - start[name]) / elapsed)
     return out
 
 
@@ -310,6 +318,10 @@ def idle_cpu(duration: float = 10.0, repeats: int = 3) -> list[BenchRow]:
     """The stack at rest (mock, driver, fk, ik; nothing commanded, nobody listening to the
     fk node) and the two bare subscribers: % of a core each, over ``repeats`` windows of
     ``duration`` s after they have all started."""
+    from ..hardware import link_floor_cpu
+
+    # before the stack, whose own simulated device would share the cores with this one
+    floor = link_floor_cpu(duration, repeats)
     domain = _bench_domain()
     env = child_env(domain)
     stack = Stack(StackConfig(overrides={"mock_hardware_node": {"shape_rate": 50.0,
@@ -334,18 +346,27 @@ def idle_cpu(duration: float = 10.0, repeats: int = 3) -> list[BenchRow]:
                          "bare subscriber, SingleThreadedExecutor",
                          float(np.median(pct["bare single"])), "",
                          "the same subscription, rclpy's executors"))
+    rows.append(BenchRow(SECTION, "idle CPU, driver_node vs the bare 1 kHz link",
+                         float(np.median(pct["driver_node"])), "% core",
+                         "a bare loop answering each STATE (select, read, write)",
+                         float(np.median(floor)), "",
+                         "the link's own cost to a Python thread on this host (a pty to the "
+                         f"simulated device; windows {min(floor):.1f}-{max(floor):.1f}), "
+                         "measured before the stack: the rest is the driver's tick, its "
+                         "tendon_states and DDS"))
     return rows
 
 
 #: the motion of the moving benchmark: from the straight arm to this tip, slowly
 MOVING_GOAL = (0.15, 0.10, -1.30)
-MOVING_SPEED = 0.015  # m/s: the 0.21 m line lasts ~15 s
+MOVING_SPEED = 0.0075  # m/s: the 0.21 m line lasts ~28 s
 
 
-def moving_cpu(duration: float = 8.0) -> list[BenchRow]:
+def moving_cpu(duration: float = 7.0, repeats: int = 3) -> list[BenchRow]:
     """The stack while a plan executes (the driver running a trajectory, the fk node's
     tip and visuals listened to as by RViz, the mock moving): % of a core of each
-    process over the middle ``duration`` s of a ~15 s motion."""
+    process over ``repeats`` windows of ``duration`` s inside a ~28 s motion (one
+    window of a process spread by 8 points of a core between runs)."""
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Path as PathMsg
     from nav_msgs.srv import GetPlan
@@ -385,7 +406,7 @@ def moving_cpu(duration: float = 8.0) -> list[BenchRow]:
         time.sleep(2.0)  # the ramp to the first waypoint
         pids = _stack_pids(stack)
         pids["bare single"] = bare["single"].pid
-        pct = _sample_cpu(pids, duration, 1)
+        pct = _sample_cpu(pids, duration, repeats)
     finally:
         if session is not None:
             session.close()
@@ -550,6 +571,13 @@ def loop_jitter_rows(duration: float = 8.0) -> list[BenchRow]:
         BenchRow(SECTION, "driver loop jitter p99, one process per node", separate[
             "jitter_p99_ms"], "ms", "bringup --compose (one process)", composed["jitter_p99_ms"],
             "p99 <= 0.5 ms (issue 3)", note),
+        BenchRow(SECTION, "driver loop jitter p99 by the device's clock, one process per "
+                 "node", separate["host_jitter_p99_ms"], "ms", "bringup --compose (one process)",
+                 composed["host_jitter_p99_ms"], "p99 <= 0.5 ms (issue 3)",
+                 f"{note}; the period seen by the driver minus the device's own period for "
+                 "the same STATEs (their timestamps): the host's share; the simulated "
+                 f"device's own jitter p99 {separate['device_jitter_p99_ms']:.3f} ms "
+                 f"(composed {composed['device_jitter_p99_ms']:.3f})"),
         BenchRow(SECTION, "driver loop rate, one process per node", separate["loop_rate_hz"],
                  "loops/s", "bringup --compose (one process)", composed["loop_rate_hz"],
                  "1 kHz (floor 500 Hz)", note),
@@ -561,7 +589,7 @@ def run(quick: bool = False) -> list[BenchRow]:
     rows = fk_latency(duration=2.0 if quick else 10.0, rate=200.0)
     rows += plan_latency(repeat=3 if quick else 10)
     rows += idle_cpu(duration=3.0 if quick else 10.0, repeats=1 if quick else 3)
-    rows += moving_cpu(duration=4.0 if quick else 8.0)
+    rows += moving_cpu(duration=4.0, repeats=1) if quick else moving_cpu()
     if not quick:  # two stacks of four processes, ~40 s
         rows += loop_jitter_rows()
     return rows
