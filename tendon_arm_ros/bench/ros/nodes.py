@@ -141,16 +141,19 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
 
     domain = _bench_domain()
     echo = _spawn_echo(domain)
+    hop = _spawn_hop_listener(domain)
     try:
         with StackSession(StackConfig(nodes=("fk_node",)), domain_id=domain,
                           node_name="tendon_arm_bench") as session:
             echo_stats = _stamp_latency(session, JointState, ECHO_TOPIC, duration, rate)
+            hop_p50, hop_p99 = _hop_result(hop)
             fk_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate)
             full_stats = _stamp_latency(session, PoseStamped, api.TIP_POSE, duration, rate,
                                         ((Path, api.BACKBONE),
                                          (MarkerArray, api.BACKBONE_MARKERS)))
     finally:
         stop_process(echo)
+        stop_process(hop)
     model = load_model()
     t = np.linspace(0, 40, 9)
     fk_call_ms = median_time(lambda: model.tip_pose(t), repeat=500) * 1e3
@@ -161,6 +164,11 @@ def fk_latency(duration: float = 10.0, rate: float = 200.0) -> list[BenchRow]:
                  "echo node round trip p50", echo_stats.p50_ms, "", note),
         BenchRow(SECTION, "fk node latency p99 (JointState -> tip_pose)", fk_stats.p99_ms, "ms",
                  "echo node round trip p99", echo_stats.p99_ms, target, note),
+        BenchRow(SECTION, "one DDS hop p99 (JointState -> a subscriber's callback)", hop_p99,
+                 "ms", "echo node round trip p99", echo_stats.p99_ms, "",
+                 f"a bare subscriber in a process of its own, timed one way by the stamp "
+                 f"(p50 {hop_p50:.3f} ms), the same messages as the echo's; a round trip is "
+                 "two hops"),
         BenchRow(SECTION, "fk node latency p50, Path+MarkerArray subscribed", full_stats.p50_ms,
                  "ms", "echo node round trip p50", echo_stats.p50_ms,
                  "within 1.5x the echo node (ratio >= 0.67)",
@@ -185,6 +193,54 @@ def _spawn_echo(domain: int):
     code = ("import sys; from tendon_arm_ros.bench.ros.nodes import echo_main; "
             "sys.exit(echo_main())")
     return subprocess.Popen([sys.executable, "-c", code], env=child_env(domain))
+
+
+def _spawn_hop_listener(domain: int):
+    import subprocess
+
+    code = ("import sys; from tendon_arm_ros.bench.ros.nodes import hop_listener_main; "
+            "sys.exit(hop_listener_main())")
+    return subprocess.Popen([sys.executable, "-c", code], env=child_env(domain),
+                            stdout=subprocess.PIPE, text=True)
+
+
+def _hop_result(proc) -> tuple[float, float]:
+    """Stop the hop listener; its one-way latency p50 and p99 (ms) of what it got."""
+    stop_process(proc)
+    out = proc.stdout.read().split()
+    if len(out) < 2:
+        raise RuntimeError(f"the hop listener reported nothing (exit {proc.returncode})")
+    return float(out[-2]), float(out[-1])
+
+
+def hop_listener_main() -> int:
+    """A bare subscriber of ``tendon_states`` on a SingleThreadedExecutor that times each
+    message one way (its callback's wall time minus the stamp); on SIGINT it prints the
+    p50 and p99 in ms."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import JointState
+
+    from ...nodes import messages as m
+
+    rclpy.init()
+    node = rclpy.create_node("hop_listener", namespace=api.NAMESPACE)
+    latencies: list[float] = []
+    node.create_subscription(
+        JointState, api.TENDON_STATES,
+        lambda msg: latencies.append(time.time() - m.stamp_to_seconds(msg.header.stamp)),
+        m.STATE_QOS)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    lat = np.array(latencies[len(latencies) // 10:]) * 1e3  # after the warm-up
+    if lat.size:
+        print(f"{np.percentile(lat, 50):.4f} {np.percentile(lat, 99):.4f}", flush=True)
+    return 0
 
 
 def echo_main() -> int:
