@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         except subprocess.TimeoutExpired:
             stack.kill()
     zero = (0.0, 0.0)
-    split = {t: tuple((a - b) / wall for a, b in zip(after[t], before.get(t, zero)))
+    split = {t: tuple((a - b) / wall for a, b in zip(after[t], before.get(t, zero), strict=True))
              for t in after}
     cpu = {t: sum(s) for t, s in split.items()}
     print(f"driver process CPU over {wall:.1f} s: {sum(cpu.values()):.1%} of one core "

@@ -15,7 +15,6 @@ from rclpy.executors import (
 )
 from rclpy.node import Node
 
-
 SHUTDOWN_POLL_S = 0.5  # the longest an executor waits before it looks at the context
 
 
