@@ -195,6 +195,29 @@ def _spawn_echo(domain: int):
     return subprocess.Popen([sys.executable, "-c", code], env=child_env(domain))
 
 
+def _spin_until_stopped(node, *also) -> None:
+    """Spin ``node`` (bounded waits, as nodes/run.py does) until SIGINT or shutdown, then
+    destroy ``also`` and the node and shut rclpy down."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from ...nodes.run import SHUTDOWN_POLL_S
+
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while executor.context.ok():
+            executor.spin_once(timeout_sec=SHUTDOWN_POLL_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        for thing in also:
+            thing.destroy()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
 def _spawn_hop_listener(domain: int):
     import subprocess
 
@@ -218,7 +241,6 @@ def hop_listener_main() -> int:
     message one way (its callback's wall time minus the stamp); on SIGINT it prints the
     p50 and p99 in ms."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
     from ...nodes import messages as m
@@ -230,13 +252,7 @@ def hop_listener_main() -> int:
         JointState, api.TENDON_STATES,
         lambda msg: latencies.append(time.time() - m.stamp_to_seconds(msg.header.stamp)),
         m.STATE_QOS)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    _spin_until_stopped(node)
     lat = np.array(latencies[len(latencies) // 10:]) * 1e3  # after the warm-up
     if lat.size:
         print(f"{np.percentile(lat, 50):.4f} {np.percentile(lat, 99):.4f}", flush=True)
@@ -246,7 +262,6 @@ def hop_listener_main() -> int:
 def echo_main() -> int:
     """A plain node that republishes ``tendon_states`` as ``tendon_states_echo``."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
     from ...nodes import messages as m
@@ -255,13 +270,7 @@ def echo_main() -> int:
     node = rclpy.create_node("echo", namespace=api.NAMESPACE)
     pub = node.create_publisher(JointState, ECHO_TOPIC, m.STATE_QOS)
     node.create_subscription(JointState, api.TENDON_STATES, pub.publish, m.STATE_QOS)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    _spin_until_stopped(node)
     return 0
 
 
@@ -284,16 +293,9 @@ def subscriber_main(executor: str) -> int:
     if executor == "waited":
         from ...nodes.offload import WaitedSubscription
 
-        side = WaitedSubscription(node, "tendon_states", JointState, api.TENDON_STATES,
-                                  lambda _msg: None, m.STATE_QOS)
-        try:
-            rclpy.spin(node)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        finally:
-            side.destroy()
-            node.destroy_node()
-            rclpy.try_shutdown()
+        _spin_until_stopped(node, WaitedSubscription(
+            node, "tendon_states", JointState, api.TENDON_STATES, lambda _msg: None,
+            m.STATE_QOS))
         return 0
     node.create_subscription(JointState, api.TENDON_STATES, lambda _msg: None, m.STATE_QOS)
     spinner = MultiThreadedExecutor(num_threads=4) if executor == "multi" \
@@ -386,7 +388,7 @@ def idle_cpu(duration: float = 10.0, repeats: int = 3) -> list[BenchRow]:
     bare = {}
     try:
         stack.start()
-        bare = _bare_subscribers(env, ("single", "multi"))
+        bare = _bare_subscribers(env, ("single", "multi", "waited"))
         time.sleep(6.0)  # every node up, discovered, streaming
         pids = _stack_pids(stack)
         pids.update({f"bare {k}": proc.pid for k, proc in bare.items()})
@@ -402,6 +404,12 @@ def idle_cpu(duration: float = 10.0, repeats: int = 3) -> list[BenchRow]:
                          "bare subscriber, SingleThreadedExecutor",
                          float(np.median(pct["bare single"])), "",
                          "the same subscription, rclpy's executors"))
+    rows.append(BenchRow(SECTION, "idle CPU, bare subscriber on a wait set of its own",
+                         float(np.median(pct["bare waited"])), "% core",
+                         "bare subscriber, SingleThreadedExecutor",
+                         float(np.median(pct["bare single"])), "",
+                         "offload.WaitedSubscription, as the fk node takes its states: no "
+                         "executor"))
     rows.append(BenchRow(SECTION, "idle CPU, driver_node vs the bare 1 kHz link",
                          float(np.median(pct["driver_node"])), "% core",
                          "a bare loop answering each STATE (select, read, write)",
