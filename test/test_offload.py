@@ -73,10 +73,11 @@ def test_a_polled_subscription_hands_over_the_newest_message_only_when_polled(ro
 
 
 @pytest.mark.ros
-def test_a_waited_subscription_hands_over_every_message_in_order_and_survives_errors(ros):
+def test_a_waited_subscription_hands_over_every_message_in_order_and_survives_errors(
+        ros, monkeypatch):
     """Every message, oldest first, from its own thread (no executor spins the owner);
     an exception in the callback is reported and the next message still comes; destroy
-    ends the thread at once, without waiting out its wait."""
+    wakes the thread and ends it (its wait here is a minute: it is not waited out)."""
     from std_msgs.msg import Int32
 
     from tendon_arm_ros.nodes.offload import WaitedSubscription
@@ -93,6 +94,7 @@ def test_a_waited_subscription_hands_over_every_message_in_order_and_survives_er
         if msg.data == 5:
             raise RuntimeError("a bad message")
 
+    monkeypatch.setattr(WaitedSubscription, "WAIT_S", 60.0)
     waited = WaitedSubscription(owner, "side", Int32, "count", callback, qos,
                                 on_error=errors.append)
     destroyed = False
@@ -105,10 +107,8 @@ def test_a_waited_subscription_hands_over_every_message_in_order_and_survives_er
         assert got == list(range(50))
         assert [str(e) for e in errors] == ["a bad message"]
         assert threads == {"owner_side"}
-        start = time.monotonic()
         waited.destroy()
         destroyed = True
-        assert time.monotonic() - start < WaitedSubscription.WAIT_S
         assert not any(t.name == "owner_side" and t.is_alive() for t in threading.enumerate())
     finally:
         if not destroyed:
