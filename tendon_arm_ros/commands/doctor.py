@@ -86,8 +86,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     real.add_argument("--gates", choices=("significance", "relative", "real"),
                       default="significance",
                       help="the doctor's gates in every trial: a held-out improvement "
-                           "consistent across the held-out patterns (paired t-test, p < "
-                           "0.01; default), the doctor's relative gates (10 %% / 30 %%), or "
+                           "consistent across the held-out patterns (one-sided Wilcoxon "
+                           "signed-rank test, p < 0.01; default), the doctor's relative gates "
+                           "(10 %% / 30 %%), or "
                            "real-chain's looser relative ones (3 %% / 5 %%)")
     real.add_argument("--cache", type=Path, default=None, metavar="DIR",
                       help="keep the calibration in DIR for the next run with the same files")
